@@ -1,0 +1,27 @@
+//! snakefarm turns a simulated snake robot into datasets that real trainers load.
+//!
+//! The flow: [`sim`] runs a farm of rapier2d episodes in parallel (one rayon pool), renders a fixed overhead
+//! camera, and [`recording`] writes each episode to an MCAP file with Foxglove protobuf schemas. [`inspect`]
+//! tells the truth about any MCAP file (ours or not, damaged or not) and salvages damaged ones. [`convert`]
+//! joins frames with poses, cuts episodes, assigns leakage-free train/validation splits by episode and writes
+//! sharded Parquet or Arrow IPC datasets in the LeRobot v3.0 layout. [`dataset`] reads those shards back as
+//! Arrow `RecordBatch`es and ndarray batches, and [`train`] fits the paper's autoencoder and predictor on them.
+//! [`schema`] holds every topic, message type and column name that crosses a file boundary.
+//!
+//! | module | stage | reads | writes |
+//! |---|---|---|---|
+//! | [`schema`] | shared definitions | — | — |
+//! | [`sim`] | simulate + render + farm | config, seed | frames → [`recording`] |
+//! | [`recording`] | MCAP I/O over the `mcap` crate | MCAP | MCAP |
+//! | [`inspect`] | inspect, doctor, recover, cat | any MCAP | reports, recovered MCAP, NDJSON |
+//! | [`convert`] | MCAP → dataset, check, merge | MCAP | Parquet / Arrow IPC + metadata |
+//! | [`dataset`] | dataset reader | Parquet / Arrow IPC shards | `RecordBatch`, ndarray batches |
+//! | [`train`] | autoencoder, predictor, report | dataset | weights, codes, report, plots |
+
+pub mod convert;
+pub mod dataset;
+pub mod inspect;
+pub mod recording;
+pub mod schema;
+pub mod sim;
+pub mod train;

@@ -1,0 +1,1 @@
+//! Recording reader: any MCAP file → records and messages (being written).

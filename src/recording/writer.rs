@@ -1,0 +1,321 @@
+//! Recording writer: the frames of one episode (state + rendered image) → one MCAP file with zstd chunks,
+//! Foxglove protobuf schemas, our `snakefarm.GaitCommand`, full summary/indexes/statistics and a metadata record.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+use std::path::{Path, PathBuf};
+
+use image::ImageEncoder as _;
+use prost::Message as _;
+use serde::{Deserialize, Serialize};
+
+use crate::schema::frame::FrameState;
+use crate::schema::messages::{
+    self, CompressedImage, JointState, JointStates, Pose, PoseInFrame, PosesInFrame, RawImage,
+    Vector3, snakefarm::GaitCommand as GaitCommandMsg,
+};
+use crate::schema::topics::{CAMERA_FRAME_ID, EPISODE_METADATA_NAME, Topic, WORLD_FRAME_ID};
+
+/// How camera frames are stored in the MCAP file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, PartialOrd, Ord, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageEncoding {
+    /// `foxglove.RawImage` with `rgb8` pixels: consecutive frames share the background, so zstd chunks make
+    /// them smaller and cheaper than PNG.
+    #[default]
+    Raw,
+    /// `foxglove.CompressedImage` with `png` data: each frame stands alone.
+    Png,
+}
+
+impl ImageEncoding {
+    /// The `--image-encoding` spelling.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ImageEncoding::Raw => "raw",
+            ImageEncoding::Png => "png",
+        }
+    }
+}
+
+/// Options of the MCAP container, part of the generation config (they change the bytes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct McapOptions {
+    /// How camera frames are stored.
+    pub image_encoding: ImageEncoding,
+    /// zstd level of the chunks (1..=19).
+    pub zstd_level: u32,
+    /// Target uncompressed chunk size in bytes.
+    pub chunk_size_bytes: u64,
+}
+
+impl Default for McapOptions {
+    fn default() -> Self {
+        Self {
+            image_encoding: ImageEncoding::Raw,
+            zstd_level: 3,
+            chunk_size_bytes: 1024 * 1024,
+        }
+    }
+}
+
+/// Errors while writing an episode file.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("cannot write MCAP file {path}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
+    #[error("cannot encode frame {frame_index} of {path} as PNG")]
+    Png {
+        path: PathBuf,
+        frame_index: u64,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error(
+        "frame {frame_index} of {path} has {got} image bytes, expected {expected} ({width_px}x{height_px} rgb8)"
+    )]
+    ImageSize {
+        path: PathBuf,
+        frame_index: u64,
+        got: usize,
+        expected: usize,
+        width_px: u32,
+        height_px: u32,
+    },
+}
+
+/// Channel ids of one episode file, in [`Topic::ALL`] order.
+#[derive(Debug, Clone, Copy)]
+struct Channels {
+    camera: u16,
+    head_pose: u16,
+    link_poses: u16,
+    joint_states: u16,
+    command: u16,
+}
+
+/// Writes the frames of one episode to an MCAP file.
+pub struct EpisodeWriter<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    path: PathBuf,
+    channels: Channels,
+    encoding: ImageEncoding,
+    width_px: u32,
+    height_px: u32,
+    joint_names: Vec<String>,
+    sequence: u32,
+    buf: Vec<u8>,
+    png: Vec<u8>,
+}
+
+impl<W: Write + Seek> EpisodeWriter<W> {
+    /// Starts a file: header, schemas, channels and the episode metadata record (`metadata` key → value).
+    /// `path` is only used in error messages. Compression runs on the calling thread (farm workers must not
+    /// spawn a zstd pool each).
+    pub fn new(
+        out: W,
+        path: &Path,
+        options: &McapOptions,
+        metadata: BTreeMap<String, String>,
+        width_px: u32,
+        height_px: u32,
+        joint_count: usize,
+    ) -> Result<Self, WriteError> {
+        let err = |source| WriteError::Mcap {
+            path: path.to_owned(),
+            source,
+        };
+        let mut mcap = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(options.zstd_level)
+            .compression_threads(0)
+            .chunk_size(Some(options.chunk_size_bytes))
+            .profile("")
+            .library(format!("snakefarm {}", env!("CARGO_PKG_VERSION")))
+            .create(out)
+            .map_err(err)?;
+        let mut add = |topic: Topic, schema: messages::SchemaRecord| -> Result<u16, WriteError> {
+            let schema_id = mcap
+                .add_schema(&schema.name, &schema.encoding, &schema.data)
+                .map_err(err)?;
+            mcap.add_channel(
+                schema_id,
+                topic.name(),
+                messages::PROTOBUF_ENCODING,
+                &BTreeMap::new(),
+            )
+            .map_err(err)
+        };
+        let camera_schema = match options.image_encoding {
+            ImageEncoding::Raw => messages::foxglove_schema::<RawImage>(),
+            ImageEncoding::Png => messages::foxglove_schema::<CompressedImage>(),
+        };
+        let channels = Channels {
+            camera: add(Topic::Camera, camera_schema)?,
+            head_pose: add(Topic::HeadPose, messages::foxglove_schema::<PoseInFrame>())?,
+            link_poses: add(Topic::LinkPoses, messages::foxglove_schema::<PosesInFrame>())?,
+            joint_states: add(Topic::JointStates, messages::foxglove_schema::<JointStates>())?,
+            command: add(Topic::Command, messages::gait_command_schema())?,
+        };
+        mcap.write_metadata(&mcap::records::Metadata {
+            name: EPISODE_METADATA_NAME.to_owned(),
+            metadata,
+        })
+        .map_err(err)?;
+        Ok(Self {
+            mcap,
+            path: path.to_owned(),
+            channels,
+            encoding: options.image_encoding,
+            width_px,
+            height_px,
+            joint_names: (0..joint_count).map(|i| format!("joint_{i}")).collect(),
+            sequence: 0,
+            buf: Vec::with_capacity(64 * 1024),
+            png: Vec::with_capacity(16 * 1024),
+        })
+    }
+
+    /// Writes one frame: the camera image (tightly packed rgb8 rows) and the state, all at `sim_time_ns`.
+    pub fn write_frame(&mut self, state: &FrameState, rgb: &[u8]) -> Result<(), WriteError> {
+        let expected = self.width_px as usize * self.height_px as usize * 3;
+        if rgb.len() != expected {
+            return Err(WriteError::ImageSize {
+                path: self.path.clone(),
+                frame_index: state.frame_index,
+                got: rgb.len(),
+                expected,
+                width_px: self.width_px,
+                height_px: self.height_px,
+            });
+        }
+        let time_ns = state.sim_time_ns;
+        let timestamp = Some(messages::timestamp_from_ns(time_ns));
+        match self.encoding {
+            ImageEncoding::Raw => {
+                let msg = RawImage {
+                    timestamp,
+                    frame_id: CAMERA_FRAME_ID.to_owned(),
+                    width: self.width_px,
+                    height: self.height_px,
+                    encoding: "rgb8".to_owned(),
+                    step: self.width_px * 3,
+                    data: prost::bytes::Bytes::copy_from_slice(rgb),
+                };
+                self.put(self.channels.camera, time_ns, &msg)?;
+            }
+            ImageEncoding::Png => {
+                self.png.clear();
+                image::codecs::png::PngEncoder::new(&mut self.png)
+                    .write_image(
+                        rgb,
+                        self.width_px,
+                        self.height_px,
+                        image::ExtendedColorType::Rgb8,
+                    )
+                    .map_err(|source| WriteError::Png {
+                        path: self.path.clone(),
+                        frame_index: state.frame_index,
+                        source,
+                    })?;
+                let msg = CompressedImage {
+                    timestamp,
+                    frame_id: CAMERA_FRAME_ID.to_owned(),
+                    data: prost::bytes::Bytes::copy_from_slice(&self.png),
+                    format: "png".to_owned(),
+                };
+                self.put(self.channels.camera, time_ns, &msg)?;
+            }
+        }
+        let pose = |p: &crate::schema::frame::Pose2| Pose {
+            position: Some(Vector3 {
+                x: p.x_m,
+                y: p.y_m,
+                z: 0.0,
+            }),
+            orientation: Some(messages::quaternion_from_yaw(p.yaw_rad)),
+        };
+        let head = PoseInFrame {
+            timestamp,
+            frame_id: WORLD_FRAME_ID.to_owned(),
+            pose: Some(pose(&state.head())),
+        };
+        self.put(self.channels.head_pose, time_ns, &head)?;
+        let links = PosesInFrame {
+            timestamp,
+            frame_id: WORLD_FRAME_ID.to_owned(),
+            poses: state.links.iter().map(pose).collect(),
+        };
+        self.put(self.channels.link_poses, time_ns, &links)?;
+        let joints = JointStates {
+            timestamp,
+            joints: self
+                .joint_names
+                .iter()
+                .zip(&state.joint_angles_rad)
+                .map(|(name, &angle)| JointState {
+                    name: name.clone(),
+                    position: Some(angle),
+                    ..JointState::default()
+                })
+                .collect(),
+        };
+        self.put(self.channels.joint_states, time_ns, &joints)?;
+        let c = &state.command;
+        let command = GaitCommandMsg {
+            timestamp: Some(prost_types::Timestamp {
+                seconds: (time_ns / 1_000_000_000) as i64,
+                nanos: (time_ns % 1_000_000_000) as i32,
+            }),
+            amplitude_rad: c.amplitude_rad,
+            angular_frequency_rad_per_s: c.angular_frequency_rad_per_s,
+            phase_lag_rad: c.phase_lag_rad,
+            offset_rad: c.offset_rad,
+            target_x_m: c.target_x_m,
+            target_y_m: c.target_y_m,
+            waypoint_index: c.waypoint_index,
+            heading_error_rad: c.heading_error_rad,
+        };
+        self.put(self.channels.command, time_ns, &command)
+    }
+
+    fn put(
+        &mut self,
+        channel_id: u16,
+        time_ns: u64,
+        msg: &impl prost::Message,
+    ) -> Result<(), WriteError> {
+        self.buf.clear();
+        msg.encode(&mut self.buf)
+            .expect("invariant: a Vec<u8> grows to fit any message");
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.mcap
+            .write_to_known_channel(&header, &self.buf)
+            .map_err(|source| WriteError::Mcap {
+                path: self.path.clone(),
+                source,
+            })
+    }
+
+    /// Writes the summary (schemas, channels, statistics, chunk and metadata indexes) and the footer, and
+    /// returns the underlying writer.
+    pub fn finish(mut self) -> Result<W, WriteError> {
+        self.mcap.finish().map_err(|source| WriteError::Mcap {
+            path: self.path.clone(),
+            source,
+        })?;
+        Ok(self.mcap.into_inner())
+    }
+}

@@ -1,0 +1,71 @@
+//! Topics of a snakefarm episode and the message type each one carries.
+
+use serde::{Deserialize, Serialize};
+
+/// A topic written by `snakefarm generate`. The MCAP channel topic is [`Topic::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum Topic {
+    /// Overhead camera frames: `foxglove.RawImage` (`rgb8`) or `foxglove.CompressedImage` (`png`).
+    Camera,
+    /// Pose of the head link in the world frame: `foxglove.PoseInFrame`.
+    HeadPose,
+    /// Pose of every link, head first: `foxglove.PosesInFrame`.
+    LinkPoses,
+    /// Joint angles, head joint first: `foxglove.JointStates`.
+    JointStates,
+    /// The gait command being followed: `snakefarm.GaitCommand`.
+    Command,
+}
+
+impl Topic {
+    /// Every topic, in the order channels are registered in a file.
+    pub const ALL: [Topic; 5] = [
+        Topic::Camera,
+        Topic::HeadPose,
+        Topic::LinkPoses,
+        Topic::JointStates,
+        Topic::Command,
+    ];
+
+    /// The MCAP channel topic.
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            Topic::Camera => "/camera/image",
+            Topic::HeadPose => "/snake/head_pose",
+            Topic::LinkPoses => "/snake/link_poses",
+            Topic::JointStates => "/snake/joint_states",
+            Topic::Command => "/snake/command",
+        }
+    }
+
+    /// Looks a topic up by its channel name.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Topic> {
+        Topic::ALL.into_iter().find(|t| t.name() == name)
+    }
+}
+
+/// Frame id of the world frame (arena centre at the origin, x along the long side, y to the left, z up).
+pub const WORLD_FRAME_ID: &str = "world";
+/// Frame id of the overhead camera.
+pub const CAMERA_FRAME_ID: &str = "camera";
+/// Name of the MCAP metadata record that holds everything needed to reproduce an episode.
+pub const EPISODE_METADATA_NAME: &str = "snakefarm.episode";
+/// Keys of the episode metadata record.
+pub mod metadata_keys {
+    /// The full generation config, as JSON.
+    pub const CONFIG: &str = "config";
+    /// The run seed (decimal).
+    pub const RUN_SEED: &str = "run_seed";
+    /// The episode's own seed, derived from the run seed and the episode index (decimal).
+    pub const EPISODE_SEED: &str = "episode_seed";
+    /// The episode index within the run (decimal).
+    pub const EPISODE_INDEX: &str = "episode_index";
+    /// The episode's stable id, e.g. `seed7-ep000003`.
+    pub const EPISODE_UID: &str = "episode_uid";
+    /// Frames per second of the camera.
+    pub const FPS: &str = "fps";
+    /// The crate version that wrote the file.
+    pub const CRATE_VERSION: &str = "snakefarm_version";
+}

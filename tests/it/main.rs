@@ -1,0 +1,1 @@
+//! Integration tests: the real binary and the real file formats, end to end. One module per area.
