@@ -1,6 +1,8 @@
 //! Arena: reads the arena config, writes four fixed wall colliders into a rapier2d world.
 
-use rapier2d::prelude::{ColliderBuilder, Group, InteractionGroups, InteractionTestMode, PhysicsWorld, Vector};
+use rapier2d::prelude::{
+    ColliderBuilder, Group, InteractionGroups, InteractionTestMode, PhysicsWorld, Vector,
+};
 
 use super::config::ArenaConfig;
 
@@ -107,7 +109,10 @@ mod tests {
     fn walls_surround_the_inner_rectangle() {
         let arena = Arena::new(&ArenaConfig::default());
         let inner = arena.inner();
-        assert_eq!((inner.min_x_m, inner.max_x_m, inner.min_y_m, inner.max_y_m), (-3.0, 3.0, -2.0, 2.0));
+        assert_eq!(
+            (inner.min_x_m, inner.max_x_m, inner.min_y_m, inner.max_y_m),
+            (-3.0, 3.0, -2.0, 2.0)
+        );
         let outer = arena.outer();
         assert!((outer.max_x_m - 3.1).abs() < 1e-12 && (outer.min_y_m + 2.1).abs() < 1e-12);
         for [x, y, hx, hy] in arena.wall_boxes() {

@@ -66,7 +66,10 @@ impl Camera {
             .ok_or_else(|| invalid("cannot allocate an image of this size"))?;
         background.fill(colour(cam.outside_rgb));
         let arena = Arena::new(&config.arena);
-        for (rect, rgb) in [(arena.outer(), cam.wall_rgb), (arena.inner(), cam.floor_rgb)] {
+        for (rect, rgb) in [
+            (arena.outer(), cam.wall_rgb),
+            (arena.inner(), cam.floor_rgb),
+        ] {
             let rect = world_rect(rect).ok_or_else(|| invalid("the arena has no area"))?;
             background.fill_rect(rect, &paint(rgb), transform, None);
         }
@@ -118,7 +121,9 @@ impl Camera {
     /// The body is one round-joined stroke through the link ends, the head link is drawn over it in its own
     /// colour. Reuses the image buffers and the path builder; only tiny-skia's stroker allocates internally.
     pub fn render(&mut self, state: &FrameState) -> &[u8] {
-        self.frame.data_mut().copy_from_slice(self.background.data());
+        self.frame
+            .data_mut()
+            .copy_from_slice(self.background.data());
         let half = 0.5 * self.link_length_m;
         let end = |pose: &Pose2, sign: f64| {
             (
@@ -154,7 +159,11 @@ impl Camera {
             builder.line_to(x, y);
             self.path_builder = Some(self.draw(builder, &stroke, self.config.head_rgb));
         }
-        for (rgb, rgba) in self.rgb.chunks_exact_mut(3).zip(self.frame.data().chunks_exact(4)) {
+        for (rgb, rgba) in self
+            .rgb
+            .chunks_exact_mut(3)
+            .zip(self.frame.data().chunks_exact(4))
+        {
             // Every colour drawn is opaque, so premultiplied RGBA equals straight RGBA.
             rgb.copy_from_slice(&rgba[..3]);
         }
@@ -165,7 +174,8 @@ impl Camera {
     fn draw(&mut self, builder: PathBuilder, stroke: &Stroke, rgb: [u8; 3]) -> PathBuilder {
         match builder.finish() {
             Some(path) => {
-                self.frame.stroke_path(&path, &paint(rgb), stroke, self.transform, None);
+                self.frame
+                    .stroke_path(&path, &paint(rgb), stroke, self.transform, None);
                 path.clear()
             }
             None => PathBuilder::new(),

@@ -42,7 +42,10 @@ fn pixel_from_world_puts_the_centre_in_the_middle() {
     assert_eq!(camera.pixel_from_world(0.0, 0.0), (63.5, 63.5));
     // +x right, +y up; the view covers 6.4 m across 128 px.
     let (col, row) = camera.pixel_from_world(3.2, 3.2);
-    assert!((col - 127.5).abs() < 1e-9 && (row + 0.5).abs() < 1e-9, "({col}, {row})");
+    assert!(
+        (col - 127.5).abs() < 1e-9 && (row + 0.5).abs() < 1e-9,
+        "({col}, {row})"
+    );
     assert!((camera.scale_px_per_m() - 20.0).abs() < 1e-12);
 }
 
@@ -69,7 +72,11 @@ fn background_shows_floor_walls_and_outside() {
     // Every pixel is one of the three colours or a blend at a boundary: count the pure ones.
     let pure = rgb
         .chunks_exact(3)
-        .filter(|p| [cam.floor_rgb, cam.wall_rgb, cam.outside_rgb].iter().any(|c| c == p))
+        .filter(|p| {
+            [cam.floor_rgb, cam.wall_rgb, cam.outside_rgb]
+                .iter()
+                .any(|c| c == p)
+        })
         .count();
     assert!(pure * 10 > 128 * 128 * 9, "{pure} pure pixels");
 }
@@ -82,26 +89,42 @@ fn the_snake_is_drawn_where_its_links_are() {
     config.camera.height_px = 256;
     let cam = config.camera.clone();
     let mut camera = Camera::new(&config).unwrap();
-    let state = straight_snake(&config, 0.9, 0.5);
+    // Off the pixel grid (y = 0.51 m), so the body's long edges are blended.
+    let state = straight_snake(&config, 0.9, 0.51);
     let rgb = camera.render(&state).to_vec();
     let at = |x_m: f64, y_m: f64| {
         let (col, row) = camera.pixel_from_world(x_m, y_m);
         pixel(&rgb, cam.width_px, col, row)
     };
-    assert_eq!(at(state.links[0].x_m, 0.5), cam.head_rgb);
+    assert_eq!(at(state.links[0].x_m, 0.51), cam.head_rgb);
     for link in &state.links[1..] {
-        assert_eq!(at(link.x_m, link.y_m), cam.body_rgb, "link at x = {}", link.x_m);
+        assert_eq!(
+            at(link.x_m, link.y_m),
+            cam.body_rgb,
+            "link at x = {}",
+            link.x_m
+        );
     }
     // Beyond the body's radius (0.05 m) the floor shows again.
-    assert_eq!(at(0.0, 0.5 + 0.1), cam.floor_rgb);
-    assert_eq!(at(0.0, 0.5 - 0.1), cam.floor_rgb);
-    assert_eq!(at(1.0 + 0.1, 0.5), cam.floor_rgb);
+    assert_eq!(at(0.0, 0.51 + 0.1), cam.floor_rgb);
+    assert_eq!(at(0.0, 0.51 - 0.1), cam.floor_rgb);
+    assert_eq!(at(1.0 + 0.1, 0.51), cam.floor_rgb);
     // Anti-aliased: the body's edge has blended pixels, neither floor nor body.
     let blended = rgb
         .chunks_exact(3)
-        .filter(|p| ![cam.floor_rgb, cam.wall_rgb, cam.outside_rgb, cam.body_rgb, cam.head_rgb].iter().any(|c| c == p))
+        .filter(|p| {
+            ![
+                cam.floor_rgb,
+                cam.wall_rgb,
+                cam.outside_rgb,
+                cam.body_rgb,
+                cam.head_rgb,
+            ]
+            .iter()
+            .any(|c| c == p)
+        })
         .count();
-    assert!(blended > 20, "{blended} blended pixels");
+    assert!(blended > 100, "{blended} blended pixels");
 }
 
 #[test]
@@ -115,10 +138,18 @@ fn at_128_px_the_snake_differs_from_floor_and_walls() {
     for link in &state.links {
         let (col, row) = camera.pixel_from_world(link.x_m, link.y_m);
         let p = pixel(&rgb, cam.width_px, col, row);
-        assert!(p != cam.floor_rgb && p != cam.wall_rgb, "link at ({}, {}) is {p:?}", link.x_m, link.y_m);
+        assert!(
+            p != cam.floor_rgb && p != cam.wall_rgb,
+            "link at ({}, {}) is {p:?}",
+            link.x_m,
+            link.y_m
+        );
     }
     // Rendering reuses the background: an empty state afterwards shows no snake.
     let empty = camera.render(&FrameState::default()).to_vec();
-    let snake_pixels = empty.chunks_exact(3).filter(|p| *p == cam.body_rgb || *p == cam.head_rgb).count();
+    let snake_pixels = empty
+        .chunks_exact(3)
+        .filter(|p| *p == cam.body_rgb || *p == cam.head_rgb)
+        .count();
     assert_eq!(snake_pixels, 0);
 }

@@ -245,7 +245,10 @@ impl Checker {
         if value.is_finite() && value > 0.0 {
             true
         } else {
-            self.push(path, format!("must be a positive finite number, got {value}"));
+            self.push(
+                path,
+                format!("must be a positive finite number, got {value}"),
+            );
             false
         }
     }
@@ -355,7 +358,11 @@ impl SimConfig {
         c.finite("gait.phase_lag_rad", g.phase_lag_rad);
         c.non_negative("gait.steering_gain", g.steering_gain);
         let offset_ok = c.non_negative("gait.max_offset_rad", g.max_offset_rad);
-        if amplitude_ok && offset_ok && limit_ok && g.amplitude_rad + g.max_offset_rad > s.joint_limit_rad {
+        if amplitude_ok
+            && offset_ok
+            && limit_ok
+            && g.amplitude_rad + g.max_offset_rad > s.joint_limit_rad
+        {
             c.push(
                 "gait.amplitude_rad",
                 format!(
@@ -367,8 +374,13 @@ impl SimConfig {
         }
         c.positive("gait.waypoint_reached_m", g.waypoint_reached_m);
         c.positive("gait.waypoint_timeout_s", g.waypoint_timeout_s);
-        let mut wall_margin_ok = c.non_negative("gait.waypoint_wall_margin_m", g.waypoint_wall_margin_m);
-        if wall_margin_ok && width_ok && length_ok && 2.0 * g.waypoint_wall_margin_m >= a.width_m.min(a.length_m) {
+        let mut wall_margin_ok =
+            c.non_negative("gait.waypoint_wall_margin_m", g.waypoint_wall_margin_m);
+        if wall_margin_ok
+            && width_ok
+            && length_ok
+            && 2.0 * g.waypoint_wall_margin_m >= a.width_m.min(a.length_m)
+        {
             wall_margin_ok = false;
             c.push(
                 "gait.waypoint_wall_margin_m",
@@ -378,7 +390,8 @@ impl SimConfig {
                 ),
             );
         }
-        let min_distance_ok = c.non_negative("gait.waypoint_min_distance_m", g.waypoint_min_distance_m);
+        let min_distance_ok =
+            c.non_negative("gait.waypoint_min_distance_m", g.waypoint_min_distance_m);
         if min_distance_ok && wall_margin_ok && width_ok && length_ok {
             // From any point, the farthest waypoint is at least half the waypoint area's diagonal away.
             let half_diagonal_m = 0.5
@@ -424,7 +437,10 @@ impl SimConfig {
         ];
         for (i, (path, rgb)) in colours.iter().enumerate() {
             if let Some((other, _)) = colours[..i].iter().find(|(_, o)| o == rgb) {
-                c.push(path, format!("must differ from {other} ({rgb:?}), or the image is ambiguous"));
+                c.push(
+                    path,
+                    format!("must differ from {other} ({rgb:?}), or the image is ambiguous"),
+                );
             }
         }
 
@@ -469,7 +485,8 @@ impl SimConfig {
     /// Reads, parses and validates a TOML config file.
     pub fn load(path: impl Into<PathBuf>) -> Result<SimConfig, SimError> {
         let path = path.into();
-        let text = fs_err::read_to_string(&path).map_err(|source| SimError::ReadConfig { source })?;
+        let text =
+            fs_err::read_to_string(&path).map_err(|source| SimError::ReadConfig { source })?;
         Self::from_toml_str(&text, &path)
     }
 }
@@ -481,7 +498,9 @@ mod tests {
     fn problem_paths(config: &SimConfig) -> Vec<String> {
         match config.validate() {
             Ok(()) => Vec::new(),
-            Err(SimError::InvalidConfig { problems }) => problems.into_iter().map(|p| p.path).collect(),
+            Err(SimError::InvalidConfig { problems }) => {
+                problems.into_iter().map(|p| p.path).collect()
+            }
             Err(other) => panic!("unexpected error {other}"),
         }
     }
@@ -493,7 +512,10 @@ mod tests {
         assert_eq!(config.fps, 20);
         assert_eq!(config.steps_per_frame(), 5);
         assert_eq!(config.frame_period_ns(), 50_000_000);
-        assert_eq!((config.camera.width_px, config.camera.height_px), (128, 128));
+        assert_eq!(
+            (config.camera.width_px, config.camera.height_px),
+            (128, 128)
+        );
         assert_eq!((config.arena.length_m, config.arena.width_m), (6.0, 4.0));
         assert_eq!(config.snake.links, 9);
         assert!((config.snake_length_m() - 1.75).abs() < 1e-12);
@@ -505,34 +527,89 @@ mod tests {
             ("fps", Box::new(|c| c.fps = 0)),
             ("arena.length_m", Box::new(|c| c.arena.length_m = -1.0)),
             ("arena.width_m", Box::new(|c| c.arena.width_m = f64::NAN)),
-            ("arena.wall_thickness_m", Box::new(|c| c.arena.wall_thickness_m = 0.0)),
-            ("arena.start_margin_m", Box::new(|c| c.arena.start_margin_m = -0.1)),
+            (
+                "arena.wall_thickness_m",
+                Box::new(|c| c.arena.wall_thickness_m = 0.0),
+            ),
+            (
+                "arena.start_margin_m",
+                Box::new(|c| c.arena.start_margin_m = -0.1),
+            ),
             ("snake.links", Box::new(|c| c.snake.links = 1)),
-            ("snake.link_length_m", Box::new(|c| c.snake.link_length_m = 0.0)),
-            ("snake.link_radius_m", Box::new(|c| c.snake.link_radius_m = 0.15)),
-            ("snake.link_mass_kg", Box::new(|c| c.snake.link_mass_kg = f64::INFINITY)),
-            ("snake.joint_stiffness_per_s2", Box::new(|c| c.snake.joint_stiffness_per_s2 = 0.0)),
-            ("snake.joint_damping_per_s", Box::new(|c| c.snake.joint_damping_per_s = -1.0)),
-            ("snake.joint_limit_rad", Box::new(|c| c.snake.joint_limit_rad = 4.0)),
-            ("snake.friction_normal_n_s_per_m", Box::new(|c| c.snake.friction_normal_n_s_per_m = -3.0)),
-            ("snake.coulomb_clamp", Box::new(|c| c.snake.coulomb_clamp = 2.0)),
-            ("gait.amplitude_rad", Box::new(|c| c.gait.amplitude_rad = 1.5)),
-            ("gait.angular_frequency_rad_per_s", Box::new(|c| c.gait.angular_frequency_rad_per_s = f64::NAN)),
-            ("gait.waypoint_reached_m", Box::new(|c| c.gait.waypoint_reached_m = 0.0)),
-            ("gait.waypoint_timeout_s", Box::new(|c| c.gait.waypoint_timeout_s = -5.0)),
-            ("gait.waypoint_wall_margin_m", Box::new(|c| c.gait.waypoint_wall_margin_m = 2.0)),
-            ("gait.waypoint_min_distance_m", Box::new(|c| c.gait.waypoint_min_distance_m = 10.0)),
+            (
+                "snake.link_length_m",
+                Box::new(|c| c.snake.link_length_m = 0.0),
+            ),
+            (
+                "snake.link_radius_m",
+                Box::new(|c| c.snake.link_radius_m = 0.15),
+            ),
+            (
+                "snake.link_mass_kg",
+                Box::new(|c| c.snake.link_mass_kg = f64::INFINITY),
+            ),
+            (
+                "snake.joint_stiffness_per_s2",
+                Box::new(|c| c.snake.joint_stiffness_per_s2 = 0.0),
+            ),
+            (
+                "snake.joint_damping_per_s",
+                Box::new(|c| c.snake.joint_damping_per_s = -1.0),
+            ),
+            (
+                "snake.joint_limit_rad",
+                Box::new(|c| c.snake.joint_limit_rad = 4.0),
+            ),
+            (
+                "snake.friction_normal_n_s_per_m",
+                Box::new(|c| c.snake.friction_normal_n_s_per_m = -3.0),
+            ),
+            (
+                "snake.coulomb_clamp",
+                Box::new(|c| c.snake.coulomb_clamp = 2.0),
+            ),
+            (
+                "gait.amplitude_rad",
+                Box::new(|c| c.gait.amplitude_rad = 1.5),
+            ),
+            (
+                "gait.angular_frequency_rad_per_s",
+                Box::new(|c| c.gait.angular_frequency_rad_per_s = f64::NAN),
+            ),
+            (
+                "gait.waypoint_reached_m",
+                Box::new(|c| c.gait.waypoint_reached_m = 0.0),
+            ),
+            (
+                "gait.waypoint_timeout_s",
+                Box::new(|c| c.gait.waypoint_timeout_s = -5.0),
+            ),
+            (
+                "gait.waypoint_wall_margin_m",
+                Box::new(|c| c.gait.waypoint_wall_margin_m = 2.0),
+            ),
+            (
+                "gait.waypoint_min_distance_m",
+                Box::new(|c| c.gait.waypoint_min_distance_m = 10.0),
+            ),
             ("physics.dt_s", Box::new(|c| c.physics.dt_s = 0.003)),
             ("physics.substeps", Box::new(|c| c.physics.substeps = 0)),
             ("camera.width_px", Box::new(|c| c.camera.width_px = 0)),
             ("camera.height_px", Box::new(|c| c.camera.height_px = 5000)),
             ("camera.view_m", Box::new(|c| c.camera.view_m = 0.0)),
-            ("camera.head_rgb", Box::new(|c| c.camera.head_rgb = c.camera.body_rgb)),
+            (
+                "camera.head_rgb",
+                Box::new(|c| c.camera.head_rgb = c.camera.body_rgb),
+            ),
         ];
         for (path, mutate) in &cases {
             let mut config = SimConfig::default();
             mutate(&mut config);
-            assert_eq!(problem_paths(&config), vec![(*path).to_string()], "case {path}");
+            assert_eq!(
+                problem_paths(&config),
+                vec![(*path).to_string()],
+                "case {path}"
+            );
         }
     }
 
@@ -546,7 +623,10 @@ mod tests {
         assert_eq!(paths, ["fps", "snake.link_mass_kg", "camera.width_px"]);
         let message = config.validate().unwrap_err().to_string();
         assert!(message.contains("3 problem(s)"), "{message}");
-        assert!(message.contains("snake.link_mass_kg: must be a positive finite number, got -1"), "{message}");
+        assert!(
+            message.contains("snake.link_mass_kg: must be a positive finite number, got -1"),
+            "{message}"
+        );
     }
 
     #[test]
@@ -578,18 +658,25 @@ mod tests {
         assert_eq!(config.arena, ArenaConfig::default());
 
         let err = SimConfig::from_toml_str("[snake]\nlegs = 4\n", Path::new("a.toml")).unwrap_err();
-        assert!(matches!(err, SimError::ParseConfig { ref path, .. } if path == Path::new("a.toml")));
+        assert!(
+            matches!(err, SimError::ParseConfig { ref path, .. } if path == Path::new("a.toml"))
+        );
         let source = std::error::Error::source(&err).unwrap().to_string();
         assert!(source.contains("legs"), "{source}");
 
         let err = SimConfig::from_toml_str("fps = 0\n", Path::new("b.toml")).unwrap_err();
-        assert!(matches!(err, SimError::InvalidConfig { ref problems } if problems[0].path == "fps"));
+        assert!(
+            matches!(err, SimError::InvalidConfig { ref problems } if problems[0].path == "fps")
+        );
     }
 
     #[test]
     fn toml_round_trips() {
         let config = SimConfig::default();
         let text = toml::to_string(&config).unwrap();
-        assert_eq!(SimConfig::from_toml_str(&text, Path::new("<inline>")).unwrap(), config);
+        assert_eq!(
+            SimConfig::from_toml_str(&text, Path::new("<inline>")).unwrap(),
+            config
+        );
     }
 }

@@ -70,8 +70,10 @@ impl Episode {
         let [min_x, min_y, max_x, max_y] = chain_extent(&poses, s.link_length_m, s.link_radius_m);
         let room = floor.shrunk(config.arena.start_margin_m);
         // validate() guarantees the straight snake fits across the room in any direction, so both spans are ≥ 0.
-        let shift_x = room.min_x_m - min_x + rng.random::<f64>() * ((room.max_x_m - room.min_x_m) - (max_x - min_x)).max(0.0);
-        let shift_y = room.min_y_m - min_y + rng.random::<f64>() * ((room.max_y_m - room.min_y_m) - (max_y - min_y)).max(0.0);
+        let shift_x = room.min_x_m - min_x
+            + rng.random::<f64>() * ((room.max_x_m - room.min_x_m) - (max_x - min_x)).max(0.0);
+        let shift_y = room.min_y_m - min_y
+            + rng.random::<f64>() * ((room.max_y_m - room.min_y_m) - (max_y - min_y)).max(0.0);
         for pose in &mut poses {
             pose.x_m += shift_x;
             pose.y_m += shift_y;
@@ -85,7 +87,13 @@ impl Episode {
         let snake = Snake::insert_into(&mut world, s, &poses, config.physics.dt_s);
 
         let heading = body_heading_rad(poses.iter().map(|p| p.yaw_rad));
-        let commander = Commander::new(&config.gait, floor, (poses[0].x_m, poses[0].y_m), heading, &mut rng);
+        let commander = Commander::new(
+            &config.gait,
+            floor,
+            (poses[0].x_m, poses[0].y_m),
+            heading,
+            &mut rng,
+        );
         Ok(Episode {
             config: config.clone(),
             world,
@@ -141,7 +149,8 @@ impl Episode {
         out.frame_index = self.frame_index;
         out.sim_time_ns = self.sim_time_ns();
         self.snake.link_poses_into(&self.world, &mut out.links);
-        self.snake.joint_angles_into(&self.world, &mut out.joint_angles_rad);
+        self.snake
+            .joint_angles_into(&self.world, &mut out.joint_angles_rad);
         out.command = *self.commander.command();
     }
 
@@ -163,11 +172,13 @@ impl Episode {
             self.step_index += 1;
         }
         self.frame_index += 1;
-        self.snake.link_poses_into(&self.world, &mut self.scratch_poses);
+        self.snake
+            .link_poses_into(&self.world, &mut self.scratch_poses);
         let head = self.scratch_poses[0];
         let heading = body_heading_rad(self.scratch_poses.iter().map(|p| p.yaw_rad));
         let t_s = self.step_index as f64 * dt_s;
-        self.commander.update(t_s, (head.x_m, head.y_m), heading, &mut self.rng);
+        self.commander
+            .update(t_s, (head.x_m, head.y_m), heading, &mut self.rng);
     }
 }
 

@@ -24,7 +24,10 @@ fn heading(state: &FrameState) -> f64 {
 /// Mean position of the links: unlike the head it does not swing with the gait.
 fn centre(state: &FrameState) -> (f64, f64) {
     let n = state.links.len() as f64;
-    let (x, y) = state.links.iter().fold((0.0, 0.0), |(x, y), p| (x + p.x_m, y + p.y_m));
+    let (x, y) = state
+        .links
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p.x_m, y + p.y_m));
     (x / n, y / n)
 }
 
@@ -44,8 +47,18 @@ fn frame_zero_is_the_start_pose() {
     assert_eq!(state.links.len(), 9);
     assert_eq!(state.joint_angles_rad.len(), 8);
     for (i, angle) in state.joint_angles_rad.iter().enumerate() {
-        let (target, _) = serpenoid(&GaitCommand { offset_rad: 0.0, ..state.command }, 0.0, i);
-        assert!((angle - target).abs() < 1e-5, "joint {i}: {angle} vs {target}");
+        let (target, _) = serpenoid(
+            &GaitCommand {
+                offset_rad: 0.0,
+                ..state.command
+            },
+            0.0,
+            i,
+        );
+        assert!(
+            (angle - target).abs() < 1e-5,
+            "joint {i}: {angle} vs {target}"
+        );
     }
     assert_eq!(state.command.amplitude_rad, config.gait.amplitude_rad);
     let mut episode = episode;
@@ -67,14 +80,24 @@ fn moves_head_first_at_a_plausible_speed() {
         let (dx, dy) = (x1 - x0, y1 - y0);
         let distance_m = dx.hypot(dy);
         let speed_m_per_s = distance_m / 20.0;
-        assert!((0.1..=0.3).contains(&speed_m_per_s), "seed {seed}: {speed_m_per_s} m/s");
+        assert!(
+            (0.1..=0.3).contains(&speed_m_per_s),
+            "seed {seed}: {speed_m_per_s} m/s"
+        );
         // Head first: the displacement points the way the body (and the head) faced at the start.
         let h = heading(&start);
         let along = (dx * h.cos() + dy * h.sin()) / distance_m;
-        assert!(along > 0.9, "seed {seed}: cos(displacement, heading) = {along}");
+        assert!(
+            along > 0.9,
+            "seed {seed}: cos(displacement, heading) = {along}"
+        );
         let head = start.head();
-        let head_along = (end.head().x_m - head.x_m) * head.yaw_rad.cos() + (end.head().y_m - head.y_m) * head.yaw_rad.sin();
-        assert!(head_along > 0.5 * distance_m, "seed {seed}: head moved {head_along} m along its yaw");
+        let head_along = (end.head().x_m - head.x_m) * head.yaw_rad.cos()
+            + (end.head().y_m - head.y_m) * head.yaw_rad.sin();
+        assert!(
+            head_along > 0.5 * distance_m,
+            "seed {seed}: head moved {head_along} m along its yaw"
+        );
     }
 }
 
@@ -125,16 +148,20 @@ fn reaches_successive_waypoints() {
     }
     // 2 × 120 s: waypoints ≥ 1 m apart at ≈ 0.2 m/s are reached every 10–30 s.
     assert!(reached >= 6, "reached {reached}, timed out {timed_out}");
-    assert!(timed_out * 3 <= reached, "reached {reached}, timed out {timed_out}");
+    assert!(
+        timed_out * 3 <= reached,
+        "reached {reached}, timed out {timed_out}"
+    );
 }
 
 #[test]
 fn never_leaves_the_arena_and_stays_finite() {
     let config = SimConfig::default();
     let floor = Arena::new(&config.arena).inner();
-    // The capsule centre line may come as close as one radius to a wall face, minus contact penetration.
+    // A cap centre may come as close as one radius to a wall face, minus a little contact penetration.
     let allowed = floor.shrunk(0.5 * config.snake.link_radius_m);
-    let half = 0.5 * config.snake.link_length_m;
+    // Centres of the capsules' end caps.
+    let half = 0.5 * config.snake.link_length_m - config.snake.link_radius_m;
     let mut state = FrameState::default();
     for seed in 100..104 {
         let mut episode = Episode::new(&config, seed).unwrap();
@@ -145,7 +172,10 @@ fn never_leaves_the_arena_and_stays_finite() {
                 for sign in [-1.0, 1.0] {
                     let x = link.x_m + sign * half * link.yaw_rad.cos();
                     let y = link.y_m + sign * half * link.yaw_rad.sin();
-                    assert!(allowed.contains(x, y), "seed {seed} frame {frame} link {i} at ({x}, {y})");
+                    assert!(
+                        allowed.contains(x, y),
+                        "seed {seed} frame {frame} link {i} at ({x}, {y})"
+                    );
                 }
             }
             assert!(state.joint_angles_rad.iter().all(|a| a.is_finite()));
@@ -161,8 +191,12 @@ fn joints_track_their_targets() {
     episode.set_fixed_offset(5f64.to_radians());
     let mut state = FrameState::default();
     let mut worst_rad: f64 = 0.0;
-    for _ in 0..400 {
+    for frame in 0..400 {
         episode.advance_frame();
+        if frame < 20 {
+            // The start shape has no offset; the first second eases it in.
+            continue;
+        }
         episode.state_into(&mut state);
         let t_s = state.sim_time_ns as f64 * 1e-9;
         for (i, angle) in state.joint_angles_rad.iter().enumerate() {
@@ -170,7 +204,11 @@ fn joints_track_their_targets() {
             worst_rad = worst_rad.max((angle - target).abs());
         }
     }
-    assert!(worst_rad < 3f64.to_radians(), "worst tracking error {}°", worst_rad.to_degrees());
+    assert!(
+        worst_rad < 3f64.to_radians(),
+        "worst tracking error {}°",
+        worst_rad.to_degrees()
+    );
 }
 
 fn trajectory(seed: u64, frames: u32) -> Vec<u64> {
@@ -181,10 +219,17 @@ fn trajectory(seed: u64, frames: u32) -> Vec<u64> {
     for _ in 0..frames {
         episode.state_into(&mut state);
         for link in &state.links {
-            bits.extend([link.x_m.to_bits(), link.y_m.to_bits(), link.yaw_rad.to_bits()]);
+            bits.extend([
+                link.x_m.to_bits(),
+                link.y_m.to_bits(),
+                link.yaw_rad.to_bits(),
+            ]);
         }
         bits.extend(state.joint_angles_rad.iter().map(|a| a.to_bits()));
-        bits.extend([state.command.offset_rad.to_bits(), state.command.target_x_m.to_bits()]);
+        bits.extend([
+            state.command.offset_rad.to_bits(),
+            state.command.target_x_m.to_bits(),
+        ]);
         episode.advance_frame();
     }
     bits
@@ -194,7 +239,10 @@ fn trajectory(seed: u64, frames: u32) -> Vec<u64> {
 fn same_seed_is_bit_identical_also_on_rayon_threads() {
     let reference = trajectory(42, 300);
     assert_eq!(trajectory(42, 300), reference);
-    let parallel: Vec<Vec<u64>> = (0..4).into_par_iter().map(|_| trajectory(42, 300)).collect();
+    let parallel: Vec<Vec<u64>> = (0..4)
+        .into_par_iter()
+        .map(|_| trajectory(42, 300))
+        .collect();
     for run in parallel {
         assert!(run == reference, "a rayon worker diverged");
     }
@@ -203,12 +251,18 @@ fn same_seed_is_bit_identical_also_on_rayon_threads() {
 #[test]
 fn different_seeds_give_different_start_poses() {
     let config = SimConfig::default();
-    let floor = Arena::new(&config.arena).inner().shrunk(config.arena.start_margin_m);
-    let heads: Vec<Pose2> = (0..16).map(|seed| Episode::new(&config, seed).unwrap().state().head()).collect();
+    let floor = Arena::new(&config.arena)
+        .inner()
+        .shrunk(config.arena.start_margin_m);
+    let heads: Vec<Pose2> = (0..16)
+        .map(|seed| Episode::new(&config, seed).unwrap().state().head())
+        .collect();
     for (i, a) in heads.iter().enumerate() {
         assert!(floor.contains(a.x_m, a.y_m));
         for b in &heads[..i] {
-            assert!((a.x_m - b.x_m).hypot(a.y_m - b.y_m) > 1e-3 || (a.yaw_rad - b.yaw_rad).abs() > 1e-3);
+            assert!(
+                (a.x_m - b.x_m).hypot(a.y_m - b.y_m) > 1e-3 || (a.yaw_rad - b.yaw_rad).abs() > 1e-3
+            );
         }
     }
     // The headings cover the circle: some point left (|yaw| > π/2) and some right.
@@ -220,7 +274,10 @@ fn different_seeds_give_different_start_poses() {
 fn invalid_config_is_refused() {
     let mut config = SimConfig::default();
     config.snake.links = 0;
-    assert!(matches!(Episode::new(&config, 0), Err(SimError::InvalidConfig { .. })));
+    assert!(matches!(
+        Episode::new(&config, 0),
+        Err(SimError::InvalidConfig { .. })
+    ));
 }
 
 /// Per-frame cost of the default config; run with
@@ -237,6 +294,7 @@ fn timing() {
     let mut physics = std::time::Duration::ZERO;
     let mut render = std::time::Duration::ZERO;
     let mut checksum = 0u64;
+    let start = centre(&episode.state());
     for _ in 0..frames {
         let t = Instant::now();
         episode.advance_frame();
@@ -246,6 +304,13 @@ fn timing() {
         checksum += u64::from(camera.render(&state)[0]);
         render += t.elapsed();
     }
+    let end = centre(&state);
+    println!(
+        "{} waypoints drawn in {} s, centre moved {:.2} m net",
+        state.command.waypoint_index,
+        frames / config.fps,
+        (end.0 - start.0).hypot(end.1 - start.1)
+    );
     println!(
         "physics {:.1} µs/frame, render {:.1} µs/frame ({}×{}), checksum {checksum}",
         physics.as_secs_f64() * 1e6 / f64::from(frames),

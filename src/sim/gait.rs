@@ -19,14 +19,19 @@ const WAYPOINT_TRIES: u32 = 64;
 #[must_use]
 pub fn wrap_angle(angle_rad: f64) -> f64 {
     let wrapped = (angle_rad + PI).rem_euclid(2.0 * PI) - PI;
-    if wrapped <= -PI { wrapped + 2.0 * PI } else { wrapped }
+    if wrapped <= -PI {
+        wrapped + 2.0 * PI
+    } else {
+        wrapped
+    }
 }
 
 /// The serpenoid joint target of joint `joint_index` (head joint 0) at time `t_s`:
 /// (φ_i, dφ_i/dt) with φ_i = A·sin(ωt − i·β) + offset.
 #[must_use]
 pub fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f64) {
-    let phase = command.angular_frequency_rad_per_s * t_s - joint_index as f64 * command.phase_lag_rad;
+    let phase =
+        command.angular_frequency_rad_per_s * t_s - joint_index as f64 * command.phase_lag_rad;
     let (sin, cos) = phase.sin_cos();
     (
         command.amplitude_rad * sin + command.offset_rad,
@@ -57,7 +62,13 @@ pub struct Commander {
 
 impl Commander {
     /// A commander with a first waypoint drawn from `rng`, and the command for the start pose.
-    pub fn new(config: &GaitConfig, floor: Rect, head_xy_m: (f64, f64), body_heading_rad: f64, rng: &mut impl Rng) -> Self {
+    pub fn new(
+        config: &GaitConfig,
+        floor: Rect,
+        head_xy_m: (f64, f64),
+        body_heading_rad: f64,
+        rng: &mut impl Rng,
+    ) -> Self {
         let mut commander = Self {
             config: config.clone(),
             area: floor.shrunk(config.waypoint_wall_margin_m),
@@ -89,8 +100,15 @@ impl Commander {
     }
 
     /// Updates the command at time `t_s`: a new waypoint on arrival or timeout, then the steering offset.
-    pub fn update(&mut self, t_s: f64, head_xy_m: (f64, f64), body_heading_rad: f64, rng: &mut impl Rng) {
-        let distance_m = (self.command.target_x_m - head_xy_m.0).hypot(self.command.target_y_m - head_xy_m.1);
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        head_xy_m: (f64, f64),
+        body_heading_rad: f64,
+        rng: &mut impl Rng,
+    ) {
+        let distance_m =
+            (self.command.target_x_m - head_xy_m.0).hypot(self.command.target_y_m - head_xy_m.1);
         let timed_out = t_s - self.waypoint_start_s >= self.config.waypoint_timeout_s;
         if distance_m <= self.config.waypoint_reached_m || timed_out {
             let (x, y) = self.draw_waypoint(head_xy_m, rng);
@@ -106,10 +124,14 @@ impl Commander {
     /// offset bends every joint the same way and turns the snake clockwise, so a target to the left
     /// (positive error) needs a negative offset.
     fn steer(&mut self, head_xy_m: (f64, f64), body_heading_rad: f64) {
-        let bearing_rad = (self.command.target_y_m - head_xy_m.1).atan2(self.command.target_x_m - head_xy_m.0);
+        let bearing_rad =
+            (self.command.target_y_m - head_xy_m.1).atan2(self.command.target_x_m - head_xy_m.0);
         let mut error_rad = wrap_angle(bearing_rad - body_heading_rad);
         let previous = self.command.offset_rad;
-        if error_rad.abs() > KEEP_TURN_DIRECTION_RAD && previous != 0.0 && (previous > 0.0) == (error_rad > 0.0) {
+        if error_rad.abs() > KEEP_TURN_DIRECTION_RAD
+            && previous != 0.0
+            && (previous > 0.0) == (error_rad > 0.0)
+        {
             // Keep turning the way we were: the error is near ±π and its sign is noise.
             error_rad = -error_rad.signum() * (2.0 * PI - error_rad.abs());
         }
@@ -126,8 +148,10 @@ impl Commander {
         let mut best = (0.0, 0.0);
         let mut best_distance_m = f64::NEG_INFINITY;
         for _ in 0..WAYPOINT_TRIES {
-            let x = self.area.min_x_m + rng.random::<f64>() * (self.area.max_x_m - self.area.min_x_m);
-            let y = self.area.min_y_m + rng.random::<f64>() * (self.area.max_y_m - self.area.min_y_m);
+            let x =
+                self.area.min_x_m + rng.random::<f64>() * (self.area.max_x_m - self.area.min_x_m);
+            let y =
+                self.area.min_y_m + rng.random::<f64>() * (self.area.max_y_m - self.area.min_y_m);
             let distance_m = (x - head_xy_m.0).hypot(y - head_xy_m.1);
             if distance_m >= self.config.waypoint_min_distance_m {
                 return (x, y);
@@ -152,8 +176,19 @@ mod tests {
 
     #[test]
     fn wrap_angle_stays_in_half_open_range() {
-        for (input, expected) in [(0.0, 0.0), (PI, PI), (-PI, PI), (3.0 * PI, PI), (0.5 - 4.0 * PI, 0.5), (-1.0, -1.0)] {
-            assert!((wrap_angle(input) - expected).abs() < 1e-12, "{input} → {}", wrap_angle(input));
+        for (input, expected) in [
+            (0.0, 0.0),
+            (PI, PI),
+            (-PI, PI),
+            (3.0 * PI, PI),
+            (0.5 - 4.0 * PI, 0.5),
+            (-1.0, -1.0),
+        ] {
+            assert!(
+                (wrap_angle(input) - expected).abs() < 1e-12,
+                "{input} → {}",
+                wrap_angle(input)
+            );
         }
     }
 
@@ -212,7 +247,10 @@ mod tests {
         commander.command.target_y_m = 0.01;
         commander.update(1.0, (0.0, 0.0), 0.0, &mut rng);
         let first = commander.command().offset_rad;
-        assert!(first < 0.0, "target slightly left behind: turn left, got {first}");
+        assert!(
+            first < 0.0,
+            "target slightly left behind: turn left, got {first}"
+        );
         // Noise puts the target slightly right behind: keep turning left.
         commander.command.target_y_m = -0.01;
         commander.update(1.05, (0.0, 0.0), 0.0, &mut rng);
@@ -224,18 +262,31 @@ mod tests {
     fn new_waypoint_on_arrival_and_on_timeout() {
         let (mut commander, mut rng) = commander(3);
         let config = GaitConfig::default();
-        let area = Arena::new(&ArenaConfig::default()).inner().shrunk(config.waypoint_wall_margin_m);
-        let first = (commander.command().target_x_m, commander.command().target_y_m);
+        let area = Arena::new(&ArenaConfig::default())
+            .inner()
+            .shrunk(config.waypoint_wall_margin_m);
+        let first = (
+            commander.command().target_x_m,
+            commander.command().target_y_m,
+        );
         assert!(area.contains(first.0, first.1));
         assert!(first.0.hypot(first.1) >= config.waypoint_min_distance_m);
         // Arrival.
         commander.update(2.0, first, 0.0, &mut rng);
-        let second = (commander.command().target_x_m, commander.command().target_y_m);
+        let second = (
+            commander.command().target_x_m,
+            commander.command().target_y_m,
+        );
         assert_eq!(commander.command().waypoint_index, 1);
         assert!(area.contains(second.0, second.1));
         assert!((second.0 - first.0).hypot(second.1 - first.1) >= config.waypoint_min_distance_m);
         // Not yet timed out, far away: same waypoint.
-        commander.update(2.0 + config.waypoint_timeout_s - 0.5, (10.0, 10.0), 0.0, &mut rng);
+        commander.update(
+            2.0 + config.waypoint_timeout_s - 0.5,
+            (10.0, 10.0),
+            0.0,
+            &mut rng,
+        );
         assert_eq!(commander.command().waypoint_index, 1);
         // Timed out.
         commander.update(2.0 + config.waypoint_timeout_s, (10.0, 10.0), 0.0, &mut rng);

@@ -3,8 +3,8 @@
 //! reads back link poses and joint angles.
 
 use rapier2d::prelude::{
-    ColliderBuilder, ImpulseJointHandle, InteractionGroups, InteractionTestMode, JointAxis, MotorModel,
-    PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle, Vector,
+    ColliderBuilder, ImpulseJointHandle, InteractionGroups, InteractionTestMode, JointAxis,
+    MotorModel, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle, Vector,
 };
 
 use super::arena::{SNAKE_GROUP, WALL_GROUP};
@@ -14,7 +14,12 @@ use crate::schema::frame::Pose2;
 
 /// `world_from_link` of every link for a given head pose and joint angles (head joint first): the chain is
 /// built backwards from the head, link i+1 turned by φ_i relative to link i, joined end to end.
-pub fn chain_poses(head: Pose2, joint_angles_rad: &[f64], link_length_m: f64, out: &mut Vec<Pose2>) {
+pub fn chain_poses(
+    head: Pose2,
+    joint_angles_rad: &[f64],
+    link_length_m: f64,
+    out: &mut Vec<Pose2>,
+) {
     out.clear();
     out.push(head);
     let half = 0.5 * link_length_m;
@@ -35,7 +40,12 @@ pub fn chain_poses(head: Pose2, joint_angles_rad: &[f64], link_length_m: f64, ou
 #[must_use]
 pub fn chain_extent(poses: &[Pose2], link_length_m: f64, radius_m: f64) -> [f64; 4] {
     let half = 0.5 * link_length_m;
-    let mut extent = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut extent = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for pose in poses {
         for sign in [-1.0, 1.0] {
             let x = pose.x_m + sign * half * pose.yaw_rad.cos();
@@ -80,7 +90,12 @@ pub struct Snake {
 impl Snake {
     /// Inserts the links at `poses` (head first, e.g. from [`chain_poses`]) at rest, and the joints whose
     /// motors start at the angles the poses have.
-    pub fn insert_into(world: &mut PhysicsWorld, config: &SnakeConfig, poses: &[Pose2], dt_s: f64) -> Snake {
+    pub fn insert_into(
+        world: &mut PhysicsWorld,
+        config: &SnakeConfig,
+        poses: &[Pose2],
+        dt_s: f64,
+    ) -> Snake {
         let length = config.link_length_m as f32;
         let radius = config.link_radius_m as f32;
         let half_segment = (0.5 * length - radius).max(0.0);
@@ -103,7 +118,9 @@ impl Snake {
                     .friction(0.3)
                     .restitution(0.0)
                     .collision_groups(groups);
-                world.colliders.insert_with_parent(collider, handle, &mut world.bodies);
+                world
+                    .colliders
+                    .insert_with_parent(collider, handle, &mut world.bodies);
                 handle
             })
             .collect();
@@ -133,8 +150,11 @@ impl Snake {
             c_n: config.friction_normal_n_s_per_m as f32,
             coulomb_t_n: (config.coulomb_tangential * mass * g) as f32,
             coulomb_n_n: (config.coulomb_normal * mass * g) as f32,
-            coulomb_torque_n_m: (config.coulomb_normal * mass * g * config.link_length_m / 4.0) as f32,
-            drag_torque_n_m_s: (config.friction_normal_n_s_per_m * config.link_length_m * config.link_length_m
+            coulomb_torque_n_m: (config.coulomb_normal * mass * g * config.link_length_m / 4.0)
+                as f32,
+            drag_torque_n_m_s: (config.friction_normal_n_s_per_m
+                * config.link_length_m
+                * config.link_length_m
                 / 12.0) as f32,
             clamp_force_per_m_s: (config.coulomb_clamp * mass / dt_s) as f32,
             clamp_torque_per_rad_s: (config.coulomb_clamp * inertia / dt_s) as f32,
@@ -161,7 +181,9 @@ impl Snake {
     pub fn apply_ground_friction(&self, world: &mut PhysicsWorld) {
         let f = self.friction;
         // A Coulomb term opposing `slip`, never more than what stops the slip within one step.
-        let coulomb = |slip: f32, bound: f32, clamp: f32| -> f32 { -slip.signum() * bound.min(clamp * slip.abs()) };
+        let coulomb = |slip: f32, bound: f32, clamp: f32| -> f32 {
+            -slip.signum() * bound.min(clamp * slip.abs())
+        };
         for &handle in &self.links {
             let body = &mut world.bodies[handle];
             body.reset_forces(false);
@@ -174,7 +196,8 @@ impl Snake {
             let (vt, vn) = (v.dot(t), v.dot(n));
             let force_t = -f.c_t * vt + coulomb(vt, f.coulomb_t_n, f.clamp_force_per_m_s);
             let force_n = -f.c_n * vn + coulomb(vn, f.coulomb_n_n, f.clamp_force_per_m_s);
-            let torque = -f.drag_torque_n_m_s * w + coulomb(w, f.coulomb_torque_n_m, f.clamp_torque_per_rad_s);
+            let torque = -f.drag_torque_n_m_s * w
+                + coulomb(w, f.coulomb_torque_n_m, f.clamp_torque_per_rad_s);
             body.add_force(t * force_t + n * force_n, false);
             body.add_torque(torque, false);
         }
@@ -182,13 +205,21 @@ impl Snake {
 
     /// Sets the motor target (angle, angular rate) of every joint, head joint first. Angles are clamped to
     /// the joint limit.
-    pub fn set_joint_targets(&self, world: &mut PhysicsWorld, targets: impl Iterator<Item = (f64, f64)>) {
+    pub fn set_joint_targets(
+        &self,
+        world: &mut PhysicsWorld,
+        targets: impl Iterator<Item = (f64, f64)>,
+    ) {
         for (&handle, (angle_rad, rate_rad_per_s)) in self.joints.iter().zip(targets) {
             let angle = angle_rad.clamp(-self.limit_rad, self.limit_rad) as f32;
             if let Some(joint) = world.impulse_joints.get_mut(handle, false) {
-                joint
-                    .data
-                    .set_motor(JointAxis::AngX, angle, rate_rad_per_s as f32, self.stiffness, self.damping);
+                joint.data.set_motor(
+                    JointAxis::AngX,
+                    angle,
+                    rate_rad_per_s as f32,
+                    self.stiffness,
+                    self.damping,
+                );
             }
         }
     }
