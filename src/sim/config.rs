@@ -285,149 +285,149 @@ impl Checker {
 impl SimConfig {
     /// Every problem with the config at once. Each [`ConfigProblem`] names the field path.
     pub fn validate(&self) -> Result<(), SimError> {
-        let mut c = Checker(Vec::new());
-        let fps_ok = c.int_range("fps", self.fps, 1, 1000);
+        let mut check = Checker(Vec::new());
+        let fps_ok = check.int_range("fps", self.fps, 1, 1000);
 
-        let a = &self.arena;
-        let length_ok = c.positive("arena.length_m", a.length_m);
-        let width_ok = c.positive("arena.width_m", a.width_m);
-        c.positive("arena.wall_thickness_m", a.wall_thickness_m);
-        let margin_ok = c.non_negative("arena.start_margin_m", a.start_margin_m);
+        let arena = &self.arena;
+        let length_ok = check.positive("arena.length_m", arena.length_m);
+        let width_ok = check.positive("arena.width_m", arena.width_m);
+        check.positive("arena.wall_thickness_m", arena.wall_thickness_m);
+        let margin_ok = check.non_negative("arena.start_margin_m", arena.start_margin_m);
 
-        let s = &self.snake;
-        let links_ok = c.int_range("snake.links", s.links, 2, MAX_LINKS);
-        let link_length_ok = c.positive("snake.link_length_m", s.link_length_m);
-        let radius_ok = c.positive("snake.link_radius_m", s.link_radius_m);
-        if link_length_ok && radius_ok && s.link_radius_m * 2.0 > s.link_length_m {
-            c.push(
+        let snake = &self.snake;
+        let links_ok = check.int_range("snake.links", snake.links, 2, MAX_LINKS);
+        let link_length_ok = check.positive("snake.link_length_m", snake.link_length_m);
+        let radius_ok = check.positive("snake.link_radius_m", snake.link_radius_m);
+        if link_length_ok && radius_ok && snake.link_radius_m * 2.0 > snake.link_length_m {
+            check.push(
                 "snake.link_radius_m",
                 format!(
                     "must be at most half of snake.link_length_m ({}), got {}",
-                    s.link_length_m, s.link_radius_m
+                    snake.link_length_m, snake.link_radius_m
                 ),
             );
         }
-        c.positive("snake.link_mass_kg", s.link_mass_kg);
-        c.positive("snake.joint_stiffness_per_s2", s.joint_stiffness_per_s2);
-        c.non_negative("snake.joint_damping_per_s", s.joint_damping_per_s);
-        let limit_ok = c.positive("snake.joint_limit_rad", s.joint_limit_rad);
-        if limit_ok && s.joint_limit_rad >= std::f64::consts::PI {
-            c.push(
+        check.positive("snake.link_mass_kg", snake.link_mass_kg);
+        check.positive("snake.joint_stiffness_per_s2", snake.joint_stiffness_per_s2);
+        check.non_negative("snake.joint_damping_per_s", snake.joint_damping_per_s);
+        let limit_ok = check.positive("snake.joint_limit_rad", snake.joint_limit_rad);
+        if limit_ok && snake.joint_limit_rad >= std::f64::consts::PI {
+            check.push(
                 "snake.joint_limit_rad",
-                format!("must be below π, got {}", s.joint_limit_rad),
+                format!("must be below π, got {}", snake.joint_limit_rad),
             );
         }
-        c.non_negative(
+        check.non_negative(
             "snake.friction_tangential_n_s_per_m",
-            s.friction_tangential_n_s_per_m,
+            snake.friction_tangential_n_s_per_m,
         );
-        c.non_negative(
+        check.non_negative(
             "snake.friction_normal_n_s_per_m",
-            s.friction_normal_n_s_per_m,
+            snake.friction_normal_n_s_per_m,
         );
-        c.non_negative("snake.coulomb_tangential", s.coulomb_tangential);
-        c.non_negative("snake.coulomb_normal", s.coulomb_normal);
-        if c.positive("snake.coulomb_clamp", s.coulomb_clamp) && s.coulomb_clamp > 1.0 {
-            c.push(
+        check.non_negative("snake.coulomb_tangential", snake.coulomb_tangential);
+        check.non_negative("snake.coulomb_normal", snake.coulomb_normal);
+        if check.positive("snake.coulomb_clamp", snake.coulomb_clamp) && snake.coulomb_clamp > 1.0 {
+            check.push(
                 "snake.coulomb_clamp",
-                format!("must be at most 1, got {}", s.coulomb_clamp),
+                format!("must be at most 1, got {}", snake.coulomb_clamp),
             );
         }
-        c.non_negative("snake.gravity_m_per_s2", s.gravity_m_per_s2);
+        check.non_negative("snake.gravity_m_per_s2", snake.gravity_m_per_s2);
         if links_ok && link_length_ok && radius_ok && length_ok && width_ok && margin_ok {
-            let needed_m = self.snake_length_m() + 2.0 * s.link_radius_m + 2.0 * a.start_margin_m;
-            let room_m = a.length_m.min(a.width_m);
+            let needed_m =
+                self.snake_length_m() + 2.0 * snake.link_radius_m + 2.0 * arena.start_margin_m;
+            let room_m = arena.length_m.min(arena.width_m);
             if needed_m > room_m {
-                c.push(
+                check.push(
                     "snake.link_length_m",
                     format!(
-                        "the snake ({:.3} m with its radius and arena.start_margin_m on both ends) must fit \
-                         across the arena ({room_m} m) in any direction",
-                        needed_m
+                        "the snake ({needed_m:.3} m with its radius and arena.start_margin_m on both ends) must \
+                         fit across the arena ({room_m} m) in any direction"
                     ),
                 );
             }
         }
 
-        let g = &self.gait;
-        let amplitude_ok = c.non_negative("gait.amplitude_rad", g.amplitude_rad);
-        c.finite(
+        let gait = &self.gait;
+        let amplitude_ok = check.non_negative("gait.amplitude_rad", gait.amplitude_rad);
+        check.finite(
             "gait.angular_frequency_rad_per_s",
-            g.angular_frequency_rad_per_s,
+            gait.angular_frequency_rad_per_s,
         );
-        c.finite("gait.phase_lag_rad", g.phase_lag_rad);
-        c.non_negative("gait.steering_gain", g.steering_gain);
-        let offset_ok = c.non_negative("gait.max_offset_rad", g.max_offset_rad);
+        check.finite("gait.phase_lag_rad", gait.phase_lag_rad);
+        check.non_negative("gait.steering_gain", gait.steering_gain);
+        let offset_ok = check.non_negative("gait.max_offset_rad", gait.max_offset_rad);
         if amplitude_ok
             && offset_ok
             && limit_ok
-            && g.amplitude_rad + g.max_offset_rad > s.joint_limit_rad
+            && gait.amplitude_rad + gait.max_offset_rad > snake.joint_limit_rad
         {
-            c.push(
+            check.push(
                 "gait.amplitude_rad",
                 format!(
                     "gait.amplitude_rad + gait.max_offset_rad ({}) must not exceed snake.joint_limit_rad ({})",
-                    g.amplitude_rad + g.max_offset_rad,
-                    s.joint_limit_rad
+                    gait.amplitude_rad + gait.max_offset_rad,
+                    snake.joint_limit_rad
                 ),
             );
         }
-        c.positive("gait.waypoint_reached_m", g.waypoint_reached_m);
-        c.positive("gait.waypoint_timeout_s", g.waypoint_timeout_s);
+        check.positive("gait.waypoint_reached_m", gait.waypoint_reached_m);
+        check.positive("gait.waypoint_timeout_s", gait.waypoint_timeout_s);
         let mut wall_margin_ok =
-            c.non_negative("gait.waypoint_wall_margin_m", g.waypoint_wall_margin_m);
+            check.non_negative("gait.waypoint_wall_margin_m", gait.waypoint_wall_margin_m);
         if wall_margin_ok
             && width_ok
             && length_ok
-            && 2.0 * g.waypoint_wall_margin_m >= a.width_m.min(a.length_m)
+            && 2.0 * gait.waypoint_wall_margin_m >= arena.width_m.min(arena.length_m)
         {
             wall_margin_ok = false;
-            c.push(
+            check.push(
                 "gait.waypoint_wall_margin_m",
                 format!(
                     "leaves no room for waypoints in a {} m × {} m arena, got {}",
-                    a.length_m, a.width_m, g.waypoint_wall_margin_m
+                    arena.length_m, arena.width_m, gait.waypoint_wall_margin_m
                 ),
             );
         }
         let min_distance_ok =
-            c.non_negative("gait.waypoint_min_distance_m", g.waypoint_min_distance_m);
+            check.non_negative("gait.waypoint_min_distance_m", gait.waypoint_min_distance_m);
         if min_distance_ok && wall_margin_ok && width_ok && length_ok {
             // From any point, the farthest waypoint is at least half the waypoint area's diagonal away.
             let half_diagonal_m = 0.5
-                * (a.length_m - 2.0 * g.waypoint_wall_margin_m)
-                    .hypot(a.width_m - 2.0 * g.waypoint_wall_margin_m);
-            if g.waypoint_min_distance_m > half_diagonal_m {
-                c.push(
+                * (arena.length_m - 2.0 * gait.waypoint_wall_margin_m)
+                    .hypot(arena.width_m - 2.0 * gait.waypoint_wall_margin_m);
+            if gait.waypoint_min_distance_m > half_diagonal_m {
+                check.push(
                     "gait.waypoint_min_distance_m",
                     format!(
                         "must be at most {half_diagonal_m:.3} m (half the diagonal of the waypoint area), got {}",
-                        g.waypoint_min_distance_m
+                        gait.waypoint_min_distance_m
                     ),
                 );
             }
         }
 
-        let p = &self.physics;
-        let dt_ok = c.positive("physics.dt_s", p.dt_s);
-        c.int_range("physics.substeps", p.substeps, 1, MAX_SUBSTEPS);
+        let physics = &self.physics;
+        let dt_ok = check.positive("physics.dt_s", physics.dt_s);
+        check.int_range("physics.substeps", physics.substeps, 1, MAX_SUBSTEPS);
         if dt_ok && fps_ok {
-            let steps = 1.0 / (f64::from(self.fps) * p.dt_s);
+            let steps = 1.0 / (f64::from(self.fps) * physics.dt_s);
             if steps < 0.5 || (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
-                c.push(
+                check.push(
                     "physics.dt_s",
                     format!(
                         "1 / (fps · dt_s) must be a whole number of steps per frame, got {steps} (fps {}, dt_s {})",
-                        self.fps, p.dt_s
+                        self.fps, physics.dt_s
                     ),
                 );
             }
         }
 
         let cam = &self.camera;
-        c.int_range("camera.width_px", cam.width_px, 1, MAX_IMAGE_SIDE_PX);
-        c.int_range("camera.height_px", cam.height_px, 1, MAX_IMAGE_SIDE_PX);
-        c.positive("camera.view_m", cam.view_m);
+        check.int_range("camera.width_px", cam.width_px, 1, MAX_IMAGE_SIDE_PX);
+        check.int_range("camera.height_px", cam.height_px, 1, MAX_IMAGE_SIDE_PX);
+        check.positive("camera.view_m", cam.view_m);
         let colours = [
             ("camera.floor_rgb", cam.floor_rgb),
             ("camera.wall_rgb", cam.wall_rgb),
@@ -437,17 +437,17 @@ impl SimConfig {
         ];
         for (i, (path, rgb)) in colours.iter().enumerate() {
             if let Some((other, _)) = colours[..i].iter().find(|(_, o)| o == rgb) {
-                c.push(
+                check.push(
                     path,
                     format!("must differ from {other} ({rgb:?}), or the image is ambiguous"),
                 );
             }
         }
 
-        if c.0.is_empty() {
+        if check.0.is_empty() {
             Ok(())
         } else {
-            Err(SimError::InvalidConfig { problems: c.0 })
+            Err(SimError::InvalidConfig { problems: check.0 })
         }
     }
 
@@ -523,7 +523,8 @@ mod tests {
 
     #[test]
     fn each_bad_field_is_reported_with_its_path() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut SimConfig)>)> = vec![
+        type Mutation = Box<dyn Fn(&mut SimConfig)>;
+        let cases: Vec<(&str, Mutation)> = vec![
             ("fps", Box::new(|c| c.fps = 0)),
             ("arena.length_m", Box::new(|c| c.arena.length_m = -1.0)),
             ("arena.width_m", Box::new(|c| c.arena.width_m = f64::NAN)),
@@ -615,8 +616,10 @@ mod tests {
 
     #[test]
     fn all_problems_are_reported_at_once() {
-        let mut config = SimConfig::default();
-        config.fps = 0;
+        let mut config = SimConfig {
+            fps: 0,
+            ..SimConfig::default()
+        };
         config.snake.link_mass_kg = -1.0;
         config.camera.width_px = 0;
         let paths = problem_paths(&config);
@@ -638,8 +641,10 @@ mod tests {
 
     #[test]
     fn fps_and_dt_must_give_whole_steps() {
-        let mut config = SimConfig::default();
-        config.fps = 30;
+        let mut config = SimConfig {
+            fps: 30,
+            ..SimConfig::default()
+        };
         config.physics.dt_s = 1.0 / 240.0;
         config.validate().unwrap();
         assert_eq!(config.steps_per_frame(), 8);

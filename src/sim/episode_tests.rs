@@ -60,7 +60,10 @@ fn frame_zero_is_the_start_pose() {
             "joint {i}: {angle} vs {target}"
         );
     }
-    assert_eq!(state.command.amplitude_rad, config.gait.amplitude_rad);
+    assert_eq!(
+        state.command.amplitude_rad.to_bits(),
+        config.gait.amplitude_rad.to_bits()
+    );
     let mut episode = episode;
     episode.advance_frame();
     let state = episode.state();
@@ -225,7 +228,7 @@ fn trajectory(seed: u64, frames: u32) -> Vec<u64> {
                 link.yaw_rad.to_bits(),
             ]);
         }
-        bits.extend(state.joint_angles_rad.iter().map(|a| a.to_bits()));
+        bits.extend(state.joint_angles_rad.iter().map(|a| f64::to_bits(*a)));
         bits.extend([
             state.command.offset_rad.to_bits(),
             state.command.target_x_m.to_bits(),
@@ -318,4 +321,17 @@ fn timing() {
         camera.width_px(),
         camera.height_px()
     );
+}
+
+#[test]
+fn episodes_and_cameras_can_move_to_worker_threads() {
+    fn assert_send<T: Send>() {}
+    assert_send::<Episode>();
+    assert_send::<crate::sim::camera::Camera>();
+    let config = SimConfig::default();
+    let episode = Episode::new(&config, 77).unwrap();
+    let expected = trajectory(77, 1);
+    let handle = std::thread::spawn(move || episode.state());
+    let state = handle.join().unwrap();
+    assert_eq!(state.links[0].x_m.to_bits(), expected[0]);
 }

@@ -179,7 +179,7 @@ impl Snake {
     /// (t along, n across) F = −c_t(v·t)t − c_n(v·n)n plus clamped Coulomb terms, and a drag torque.
     /// Clears forces and torques first (rapier keeps both until cleared, and `reset_forces` keeps torques).
     pub fn apply_ground_friction(&self, world: &mut PhysicsWorld) {
-        let f = self.friction;
+        let fr = self.friction;
         // A Coulomb term opposing `slip`, never more than what stops the slip within one step.
         let coulomb = |slip: f32, bound: f32, clamp: f32| -> f32 {
             -slip.signum() * bound.min(clamp * slip.abs())
@@ -189,16 +189,18 @@ impl Snake {
             body.reset_forces(false);
             body.reset_torques(false);
             let rotation = *body.rotation();
-            let t = Vector::new(rotation.cos(), rotation.sin());
-            let n = Vector::new(-t.y, t.x);
-            let v = body.linvel();
-            let w = body.angvel();
-            let (vt, vn) = (v.dot(t), v.dot(n));
-            let force_t = -f.c_t * vt + coulomb(vt, f.coulomb_t_n, f.clamp_force_per_m_s);
-            let force_n = -f.c_n * vn + coulomb(vn, f.coulomb_n_n, f.clamp_force_per_m_s);
-            let torque = -f.drag_torque_n_m_s * w
-                + coulomb(w, f.coulomb_torque_n_m, f.clamp_torque_per_rad_s);
-            body.add_force(t * force_t + n * force_n, false);
+            let along = Vector::new(rotation.cos(), rotation.sin());
+            let across = Vector::new(-along.y, along.x);
+            let velocity = body.linvel();
+            let spin = body.angvel();
+            let (v_along, v_across) = (velocity.dot(along), velocity.dot(across));
+            let force_along =
+                -fr.c_t * v_along + coulomb(v_along, fr.coulomb_t_n, fr.clamp_force_per_m_s);
+            let force_across =
+                -fr.c_n * v_across + coulomb(v_across, fr.coulomb_n_n, fr.clamp_force_per_m_s);
+            let torque = -fr.drag_torque_n_m_s * spin
+                + coulomb(spin, fr.coulomb_torque_n_m, fr.clamp_torque_per_rad_s);
+            body.add_force(along * force_along + across * force_across, false);
             body.add_torque(torque, false);
         }
     }
