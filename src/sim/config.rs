@@ -12,9 +12,10 @@
 //!   coefficient ≈ 6.7× the tangential one, scaled from a probe with 0.25 kg links (c_t = 0.5, c_n = 3.0) to
 //!   the 0.833 kg modules, plus clamped Coulomb terms μ_t = 0.02 ≪ μ_n = 0.5 (passive wheels roll along the
 //!   body and skid sideways).
-//! - Gait: serpenoid φ_i = A·sin(ωt − i·β) + offset with A = 30°, ω = 90°/s and β = 40°: the 8 joints span
+//! - Gait: serpenoid φ_i = A·sin(ωt − i·β) + offset with A = 30°, ω = 75°/s and β = 40°: the 8 joints span
 //!   almost one body wave, so the mean heading of the links is steady, and the snake crawls head-first at
-//!   ≈ 0.15–0.25 m/s (measured in the `episode` tests), the speed of the ACM-R5 demos.
+//!   0.235 m/s on an open floor (measured by the ignored `episode::tests::timing`; ω = 90°/s gave 0.285 m/s),
+//!   the speed of the ACM-R5 demos.
 //! - Steering: offset = clamp(−k·heading error, ±12°) with k = 0.4, so a waypoint behind the snake is
 //!   turned to in a loop of ≈ 0.5 m radius; a waypoint is "reached" within 0.3 m of the head, and a new one
 //!   is drawn on arrival or after 40 s.
@@ -189,7 +190,7 @@ impl Default for GaitConfig {
     fn default() -> Self {
         Self {
             amplitude_rad: 30f64.to_radians(),
-            angular_frequency_rad_per_s: 90f64.to_radians(),
+            angular_frequency_rad_per_s: 75f64.to_radians(),
             phase_lag_rad: 40f64.to_radians(),
             steering_gain: 0.4,
             max_offset_rad: 12f64.to_radians(),

@@ -307,6 +307,25 @@ fn timing() {
         checksum += u64::from(camera.render(&state)[0]);
         render += t.elapsed();
     }
+    for seed in [1, 2, 3] {
+        let mut open = Episode::new(&open_floor(), seed).unwrap();
+        open.set_fixed_offset(0.0);
+        let (x0, y0) = centre(&open.state());
+        let (x1, y1) = centre(&run(&mut open, 400));
+        println!(
+            "open floor, seed {seed}: {:.3} m/s straight ahead",
+            (x1 - x0).hypot(y1 - y0) / 20.0
+        );
+    }
+    let empty = FrameState::default();
+    let t = Instant::now();
+    for _ in 0..frames {
+        checksum += u64::from(camera.render(&empty)[0]);
+    }
+    println!(
+        "render without snake (background copy + RGB packing) {:.1} µs/frame",
+        t.elapsed().as_secs_f64() * 1e6 / f64::from(frames)
+    );
     let end = centre(&state);
     println!(
         "{} waypoints drawn in {} s, centre moved {:.2} m net",
