@@ -1,11 +1,74 @@
-//! `snakefarm cat`.
+//! `snakefarm cat`: one MCAP file → its messages as NDJSON on stdout, decoded through their schemas.
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use snakefarm::inspect::{CatConfig, CatFormat, cat_file};
 
 use super::{GlobalArgs, Outcome};
 
+/// Output format of `snakefarm cat`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Format {
+    /// One JSON object per message: topic, log_time_ns, publish_time_ns, sequence, channel_id, schema, and
+    /// `message` (decoded) or `message_base64` (raw bytes of encodings that cannot be decoded).
+    Ndjson,
+}
+
 /// Arguments of `snakefarm cat`.
 #[derive(Debug, clap::Args)]
-pub struct CatArgs {}
+pub struct CatArgs {
+    /// The MCAP file to read. Messages are printed in file order.
+    pub path: PathBuf,
+    /// Only messages on these topics (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub topics: Vec<String>,
+    /// Only messages logged at or after this time, in nanoseconds.
+    #[arg(long)]
+    pub start: Option<u64>,
+    /// Only messages logged before this time, in nanoseconds.
+    #[arg(long)]
+    pub end: Option<u64>,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "ndjson")]
+    pub format: Format,
+}
 
-pub fn run(_args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm cat` is not implemented yet")
+pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    if let (Some(s), Some(e)) = (args.start, args.end)
+        && e < s
+    {
+        return Err(super::usage(anyhow::anyhow!("--end ({e}) is before --start ({s})")));
+    }
+    let config = CatConfig {
+        topics: (!args.topics.is_empty()).then(|| args.topics.into_iter().collect::<BTreeSet<_>>()),
+        start_ns: args.start,
+        end_ns: args.end,
+        format: match args.format {
+            Format::Ndjson => CatFormat::Ndjson,
+        },
+    };
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::with_capacity(256 * 1024, stdout.lock());
+    let summary = match cat_file(&args.path, &config, &mut out) {
+        Err(snakefarm::inspect::InspectError::Output(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+            return Ok(Outcome::Ok);
+        }
+        other => other.with_context(|| format!("cannot read {}", args.path.display()))?,
+    };
+    for d in &summary.damage {
+        tracing::warn!("{}: {:?} at {}: {}", args.path.display(), d.kind, d.at, d.detail);
+    }
+    if summary.decode_errors > 0 {
+        tracing::warn!("{} messages could not be decoded (printed as base64)", summary.decode_errors);
+    }
+    if summary.messages_without_channel > 0 {
+        tracing::warn!("{} messages on unknown channels were skipped", summary.messages_without_channel);
+    }
+    Ok(if summary.damage.is_empty() && summary.messages_without_channel == 0 {
+        Outcome::Ok
+    } else {
+        Outcome::DataDropped
+    })
 }

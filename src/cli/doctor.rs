@@ -1,11 +1,40 @@
-//! `snakefarm doctor`.
+//! `snakefarm doctor`: one MCAP file → its problems, each at its byte offset; exit 1 when there are errors.
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use snakefarm::inspect::{DoctorConfig, doctor_file, render};
 
 use super::{GlobalArgs, Outcome};
 
 /// Arguments of `snakefarm doctor`.
 #[derive(Debug, clap::Args)]
-pub struct DoctorArgs {}
+pub struct DoctorArgs {
+    /// The MCAP file to check.
+    pub path: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Count log times that go backwards within a channel as errors (the MCAP spec allows them; by default
+    /// they are warnings).
+    #[arg(long)]
+    pub strict_order: bool,
+}
 
-pub fn run(_args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm doctor` is not implemented yet")
+pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    let config = DoctorConfig {
+        strict_order: args.strict_order,
+    };
+    let report = doctor_file(&args.path, &config).with_context(|| format!("cannot check {}", args.path.display()))?;
+    let text = if args.json {
+        serde_json::to_string_pretty(&report)?
+    } else {
+        render::doctor_text(&report)
+    };
+    super::inspect::print_stdout(&text).context("cannot write the report")?;
+    Ok(if report.is_healthy() {
+        Outcome::Ok
+    } else {
+        Outcome::Failure
+    })
 }

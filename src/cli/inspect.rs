@@ -1,11 +1,94 @@
-//! `snakefarm inspect`.
+//! `snakefarm inspect`: one or more MCAP files (or directories of them) → a report per file and a total.
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use snakefarm::inspect::{InspectConfig, inspect_files, render};
 
 use super::{GlobalArgs, Outcome};
 
 /// Arguments of `snakefarm inspect`.
 #[derive(Debug, clap::Args)]
-pub struct InspectArgs {}
+pub struct InspectArgs {
+    /// MCAP files, or directories searched recursively for `*.mcap` files.
+    #[arg(required = true)]
+    pub paths: Vec<PathBuf>,
+    /// Print the report as JSON (the same fields as the text).
+    #[arg(long)]
+    pub json: bool,
+    /// Scan the data section even when the file has a usable summary.
+    #[arg(long)]
+    pub scan: bool,
+}
 
-pub fn run(_args: InspectArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm inspect` is not implemented yet")
+pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    let files = mcap_files(&args.paths).map_err(super::usage)?;
+    let config = InspectConfig { force_scan: args.scan };
+    let bar = super::progress_bar(global, files.len() as u64, "files");
+    let set = inspect_files(&files, &config, || bar.inc(1));
+    bar.finish_and_clear();
+    let single = args.paths.len() == 1 && files.len() == 1 && args.paths[0].is_file();
+    let text = match (args.json, single) {
+        (true, true) if set.failures.is_empty() => serde_json::to_string_pretty(&set.files[0])?,
+        (true, _) => serde_json::to_string_pretty(&set)?,
+        (false, true) if set.failures.is_empty() => render::inspect_text(&set.files[0]),
+        (false, _) => render::inspect_set_text(&set),
+    };
+    print_stdout(&text).context("cannot write the report")?;
+    if set.failures.is_empty() {
+        Ok(Outcome::Ok)
+    } else {
+        for f in &set.failures {
+            tracing::error!("{}: {}", f.path.display(), f.error);
+        }
+        tracing::error!("{}/{} files failed", set.failures.len(), files.len());
+        Ok(Outcome::Failure)
+    }
+}
+
+/// The MCAP files named by `paths`: files as given, directories searched recursively for `*.mcap`, each
+/// directory's files sorted.
+fn mcap_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    fn walk(dir: &std::path::Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
+        let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
+            .map(|e| e.map(|e| e.path()))
+            .collect::<Result<_, _>>()?;
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                walk(&p, out)?;
+            } else if p.extension().is_some_and(|e| e == "mcap") {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            walk(p, &mut files)?;
+        } else if p.is_file() {
+            files.push(p.clone());
+        } else {
+            anyhow::bail!("{} is neither a file nor a directory", p.display());
+        }
+    }
+    if files.is_empty() {
+        anyhow::bail!("no MCAP files found");
+    }
+    Ok(files)
+}
+
+/// Writes `text` (and a final newline if it has none) to stdout; a closed pipe is not an error.
+pub(super) fn print_stdout(text: &str) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    let result = out
+        .write_all(text.as_bytes())
+        .and_then(|()| if text.ends_with('\n') { Ok(()) } else { out.write_all(b"\n") })
+        .and_then(|()| out.flush());
+    match result {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other,
+    }
 }

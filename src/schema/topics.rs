@@ -69,3 +69,5 @@ pub mod metadata_keys {
     /// The crate version that wrote the file.
     pub const CRATE_VERSION: &str = "snakefarm_version";
 }
+/// Name of the MCAP metadata record `snakefarm recover` adds to its output (its config, as JSON).
+pub const RECOVER_METADATA_NAME: &str = "snakefarm.recover";

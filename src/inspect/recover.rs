@@ -1,0 +1,384 @@
+//! Inspect, recover: a damaged MCAP file → a valid, indexed MCAP file (zstd chunks) holding every intact
+//! schema, channel, message, attachment and metadata record, verified by reading it back, and a
+//! [`RecoverReport`] saying what was dropped.
+
+use std::collections::{BTreeMap, HashSet};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+use serde::{Deserialize, Serialize};
+
+use crate::recording::reader::{
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
+};
+use crate::schema::topics::RECOVER_METADATA_NAME;
+
+use super::InspectError;
+use super::census::Census;
+
+/// How `recover` runs (written into the output as the `snakefarm.recover` metadata record).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoverConfig {
+    pub input: PathBuf,
+    pub output: PathBuf,
+    /// zstd level of the output's chunks.
+    pub zstd_level: u32,
+    /// Target uncompressed chunk size of the output, in bytes.
+    pub chunk_size_bytes: u64,
+}
+
+/// Records of each kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RecordCounts {
+    pub schemas: u64,
+    pub channels: u64,
+    pub messages: u64,
+    pub attachments: u64,
+    pub metadata: u64,
+}
+
+/// What could not be kept.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Dropped {
+    /// Chunks whose CRC or decompression failed.
+    pub chunks: u64,
+    /// Messages known to be lost: those read from damaged chunks (or listed by the message indexes after
+    /// them, when that is more), and messages whose channel was lost.
+    pub messages: u64,
+    /// Of those, messages whose channel definition was lost or conflicting.
+    pub messages_without_channel: u64,
+    /// Schema and channel records that could not be added (id 0, conflicting, unknown schema).
+    pub schemas: u64,
+    pub channels: u64,
+    /// Top-level records that did not parse (attachments with bad CRCs included).
+    pub records: u64,
+    /// Bytes that were skipped while looking for the next valid record.
+    pub bytes_skipped: u64,
+    /// The file was cut off: whatever followed the cut is unknown.
+    pub truncated: bool,
+}
+
+impl Dropped {
+    /// Whether anything was lost.
+    #[must_use]
+    pub fn any(&self) -> bool {
+        *self != Dropped::default()
+    }
+}
+
+/// What recover did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecoverReport {
+    pub config: RecoverConfig,
+    /// Records written to the output (the `snakefarm.recover` metadata record not counted).
+    pub kept: RecordCounts,
+    /// Messages kept from a chunk cut off by the end of the file (exact, but without a CRC to check).
+    pub messages_from_truncated_chunks: u64,
+    pub dropped: Dropped,
+    /// Message count of the input's statistics record, when its summary could be read.
+    pub input_statistics_messages: Option<u64>,
+    /// Damage met in the input, in file order.
+    pub damage: Vec<Damage>,
+    /// What reading the output back found (equal to `kept`, or recover fails).
+    pub verified: RecordCounts,
+}
+
+/// Recovers `config.input` into `config.output`.
+pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectError> {
+    let mut input = McapFile::open(&config.input)?;
+    let summary = input.read_summary().ok().and_then(|s| s.summary);
+    let header = input.read_header().ok();
+    let tmp = temp_path(&config.output);
+    let out = fs_err::File::create(&tmp).map_err(|source| InspectError::Write {
+        path: tmp.clone(),
+        source: source.into(),
+    })?;
+    let result = (|| {
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(config.zstd_level)
+            .compression_threads(0)
+            .chunk_size(Some(config.chunk_size_bytes))
+            .profile(header.as_ref().map_or("", |h| h.profile.as_str()))
+            .library(format!("snakefarm {} recover", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(out))
+            .map_err(|source| InspectError::Write {
+                path: tmp.clone(),
+                source,
+            })?;
+        let mut salvage = Salvage {
+            writer,
+            report_counts: RecordCounts::default(),
+            from_truncated: 0,
+            dropped: Dropped::default(),
+            damage: Vec::new(),
+            schemas: HashSet::new(),
+            channels: HashSet::new(),
+            pending_dropped_chunk: None,
+            error: None,
+        };
+        if let Some(summary) = &summary {
+            salvage.seed(summary);
+        }
+        input.scan(ScanOptions::SALVAGE, &mut salvage)?;
+        salvage.flush_dropped_chunk();
+        if let Some(source) = salvage.error.take() {
+            return Err(InspectError::Write {
+                path: tmp.clone(),
+                source,
+            });
+        }
+        let mut meta = BTreeMap::new();
+        meta.insert(
+            "config".to_owned(),
+            serde_json::to_string(config).expect("invariant: the config serializes"),
+        );
+        meta.insert("snakefarm_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
+        let write_err = |source| InspectError::Write {
+            path: tmp.clone(),
+            source,
+        };
+        salvage
+            .writer
+            .write_metadata(&mcap::records::Metadata {
+                name: RECOVER_METADATA_NAME.to_owned(),
+                metadata: meta,
+            })
+            .map_err(write_err)?;
+        salvage.writer.finish().map_err(write_err)?;
+        drop(salvage.writer);
+        let verified = verify(&tmp, &salvage.report_counts)?;
+        Ok(RecoverReport {
+            config: config.clone(),
+            kept: salvage.report_counts,
+            messages_from_truncated_chunks: salvage.from_truncated,
+            dropped: salvage.dropped,
+            input_statistics_messages: summary.as_ref().and_then(|s| s.stats.as_ref()).map(|s| s.message_count),
+            damage: salvage.damage,
+            verified,
+        })
+    })();
+    match result {
+        Ok(report) => {
+            fs_err::rename(&tmp, &config.output).map_err(|source| InspectError::Write {
+                path: config.output.clone(),
+                source: source.into(),
+            })?;
+            Ok(report)
+        }
+        Err(e) => {
+            let _ = fs_err::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+/// The temporary file next to `output` that becomes `output` once verified.
+fn temp_path(output: &Path) -> PathBuf {
+    let name = output.file_name().map_or_else(|| "out.mcap".into(), |n| n.to_string_lossy().into_owned());
+    output.with_file_name(format!(".{name}.recover-{}.tmp", std::process::id()))
+}
+
+/// Reads the output back: its summary must be readable and agree, a strict scan must find no damage, and the
+/// counts must be what was written (plus the recover metadata record).
+fn verify(path: &Path, written: &RecordCounts) -> Result<RecordCounts, InspectError> {
+    let mut file = McapFile::open(path)?;
+    let summary = file.read_summary()?;
+    let stats = summary
+        .summary
+        .as_ref()
+        .and_then(|s| s.stats.clone())
+        .ok_or_else(|| InspectError::Verify {
+            path: path.to_owned(),
+            what: "the output has no statistics in its summary".into(),
+        })?;
+    let mut census = Census::default();
+    let end = file.scan(ScanOptions::STRICT, &mut census)?;
+    if !end.clean || !census.damage.is_empty() {
+        return Err(InspectError::Verify {
+            path: path.to_owned(),
+            what: format!("reading it back met damage: {:?}", census.damage),
+        });
+    }
+    let got = RecordCounts {
+        schemas: census.schemas.len() as u64,
+        channels: census.channels.len() as u64,
+        messages: census.message_count,
+        attachments: census.attachments.len() as u64,
+        metadata: census.metadata.len() as u64 - 1,
+    };
+    if got != *written || stats.message_count != written.messages {
+        return Err(InspectError::Verify {
+            path: path.to_owned(),
+            what: format!("wrote {written:?}, read back {got:?} (statistics: {} messages)", stats.message_count),
+        });
+    }
+    Ok(got)
+}
+
+struct Salvage<W: std::io::Write + std::io::Seek> {
+    writer: mcap::Writer<W>,
+    report_counts: RecordCounts,
+    from_truncated: u64,
+    dropped: Dropped,
+    damage: Vec<Damage>,
+    schemas: HashSet<u16>,
+    channels: HashSet<u16>,
+    /// A damaged chunk: messages read from it, and entries of the message indexes after it so far.
+    pending_dropped_chunk: Option<(u64, u64)>,
+    error: Option<mcap::McapError>,
+}
+
+impl<W: std::io::Write + std::io::Seek> Salvage<W> {
+    /// Adds the schemas and channels of the input's summary first, so that messages whose channel record was
+    /// in a damaged chunk can still be kept.
+    fn seed(&mut self, summary: &mcap::Summary) {
+        let mut schemas: Vec<_> = summary.schemas.values().collect();
+        schemas.sort_by_key(|s| s.id);
+        for s in schemas {
+            self.add_schema(s.id, &s.name, &s.encoding, &s.data);
+        }
+        let mut channels: Vec<_> = summary.channels.values().collect();
+        channels.sort_by_key(|c| c.id);
+        for c in channels {
+            let record = mcap::records::Channel {
+                id: c.id,
+                schema_id: c.schema.as_ref().map_or(0, |s| s.id),
+                topic: c.topic.clone(),
+                message_encoding: c.message_encoding.clone(),
+                metadata: c.metadata.clone(),
+            };
+            self.add_channel(&record);
+        }
+    }
+
+    fn add_schema(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) {
+        if self.schemas.contains(&id) {
+            return;
+        }
+        match self.writer.add_schema_with_id(id, name, encoding, data) {
+            Ok(_) => {
+                self.schemas.insert(id);
+                self.report_counts.schemas += 1;
+            }
+            Err(_) => self.dropped.schemas += 1,
+        }
+    }
+
+    fn add_channel(&mut self, c: &mcap::records::Channel) {
+        if self.channels.contains(&c.id) {
+            return;
+        }
+        match self
+            .writer
+            .add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)
+        {
+            Ok(_) => {
+                self.channels.insert(c.id);
+                self.report_counts.channels += 1;
+            }
+            Err(_) => self.dropped.channels += 1,
+        }
+    }
+
+    fn keep(&mut self, record: &Record<'_>) -> bool {
+        if self.error.is_some() {
+            return false;
+        }
+        let result = match record {
+            Record::Schema { header, data } => {
+                self.add_schema(header.id, &header.name, &header.encoding, data);
+                Ok(())
+            }
+            Record::Channel(c) => {
+                self.add_channel(c);
+                Ok(())
+            }
+            Record::Message { header, data } => {
+                if !self.channels.contains(&header.channel_id) {
+                    self.dropped.messages += 1;
+                    self.dropped.messages_without_channel += 1;
+                    return false;
+                }
+                self.report_counts.messages += 1;
+                self.writer.write_to_known_channel(header, data)
+            }
+            Record::Attachment { header, data, .. } => {
+                self.report_counts.attachments += 1;
+                self.writer.attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name.clone(),
+                    media_type: header.media_type.clone(),
+                    data: std::borrow::Cow::Borrowed(data),
+                })
+            }
+            Record::Metadata(m) => {
+                self.report_counts.metadata += 1;
+                self.writer.write_metadata(m)
+            }
+            _ => return false,
+        };
+        if let Err(e) = result {
+            self.error = Some(e);
+            return false;
+        }
+        matches!(record, Record::Message { .. })
+    }
+
+    fn flush_dropped_chunk(&mut self) {
+        if let Some((read, indexed)) = self.pending_dropped_chunk.take() {
+            self.dropped.messages += read.max(indexed);
+        }
+    }
+}
+
+impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
+    fn record(&mut self, _offset: u64, _len: u64, record: &Record<'_>) {
+        if let Record::MessageIndex(index) = record {
+            if let Some((_, indexed)) = self.pending_dropped_chunk.as_mut() {
+                *indexed += index.records.len() as u64;
+            }
+            return;
+        }
+        self.flush_dropped_chunk();
+        self.keep(record);
+    }
+
+    fn chunk(&mut self, _info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
+        self.flush_dropped_chunk();
+        match status {
+            ChunkStatus::Ok | ChunkStatus::Truncated(_) => {
+                let truncated = matches!(status, ChunkStatus::Truncated(_));
+                for item in items {
+                    if self.keep(&item.record) && truncated {
+                        self.from_truncated += 1;
+                    }
+                }
+                if let ChunkStatus::Truncated(d) = status {
+                    self.dropped.truncated = true;
+                    self.damage.push(d.clone());
+                }
+            }
+            ChunkStatus::Bad(d) => {
+                self.dropped.chunks += 1;
+                let read = items.iter().filter(|i| matches!(i.record, Record::Message { .. })).count() as u64;
+                self.pending_dropped_chunk = Some((read, 0));
+                self.damage.push(d.clone());
+            }
+        }
+    }
+
+    fn damage(&mut self, damage: &Damage) {
+        use crate::recording::reader::DamageKind as K;
+        self.dropped.bytes_skipped += damage.skipped_bytes;
+        match damage.kind {
+            K::Truncated | K::RecordPastEnd => self.dropped.truncated = true,
+            K::BadRecord | K::BadAttachmentCrc => self.dropped.records += 1,
+            _ => {}
+        }
+        self.damage.push(damage.clone());
+    }
+}

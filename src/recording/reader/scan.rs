@@ -1,0 +1,681 @@
+//! Recording reader, scan: any MCAP byte stream → every record in file order with its byte offset, chunks
+//! expanded, damage reported (and, on request, read past by resynchronising on the next valid record).
+//!
+//! Framing is the `mcap` crate's sans-io [`LinearReader`]: top-level records are read with `emit_chunks`, and
+//! each chunk is expanded by a second `LinearReader` over that one chunk record, so every record inside a
+//! chunk comes with its exact uncompressed offset and the chunk CRC is checked before its records are handed
+//! on. Resynchronisation (which the crate leaves to the application) looks for the next offset where a
+//! record header is plausible, the record parses, and the record after it is plausible too.
+
+use std::io::{Read, Seek, SeekFrom};
+
+use mcap::McapError;
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use serde::Serialize;
+
+use super::{Location, ReadError};
+
+/// Opcode + record length prefix of every MCAP record.
+pub const RECORD_PREFIX_LEN: u64 = 9;
+/// Length of the magic bytes at each end of a file.
+pub const MAGIC_LEN: u64 = 8;
+/// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
+const CHUNK_FIXED_HEADER_LEN: u64 = 8 + 8 + 8 + 4 + 4 + 8;
+/// How much the scanner reads from the source per request.
+const READ_SIZE: usize = 256 * 1024;
+/// Bytes examined per window while looking for the next valid record.
+const RESYNC_WINDOW: usize = 1024 * 1024;
+
+/// What a scan does besides reading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct ScanOptions {
+    /// Check the data section, summary section and chunk CRCs.
+    pub validate_crcs: bool,
+    /// After damage, look for the next valid record and go on from there (recover); otherwise stop.
+    pub resync: bool,
+    /// Stop at the data end record: the summary section is not read.
+    pub stop_at_data_end: bool,
+}
+
+impl ScanOptions {
+    /// Every check, stop at the first damage, read the summary too (doctor, inspect without summary).
+    pub const STRICT: Self = Self {
+        validate_crcs: true,
+        resync: false,
+        stop_at_data_end: false,
+    };
+    /// Every check, read past damage, data section only (recover).
+    pub const SALVAGE: Self = Self {
+        validate_crcs: true,
+        resync: true,
+        stop_at_data_end: true,
+    };
+}
+
+/// The kind of damage a scan met.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DamageKind {
+    /// The file does not start with the MCAP magic.
+    BadStartMagic,
+    /// The file does not end with the MCAP magic after the footer.
+    BadEndMagic,
+    /// Bytes follow the end magic.
+    BytesAfterEndMagic,
+    /// The file ends inside a record, or before the footer.
+    Truncated,
+    /// A record's length points past the end of the file.
+    RecordPastEnd,
+    /// A record's framing is fine but its fields do not parse (bad length inside, bad UTF-8, ...).
+    BadRecord,
+    /// The data section CRC in the data end record does not match.
+    BadDataCrc,
+    /// The summary section CRC in the footer does not match.
+    BadSummaryCrc,
+    /// A chunk's uncompressed CRC does not match.
+    BadChunkCrc,
+    /// A chunk cannot be decompressed, or its records do not fit it.
+    BadChunkData,
+    /// A chunk uses a compression this reader does not have.
+    UnsupportedCompression,
+    /// An attachment's CRC does not match.
+    BadAttachmentCrc,
+}
+
+/// Damage met while scanning, where it is, and what the scan did about it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Damage {
+    pub kind: DamageKind,
+    /// Where the damaged record (or byte) is.
+    pub at: Location,
+    /// The reader's own words.
+    pub detail: String,
+    /// Where reading went on, if it did.
+    pub resumed_at: Option<u64>,
+    /// Bytes between the damage and the place reading went on that were not read as records.
+    pub skipped_bytes: u64,
+}
+
+/// A chunk as the scan saw it.
+#[derive(Debug, Clone)]
+pub struct ChunkInfo {
+    /// Offset of the chunk record (its opcode byte).
+    pub offset: u64,
+    /// Length of the whole record, prefix included, as far as it is in the file.
+    pub record_len: u64,
+    /// The header, when it parsed.
+    pub header: Option<mcap::records::ChunkHeader>,
+}
+
+/// A record inside a chunk with its offset in the chunk's uncompressed records.
+#[derive(Debug)]
+pub struct ChunkItem {
+    pub at: Location,
+    /// Length of the record body (without the 9-byte prefix).
+    pub len: u64,
+    pub record: Record<'static>,
+}
+
+/// Whether a chunk's records can be trusted.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChunkStatus {
+    /// The CRC matched (or was 0) and every record parsed.
+    Ok,
+    /// The chunk is cut off by the end of the file; the records given were decoded from the bytes that are
+    /// there (a prefix of the chunk's records, exact, but its CRC could not be checked).
+    Truncated(Damage),
+    /// The chunk is damaged; the records given (if any) are not to be trusted.
+    Bad(Damage),
+}
+
+/// Receives what a scan reads, in file order.
+pub trait ScanVisitor {
+    /// A record outside any chunk (never a chunk itself). `len` is the body length.
+    fn record(&mut self, offset: u64, len: u64, record: &Record<'_>);
+    /// A chunk, its records, and whether they can be trusted.
+    fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus);
+    /// Damage outside a chunk's contents.
+    fn damage(&mut self, damage: &Damage);
+}
+
+/// How a scan ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct ScanEnd {
+    /// Bytes in the file.
+    pub file_len: u64,
+    /// The end magic was read and nothing followed it unexpectedly.
+    pub clean: bool,
+    /// The scan stopped at the data end record as asked.
+    pub stopped_at_data_end: bool,
+}
+
+/// Scans `source` (of `file_len` bytes) from the start, calling `visitor` for everything in it.
+///
+/// Errors are only I/O failures of the source; damage in the bytes goes to [`ScanVisitor::damage`] (or to the
+/// chunk's status).
+pub fn scan<R: Read + Seek>(
+    source: &mut R,
+    file_len: u64,
+    options: ScanOptions,
+    visitor: &mut impl ScanVisitor,
+) -> Result<ScanEnd, std::io::Error> {
+    let mut scanner = Scanner {
+        source,
+        file_len,
+        options,
+    };
+    scanner.run(visitor)
+}
+
+struct Scanner<'s, R> {
+    source: &'s mut R,
+    file_len: u64,
+    options: ScanOptions,
+}
+
+/// Where a pass of the top-level reader starts, and how.
+#[derive(Debug, Clone, Copy)]
+struct Pass {
+    offset: u64,
+    start_magic: bool,
+    data_crc: bool,
+    summary_crc: bool,
+}
+
+/// How one pass of the top-level reader ended.
+enum PassEnd {
+    Clean,
+    DataEnd,
+    Failed {
+        offset: u64,
+        error: McapError,
+    },
+    /// A record parsed badly but its framing was fine: go on after it.
+    SkipRecord {
+        next: u64,
+    },
+}
+
+impl Pass {
+    /// A pass that starts at a record found by resynchronisation (no CRCs can be checked from there).
+    fn resumed(offset: u64) -> Self {
+        Self {
+            offset,
+            start_magic: false,
+            data_crc: false,
+            summary_crc: false,
+        }
+    }
+}
+
+impl<R: Read + Seek> Scanner<'_, R> {
+    fn run(&mut self, visitor: &mut impl ScanVisitor) -> Result<ScanEnd, std::io::Error> {
+        let mut pass = Pass {
+            offset: 0,
+            start_magic: true,
+            data_crc: self.options.validate_crcs,
+            summary_crc: self.options.validate_crcs,
+        };
+        let mut passes = 0u64;
+        loop {
+            passes += 1;
+            debug_assert!(passes < 10_000_000, "invariant: every pass moves forward");
+            match self.pass(pass, visitor)? {
+                PassEnd::Clean => {
+                    return Ok(self.end(true, false));
+                }
+                PassEnd::DataEnd => return Ok(self.end(false, true)),
+                PassEnd::SkipRecord { next } => {
+                    pass = Pass {
+                        offset: next,
+                        start_magic: false,
+                        data_crc: false,
+                        ..pass
+                    };
+                }
+                PassEnd::Failed { offset, error } => {
+                    match self.after_failure(offset, error, pass, visitor)? {
+                        Some(next) => pass = next,
+                        None => return Ok(self.end(false, false)),
+                    }
+                }
+            }
+        }
+    }
+
+    fn end(&self, clean: bool, stopped_at_data_end: bool) -> ScanEnd {
+        ScanEnd {
+            file_len: self.file_len,
+            clean,
+            stopped_at_data_end,
+        }
+    }
+
+    /// Reads top-level records from `pass.offset` until the end, the data end (if asked) or an error.
+    fn pass(
+        &mut self,
+        pass: Pass,
+        visitor: &mut impl ScanVisitor,
+    ) -> Result<PassEnd, std::io::Error> {
+        self.source.seek(SeekFrom::Start(pass.offset))?;
+        let remaining = usize::try_from(self.file_len.saturating_sub(pass.offset)).unwrap_or(usize::MAX);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(!pass.start_magic)
+                .with_emit_chunks(true)
+                .with_validate_data_section_crc(pass.data_crc)
+                .with_validate_summary_section_crc(pass.summary_crc)
+                .with_check_finishes_after_end_magic(true)
+                .with_record_length_limit(remaining.max(1)),
+        );
+        // Offset of the next record the reader will yield.
+        let mut next = if pass.start_magic {
+            MAGIC_LEN
+        } else {
+            pass.offset
+        };
+        let mut records_seen = 0u64;
+        loop {
+            let event = match reader.next_event() {
+                None => return Ok(PassEnd::Clean),
+                Some(Err(error)) => {
+                    let start_magic_failed =
+                        matches!(error, McapError::BadMagic) && pass.start_magic && records_seen == 0;
+                    let offset = if start_magic_failed { 0 } else { next };
+                    return Ok(PassEnd::Failed { offset, error });
+                }
+                Some(Ok(event)) => event,
+            };
+            match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let buf = reader.insert(need.max(READ_SIZE));
+                    let n = read_retrying(self.source, buf)?;
+                    reader.notify_read(n);
+                }
+                LinearReadEvent::Record { data, opcode } => {
+                    let offset = next;
+                    let len = data.len() as u64;
+                    next = offset + RECORD_PREFIX_LEN + len;
+                    records_seen += 1;
+                    if opcode == op::CHUNK {
+                        let mut bytes = Vec::with_capacity(data.len() + RECORD_PREFIX_LEN as usize);
+                        bytes.push(op::CHUNK);
+                        bytes.extend_from_slice(&len.to_le_bytes());
+                        bytes.extend_from_slice(data);
+                        let header = match mcap::parse_record(op::CHUNK, data) {
+                            Ok(Record::Chunk { header, .. }) => Some(header),
+                            _ => None,
+                        };
+                        let info = ChunkInfo {
+                            offset,
+                            record_len: RECORD_PREFIX_LEN + len,
+                            header,
+                        };
+                        let (items, status) = expand_chunk(offset, &bytes, false);
+                        visitor.chunk(&info, &items, &status);
+                        continue;
+                    }
+                    match mcap::parse_record(opcode, data) {
+                        Ok(record) => {
+                            visitor.record(offset, len, &record);
+                            if opcode == op::DATA_END && self.options.stop_at_data_end {
+                                return Ok(PassEnd::DataEnd);
+                            }
+                        }
+                        Err(error) => {
+                            let kind = match error {
+                                McapError::BadAttachmentCrc { .. } => DamageKind::BadAttachmentCrc,
+                                _ => DamageKind::BadRecord,
+                            };
+                            visitor.damage(&Damage {
+                                kind,
+                                at: Location::file(offset),
+                                detail: format!("{} record: {error}", opcode_name(opcode)),
+                                resumed_at: Some(next),
+                                skipped_bytes: 0,
+                            });
+                            return Ok(PassEnd::SkipRecord { next });
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Reports a failed pass and decides where (if anywhere) the next one starts.
+    fn after_failure(
+        &mut self,
+        offset: u64,
+        error: McapError,
+        pass: Pass,
+        visitor: &mut impl ScanVisitor,
+    ) -> Result<Option<Pass>, std::io::Error> {
+        let prefix = self.peek_prefix(offset)?;
+        let past_end = prefix.is_some_and(|(_, len)| {
+            offset
+                .checked_add(RECORD_PREFIX_LEN)
+                .and_then(|o| o.checked_add(len))
+                .is_none_or(|end| end > self.file_len)
+        });
+        let kind = match &error {
+            McapError::BadDataCrc { .. } => DamageKind::BadDataCrc,
+            McapError::BadSummaryCrc { .. } => DamageKind::BadSummaryCrc,
+            McapError::BytesAfterEndMagic => DamageKind::BytesAfterEndMagic,
+            McapError::BadMagic if offset == 0 => DamageKind::BadStartMagic,
+            McapError::BadMagic => DamageKind::BadEndMagic,
+            McapError::UnexpectedEof | McapError::RecordTooLarge { .. } if past_end => {
+                DamageKind::RecordPastEnd
+            }
+            McapError::UnexpectedEof => DamageKind::Truncated,
+            _ => DamageKind::BadRecord,
+        };
+        let mut damage = Damage {
+            kind,
+            at: Location::file(offset),
+            detail: error.to_string(),
+            resumed_at: None,
+            skipped_bytes: 0,
+        };
+        match kind {
+            DamageKind::BadDataCrc | DamageKind::BadSummaryCrc => {
+                // The record itself is fine: read it again without the CRC that failed.
+                damage.resumed_at = Some(offset);
+                visitor.damage(&damage);
+                return Ok(Some(Pass {
+                    offset,
+                    start_magic: false,
+                    data_crc: false,
+                    summary_crc: pass.summary_crc && kind != DamageKind::BadSummaryCrc,
+                }));
+            }
+            DamageKind::BadEndMagic | DamageKind::BytesAfterEndMagic => {
+                // Nothing that could be read comes after the footer.
+                visitor.damage(&damage);
+                return Ok(None);
+            }
+            _ => {}
+        }
+        let mut search_from = if kind == DamageKind::BadStartMagic {
+            MAGIC_LEN
+        } else {
+            offset.saturating_add(1)
+        };
+        if kind == DamageKind::RecordPastEnd && prefix.is_some_and(|(opcode, _)| opcode == op::CHUNK) {
+            // A chunk cut off by the end of the file: its records up to the cut are exact. The chunk's status
+            // carries the damage.
+            let (info, items, status, floor) = self.salvage_truncated_chunk(offset, &damage)?;
+            visitor.chunk(&info, &items, &status);
+            if !self.options.resync {
+                return Ok(None);
+            }
+            search_from = search_from.max(floor);
+            let found = self.find_next_record(search_from)?;
+            return Ok(found.map(Pass::resumed));
+        }
+        if !self.options.resync {
+            visitor.damage(&damage);
+            return Ok(None);
+        }
+        let found = self.find_next_record(search_from)?;
+        damage.resumed_at = found;
+        damage.skipped_bytes = found.unwrap_or(self.file_len).saturating_sub(offset);
+        visitor.damage(&damage);
+        Ok(found.map(Pass::resumed))
+    }
+
+    /// The opcode and length at `offset`, if 9 bytes are there.
+    fn peek_prefix(&mut self, offset: u64) -> Result<Option<(u8, u64)>, std::io::Error> {
+        if offset.saturating_add(RECORD_PREFIX_LEN) > self.file_len {
+            return Ok(None);
+        }
+        let mut prefix = [0u8; RECORD_PREFIX_LEN as usize];
+        self.source.seek(SeekFrom::Start(offset))?;
+        self.source.read_exact(&mut prefix)?;
+        Ok(Some(split_prefix(&prefix)))
+    }
+
+    /// Decodes what is left of a chunk that runs past the end of the file. Returns the chunk, its records, its
+    /// status, and the first offset after the records that were read as plain bytes (for an uncompressed
+    /// chunk, so that resynchronisation does not read them twice).
+    fn salvage_truncated_chunk(
+        &mut self,
+        offset: u64,
+        damage: &Damage,
+    ) -> Result<(ChunkInfo, Vec<ChunkItem>, ChunkStatus, u64), std::io::Error> {
+        let tail_len = self.file_len - offset;
+        let mut bytes = vec![0u8; usize::try_from(tail_len).unwrap_or(usize::MAX)];
+        self.source.seek(SeekFrom::Start(offset))?;
+        self.source.read_exact(&mut bytes)?;
+        let (items, status) = expand_chunk(offset, &bytes, true);
+        let status = match status {
+            ChunkStatus::Ok | ChunkStatus::Truncated(_) => ChunkStatus::Truncated(Damage {
+                kind: damage.kind,
+                at: damage.at,
+                detail: damage.detail.clone(),
+                resumed_at: None,
+                skipped_bytes: 0,
+            }),
+            bad @ ChunkStatus::Bad(_) => bad,
+        };
+        let uncompressed = bytes
+            .get(9 + 28..9 + 32)
+            .is_some_and(|b| b.iter().all(|&byte| byte == 0));
+        let floor = if uncompressed {
+            offset
+                + RECORD_PREFIX_LEN
+                + CHUNK_FIXED_HEADER_LEN
+                + items.iter().map(|i| RECORD_PREFIX_LEN + i.len).sum::<u64>()
+        } else {
+            offset + 1
+        };
+        let info = ChunkInfo {
+            offset,
+            record_len: tail_len,
+            header: None,
+        };
+        Ok((info, items, status, floor))
+    }
+
+    /// The first offset at or after `from` where a valid record starts (see the module docs).
+    fn find_next_record(&mut self, from: u64) -> Result<Option<u64>, std::io::Error> {
+        let mut window = vec![0u8; RESYNC_WINDOW];
+        let mut start = from;
+        while start.saturating_add(RECORD_PREFIX_LEN) <= self.file_len {
+            let want = usize::try_from((self.file_len - start).min(RESYNC_WINDOW as u64))
+                .expect("invariant: window fits in usize");
+            self.source.seek(SeekFrom::Start(start))?;
+            self.source.read_exact(&mut window[..want])?;
+            let scannable = want.saturating_sub(RECORD_PREFIX_LEN as usize - 1);
+            for i in 0..scannable {
+                let at = start + i as u64;
+                let (opcode, len) = split_prefix(&window[i..i + RECORD_PREFIX_LEN as usize]);
+                if !self.plausible_prefix(at, opcode, len) {
+                    continue;
+                }
+                if self.valid_record_at(at)? {
+                    return Ok(Some(at));
+                }
+            }
+            if scannable == 0 {
+                break;
+            }
+            start += scannable as u64;
+        }
+        Ok(None)
+    }
+
+    /// A known opcode and a length that fits in the file (cheap filter).
+    fn plausible_prefix(&self, at: u64, opcode: u8, len: u64) -> bool {
+        let known = matches!(opcode, op::HEADER..=op::DATA_END);
+        let fits = at
+            .checked_add(RECORD_PREFIX_LEN)
+            .and_then(|o| o.checked_add(len))
+            .is_some_and(|end| end <= self.file_len);
+        let footer_ok = opcode != op::FOOTER || at + RECORD_PREFIX_LEN + len + MAGIC_LEN == self.file_len;
+        let header_ok = opcode != op::HEADER || at == MAGIC_LEN;
+        known && fits && footer_ok && header_ok
+    }
+
+    /// The record at `at` parses (a chunk: expands cleanly) and what follows it is plausible too.
+    fn valid_record_at(&mut self, at: u64) -> Result<bool, std::io::Error> {
+        let Some((opcode, len)) = self.peek_prefix(at)? else {
+            return Ok(false);
+        };
+        let body_len = usize::try_from(len).unwrap_or(usize::MAX);
+        let mut record = vec![0u8; RECORD_PREFIX_LEN as usize + body_len];
+        self.source.seek(SeekFrom::Start(at))?;
+        self.source.read_exact(&mut record)?;
+        let body = &record[RECORD_PREFIX_LEN as usize..];
+        let parses = if opcode == op::CHUNK {
+            matches!(expand_chunk(at, &record, false).1, ChunkStatus::Ok)
+        } else {
+            mcap::parse_record(opcode, body).is_ok()
+        };
+        if !parses {
+            return Ok(false);
+        }
+        let end = at + RECORD_PREFIX_LEN + len;
+        if end == self.file_len || (opcode == op::FOOTER && end + MAGIC_LEN == self.file_len) {
+            return Ok(true);
+        }
+        Ok(match self.peek_prefix(end)? {
+            Some((next_opcode, next_len)) => self.plausible_prefix(end, next_opcode, next_len),
+            None => true,
+        })
+    }
+}
+
+fn split_prefix(prefix: &[u8]) -> (u8, u64) {
+    let len = u64::from_le_bytes(prefix[1..9].try_into().expect("invariant: 9-byte prefix"));
+    (prefix[0], len)
+}
+
+fn read_retrying<R: Read>(source: &mut R, buf: &mut [u8]) -> Result<usize, std::io::Error> {
+    loop {
+        match source.read(buf) {
+            Err(err) if err.kind() == std::io::ErrorKind::Interrupted => {}
+            other => return other,
+        }
+    }
+}
+
+/// Expands one chunk record (`bytes`: opcode, length and body, possibly cut short) into its records.
+///
+/// `truncated` says the bytes stop before the record's end; the records read up to the cut are returned
+/// with [`ChunkStatus::Ok`] (the caller turns it into `Truncated`).
+#[must_use]
+pub fn expand_chunk(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkItem>, ChunkStatus) {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_emit_chunks(false)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(chunk_record_limit(bytes)),
+    );
+    let mut rest = bytes;
+    let mut items = Vec::new();
+    let mut inner_offset = 0u64;
+    let mut bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
+        kind,
+        at: Location {
+            offset,
+            chunk_offset: inner,
+        },
+        detail,
+        resumed_at: None,
+        skipped_bytes: 0,
+    };
+    loop {
+        match reader.next_event() {
+            None => return (items, ChunkStatus::Ok),
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Some(Ok(LinearReadEvent::Record { data, opcode })) => {
+                let len = data.len() as u64;
+                let at = Location {
+                    offset,
+                    chunk_offset: Some(inner_offset),
+                };
+                inner_offset += RECORD_PREFIX_LEN + len;
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => items.push(ChunkItem {
+                        at,
+                        len,
+                        record: record.into_owned(),
+                    }),
+                    Err(error) => {
+                        let detail = format!("{} record inside chunk: {error}", opcode_name(opcode));
+                        return (
+                            items,
+                            ChunkStatus::Bad(bad(DamageKind::BadRecord, detail, at.chunk_offset)),
+                        );
+                    }
+                }
+            }
+            Some(Err(error)) => {
+                if truncated && matches!(error, McapError::UnexpectedEof) {
+                    return (items, ChunkStatus::Ok);
+                }
+                let kind = match error {
+                    McapError::BadChunkCrc { .. } => DamageKind::BadChunkCrc,
+                    McapError::UnsupportedCompression(_) => DamageKind::UnsupportedCompression,
+                    _ => DamageKind::BadChunkData,
+                };
+                let inner = (kind != DamageKind::BadChunkCrc).then_some(inner_offset);
+                return (items, ChunkStatus::Bad(bad(kind, error.to_string(), inner)));
+            }
+        }
+    }
+}
+
+/// The largest uncompressed chunk this reader accepts: memory is bounded by the largest chunk, and a corrupt
+/// header must not make it allocate more than this.
+pub const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
+
+/// An upper bound for any record inside a chunk, so that a corrupt length cannot make the reader allocate more
+/// than the chunk can hold: the record bytes for an uncompressed chunk, else its declared uncompressed size
+/// (at most [`MAX_CHUNK_UNCOMPRESSED_BYTES`]).
+fn chunk_record_limit(bytes: &[u8]) -> usize {
+    let field = |range: std::ops::Range<usize>| {
+        bytes.get(range).map_or(0, |b| {
+            b.iter().rev().fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
+        })
+    };
+    let compression_len = field(9 + 28..9 + 32);
+    let limit = if compression_len == 0 {
+        bytes.len() as u64
+    } else {
+        field(9 + 16..9 + 24).clamp(bytes.len() as u64, MAX_CHUNK_UNCOMPRESSED_BYTES)
+    };
+    usize::try_from(limit.max(1)).unwrap_or(usize::MAX)
+}
+
+/// The record type name used in reports (the spec's names).
+#[must_use]
+pub fn opcode_name(opcode: u8) -> &'static str {
+    match opcode {
+        op::HEADER => "Header",
+        op::FOOTER => "Footer",
+        op::SCHEMA => "Schema",
+        op::CHANNEL => "Channel",
+        op::MESSAGE => "Message",
+        op::CHUNK => "Chunk",
+        op::MESSAGE_INDEX => "MessageIndex",
+        op::CHUNK_INDEX => "ChunkIndex",
+        op::ATTACHMENT => "Attachment",
+        op::ATTACHMENT_INDEX => "AttachmentIndex",
+        op::STATISTICS => "Statistics",
+        op::METADATA => "Metadata",
+        op::METADATA_INDEX => "MetadataIndex",
+        op::SUMMARY_OFFSET => "SummaryOffset",
+        op::DATA_END => "DataEnd",
+        0x80..=0xFF => "private",
+        _ => "reserved",
+    }
+}
