@@ -264,11 +264,15 @@ impl Doctor {
         let opcode = record.opcode();
         if !matches!(opcode, op::FOOTER) {
             self.summary_start.get_or_insert(offset);
-            let group = self.summary_groups.entry(opcode).or_insert((offset, 0));
-            if group.0 + group.1 != offset {
+            let contiguous = {
+                let group = self.summary_groups.entry(opcode).or_insert((offset, 0));
+                let contiguous = group.0 + group.1 == offset;
+                group.1 = offset + 9 + len - group.0;
+                contiguous
+            };
+            if !contiguous {
                 self.warn(Check::SummaryOffset, Some(Location::file(offset)), format!("{} records of the summary are not all in one group", opcode_name(opcode)));
             }
-            group.1 = offset + 9 + len - group.0;
         }
         match record {
             Record::Schema { header, data } => {

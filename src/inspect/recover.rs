@@ -148,7 +148,13 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
             })
             .map_err(write_err)?;
         salvage.writer.finish().map_err(write_err)?;
-        drop(salvage.writer);
+        salvage
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| write_err(e.into_error().into()))?
+            .sync_all()
+            .map_err(|e| write_err(e.into()))?;
         let verified = verify(&tmp, &salvage.report_counts)?;
         Ok(RecoverReport {
             config: config.clone(),
@@ -207,7 +213,8 @@ fn verify(path: &Path, written: &RecordCounts) -> Result<RecordCounts, InspectEr
         channels: census.channels.len() as u64,
         messages: census.message_count,
         attachments: census.attachments.len() as u64,
-        metadata: census.metadata.len() as u64 - 1,
+        // Without the recover metadata record the counts cannot match: `u64::MAX` makes sure they do not.
+        metadata: (census.metadata.len() as u64).checked_sub(1).unwrap_or(u64::MAX),
     };
     if got != *written || stats.message_count != written.messages {
         return Err(InspectError::Verify {
@@ -312,7 +319,7 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
                     create_time: header.create_time,
                     name: header.name.clone(),
                     media_type: header.media_type.clone(),
-                    data: std::borrow::Cow::Borrowed(data),
+                    data: std::borrow::Cow::Borrowed(&data[..]),
                 })
             }
             Record::Metadata(m) => {

@@ -186,8 +186,10 @@ fn from_summary(file: &mut McapFile, read: &SummaryRead) -> Result<InspectReport
             image: None,
             image_error: None,
         };
-        if let Some(schema) = channel.schema.as_ref().filter(|s| is_image_schema(&s.name, &s.encoding)) {
-            if count > 0 {
+        if let Some(schema) = channel.schema.as_ref().filter(|s| is_image_schema(&s.name, &s.encoding))
+            && count > 0
+        {
+            {
                 let mut first: Option<Vec<u8>> = None;
                 let options = IndexedReaderOptions::new()
                     .with_order(ReadOrder::File)

@@ -14,7 +14,7 @@ use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::Serialize;
 
-use super::{Location, ReadError};
+use super::Location;
 
 /// Opcode + record length prefix of every MCAP record.
 pub const RECORD_PREFIX_LEN: u64 = 9;
@@ -577,7 +577,7 @@ pub fn expand_chunk(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkIte
     let mut rest = bytes;
     let mut items = Vec::new();
     let mut inner_offset = 0u64;
-    let mut bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
+    let bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
         kind,
         at: Location {
             offset,
