@@ -39,7 +39,9 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if let (Some(s), Some(e)) = (args.start, args.end)
         && e < s
     {
-        return Err(super::usage(anyhow::anyhow!("--end ({e}) is before --start ({s})")));
+        return Err(super::usage(anyhow::anyhow!(
+            "--end ({e}) is before --start ({s})"
+        )));
     }
     let config = CatConfig {
         topics: (!args.topics.is_empty()).then(|| args.topics.into_iter().collect::<BTreeSet<_>>()),
@@ -52,23 +54,39 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::with_capacity(256 * 1024, stdout.lock());
     let summary = match cat_file(&args.path, &config, &mut out) {
-        Err(snakefarm::inspect::InspectError::Output(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+        Err(snakefarm::inspect::InspectError::Output(e))
+            if e.kind() == std::io::ErrorKind::BrokenPipe =>
+        {
             return Ok(Outcome::Ok);
         }
         other => other.with_context(|| format!("cannot read {}", args.path.display()))?,
     };
     for d in &summary.damage {
-        tracing::warn!("{}: {:?} at {}: {}", args.path.display(), d.kind, d.at, d.detail);
+        tracing::warn!(
+            "{}: {:?} at {}: {}",
+            args.path.display(),
+            d.kind,
+            d.at,
+            d.detail
+        );
     }
     if summary.decode_errors > 0 {
-        tracing::warn!("{} messages could not be decoded (printed as base64)", summary.decode_errors);
+        tracing::warn!(
+            "{} messages could not be decoded (printed as base64)",
+            summary.decode_errors
+        );
     }
     if summary.messages_without_channel > 0 {
-        tracing::warn!("{} messages on unknown channels were skipped", summary.messages_without_channel);
+        tracing::warn!(
+            "{} messages on unknown channels were skipped",
+            summary.messages_without_channel
+        );
     }
-    Ok(if summary.damage.is_empty() && summary.messages_without_channel == 0 {
-        Outcome::Ok
-    } else {
-        Outcome::DataDropped
-    })
+    Ok(
+        if summary.damage.is_empty() && summary.messages_without_channel == 0 {
+            Outcome::Ok
+        } else {
+            Outcome::DataDropped
+        },
+    )
 }

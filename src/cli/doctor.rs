@@ -22,11 +22,15 @@ pub struct DoctorArgs {
 }
 
 pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    let config = DoctorConfig {
-        strict_order: args.strict_order,
-    };
-    let report = doctor_file(&args.path, &config).with_context(|| format!("cannot check {}", args.path.display()))?;
-    let text = if args.json {
+    let DoctorArgs {
+        path,
+        json,
+        strict_order,
+    } = args;
+    let config = DoctorConfig { strict_order };
+    let report =
+        doctor_file(&path, &config).with_context(|| format!("cannot check {}", path.display()))?;
+    let text = if json {
         serde_json::to_string_pretty(&report)?
     } else {
         render::doctor_text(&report)

@@ -22,13 +22,14 @@ pub struct InspectArgs {
 }
 
 pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    let files = mcap_files(&args.paths).map_err(super::usage)?;
-    let config = InspectConfig { force_scan: args.scan };
+    let InspectArgs { paths, json, scan } = args;
+    let files = mcap_files(&paths).map_err(super::usage)?;
+    let config = InspectConfig { force_scan: scan };
     let bar = super::progress_bar(global, files.len() as u64, "files");
     let set = inspect_files(&files, &config, || bar.inc(1));
     bar.finish_and_clear();
-    let single = args.paths.len() == 1 && files.len() == 1 && args.paths[0].is_file();
-    let text = match (args.json, single) {
+    let single = paths.len() == 1 && files.len() == 1 && paths[0].is_file();
+    let text = match (json, single) {
         (true, true) if set.failures.is_empty() => serde_json::to_string_pretty(&set.files[0])?,
         (true, _) => serde_json::to_string_pretty(&set)?,
         (false, true) if set.failures.is_empty() => render::inspect_text(&set.files[0]),
@@ -85,7 +86,13 @@ pub(super) fn print_stdout(text: &str) -> std::io::Result<()> {
     let mut out = std::io::stdout().lock();
     let result = out
         .write_all(text.as_bytes())
-        .and_then(|()| if text.ends_with('\n') { Ok(()) } else { out.write_all(b"\n") })
+        .and_then(|()| {
+            if text.ends_with('\n') {
+                Ok(())
+            } else {
+                out.write_all(b"\n")
+            }
+        })
         .and_then(|()| out.flush());
     match result {
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),

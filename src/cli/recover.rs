@@ -33,12 +33,17 @@ pub struct RecoverArgs {
 
 pub fn run(args: RecoverArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if !args.input.is_file() {
-        return Err(super::usage(anyhow::anyhow!("{} is not a file", args.input.display())));
+        return Err(super::usage(anyhow::anyhow!(
+            "{} is not a file",
+            args.input.display()
+        )));
     }
     if args.output.exists() {
         let same = fs_err::canonicalize(&args.output)? == fs_err::canonicalize(&args.input)?;
         if same {
-            return Err(super::usage(anyhow::anyhow!("the output must not be the input")));
+            return Err(super::usage(anyhow::anyhow!(
+                "the output must not be the input"
+            )));
         }
         if !args.force {
             return Err(super::usage(anyhow::anyhow!(
@@ -48,7 +53,9 @@ pub fn run(args: RecoverArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         }
     }
     if args.chunk_size_bytes == 0 {
-        return Err(super::usage(anyhow::anyhow!("--chunk-size-bytes must be positive")));
+        return Err(super::usage(anyhow::anyhow!(
+            "--chunk-size-bytes must be positive"
+        )));
     }
     let config = RecoverConfig {
         input: args.input,
@@ -56,7 +63,8 @@ pub fn run(args: RecoverArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         zstd_level: args.zstd_level,
         chunk_size_bytes: args.chunk_size_bytes,
     };
-    let report = recover_file(&config).with_context(|| format!("cannot recover {}", config.input.display()))?;
+    let report = recover_file(&config)
+        .with_context(|| format!("cannot recover {}", config.input.display()))?;
     let text = if args.json {
         serde_json::to_string_pretty(&report)?
     } else {

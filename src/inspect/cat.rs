@@ -11,7 +11,9 @@ use mcap::read::ChannelAccumulator;
 use mcap::records::Record;
 use serde::{Deserialize, Serialize};
 
-use crate::recording::reader::{ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor};
+use crate::recording::reader::{
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
+};
 
 use super::InspectError;
 use super::decode::{Decoded, Decoder};
@@ -68,7 +70,11 @@ struct Line<'a> {
 }
 
 /// Writes the messages of `path` selected by `config` to `out`.
-pub fn cat_file(path: &Path, config: &CatConfig, out: &mut impl Write) -> Result<CatSummary, InspectError> {
+pub fn cat_file(
+    path: &Path,
+    config: &CatConfig,
+    out: &mut impl Write,
+) -> Result<CatSummary, InspectError> {
     let mut file = McapFile::open(path)?;
     let mut cat = Cat {
         config,
@@ -124,23 +130,31 @@ impl<W: Write> Cat<'_, W> {
 
     fn message(&mut self, header: &mcap::records::MessageHeader, data: &[u8]) {
         let t = header.log_time;
-        if self.config.start_ns.is_some_and(|s| t < s) || self.config.end_ns.is_some_and(|e| t >= e) {
+        if self.config.start_ns.is_some_and(|s| t < s) || self.config.end_ns.is_some_and(|e| t >= e)
+        {
             return;
         }
         let Some(channel) = self.channels.get(header.channel_id) else {
             self.summary.messages_without_channel += 1;
             return;
         };
-        if self.config.topics.as_ref().is_some_and(|topics| !topics.contains(&channel.topic)) {
+        if self
+            .config
+            .topics
+            .as_ref()
+            .is_some_and(|topics| !topics.contains(&channel.topic))
+        {
             return;
         }
         let schema = channel.schema.as_deref();
-        let (message, decode_error) = match self.decoder.decode(&channel.message_encoding, schema, data) {
-            Ok(m) => (m, None),
-            Err(e) => (None, Some(e.to_string())),
-        };
-        let message_base64 =
-            message.is_none().then(|| base64::engine::general_purpose::STANDARD.encode(data));
+        let (message, decode_error) =
+            match self.decoder.decode(&channel.message_encoding, schema, data) {
+                Ok(m) => (m, None),
+                Err(e) => (None, Some(e.to_string())),
+            };
+        let message_base64 = message
+            .is_none()
+            .then(|| base64::engine::general_purpose::STANDARD.encode(data));
         if decode_error.is_some() {
             self.summary.decode_errors += 1;
         }
@@ -156,7 +170,8 @@ impl<W: Write> Cat<'_, W> {
             decode_error,
         };
         self.line.clear();
-        serde_json::to_writer(&mut self.line, &line).expect("invariant: a line serializes to a Vec");
+        serde_json::to_writer(&mut self.line, &line)
+            .expect("invariant: a line serializes to a Vec");
         self.line.push(b'\n');
         if let Err(e) = self.out.write_all(&self.line) {
             self.error = Some(e);

@@ -103,11 +103,7 @@ impl Census {
     /// Takes in one record of the data section.
     pub fn data_record(&mut self, at: Location, record: &Record<'_>) {
         match record {
-            Record::Header(h) => {
-                if self.header.is_none() {
-                    self.header = Some(h.clone());
-                }
-            }
+            Record::Header(h) if self.header.is_none() => self.header = Some(h.clone()),
             Record::Schema { header, data } => {
                 self.schemas.entry(header.id).or_insert_with(|| SchemaSeen {
                     name: header.name.clone(),
@@ -132,17 +128,22 @@ impl Census {
                     None => (t, t),
                     Some((a, b)) => (a.min(t), b.max(t)),
                 });
-                let count = self.per_channel.entry(header.channel_id).or_insert(ChannelCount {
-                    message_count: 0,
-                    first_log_time_ns: t,
-                    last_log_time_ns: t,
-                });
+                let count = self
+                    .per_channel
+                    .entry(header.channel_id)
+                    .or_insert(ChannelCount {
+                        message_count: 0,
+                        first_log_time_ns: t,
+                        last_log_time_ns: t,
+                    });
                 count.message_count += 1;
                 count.first_log_time_ns = count.first_log_time_ns.min(t);
                 count.last_log_time_ns = count.last_log_time_ns.max(t);
-                if !self.first_image_message.contains_key(&header.channel_id) && self.is_image_channel(header.channel_id)
+                if !self.first_image_message.contains_key(&header.channel_id)
+                    && self.is_image_channel(header.channel_id)
                 {
-                    self.first_image_message.insert(header.channel_id, data.to_vec());
+                    self.first_image_message
+                        .insert(header.channel_id, data.to_vec());
                 }
             }
             Record::Attachment { header, data, .. } => self.attachments.push(AttachmentSeen {

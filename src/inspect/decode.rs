@@ -53,10 +53,14 @@ pub struct Decoder {
 
 impl Decoder {
     /// The descriptor of `schema`'s message type.
-    pub fn descriptor(&mut self, schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, DecodeError> {
-        let entry = self.descriptors.entry(schema.id).or_insert_with(|| {
-            descriptor_of(schema).map_err(|e| e.to_string())
-        });
+    pub fn descriptor(
+        &mut self,
+        schema: &mcap::Schema<'_>,
+    ) -> Result<MessageDescriptor, DecodeError> {
+        let entry = self
+            .descriptors
+            .entry(schema.id)
+            .or_insert_with(|| descriptor_of(schema).map_err(|e| e.to_string()));
         match entry {
             Ok(d) => Ok(d.clone()),
             // Re-derive the typed error (cheap, only on the failure path).
@@ -75,11 +79,12 @@ impl Decoder {
         match (message_encoding, schema) {
             (PROTOBUF, Some(schema)) if schema.encoding == PROTOBUF => {
                 let descriptor = self.descriptor(schema)?;
-                let message =
-                    DynamicMessage::decode(descriptor, data).map_err(|source| DecodeError::Protobuf {
+                let message = DynamicMessage::decode(descriptor, data).map_err(|source| {
+                    DecodeError::Protobuf {
                         name: schema.name.clone(),
                         source,
-                    })?;
+                    }
+                })?;
                 Ok(Some(Decoded::Protobuf(message)))
             }
             (JSON, _) => serde_json::from_slice(data)
@@ -91,11 +96,12 @@ impl Decoder {
 }
 
 fn descriptor_of(schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, DecodeError> {
-    let pool = DescriptorPool::decode(schema.data.as_ref()).map_err(|source| DecodeError::Descriptor {
-        schema_id: schema.id,
-        name: schema.name.clone(),
-        source,
-    })?;
+    let pool =
+        DescriptorPool::decode(schema.data.as_ref()).map_err(|source| DecodeError::Descriptor {
+            schema_id: schema.id,
+            name: schema.name.clone(),
+            source,
+        })?;
     pool.get_message_by_name(&schema.name)
         .ok_or_else(|| DecodeError::MissingType {
             schema_id: schema.id,
@@ -124,12 +130,17 @@ pub struct ImageInfo {
 }
 
 /// Decodes the first frame of an image channel through its descriptor.
-pub fn image_info(decoder: &mut Decoder, schema: &mcap::Schema<'_>, data: &[u8]) -> Result<ImageInfo, DecodeError> {
+pub fn image_info(
+    decoder: &mut Decoder,
+    schema: &mcap::Schema<'_>,
+    data: &[u8],
+) -> Result<ImageInfo, DecodeError> {
     let descriptor = decoder.descriptor(schema)?;
-    let message = DynamicMessage::decode(descriptor, data).map_err(|source| DecodeError::Protobuf {
-        name: schema.name.clone(),
-        source,
-    })?;
+    let message =
+        DynamicMessage::decode(descriptor, data).map_err(|source| DecodeError::Protobuf {
+            name: schema.name.clone(),
+            source,
+        })?;
     let u32_field = |name: &str| message.get_field_by_name(name).and_then(|v| v.as_u32());
     let str_field = |name: &str| {
         message
@@ -209,7 +220,10 @@ mod tests {
         let v = d.decode(JSON, None, br#"{"a":1}"#).unwrap().unwrap();
         assert_eq!(serde_json::to_string(&v).unwrap(), r#"{"a":1}"#);
         assert!(d.decode("cdr", None, b"\x00\x01").unwrap().is_none());
-        assert!(matches!(d.decode(JSON, None, b"{"), Err(DecodeError::Json(_))));
+        assert!(matches!(
+            d.decode(JSON, None, b"{"),
+            Err(DecodeError::Json(_))
+        ));
     }
 
     #[test]
@@ -220,6 +234,10 @@ mod tests {
             encoding: PROTOBUF.into(),
             data: vec![0xff, 0xff, 0xff].into(),
         };
-        assert!(Decoder::default().decode(PROTOBUF, Some(&schema), b"").is_err());
+        assert!(
+            Decoder::default()
+                .decode(PROTOBUF, Some(&schema), b"")
+                .is_err()
+        );
     }
 }

@@ -8,8 +8,8 @@ use mcap::records::{ChunkIndex, Record, op};
 use serde::{Deserialize, Serialize};
 
 use crate::recording::reader::{
-    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, Location, McapFile, ScanOptions, ScanVisitor,
-    opcode_name,
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, Location, McapFile, ScanOptions,
+    ScanVisitor, opcode_name,
 };
 
 use super::InspectError;
@@ -109,12 +109,19 @@ pub fn doctor_file(path: &Path, config: &DoctorConfig) -> Result<DoctorReport, I
     };
     let end = file.scan(ScanOptions::STRICT, &mut doctor)?;
     if !end.clean && !doctor.census.damage.iter().any(|d| is_fatal(d.kind)) {
-        doctor.error(Check::Structure, Some(Location::file(end.file_len)), "the file ends before its footer and end magic".into());
+        doctor.error(
+            Check::Structure,
+            Some(Location::file(end.file_len)),
+            "the file ends before its footer and end magic".into(),
+        );
     }
     doctor.finish();
     let mut problems = doctor.problems;
-    problems.sort_by(|a, b| (a.severity, a.at).cmp(&(b.severity, b.at)));
-    let error_count = problems.iter().filter(|p| p.severity == Severity::Error).count() as u64;
+    problems.sort_by_key(|p| (p.severity, p.at));
+    let error_count = problems
+        .iter()
+        .filter(|p| p.severity == Severity::Error)
+        .count() as u64;
     Ok(DoctorReport {
         path: path.to_owned(),
         file_size_bytes: end.file_len,
@@ -130,7 +137,11 @@ pub fn doctor_file(path: &Path, config: &DoctorConfig) -> Result<DoctorReport, I
 fn is_fatal(kind: DamageKind) -> bool {
     matches!(
         kind,
-        DamageKind::Truncated | DamageKind::RecordPastEnd | DamageKind::BadRecord | DamageKind::BadStartMagic | DamageKind::BadEndMagic
+        DamageKind::Truncated
+            | DamageKind::RecordPastEnd
+            | DamageKind::BadRecord
+            | DamageKind::BadStartMagic
+            | DamageKind::BadEndMagic
     )
 }
 
@@ -198,17 +209,37 @@ impl Doctor {
         match record {
             Record::Schema { header, data } => {
                 if header.id == 0 {
-                    self.error(Check::SchemaIds, Some(at), format!("schema `{}` has id 0, which is invalid", header.name));
+                    self.error(
+                        Check::SchemaIds,
+                        Some(at),
+                        format!("schema `{}` has id 0, which is invalid", header.name),
+                    );
                 } else if let Some(first) = self.census.schemas.get(&header.id)
-                    && (first.name != header.name || first.encoding != header.encoding || first.data != data.as_ref())
+                    && (first.name != header.name
+                        || first.encoding != header.encoding
+                        || first.data != data.as_ref())
                 {
                     let first_at = first.at;
-                    self.error(Check::SchemaIds, Some(at), format!("schema {} is redefined differently (first at {first_at})", header.id));
+                    self.error(
+                        Check::SchemaIds,
+                        Some(at),
+                        format!(
+                            "schema {} is redefined differently (first at {first_at})",
+                            header.id
+                        ),
+                    );
                 }
             }
             Record::Channel(c) => {
                 if c.schema_id != 0 && !self.census.schemas.contains_key(&c.schema_id) {
-                    self.error(Check::ChannelIds, Some(at), format!("channel {} `{}` refers to schema {}, which is not defined before it", c.id, c.topic, c.schema_id));
+                    self.error(
+                        Check::ChannelIds,
+                        Some(at),
+                        format!(
+                            "channel {} `{}` refers to schema {}, which is not defined before it",
+                            c.id, c.topic, c.schema_id
+                        ),
+                    );
                 }
                 if let Some(first) = self.census.channels.get(&c.id)
                     && (first.topic != c.topic
@@ -217,45 +248,98 @@ impl Doctor {
                         || first.metadata != c.metadata)
                 {
                     let first_at = first.at;
-                    self.error(Check::ChannelIds, Some(at), format!("channel {} is redefined differently (first at {first_at})", c.id));
+                    self.error(
+                        Check::ChannelIds,
+                        Some(at),
+                        format!(
+                            "channel {} is redefined differently (first at {first_at})",
+                            c.id
+                        ),
+                    );
                 }
             }
             Record::Message { header, .. } => {
                 if !self.census.channels.contains_key(&header.channel_id) {
-                    self.error(Check::MessageChannel, Some(at), format!("message (sequence {}) on channel {}, which is not defined before it", header.sequence, header.channel_id));
+                    self.error(
+                        Check::MessageChannel,
+                        Some(at),
+                        format!(
+                            "message (sequence {}) on channel {}, which is not defined before it",
+                            header.sequence, header.channel_id
+                        ),
+                    );
                 }
                 if let Some(&last) = self.last_log_time.get(&header.channel_id)
                     && header.log_time < last
                 {
-                    let message = format!("log time {} on channel {} is before the previous one ({last})", header.log_time, header.channel_id);
+                    let message = format!(
+                        "log time {} on channel {} is before the previous one ({last})",
+                        header.log_time, header.channel_id
+                    );
                     if self.config.strict_order {
                         self.error(Check::MessageOrder, Some(at), message);
                     } else {
                         self.warn(Check::MessageOrder, Some(at), message);
                     }
                 }
-                self.last_log_time.insert(header.channel_id, header.log_time);
+                self.last_log_time
+                    .insert(header.channel_id, header.log_time);
             }
             Record::Header(_) if self.first_record_seen || in_chunk => {
-                self.error(Check::Structure, Some(at), "a header record that is not the first record".into());
+                self.error(
+                    Check::Structure,
+                    Some(at),
+                    "a header record that is not the first record".into(),
+                );
             }
-            Record::Chunk { .. } | Record::DataEnd(_) | Record::Footer(_) | Record::Attachment { .. } | Record::Metadata(_) | Record::MessageIndex(_)
+            Record::Chunk { .. }
+            | Record::DataEnd(_)
+            | Record::Footer(_)
+            | Record::Attachment { .. }
+            | Record::Metadata(_)
+            | Record::MessageIndex(_)
                 if in_chunk =>
             {
-                self.error(Check::Opcode, Some(at), format!("a {} record inside a chunk", opcode_name(record.opcode())));
+                self.error(
+                    Check::Opcode,
+                    Some(at),
+                    format!("a {} record inside a chunk", opcode_name(record.opcode())),
+                );
             }
             Record::Unknown { opcode, .. } if *opcode < 0x80 => {
-                self.error(Check::Opcode, Some(at), format!("reserved opcode {opcode:#04x}"));
+                self.error(
+                    Check::Opcode,
+                    Some(at),
+                    format!("reserved opcode {opcode:#04x}"),
+                );
             }
-            Record::ChunkIndex(_) | Record::AttachmentIndex(_) | Record::MetadataIndex(_) | Record::Statistics(_) | Record::SummaryOffset(_) => {
-                self.warn(Check::Opcode, Some(at), format!("a {} record in the data section", opcode_name(record.opcode())));
+            Record::ChunkIndex(_)
+            | Record::AttachmentIndex(_)
+            | Record::MetadataIndex(_)
+            | Record::Statistics(_)
+            | Record::SummaryOffset(_) => {
+                self.warn(
+                    Check::Opcode,
+                    Some(at),
+                    format!(
+                        "a {} record in the data section",
+                        opcode_name(record.opcode())
+                    ),
+                );
             }
             _ => {}
         }
         if !self.first_record_seen && !in_chunk {
             self.first_record_seen = true;
             if !matches!(record, Record::Header(_)) {
-                self.error(Check::Structure, Some(at), format!("the first record is a {}, not a header", opcode_name(record.opcode())));
+                self.error(
+                    Check::Structure,
+                    Some(at),
+                    format!(
+                        "the first record is a {}, not a header",
+                        opcode_name(record.opcode())
+                    ),
+                );
             }
         }
     }
@@ -271,12 +355,22 @@ impl Doctor {
                 contiguous
             };
             if !contiguous {
-                self.warn(Check::SummaryOffset, Some(Location::file(offset)), format!("{} records of the summary are not all in one group", opcode_name(opcode)));
+                self.warn(
+                    Check::SummaryOffset,
+                    Some(Location::file(offset)),
+                    format!(
+                        "{} records of the summary are not all in one group",
+                        opcode_name(opcode)
+                    ),
+                );
             }
         }
         match record {
             Record::Schema { header, data } => {
-                self.summary_schemas.insert(header.id, (header.name.clone(), header.encoding.clone(), data.to_vec()));
+                self.summary_schemas.insert(
+                    header.id,
+                    (header.name.clone(), header.encoding.clone(), data.to_vec()),
+                );
             }
             Record::Channel(c) => {
                 self.summary_channels.insert(c.id, c.clone());
@@ -287,11 +381,25 @@ impl Doctor {
             Record::MetadataIndex(i) => self.metadata_indexes.push((offset, i.clone())),
             Record::SummaryOffset(s) => self.summary_offsets.push((offset, *s)),
             Record::Footer(f) => self.footer = Some((offset, *f)),
-            Record::Message { .. } | Record::Chunk { .. } | Record::Attachment { .. } | Record::Metadata(_) | Record::MessageIndex(_) | Record::Header(_) | Record::DataEnd(_) => {
-                self.error(Check::Opcode, Some(Location::file(offset)), format!("a {} record in the summary section", opcode_name(opcode)));
+            Record::Message { .. }
+            | Record::Chunk { .. }
+            | Record::Attachment { .. }
+            | Record::Metadata(_)
+            | Record::MessageIndex(_)
+            | Record::Header(_)
+            | Record::DataEnd(_) => {
+                self.error(
+                    Check::Opcode,
+                    Some(Location::file(offset)),
+                    format!("a {} record in the summary section", opcode_name(opcode)),
+                );
             }
             Record::Unknown { opcode, .. } if *opcode < 0x80 => {
-                self.error(Check::Opcode, Some(Location::file(offset)), format!("reserved opcode {opcode:#04x}"));
+                self.error(
+                    Check::Opcode,
+                    Some(Location::file(offset)),
+                    format!("reserved opcode {opcode:#04x}"),
+                );
             }
             Record::Unknown { .. } => {}
         }
@@ -300,7 +408,11 @@ impl Doctor {
     fn check_chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
         let at = Some(Location::file(info.offset));
         if let ChunkStatus::Bad(d) | ChunkStatus::Truncated(d) = status {
-            let check = if d.kind == DamageKind::BadRecord { Check::RecordFormat } else { Check::Chunk };
+            let check = if d.kind == DamageKind::BadRecord {
+                Check::RecordFormat
+            } else {
+                Check::Chunk
+            };
             self.error(check, Some(d.at), format!("chunk: {}", d.detail));
         }
         let Some(header) = &info.header else { return };
@@ -309,25 +421,46 @@ impl Doctor {
         }
         let records_len: u64 = items.iter().map(|i| 9 + i.len).sum();
         if records_len != header.uncompressed_size {
-            self.error(Check::Chunk, at, format!("chunk records take {records_len} bytes, its header says {}", header.uncompressed_size));
+            self.error(
+                Check::Chunk,
+                at,
+                format!(
+                    "chunk records take {records_len} bytes, its header says {}",
+                    header.uncompressed_size
+                ),
+            );
         }
         let bounds = items.iter().filter_map(|i| match &i.record {
             Record::Message { header, .. } => Some(header.log_time),
             _ => None,
         });
-        let (min, max) = bounds.fold((None::<u64>, None::<u64>), |(a, b), t| (Some(a.map_or(t, |a| a.min(t))), Some(b.map_or(t, |b| b.max(t)))));
+        let (min, max) = bounds.fold((None::<u64>, None::<u64>), |(a, b), t| {
+            (
+                Some(a.map_or(t, |a| a.min(t))),
+                Some(b.map_or(t, |b| b.max(t))),
+            )
+        });
         if let (Some(min), Some(max)) = (min, max)
             && (min != header.message_start_time || max != header.message_end_time)
         {
-            self.error(Check::Chunk, at, format!("chunk messages span log times {min}..={max}, its header says {}..={}", header.message_start_time, header.message_end_time));
+            self.error(
+                Check::Chunk,
+                at,
+                format!(
+                    "chunk messages span log times {min}..={max}, its header says {}..={}",
+                    header.message_start_time, header.message_end_time
+                ),
+            );
         }
         let mut per_channel: HashMap<u16, Vec<(u64, u64)>> = HashMap::new();
         for item in items {
             if let Record::Message { header, .. } = &item.record {
-                per_channel
-                    .entry(header.channel_id)
-                    .or_default()
-                    .push((header.log_time, item.at.chunk_offset.expect("invariant: records of a chunk have an inner offset")));
+                per_channel.entry(header.channel_id).or_default().push((
+                    header.log_time,
+                    item.at
+                        .chunk_offset
+                        .expect("invariant: records of a chunk have an inner offset"),
+                ));
             }
         }
         self.chunk_messages.insert(info.offset, per_channel);
@@ -346,9 +479,12 @@ impl Doctor {
     fn check_message_indexes(&mut self) {
         let mut problems = Vec::new();
         for (chunk, indexes) in &self.message_indexes {
-            let Some(actual) = self.chunk_messages.get(chunk) else { continue };
+            let Some(actual) = self.chunk_messages.get(chunk) else {
+                continue;
+            };
             for index in indexes {
-                let mut expected: Vec<(u64, u64)> = actual.get(&index.channel_id).cloned().unwrap_or_default();
+                let mut expected: Vec<(u64, u64)> =
+                    actual.get(&index.channel_id).cloned().unwrap_or_default();
                 let mut got = index.entries.clone();
                 expected.sort_unstable();
                 got.sort_unstable();
@@ -363,11 +499,18 @@ impl Doctor {
     }
 
     fn check_chunk_indexes(&mut self) {
-        let chunks: HashMap<u64, &crate::inspect::census::ChunkSeen> = self.census.chunks.iter().map(|c| (c.offset, c)).collect();
+        let chunks: HashMap<u64, &crate::inspect::census::ChunkSeen> =
+            self.census.chunks.iter().map(|c| (c.offset, c)).collect();
         let mut problems = Vec::new();
         for (at, index) in &self.chunk_indexes {
             let Some(chunk) = chunks.get(&index.chunk_start_offset) else {
-                problems.push((*at, format!("chunk index points to byte offset {}, where no chunk was read", index.chunk_start_offset)));
+                problems.push((
+                    *at,
+                    format!(
+                        "chunk index points to byte offset {}, where no chunk was read",
+                        index.chunk_start_offset
+                    ),
+                ));
                 continue;
             };
             if let Some(h) = &chunk.header {
@@ -381,7 +524,11 @@ impl Doctor {
                     problems.push((*at, format!("chunk index for the chunk at byte offset {} disagrees with the chunk's header", index.chunk_start_offset)));
                 }
             }
-            let listed: Vec<u64> = self.message_indexes.get(&index.chunk_start_offset).map(|v| v.iter().map(|m| m.at).collect()).unwrap_or_default();
+            let listed: Vec<u64> = self
+                .message_indexes
+                .get(&index.chunk_start_offset)
+                .map(|v| v.iter().map(|m| m.at).collect())
+                .unwrap_or_default();
             for (channel, offset) in &index.message_index_offsets {
                 if !listed.contains(offset) {
                     problems.push((*at, format!("chunk index says the message index of channel {channel} is at byte offset {offset}, where there is none")));
@@ -389,7 +536,11 @@ impl Doctor {
             }
         }
         if !self.chunk_indexes.is_empty() {
-            let indexed: Vec<u64> = self.chunk_indexes.iter().map(|(_, i)| i.chunk_start_offset).collect();
+            let indexed: Vec<u64> = self
+                .chunk_indexes
+                .iter()
+                .map(|(_, i)| i.chunk_start_offset)
+                .collect();
             for c in &self.census.chunks {
                 if !indexed.contains(&c.offset) {
                     problems.push((c.offset, "chunk has no chunk index in the summary".into()));
@@ -402,7 +553,9 @@ impl Doctor {
     }
 
     fn check_statistics(&mut self) {
-        let Some((at, s)) = self.statistics.clone() else { return };
+        let Some((at, s)) = self.statistics.clone() else {
+            return;
+        };
         let c = &self.census;
         let mut wrong = Vec::new();
         let mut cmp = |name: &str, said: u64, read: u64| {
@@ -411,22 +564,57 @@ impl Doctor {
             }
         };
         cmp("message_count", s.message_count, c.message_count);
-        cmp("schema_count", u64::from(s.schema_count), c.schemas.len() as u64);
-        cmp("channel_count", u64::from(s.channel_count), c.channels.len() as u64);
-        cmp("attachment_count", u64::from(s.attachment_count), c.attachments.len() as u64);
-        cmp("metadata_count", u64::from(s.metadata_count), c.metadata.len() as u64);
-        cmp("chunk_count", u64::from(s.chunk_count), c.chunks.len() as u64);
+        cmp(
+            "schema_count",
+            u64::from(s.schema_count),
+            c.schemas.len() as u64,
+        );
+        cmp(
+            "channel_count",
+            u64::from(s.channel_count),
+            c.channels.len() as u64,
+        );
+        cmp(
+            "attachment_count",
+            u64::from(s.attachment_count),
+            c.attachments.len() as u64,
+        );
+        cmp(
+            "metadata_count",
+            u64::from(s.metadata_count),
+            c.metadata.len() as u64,
+        );
+        cmp(
+            "chunk_count",
+            u64::from(s.chunk_count),
+            c.chunks.len() as u64,
+        );
         if let Some((start, end)) = c.log_time_bounds_ns {
             cmp("message_start_time", s.message_start_time, start);
             cmp("message_end_time", s.message_end_time, end);
         }
-        let read: BTreeMap<u16, u64> = c.per_channel.iter().map(|(k, v)| (*k, v.message_count)).collect();
-        let said: BTreeMap<u16, u64> = s.channel_message_counts.iter().filter(|(_, n)| **n > 0).map(|(k, v)| (*k, *v)).collect();
+        let read: BTreeMap<u16, u64> = c
+            .per_channel
+            .iter()
+            .map(|(k, v)| (*k, v.message_count))
+            .collect();
+        let said: BTreeMap<u16, u64> = s
+            .channel_message_counts
+            .iter()
+            .filter(|(_, n)| **n > 0)
+            .map(|(k, v)| (*k, *v))
+            .collect();
         if said != read {
-            wrong.push(format!("channel_message_counts: says {said:?}, read {read:?}"));
+            wrong.push(format!(
+                "channel_message_counts: says {said:?}, read {read:?}"
+            ));
         }
         for w in wrong {
-            self.error(Check::Statistics, Some(Location::file(at)), format!("statistics disagree with the data: {w}"));
+            self.error(
+                Check::Statistics,
+                Some(Location::file(at)),
+                format!("statistics disagree with the data: {w}"),
+            );
         }
     }
 
@@ -450,10 +638,14 @@ impl Doctor {
     }
 
     fn check_footer(&mut self) {
-        let Some((at, footer)) = self.footer else { return };
+        let Some((at, footer)) = self.footer else {
+            return;
+        };
         let loc = Some(Location::file(at));
         let expected_start = self.summary_start.unwrap_or(0);
-        if footer.summary_start != expected_start && !(footer.summary_start == 0 && self.summary_start.is_none()) {
+        if footer.summary_start != expected_start
+            && !(footer.summary_start == 0 && self.summary_start.is_none())
+        {
             self.error(Check::SummaryOffset, loc, format!("footer says the summary starts at byte offset {}, it starts at {expected_start}", footer.summary_start));
         }
         let first_offset_record = self.summary_offsets.first().map_or(0, |(o, _)| *o);
@@ -477,13 +669,23 @@ impl Doctor {
         for (id, (name, encoding, data)) in &self.summary_schemas {
             match self.census.schemas.get(id) {
                 Some(s) if s.name == *name && s.encoding == *encoding && s.data == *data => {}
-                _ => problems.push((Check::SchemaIds, format!("schema {id} of the summary differs from the data section's"))),
+                _ => problems.push((
+                    Check::SchemaIds,
+                    format!("schema {id} of the summary differs from the data section's"),
+                )),
             }
         }
         for (id, c) in &self.summary_channels {
             match self.census.channels.get(id) {
-                Some(s) if s.topic == c.topic && s.schema_id == c.schema_id && s.message_encoding == c.message_encoding && s.metadata == c.metadata => {}
-                _ => problems.push((Check::ChannelIds, format!("channel {id} of the summary differs from the data section's"))),
+                Some(s)
+                    if s.topic == c.topic
+                        && s.schema_id == c.schema_id
+                        && s.message_encoding == c.message_encoding
+                        && s.metadata == c.metadata => {}
+                _ => problems.push((
+                    Check::ChannelIds,
+                    format!("channel {id} of the summary differs from the data section's"),
+                )),
             }
         }
         let at = self.summary_start.map(Location::file);
@@ -504,20 +706,35 @@ impl ScanVisitor for Doctor {
         match record {
             Record::MessageIndex(index) => {
                 match self.last_chunk {
-                    Some(chunk) => self.message_indexes.entry(chunk).or_default().push(IndexedMessages {
-                        at: offset,
-                        channel_id: index.channel_id,
-                        entries: index.records.iter().map(|e| (e.log_time, e.offset)).collect(),
-                    }),
-                    None => self.error(Check::MessageIndex, Some(at), "a message index record before any chunk".into()),
+                    Some(chunk) => {
+                        self.message_indexes
+                            .entry(chunk)
+                            .or_default()
+                            .push(IndexedMessages {
+                                at: offset,
+                                channel_id: index.channel_id,
+                                entries: index
+                                    .records
+                                    .iter()
+                                    .map(|e| (e.log_time, e.offset))
+                                    .collect(),
+                            });
+                    }
+                    None => self.error(
+                        Check::MessageIndex,
+                        Some(at),
+                        "a message index record before any chunk".into(),
+                    ),
                 }
                 return;
             }
             Record::Attachment { header, .. } => {
-                self.attachment_offsets.insert(offset, (header.name.clone(), 9 + len));
+                self.attachment_offsets
+                    .insert(offset, (header.name.clone(), 9 + len));
             }
             Record::Metadata(m) => {
-                self.metadata_offsets.insert(offset, (m.name.clone(), 9 + len));
+                self.metadata_offsets
+                    .insert(offset, (m.name.clone(), 9 + len));
             }
             _ => {}
         }
@@ -530,10 +747,18 @@ impl ScanVisitor for Doctor {
         self.last_chunk = Some(info.offset);
         if !self.first_record_seen {
             self.first_record_seen = true;
-            self.error(Check::Structure, Some(Location::file(info.offset)), "the first record is a Chunk, not a header".into());
+            self.error(
+                Check::Structure,
+                Some(Location::file(info.offset)),
+                "the first record is a Chunk, not a header".into(),
+            );
         }
         if self.census.in_summary() {
-            self.error(Check::Opcode, Some(Location::file(info.offset)), "a Chunk record in the summary section".into());
+            self.error(
+                Check::Opcode,
+                Some(Location::file(info.offset)),
+                "a Chunk record in the summary section".into(),
+            );
         }
         if matches!(status, ChunkStatus::Ok) {
             for item in items {
@@ -554,13 +779,23 @@ impl ScanVisitor for Doctor {
             DamageKind::BadSummaryCrc => Check::SummaryCrc,
             DamageKind::BadAttachmentCrc => Check::Attachment,
             DamageKind::BadRecord => Check::RecordFormat,
-            DamageKind::BadChunkCrc | DamageKind::BadChunkData | DamageKind::UnsupportedCompression => Check::Chunk,
+            DamageKind::BadChunkCrc
+            | DamageKind::BadChunkData
+            | DamageKind::UnsupportedCompression => Check::Chunk,
             _ => Check::Structure,
         };
         let message = match damage.kind {
-            DamageKind::BadStartMagic => format!("the file does not start with the MCAP magic ({})", damage.detail),
-            DamageKind::Truncated => format!("the file ends inside a record or before the footer ({})", damage.detail),
-            DamageKind::RecordPastEnd => format!("a record runs past the end of the file ({})", damage.detail),
+            DamageKind::BadStartMagic => format!(
+                "the file does not start with the MCAP magic ({})",
+                damage.detail
+            ),
+            DamageKind::Truncated => format!(
+                "the file ends inside a record or before the footer ({})",
+                damage.detail
+            ),
+            DamageKind::RecordPastEnd => {
+                format!("a record runs past the end of the file ({})", damage.detail)
+            }
             _ => damage.detail.clone(),
         };
         self.error(check, Some(damage.at), message);

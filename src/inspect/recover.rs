@@ -135,7 +135,10 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
             "config".to_owned(),
             serde_json::to_string(config).expect("invariant: the config serializes"),
         );
-        meta.insert("snakefarm_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
+        meta.insert(
+            "snakefarm_version".to_owned(),
+            env!("CARGO_PKG_VERSION").to_owned(),
+        );
         let write_err = |source| InspectError::Write {
             path: tmp.clone(),
             source,
@@ -161,7 +164,10 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
             kept: salvage.report_counts,
             messages_from_truncated_chunks: salvage.from_truncated,
             dropped: salvage.dropped,
-            input_statistics_messages: summary.as_ref().and_then(|s| s.stats.as_ref()).map(|s| s.message_count),
+            input_statistics_messages: summary
+                .as_ref()
+                .and_then(|s| s.stats.as_ref())
+                .map(|s| s.message_count),
             damage: salvage.damage,
             verified,
         })
@@ -183,7 +189,9 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
 
 /// The temporary file next to `output` that becomes `output` once verified.
 fn temp_path(output: &Path) -> PathBuf {
-    let name = output.file_name().map_or_else(|| "out.mcap".into(), |n| n.to_string_lossy().into_owned());
+    let name = output
+        .file_name()
+        .map_or_else(|| "out.mcap".into(), |n| n.to_string_lossy().into_owned());
     output.with_file_name(format!(".{name}.recover-{}.tmp", std::process::id()))
 }
 
@@ -214,12 +222,17 @@ fn verify(path: &Path, written: &RecordCounts) -> Result<RecordCounts, InspectEr
         messages: census.message_count,
         attachments: census.attachments.len() as u64,
         // Without the recover metadata record the counts cannot match: `u64::MAX` makes sure they do not.
-        metadata: (census.metadata.len() as u64).checked_sub(1).unwrap_or(u64::MAX),
+        metadata: (census.metadata.len() as u64)
+            .checked_sub(1)
+            .unwrap_or(u64::MAX),
     };
     if got != *written || stats.message_count != written.messages {
         return Err(InspectError::Verify {
             path: path.to_owned(),
-            what: format!("wrote {written:?}, read back {got:?} (statistics: {} messages)", stats.message_count),
+            what: format!(
+                "wrote {written:?}, read back {got:?} (statistics: {} messages)",
+                stats.message_count
+            ),
         });
     }
     Ok(got)
@@ -278,10 +291,13 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
         if self.channels.contains(&c.id) {
             return;
         }
-        match self
-            .writer
-            .add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)
-        {
+        match self.writer.add_channel_with_id(
+            c.id,
+            c.schema_id,
+            &c.topic,
+            &c.message_encoding,
+            &c.metadata,
+        ) {
             Ok(_) => {
                 self.channels.insert(c.id);
                 self.report_counts.channels += 1;
@@ -371,7 +387,10 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
             }
             ChunkStatus::Bad(d) => {
                 self.dropped.chunks += 1;
-                let read = items.iter().filter(|i| matches!(i.record, Record::Message { .. })).count() as u64;
+                let read = items
+                    .iter()
+                    .filter(|i| matches!(i.record, Record::Message { .. }))
+                    .count() as u64;
                 self.pending_dropped_chunk = Some((read, 0));
                 self.damage.push(d.clone());
             }

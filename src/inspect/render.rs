@@ -24,7 +24,9 @@ pub fn inspect_text(r: &InspectReport) -> String {
     let _ = writeln!(w, "size:        {} bytes", r.file_size_bytes);
     let _ = match &r.source {
         ReportSource::Summary => writeln!(w, "source:      summary"),
-        ReportSource::Scan { reason } => writeln!(w, "source:      scan of the data section ({reason})"),
+        ReportSource::Scan { reason } => {
+            writeln!(w, "source:      scan of the data section ({reason})")
+        }
     };
     let _ = writeln!(w, "library:     {}", opt(r.library.as_deref()));
     let _ = writeln!(w, "profile:     {}", opt(r.profile.as_deref()));
@@ -59,7 +61,9 @@ pub fn inspect_text(r: &InspectReport) -> String {
     }
     let _ = writeln!(w, "channels:    {}", r.channel_count);
     for c in &r.channels {
-        let rate = c.rate_hz.map_or_else(|| "-".to_owned(), |h| format!("{h:.2} Hz"));
+        let rate = c
+            .rate_hz
+            .map_or_else(|| "-".to_owned(), |h| format!("{h:.2} Hz"));
         let _ = write!(
             w,
             "  ({}) {}  {} msgs ({rate})  : {} [{}] ({})",
@@ -71,7 +75,13 @@ pub fn inspect_text(r: &InspectReport) -> String {
             c.message_encoding
         );
         if let Some(img) = &c.image {
-            let _ = write!(w, "  frame {}x{} {}", opt(img.width_px), opt(img.height_px), img.encoding);
+            let _ = write!(
+                w,
+                "  frame {}x{} {}",
+                opt(img.width_px),
+                opt(img.height_px),
+                img.encoding
+            );
         }
         if let Some(e) = &c.image_error {
             let _ = write!(w, "  frame: {e}");
@@ -146,7 +156,11 @@ pub fn doctor_text(r: &DoctorReport) -> String {
         let at = p.at.map_or_else(String::new, |a| format!(" at {a}"));
         let _ = writeln!(s, "{level}: [{:?}]{at}: {}", p.check, p.message);
     }
-    let verdict = if r.is_healthy() { "ok" } else { "problems found" };
+    let verdict = if r.is_healthy() {
+        "ok"
+    } else {
+        "problems found"
+    };
     let _ = writeln!(
         s,
         "{}: {verdict}: {} errors, {} warnings ({} records, {} chunks, {} messages, {} bytes)",
@@ -166,7 +180,9 @@ pub fn doctor_text(r: &DoctorReport) -> String {
 pub fn recover_text(r: &RecoverReport) -> String {
     let mut s = String::new();
     for d in &r.damage {
-        let resumed = d.resumed_at.map_or_else(String::new, |o| format!(", resumed at byte offset {o}"));
+        let resumed = d
+            .resumed_at
+            .map_or_else(String::new, |o| format!(", resumed at byte offset {o}"));
         let _ = writeln!(s, "damage: {:?} at {}: {}{resumed}", d.kind, d.at, d.detail);
     }
     let k = &r.kept;

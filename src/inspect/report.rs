@@ -139,9 +139,12 @@ pub fn inspect_file(path: &Path, config: &InspectConfig) -> Result<InspectReport
         (Err(e), _) => Some(format!("summary unreadable: {}", error_chain(e))),
         (Ok(SummaryRead { footer: None, .. }), _) => Some("no footer".to_owned()),
         (Ok(SummaryRead { summary: None, .. }), _) => Some("no summary section".to_owned()),
-        (Ok(SummaryRead { summary: Some(s), .. }), _) if s.stats.is_none() => {
-            Some("the summary has no statistics".to_owned())
-        }
+        (
+            Ok(SummaryRead {
+                summary: Some(s), ..
+            }),
+            _,
+        ) if s.stats.is_none() => Some("the summary has no statistics".to_owned()),
         (Ok(_), false) => None,
     };
     match (reason, summary_read) {
@@ -163,10 +166,17 @@ fn error_chain(e: &dyn std::error::Error) -> String {
 }
 
 fn from_summary(file: &mut McapFile, read: &SummaryRead) -> Result<InspectReport, InspectError> {
-    let summary = read.summary.as_ref().expect("invariant: from_summary is called with a summary");
-    let stats = summary.stats.as_ref().expect("invariant: from_summary is called with statistics");
+    let summary = read
+        .summary
+        .as_ref()
+        .expect("invariant: from_summary is called with a summary");
+    let stats = summary
+        .stats
+        .as_ref()
+        .expect("invariant: from_summary is called with statistics");
     let header = file.read_header()?;
-    let duration_ns = (stats.message_count > 0).then(|| stats.message_end_time - stats.message_start_time.min(stats.message_end_time));
+    let duration_ns = (stats.message_count > 0)
+        .then(|| stats.message_end_time - stats.message_start_time.min(stats.message_end_time));
     let mut decoder = Decoder::default();
     let mut channels: Vec<ChannelRow> = Vec::new();
     let mut ids: Vec<&u16> = summary.channels.keys().collect();
@@ -186,30 +196,33 @@ fn from_summary(file: &mut McapFile, read: &SummaryRead) -> Result<InspectReport
             image: None,
             image_error: None,
         };
-        if let Some(schema) = channel.schema.as_ref().filter(|s| is_image_schema(&s.name, &s.encoding))
+        if let Some(schema) = channel
+            .schema
+            .as_ref()
+            .filter(|s| is_image_schema(&s.name, &s.encoding))
             && count > 0
         {
-            {
-                let mut first: Option<Vec<u8>> = None;
-                let options = IndexedReaderOptions::new()
-                    .with_order(ReadOrder::File)
-                    .include_topics([channel.topic.clone()]);
-                let result = file.indexed_messages(summary, options, |h, data| {
-                    if h.channel_id == *id {
-                        first = Some(data.to_vec());
-                        false
-                    } else {
-                        true
-                    }
-                });
-                match (result, first) {
-                    (Ok(()), Some(data)) => match image_info(&mut decoder, schema, &data) {
-                        Ok(info) => row.image = Some(info),
-                        Err(e) => row.image_error = Some(error_chain(&e)),
-                    },
-                    (Ok(()), None) => row.image_error = Some("no message found through the index".into()),
-                    (Err(e), _) => row.image_error = Some(error_chain(&e)),
+            let mut first: Option<Vec<u8>> = None;
+            let options = IndexedReaderOptions::new()
+                .with_order(ReadOrder::File)
+                .include_topics([channel.topic.clone()]);
+            let result = file.indexed_messages(summary, options, |h, data| {
+                if h.channel_id == *id {
+                    first = Some(data.to_vec());
+                    false
+                } else {
+                    true
                 }
+            });
+            match (result, first) {
+                (Ok(()), Some(data)) => match image_info(&mut decoder, schema, &data) {
+                    Ok(info) => row.image = Some(info),
+                    Err(e) => row.image_error = Some(error_chain(&e)),
+                },
+                (Ok(()), None) => {
+                    row.image_error = Some("no message found through the index".into());
+                }
+                (Err(e), _) => row.image_error = Some(error_chain(&e)),
             }
         }
         channels.push(row);
@@ -234,7 +247,11 @@ fn from_summary(file: &mut McapFile, read: &SummaryRead) -> Result<InspectReport
         message_end_time_ns: (stats.message_count > 0).then_some(stats.message_end_time),
         duration_ns,
         compression: codec_stats(summary.chunk_indexes.iter().map(|c| {
-            (c.compression.as_str(), c.compressed_size, c.uncompressed_size)
+            (
+                c.compression.as_str(),
+                c.compressed_size,
+                c.uncompressed_size,
+            )
         })),
         chunks: chunk_stats(&summary.chunk_indexes),
         channels,
@@ -329,11 +346,13 @@ fn from_scan(file: &mut McapFile, reason: String) -> Result<InspectReport, Inspe
         message_start_time_ns: census.log_time_bounds_ns.map(|b| b.0),
         message_end_time_ns: census.log_time_bounds_ns.map(|b| b.1),
         duration_ns,
-        compression: codec_stats(
-            chunk_indexes
-                .iter()
-                .map(|c| (c.compression.as_str(), c.compressed_size, c.uncompressed_size)),
-        ),
+        compression: codec_stats(chunk_indexes.iter().map(|c| {
+            (
+                c.compression.as_str(),
+                c.compressed_size,
+                c.uncompressed_size,
+            )
+        })),
         chunks: chunk_stats(&chunk_indexes),
         channels,
         schema_count: census.schemas.len() as u64,
@@ -367,7 +386,11 @@ fn rate_hz(count: u64, duration_ns: Option<u64>) -> Option<f64> {
 fn codec_stats<'a>(chunks: impl Iterator<Item = (&'a str, u64, u64)>) -> Vec<CodecStats> {
     let mut by: BTreeMap<String, (u64, u64, u64)> = BTreeMap::new();
     for (compression, compressed, uncompressed) in chunks {
-        let name = if compression.is_empty() { "none" } else { compression };
+        let name = if compression.is_empty() {
+            "none"
+        } else {
+            compression
+        };
         let e = by.entry(name.to_owned()).or_default();
         e.0 += 1;
         e.1 += compressed;
@@ -393,7 +416,12 @@ pub fn chunk_stats(indexes: &[ChunkIndex]) -> ChunkStats {
     let sizes = indexes.iter().map(|c| c.uncompressed_size);
     let mut ranges: Vec<(u64, u64)> = indexes
         .iter()
-        .map(|c| (c.message_start_time, c.message_end_time.max(c.message_start_time)))
+        .map(|c| {
+            (
+                c.message_start_time,
+                c.message_end_time.max(c.message_start_time),
+            )
+        })
         .collect();
     ranges.sort_unstable();
     let mut overlapping = 0;
@@ -438,7 +466,9 @@ fn episode_info(metadata: &BTreeMap<String, String>) -> EpisodeInfo {
         episode_index: num(metadata_keys::EPISODE_INDEX),
         run_seed: num(metadata_keys::RUN_SEED),
         episode_seed: num(metadata_keys::EPISODE_SEED),
-        fps: metadata.get(metadata_keys::FPS).and_then(|v| v.parse::<f64>().ok()),
+        fps: metadata
+            .get(metadata_keys::FPS)
+            .and_then(|v| v.parse::<f64>().ok()),
         snakefarm_version: get(metadata_keys::CRATE_VERSION),
         config: metadata.get(metadata_keys::CONFIG).map(|c| {
             serde_json::from_str(c).unwrap_or_else(|_| serde_json::Value::String(c.clone()))
@@ -476,7 +506,11 @@ pub struct InspectSet {
 }
 
 /// Inspects every file (in the order given), collecting failures instead of stopping at the first.
-pub fn inspect_files(paths: &[PathBuf], config: &InspectConfig, mut on_done: impl FnMut()) -> InspectSet {
+pub fn inspect_files(
+    paths: &[PathBuf],
+    config: &InspectConfig,
+    mut on_done: impl FnMut(),
+) -> InspectSet {
     let mut set = InspectSet {
         files: Vec::new(),
         failures: Vec::new(),
@@ -536,9 +570,17 @@ mod tests {
 
     #[test]
     fn chunk_overlaps_and_sizes() {
-        let s = chunk_stats(&[index(0, 10, 100), index(5, 20, 300), index(20, 30, 200), index(40, 50, 400)]);
+        let s = chunk_stats(&[
+            index(0, 10, 100),
+            index(5, 20, 300),
+            index(20, 30, 200),
+            index(40, 50, 400),
+        ]);
         assert_eq!(s.count, 4);
-        assert_eq!((s.min_uncompressed_bytes, s.max_uncompressed_bytes), (100, 400));
+        assert_eq!(
+            (s.min_uncompressed_bytes, s.max_uncompressed_bytes),
+            (100, 400)
+        );
         assert!((s.mean_uncompressed_bytes - 250.0).abs() < 1e-9);
         // [5,20] starts inside [0,10]; [20,30] starts exactly at 20 where [5,20] ends: not counted.
         assert_eq!(s.overlapping, 1);

@@ -23,7 +23,8 @@ use mcap::sans_io::{
 use serde::Serialize;
 
 pub use scan::{
-    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, ScanEnd, ScanOptions, ScanVisitor, opcode_name,
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, ScanEnd, ScanOptions, ScanVisitor,
+    opcode_name,
 };
 
 /// Where something is in a file: the byte offset of a record, and for a record inside a chunk, the offset of
@@ -77,13 +78,17 @@ pub enum ReadError {
         #[source]
         source: McapError,
     },
-    #[error("bad MCAP data in {path} (a streamed read does not know the offset; `snakefarm doctor` finds it)")]
+    #[error(
+        "bad MCAP data in {path} (a streamed read does not know the offset; `snakefarm doctor` finds it)"
+    )]
     Stream {
         path: PathBuf,
         #[source]
         source: McapError,
     },
-    #[error("the summary of {path} fails its CRC (footer at byte offset {offset}): saved {saved:08x}, computed {computed:08x}")]
+    #[error(
+        "the summary of {path} fails its CRC (footer at byte offset {offset}): saved {saved:08x}, computed {computed:08x}"
+    )]
     SummaryCrc {
         path: PathBuf,
         offset: u64,
@@ -176,10 +181,16 @@ impl McapFile {
         );
         let mut pos = 0u64;
         while let Some(event) = reader.next_event() {
-            let event = event.map_err(|e| self.mcap(footer.map_or(footer_offset, |f| f.summary_start.max(pos)), e))?;
+            let event = event.map_err(|e| {
+                self.mcap(
+                    footer.map_or(footer_offset, |f| f.summary_start.max(pos)),
+                    e,
+                )
+            })?;
             match event {
                 SummaryReadEvent::ReadRequest(n) => {
-                    let read = scan_read(&mut self.file, reader.insert(n)).map_err(|e| self.io(e))?;
+                    let read =
+                        scan_read(&mut self.file, reader.insert(n)).map_err(|e| self.io(e))?;
                     pos += read as u64;
                     reader.notify_read(read);
                 }
@@ -223,7 +234,10 @@ impl McapFile {
     }
 
     /// The metadata record a metadata index points to.
-    pub fn read_metadata(&mut self, index: &mcap::records::MetadataIndex) -> Result<mcap::records::Metadata, ReadError> {
+    pub fn read_metadata(
+        &mut self,
+        index: &mcap::records::MetadataIndex,
+    ) -> Result<mcap::records::Metadata, ReadError> {
         match self.read_record_at(index.offset, Some(index.length))? {
             mcap::records::Record::Metadata(m) => Ok(m),
             _ => Err(self.mcap(index.offset, McapError::BadIndex)),
@@ -232,12 +246,18 @@ impl McapFile {
 
     /// Reads and parses the record at `offset` (whose whole length, prefix included, is `expected_len` when an
     /// index says so).
-    fn read_record_at(&mut self, offset: u64, expected_len: Option<u64>) -> Result<mcap::records::Record<'static>, ReadError> {
+    fn read_record_at(
+        &mut self,
+        offset: u64,
+        expected_len: Option<u64>,
+    ) -> Result<mcap::records::Record<'static>, ReadError> {
         let mut prefix = [0u8; 9];
         if offset.saturating_add(9) > self.len {
             return Err(self.mcap(offset, McapError::UnexpectedEof));
         }
-        self.file.seek(SeekFrom::Start(offset)).map_err(|e| self.io(e))?;
+        self.file
+            .seek(SeekFrom::Start(offset))
+            .map_err(|e| self.io(e))?;
         self.file.read_exact(&mut prefix).map_err(|e| self.io(e))?;
         let len = u64::from_le_bytes(prefix[1..].try_into().expect("invariant: 8 bytes"));
         let end = offset.saturating_add(9).saturating_add(len);
@@ -257,7 +277,9 @@ impl McapFile {
             return Ok(None);
         }
         let mut tail = [0u8; FOOTER_AND_MAGIC_LEN as usize];
-        self.file.seek(SeekFrom::Start(offset)).map_err(|e| self.io(e))?;
+        self.file
+            .seek(SeekFrom::Start(offset))
+            .map_err(|e| self.io(e))?;
         self.file.read_exact(&mut tail).map_err(|e| self.io(e))?;
         if tail[0] != op::FOOTER || tail[29..] != *mcap::MAGIC {
             return Ok(None);
@@ -274,13 +296,18 @@ impl McapFile {
         if start > end || end > self.len {
             return Err(self.mcap(start, McapError::BadFooter));
         }
-        self.file.seek(SeekFrom::Start(start)).map_err(|e| self.io(e))?;
+        self.file
+            .seek(SeekFrom::Start(start))
+            .map_err(|e| self.io(e))?;
         let mut hasher = crc32fast::Hasher::new();
         let mut remaining = end - start;
         let mut buf = vec![0u8; 64 * 1024];
         while remaining > 0 {
-            let n = usize::try_from(remaining.min(buf.len() as u64)).expect("invariant: fits the buffer");
-            self.file.read_exact(&mut buf[..n]).map_err(|e| self.io(e))?;
+            let n = usize::try_from(remaining.min(buf.len() as u64))
+                .expect("invariant: fits the buffer");
+            self.file
+                .read_exact(&mut buf[..n])
+                .map_err(|e| self.io(e))?;
             hasher.update(&buf[..n]);
             remaining -= n as u64;
         }
@@ -288,7 +315,11 @@ impl McapFile {
     }
 
     /// Scans the whole file from the start (see [`scan::scan`]).
-    pub fn scan(&mut self, options: ScanOptions, visitor: &mut impl ScanVisitor) -> Result<ScanEnd, ReadError> {
+    pub fn scan(
+        &mut self,
+        options: ScanOptions,
+        visitor: &mut impl ScanVisitor,
+    ) -> Result<ScanEnd, ReadError> {
         let len = self.len;
         scan::scan(&mut self.file, len, options, visitor).map_err(|e| self.io(e))
     }
@@ -304,7 +335,10 @@ impl McapFile {
     ) -> Result<(), ReadError> {
         let mut reader = IndexedReader::new_with_options(
             summary,
-            options.with_record_length_limit(usize::try_from(self.len.max(scan::MAX_CHUNK_UNCOMPRESSED_BYTES)).unwrap_or(usize::MAX)),
+            options.with_record_length_limit(
+                usize::try_from(self.len.max(scan::MAX_CHUNK_UNCOMPRESSED_BYTES))
+                    .unwrap_or(usize::MAX),
+            ),
         )
         .map_err(|e| self.mcap(0, e))?;
         let mut buffer = Vec::new();
@@ -320,7 +354,9 @@ impl McapFile {
                     if offset.saturating_add(length as u64) > self.len {
                         return Err(self.mcap(offset, McapError::BadIndex));
                     }
-                    self.file.seek(SeekFrom::Start(offset)).map_err(|e| self.io(e))?;
+                    self.file
+                        .seek(SeekFrom::Start(offset))
+                        .map_err(|e| self.io(e))?;
                     buffer.resize(length, 0);
                     self.file.read_exact(&mut buffer).map_err(|e| self.io(e))?;
                     reader

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 use mcap::records::Record;
 use mcap::sans_io::IndexedReaderOptions;
 use serde_json::{Value, json};
-use snakefarm::recording::reader::{ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor};
+use snakefarm::recording::reader::{
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
+};
 
 fn suite_dir() -> PathBuf {
     let dir = std::env::var_os("SNAKEFARM_CONFORMANCE_DIR").map_or_else(
@@ -44,13 +46,18 @@ fn b2s(bytes: &[u8]) -> Vec<String> {
 }
 
 fn m2s<K: ToString, V: ToString>(map: &BTreeMap<K, V>) -> BTreeMap<String, String> {
-    map.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect()
+    map.iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
 }
 
 /// A record in the suite's JSON form.
 fn as_json(rec: &Record<'_>) -> Value {
     let (name, fields) = match rec {
-        Record::Header(h) => ("Header", json!([["library", h.library], ["profile", h.profile]])),
+        Record::Header(h) => (
+            "Header",
+            json!([["library", h.library], ["profile", h.profile]]),
+        ),
         Record::Footer(f) => (
             "Footer",
             json!([
@@ -61,7 +68,12 @@ fn as_json(rec: &Record<'_>) -> Value {
         ),
         Record::Schema { header, data } => (
             "Schema",
-            json!([["data", b2s(data)], ["encoding", header.encoding], ["id", header.id.to_string()], ["name", header.name]]),
+            json!([
+                ["data", b2s(data)],
+                ["encoding", header.encoding],
+                ["id", header.id.to_string()],
+                ["name", header.name]
+            ]),
         ),
         Record::Channel(c) => (
             "Channel",
@@ -133,10 +145,17 @@ fn as_json(rec: &Record<'_>) -> Value {
                 ["schema_count", s.schema_count.to_string()]
             ]),
         ),
-        Record::Metadata(m) => ("Metadata", json!([["metadata", m.metadata], ["name", m.name]])),
+        Record::Metadata(m) => (
+            "Metadata",
+            json!([["metadata", m.metadata], ["name", m.name]]),
+        ),
         Record::MetadataIndex(i) => (
             "MetadataIndex",
-            json!([["length", i.length.to_string()], ["name", i.name], ["offset", i.offset.to_string()]]),
+            json!([
+                ["length", i.length.to_string()],
+                ["name", i.name],
+                ["offset", i.offset.to_string()]
+            ]),
         ),
         Record::SummaryOffset(s) => (
             "SummaryOffset",
@@ -146,7 +165,10 @@ fn as_json(rec: &Record<'_>) -> Value {
                 ["group_start", s.group_start.to_string()]
             ]),
         ),
-        Record::DataEnd(d) => ("DataEnd", json!([["data_section_crc", d.data_section_crc.to_string()]])),
+        Record::DataEnd(d) => (
+            "DataEnd",
+            json!([["data_section_crc", d.data_section_crc.to_string()]]),
+        ),
         Record::Chunk { .. } | Record::MessageIndex(_) | Record::Unknown { .. } => {
             panic!("not expected in the suite's JSON: opcode {}", rec.opcode())
         }
@@ -170,7 +192,8 @@ impl ScanVisitor for Streamed {
 
     fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
         if *status != ChunkStatus::Ok {
-            self.damage.push(format!("chunk at {}: {status:?}", info.offset));
+            self.damage
+                .push(format!("chunk at {}: {status:?}", info.offset));
         }
         for item in items {
             self.records.push(as_json(&item.record));
@@ -196,11 +219,25 @@ fn every_suite_file_reads_as_expected_in_streamed_mode() {
         let mut streamed = Streamed::default();
         let end = file.scan(ScanOptions::STRICT, &mut streamed).unwrap();
         let want = &expected(path)["records"];
-        if !end.clean || !streamed.damage.is_empty() || Value::Array(streamed.records.clone()) != *want {
-            failures.push(format!("{}: clean={} damage={:?}", path.display(), end.clean, streamed.damage));
+        if !end.clean
+            || !streamed.damage.is_empty()
+            || Value::Array(streamed.records.clone()) != *want
+        {
+            failures.push(format!(
+                "{}: clean={} damage={:?}",
+                path.display(),
+                end.clean,
+                streamed.damage
+            ));
         }
     }
-    assert!(failures.is_empty(), "{}/{} files differ:\n{}", failures.len(), files.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{}/{} files differ:\n{}",
+        failures.len(),
+        files.len(),
+        failures.join("\n")
+    );
 }
 
 fn field<'a>(record: &'a Value, name: &str) -> &'a Value {
@@ -224,8 +261,17 @@ fn indexed_expectation(records: &[Value]) -> Value {
         m.into_values().collect::<Vec<_>>()
     };
     let mut messages: Vec<&Value> = records.iter().filter(|r| r["type"] == "Message").collect();
-    messages.sort_by_key(|m| field(m, "log_time").as_str().unwrap().parse::<u64>().unwrap());
-    let statistics: Vec<&Value> = records.iter().filter(|r| r["type"] == "Statistics").collect();
+    messages.sort_by_key(|m| {
+        field(m, "log_time")
+            .as_str()
+            .unwrap()
+            .parse::<u64>()
+            .unwrap()
+    });
+    let statistics: Vec<&Value> = records
+        .iter()
+        .filter(|r| r["type"] == "Statistics")
+        .collect();
     json!({ "schemas": by_id("Schema"), "channels": by_id("Channel"), "messages": messages, "statistics": statistics })
 }
 
@@ -235,18 +281,34 @@ fn every_indexed_suite_file_reads_as_expected_in_indexed_mode() {
     let mut failures = Vec::new();
     for path in suite_files() {
         let want = expected(&path);
-        let features: Vec<&str> = want["meta"]["variant"]["features"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+        let features: Vec<&str> = want["meta"]["variant"]["features"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f.as_str().unwrap())
+            .collect();
         let records = want["records"].as_array().unwrap();
         let has_messages = records.iter().any(|r| r["type"] == "Message");
-        if !has_messages || !["ch", "chx", "rch", "rsh"].iter().all(|f| features.contains(f)) {
+        if !has_messages
+            || !["ch", "chx", "rch", "rsh"]
+                .iter()
+                .all(|f| features.contains(f))
+        {
             continue;
         }
         checked += 1;
         let mut file = McapFile::open(&path).unwrap();
-        let summary = file.read_summary().unwrap().summary.expect("indexed files have a summary");
+        let summary = file
+            .read_summary()
+            .unwrap()
+            .summary
+            .expect("indexed files have a summary");
         let mut messages = Vec::new();
         file.indexed_messages(&summary, IndexedReaderOptions::new(), |header, data| {
-            messages.push(as_json(&Record::Message { header: *header, data: Cow::Borrowed(data) }));
+            messages.push(as_json(&Record::Message {
+                header: *header,
+                data: Cow::Borrowed(data),
+            }));
             true
         })
         .unwrap();
@@ -274,17 +336,29 @@ fn every_indexed_suite_file_reads_as_expected_in_indexed_mode() {
         }
     }
     assert_eq!(checked, 32, "the suite has 32 indexed files with messages");
-    assert!(failures.is_empty(), "{} files differ:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} files differ:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 #[test]
 fn doctor_finds_no_errors_in_the_suite() {
     let mut failures = Vec::new();
     for path in suite_files() {
-        let report = snakefarm::inspect::doctor_file(&path, &snakefarm::inspect::DoctorConfig::default()).unwrap();
+        let report =
+            snakefarm::inspect::doctor_file(&path, &snakefarm::inspect::DoctorConfig::default())
+                .unwrap();
         if !report.is_healthy() {
             failures.push(format!("{}: {:?}", path.display(), report.problems));
         }
     }
-    assert!(failures.is_empty(), "{} files:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} files:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }

@@ -13,9 +13,12 @@ use mcap::records::{MessageHeader, Record};
 use prost::Message as _;
 use rand::{Rng as _, SeedableRng as _};
 use snakefarm::inspect::{
-    CatConfig, DoctorConfig, InspectConfig, RecoverConfig, cat_file, doctor_file, inspect_file, recover_file,
+    CatConfig, DoctorConfig, InspectConfig, RecoverConfig, cat_file, doctor_file, inspect_file,
+    recover_file,
 };
-use snakefarm::recording::reader::{ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor};
+use snakefarm::recording::reader::{
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
+};
 use snakefarm::schema::messages::{PoseInFrame, foxglove_schema};
 
 /// Messages per channel in a fixture.
@@ -47,14 +50,21 @@ fn write_fixture(f: Fixture) -> Vec<u8> {
         .create(&mut out)
         .unwrap();
     let schema = foxglove_schema::<PoseInFrame>();
-    let sid = w.add_schema(&schema.name, &schema.encoding, &schema.data).unwrap();
-    let pose = w.add_channel(sid, "/pose", "protobuf", &BTreeMap::new()).unwrap();
+    let sid = w
+        .add_schema(&schema.name, &schema.encoding, &schema.data)
+        .unwrap();
+    let pose = w
+        .add_channel(sid, "/pose", "protobuf", &BTreeMap::new())
+        .unwrap();
     let json = w.add_channel(0, "/json", "json", &BTreeMap::new()).unwrap();
     w.write_metadata(&mcap::records::Metadata {
         name: "snakefarm.episode".into(),
-        metadata: [("episode_uid".to_owned(), "seed7-ep000003".to_owned()), ("run_seed".to_owned(), "7".to_owned())]
-            .into_iter()
-            .collect(),
+        metadata: [
+            ("episode_uid".to_owned(), "seed7-ep000003".to_owned()),
+            ("run_seed".to_owned(), "7".to_owned()),
+        ]
+        .into_iter()
+        .collect(),
     })
     .unwrap();
     for i in 0..MESSAGES_PER_CHANNEL {
@@ -64,12 +74,22 @@ fn write_fixture(f: Fixture) -> Vec<u8> {
             ..PoseInFrame::default()
         };
         w.write_to_known_channel(
-            &MessageHeader { channel_id: pose, sequence: i as u32, log_time: t, publish_time: t },
+            &MessageHeader {
+                channel_id: pose,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
             &msg.encode_to_vec(),
         )
         .unwrap();
         w.write_to_known_channel(
-            &MessageHeader { channel_id: json, sequence: i as u32, log_time: t, publish_time: t },
+            &MessageHeader {
+                channel_id: json,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
             format!(r#"{{"i":{i},"pad":"{}"}}"#, "x".repeat((i % 17) as usize)).as_bytes(),
         )
         .unwrap();
@@ -87,10 +107,26 @@ fn write_fixture(f: Fixture) -> Vec<u8> {
     out.into_inner()
 }
 
-const ZSTD_MANY: Fixture = Fixture { compression: Some(mcap::Compression::Zstd), chunk_size: Some(4096), summary: true };
-const LZ4_MANY: Fixture = Fixture { compression: Some(mcap::Compression::Lz4), chunk_size: Some(4096), summary: true };
-const PLAIN_MANY: Fixture = Fixture { compression: None, chunk_size: Some(4096), summary: true };
-const NO_SUMMARY: Fixture = Fixture { compression: Some(mcap::Compression::Zstd), chunk_size: Some(4096), summary: false };
+const ZSTD_MANY: Fixture = Fixture {
+    compression: Some(mcap::Compression::Zstd),
+    chunk_size: Some(4096),
+    summary: true,
+};
+const LZ4_MANY: Fixture = Fixture {
+    compression: Some(mcap::Compression::Lz4),
+    chunk_size: Some(4096),
+    summary: true,
+};
+const PLAIN_MANY: Fixture = Fixture {
+    compression: None,
+    chunk_size: Some(4096),
+    summary: true,
+};
+const NO_SUMMARY: Fixture = Fixture {
+    compression: Some(mcap::Compression::Zstd),
+    chunk_size: Some(4096),
+    summary: false,
+};
 
 fn save(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
     let p = dir.join(name);
@@ -99,10 +135,13 @@ fn save(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 }
 
 /// Every message of a file, as (channel, sequence), read by a strict scan.
+/// A chunk's offset, the (channel, sequence) of its messages, and its record length.
+type ChunkMessages = (u64, Vec<(u16, u32)>, u64);
+
 #[derive(Default)]
 struct Messages {
     ids: Vec<(u16, u32)>,
-    chunks: Vec<(u64, Vec<(u16, u32)>, u64)>,
+    chunks: Vec<ChunkMessages>,
     damage: usize,
 }
 
@@ -133,7 +172,10 @@ impl ScanVisitor for Messages {
 
 fn messages_of(path: &Path) -> Messages {
     let mut m = Messages::default();
-    McapFile::open(path).unwrap().scan(ScanOptions::STRICT, &mut m).unwrap();
+    McapFile::open(path)
+        .unwrap()
+        .scan(ScanOptions::STRICT, &mut m)
+        .unwrap();
     m
 }
 
@@ -151,10 +193,18 @@ fn recover(input: &Path, output: &Path) -> snakefarm::inspect::RecoverReport {
 #[test]
 fn zstd_lz4_and_plain_chunks_inspect_from_the_summary_and_pass_doctor() {
     let dir = tempfile::tempdir().unwrap();
-    for (name, f, codec) in [("zstd", ZSTD_MANY, "zstd"), ("lz4", LZ4_MANY, "lz4"), ("plain", PLAIN_MANY, "none")] {
+    for (name, f, codec) in [
+        ("zstd", ZSTD_MANY, "zstd"),
+        ("lz4", LZ4_MANY, "lz4"),
+        ("plain", PLAIN_MANY, "none"),
+    ] {
         let path = save(dir.path(), &format!("{name}.mcap"), &write_fixture(f));
         let r = inspect_file(&path, &InspectConfig::default()).unwrap();
-        assert_eq!(r.source, snakefarm::inspect::report::ReportSource::Summary, "{name}");
+        assert_eq!(
+            r.source,
+            snakefarm::inspect::report::ReportSource::Summary,
+            "{name}"
+        );
         assert_eq!(r.message_count, Some(2 * MESSAGES_PER_CHANNEL));
         assert_eq!(r.library.as_deref(), Some("fixture"));
         assert_eq!(r.compression.len(), 1);
@@ -164,14 +214,27 @@ fn zstd_lz4_and_plain_chunks_inspect_from_the_summary_and_pass_doctor() {
         assert_eq!(r.chunks.count, chunks);
         assert_eq!(r.compression[0].chunk_count, chunks);
         assert_eq!(r.chunks.overlapping, 0);
-        let topics: Vec<(&str, Option<u64>)> = r.channels.iter().map(|c| (c.topic.as_str(), c.message_count)).collect();
-        assert_eq!(topics, [("/pose", Some(MESSAGES_PER_CHANNEL)), ("/json", Some(MESSAGES_PER_CHANNEL))]);
+        let topics: Vec<(&str, Option<u64>)> = r
+            .channels
+            .iter()
+            .map(|c| (c.topic.as_str(), c.message_count))
+            .collect();
+        assert_eq!(
+            topics,
+            [
+                ("/pose", Some(MESSAGES_PER_CHANNEL)),
+                ("/json", Some(MESSAGES_PER_CHANNEL))
+            ]
+        );
         // 300 messages from t = 1 s to 3.99 s.
         assert_eq!(r.duration_ns, Some((MESSAGES_PER_CHANNEL - 1) * 10_000_000));
         let rate = r.channels[0].rate_hz.unwrap();
         assert!((rate - 300.0 / 2.99).abs() < 1e-9, "{rate}");
         assert_eq!((r.attachment_count, r.metadata_count), (1, 1));
-        assert_eq!(r.episode.as_ref().unwrap().episode_uid.as_deref(), Some("seed7-ep000003"));
+        assert_eq!(
+            r.episode.as_ref().unwrap().episode_uid.as_deref(),
+            Some("seed7-ep000003")
+        );
         assert_eq!(r.episode.as_ref().unwrap().run_seed, Some(7));
         let scanned = inspect_file(&path, &InspectConfig { force_scan: true }).unwrap();
         assert_eq!(scanned.message_count, r.message_count);
@@ -188,10 +251,21 @@ fn a_file_without_summary_is_scanned_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let path = save(dir.path(), "nosum.mcap", &write_fixture(NO_SUMMARY));
     let r = inspect_file(&path, &InspectConfig::default()).unwrap();
-    assert!(matches!(r.source, snakefarm::inspect::report::ReportSource::Scan { ref reason } if reason == "no summary section"), "{:?}", r.source);
+    assert!(
+        matches!(r.source, snakefarm::inspect::report::ReportSource::Scan { ref reason } if reason == "no summary section"),
+        "{:?}",
+        r.source
+    );
     assert_eq!(r.message_count, Some(2 * MESSAGES_PER_CHANNEL));
-    assert_eq!(r.episode.unwrap().episode_uid.as_deref(), Some("seed7-ep000003"));
-    assert!(doctor_file(&path, &DoctorConfig::default()).unwrap().is_healthy());
+    assert_eq!(
+        r.episode.unwrap().episode_uid.as_deref(),
+        Some("seed7-ep000003")
+    );
+    assert!(
+        doctor_file(&path, &DoctorConfig::default())
+            .unwrap()
+            .is_healthy()
+    );
     let rec = recover(&path, &dir.path().join("out.mcap"));
     assert!(!rec.dropped.any());
     assert_eq!(rec.kept.messages, 2 * MESSAGES_PER_CHANNEL);
@@ -203,14 +277,22 @@ fn cat_decodes_protobuf_and_json_and_filters() {
     let path = save(dir.path(), "zstd.mcap", &write_fixture(ZSTD_MANY));
     let mut out = Vec::new();
     let config = CatConfig {
-        topics: Some(["/pose".to_owned(), "/json".to_owned()].into_iter().collect()),
+        topics: Some(
+            ["/pose".to_owned(), "/json".to_owned()]
+                .into_iter()
+                .collect(),
+        ),
         start_ns: Some(1_000_000_000),
         end_ns: Some(1_020_000_000),
         ..CatConfig::default()
     };
     let s = cat_file(&path, &config, &mut out).unwrap();
     assert_eq!(s.messages_written, 4);
-    let lines: Vec<serde_json::Value> = out.split(|b| *b == b'\n').filter(|l| !l.is_empty()).map(|l| serde_json::from_slice(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = out
+        .split(|b| *b == b'\n')
+        .filter(|l| !l.is_empty())
+        .map(|l| serde_json::from_slice(l).unwrap())
+        .collect();
     assert_eq!(lines[0]["topic"], "/pose");
     assert_eq!(lines[0]["schema"], "foxglove.PoseInFrame");
     assert_eq!(lines[0]["message"]["frameId"], "world-0");
@@ -233,7 +315,10 @@ fn a_flipped_byte_in_a_chunk_drops_exactly_that_chunk() {
     let d = doctor_file(&path, &DoctorConfig::default()).unwrap();
     assert!(!d.is_healthy());
     assert!(
-        d.problems.iter().any(|p| p.check == snakefarm::inspect::doctor::Check::Chunk && p.at.is_some_and(|a| a.offset == offset)),
+        d.problems
+            .iter()
+            .any(|p| p.check == snakefarm::inspect::doctor::Check::Chunk
+                && p.at.is_some_and(|a| a.offset == offset)),
         "{:?}",
         d.problems
     );
@@ -241,12 +326,24 @@ fn a_flipped_byte_in_a_chunk_drops_exactly_that_chunk() {
     let r = recover(&path, &out);
     assert_eq!(r.dropped.chunks, 1);
     assert_eq!(r.dropped.messages, lost.len() as u64);
-    assert_eq!(r.kept.messages, 2 * MESSAGES_PER_CHANNEL - lost.len() as u64);
+    assert_eq!(
+        r.kept.messages,
+        2 * MESSAGES_PER_CHANNEL - lost.len() as u64
+    );
     let kept = messages_of(&out);
     assert_eq!(kept.damage, 0);
-    let expected: Vec<(u16, u32)> = all.ids.iter().copied().filter(|m| !lost.contains(m)).collect();
+    let expected: Vec<(u16, u32)> = all
+        .ids
+        .iter()
+        .copied()
+        .filter(|m| !lost.contains(m))
+        .collect();
     assert_eq!(kept.ids, expected);
-    assert!(doctor_file(&out, &DoctorConfig::default()).unwrap().is_healthy());
+    assert!(
+        doctor_file(&out, &DoctorConfig::default())
+            .unwrap()
+            .is_healthy()
+    );
 }
 
 #[test]
@@ -267,12 +364,22 @@ fn truncation_at_many_offsets_keeps_every_complete_message() {
             .chunks
             .iter()
             .filter(|c| c.0 < cut)
-            .map(|c| if c.0 + c.2 <= cut { c.1.len() } else { complete_prefix(&bytes, c.0, cut) })
+            .map(|c| {
+                if c.0 + c.2 <= cut {
+                    c.1.len()
+                } else {
+                    complete_prefix(&bytes, c.0, cut)
+                }
+            })
             .sum::<usize>() as u64;
         assert_eq!(r.kept.messages, complete, "cut at {cut}");
         assert_eq!(r.dropped.truncated, cut < data_end, "cut at {cut}");
         let kept = messages_of(&out);
-        assert_eq!(kept.ids[..], all.ids[..complete as usize], "cut at {cut}: a prefix, in order");
+        assert_eq!(
+            kept.ids[..],
+            all.ids[..complete as usize],
+            "cut at {cut}: a prefix, in order"
+        );
         let d = doctor_file(&path, &DoctorConfig::default()).unwrap();
         assert!(!d.is_healthy(), "cut at {cut} must be reported");
         cut += step;
@@ -283,7 +390,11 @@ fn truncation_at_many_offsets_keeps_every_complete_message() {
 fn complete_prefix(bytes: &[u8], offset: u64, cut: u64) -> usize {
     let mut n = 0;
     let tail = &bytes[offset as usize..];
-    let (items, _) = snakefarm::recording::reader::scan::expand_chunk(offset, &tail[..(cut - offset) as usize], true);
+    let (items, _) = snakefarm::recording::reader::scan::expand_chunk(
+        offset,
+        &tail[..(cut - offset) as usize],
+        true,
+    );
     // Records start after the prefix (9) and the fixed header of an uncompressed chunk (40).
     let mut end = offset + 9 + 40;
     for i in items {
@@ -295,34 +406,50 @@ fn complete_prefix(bytes: &[u8], offset: u64, cut: u64) -> usize {
     n
 }
 
+/// Offsets, lengths and ids of the channel records outside chunks.
+#[derive(Default)]
+struct Channels(Vec<(u64, u64, u16)>);
+impl ScanVisitor for Channels {
+    fn record(&mut self, o: u64, l: u64, r: &Record<'_>) {
+        if let Record::Channel(c) = r {
+            self.0.push((o, l, c.id));
+        }
+    }
+    fn chunk(&mut self, _: &ChunkInfo, _: &[ChunkItem], _: &ChunkStatus) {}
+    fn damage(&mut self, _: &Damage) {}
+}
+
 #[test]
 fn a_missing_and_a_conflicting_channel_are_reported_and_recovered_around() {
     let dir = tempfile::tempdir().unwrap();
-    let plain = Fixture { compression: None, chunk_size: None, summary: false };
+    let plain = Fixture {
+        compression: None,
+        chunk_size: None,
+        summary: false,
+    };
     let bytes = write_fixture(plain);
     // Find the channel records with our own scan.
-    #[derive(Default)]
-    struct Channels(Vec<(u64, u64, u16)>);
-    impl ScanVisitor for Channels {
-        fn record(&mut self, o: u64, l: u64, r: &Record<'_>) {
-            if let Record::Channel(c) = r {
-                self.0.push((o, l, c.id));
-            }
-        }
-        fn chunk(&mut self, _: &ChunkInfo, _: &[ChunkItem], _: &ChunkStatus) {}
-        fn damage(&mut self, _: &Damage) {}
-    }
     let path = save(dir.path(), "plain.mcap", &bytes);
     let mut ch = Channels::default();
-    McapFile::open(&path).unwrap().scan(ScanOptions::STRICT, &mut ch).unwrap();
+    McapFile::open(&path)
+        .unwrap()
+        .scan(ScanOptions::STRICT, &mut ch)
+        .unwrap();
     let (json_offset, json_len, json_id) = ch.0[1];
     // Missing: cut the `/json` channel record out.
     let mut missing = bytes[..json_offset as usize].to_vec();
     missing.extend_from_slice(&bytes[(json_offset + 9 + json_len) as usize..]);
     let missing_path = save(dir.path(), "missing.mcap", &missing);
     let d = doctor_file(&missing_path, &DoctorConfig::default()).unwrap();
-    let unknown = d.problems.iter().filter(|p| p.check == snakefarm::inspect::doctor::Check::MessageChannel).count();
-    assert_eq!(unknown as u64, MESSAGES_PER_CHANNEL, "one problem per orphan message");
+    let unknown = d
+        .problems
+        .iter()
+        .filter(|p| p.check == snakefarm::inspect::doctor::Check::MessageChannel)
+        .count();
+    assert_eq!(
+        unknown as u64, MESSAGES_PER_CHANNEL,
+        "one problem per orphan message"
+    );
     let r = recover(&missing_path, &dir.path().join("missing-out.mcap"));
     assert_eq!(r.dropped.messages_without_channel, MESSAGES_PER_CHANNEL);
     assert_eq!(r.kept.messages, MESSAGES_PER_CHANNEL);
@@ -335,7 +462,10 @@ fn a_missing_and_a_conflicting_channel_are_reported_and_recovered_around() {
     let conflict_path = save(dir.path(), "conflict.mcap", &conflict);
     let d = doctor_file(&conflict_path, &DoctorConfig::default()).unwrap();
     assert!(
-        d.problems.iter().any(|p| p.check == snakefarm::inspect::doctor::Check::ChannelIds && p.at.is_some_and(|a| a.offset == json_offset)),
+        d.problems
+            .iter()
+            .any(|p| p.check == snakefarm::inspect::doctor::Check::ChannelIds
+                && p.at.is_some_and(|a| a.offset == json_offset)),
         "{:?}",
         &d.problems[..d.problems.len().min(3)]
     );
@@ -347,7 +477,10 @@ fn corruption_sweep_never_panics_or_hangs_and_recover_output_is_valid() {
     let bytes = write_fixture(ZSTD_MANY);
     let k = (bytes.len() / 60).max(1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20_240_611);
-    let mut cases: Vec<Vec<u8>> = (0..bytes.len()).step_by(k).map(|cut| bytes[..cut].to_vec()).collect();
+    let mut cases: Vec<Vec<u8>> = (0..bytes.len())
+        .step_by(k)
+        .map(|cut| bytes[..cut].to_vec())
+        .collect();
     for _ in 0..60 {
         let mut b = bytes.clone();
         for _ in 0..rng.random_range(1..4) {
@@ -365,8 +498,17 @@ fn corruption_sweep_never_panics_or_hangs_and_recover_output_is_valid() {
         let out = dir.path().join("case-out.mcap");
         let r = recover(&path, &out);
         assert_eq!(r.verified, r.kept, "case {n}");
-        assert!(doctor_file(&out, &DoctorConfig::default()).unwrap().is_healthy(), "case {n}");
-        assert!(started.elapsed() < Duration::from_secs(20), "case {n} took {:?}", started.elapsed());
+        assert!(
+            doctor_file(&out, &DoctorConfig::default())
+                .unwrap()
+                .is_healthy(),
+            "case {n}"
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "case {n} took {:?}",
+            started.elapsed()
+        );
     }
 }
 
@@ -386,24 +528,69 @@ fn the_binary_maps_outcomes_to_exit_codes() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["message_count"], 2 * MESSAGES_PER_CHANNEL);
     let o = code(&["inspect", "--json", dir.path().to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["total"]["file_count"], 2);
-    assert_eq!(code(&["doctor", good.to_str().unwrap()]).status.code(), Some(0));
+    assert_eq!(
+        code(&["doctor", good.to_str().unwrap()]).status.code(),
+        Some(0)
+    );
     let o = code(&["doctor", "--json", cut.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["problems"][0]["at"]["offset"].as_u64().is_some());
     let out = dir.path().join("rec.mcap");
-    let o = code(&["recover", cut.to_str().unwrap(), "-o", out.to_str().unwrap(), "--json"]);
-    assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = code(&[
+        "recover",
+        cut.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(out.is_file());
     let out2 = dir.path().join("rec2.mcap");
-    assert_eq!(code(&["recover", good.to_str().unwrap(), "-o", out2.to_str().unwrap()]).status.code(), Some(0));
+    assert_eq!(
+        code(&[
+            "recover",
+            good.to_str().unwrap(),
+            "-o",
+            out2.to_str().unwrap()
+        ])
+        .status
+        .code(),
+        Some(0)
+    );
     let o = code(&["cat", good.to_str().unwrap(), "--topics", "/json"]);
     assert_eq!(o.status.code(), Some(0));
-    assert_eq!(o.stdout.iter().filter(|b| **b == b'\n').count() as u64, MESSAGES_PER_CHANNEL);
-    assert_eq!(code(&["recover", good.to_str().unwrap(), "-o", good.to_str().unwrap()]).status.code(), Some(2));
+    assert_eq!(
+        o.stdout
+            .split(|b| *b == b'\n')
+            .filter(|l| !l.is_empty())
+            .count() as u64,
+        MESSAGES_PER_CHANNEL
+    );
+    assert_eq!(
+        code(&[
+            "recover",
+            good.to_str().unwrap(),
+            "-o",
+            good.to_str().unwrap()
+        ])
+        .status
+        .code(),
+        Some(2)
+    );
 }
 
 /// The body of the cargo-fuzz target `fuzz/fuzz_targets/read_path.rs`, on stable.
@@ -415,10 +602,17 @@ fn read_path_case(dir: &Path, data: &[u8]) {
     let _ = doctor_file(&input, &DoctorConfig::default());
     let _ = cat_file(&input, &CatConfig::default(), &mut std::io::sink());
     let _ = std::fs::remove_file(&output);
-    let config = RecoverConfig { input, output, zstd_level: 1, chunk_size_bytes: 64 * 1024 };
+    let config = RecoverConfig {
+        input,
+        output,
+        zstd_level: 1,
+        chunk_size_bytes: 64 * 1024,
+    };
     match recover_file(&config) {
         Ok(report) => assert_eq!(report.verified, report.kept),
-        Err(e @ snakefarm::inspect::InspectError::Verify { .. }) => panic!("recover wrote an unreadable output: {e}"),
+        Err(e @ snakefarm::inspect::InspectError::Verify { .. }) => {
+            panic!("recover wrote an unreadable output: {e}")
+        }
         Err(_) => {}
     }
 }
@@ -428,16 +622,30 @@ fn read_path_case(dir: &Path, data: &[u8]) {
 #[test]
 fn fuzz_read_path_mutations() {
     let dir = tempfile::tempdir().unwrap();
-    let mut seeds = vec![write_fixture(ZSTD_MANY), write_fixture(LZ4_MANY), write_fixture(PLAIN_MANY), write_fixture(NO_SUMMARY)];
+    let mut seeds = vec![
+        write_fixture(ZSTD_MANY),
+        write_fixture(LZ4_MANY),
+        write_fixture(PLAIN_MANY),
+        write_fixture(NO_SUMMARY),
+    ];
     let suite = std::env::var_os("SNAKEFARM_CONFORMANCE_DIR")
-        .map_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mcap-conformance"), PathBuf::from)
+        .map_or_else(
+            || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mcap-conformance"),
+            PathBuf::from,
+        )
         .join("data/TenMessages");
     if let Ok(entries) = std::fs::read_dir(&suite) {
-        let mut files: Vec<PathBuf> = entries.map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
+        let mut files: Vec<PathBuf> = entries
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .collect();
         files.sort();
         seeds.extend(files.iter().step_by(7).map(|p| std::fs::read(p).unwrap()));
     }
-    let iters: usize = std::env::var("SNAKEFARM_FUZZ_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(400);
+    let iters: usize = std::env::var("SNAKEFARM_FUZZ_ITERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(400);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let started = Instant::now();
     for _ in 0..iters {
@@ -456,7 +664,8 @@ fn fuzz_read_path_mutations() {
                     b.drain(i..i + n);
                 }
                 4 => {
-                    let junk: Vec<u8> = (0..rng.random_range(1..32)).map(|_| rng.random()).collect();
+                    let junk: Vec<u8> =
+                        (0..rng.random_range(1..32)).map(|_| rng.random()).collect();
                     b.splice(i..i, junk);
                 }
                 _ => {
@@ -469,7 +678,10 @@ fn fuzz_read_path_mutations() {
         }
         read_path_case(dir.path(), &b);
     }
-    eprintln!("fuzz_read_path_mutations: {iters} cases in {:?}", started.elapsed());
+    eprintln!(
+        "fuzz_read_path_mutations: {iters} cases in {:?}",
+        started.elapsed()
+    );
 }
 
 proptest::proptest! {

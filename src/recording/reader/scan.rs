@@ -235,7 +235,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                     };
                 }
                 PassEnd::Failed { offset, error } => {
-                    match self.after_failure(offset, error, pass, visitor)? {
+                    match self.after_failure(offset, &error, pass, visitor)? {
                         Some(next) => pass = next,
                         None => return Ok(self.end(false, false)),
                     }
@@ -259,7 +259,8 @@ impl<R: Read + Seek> Scanner<'_, R> {
         visitor: &mut impl ScanVisitor,
     ) -> Result<PassEnd, std::io::Error> {
         self.source.seek(SeekFrom::Start(pass.offset))?;
-        let remaining = usize::try_from(self.file_len.saturating_sub(pass.offset)).unwrap_or(usize::MAX);
+        let remaining =
+            usize::try_from(self.file_len.saturating_sub(pass.offset)).unwrap_or(usize::MAX);
         let mut reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_skip_start_magic(!pass.start_magic)
@@ -280,8 +281,9 @@ impl<R: Read + Seek> Scanner<'_, R> {
             let event = match reader.next_event() {
                 None => return Ok(PassEnd::Clean),
                 Some(Err(error)) => {
-                    let start_magic_failed =
-                        matches!(error, McapError::BadMagic) && pass.start_magic && records_seen == 0;
+                    let start_magic_failed = matches!(error, McapError::BadMagic)
+                        && pass.start_magic
+                        && records_seen == 0;
                     let offset = if start_magic_failed { 0 } else { next };
                     return Ok(PassEnd::Failed { offset, error });
                 }
@@ -347,7 +349,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
     fn after_failure(
         &mut self,
         offset: u64,
-        error: McapError,
+        error: &McapError,
         pass: Pass,
         visitor: &mut impl ScanVisitor,
     ) -> Result<Option<Pass>, std::io::Error> {
@@ -358,7 +360,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                 .and_then(|o| o.checked_add(len))
                 .is_none_or(|end| end > self.file_len)
         });
-        let kind = match &error {
+        let kind = match error {
             McapError::BadDataCrc { .. } => DamageKind::BadDataCrc,
             McapError::BadSummaryCrc { .. } => DamageKind::BadSummaryCrc,
             McapError::BytesAfterEndMagic => DamageKind::BytesAfterEndMagic,
@@ -401,7 +403,9 @@ impl<R: Read + Seek> Scanner<'_, R> {
         } else {
             offset.saturating_add(1)
         };
-        if kind == DamageKind::RecordPastEnd && prefix.is_some_and(|(opcode, _)| opcode == op::CHUNK) {
+        if kind == DamageKind::RecordPastEnd
+            && prefix.is_some_and(|(opcode, _)| opcode == op::CHUNK)
+        {
             // A chunk cut off by the end of the file: its records up to the cut are exact. The chunk's status
             // carries the damage.
             let (info, items, status, floor) = self.salvage_truncated_chunk(offset, &damage)?;
@@ -512,7 +516,8 @@ impl<R: Read + Seek> Scanner<'_, R> {
             .checked_add(RECORD_PREFIX_LEN)
             .and_then(|o| o.checked_add(len))
             .is_some_and(|end| end <= self.file_len);
-        let footer_ok = opcode != op::FOOTER || at + RECORD_PREFIX_LEN + len + MAGIC_LEN == self.file_len;
+        let footer_ok =
+            opcode != op::FOOTER || at + RECORD_PREFIX_LEN + len + MAGIC_LEN == self.file_len;
         let header_ok = opcode != op::HEADER || at == MAGIC_LEN;
         known && fits && footer_ok && header_ok
     }
@@ -610,7 +615,8 @@ pub fn expand_chunk(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkIte
                         record: record.into_owned(),
                     }),
                     Err(error) => {
-                        let detail = format!("{} record inside chunk: {error}", opcode_name(opcode));
+                        let detail =
+                            format!("{} record inside chunk: {error}", opcode_name(opcode));
                         return (
                             items,
                             ChunkStatus::Bad(bad(DamageKind::BadRecord, detail, at.chunk_offset)),
@@ -644,7 +650,9 @@ pub const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
 fn chunk_record_limit(bytes: &[u8]) -> usize {
     let field = |range: std::ops::Range<usize>| {
         bytes.get(range).map_or(0, |b| {
-            b.iter().rev().fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
+            b.iter()
+                .rev()
+                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
         })
     };
     let compression_len = field(9 + 28..9 + 32);
