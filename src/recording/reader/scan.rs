@@ -571,6 +571,141 @@ fn read_retrying<R: Read>(source: &mut R, buf: &mut [u8]) -> Result<usize, std::
 /// with [`ChunkStatus::Ok`] (the caller turns it into `Truncated`).
 #[must_use]
 pub fn expand_chunk(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkItem>, ChunkStatus) {
+    if let Some(records) = uncompressed_records(bytes, truncated) {
+        return expand_uncompressed(offset, bytes, records, truncated);
+    }
+    expand_compressed(offset, bytes, truncated)
+}
+
+/// The records field of an uncompressed chunk (cut at the end of `bytes`), or `None` for a compressed chunk.
+///
+/// mcap 0.26's `LinearReader` subtracts an inner record's length from the chunk's remaining bytes without a
+/// check (an overflow panic in debug builds, garbage in release) when a record claims more bytes than the
+/// chunk's records field holds; the fuzz target found it. Uncompressed chunks are therefore read as a plain
+/// run of records, bounded by this field: the compression string length and the compressed size are read at
+/// their fixed offsets (`opcode, length, start, end, size, crc, string length = 0, compressed size`).
+fn uncompressed_records(bytes: &[u8], truncated: bool) -> Option<&[u8]> {
+    let le = |range: std::ops::Range<usize>| {
+        bytes.get(range).map(|b| {
+            b.iter()
+                .rev()
+                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
+        })
+    };
+    if le(9 + 28..9 + 32)? != 0 {
+        return None;
+    }
+    let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
+    let declared = le(9 + 32..9 + 40)?;
+    let available = bytes.len().saturating_sub(start) as u64;
+    let len = if truncated {
+        declared.min(available)
+    } else {
+        declared
+    };
+    if len > available {
+        // Not truncated but the records field does not fit the record: the compressed path reports it.
+        return None;
+    }
+    Some(&bytes[start..start + len as usize])
+}
+
+fn expand_uncompressed(
+    offset: u64,
+    bytes: &[u8],
+    records: &[u8],
+    truncated: bool,
+) -> (Vec<ChunkItem>, ChunkStatus) {
+    let bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
+        kind,
+        at: Location {
+            offset,
+            chunk_offset: inner,
+        },
+        detail,
+        resumed_at: None,
+        skipped_bytes: 0,
+    };
+    if !truncated {
+        let body = &bytes[RECORD_PREFIX_LEN as usize..];
+        let header = match mcap::parse_record(op::CHUNK, body) {
+            Ok(Record::Chunk { header, .. }) => header,
+            Ok(_) => unreachable!("invariant: a chunk opcode parses as a chunk"),
+            Err(e) => {
+                return (
+                    Vec::new(),
+                    ChunkStatus::Bad(bad(DamageKind::BadChunkData, e.to_string(), None)),
+                );
+            }
+        };
+        let calculated = crc32fast::hash(records);
+        if header.uncompressed_crc != 0 && header.uncompressed_crc != calculated {
+            let e = McapError::BadChunkCrc {
+                saved: header.uncompressed_crc,
+                calculated,
+            };
+            return (
+                Vec::new(),
+                ChunkStatus::Bad(bad(DamageKind::BadChunkCrc, e.to_string(), None)),
+            );
+        }
+    }
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_emit_chunks(true)
+            .with_record_length_limit(records.len().max(1)),
+    );
+    let mut rest = records;
+    let mut items = Vec::new();
+    let mut inner_offset = 0u64;
+    loop {
+        match reader.next_event() {
+            None => return (items, ChunkStatus::Ok),
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Some(Ok(LinearReadEvent::Record { data, opcode })) => {
+                let len = data.len() as u64;
+                let at = Some(inner_offset);
+                inner_offset += RECORD_PREFIX_LEN + len;
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => items.push(ChunkItem {
+                        at: Location {
+                            offset,
+                            chunk_offset: at,
+                        },
+                        len,
+                        record: record.into_owned(),
+                    }),
+                    Err(error) => {
+                        let detail =
+                            format!("{} record inside chunk: {error}", opcode_name(opcode));
+                        return (
+                            items,
+                            ChunkStatus::Bad(bad(DamageKind::BadRecord, detail, at)),
+                        );
+                    }
+                }
+            }
+            Some(Err(_)) if truncated => return (items, ChunkStatus::Ok),
+            Some(Err(error)) => {
+                let detail = format!("records do not fit the chunk: {error}");
+                return (
+                    items,
+                    ChunkStatus::Bad(bad(DamageKind::BadChunkData, detail, Some(inner_offset))),
+                );
+            }
+        }
+    }
+}
+
+/// A compressed chunk, expanded by the crate's reader (which decompresses and checks the CRC).
+fn expand_compressed(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkItem>, ChunkStatus) {
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_start_magic(true)
@@ -655,12 +790,7 @@ fn chunk_record_limit(bytes: &[u8]) -> usize {
                 .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
         })
     };
-    let compression_len = field(9 + 28..9 + 32);
-    let limit = if compression_len == 0 {
-        bytes.len() as u64
-    } else {
-        field(9 + 16..9 + 24).clamp(bytes.len() as u64, MAX_CHUNK_UNCOMPRESSED_BYTES)
-    };
+    let limit = field(9 + 16..9 + 24).clamp(bytes.len() as u64, MAX_CHUNK_UNCOMPRESSED_BYTES);
     usize::try_from(limit.max(1)).unwrap_or(usize::MAX)
 }
 
