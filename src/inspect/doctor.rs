@@ -656,6 +656,8 @@ impl Doctor {
         for (o, s) in &self.summary_offsets {
             match self.summary_groups.get(&s.group_opcode) {
                 Some(&(start, len)) if start == s.group_start && len == s.group_length => {}
+                // An empty group (some writers, e.g. Python's, list those too).
+                None if s.group_length == 0 => {}
                 _ => problems.push((*o, format!("summary offset for {} records says {} bytes at byte offset {}, which is not where that group is", opcode_name(s.group_opcode), s.group_length, s.group_start))),
             }
         }

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
@@ -35,7 +36,7 @@ def protobuf_file(tmp_path):
 def json_file(tmp_path):
     path = tmp_path / "json.mcap"
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=512)
         w.start(profile="", library="python-test")
         sid = w.register_schema(name="Point", encoding="jsonschema", data=b'{"type":"object"}')
         cid = w.register_channel(topic="/points", message_encoding="json", schema_id=sid)
@@ -89,8 +90,13 @@ def test_cat_passes_json_through_and_inspect_finds_the_episode(json_file):
 
 def test_recover_of_a_truncated_python_file_keeps_a_prefix(json_file, tmp_path):
     data = json_file.read_bytes()
+    with open(json_file, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) > 3
+    chunk = chunks[len(chunks) // 2]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    # Cut inside a middle chunk: every message of the chunks before it is kept.
+    cut.write_bytes(data[: chunk.chunk_start_offset + chunk.chunk_length // 2])
     out = tmp_path / "rec.mcap"
     res = run("recover", cut, "-o", out, "--json")
     assert res.returncode == 3, res.stderr
