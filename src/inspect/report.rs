@@ -392,9 +392,10 @@ fn codec_stats<'a>(chunks: impl Iterator<Item = (&'a str, u64, u64)>) -> Vec<Cod
             compression
         };
         let e = by.entry(name.to_owned()).or_default();
+        // Sizes come from the file: saturate rather than overflow on nonsense.
         e.0 += 1;
-        e.1 += compressed;
-        e.2 += uncompressed;
+        e.1 = e.1.saturating_add(compressed);
+        e.2 = e.2.saturating_add(uncompressed);
     }
     by.into_iter()
         .map(|(compression, (n, c, u))| CodecStats {
@@ -452,7 +453,7 @@ pub fn chunk_stats(indexes: &[ChunkIndex]) -> ChunkStats {
         count: indexes.len() as u64,
         min_uncompressed_bytes: sizes.clone().min().unwrap_or(0),
         max_uncompressed_bytes: sizes.clone().max().unwrap_or(0),
-        mean_uncompressed_bytes: sizes.sum::<u64>() as f64 / indexes.len() as f64,
+        mean_uncompressed_bytes: sizes.map(|s| s as f64).sum::<f64>() / indexes.len() as f64,
         overlapping,
         max_concurrent: max_concurrent as u64,
     }
@@ -521,13 +522,15 @@ pub fn inspect_files(
             Ok(report) => {
                 let t = &mut set.total;
                 t.file_count += 1;
+                // Counts come from the files' statistics: saturate rather than overflow on nonsense.
                 t.file_size_bytes += report.file_size_bytes;
-                t.message_count += report.message_count.unwrap_or(0);
-                t.duration_ns += report.duration_ns.unwrap_or(0);
+                t.message_count = t.message_count.saturating_add(report.message_count.unwrap_or(0));
+                t.duration_ns = t.duration_ns.saturating_add(report.duration_ns.unwrap_or(0));
                 t.attachment_count += report.attachment_count;
                 t.metadata_count += report.metadata_count;
                 for c in &report.channels {
-                    *t.topics.entry(c.topic.clone()).or_default() += c.message_count.unwrap_or(0);
+                    let n = t.topics.entry(c.topic.clone()).or_default();
+                    *n = n.saturating_add(c.message_count.unwrap_or(0));
                 }
                 set.files.push(report);
             }

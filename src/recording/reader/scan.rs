@@ -516,8 +516,9 @@ impl<R: Read + Seek> Scanner<'_, R> {
             .checked_add(RECORD_PREFIX_LEN)
             .and_then(|o| o.checked_add(len))
             .is_some_and(|end| end <= self.file_len);
-        let footer_ok =
-            opcode != op::FOOTER || at + RECORD_PREFIX_LEN + len + MAGIC_LEN == self.file_len;
+        // `fits` rules out overflow of the sums below.
+        let footer_ok = opcode != op::FOOTER
+            || (fits && at + RECORD_PREFIX_LEN + len + MAGIC_LEN == self.file_len);
         let header_ok = opcode != op::HEADER || at == MAGIC_LEN;
         known && fits && footer_ok && header_ok
     }
