@@ -468,7 +468,9 @@ impl Doctor {
 
     /// Checks that need the whole file: indexes, statistics, footer.
     fn finish(&mut self) {
-        self.check_message_indexes();
+        if let Some(chunk) = self.last_chunk {
+            self.check_message_indexes_of(chunk);
+        }
         self.check_chunk_indexes();
         self.check_statistics();
         self.check_attachment_and_metadata_indexes();
@@ -476,13 +478,16 @@ impl Doctor {
         self.check_summary_repeats();
     }
 
-    fn check_message_indexes(&mut self) {
+    /// Compares the message index records after `chunk` with its messages, then forgets both (memory stays
+    /// bounded by one chunk; only the index records' offsets are kept for the chunk index check).
+    fn check_message_indexes_of(&mut self, chunk: u64) {
+        let actual = self.chunk_messages.remove(&chunk);
+        let Some(indexes) = self.message_indexes.get_mut(&chunk) else {
+            return;
+        };
         let mut problems = Vec::new();
-        for (chunk, indexes) in &self.message_indexes {
-            let Some(actual) = self.chunk_messages.get(chunk) else {
-                continue;
-            };
-            for index in indexes {
+        if let Some(actual) = actual {
+            for index in indexes.iter() {
                 let mut expected: Vec<(u64, u64)> =
                     actual.get(&index.channel_id).cloned().unwrap_or_default();
                 let mut got = index.entries.clone();
@@ -492,6 +497,9 @@ impl Doctor {
                     problems.push((index.at, format!("message index for channel {} lists {} messages that do not match the {} in chunk at byte offset {chunk}", index.channel_id, got.len(), expected.len())));
                 }
             }
+        }
+        for index in indexes.iter_mut() {
+            index.entries = Vec::new();
         }
         for (at, message) in problems {
             self.error(Check::MessageIndex, Some(Location::file(at)), message);
@@ -746,6 +754,9 @@ impl ScanVisitor for Doctor {
 
     fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
         self.records += 1 + items.len() as u64;
+        if let Some(previous) = self.last_chunk {
+            self.check_message_indexes_of(previous);
+        }
         self.last_chunk = Some(info.offset);
         if !self.first_record_seen {
             self.first_record_seen = true;

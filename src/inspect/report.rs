@@ -524,8 +524,12 @@ pub fn inspect_files(
                 t.file_count += 1;
                 // Counts come from the files' statistics: saturate rather than overflow on nonsense.
                 t.file_size_bytes += report.file_size_bytes;
-                t.message_count = t.message_count.saturating_add(report.message_count.unwrap_or(0));
-                t.duration_ns = t.duration_ns.saturating_add(report.duration_ns.unwrap_or(0));
+                t.message_count = t
+                    .message_count
+                    .saturating_add(report.message_count.unwrap_or(0));
+                t.duration_ns = t
+                    .duration_ns
+                    .saturating_add(report.duration_ns.unwrap_or(0));
                 t.attachment_count += report.attachment_count;
                 t.metadata_count += report.metadata_count;
                 for c in &report.channels {
