@@ -11,12 +11,14 @@
 //! | [`episode`] | one world per seed, stepped frame by frame |
 //! | [`camera`] | the fixed overhead camera (tiny-skia, anti-aliased) |
 //! | [`error`] | [`SimError`] |
+//! | [`farm`] | many episodes in parallel → MCAP files + manifest, crash-safe and resumable |
 
 pub mod arena;
 pub mod camera;
 pub mod config;
 pub mod episode;
 pub mod error;
+pub mod farm;
 pub mod gait;
 pub mod snake;
 

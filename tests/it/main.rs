@@ -1,4 +1,6 @@
 //! Integration tests: the real binary and the real file formats, end to end. One module per area.
 
 mod common;
+mod conformance;
 mod generate;
+mod inspect;
