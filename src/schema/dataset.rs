@@ -26,3 +26,169 @@ pub const TASK_INDEX: &str = "task_index";
 pub const EPISODE_UID: &str = "episode_uid";
 /// Log time of the source frame in the MCAP file, nanoseconds: `int64`.
 pub const SIM_TIME_NS: &str = "sim_time_ns";
+
+/// Prefix of the horizon target columns: `target.head_position.h{k}` is the head x, y (metres) `k` frames ahead.
+pub const TARGET_HEAD_POSITION_PREFIX: &str = "target.head_position.h";
+/// Parquet/Arrow schema metadata key that makes Hugging Face `datasets` decode the image column.
+pub const HUGGINGFACE_METADATA_KEY: &str = "huggingface";
+/// Parquet key-value metadata key (and `manifest.json` field) holding the converter's config as JSON.
+pub const CONFIG_METADATA_KEY: &str = "snakefarm.convert";
+/// LeRobot's codebase version of the layout we write.
+pub const CODEBASE_VERSION: &str = "v3.0";
+/// LeRobot's default data path template.
+pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
+/// Data path template of the `arrow` profile.
+pub const DATA_PATH_TEMPLATE_ARROW: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.arrow";
+/// LeRobot's number of files per chunk directory.
+pub const CHUNKS_SIZE: usize = 1000;
+/// The dtypes LeRobot accepts in `meta/info.json` features.
+pub const LEROBOT_DTYPES: [&str; 7] = ["float32", "float64", "int64", "bool", "string", "image", "video"];
+
+/// Columns of `meta/episodes/chunk-000/file-000.parquet`.
+pub mod episodes {
+    pub const EPISODE_INDEX: &str = "episode_index";
+    pub const LENGTH: &str = "length";
+    pub const TASKS: &str = "tasks";
+    pub const DATASET_FROM_INDEX: &str = "dataset_from_index";
+    pub const DATASET_TO_INDEX: &str = "dataset_to_index";
+    pub const DATA_CHUNK_INDEX: &str = "data/chunk_index";
+    pub const DATA_FILE_INDEX: &str = "data/file_index";
+    pub const META_CHUNK_INDEX: &str = "meta/episodes/chunk_index";
+    pub const META_FILE_INDEX: &str = "meta/episodes/file_index";
+    pub const SPLIT: &str = "split";
+    pub const EPISODE_UID: &str = "episode_uid";
+    pub const SEED: &str = "seed";
+    pub const SOURCE: &str = "source";
+}
+
+/// Columns of `meta/tasks.parquet`.
+pub mod tasks {
+    pub const TASK_INDEX: &str = "task_index";
+    pub const TASK: &str = "task";
+}
+
+/// The name of the horizon target column for `k` frames ahead.
+#[must_use]
+pub fn target_column(horizon_frames: u32) -> String {
+    format!("{TARGET_HEAD_POSITION_PREFIX}{horizon_frames}")
+}
+
+/// What a dataset's frame table holds besides the columns every dataset has. The converter fills it from the
+/// first file; `check` and `merge` compare it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FrameLayout {
+    pub image_height_px: u32,
+    pub image_width_px: u32,
+    /// Joint angles (our episodes); `None` for logs without joint states.
+    pub joint_count: Option<usize>,
+    /// Links in `observation.link_poses` (our episodes).
+    pub link_count: Option<usize>,
+    /// Length of `action` (our gait command); `None` when there is no command topic.
+    pub action_len: Option<usize>,
+    /// Horizons in frames, ascending, each giving a `target.head_position.h{k}` column.
+    pub horizons: Vec<u32>,
+}
+
+impl FrameLayout {
+    /// Length of `observation.state`: head x, y, yaw and the joint angles.
+    #[must_use]
+    pub fn state_len(&self) -> usize {
+        3 + self.joint_count.unwrap_or(0)
+    }
+
+    /// The float vector columns (name, length, names of the elements) in schema order.
+    #[must_use]
+    pub fn float_columns(&self) -> Vec<(String, usize, Vec<String>)> {
+        let joints: Vec<String> = (0..self.joint_count.unwrap_or(0)).map(|i| format!("joint_{i}")).collect();
+        let mut state = vec!["x_m".to_owned(), "y_m".to_owned(), "yaw_rad".to_owned()];
+        state.extend(joints.iter().cloned());
+        let mut out = vec![
+            (STATE.to_owned(), self.state_len(), state),
+            (HEAD_POSE.to_owned(), 3, vec!["x_m".into(), "y_m".into(), "yaw_rad".into()]),
+        ];
+        if let Some(j) = self.joint_count {
+            out.push((JOINT_POSITIONS.to_owned(), j, joints));
+        }
+        if let Some(l) = self.link_count {
+            let names = (0..l)
+                .flat_map(|i| [format!("link_{i}.x_m"), format!("link_{i}.y_m"), format!("link_{i}.yaw_rad")])
+                .collect();
+            out.push((LINK_POSES.to_owned(), 3 * l, names));
+        }
+        if let Some(k) = self.action_len {
+            let names = ACTION_NAMES.iter().take(k).map(|s| (*s).to_owned()).collect();
+            out.push((ACTION.to_owned(), k, names));
+        }
+        for &h in &self.horizons {
+            out.push((target_column(h), 2, vec!["x_m".into(), "y_m".into()]));
+        }
+        out
+    }
+
+    /// The Arrow schema of the frame table, with the `huggingface` metadata naming only the image column.
+    #[must_use]
+    pub fn arrow_schema(&self) -> arrow::datatypes::Schema {
+        use arrow::datatypes::{DataType, Field, Schema};
+        let mut fields = vec![Field::new(IMAGE, image_type(), false)];
+        for (name, len, _) in self.float_columns() {
+            fields.push(Field::new(name, float_list_type(len), false));
+        }
+        for (name, ty) in [
+            (TIMESTAMP, DataType::Float32),
+            (FRAME_INDEX, DataType::Int64),
+            (EPISODE_INDEX, DataType::Int64),
+            (INDEX, DataType::Int64),
+            (TASK_INDEX, DataType::Int64),
+            (EPISODE_UID, DataType::Utf8),
+            (SIM_TIME_NS, DataType::Int64),
+        ] {
+            fields.push(Field::new(name, ty, false));
+        }
+        let metadata = std::collections::HashMap::from([(
+            HUGGINGFACE_METADATA_KEY.to_owned(),
+            huggingface_metadata(),
+        )]);
+        Schema::new_with_metadata(fields, metadata)
+    }
+}
+
+/// Names of the `action` elements (the fields of `snakefarm.GaitCommand` after its timestamp).
+pub const ACTION_NAMES: [&str; 8] = [
+    "amplitude_rad",
+    "angular_frequency_rad_per_s",
+    "phase_lag_rad",
+    "offset_rad",
+    "target_x_m",
+    "target_y_m",
+    "waypoint_index",
+    "heading_error_rad",
+];
+
+/// The value of the `huggingface` schema metadata key: only the image column (datasets 3.6 breaks on more).
+#[must_use]
+pub fn huggingface_metadata() -> String {
+    serde_json::json!({"info": {"features": {IMAGE: {"_type": "Image"}}}}).to_string()
+}
+
+/// `struct<bytes: binary, path: string>`, the Hugging Face `Image` storage type.
+#[must_use]
+pub fn image_type() -> arrow::datatypes::DataType {
+    use arrow::datatypes::{DataType, Field};
+    DataType::Struct(
+        vec![
+            Field::new("bytes", DataType::Binary, true),
+            Field::new("path", DataType::Utf8, true),
+        ]
+        .into(),
+    )
+}
+
+/// `fixed_size_list<float32>[len]` with a nullable `item` (what pyarrow writes).
+#[must_use]
+pub fn float_list_type(len: usize) -> arrow::datatypes::DataType {
+    use arrow::datatypes::{DataType, Field};
+    DataType::FixedSizeList(
+        std::sync::Arc::new(Field::new("item", DataType::Float32, true)),
+        i32::try_from(len).expect("invariant: vector columns are short"),
+    )
+}

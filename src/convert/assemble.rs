@@ -1,0 +1,279 @@
+//! Convert, stage 5: episodes (each one row group of a Parquet file: the converter's temporary files, or the
+//! data files of datasets being merged) → the final split-aligned data files, in episode order, with
+//! `episode_index` and `index` rewritten. Parquet column chunks other than those two are copied byte for byte
+//! (no re-encoding); the `arrow` profile decodes each row group once and writes Arrow IPC.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, Int64Array};
+use arrow::datatypes::Schema;
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::column::writer::ColumnCloseResult;
+use parquet::data_type::Int64Type;
+use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
+use parquet::file::writer::SerializedFileWriter;
+use serde::{Deserialize, Serialize};
+
+use super::config::Profile;
+use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::split::Split;
+use super::stats::FeatureStats;
+use super::worker::writer_properties;
+use crate::schema::dataset as cols;
+
+/// An episode to place: where its rows are and what is known about it.
+#[derive(Debug, Clone)]
+pub struct EpisodeSource {
+    pub uid: String,
+    pub seed: Option<i64>,
+    pub source: String,
+    pub split: Split,
+    pub rows: u64,
+    pub file: PathBuf,
+    pub row_group: usize,
+    pub stats: FeatureStats,
+}
+
+/// An episode as placed in the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlacedEpisode {
+    pub episode_index: i64,
+    pub uid: String,
+    pub seed: Option<i64>,
+    pub source: String,
+    pub split: Split,
+    pub length: i64,
+    pub dataset_from_index: i64,
+    pub dataset_to_index: i64,
+    pub chunk_index: i64,
+    pub file_index: i64,
+}
+
+/// A data file as written.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DataFile {
+    /// Relative to the dataset root, with `/`.
+    pub path: String,
+    pub split: Split,
+    pub rows: u64,
+    pub episodes: u64,
+    pub bytes: u64,
+}
+
+struct Opened {
+    file: std::fs::File,
+    meta: Arc<ParquetMetaData>,
+}
+
+fn open(cache: &mut HashMap<PathBuf, Opened>, path: &Path) -> Result<(), ConvertError> {
+    if !cache.contains_key(path) {
+        let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+        let meta = ParquetMetaDataReader::new().parse_and_finish(&file).map_err(pq_err(path))?;
+        cache.insert(path.to_owned(), Opened { file, meta: Arc::new(meta) });
+    }
+    Ok(())
+}
+
+/// Writes `episodes` (already in dataset order: train first) under `root/data/`.
+pub fn write_data(
+    root: &Path,
+    profile: Profile,
+    episodes: &[EpisodeSource],
+    max_file_bytes: u64,
+    zstd_level: i32,
+    config_json: &str,
+    schema: &Arc<Schema>,
+) -> Result<(Vec<PlacedEpisode>, Vec<DataFile>), ConvertError> {
+    let mut cache: HashMap<PathBuf, Opened> = HashMap::new();
+    // Plan: files are split-aligned and closed before they pass the cap.
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut size = 0u64;
+    for (i, ep) in episodes.iter().enumerate() {
+        open(&mut cache, &ep.file)?;
+        let bytes = cache[&ep.file].meta.row_group(ep.row_group).compressed_size() as u64;
+        let new_file = match groups.last() {
+            None => true,
+            Some(g) => episodes[g[0]].split != ep.split || size + bytes > max_file_bytes,
+        };
+        if new_file {
+            groups.push(Vec::new());
+            size = 0;
+        }
+        size += bytes;
+        groups.last_mut().expect("invariant: pushed above").push(i);
+    }
+    let per_split = |s: Split| groups.iter().filter(|g| episodes[g[0]].split == s).count();
+    let mut placed = Vec::with_capacity(episodes.len());
+    let mut files = Vec::with_capacity(groups.len());
+    let mut index = 0i64;
+    let mut split_file_no: HashMap<Split, usize> = HashMap::new();
+    for (file_no, group) in groups.iter().enumerate() {
+        let split = episodes[group[0]].split;
+        let no = split_file_no.entry(split).or_insert(0);
+        let rel = match profile {
+            Profile::Hf => format!("data/{}-{:05}-of-{:05}.parquet", split.as_str(), *no, per_split(split)),
+            Profile::Lerobot => format!("data/chunk-{:03}/file-{:03}.parquet", file_no / cols::CHUNKS_SIZE, file_no % cols::CHUNKS_SIZE),
+            Profile::Arrow => format!("data/chunk-{:03}/file-{:03}.arrow", file_no / cols::CHUNKS_SIZE, file_no % cols::CHUNKS_SIZE),
+        };
+        *no += 1;
+        let path = root.join(&rel);
+        fs_err::create_dir_all(path.parent().expect("invariant: data files are in data/")).map_err(io_err(&path))?;
+        let mut rows = 0u64;
+        let mut placements = Vec::new();
+        for &i in group {
+            let ep = &episodes[i];
+            let episode_index = i as i64;
+            placements.push((i, episode_index, index));
+            placed.push(PlacedEpisode {
+                episode_index,
+                uid: ep.uid.clone(),
+                seed: ep.seed,
+                source: ep.source.clone(),
+                split,
+                length: ep.rows as i64,
+                dataset_from_index: index,
+                dataset_to_index: index + ep.rows as i64,
+                chunk_index: (file_no / cols::CHUNKS_SIZE) as i64,
+                file_index: (file_no % cols::CHUNKS_SIZE) as i64,
+            });
+            index += ep.rows as i64;
+            rows += ep.rows;
+        }
+        match profile {
+            Profile::Arrow => write_ipc(&path, episodes, &placements, &mut cache, schema)?,
+            Profile::Lerobot | Profile::Hf => write_parquet(&path, episodes, &placements, &mut cache, zstd_level, config_json, schema)?,
+        }
+        let bytes = fs_err::metadata(&path).map_err(io_err(&path))?.len();
+        files.push(DataFile { path: rel, split, rows, episodes: group.len() as u64, bytes });
+    }
+    Ok((placed, files))
+}
+
+fn write_parquet(
+    path: &Path,
+    episodes: &[EpisodeSource],
+    placements: &[(usize, i64, i64)],
+    cache: &mut HashMap<PathBuf, Opened>,
+    zstd_level: i32,
+    config_json: &str,
+    schema: &Arc<Schema>,
+) -> Result<(), ConvertError> {
+    let first = &cache[&episodes[placements[0].0].file];
+    let descr = first.meta.file_metadata().schema_descr_ptr();
+    let arrow_schema_kv = first
+        .meta
+        .file_metadata()
+        .key_value_metadata()
+        .and_then(|kv| kv.iter().find(|k| k.key == parquet::arrow::ARROW_SCHEMA_META_KEY).cloned());
+    let mut extra = vec![(cols::CONFIG_METADATA_KEY.to_owned(), config_json.to_owned())];
+    if let Some(kv) = arrow_schema_kv.and_then(|k| k.value.map(|v| (k.key, v))) {
+        extra.push(kv);
+    }
+    let props = Arc::new(writer_properties(zstd_level, schema, extra));
+    let out = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(path).map_err(io_err(path))?);
+    let mut writer = SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
+    for &(i, episode_index, from) in placements {
+        let ep = &episodes[i];
+        let src = &cache[&ep.file];
+        let rg_meta = src.meta.row_group(ep.row_group);
+        if rg_meta.num_rows() as u64 != ep.rows {
+            return Err(ConvertError::BadDataset {
+                path: ep.file.clone(),
+                detail: super::error::DatasetProblem(format!(
+                    "row group {} has {} rows, the episode {} has {}",
+                    ep.row_group,
+                    rg_meta.num_rows(),
+                    ep.uid,
+                    ep.rows
+                )),
+            });
+        }
+        let mut rg = writer.next_row_group().map_err(pq_err(path))?;
+        for column in rg_meta.columns() {
+            let name = column.column_path().string();
+            let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
+                Some(vec![episode_index; ep.rows as usize])
+            } else if name == cols::INDEX {
+                Some((from..from + ep.rows as i64).collect())
+            } else {
+                None
+            };
+            if let Some(values) = fresh {
+                let mut col = rg.next_column().map_err(pq_err(path))?.expect("invariant: the schemas have the same columns");
+                col.typed::<Int64Type>().write_batch(&values, None, None).map_err(pq_err(path))?;
+                col.close().map_err(pq_err(path))?;
+            } else {
+                let close = ColumnCloseResult {
+                    bytes_written: column.compressed_size() as u64,
+                    rows_written: rg_meta.num_rows() as u64,
+                    metadata: column.clone(),
+                    bloom_filter: None,
+                    column_index: None,
+                    offset_index: None,
+                };
+                rg.append_column(&src.file, close).map_err(pq_err(path))?;
+            }
+        }
+        rg.close().map_err(pq_err(path))?;
+    }
+    writer.close().map_err(pq_err(path))?;
+    Ok(())
+}
+
+/// Reads one episode's row group as record batches.
+pub fn read_row_group(path: &Path, file: &std::fs::File, row_group: usize) -> Result<Vec<RecordBatch>, ConvertError> {
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file.try_clone().map_err(io_err(path))?)
+        .map_err(pq_err(path))?
+        .with_row_groups(vec![row_group])
+        .with_batch_size(4096)
+        .build()
+        .map_err(pq_err(path))?;
+    reader.collect::<Result<Vec<_>, _>>().map_err(arrow_err(path))
+}
+
+/// Replaces `episode_index` and `index` in a batch.
+pub fn renumber(path: &Path, batch: &RecordBatch, episode_index: i64, from: i64) -> Result<RecordBatch, ConvertError> {
+    let n = batch.num_rows();
+    let schema = batch.schema();
+    let columns: Vec<ArrayRef> = schema
+        .fields()
+        .iter()
+        .zip(batch.columns())
+        .map(|(f, c)| -> ArrayRef {
+            if f.name() == cols::EPISODE_INDEX {
+                Arc::new(Int64Array::from(vec![episode_index; n]))
+            } else if f.name() == cols::INDEX {
+                Arc::new(Int64Array::from_iter_values(from..from + n as i64))
+            } else {
+                c.clone()
+            }
+        })
+        .collect();
+    RecordBatch::try_new(schema, columns).map_err(arrow_err(path))
+}
+
+fn write_ipc(
+    path: &Path,
+    episodes: &[EpisodeSource],
+    placements: &[(usize, i64, i64)],
+    cache: &mut HashMap<PathBuf, Opened>,
+    schema: &Arc<Schema>,
+) -> Result<(), ConvertError> {
+    let out = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(path).map_err(io_err(path))?);
+    let mut w = arrow::ipc::writer::FileWriter::try_new(out, schema).map_err(arrow_err(path))?;
+    for &(i, episode_index, from) in placements {
+        let ep = &episodes[i];
+        let mut at = from;
+        for batch in read_row_group(&ep.file, &cache[&ep.file].file, ep.row_group)? {
+            let b = renumber(path, &batch, episode_index, at)?;
+            at += b.num_rows() as i64;
+            let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec()).map_err(arrow_err(path))?;
+            w.write(&b).map_err(arrow_err(path))?;
+        }
+    }
+    w.finish().map_err(arrow_err(path))?;
+    Ok(())
+}

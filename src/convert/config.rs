@@ -1,0 +1,101 @@
+//! Convert, config: the validated, serializable settings of a conversion (written into every Parquet file's
+//! key-value metadata and into `manifest.json`).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::schema::Topic;
+
+/// Which layout the dataset is written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// LeRobot v3.0: `data/chunk-000/file-000.parquet`, `meta/…`, `README.md` with `configs:`.
+    #[default]
+    Lerobot,
+    /// Hugging Face only: `data/{split}-NNNNN-of-NNNNN.parquet`.
+    Hf,
+    /// The LeRobot layout with every table as an Arrow IPC file (`.arrow`), for memory-mapped reading.
+    Arrow,
+}
+
+impl Profile {
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Profile::Lerobot => "lerobot",
+            Profile::Hf => "hf",
+            Profile::Arrow => "arrow",
+        }
+    }
+}
+
+/// Which topics feed which columns.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopicMap {
+    /// Camera frames (RawImage or CompressedImage).
+    pub image: String,
+    /// The head pose (PoseInFrame, PosesInFrame's first pose, or FrameTransform(s)).
+    pub pose: String,
+    /// For FrameTransform(s) pose topics: the child frame to follow (any when absent).
+    #[serde(default)]
+    pub pose_child_frame: Option<String>,
+    /// Every link's pose (PosesInFrame) → `observation.link_poses`.
+    #[serde(default)]
+    pub link_poses: Option<String>,
+    /// Joint angles (JointStates) → `observation.joint_positions` and the tail of `observation.state`.
+    #[serde(default)]
+    pub joint_states: Option<String>,
+    /// The gait command (snakefarm.GaitCommand) → `action`.
+    #[serde(default)]
+    pub command: Option<String>,
+}
+
+impl TopicMap {
+    /// The topics of our own episodes.
+    #[must_use]
+    pub fn snakefarm() -> TopicMap {
+        TopicMap {
+            image: Topic::Camera.name().to_owned(),
+            pose: Topic::HeadPose.name().to_owned(),
+            pose_child_frame: None,
+            link_poses: Some(Topic::LinkPoses.name().to_owned()),
+            joint_states: Some(Topic::JointStates.name().to_owned()),
+            command: Some(Topic::Command.name().to_owned()),
+        }
+    }
+}
+
+/// Everything that decides what `convert` writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConvertConfig {
+    /// Input MCAP files, sorted.
+    pub inputs: Vec<PathBuf>,
+    pub out: PathBuf,
+    pub profile: Profile,
+    pub topics: TopicMap,
+    /// Frame rate of the grid; `None`: the `fps` of our episode metadata, else 20.
+    pub fps: Option<u32>,
+    /// How old a state value may be relative to its frame; `None`: one frame period.
+    pub tolerance_ms: Option<f64>,
+    /// Horizons in frames, ascending and deduplicated.
+    pub horizons: Vec<u32>,
+    /// Cut each recording into episodes of this many seconds (with a gap of the largest horizon between them).
+    pub episode_seconds: Option<f64>,
+    pub validation_fraction: f64,
+    /// Data files are closed before they pass this size.
+    pub max_file_bytes: u64,
+    /// Text of the single task in `meta/tasks.parquet`.
+    pub task: String,
+    /// zstd level of the Parquet pages.
+    pub zstd_level: i32,
+}
+
+/// The default task text of our episodes.
+pub const DEFAULT_TASK: &str = "crawl to the waypoints";
+/// LeRobot's data file cap.
+pub const DEFAULT_MAX_FILE_BYTES: u64 = 100 * 1024 * 1024;
+/// Frames per second when neither `--fps` nor the file says.
+pub const DEFAULT_FPS: u32 = 20;

@@ -1,0 +1,132 @@
+//! Errors of the convert stage (convert, check, merge): each bad-input variant says which file and where.
+
+use std::path::PathBuf;
+
+/// Everything that can stop a conversion, a check or a merge.
+#[derive(Debug, thiserror::Error)]
+pub enum ConvertError {
+    #[error("cannot read {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not a readable MCAP file (damaged at or before byte offset {offset}, before any frame)")]
+    Unreadable {
+        path: PathBuf,
+        offset: u64,
+        #[source]
+        source: mcap::McapError,
+    },
+    #[error("{path} has no {role} topic {wanted:?}; topics present: {present}")]
+    MissingTopic {
+        path: PathBuf,
+        role: &'static str,
+        wanted: String,
+        present: String,
+    },
+    #[error("{path}: topic {topic} has schema {schema:?} (encoding {encoding:?}), which cannot be used as {role}")]
+    UnsupportedSchema {
+        path: PathBuf,
+        topic: String,
+        schema: String,
+        encoding: String,
+        role: &'static str,
+    },
+    #[error("{path}: bad protobuf descriptor for schema {schema:?} on {topic}")]
+    Descriptor {
+        path: PathBuf,
+        topic: String,
+        schema: String,
+        #[source]
+        source: prost_reflect::DescriptorError,
+    },
+    #[error("{path}: cannot decode the message at log time {log_time_ns} ns on {topic}")]
+    Decode {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        #[source]
+        source: prost::DecodeError,
+    },
+    #[error("{path}: message on {topic} at log time {log_time_ns} ns lacks field {field}")]
+    MissingField {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        field: &'static str,
+    },
+    #[error("{path}: image at log time {log_time_ns} ns cannot be used: {reason}")]
+    BadImage {
+        path: PathBuf,
+        log_time_ns: u64,
+        reason: String,
+    },
+    #[error("{path}: cannot decode or encode the image at log time {log_time_ns} ns")]
+    ImageCodec {
+        path: PathBuf,
+        log_time_ns: u64,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("{path}: frame layout differs from the first input ({detail})")]
+    LayoutMismatch { path: PathBuf, detail: String },
+    #[error("cannot write Parquet file {path}")]
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
+    #[error("Arrow error in {path}")]
+    Arrow {
+        path: PathBuf,
+        #[source]
+        source: arrow::error::ArrowError,
+    },
+    #[error("cannot parse {path}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path}: {detail}")]
+    BadDataset { path: PathBuf, detail: DatasetProblem },
+    #[error("the inputs of the merge differ: {0}")]
+    MergeMismatch(DatasetProblem),
+    #[error("no input produced a single frame ({0} inputs)")]
+    Empty(usize),
+    #[error("{failed}/{total} inputs failed; first: {first}")]
+    Batch {
+        failed: usize,
+        total: usize,
+        #[source]
+        first: Box<ConvertError>,
+    },
+}
+
+/// What is wrong with a dataset or between datasets (shown after the file it is in).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, serde::Serialize)]
+#[error("{0}")]
+pub struct DatasetProblem(pub String);
+
+/// Maps an `fs-err` / std IO error to [`ConvertError::Io`].
+pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> ConvertError + '_ {
+    move |source| ConvertError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+pub(crate) fn pq_err(path: &std::path::Path) -> impl FnOnce(parquet::errors::ParquetError) -> ConvertError + '_ {
+    move |source| ConvertError::Parquet {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+pub(crate) fn arrow_err(path: &std::path::Path) -> impl FnOnce(arrow::error::ArrowError) -> ConvertError + '_ {
+    move |source| ConvertError::Arrow {
+        path: path.to_owned(),
+        source,
+    }
+}

@@ -1,0 +1,329 @@
+//! Convert, stage 3: camera frames + state messages (file order) → aligned rows. Each frame takes, per state
+//! stream, the latest value at or before the frame's log time within a tolerance (never a later one); frames
+//! are put on a fixed-fps grid, given head-position targets k frames ahead, and cut into pieces (episodes).
+//!
+//! Every input frame ends in exactly one bucket of [`JoinCounts`]: emitted, resampled away (more than one frame
+//! in a grid slot), no state within tolerance, no future for a horizon, or in the gap between pieces.
+//! Rows whose largest-horizon target does not exist (the last `max(horizons)` frames of a recording, or a target
+//! slot whose frame was dropped) are not written: every written row has every target.
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+/// How frames are aligned (part of the converter's config).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct JoinConfig {
+    /// Grid period: `1e9 / fps`.
+    pub period_ns: u64,
+    /// A state value older than this (relative to the frame) does not count.
+    pub tolerance_ns: u64,
+    /// Horizons in frames, ascending, deduplicated.
+    pub horizons: Vec<u32>,
+    /// Frames per piece (`--episode-seconds * fps`); `None`: the whole recording is one piece.
+    pub piece_frames: Option<u64>,
+    /// Grid slots dropped between consecutive pieces (at least the largest horizon).
+    pub gap_frames: u64,
+}
+
+/// Where each input frame went.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct JoinCounts {
+    pub frames_in: u64,
+    pub emitted: u64,
+    /// A second frame in the same grid slot (camera faster than `--fps`): intended, not damage.
+    pub resampled: u64,
+    /// No value of some state stream at or before the frame within the tolerance: dropped (damage).
+    pub no_state: u64,
+    /// No frame at slot + horizon: not written (the end of a recording, or after a dropped frame).
+    pub no_future: u64,
+    /// In the gap between two pieces: intended.
+    pub in_gap: u64,
+}
+
+impl JoinCounts {
+    /// Adds another file's counts.
+    pub fn add(&mut self, o: &JoinCounts) {
+        self.frames_in += o.frames_in;
+        self.emitted += o.emitted;
+        self.resampled += o.resampled;
+        self.no_state += o.no_state;
+        self.no_future += o.no_future;
+        self.in_gap += o.in_gap;
+    }
+}
+
+/// One output row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JoinedFrame<P> {
+    /// Grid slot from the first frame of the recording.
+    pub slot: u64,
+    /// Log time of the camera frame.
+    pub time_ns: u64,
+    /// Piece (episode within the recording) and row within it.
+    pub piece: u64,
+    pub frame_in_piece: u64,
+    /// One value per state stream, in stream order.
+    pub states: Vec<Vec<f32>>,
+    /// Head x, y at slot + each horizon (stream 0's first two values).
+    pub targets: Vec<[f32; 2]>,
+    pub image: P,
+}
+
+#[derive(Debug, Clone, Default)]
+struct AsOf {
+    cur: Option<(u64, Vec<f32>)>,
+    prev: Option<(u64, Vec<f32>)>,
+}
+
+impl AsOf {
+    fn set(&mut self, t: u64, v: Vec<f32>) {
+        match &self.cur {
+            Some((ct, _)) if t < *ct => {
+                // An out-of-order older value: keep it only as the fallback if it is newer than `prev`.
+                if self.prev.as_ref().is_none_or(|(pt, _)| t >= *pt) {
+                    self.prev = Some((t, v));
+                }
+            }
+            _ => self.prev = self.cur.replace((t, v)),
+        }
+    }
+
+    /// The latest value at or before `t`, within `tol`.
+    fn at(&self, t: u64, tol: u64) -> Option<&Vec<f32>> {
+        [&self.cur, &self.prev]
+            .into_iter()
+            .flatten()
+            .find(|(st, _)| *st <= t)
+            .filter(|(st, _)| t - st <= tol)
+            .map(|(_, v)| v)
+    }
+}
+
+struct Aligned<P> {
+    slot: u64,
+    time_ns: u64,
+    states: Vec<Vec<f32>>,
+    image: P,
+}
+
+/// The streaming join of one recording.
+pub struct Joiner<P> {
+    cfg: JoinConfig,
+    streams: Vec<AsOf>,
+    pending: VecDeque<(u64, P)>,
+    t0: Option<u64>,
+    last_slot: Option<u64>,
+    horizon: VecDeque<Aligned<P>>,
+    next_row: Vec<u64>,
+    ready: VecDeque<JoinedFrame<P>>,
+    pub counts: JoinCounts,
+}
+
+impl<P> Joiner<P> {
+    /// A join over `stream_count` state streams; stream 0 is the head pose (x, y, yaw).
+    #[must_use]
+    pub fn new(cfg: JoinConfig, stream_count: usize) -> Self {
+        Joiner {
+            cfg,
+            streams: vec![AsOf::default(); stream_count],
+            pending: VecDeque::new(),
+            t0: None,
+            last_slot: None,
+            horizon: VecDeque::new(),
+            next_row: Vec::new(),
+            ready: VecDeque::new(),
+            counts: JoinCounts::default(),
+        }
+    }
+
+    /// A state value at log time `t`.
+    pub fn push_state(&mut self, stream: usize, t: u64, value: Vec<f32>) {
+        self.advance(t);
+        self.streams[stream].set(t, value);
+    }
+
+    /// A camera frame at log time `t`.
+    pub fn push_frame(&mut self, t: u64, image: P) {
+        self.advance(t);
+        self.counts.frames_in += 1;
+        self.pending.push_back((t, image));
+    }
+
+    /// Resolves everything: the recording has ended.
+    pub fn finish(&mut self) {
+        self.advance(u64::MAX);
+        while let Some(front) = self.horizon.pop_front() {
+            self.finalize(front);
+        }
+    }
+
+    /// Rows ready to be written, in slot order.
+    pub fn drain(&mut self) -> impl Iterator<Item = JoinedFrame<P>> + '_ {
+        self.ready.drain(..)
+    }
+
+    /// Frames strictly before `t` can no longer get a state value at or before them: resolve them.
+    fn advance(&mut self, t: u64) {
+        while self.pending.front().is_some_and(|(ft, _)| *ft < t) {
+            let (ft, image) = self.pending.pop_front().expect("invariant: front exists");
+            self.resolve(ft, image);
+        }
+    }
+
+    fn resolve(&mut self, t: u64, image: P) {
+        let period = self.cfg.period_ns.max(1);
+        let t0 = *self.t0.get_or_insert(t);
+        let slot = (t.saturating_sub(t0) + period / 2) / period;
+        if self.last_slot.is_some_and(|last| slot <= last) {
+            self.counts.resampled += 1;
+            return;
+        }
+        let states: Option<Vec<Vec<f32>>> =
+            self.streams.iter().map(|s| s.at(t, self.cfg.tolerance_ns).cloned()).collect();
+        let Some(states) = states else {
+            self.counts.no_state += 1;
+            return;
+        };
+        self.last_slot = Some(slot);
+        self.horizon.push_back(Aligned { slot, time_ns: t, states, image });
+        let max_h = u64::from(self.cfg.horizons.last().copied().unwrap_or(0));
+        while self.horizon.front().is_some_and(|f| f.slot + max_h <= slot) {
+            let front = self.horizon.pop_front().expect("invariant: front exists");
+            self.finalize(front);
+        }
+    }
+
+    fn finalize(&mut self, f: Aligned<P>) {
+        let mut targets = Vec::with_capacity(self.cfg.horizons.len());
+        for &h in &self.cfg.horizons {
+            let want = f.slot + u64::from(h);
+            let found = if h == 0 {
+                Some(&f.states)
+            } else {
+                self.horizon
+                    .binary_search_by_key(&want, |a| a.slot)
+                    .ok()
+                    .map(|i| &self.horizon[i].states)
+            };
+            let Some(states) = found else {
+                self.counts.no_future += 1;
+                return;
+            };
+            targets.push([states[0][0], states[0][1]]);
+        }
+        let (piece, in_piece) = match self.cfg.piece_frames {
+            Some(len) if len > 0 => {
+                let cycle = len + self.cfg.gap_frames;
+                (f.slot / cycle, f.slot % cycle)
+            }
+            _ => (0, 0),
+        };
+        if self.cfg.piece_frames.is_some_and(|len| in_piece >= len) {
+            self.counts.in_gap += 1;
+            return;
+        }
+        let piece_idx = piece as usize;
+        if self.next_row.len() <= piece_idx {
+            self.next_row.resize(piece_idx + 1, 0);
+        }
+        let frame_in_piece = self.next_row[piece_idx];
+        self.next_row[piece_idx] += 1;
+        self.counts.emitted += 1;
+        self.ready.push_back(JoinedFrame {
+            slot: f.slot,
+            time_ns: f.time_ns,
+            piece,
+            frame_in_piece,
+            states: f.states,
+            targets,
+            image: f.image,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    fn cfg(horizons: Vec<u32>, piece: Option<u64>, gap: u64) -> JoinConfig {
+        JoinConfig { period_ns: 50, tolerance_ns: 50, horizons, piece_frames: piece, gap_frames: gap }
+    }
+
+    fn run(c: JoinConfig, events: &[(bool, u64)]) -> (Vec<JoinedFrame<u64>>, JoinCounts) {
+        let mut j = Joiner::new(c, 1);
+        let mut out = Vec::new();
+        for &(is_frame, t) in events {
+            if is_frame {
+                j.push_frame(t, t);
+            } else {
+                j.push_state(0, t, vec![t as f32, 0.0, 0.0]);
+            }
+            out.extend(j.drain());
+        }
+        j.finish();
+        out.extend(j.drain());
+        (out, j.counts)
+    }
+
+    #[test]
+    fn a_pose_at_the_same_time_written_after_the_frame_is_used() {
+        // Our writer logs the camera first, then the pose with the same log time.
+        let (rows, counts) = run(cfg(vec![], None, 0), &[(true, 0), (false, 0), (true, 50), (false, 50)]);
+        assert_eq!(rows.iter().map(|r| r.states[0][0]).collect::<Vec<_>>(), vec![0.0, 50.0]);
+        assert_eq!(counts.emitted, 2);
+    }
+
+    #[test]
+    fn horizons_take_the_head_position_k_frames_ahead_and_drop_rows_without_a_future() {
+        let events: Vec<_> = (0..10).flat_map(|i| [(false, i * 50), (true, i * 50)]).collect();
+        let (rows, counts) = run(cfg(vec![1, 3], None, 0), &events);
+        assert_eq!(rows.len(), 7);
+        assert_eq!(rows[2].targets, vec![[150.0, 0.0], [250.0, 0.0]]);
+        assert_eq!(counts.no_future, 3);
+    }
+
+    #[test]
+    fn pieces_leave_a_gap() {
+        let events: Vec<_> = (0..12).flat_map(|i| [(false, i * 50), (true, i * 50)]).collect();
+        let (rows, counts) = run(cfg(vec![2], Some(3), 2), &events);
+        let pieces: Vec<_> = rows.iter().map(|r| (r.piece, r.frame_in_piece, r.slot)).collect();
+        assert_eq!(pieces, vec![(0, 0, 0), (0, 1, 1), (0, 2, 2), (1, 0, 5), (1, 1, 6), (1, 2, 7)]);
+        assert_eq!((counts.in_gap, counts.no_future), (4, 2));
+    }
+
+    #[test]
+    fn stale_states_are_not_used() {
+        let (rows, counts) = run(cfg(vec![], None, 0), &[(false, 0), (true, 50), (true, 200)]);
+        assert_eq!(rows.len(), 1);
+        assert_eq!(counts.no_state, 1);
+    }
+
+    proptest! {
+        #[test]
+        fn never_a_future_state_and_every_frame_accounted_for(
+            raw in proptest::collection::vec((any::<bool>(), 0u64..2000), 0..200),
+            horizons in proptest::collection::btree_set(0u32..6, 0..3),
+            piece in proptest::option::of(1u64..8),
+        ) {
+            let horizons: Vec<u32> = horizons.into_iter().collect();
+            let gap = u64::from(horizons.last().copied().unwrap_or(0));
+            let (rows, c) = run(cfg(horizons, piece, gap), &raw);
+            let frames = raw.iter().filter(|e| e.0).count() as u64;
+            prop_assert_eq!(c.frames_in, frames);
+            prop_assert_eq!(c.emitted + c.resampled + c.no_state + c.no_future + c.in_gap, frames);
+            prop_assert_eq!(rows.len() as u64, c.emitted);
+            for r in &rows {
+                // The state value is the state's log time: never after the frame, never older than the tolerance.
+                let st = r.states[0][0] as u64;
+                prop_assert!(st <= r.time_ns && r.time_ns - st <= 50, "{} {}", st, r.time_ns);
+            }
+            let mut slots: Vec<_> = rows.iter().map(|r| r.slot).collect();
+            let n = slots.len();
+            slots.dedup();
+            prop_assert_eq!(slots.len(), n, "a slot was emitted twice");
+        }
+    }
+}

@@ -1,0 +1,195 @@
+//! Convert, statistics: per-feature min/max/mean/std/count accumulated per episode and merged over the train
+//! split only (`meta/stats.json`). Images: per channel in [0, 1], shape (3, 1, 1), from a sample of frames.
+
+use std::collections::BTreeMap;
+
+use arrow::array::{Array as _, AsArray as _, FixedSizeListArray};
+use arrow::datatypes::Float32Type;
+use serde::{Deserialize, Serialize};
+
+/// Frames of an episode whose image goes into the image statistics: every `k`-th, at most this many.
+pub const IMAGE_SAMPLES_PER_EPISODE: usize = 64;
+
+/// Running moments of a vector feature.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct VecStats {
+    pub count: u64,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+    pub sum: Vec<f64>,
+    pub sum_sq: Vec<f64>,
+}
+
+impl VecStats {
+    fn ensure(&mut self, dim: usize) {
+        if self.min.is_empty() {
+            self.min = vec![f64::INFINITY; dim];
+            self.max = vec![f64::NEG_INFINITY; dim];
+            self.sum = vec![0.0; dim];
+            self.sum_sq = vec![0.0; dim];
+        }
+    }
+
+    /// Adds rows of `dim` values each (row-major).
+    pub fn push_rows(&mut self, values: &[f32], dim: usize) {
+        if dim == 0 {
+            return;
+        }
+        self.ensure(dim);
+        for row in values.chunks_exact(dim) {
+            for (d, &v) in row.iter().enumerate() {
+                let v = f64::from(v);
+                self.min[d] = self.min[d].min(v);
+                self.max[d] = self.max[d].max(v);
+                self.sum[d] += v;
+                self.sum_sq[d] += v * v;
+            }
+        }
+        self.count += (values.len() / dim) as u64;
+    }
+
+    /// Merges another accumulator of the same dimension.
+    pub fn merge(&mut self, o: &VecStats) {
+        if o.count == 0 {
+            return;
+        }
+        self.ensure(o.min.len());
+        for d in 0..self.min.len() {
+            self.min[d] = self.min[d].min(o.min[d]);
+            self.max[d] = self.max[d].max(o.max[d]);
+            self.sum[d] += o.sum[d];
+            self.sum_sq[d] += o.sum_sq[d];
+        }
+        self.count += o.count;
+    }
+
+    #[must_use]
+    pub fn mean(&self) -> Vec<f64> {
+        let n = self.count.max(1) as f64;
+        self.sum.iter().map(|s| s / n).collect()
+    }
+
+    #[must_use]
+    pub fn std(&self) -> Vec<f64> {
+        let n = self.count.max(1) as f64;
+        self.sum
+            .iter()
+            .zip(&self.sum_sq)
+            .map(|(s, q)| (q / n - (s / n) * (s / n)).max(0.0).sqrt())
+            .collect()
+    }
+
+    /// The LeRobot `stats.json` entry; images nest each value as `[[v]]` (shape (3, 1, 1)).
+    #[must_use]
+    pub fn to_json(&self, image: bool) -> serde_json::Value {
+        let wrap = |v: Vec<f64>| -> serde_json::Value {
+            if image {
+                serde_json::json!(v.iter().map(|x| vec![vec![*x]]).collect::<Vec<_>>())
+            } else {
+                serde_json::json!(v)
+            }
+        };
+        serde_json::json!({
+            "min": wrap(self.min.clone()),
+            "max": wrap(self.max.clone()),
+            "mean": wrap(self.mean()),
+            "std": wrap(self.std()),
+            "count": [self.count],
+        })
+    }
+}
+
+/// Statistics of several features, by column name.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FeatureStats(pub BTreeMap<String, VecStats>);
+
+impl FeatureStats {
+    /// Adds every float vector column of `batch` named in `columns`.
+    pub fn push_batch(&mut self, batch: &arrow::record_batch::RecordBatch, columns: &[String]) {
+        for name in columns {
+            if let Some(col) = batch.column_by_name(name)
+                && let Some(list) = col.as_fixed_size_list_opt()
+            {
+                let (values, dim) = flat_f32(list);
+                self.0.entry(name.clone()).or_default().push_rows(values, dim);
+            }
+        }
+    }
+
+    /// Adds the pixels of one rgb8 image (values / 255) to `column`.
+    pub fn push_rgb8(&mut self, column: &str, pixels: &[u8]) {
+        let s = self.0.entry(column.to_owned()).or_default();
+        s.ensure(3);
+        let mut sum = [0u64; 3];
+        let mut sum_sq = [0u64; 3];
+        let mut min = [255u8; 3];
+        let mut max = [0u8; 3];
+        for p in pixels.chunks_exact(3) {
+            for c in 0..3 {
+                let v = p[c];
+                sum[c] += u64::from(v);
+                sum_sq[c] += u64::from(v) * u64::from(v);
+                min[c] = min[c].min(v);
+                max[c] = max[c].max(v);
+            }
+        }
+        let n = (pixels.len() / 3) as u64;
+        for c in 0..3 {
+            s.min[c] = s.min[c].min(f64::from(min[c]) / 255.0);
+            s.max[c] = s.max[c].max(f64::from(max[c]) / 255.0);
+            s.sum[c] += sum[c] as f64 / 255.0;
+            s.sum_sq[c] += sum_sq[c] as f64 / (255.0 * 255.0);
+        }
+        s.count += n;
+    }
+
+    pub fn merge(&mut self, o: &FeatureStats) {
+        for (k, v) in &o.0 {
+            self.0.entry(k.clone()).or_default().merge(v);
+        }
+    }
+}
+
+/// The flat `f32` values and the list size of a `fixed_size_list<float32>` column.
+#[must_use]
+pub fn flat_f32(list: &FixedSizeListArray) -> (&[f32], usize) {
+    let dim = list.value_length() as usize;
+    let values = list.values().as_primitive::<Float32Type>();
+    let start = list.offset() * dim;
+    (&values.values()[start..start + list.len() * dim], dim)
+}
+
+/// Which rows of an episode of `len` frames are sampled for image statistics.
+#[must_use]
+pub fn image_sample_step(len: usize) -> usize {
+    len.div_ceil(IMAGE_SAMPLES_PER_EPISODE).max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moments_and_merge() {
+        let mut a = VecStats::default();
+        a.push_rows(&[1.0, 10.0, 3.0, 30.0], 2);
+        let mut b = VecStats::default();
+        b.push_rows(&[5.0, 50.0], 2);
+        a.merge(&b);
+        assert_eq!(a.count, 3);
+        assert_eq!(a.mean(), vec![3.0, 30.0]);
+        assert!((a.std()[0] - (8.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!((a.min.clone(), a.max.clone()), (vec![1.0, 10.0], vec![5.0, 50.0]));
+    }
+
+    #[test]
+    fn image_stats_are_per_channel_in_unit_range() {
+        let mut f = FeatureStats::default();
+        f.push_rgb8("img", &[0, 255, 51, 255, 255, 51]);
+        let s = &f.0["img"];
+        assert_eq!(s.mean(), vec![0.5, 1.0, 0.2]);
+        let j = s.to_json(true);
+        assert_eq!(j["mean"][2][0][0], 0.2);
+        assert_eq!(j["count"][0], 2);
+    }
+}

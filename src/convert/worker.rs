@@ -1,0 +1,524 @@
+//! Convert, stage 4 (one rayon task per input file): MCAP → joined rows → one temporary Parquet file with one
+//! row group per episode (piece), images as PNG (RawImage frames encoded in parallel), plus per-episode stats.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, StringArray, StructArray,
+};
+use arrow::datatypes::{Field, Schema};
+use arrow::record_batch::RecordBatch;
+use image::ImageEncoder as _;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::config::{ConvertConfig, DEFAULT_FPS};
+use super::decode::{ChannelDecoder, Decoded, ImageData, Kind};
+use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::join::{JoinConfig, JoinCounts, JoinedFrame, Joiner};
+use super::source::{SourceEnd, SourceRecord, read_mcap};
+use super::stats::FeatureStats;
+use crate::schema::dataset::{self as cols, FrameLayout};
+use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
+
+/// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
+const BATCH_ROWS: usize = 256;
+/// Every this many frames of an episode, the image goes into the image statistics.
+pub const IMAGE_STATS_EVERY: u64 = 50;
+
+/// One episode written to a temporary file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpisodePart {
+    pub uid: String,
+    pub seed: Option<i64>,
+    pub source: String,
+    pub rows: u64,
+    /// Row group in the temporary file.
+    pub row_group: usize,
+    pub stats: FeatureStats,
+}
+
+/// Damage found in an input file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Damage {
+    pub offset: u64,
+    pub error: String,
+}
+
+/// What one input file became.
+#[derive(Debug)]
+pub struct FileOutput {
+    pub path: PathBuf,
+    pub temp: PathBuf,
+    pub fps: u32,
+    pub layout: Option<FrameLayout>,
+    pub episodes: Vec<EpisodePart>,
+    pub counts: JoinCounts,
+    pub damage: Option<Damage>,
+    pub bytes_in: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Image,
+    /// A state stream (index into the joiner's streams).
+    State(usize),
+}
+
+/// State streams in order: 0 head pose, then the optional ones that the topic map names.
+struct Streams {
+    joints: Option<usize>,
+    links: Option<usize>,
+    command: Option<usize>,
+    count: usize,
+}
+
+impl Streams {
+    fn new(cfg: &ConvertConfig) -> Streams {
+        let mut count = 1;
+        let mut next = |on: bool| {
+            on.then(|| {
+                count += 1;
+                count - 1
+            })
+        };
+        let joints = next(cfg.topics.joint_states.is_some());
+        let links = next(cfg.topics.link_poses.is_some());
+        let command = next(cfg.topics.command.is_some());
+        Streams { joints, links, command, count }
+    }
+}
+
+struct Episode {
+    piece: u64,
+    rows: Vec<JoinedFrame<ImageData>>,
+    written: u64,
+    stats: FeatureStats,
+}
+
+struct Output {
+    temp: PathBuf,
+    writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>>,
+    layout: Option<FrameLayout>,
+    schema: Option<Arc<Schema>>,
+    row_groups: usize,
+}
+
+/// Converts one input file into `temp` (a Parquet file with one row group per episode).
+pub fn convert_file(
+    cfg: &ConvertConfig,
+    path: &Path,
+    temp: &Path,
+    on_rows: &(dyn Fn(u64) + Sync),
+) -> Result<FileOutput, ConvertError> {
+    let bytes_in = fs_err::metadata(path).map_err(io_err(path))?.len();
+    let streams = Streams::new(cfg);
+    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
+    let mut roles: HashMap<u16, (Role, ChannelDecoder)> = HashMap::new();
+    let mut topics_present: BTreeSet<String> = BTreeSet::new();
+    let mut metadata: BTreeMap<String, String> = BTreeMap::new();
+    let mut joiner: Option<Joiner<ImageData>> = None;
+    let mut fps = cfg.fps.unwrap_or(DEFAULT_FPS);
+    let mut episode: Option<Episode> = None;
+    let mut episodes: Vec<EpisodePart> = Vec::new();
+    let mut out = Output { temp: temp.to_owned(), writer: None, layout: None, schema: None, row_groups: 0 };
+    let mut any_message = false;
+    let stem = path.file_stem().map_or_else(|| "episode".to_owned(), |s| s.to_string_lossy().into_owned());
+    let source_name = path.file_name().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+
+    let wanted: Vec<(&str, Role, &'static str)> = {
+        let mut w = vec![(cfg.topics.image.as_str(), Role::Image, "image"), (cfg.topics.pose.as_str(), Role::State(0), "pose")];
+        if let (Some(t), Some(i)) = (&cfg.topics.joint_states, streams.joints) {
+            w.push((t.as_str(), Role::State(i), "joint states"));
+        }
+        if let (Some(t), Some(i)) = (&cfg.topics.link_poses, streams.links) {
+            w.push((t.as_str(), Role::State(i), "link poses"));
+        }
+        if let (Some(t), Some(i)) = (&cfg.topics.command, streams.command) {
+            w.push((t.as_str(), Role::State(i), "command"));
+        }
+        w
+    };
+
+    let mut ctx = Ctx { cfg, path, streams: &streams, uid_base: String::new(), seed: None, source: source_name.clone() };
+
+    let end = read_mcap(path, |rec| {
+        match rec {
+            SourceRecord::Schema { id, name, encoding, data } => {
+                schemas.insert(id, (name.to_owned(), encoding.to_owned(), data.to_vec()));
+            }
+            SourceRecord::Channel { id, schema_id, topic, message_encoding } => {
+                topics_present.insert(topic.to_owned());
+                if let Some(&(_, role, role_name)) = wanted.iter().find(|(t, _, _)| *t == topic) {
+                    let (sname, sencoding, sdata) = schemas.get(&schema_id).cloned().unwrap_or_default();
+                    let unsupported = || ConvertError::UnsupportedSchema {
+                        path: path.to_owned(),
+                        topic: topic.to_owned(),
+                        schema: sname.clone(),
+                        encoding: format!("{sencoding}/{message_encoding}"),
+                        role: role_name,
+                    };
+                    let kind = Kind::from_schema_name(&sname).ok_or_else(unsupported)?;
+                    let fits = match role {
+                        Role::Image => kind.is_image(),
+                        Role::State(0) => kind.is_pose(),
+                        Role::State(i) if Some(i) == streams.links => kind == Kind::PosesInFrame,
+                        Role::State(i) if Some(i) == streams.joints => kind == Kind::JointStates,
+                        Role::State(_) => kind == Kind::GaitCommand,
+                    };
+                    if !fits || sencoding != "protobuf" || message_encoding != "protobuf" {
+                        return Err(unsupported());
+                    }
+                    let child = if role == Role::State(0) { cfg.topics.pose_child_frame.clone() } else { None };
+                    let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
+                    roles.insert(id, (role, decoder));
+                }
+            }
+            SourceRecord::Metadata { name, entries } => {
+                if name == EPISODE_METADATA_NAME || name == "episode" {
+                    metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
+                }
+            }
+            SourceRecord::Message { channel_id, log_time_ns, data } => {
+                let Some((role, decoder)) = roles.get(&channel_id) else { return Ok(()) };
+                if !any_message {
+                    any_message = true;
+                    check_topics(path, &wanted, &roles, &topics_present)?;
+                    if cfg.fps.is_none()
+                        && let Some(f) = metadata.get(metadata_keys::FPS).and_then(|v| v.parse::<u32>().ok())
+                    {
+                        fps = f;
+                    }
+                    ctx.uid_base = metadata
+                        .get(metadata_keys::EPISODE_UID)
+                        .or_else(|| metadata.get("episode_id"))
+                        .cloned()
+                        .unwrap_or_else(|| stem.clone());
+                    ctx.seed = metadata
+                        .get(metadata_keys::EPISODE_SEED)
+                        .or_else(|| metadata.get("seed"))
+                        .and_then(|v| v.parse().ok());
+                    joiner = Some(Joiner::new(join_config(cfg, fps), streams.count));
+                }
+                let j = joiner.as_mut().expect("invariant: created at the first message");
+                let Some(value) = decoder.decode(path, log_time_ns, data)? else { return Ok(()) };
+                match (role, value) {
+                    (Role::Image, Decoded::Image(img)) => j.push_frame(log_time_ns, img),
+                    (Role::State(i), Decoded::Poses(p)) if *i == 0 => {
+                        let h = p.first().copied().unwrap_or_default();
+                        j.push_state(0, log_time_ns, vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32]);
+                    }
+                    (Role::State(i), Decoded::Poses(p)) => {
+                        let flat = p.iter().flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32]).collect();
+                        j.push_state(*i, log_time_ns, flat);
+                    }
+                    (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => j.push_state(*i, log_time_ns, v),
+                    _ => {}
+                }
+                let ready: Vec<_> = j.drain().collect();
+                for row in ready {
+                    ctx.accept(&mut episode, &mut episodes, &mut out, fps, row, on_rows)?;
+                }
+            }
+        }
+        Ok(())
+    })?;
+
+    let damage = match end {
+        SourceEnd::Complete { .. } => None,
+        SourceEnd::Damaged { offset, error } => {
+            if joiner.is_none() {
+                return Err(ConvertError::Unreadable { path: path.to_owned(), offset, source: error });
+            }
+            tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
+            Some(Damage { offset, error: error.to_string() })
+        }
+    };
+    if !any_message {
+        check_topics(path, &wanted, &roles, &topics_present)?;
+    }
+    let mut counts = JoinCounts::default();
+    if let Some(mut j) = joiner {
+        j.finish();
+        let ready: Vec<_> = j.drain().collect();
+        for row in ready {
+            ctx.accept(&mut episode, &mut episodes, &mut out, fps, row, on_rows)?;
+        }
+        counts = j.counts;
+    }
+    if let Some(ep) = episode.take() {
+        ctx.finish_episode(ep, &mut episodes, &mut out, fps)?;
+    }
+    if let Some(mut w) = out.writer.take() {
+        w.finish().map_err(pq_err(temp))?;
+    }
+    Ok(FileOutput { path: path.to_owned(), temp: temp.to_owned(), fps, layout: out.layout, episodes, counts, damage, bytes_in })
+}
+
+fn check_topics(
+    path: &Path,
+    wanted: &[(&str, Role, &'static str)],
+    roles: &HashMap<u16, (Role, ChannelDecoder)>,
+    present: &BTreeSet<String>,
+) -> Result<(), ConvertError> {
+    for &(topic, role, role_name) in wanted {
+        if !roles.values().any(|(r, _)| *r == role) {
+            return Err(ConvertError::MissingTopic {
+                path: path.to_owned(),
+                role: role_name,
+                wanted: topic.to_owned(),
+                present: if present.is_empty() { "(none)".to_owned() } else { present.iter().cloned().collect::<Vec<_>>().join(", ") },
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The join settings of a conversion at `fps`.
+#[must_use]
+pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
+    let period_ns = 1_000_000_000 / u64::from(fps.max(1));
+    let tolerance_ns = cfg.tolerance_ms.map_or(period_ns, |ms| (ms * 1e6) as u64);
+    let max_h = u64::from(cfg.horizons.last().copied().unwrap_or(0));
+    JoinConfig {
+        period_ns,
+        tolerance_ns,
+        horizons: cfg.horizons.clone(),
+        piece_frames: cfg.episode_seconds.map(|s| ((s * f64::from(fps)).round() as u64).max(1)),
+        gap_frames: max_h,
+    }
+}
+
+struct Ctx<'a> {
+    cfg: &'a ConvertConfig,
+    path: &'a Path,
+    streams: &'a Streams,
+    uid_base: String,
+    seed: Option<i64>,
+    source: String,
+}
+
+impl Ctx<'_> {
+    fn accept(
+        &self,
+        episode: &mut Option<Episode>,
+        episodes: &mut Vec<EpisodePart>,
+        out: &mut Output,
+        fps: u32,
+        row: JoinedFrame<ImageData>,
+        on_rows: &(dyn Fn(u64) + Sync),
+    ) -> Result<(), ConvertError> {
+        if episode.as_ref().is_some_and(|e| e.piece != row.piece)
+            && let Some(ep) = episode.take()
+        {
+            self.finish_episode(ep, episodes, out, fps)?;
+        }
+        let ep = episode.get_or_insert_with(|| Episode { piece: row.piece, rows: Vec::new(), written: 0, stats: FeatureStats::default() });
+        ep.rows.push(row);
+        if ep.rows.len() >= BATCH_ROWS {
+            let n = ep.rows.len() as u64;
+            self.write_rows(ep, out, fps)?;
+            on_rows(n);
+        }
+        Ok(())
+    }
+
+    fn uid(&self, piece: u64) -> String {
+        if self.cfg.episode_seconds.is_some() { format!("{}-p{piece:04}", self.uid_base) } else { self.uid_base.clone() }
+    }
+
+    fn finish_episode(&self, mut ep: Episode, episodes: &mut Vec<EpisodePart>, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
+        if !ep.rows.is_empty() {
+            self.write_rows(&mut ep, out, fps)?;
+        }
+        let w = out.writer.as_mut().expect("invariant: an episode with rows opened the writer");
+        w.flush().map_err(pq_err(&out.temp))?;
+        episodes.push(EpisodePart {
+            uid: self.uid(ep.piece),
+            seed: self.seed,
+            source: self.source.clone(),
+            rows: ep.written,
+            row_group: out.row_groups,
+            stats: ep.stats,
+        });
+        out.row_groups += 1;
+        Ok(())
+    }
+
+    fn layout_of(&self, row: &JoinedFrame<ImageData>, image_dims: (u32, u32)) -> FrameLayout {
+        let s = self.streams;
+        FrameLayout {
+            image_height_px: image_dims.1,
+            image_width_px: image_dims.0,
+            joint_count: s.joints.map(|i| row.states[i].len()),
+            link_count: s.links.map(|i| row.states[i].len() / 3),
+            action_len: s.command.map(|i| row.states[i].len()),
+            horizons: self.cfg.horizons.clone(),
+        }
+    }
+
+    fn write_rows(&self, ep: &mut Episode, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
+        let rows = std::mem::take(&mut ep.rows);
+        let path = self.path;
+        // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
+        let encoded: Vec<(Vec<u8>, (u32, u32), Option<Vec<u8>>)> = rows
+            .par_iter()
+            .map(|r| to_png(path, r.time_ns, &r.image, r.frame_in_piece % IMAGE_STATS_EVERY == 0))
+            .collect::<Result<_, _>>()?;
+        let dims = encoded[0].1;
+        if out.layout.is_none() {
+            let layout = self.layout_of(&rows[0], dims);
+            out.schema = Some(Arc::new(layout.arrow_schema()));
+            out.layout = Some(layout);
+        }
+        let layout = out.layout.as_ref().expect("invariant: set above");
+        let schema = out.schema.clone().expect("invariant: set with the layout");
+        for (r, e) in rows.iter().zip(&encoded) {
+            let l = self.layout_of(r, e.1);
+            if &l != layout {
+                return Err(ConvertError::LayoutMismatch {
+                    path: path.to_owned(),
+                    detail: format!("frame at {} ns has {l:?}, the first frame {layout:?}", r.time_ns),
+                });
+            }
+        }
+        let n = rows.len();
+        let mut columns: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
+        let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e.0.as_slice()));
+        let paths = StringArray::new_null(n);
+        let cols::FrameLayout { .. } = layout;
+        let image_fields = match cols::image_type() {
+            arrow::datatypes::DataType::Struct(f) => f,
+            _ => unreachable!("invariant: the image type is a struct"),
+        };
+        columns.push(Arc::new(StructArray::new(image_fields, vec![Arc::new(bytes), Arc::new(paths)], None)));
+        let s = self.streams;
+        let head = |r: &JoinedFrame<ImageData>| r.states[0].clone();
+        let mut vector = |f: &dyn Fn(&JoinedFrame<ImageData>) -> Vec<f32>, len: usize| {
+            let mut flat = Vec::with_capacity(n * len);
+            for r in &rows {
+                flat.extend(f(r));
+            }
+            columns.push(float_list(flat, len));
+        };
+        vector(&|r| {
+            let mut v = head(r);
+            if let Some(i) = s.joints {
+                v.extend_from_slice(&r.states[i]);
+            }
+            v
+        }, layout.state_len());
+        vector(&head, 3);
+        if let (Some(i), Some(j)) = (s.joints, layout.joint_count) {
+            vector(&|r| r.states[i].clone(), j);
+        }
+        if let (Some(i), Some(l)) = (s.links, layout.link_count) {
+            vector(&|r| r.states[i].clone(), 3 * l);
+        }
+        if let (Some(i), Some(k)) = (s.command, layout.action_len) {
+            vector(&|r| r.states[i].clone(), k);
+        }
+        for h in 0..layout.horizons.len() {
+            vector(&|r| r.targets[h].to_vec(), 2);
+        }
+        let frame: Vec<i64> = rows.iter().map(|r| r.frame_in_piece as i64).collect();
+        columns.push(Arc::new(Float32Array::from_iter_values(frame.iter().map(|&f| timestamp_s(f, fps)))));
+        columns.push(Arc::new(Int64Array::from(frame.clone())));
+        columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
+        columns.push(Arc::new(Int64Array::from(frame)));
+        columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
+        let uid = self.uid(ep.piece);
+        columns.push(Arc::new(StringArray::from_iter_values(std::iter::repeat_n(uid.as_str(), n))));
+        columns.push(Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.time_ns as i64))));
+        let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(path))?;
+        let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
+        ep.stats.push_batch(&batch, &float_names);
+        for e in &encoded {
+            if let Some(px) = &e.2 {
+                ep.stats.push_rgb8(cols::IMAGE, px);
+            }
+        }
+        if out.writer.is_none() {
+            let file = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?);
+            let props = writer_properties(self.cfg.zstd_level, &schema, Vec::new());
+            out.writer = Some(ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq_err(&out.temp))?);
+        }
+        out.writer.as_mut().expect("invariant: opened above").write(&batch).map_err(pq_err(&out.temp))?;
+        ep.written += n as u64;
+        Ok(())
+    }
+}
+
+/// `frame_index / fps` as LeRobot computes it (float64 division, then float32).
+#[must_use]
+pub fn timestamp_s(frame_index: i64, fps: u32) -> f32 {
+    (frame_index as f64 / f64::from(fps)) as f32
+}
+
+fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
+    let item = Arc::new(Field::new("item", arrow::datatypes::DataType::Float32, true));
+    Arc::new(FixedSizeListArray::new(item, len as i32, Arc::new(Float32Array::from(flat)), None))
+}
+
+/// Parquet writer properties of every frame file: zstd, no dictionary or statistics on the image bytes, the
+/// `huggingface` key and any `extra` key-value pairs.
+#[must_use]
+pub fn writer_properties(zstd_level: i32, schema: &Schema, extra: Vec<(String, String)>) -> WriterProperties {
+    let mut kv = vec![parquet::file::metadata::KeyValue::new(
+        cols::HUGGINGFACE_METADATA_KEY.to_owned(),
+        cols::huggingface_metadata(),
+    )];
+    kv.extend(extra.into_iter().map(|(k, v)| parquet::file::metadata::KeyValue::new(k, v)));
+    let _ = schema;
+    let image_bytes = ColumnPath::new(vec![cols::IMAGE.to_owned(), "bytes".to_owned()]);
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(zstd_level).unwrap_or_default()))
+        .set_dictionary_enabled(false)
+        .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
+        .set_column_statistics_enabled(image_bytes, EnabledStatistics::None)
+        .set_max_row_group_row_count(None)
+        .set_key_value_metadata(Some(kv))
+        .build()
+}
+
+/// PNG bytes of a frame, its (width, height), and its rgb8 pixels when `want_pixels`.
+fn to_png(path: &Path, t: u64, img: &ImageData, want_pixels: bool) -> Result<(Vec<u8>, (u32, u32), Option<Vec<u8>>), ConvertError> {
+    let codec = |source| ConvertError::ImageCodec { path: path.to_owned(), log_time_ns: t, source };
+    match img {
+        ImageData::Png(bytes) => {
+            let dec = image::codecs::png::PngDecoder::new(std::io::Cursor::new(bytes.as_slice())).map_err(codec)?;
+            let dims = image::ImageDecoder::dimensions(&dec);
+            let px = if want_pixels {
+                Some(image::load_from_memory_with_format(bytes, image::ImageFormat::Png).map_err(codec)?.to_rgb8().into_raw())
+            } else {
+                None
+            };
+            Ok((bytes.clone(), dims, px))
+        }
+        ImageData::Jpeg(bytes) => {
+            let rgb = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg).map_err(codec)?.to_rgb8();
+            let dims = rgb.dimensions();
+            let png = encode_png(path, t, rgb.as_raw(), dims.0, dims.1)?;
+            Ok((png, dims, want_pixels.then(|| rgb.into_raw())))
+        }
+        ImageData::Rgb8 { width_px, height_px, pixels } => {
+            let png = encode_png(path, t, pixels, *width_px, *height_px)?;
+            Ok((png, (*width_px, *height_px), want_pixels.then(|| pixels.clone())))
+        }
+    }
+}
+
+/// Encodes rgb8 pixels as PNG with the image crate's default (fast, fdeflate) settings.
+pub fn encode_png(path: &Path, t: u64, rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, ConvertError> {
+    let mut out = Vec::with_capacity(rgb.len() / 4);
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
+        .map_err(|source| ConvertError::ImageCodec { path: path.to_owned(), log_time_ns: t, source })?;
+    Ok(out)
+}
