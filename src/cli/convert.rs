@@ -1,11 +1,197 @@
-//! `snakefarm convert`.
+//! `snakefarm convert`: MCAP logs → a Parquet/Arrow dataset (report as JSON on stdout).
 
-use super::{GlobalArgs, Outcome};
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use snakefarm::convert::{self, ConvertConfig, Profile, TopicMap, config};
+
+use super::{GlobalArgs, Outcome, usage};
 
 /// Arguments of `snakefarm convert`.
 #[derive(Debug, clap::Args)]
-pub struct ConvertArgs {}
+pub struct ConvertArgs {
+    /// MCAP files, or directories whose `*.mcap` files are all converted.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The dataset directory to create. It must not exist; it appears only when the dataset is complete.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Layout: `lerobot` (LeRobot v3.0 + card), `hf` (data/{split}-NNNNN-of-NNNNN.parquet only), or `arrow`
+    /// (the LeRobot layout with Arrow IPC files).
+    #[arg(long, value_enum, default_value = "lerobot")]
+    pub profile: ProfileArg,
+    /// Fraction of episodes that go to the validation split (by a hash of the episode uid).
+    #[arg(long, default_value_t = 0.1)]
+    pub validation_fraction: f64,
+    /// Camera topic (RawImage or CompressedImage png/jpeg). Giving this or --pose-topic switches from our
+    /// episode topics to a foreign log: then only the topics you name are used.
+    #[arg(long)]
+    pub image_topic: Option<String>,
+    /// Head pose topic (PoseInFrame, PosesInFrame, FrameTransform or FrameTransforms).
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+    /// With a FrameTransform(s) pose topic: the child frame id to follow.
+    #[arg(long)]
+    pub pose_child_frame: Option<String>,
+    /// Link poses topic (PosesInFrame) of a foreign log.
+    #[arg(long)]
+    pub link_poses_topic: Option<String>,
+    /// Joint states topic (JointStates) of a foreign log.
+    #[arg(long)]
+    pub joint_states_topic: Option<String>,
+    /// Command topic (snakefarm.GaitCommand) of a foreign log.
+    #[arg(long)]
+    pub command_topic: Option<String>,
+    /// A TOML file with the topic mapping (keys: image, pose, pose_child_frame, link_poses, joint_states, command).
+    #[arg(long, conflicts_with_all = ["image_topic", "pose_topic"])]
+    pub topics: Option<PathBuf>,
+    /// Frames per second of the output grid. Default: the fps in our episode metadata, else 20.
+    #[arg(long)]
+    pub fps: Option<u32>,
+    /// How old (in milliseconds) a pose may be at a frame and still be joined. Default: one frame period.
+    #[arg(long)]
+    pub tolerance_ms: Option<f64>,
+    /// Horizons in frames, comma separated: each adds a `target.head_position.h{k}` column (head x, y k frames
+    /// ahead). Frames without such a future are not written (counted as `no_future`).
+    #[arg(long, value_delimiter = ',')]
+    pub horizons: Vec<u32>,
+    /// Cut each recording into episodes of this many seconds, dropping a gap of the largest horizon between
+    /// consecutive episodes so that no target crosses into the next one.
+    #[arg(long)]
+    pub episode_seconds: Option<f64>,
+    /// Data files are closed before they pass this many megabytes (MiB).
+    #[arg(long, default_value_t = 100)]
+    pub max_file_mb: u64,
+    /// The task text written to meta/tasks.parquet.
+    #[arg(long, default_value = config::DEFAULT_TASK)]
+    pub task: String,
+    /// zstd level of the Parquet pages (1 is pyarrow's default).
+    #[arg(long, default_value_t = 1)]
+    pub zstd_level: i32,
+    /// Worker threads (input files are converted in parallel). Default: the number of CPUs.
+    #[arg(long, short = 'j')]
+    pub jobs: Option<usize>,
+}
 
-pub fn run(_args: ConvertArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm convert` is not implemented yet")
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ProfileArg {
+    Lerobot,
+    Hf,
+    Arrow,
+}
+
+fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            for entry in fs_err::read_dir(p)? {
+                let path = entry?.path();
+                if path.extension().is_some_and(|e| e == "mcap") {
+                    out.push(path);
+                }
+            }
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            return Err(usage(anyhow::anyhow!("input {} does not exist", p.display())));
+        }
+    }
+    out.sort();
+    out.dedup();
+    if out.is_empty() {
+        return Err(usage(anyhow::anyhow!("no MCAP files among the inputs")));
+    }
+    Ok(out)
+}
+
+impl ConvertArgs {
+    /// The validated library config.
+    pub fn to_config(&self) -> anyhow::Result<ConvertConfig> {
+        if !(0.0..1.0).contains(&self.validation_fraction) {
+            return Err(usage(anyhow::anyhow!("--validation-fraction must be in [0, 1)")));
+        }
+        if self.fps == Some(0) {
+            return Err(usage(anyhow::anyhow!("--fps must be positive")));
+        }
+        if self.episode_seconds.is_some_and(|s| s <= 0.0 || !s.is_finite()) {
+            return Err(usage(anyhow::anyhow!("--episode-seconds must be positive")));
+        }
+        let topics = if let Some(path) = &self.topics {
+            let text = fs_err::read_to_string(path)?;
+            toml::from_str::<TopicMap>(&text).map_err(|e| usage(anyhow::anyhow!("{}: {e}", path.display())))?
+        } else if self.image_topic.is_some() || self.pose_topic.is_some() {
+            let ours = TopicMap::snakefarm();
+            TopicMap {
+                image: self.image_topic.clone().unwrap_or(ours.image),
+                pose: self.pose_topic.clone().unwrap_or(ours.pose),
+                pose_child_frame: self.pose_child_frame.clone(),
+                link_poses: self.link_poses_topic.clone(),
+                joint_states: self.joint_states_topic.clone(),
+                command: self.command_topic.clone(),
+            }
+        } else {
+            TopicMap::snakefarm()
+        };
+        let mut horizons = self.horizons.clone();
+        horizons.sort_unstable();
+        horizons.dedup();
+        Ok(ConvertConfig {
+            inputs: expand_inputs(&self.inputs)?,
+            out: self.out.clone(),
+            profile: match self.profile {
+                ProfileArg::Lerobot => Profile::Lerobot,
+                ProfileArg::Hf => Profile::Hf,
+                ProfileArg::Arrow => Profile::Arrow,
+            },
+            topics,
+            fps: self.fps,
+            tolerance_ms: self.tolerance_ms,
+            horizons,
+            episode_seconds: self.episode_seconds,
+            validation_fraction: self.validation_fraction,
+            max_file_bytes: self.max_file_mb.max(1) * 1024 * 1024,
+            task: self.task.clone(),
+            zstd_level: self.zstd_level,
+        })
+    }
+}
+
+pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    let cfg = args.to_config()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.jobs.unwrap_or(0))
+        .build()
+        .context("cannot start the worker pool")?;
+    let bar = super::progress_bar(global, 0, "frames");
+    bar.set_length(0);
+    bar.set_message("convert");
+    let on_rows = |n: u64| bar.inc(n);
+    let report = pool.install(|| convert::convert(&cfg, &on_rows));
+    bar.finish_and_clear();
+    let report = match report {
+        Err(e @ convert::ConvertError::BadDataset { .. }) => return Err(usage(e)),
+        other => other.with_context(|| format!("converting into {}", cfg.out.display()))?,
+    };
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    let c = &report.counts;
+    tracing::info!(
+        frames = report.frames,
+        episodes = report.episodes,
+        resampled = c.resampled,
+        no_state = c.no_state,
+        no_future = c.no_future,
+        in_gap = c.in_gap,
+        "wrote {}",
+        report.out.display()
+    );
+    if report.data_dropped() {
+        for (path, d) in &report.damaged_inputs {
+            tracing::warn!("{path}: damaged at byte offset {}: {}; converted up to the damage", d.offset, d.error);
+        }
+        if c.no_state > 0 {
+            tracing::warn!("{} frames had no pose within the tolerance and were dropped", c.no_state);
+        }
+        return Ok(Outcome::DataDropped);
+    }
+    Ok(Outcome::Ok)
 }

@@ -1,11 +1,35 @@
-//! Convert: MCAP logs → sharded Parquet / Arrow IPC datasets (LeRobot v3.0 layout + Hugging Face card), plus
-//! `check` and `merge` of such datasets.
+//! Convert: MCAP logs → sharded Parquet / Arrow IPC datasets in the LeRobot v3.0 layout with a Hugging Face
+//! card, plus `check` (is a dataset what loaders assume?) and `merge`.
+//!
+//! | file | stage |
+//! |---|---|
+//! | [`source`] | stream one MCAP file's records (sans-io `LinearReader`), damage → byte offset |
+//! | [`decode`] | protobuf → image / poses / joints / command, typed when the file's descriptor matches |
+//! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
+//! | [`split`] | SHA-256 of the episode uid → train / validation |
+//! | [`worker`] | one input file → a temporary Parquet file, one row group per episode |
+//! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
+//! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
+//! | [`run`] | the whole conversion into a temporary directory renamed at the end |
+//! | [`check`] | every rule of DATASET.md |
+//!
+//! Rows without a future: a frame whose target `max(horizons)` frames ahead does not exist (the end of a
+//! recording, or a dropped frame at the target slot) is not written; it is counted as `no_future`.
+
+pub mod assemble;
+pub mod check;
+pub mod config;
 pub mod decode;
 pub mod error;
 pub mod join;
+pub mod meta;
+pub mod run;
 pub mod source;
 pub mod split;
 pub mod stats;
-pub mod config;
 pub mod worker;
-pub mod assemble;
+
+pub use config::{ConvertConfig, Profile, TopicMap};
+pub use error::ConvertError;
+pub use run::{ConvertReport, convert};
+pub use split::Split;

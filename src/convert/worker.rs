@@ -189,7 +189,6 @@ pub fn convert_file(
                 let Some((role, decoder)) = roles.get(&channel_id) else { return Ok(()) };
                 if !any_message {
                     any_message = true;
-                    check_topics(path, &wanted, &roles, &topics_present)?;
                     if cfg.fps.is_none()
                         && let Some(f) = metadata.get(metadata_keys::FPS).and_then(|v| v.parse::<u32>().ok())
                     {
@@ -240,9 +239,8 @@ pub fn convert_file(
             Some(Damage { offset, error: error.to_string() })
         }
     };
-    if !any_message {
-        check_topics(path, &wanted, &roles, &topics_present)?;
-    }
+    // Channels may be announced late (after other topics' first messages): check once the file is read.
+    check_topics(path, &wanted, &roles, &topics_present)?;
     let mut counts = JoinCounts::default();
     if let Some(mut j) = joiner {
         j.finish();

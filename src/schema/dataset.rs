@@ -129,7 +129,8 @@ impl FrameLayout {
     #[must_use]
     pub fn arrow_schema(&self) -> arrow::datatypes::Schema {
         use arrow::datatypes::{DataType, Field, Schema};
-        let mut fields = vec![Field::new(IMAGE, image_type(), false)];
+        // Nullable, as `datasets` compares the whole field (nullability included) with its `Image` field.
+        let mut fields = vec![Field::new(IMAGE, image_type(), true)];
         for (name, len, _) in self.float_columns() {
             fields.push(Field::new(name, float_list_type(len), false));
         }

@@ -1,0 +1,1 @@
+//! Check (being written)

@@ -1,0 +1,185 @@
+//! Convert, the whole conversion: input files in parallel (the caller's rayon pool) → temporary per-file
+//! Parquet → split assignment → final data files + metadata in a temporary directory, renamed when complete.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::assemble::{DataFile, EpisodeSource, write_data};
+use super::config::ConvertConfig;
+use super::error::{ConvertError, DatasetProblem, io_err};
+use super::join::JoinCounts;
+use super::meta::{Manifest, write_meta};
+use super::split::{Split, assign_splits};
+use super::stats::FeatureStats;
+use super::worker::{Damage, FileOutput, convert_file};
+
+/// What a conversion did.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConvertReport {
+    pub out: PathBuf,
+    pub inputs: usize,
+    pub bytes_in: u64,
+    pub episodes: u64,
+    pub frames: u64,
+    pub frames_per_split: BTreeMap<String, u64>,
+    pub counts: JoinCounts,
+    pub damaged_inputs: Vec<(String, Damage)>,
+    pub files: Vec<DataFile>,
+}
+
+impl ConvertReport {
+    /// Whether input data was lost (damage, or frames without a state in tolerance): exit code 3.
+    #[must_use]
+    pub fn data_dropped(&self) -> bool {
+        !self.damaged_inputs.is_empty() || self.counts.no_state > 0
+    }
+}
+
+/// A temporary sibling of `out`, renamed to `out` when the dataset is complete.
+fn temp_dir_for(out: &Path) -> PathBuf {
+    let name = out.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
+    out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
+}
+
+/// Runs a conversion. `on_rows` is called with the number of rows written as work progresses.
+pub fn convert(cfg: &ConvertConfig, on_rows: &(dyn Fn(u64) + Sync)) -> Result<ConvertReport, ConvertError> {
+    if cfg.out.exists() {
+        return Err(ConvertError::BadDataset {
+            path: cfg.out.clone(),
+            detail: DatasetProblem("the output directory exists already; choose a new one".into()),
+        });
+    }
+    let tmp = temp_dir_for(&cfg.out);
+    if tmp.exists() {
+        fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let work = tmp.join(".work");
+    fs_err::create_dir_all(&work).map_err(io_err(&work))?;
+    let result = convert_into(cfg, &tmp, &work, on_rows);
+    if result.is_err() {
+        let _ = fs_err::remove_dir_all(&tmp);
+        return result;
+    }
+    fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
+    fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    result.map(|mut r| {
+        r.out.clone_from(&cfg.out);
+        r
+    })
+}
+
+fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn(u64) + Sync)) -> Result<ConvertReport, ConvertError> {
+    let results: Vec<Result<FileOutput, ConvertError>> = cfg
+        .inputs
+        .par_iter()
+        .enumerate()
+        .map(|(i, path)| {
+            let _span = tracing::info_span!("input", path = %path.display()).entered();
+            convert_file(cfg, path, &work.join(format!("input-{i:06}.parquet")), on_rows)
+        })
+        .collect();
+    let total = results.len();
+    let (outputs, failures): (Vec<_>, Vec<_>) = results.into_iter().partition(Result::is_ok);
+    let mut failures: Vec<ConvertError> = failures.into_iter().map(|r| r.expect_err("invariant: partitioned")).collect();
+    if !failures.is_empty() {
+        for f in &failures {
+            tracing::error!("{f}");
+        }
+        if total == 1 {
+            return Err(failures.remove(0));
+        }
+        return Err(ConvertError::Batch { failed: failures.len(), total, first: Box::new(failures.remove(0)) });
+    }
+    let outputs: Vec<FileOutput> = outputs.into_iter().map(|r| r.expect("invariant: partitioned")).collect();
+    let with_rows: Vec<&FileOutput> = outputs.iter().filter(|o| o.layout.is_some()).collect();
+    let Some(first) = with_rows.first() else { return Err(ConvertError::Empty(total)) };
+    let layout = first.layout.clone().expect("invariant: filtered");
+    let fps = first.fps;
+    for o in &with_rows {
+        if o.layout.as_ref() != Some(&layout) || o.fps != fps {
+            return Err(ConvertError::LayoutMismatch {
+                path: o.path.clone(),
+                detail: format!("{:?} at {} fps vs {:?} at {fps} fps in {}", o.layout, o.fps, layout, first.path.display()),
+            });
+        }
+    }
+    let mut episodes: Vec<EpisodeSource> = Vec::new();
+    let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
+    for o in &outputs {
+        for e in &o.episodes {
+            if let Some(prev) = seen.insert(e.uid.clone(), o.path.clone()) {
+                return Err(ConvertError::BadDataset {
+                    path: o.path.clone(),
+                    detail: DatasetProblem(format!("episode uid {} also comes from {}", e.uid, prev.display())),
+                });
+            }
+            episodes.push(EpisodeSource {
+                uid: e.uid.clone(),
+                seed: e.seed,
+                source: e.source.clone(),
+                split: Split::Train,
+                rows: e.rows,
+                file: o.temp.clone(),
+                row_group: e.row_group,
+                stats: e.stats.clone(),
+            });
+        }
+    }
+    let uids: Vec<&str> = episodes.iter().map(|e| e.uid.as_str()).collect();
+    let splits = assign_splits(&uids, cfg.validation_fraction);
+    for (e, s) in episodes.iter_mut().zip(splits) {
+        e.split = s;
+    }
+    episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
+    let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
+    let schema = Arc::new(layout.arrow_schema());
+    let (placed, files) = write_data(root, cfg.profile, &episodes, cfg.max_file_bytes, cfg.zstd_level, &config_json, &schema)?;
+    let mut train_stats = FeatureStats::default();
+    for e in episodes.iter().filter(|e| e.split == Split::Train) {
+        train_stats.merge(&e.stats);
+    }
+    let mut counts = JoinCounts::default();
+    for o in &outputs {
+        counts.add(&o.counts);
+    }
+    let mut frames_per_split = BTreeMap::new();
+    let mut episodes_per_split = BTreeMap::new();
+    for e in &placed {
+        *frames_per_split.entry(e.split.as_str().to_owned()).or_insert(0) += e.length as u64;
+        *episodes_per_split.entry(e.split.as_str().to_owned()).or_insert(0) += 1;
+    }
+    let damaged_inputs: Vec<(String, Damage)> =
+        outputs.iter().filter_map(|o| o.damage.clone().map(|d| (o.path.display().to_string(), d))).collect();
+    let frames: u64 = placed.iter().map(|e| e.length as u64).sum();
+    let manifest = Manifest {
+        snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
+        profile: cfg.profile,
+        fps,
+        layout: layout.clone(),
+        config: serde_json::to_value(cfg).expect("invariant: the config serializes"),
+        total_frames: frames,
+        total_episodes: placed.len() as u64,
+        frames_per_split: frames_per_split.clone(),
+        episodes_per_split,
+        counts,
+        damaged_inputs: damaged_inputs.clone(),
+        files: files.clone(),
+    };
+    write_meta(root, cfg.profile, fps, &layout, &cfg.task, &placed, &files, &train_stats, &manifest)?;
+    let _: BTreeSet<()> = BTreeSet::new();
+    Ok(ConvertReport {
+        out: root.to_owned(),
+        inputs: total,
+        bytes_in: outputs.iter().map(|o| o.bytes_in).sum(),
+        episodes: placed.len() as u64,
+        frames,
+        frames_per_split,
+        counts,
+        damaged_inputs,
+        files,
+    })
+}
