@@ -93,7 +93,10 @@ fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
         } else if p.exists() {
             out.push(p.clone());
         } else {
-            return Err(usage(anyhow::anyhow!("input {} does not exist", p.display())));
+            return Err(usage(anyhow::anyhow!(
+                "input {} does not exist",
+                p.display()
+            )));
         }
     }
     out.sort();
@@ -108,17 +111,23 @@ impl ConvertArgs {
     /// The validated library config.
     pub fn to_config(&self) -> anyhow::Result<ConvertConfig> {
         if !(0.0..1.0).contains(&self.validation_fraction) {
-            return Err(usage(anyhow::anyhow!("--validation-fraction must be in [0, 1)")));
+            return Err(usage(anyhow::anyhow!(
+                "--validation-fraction must be in [0, 1)"
+            )));
         }
         if self.fps == Some(0) {
             return Err(usage(anyhow::anyhow!("--fps must be positive")));
         }
-        if self.episode_seconds.is_some_and(|s| s <= 0.0 || !s.is_finite()) {
+        if self
+            .episode_seconds
+            .is_some_and(|s| s <= 0.0 || !s.is_finite())
+        {
             return Err(usage(anyhow::anyhow!("--episode-seconds must be positive")));
         }
         let topics = if let Some(path) = &self.topics {
             let text = fs_err::read_to_string(path)?;
-            toml::from_str::<TopicMap>(&text).map_err(|e| usage(anyhow::anyhow!("{}: {e}", path.display())))?
+            toml::from_str::<TopicMap>(&text)
+                .map_err(|e| usage(anyhow::anyhow!("{}: {e}", path.display())))?
         } else if self.image_topic.is_some() || self.pose_topic.is_some() {
             let ours = TopicMap::snakefarm();
             TopicMap {
@@ -186,10 +195,17 @@ pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     );
     if report.data_dropped() {
         for (path, d) in &report.damaged_inputs {
-            tracing::warn!("{path}: damaged at byte offset {}: {}; converted up to the damage", d.offset, d.error);
+            tracing::warn!(
+                "{path}: damaged at byte offset {}: {}; converted up to the damage",
+                d.offset,
+                d.error
+            );
         }
         if c.no_state > 0 {
-            tracing::warn!("{} frames had no pose within the tolerance and were dropped", c.no_state);
+            tracing::warn!(
+                "{} frames had no pose within the tolerance and were dropped",
+                c.no_state
+            );
         }
         return Ok(Outcome::DataDropped);
     }

@@ -70,9 +70,20 @@ struct Opened {
 
 fn open(cache: &mut HashMap<PathBuf, Opened>, path: &Path) -> Result<(), ConvertError> {
     if !cache.contains_key(path) {
-        let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
-        let meta = ParquetMetaDataReader::new().parse_and_finish(&file).map_err(pq_err(path))?;
-        cache.insert(path.to_owned(), Opened { file, meta: Arc::new(meta) });
+        let file = fs_err::File::open(path)
+            .map_err(io_err(path))?
+            .into_parts()
+            .0;
+        let meta = ParquetMetaDataReader::new()
+            .parse_and_finish(&file)
+            .map_err(pq_err(path))?;
+        cache.insert(
+            path.to_owned(),
+            Opened {
+                file,
+                meta: Arc::new(meta),
+            },
+        );
     }
     Ok(())
 }
@@ -93,7 +104,10 @@ pub fn write_data(
     let mut size = 0u64;
     for (i, ep) in episodes.iter().enumerate() {
         open(&mut cache, &ep.file)?;
-        let bytes = cache[&ep.file].meta.row_group(ep.row_group).compressed_size() as u64;
+        let bytes = cache[&ep.file]
+            .meta
+            .row_group(ep.row_group)
+            .compressed_size() as u64;
         let new_file = match groups.last() {
             None => true,
             Some(g) => episodes[g[0]].split != ep.split || size + bytes > max_file_bytes,
@@ -114,13 +128,27 @@ pub fn write_data(
         let split = episodes[group[0]].split;
         let no = split_file_no.entry(split).or_insert(0);
         let rel = match profile {
-            Profile::Hf => format!("data/{}-{:05}-of-{:05}.parquet", split.as_str(), *no, per_split(split)),
-            Profile::Lerobot => format!("data/chunk-{:03}/file-{:03}.parquet", file_no / cols::CHUNKS_SIZE, file_no % cols::CHUNKS_SIZE),
-            Profile::Arrow => format!("data/chunk-{:03}/file-{:03}.arrow", file_no / cols::CHUNKS_SIZE, file_no % cols::CHUNKS_SIZE),
+            Profile::Hf => format!(
+                "data/{}-{:05}-of-{:05}.parquet",
+                split.as_str(),
+                *no,
+                per_split(split)
+            ),
+            Profile::Lerobot => format!(
+                "data/chunk-{:03}/file-{:03}.parquet",
+                file_no / cols::CHUNKS_SIZE,
+                file_no % cols::CHUNKS_SIZE
+            ),
+            Profile::Arrow => format!(
+                "data/chunk-{:03}/file-{:03}.arrow",
+                file_no / cols::CHUNKS_SIZE,
+                file_no % cols::CHUNKS_SIZE
+            ),
         };
         *no += 1;
         let path = root.join(&rel);
-        fs_err::create_dir_all(path.parent().expect("invariant: data files are in data/")).map_err(io_err(&path))?;
+        fs_err::create_dir_all(path.parent().expect("invariant: data files are in data/"))
+            .map_err(io_err(&path))?;
         let mut rows = 0u64;
         let mut placements = Vec::new();
         for &i in group {
@@ -144,10 +172,24 @@ pub fn write_data(
         }
         match profile {
             Profile::Arrow => write_ipc(&path, episodes, &placements, &mut cache, schema)?,
-            Profile::Lerobot | Profile::Hf => write_parquet(&path, episodes, &placements, &mut cache, zstd_level, config_json, schema)?,
+            Profile::Lerobot | Profile::Hf => write_parquet(
+                &path,
+                episodes,
+                &placements,
+                &mut cache,
+                zstd_level,
+                config_json,
+                schema,
+            )?,
         }
         let bytes = fs_err::metadata(&path).map_err(io_err(&path))?.len();
-        files.push(DataFile { path: rel, split, rows, episodes: group.len() as u64, bytes });
+        files.push(DataFile {
+            path: rel,
+            split,
+            rows,
+            episodes: group.len() as u64,
+            bytes,
+        });
     }
     Ok((placed, files))
 }
@@ -167,14 +209,22 @@ fn write_parquet(
         .meta
         .file_metadata()
         .key_value_metadata()
-        .and_then(|kv| kv.iter().find(|k| k.key == parquet::arrow::ARROW_SCHEMA_META_KEY).cloned());
+        .and_then(|kv| {
+            kv.iter()
+                .find(|k| k.key == parquet::arrow::ARROW_SCHEMA_META_KEY)
+                .cloned()
+        });
     let mut extra = vec![(cols::CONFIG_METADATA_KEY.to_owned(), config_json.to_owned())];
     if let Some(kv) = arrow_schema_kv.and_then(|k| k.value.map(|v| (k.key, v))) {
         extra.push(kv);
     }
     let props = Arc::new(writer_properties(zstd_level, schema, extra));
-    let out = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(path).map_err(io_err(path))?);
-    let mut writer = SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
+    let out = std::io::BufWriter::with_capacity(
+        1 << 20,
+        fs_err::File::create(path).map_err(io_err(path))?,
+    );
+    let mut writer =
+        SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
@@ -202,8 +252,13 @@ fn write_parquet(
                 None
             };
             if let Some(values) = fresh {
-                let mut col = rg.next_column().map_err(pq_err(path))?.expect("invariant: the schemas have the same columns");
-                col.typed::<Int64Type>().write_batch(&values, None, None).map_err(pq_err(path))?;
+                let mut col = rg
+                    .next_column()
+                    .map_err(pq_err(path))?
+                    .expect("invariant: the schemas have the same columns");
+                col.typed::<Int64Type>()
+                    .write_batch(&values, None, None)
+                    .map_err(pq_err(path))?;
                 col.close().map_err(pq_err(path))?;
             } else {
                 let close = ColumnCloseResult {
@@ -224,18 +279,29 @@ fn write_parquet(
 }
 
 /// Reads one episode's row group as record batches.
-pub fn read_row_group(path: &Path, file: &std::fs::File, row_group: usize) -> Result<Vec<RecordBatch>, ConvertError> {
+pub fn read_row_group(
+    path: &Path,
+    file: &std::fs::File,
+    row_group: usize,
+) -> Result<Vec<RecordBatch>, ConvertError> {
     let reader = ParquetRecordBatchReaderBuilder::try_new(file.try_clone().map_err(io_err(path))?)
         .map_err(pq_err(path))?
         .with_row_groups(vec![row_group])
         .with_batch_size(4096)
         .build()
         .map_err(pq_err(path))?;
-    reader.collect::<Result<Vec<_>, _>>().map_err(arrow_err(path))
+    reader
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(arrow_err(path))
 }
 
 /// Replaces `episode_index` and `index` in a batch.
-pub fn renumber(path: &Path, batch: &RecordBatch, episode_index: i64, from: i64) -> Result<RecordBatch, ConvertError> {
+pub fn renumber(
+    path: &Path,
+    batch: &RecordBatch,
+    episode_index: i64,
+    from: i64,
+) -> Result<RecordBatch, ConvertError> {
     let n = batch.num_rows();
     let schema = batch.schema();
     let columns: Vec<ArrayRef> = schema
@@ -262,7 +328,10 @@ fn write_ipc(
     cache: &mut HashMap<PathBuf, Opened>,
     schema: &Arc<Schema>,
 ) -> Result<(), ConvertError> {
-    let out = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(path).map_err(io_err(path))?);
+    let out = std::io::BufWriter::with_capacity(
+        1 << 20,
+        fs_err::File::create(path).map_err(io_err(path))?,
+    );
     let mut w = arrow::ipc::writer::FileWriter::try_new(out, schema).map_err(arrow_err(path))?;
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
@@ -270,7 +339,8 @@ fn write_ipc(
         for batch in read_row_group(&ep.file, &cache[&ep.file].file, ep.row_group)? {
             let b = renumber(path, &batch, episode_index, at)?;
             at += b.num_rows() as i64;
-            let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec()).map_err(arrow_err(path))?;
+            let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
+                .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
     }

@@ -5,7 +5,9 @@
 use std::path::Path;
 
 use prost::Message as _;
-use prost_reflect::{DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMessage as _, Value};
+use prost_reflect::{
+    DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMessage as _, Value,
+};
 
 use super::error::ConvertError;
 use crate::schema::frame::Pose2;
@@ -65,8 +67,12 @@ impl Kind {
             Kind::CompressedImage => messages::foxglove_schema::<CompressedImage>(),
             Kind::PoseInFrame => messages::foxglove_schema::<PoseInFrame>(),
             Kind::PosesInFrame => messages::foxglove_schema::<PosesInFrame>(),
-            Kind::FrameTransform => messages::foxglove_schema::<foxglove::messages::FrameTransform>(),
-            Kind::FrameTransforms => messages::foxglove_schema::<foxglove::messages::FrameTransforms>(),
+            Kind::FrameTransform => {
+                messages::foxglove_schema::<foxglove::messages::FrameTransform>()
+            }
+            Kind::FrameTransforms => {
+                messages::foxglove_schema::<foxglove::messages::FrameTransforms>()
+            }
             Kind::JointStates => messages::foxglove_schema::<JointStates>(),
             Kind::GaitCommand => messages::gait_command_schema(),
         }
@@ -81,7 +87,11 @@ pub enum ImageData {
     /// JPEG bytes (transcoded to PNG for the dataset).
     Jpeg(Vec<u8>),
     /// Tightly packed rgb8 pixels.
-    Rgb8 { width_px: u32, height_px: u32, pixels: Vec<u8> },
+    Rgb8 {
+        width_px: u32,
+        height_px: u32,
+        pixels: Vec<u8>,
+    },
 }
 
 /// What one message gave.
@@ -136,7 +146,11 @@ impl ChannelDecoder {
         let expected = reference_pool
             .get_message_by_name(&reference.name)
             .expect("invariant: a reference schema describes its own message");
-        let dynamic = if descriptors_match(&expected, &actual, 0) { None } else { Some(actual) };
+        let dynamic = if descriptors_match(&expected, &actual, 0) {
+            None
+        } else {
+            Some(actual)
+        };
         Ok(ChannelDecoder {
             kind,
             topic: topic.to_owned(),
@@ -158,7 +172,12 @@ impl ChannelDecoder {
     }
 
     /// Decodes one message. `Ok(None)`: the message carries nothing for us (a transform of another frame).
-    pub fn decode(&self, path: &Path, log_time_ns: u64, data: &[u8]) -> Result<Option<Decoded>, ConvertError> {
+    pub fn decode(
+        &self,
+        path: &Path,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<Option<Decoded>, ConvertError> {
         let dec_err = |source| ConvertError::Decode {
             path: path.to_owned(),
             topic: self.topic.clone(),
@@ -173,18 +192,31 @@ impl ChannelDecoder {
         };
         if let Some(desc) = &self.dynamic {
             let msg = DynamicMessage::decode(desc.clone(), data).map_err(dec_err)?;
-            return self.decode_dynamic(&msg).ok_or_else(|| missing("(a field the converter reads)"));
+            return self
+                .decode_dynamic(&msg)
+                .ok_or_else(|| missing("(a field the converter reads)"));
         }
         let out = match self.kind {
             Kind::RawImage => {
                 let m = RawImage::decode(data).map_err(dec_err)?;
                 Some(Decoded::Image(raw_image(
-                    path, log_time_ns, m.width, m.height, &m.encoding, m.step, &m.data,
+                    path,
+                    log_time_ns,
+                    m.width,
+                    m.height,
+                    &m.encoding,
+                    m.step,
+                    &m.data,
                 )?))
             }
             Kind::CompressedImage => {
                 let m = CompressedImage::decode(data).map_err(dec_err)?;
-                Some(Decoded::Image(compressed_image(path, log_time_ns, &m.format, m.data.to_vec())?))
+                Some(Decoded::Image(compressed_image(
+                    path,
+                    log_time_ns,
+                    &m.format,
+                    m.data.to_vec(),
+                )?))
             }
             Kind::PoseInFrame => {
                 let m = PoseInFrame::decode(data).map_err(dec_err)?;
@@ -197,7 +229,8 @@ impl ChannelDecoder {
             }
             Kind::FrameTransform => {
                 let m = foxglove::messages::FrameTransform::decode(data).map_err(dec_err)?;
-                self.wanted_child(&m.child_frame_id).then(|| Decoded::Poses(vec![transform_typed(&m)]))
+                self.wanted_child(&m.child_frame_id)
+                    .then(|| Decoded::Poses(vec![transform_typed(&m)]))
             }
             Kind::FrameTransforms => {
                 let m = foxglove::messages::FrameTransforms::decode(data).map_err(dec_err)?;
@@ -208,7 +241,12 @@ impl ChannelDecoder {
             }
             Kind::JointStates => {
                 let m = JointStates::decode(data).map_err(dec_err)?;
-                Some(Decoded::Joints(m.joints.iter().map(|j| j.position.unwrap_or(f64::NAN) as f32).collect()))
+                Some(Decoded::Joints(
+                    m.joints
+                        .iter()
+                        .map(|j| j.position.unwrap_or(f64::NAN) as f32)
+                        .collect(),
+                ))
             }
             Kind::GaitCommand => {
                 let c = GaitCommand::decode(data).map_err(dec_err)?;
@@ -253,7 +291,13 @@ impl ChannelDecoder {
                 Some(Decoded::Image(img))
             }
             Kind::CompressedImage => Some(Decoded::Image(
-                compressed_image(Path::new(""), 0, &str_at(m, "format")?, bytes_at(m, "data")?).ok()?,
+                compressed_image(
+                    Path::new(""),
+                    0,
+                    &str_at(m, "format")?,
+                    bytes_at(m, "data")?,
+                )
+                .ok()?,
             )),
             Kind::PoseInFrame => Some(Decoded::Poses(vec![pose2_dynamic(msg_at(m, "pose")?)?])),
             Kind::PosesInFrame => {
@@ -269,7 +313,11 @@ impl ChannelDecoder {
             }
             Kind::FrameTransform => {
                 let child = str_at(m, "child_frame_id")?;
-                if self.wanted_child(&child) { Some(Decoded::Poses(vec![transform_dynamic(m)?])) } else { None }
+                if self.wanted_child(&child) {
+                    Some(Decoded::Poses(vec![transform_dynamic(m)?]))
+                } else {
+                    None
+                }
             }
             Kind::FrameTransforms => {
                 let mut found = None;
@@ -297,8 +345,14 @@ impl ChannelDecoder {
                 crate::schema::dataset::ACTION_NAMES
                     .iter()
                     .map(|name| {
-                        let name = if *name == "waypoint_index" { "waypoint_index" } else { name };
-                        m.get_field_by_name(name).and_then(|v| number(&v)).map(|x| x as f32)
+                        let name = if *name == "waypoint_index" {
+                            "waypoint_index"
+                        } else {
+                            name
+                        };
+                        m.get_field_by_name(name)
+                            .and_then(|v| number(&v))
+                            .map(|x| x as f32)
                     })
                     .collect::<Option<Vec<_>>>()?,
             )),
@@ -308,7 +362,11 @@ impl ChannelDecoder {
 }
 
 /// Whether every field of `expected` exists in `actual` with the same number, type and cardinality, recursively.
-fn descriptors_match(expected: &MessageDescriptor, actual: &MessageDescriptor, depth: usize) -> bool {
+fn descriptors_match(
+    expected: &MessageDescriptor,
+    actual: &MessageDescriptor,
+    depth: usize,
+) -> bool {
     if depth > 8 {
         return true;
     }
@@ -347,25 +405,45 @@ fn raw_image(
         "rgb8" => 3,
         "mono8" => 1,
         "rgba8" => 4,
-        other => return Err(bad(format!("RawImage encoding {other:?} (rgb8, rgba8 and mono8 are supported)"))),
+        other => {
+            return Err(bad(format!(
+                "RawImage encoding {other:?} (rgb8, rgba8 and mono8 are supported)"
+            )));
+        }
     };
     let step = step as usize;
     if step < w * channels || data.len() < step * h.saturating_sub(1) + w * channels {
-        return Err(bad(format!("{} bytes for {w}x{h} {encoding} with step {step}", data.len())));
+        return Err(bad(format!(
+            "{} bytes for {w}x{h} {encoding} with step {step}",
+            data.len()
+        )));
     }
     let mut pixels = Vec::with_capacity(w * h * 3);
     for row in 0..h {
         let line = &data[row * step..row * step + w * channels];
         match channels {
             3 => pixels.extend_from_slice(line),
-            1 => line.iter().for_each(|&v| pixels.extend_from_slice(&[v, v, v])),
-            _ => line.chunks_exact(4).for_each(|p| pixels.extend_from_slice(&p[..3])),
+            1 => line
+                .iter()
+                .for_each(|&v| pixels.extend_from_slice(&[v, v, v])),
+            _ => line
+                .chunks_exact(4)
+                .for_each(|p| pixels.extend_from_slice(&p[..3])),
         }
     }
-    Ok(ImageData::Rgb8 { width_px, height_px, pixels })
+    Ok(ImageData::Rgb8 {
+        width_px,
+        height_px,
+        pixels,
+    })
 }
 
-fn compressed_image(path: &Path, log_time_ns: u64, format: &str, data: Vec<u8>) -> Result<ImageData, ConvertError> {
+fn compressed_image(
+    path: &Path,
+    log_time_ns: u64,
+    format: &str,
+    data: Vec<u8>,
+) -> Result<ImageData, ConvertError> {
     match format.to_ascii_lowercase().as_str() {
         "png" => Ok(ImageData::Png(data)),
         "jpeg" | "jpg" => Ok(ImageData::Jpeg(data)),
@@ -379,14 +457,32 @@ fn compressed_image(path: &Path, log_time_ns: u64, format: &str, data: Vec<u8>) 
 
 fn pose2_typed(p: &messages::Pose) -> Pose2 {
     let pos = p.position.clone().unwrap_or_default();
-    let q = p.orientation.clone().unwrap_or(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 });
-    Pose2 { x_m: pos.x, y_m: pos.y, yaw_rad: messages::yaw_from_quaternion(&q) }
+    let q = p.orientation.clone().unwrap_or(Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        w: 1.0,
+    });
+    Pose2 {
+        x_m: pos.x,
+        y_m: pos.y,
+        yaw_rad: messages::yaw_from_quaternion(&q),
+    }
 }
 
 fn transform_typed(t: &foxglove::messages::FrameTransform) -> Pose2 {
     let pos = t.translation.clone().unwrap_or_default();
-    let q = t.rotation.clone().unwrap_or(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 });
-    Pose2 { x_m: pos.x, y_m: pos.y, yaw_rad: messages::yaw_from_quaternion(&q) }
+    let q = t.rotation.clone().unwrap_or(Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        w: 1.0,
+    });
+    Pose2 {
+        x_m: pos.x,
+        y_m: pos.y,
+        yaw_rad: messages::yaw_from_quaternion(&q),
+    }
 }
 
 fn pose2_dynamic(p: &DynamicMessage) -> Option<Pose2> {
@@ -398,14 +494,25 @@ fn transform_dynamic(t: &DynamicMessage) -> Option<Pose2> {
 }
 
 fn pose_from_parts(pos: &DynamicMessage, rot: &DynamicMessage) -> Option<Pose2> {
-    let q = Quaternion { x: f64_at(rot, "x")?, y: f64_at(rot, "y")?, z: f64_at(rot, "z")?, w: f64_at(rot, "w")? };
-    Some(Pose2 { x_m: f64_at(pos, "x")?, y_m: f64_at(pos, "y")?, yaw_rad: messages::yaw_from_quaternion(&q) })
+    let q = Quaternion {
+        x: f64_at(rot, "x")?,
+        y: f64_at(rot, "y")?,
+        z: f64_at(rot, "z")?,
+        w: f64_at(rot, "w")?,
+    };
+    Some(Pose2 {
+        x_m: f64_at(pos, "x")?,
+        y_m: f64_at(pos, "y")?,
+        yaw_rad: messages::yaw_from_quaternion(&q),
+    })
 }
 
 fn field<'a>(m: &'a DynamicMessage, name: &str) -> Option<&'a Value> {
     let f = m.descriptor().get_field_by_name(name)?;
     // `get_field` would allocate defaults for absent fields; a default is what proto3 means by absent.
-    m.fields().find(|(d, _)| d.number() == f.number()).map(|(_, v)| v)
+    m.fields()
+        .find(|(d, _)| d.number() == f.number())
+        .map(|(_, v)| v)
 }
 
 fn msg_at<'a>(m: &'a DynamicMessage, name: &str) -> Option<&'a DynamicMessage> {
@@ -470,9 +577,21 @@ mod tests {
     #[test]
     fn foxglove_descriptors_take_the_typed_path() {
         let s = messages::foxglove_schema::<CompressedImage>();
-        let d = ChannelDecoder::new(Path::new("x"), "/c", Kind::CompressedImage, &s.name, &s.data, None).unwrap();
+        let d = ChannelDecoder::new(
+            Path::new("x"),
+            "/c",
+            Kind::CompressedImage,
+            &s.name,
+            &s.data,
+            None,
+        )
+        .unwrap();
         assert!(d.is_typed());
-        let msg = CompressedImage { data: vec![1, 2, 3].into(), format: "png".into(), ..Default::default() };
+        let msg = CompressedImage {
+            data: vec![1, 2, 3].into(),
+            format: "png".into(),
+            ..Default::default()
+        };
         let got = d.decode(Path::new("x"), 5, &msg.encode_to_vec()).unwrap();
         assert_eq!(got, Some(Decoded::Image(ImageData::Png(vec![1, 2, 3]))));
     }
@@ -484,22 +603,47 @@ mod tests {
             messages::foxglove_schema::<PoseInFrame>().data.as_slice(),
         )
         .unwrap();
-        let file = fds.file.iter_mut().find(|f| f.message_type.iter().any(|m| m.name() == "PoseInFrame")).unwrap();
-        let msg = file.message_type.iter_mut().find(|m| m.name() == "PoseInFrame").unwrap();
-        msg.field.iter_mut().find(|f| f.name() == "pose").unwrap().number = Some(9);
-        let data = fds.encode_to_vec();
-        let d = ChannelDecoder::new(Path::new("x"), "/p", Kind::PoseInFrame, "foxglove.PoseInFrame", &data, None)
+        let file = fds
+            .file
+            .iter_mut()
+            .find(|f| f.message_type.iter().any(|m| m.name() == "PoseInFrame"))
             .unwrap();
+        let msg = file
+            .message_type
+            .iter_mut()
+            .find(|m| m.name() == "PoseInFrame")
+            .unwrap();
+        msg.field
+            .iter_mut()
+            .find(|f| f.name() == "pose")
+            .unwrap()
+            .number = Some(9);
+        let data = fds.encode_to_vec();
+        let d = ChannelDecoder::new(
+            Path::new("x"),
+            "/p",
+            Kind::PoseInFrame,
+            "foxglove.PoseInFrame",
+            &data,
+            None,
+        )
+        .unwrap();
         assert!(!d.is_typed());
         let pose = messages::Pose {
-            position: Some(messages::Vector3 { x: 1.5, y: -2.0, z: 0.0 }),
+            position: Some(messages::Vector3 {
+                x: 1.5,
+                y: -2.0,
+                z: 0.0,
+            }),
             orientation: Some(messages::quaternion_from_yaw(0.5)),
         };
         // Encode `pose` as field 9 by hand through prost's encoder.
         let mut wire = Vec::new();
         prost::encoding::message::encode(9, &pose, &mut wire);
         let got = d.decode(Path::new("x"), 0, &wire).unwrap();
-        let Some(Decoded::Poses(p)) = got else { panic!("{got:?}") };
+        let Some(Decoded::Poses(p)) = got else {
+            panic!("{got:?}")
+        };
         assert!((p[0].x_m - 1.5).abs() < 1e-12 && (p[0].y_m + 2.0).abs() < 1e-12);
         assert!((p[0].yaw_rad - 0.5).abs() < 1e-9);
     }
@@ -507,7 +651,14 @@ mod tests {
     #[test]
     fn raw_mono_is_expanded_to_rgb() {
         let img = raw_image(Path::new("x"), 0, 2, 1, "mono8", 4, &[10, 20, 0, 0]).unwrap();
-        assert_eq!(img, ImageData::Rgb8 { width_px: 2, height_px: 1, pixels: vec![10, 10, 10, 20, 20, 20] });
+        assert_eq!(
+            img,
+            ImageData::Rgb8 {
+                width_px: 2,
+                height_px: 1,
+                pixels: vec![10, 10, 10, 20, 20, 20]
+            }
+        );
         assert!(raw_image(Path::new("x"), 0, 2, 2, "rgb8", 6, &[0; 7]).is_err());
     }
 }

@@ -11,7 +11,9 @@ pub enum ConvertError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path} is not a readable MCAP file (damaged at or before byte offset {offset}, before any frame)")]
+    #[error(
+        "{path} is not a readable MCAP file (damaged at or before byte offset {offset}, before any frame)"
+    )]
     Unreadable {
         path: PathBuf,
         offset: u64,
@@ -25,7 +27,9 @@ pub enum ConvertError {
         wanted: String,
         present: String,
     },
-    #[error("{path}: topic {topic} has schema {schema:?} (encoding {encoding:?}), which cannot be used as {role}")]
+    #[error(
+        "{path}: topic {topic} has schema {schema:?} (encoding {encoding:?}), which cannot be used as {role}"
+    )]
     UnsupportedSchema {
         path: PathBuf,
         topic: String,
@@ -90,7 +94,10 @@ pub enum ConvertError {
         source: serde_json::Error,
     },
     #[error("{path}: {detail}")]
-    BadDataset { path: PathBuf, detail: DatasetProblem },
+    BadDataset {
+        path: PathBuf,
+        detail: DatasetProblem,
+    },
     #[error("the inputs of the merge differ: {0}")]
     MergeMismatch(DatasetProblem),
     #[error("no input produced a single frame ({0} inputs)")]
@@ -117,14 +124,18 @@ pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> C
     }
 }
 
-pub(crate) fn pq_err(path: &std::path::Path) -> impl FnOnce(parquet::errors::ParquetError) -> ConvertError + '_ {
+pub(crate) fn pq_err(
+    path: &std::path::Path,
+) -> impl FnOnce(parquet::errors::ParquetError) -> ConvertError + '_ {
     move |source| ConvertError::Parquet {
         path: path.to_owned(),
         source,
     }
 }
 
-pub(crate) fn arrow_err(path: &std::path::Path) -> impl FnOnce(arrow::error::ArrowError) -> ConvertError + '_ {
+pub(crate) fn arrow_err(
+    path: &std::path::Path,
+) -> impl FnOnce(arrow::error::ArrowError) -> ConvertError + '_ {
     move |source| ConvertError::Arrow {
         path: path.to_owned(),
         source,

@@ -179,14 +179,22 @@ impl<P> Joiner<P> {
             self.counts.resampled += 1;
             return;
         }
-        let states: Option<Vec<Vec<f32>>> =
-            self.streams.iter().map(|s| s.at(t, self.cfg.tolerance_ns).cloned()).collect();
+        let states: Option<Vec<Vec<f32>>> = self
+            .streams
+            .iter()
+            .map(|s| s.at(t, self.cfg.tolerance_ns).cloned())
+            .collect();
         let Some(states) = states else {
             self.counts.no_state += 1;
             return;
         };
         self.last_slot = Some(slot);
-        self.horizon.push_back(Aligned { slot, time_ns: t, states, image });
+        self.horizon.push_back(Aligned {
+            slot,
+            time_ns: t,
+            states,
+            image,
+        });
         let max_h = u64::from(self.cfg.horizons.last().copied().unwrap_or(0));
         while self.horizon.front().is_some_and(|f| f.slot + max_h <= slot) {
             let front = self.horizon.pop_front().expect("invariant: front exists");
@@ -249,7 +257,13 @@ mod tests {
     use super::*;
 
     fn cfg(horizons: Vec<u32>, piece: Option<u64>, gap: u64) -> JoinConfig {
-        JoinConfig { period_ns: 50, tolerance_ns: 50, horizons, piece_frames: piece, gap_frames: gap }
+        JoinConfig {
+            period_ns: 50,
+            tolerance_ns: 50,
+            horizons,
+            piece_frames: piece,
+            gap_frames: gap,
+        }
     }
 
     fn run(c: JoinConfig, events: &[(bool, u64)]) -> (Vec<JoinedFrame<u64>>, JoinCounts) {
@@ -271,14 +285,22 @@ mod tests {
     #[test]
     fn a_pose_at_the_same_time_written_after_the_frame_is_used() {
         // Our writer logs the camera first, then the pose with the same log time.
-        let (rows, counts) = run(cfg(vec![], None, 0), &[(true, 0), (false, 0), (true, 50), (false, 50)]);
-        assert_eq!(rows.iter().map(|r| r.states[0][0]).collect::<Vec<_>>(), vec![0.0, 50.0]);
+        let (rows, counts) = run(
+            cfg(vec![], None, 0),
+            &[(true, 0), (false, 0), (true, 50), (false, 50)],
+        );
+        assert_eq!(
+            rows.iter().map(|r| r.states[0][0]).collect::<Vec<_>>(),
+            vec![0.0, 50.0]
+        );
         assert_eq!(counts.emitted, 2);
     }
 
     #[test]
     fn horizons_take_the_head_position_k_frames_ahead_and_drop_rows_without_a_future() {
-        let events: Vec<_> = (0..10).flat_map(|i| [(false, i * 50), (true, i * 50)]).collect();
+        let events: Vec<_> = (0..10)
+            .flat_map(|i| [(false, i * 50), (true, i * 50)])
+            .collect();
         let (rows, counts) = run(cfg(vec![1, 3], None, 0), &events);
         assert_eq!(rows.len(), 7);
         assert_eq!(rows[2].targets, vec![[150.0, 0.0], [250.0, 0.0]]);
@@ -287,10 +309,25 @@ mod tests {
 
     #[test]
     fn pieces_leave_a_gap() {
-        let events: Vec<_> = (0..12).flat_map(|i| [(false, i * 50), (true, i * 50)]).collect();
+        let events: Vec<_> = (0..12)
+            .flat_map(|i| [(false, i * 50), (true, i * 50)])
+            .collect();
         let (rows, counts) = run(cfg(vec![2], Some(3), 2), &events);
-        let pieces: Vec<_> = rows.iter().map(|r| (r.piece, r.frame_in_piece, r.slot)).collect();
-        assert_eq!(pieces, vec![(0, 0, 0), (0, 1, 1), (0, 2, 2), (1, 0, 5), (1, 1, 6), (1, 2, 7)]);
+        let pieces: Vec<_> = rows
+            .iter()
+            .map(|r| (r.piece, r.frame_in_piece, r.slot))
+            .collect();
+        assert_eq!(
+            pieces,
+            vec![
+                (0, 0, 0),
+                (0, 1, 1),
+                (0, 2, 2),
+                (1, 0, 5),
+                (1, 1, 6),
+                (1, 2, 7)
+            ]
+        );
         assert_eq!((counts.in_gap, counts.no_future), (4, 2));
     }
 

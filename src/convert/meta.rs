@@ -39,7 +39,10 @@ pub struct Manifest {
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<(), ConvertError> {
-    let text = serde_json::to_string_pretty(value).map_err(|source| ConvertError::Json { path: path.to_owned(), source })?;
+    let text = serde_json::to_string_pretty(value).map_err(|source| ConvertError::Json {
+        path: path.to_owned(),
+        source,
+    })?;
     fs_err::write(path, text + "\n").map_err(io_err(path))
 }
 
@@ -61,11 +64,21 @@ pub fn write_meta(
     }
     let meta = root.join("meta");
     fs_err::create_dir_all(meta.join("episodes/chunk-000")).map_err(io_err(&meta))?;
-    write_json(&meta.join("info.json"), &info_json(profile, fps, layout, episodes, files))?;
+    write_json(
+        &meta.join("info.json"),
+        &info_json(profile, fps, layout, episodes, files),
+    )?;
     write_json(&meta.join("stats.json"), &stats_json(train_stats))?;
-    let ext = if profile == Profile::Arrow { "arrow" } else { "parquet" };
+    let ext = if profile == Profile::Arrow {
+        "arrow"
+    } else {
+        "parquet"
+    };
     write_table(&meta.join(format!("tasks.{ext}")), &tasks_batch(task)?)?;
-    write_table(&meta.join(format!("episodes/chunk-000/file-000.{ext}")), &episodes_batch(episodes, task)?)?;
+    write_table(
+        &meta.join(format!("episodes/chunk-000/file-000.{ext}")),
+        &episodes_batch(episodes, task)?,
+    )?;
     fs_err::write(root.join("README.md"), card(files, episodes, manifest)).map_err(io_err(root))?;
     Ok(())
 }
@@ -74,14 +87,18 @@ pub fn write_meta(
 pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError> {
     let file = fs_err::File::create(path).map_err(io_err(path))?;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let mut w = arrow::ipc::writer::FileWriter::try_new(file, &batch.schema()).map_err(arrow_err(path))?;
+        let mut w = arrow::ipc::writer::FileWriter::try_new(file, &batch.schema())
+            .map_err(arrow_err(path))?;
         w.write(batch).map_err(arrow_err(path))?;
         w.finish().map_err(arrow_err(path))?;
     } else {
         let props = parquet::file::properties::WriterProperties::builder()
-            .set_compression(parquet::basic::Compression::ZSTD(parquet::basic::ZstdLevel::default()))
+            .set_compression(parquet::basic::Compression::ZSTD(
+                parquet::basic::ZstdLevel::default(),
+            ))
             .build();
-        let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(path))?;
+        let mut w =
+            ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(path))?;
         w.write(batch).map_err(pq_err(path))?;
         w.close().map_err(pq_err(path))?;
     }
@@ -101,26 +118,44 @@ pub fn tasks_batch(task: &str) -> Result<RecordBatch, ConvertError> {
         "pandas_version": "2.2.3"
     });
     let schema = Schema::new_with_metadata(
-        vec![Field::new(task_cols::TASK_INDEX, DataType::Int64, true), Field::new(task_cols::TASK, DataType::Utf8, true)],
+        vec![
+            Field::new(task_cols::TASK_INDEX, DataType::Int64, true),
+            Field::new(task_cols::TASK, DataType::Utf8, true),
+        ],
         HashMap::from([("pandas".to_owned(), pandas.to_string())]),
     );
     RecordBatch::try_new(
         Arc::new(schema),
-        vec![Arc::new(Int64Array::from(vec![0i64])), Arc::new(StringArray::from(vec![task]))],
+        vec![
+            Arc::new(Int64Array::from(vec![0i64])),
+            Arc::new(StringArray::from(vec![task])),
+        ],
     )
     .map_err(arrow_err(Path::new("meta/tasks.parquet")))
 }
 
 /// `meta/episodes/chunk-000/file-000.parquet`: one row per episode.
 pub fn episodes_batch(episodes: &[PlacedEpisode], task: &str) -> Result<RecordBatch, ConvertError> {
-    let i64s = |f: &dyn Fn(&PlacedEpisode) -> i64| -> ArrayRef { Arc::new(Int64Array::from_iter_values(episodes.iter().map(f))) };
-    let strs = |f: &dyn Fn(&PlacedEpisode) -> String| -> ArrayRef { Arc::new(StringArray::from_iter_values(episodes.iter().map(f))) };
-    let tasks = ListArray::from_iter_primitive::<arrow::datatypes::Int32Type, _, _>(std::iter::empty::<Option<Vec<Option<i32>>>>());
+    let i64s = |f: &dyn Fn(&PlacedEpisode) -> i64| -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(episodes.iter().map(f)))
+    };
+    let strs = |f: &dyn Fn(&PlacedEpisode) -> String| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(episodes.iter().map(f)))
+    };
+    let tasks =
+        ListArray::from_iter_primitive::<arrow::datatypes::Int32Type, _, _>(std::iter::empty::<
+            Option<Vec<Option<i32>>>,
+        >());
     drop(tasks);
     let task_values = StringArray::from_iter_values(std::iter::repeat_n(task, episodes.len()));
     let offsets = arrow::buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(1, episodes.len()));
     let item = Arc::new(Field::new("item", DataType::Utf8, true));
-    let tasks: ArrayRef = Arc::new(ListArray::new(item.clone(), offsets, Arc::new(task_values), None));
+    let tasks: ArrayRef = Arc::new(ListArray::new(
+        item.clone(),
+        offsets,
+        Arc::new(task_values),
+        None,
+    ));
     let fields = vec![
         Field::new(ep_cols::EPISODE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::TASKS, DataType::List(item), false),
@@ -148,10 +183,13 @@ pub fn episodes_batch(episodes: &[PlacedEpisode], task: &str) -> Result<RecordBa
         i64s(&|_| 0),
         strs(&|e| e.split.as_str().to_owned()),
         strs(&|e| e.uid.clone()),
-        Arc::new(Int64Array::from(episodes.iter().map(|e| e.seed).collect::<Vec<_>>())),
+        Arc::new(Int64Array::from(
+            episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
+        )),
         strs(&|e| e.source.clone()),
     ];
-    RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).map_err(arrow_err(Path::new("meta/episodes")))
+    RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
+        .map_err(arrow_err(Path::new("meta/episodes")))
 }
 
 /// The LeRobot feature of every frame column.
@@ -163,7 +201,10 @@ pub fn features_json(layout: &FrameLayout) -> serde_json::Map<String, serde_json
         serde_json::json!({"dtype": "image", "shape": [layout.image_height_px, layout.image_width_px, 3], "names": ["height", "width", "channels"]}),
     );
     for (name, len, names) in layout.float_columns() {
-        f.insert(name, serde_json::json!({"dtype": "float32", "shape": [len], "names": names}));
+        f.insert(
+            name,
+            serde_json::json!({"dtype": "float32", "shape": [len], "names": names}),
+        );
     }
     for (name, dtype) in [
         (cols::TIMESTAMP, "float32"),
@@ -174,20 +215,38 @@ pub fn features_json(layout: &FrameLayout) -> serde_json::Map<String, serde_json
         (cols::EPISODE_UID, "string"),
         (cols::SIM_TIME_NS, "int64"),
     ] {
-        f.insert(name.into(), serde_json::json!({"dtype": dtype, "shape": [1], "names": null}));
+        f.insert(
+            name.into(),
+            serde_json::json!({"dtype": dtype, "shape": [1], "names": null}),
+        );
     }
     f
 }
 
-fn info_json(profile: Profile, fps: u32, layout: &FrameLayout, episodes: &[PlacedEpisode], files: &[DataFile]) -> serde_json::Value {
+fn info_json(
+    profile: Profile,
+    fps: u32,
+    layout: &FrameLayout,
+    episodes: &[PlacedEpisode],
+    files: &[DataFile],
+) -> serde_json::Value {
     let n_train = episodes.iter().filter(|e| e.split == Split::Train).count();
     let total_frames: i64 = episodes.iter().map(|e| e.length).sum();
     let mut splits = serde_json::Map::new();
     splits.insert("train".into(), format!("0:{n_train}").into());
     if n_train < episodes.len() {
-        splits.insert("validation".into(), format!("{n_train}:{}", episodes.len()).into());
+        splits.insert(
+            "validation".into(),
+            format!("{n_train}:{}", episodes.len()).into(),
+        );
     }
-    let data_mb = files.iter().map(|f| f.bytes).max().unwrap_or(0).div_ceil(1_000_000).max(1);
+    let data_mb = files
+        .iter()
+        .map(|f| f.bytes)
+        .max()
+        .unwrap_or(0)
+        .div_ceil(1_000_000)
+        .max(1);
     serde_json::json!({
         "codebase_version": cols::CODEBASE_VERSION,
         "robot_type": "snake",
@@ -218,7 +277,11 @@ pub fn stats_json(stats: &FeatureStats) -> serde_json::Value {
 fn card(files: &[DataFile], episodes: &[PlacedEpisode], manifest: &Manifest) -> String {
     let mut s = String::from("---\nconfigs:\n- config_name: default\n  data_files:\n");
     for split in Split::ALL {
-        let paths: Vec<&str> = files.iter().filter(|f| f.split == split).map(|f| f.path.as_str()).collect();
+        let paths: Vec<&str> = files
+            .iter()
+            .filter(|f| f.split == split)
+            .map(|f| f.path.as_str())
+            .collect();
         if paths.is_empty() {
             continue;
         }
@@ -235,11 +298,20 @@ fn card(files: &[DataFile], episodes: &[PlacedEpisode], manifest: &Manifest) -> 
         manifest.fps, manifest.total_frames, manifest.total_episodes
     );
     for (split, n) in &manifest.episodes_per_split {
-        s += &format!("| {split} | {n} | {} |\n", manifest.frames_per_split.get(split).copied().unwrap_or(0));
+        s += &format!(
+            "| {split} | {n} | {} |\n",
+            manifest.frames_per_split.get(split).copied().unwrap_or(0)
+        );
     }
     s += "\n## Episode assignment\n\n| episode_index | episode_uid | split | length |\n|---|---|---|---|\n";
     for e in episodes {
-        s += &format!("| {} | {} | {} | {} |\n", e.episode_index, e.uid, e.split.as_str(), e.length);
+        s += &format!(
+            "| {} | {} | {} | {} |\n",
+            e.episode_index,
+            e.uid,
+            e.split.as_str(),
+            e.length
+        );
     }
     s
 }

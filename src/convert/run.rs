@@ -41,12 +41,17 @@ impl ConvertReport {
 
 /// A temporary sibling of `out`, renamed to `out` when the dataset is complete.
 fn temp_dir_for(out: &Path) -> PathBuf {
-    let name = out.file_name().map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
+    let name = out
+        .file_name()
+        .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
     out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
 }
 
 /// Runs a conversion. `on_rows` is called with the number of rows written as work progresses.
-pub fn convert(cfg: &ConvertConfig, on_rows: &(dyn Fn(u64) + Sync)) -> Result<ConvertReport, ConvertError> {
+pub fn convert(
+    cfg: &ConvertConfig,
+    on_rows: &(dyn Fn(u64) + Sync),
+) -> Result<ConvertReport, ConvertError> {
     if cfg.out.exists() {
         return Err(ConvertError::BadDataset {
             path: cfg.out.clone(),
@@ -72,19 +77,32 @@ pub fn convert(cfg: &ConvertConfig, on_rows: &(dyn Fn(u64) + Sync)) -> Result<Co
     })
 }
 
-fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn(u64) + Sync)) -> Result<ConvertReport, ConvertError> {
+fn convert_into(
+    cfg: &ConvertConfig,
+    root: &Path,
+    work: &Path,
+    on_rows: &(dyn Fn(u64) + Sync),
+) -> Result<ConvertReport, ConvertError> {
     let results: Vec<Result<FileOutput, ConvertError>> = cfg
         .inputs
         .par_iter()
         .enumerate()
         .map(|(i, path)| {
             let _span = tracing::info_span!("input", path = %path.display()).entered();
-            convert_file(cfg, path, &work.join(format!("input-{i:06}.parquet")), on_rows)
+            convert_file(
+                cfg,
+                path,
+                &work.join(format!("input-{i:06}.parquet")),
+                on_rows,
+            )
         })
         .collect();
     let total = results.len();
     let (outputs, failures): (Vec<_>, Vec<_>) = results.into_iter().partition(Result::is_ok);
-    let mut failures: Vec<ConvertError> = failures.into_iter().map(|r| r.expect_err("invariant: partitioned")).collect();
+    let mut failures: Vec<ConvertError> = failures
+        .into_iter()
+        .map(|r| r.expect_err("invariant: partitioned"))
+        .collect();
     if !failures.is_empty() {
         for f in &failures {
             tracing::error!("{f}");
@@ -92,18 +110,33 @@ fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn
         if total == 1 {
             return Err(failures.remove(0));
         }
-        return Err(ConvertError::Batch { failed: failures.len(), total, first: Box::new(failures.remove(0)) });
+        return Err(ConvertError::Batch {
+            failed: failures.len(),
+            total,
+            first: Box::new(failures.remove(0)),
+        });
     }
-    let outputs: Vec<FileOutput> = outputs.into_iter().map(|r| r.expect("invariant: partitioned")).collect();
+    let outputs: Vec<FileOutput> = outputs
+        .into_iter()
+        .map(|r| r.expect("invariant: partitioned"))
+        .collect();
     let with_rows: Vec<&FileOutput> = outputs.iter().filter(|o| o.layout.is_some()).collect();
-    let Some(first) = with_rows.first() else { return Err(ConvertError::Empty(total)) };
+    let Some(first) = with_rows.first() else {
+        return Err(ConvertError::Empty(total));
+    };
     let layout = first.layout.clone().expect("invariant: filtered");
     let fps = first.fps;
     for o in &with_rows {
         if o.layout.as_ref() != Some(&layout) || o.fps != fps {
             return Err(ConvertError::LayoutMismatch {
                 path: o.path.clone(),
-                detail: format!("{:?} at {} fps vs {:?} at {fps} fps in {}", o.layout, o.fps, layout, first.path.display()),
+                detail: format!(
+                    "{:?} at {} fps vs {:?} at {fps} fps in {}",
+                    o.layout,
+                    o.fps,
+                    layout,
+                    first.path.display()
+                ),
             });
         }
     }
@@ -114,7 +147,11 @@ fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn
             if let Some(prev) = seen.insert(e.uid.clone(), o.path.clone()) {
                 return Err(ConvertError::BadDataset {
                     path: o.path.clone(),
-                    detail: DatasetProblem(format!("episode uid {} also comes from {}", e.uid, prev.display())),
+                    detail: DatasetProblem(format!(
+                        "episode uid {} also comes from {}",
+                        e.uid,
+                        prev.display()
+                    )),
                 });
             }
             episodes.push(EpisodeSource {
@@ -137,7 +174,15 @@ fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
     let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
     let schema = Arc::new(layout.arrow_schema());
-    let (placed, files) = write_data(root, cfg.profile, &episodes, cfg.max_file_bytes, cfg.zstd_level, &config_json, &schema)?;
+    let (placed, files) = write_data(
+        root,
+        cfg.profile,
+        &episodes,
+        cfg.max_file_bytes,
+        cfg.zstd_level,
+        &config_json,
+        &schema,
+    )?;
     let mut train_stats = FeatureStats::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
@@ -149,11 +194,17 @@ fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn
     let mut frames_per_split = BTreeMap::new();
     let mut episodes_per_split = BTreeMap::new();
     for e in &placed {
-        *frames_per_split.entry(e.split.as_str().to_owned()).or_insert(0) += e.length as u64;
-        *episodes_per_split.entry(e.split.as_str().to_owned()).or_insert(0) += 1;
+        *frames_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += e.length as u64;
+        *episodes_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += 1;
     }
-    let damaged_inputs: Vec<(String, Damage)> =
-        outputs.iter().filter_map(|o| o.damage.clone().map(|d| (o.path.display().to_string(), d))).collect();
+    let damaged_inputs: Vec<(String, Damage)> = outputs
+        .iter()
+        .filter_map(|o| o.damage.clone().map(|d| (o.path.display().to_string(), d)))
+        .collect();
     let frames: u64 = placed.iter().map(|e| e.length as u64).sum();
     let manifest = Manifest {
         snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
@@ -169,7 +220,17 @@ fn convert_into(cfg: &ConvertConfig, root: &Path, work: &Path, on_rows: &(dyn Fn
         damaged_inputs: damaged_inputs.clone(),
         files: files.clone(),
     };
-    write_meta(root, cfg.profile, fps, &layout, &cfg.task, &placed, &files, &train_stats, &manifest)?;
+    write_meta(
+        root,
+        cfg.profile,
+        fps,
+        &layout,
+        &cfg.task,
+        &placed,
+        &files,
+        &train_stats,
+        &manifest,
+    )?;
     let _: BTreeSet<()> = BTreeSet::new();
     Ok(ConvertReport {
         out: root.to_owned(),

@@ -35,7 +35,11 @@ impl Split {
 #[must_use]
 pub fn split_hash(uid: &str) -> f64 {
     let digest = Sha256::digest(uid.as_bytes());
-    let v = u64::from_be_bytes(digest[..8].try_into().expect("invariant: SHA-256 has 32 bytes"));
+    let v = u64::from_be_bytes(
+        digest[..8]
+            .try_into()
+            .expect("invariant: SHA-256 has 32 bytes"),
+    );
     (v >> 11) as f64 / (1u64 << 53) as f64
 }
 
@@ -47,10 +51,19 @@ pub fn assign_splits(uids: &[&str], validation_fraction: f64) -> Vec<Split> {
     let hashes: Vec<f64> = uids.iter().map(|u| split_hash(u)).collect();
     let mut out: Vec<Split> = hashes
         .iter()
-        .map(|&h| if h < validation_fraction { Split::Validation } else { Split::Train })
+        .map(|&h| {
+            if h < validation_fraction {
+                Split::Validation
+            } else {
+                Split::Train
+            }
+        })
         .collect();
     if uids.len() >= 2 && validation_fraction > 0.0 && validation_fraction < 1.0 {
-        for (want, from) in [(Split::Validation, Split::Train), (Split::Train, Split::Validation)] {
+        for (want, from) in [
+            (Split::Validation, Split::Train),
+            (Split::Train, Split::Validation),
+        ] {
             if !out.contains(&want) {
                 // Closest to the threshold, ties by uid: deterministic.
                 let pick = (0..uids.len())
@@ -87,7 +100,10 @@ mod tests {
     fn two_episodes_give_one_each() {
         for f in [0.01, 0.1, 0.5, 0.99] {
             let s = assign_splits(&["a", "b"], f);
-            assert!(s.contains(&Split::Train) && s.contains(&Split::Validation), "{f}: {s:?}");
+            assert!(
+                s.contains(&Split::Train) && s.contains(&Split::Validation),
+                "{f}: {s:?}"
+            );
         }
         assert_eq!(assign_splits(&["a"], 0.1).len(), 1);
     }
@@ -96,7 +112,10 @@ mod tests {
     fn fraction_is_roughly_respected() {
         let uids: Vec<String> = (0..2000).map(|i| format!("ep{i}")).collect();
         let refs: Vec<&str> = uids.iter().map(String::as_str).collect();
-        let v = assign_splits(&refs, 0.1).iter().filter(|s| **s == Split::Validation).count();
+        let v = assign_splits(&refs, 0.1)
+            .iter()
+            .filter(|s| **s == Split::Validation)
+            .count();
         assert!((150..250).contains(&v), "{v}");
     }
 
@@ -120,12 +139,15 @@ mod tests {
                 let i = refs.iter().position(|u| u == uid).unwrap();
                 prop_assert_eq!(a[i], *s);
             }
-            // Sharding: each uid's split in a subset equals its split in the whole, unless the minimum rule fired.
+            // Sharding: a uid's split in any subset equals its hash split whenever the minimum rule has
+            // nothing to move (both splits present by hash alone).
             let half = &refs[..n / 2];
-            let sub = assign_splits(half, 0.3);
-            if sub.contains(&Split::Train) && sub.contains(&Split::Validation) && half.len() >= 2 {
-                let fired = half.iter().zip(&sub).any(|(u, s)| (split_hash(u) < 0.3) != (*s == Split::Validation));
-                prop_assert!(!fired || half.len() < 2);
+            let natural: Vec<Split> = half
+                .iter()
+                .map(|u| if split_hash(u) < 0.3 { Split::Validation } else { Split::Train })
+                .collect();
+            if natural.contains(&Split::Train) && natural.contains(&Split::Validation) {
+                prop_assert_eq!(assign_splits(half, 0.3), natural);
             }
         }
     }

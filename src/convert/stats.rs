@@ -111,7 +111,10 @@ impl FeatureStats {
                 && let Some(list) = col.as_fixed_size_list_opt()
             {
                 let (values, dim) = flat_f32(list);
-                self.0.entry(name.clone()).or_default().push_rows(values, dim);
+                self.0
+                    .entry(name.clone())
+                    .or_default()
+                    .push_rows(values, dim);
             }
         }
     }
@@ -179,7 +182,10 @@ mod tests {
         assert_eq!(a.count, 3);
         assert_eq!(a.mean(), vec![3.0, 30.0]);
         assert!((a.std()[0] - (8.0f64 / 3.0).sqrt()).abs() < 1e-12);
-        assert_eq!((a.min.clone(), a.max.clone()), (vec![1.0, 10.0], vec![5.0, 50.0]));
+        assert_eq!(
+            (a.min.clone(), a.max.clone()),
+            (vec![1.0, 10.0], vec![5.0, 50.0])
+        );
     }
 
     #[test]

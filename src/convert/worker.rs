@@ -91,7 +91,12 @@ impl Streams {
         let joints = next(cfg.topics.joint_states.is_some());
         let links = next(cfg.topics.link_poses.is_some());
         let command = next(cfg.topics.command.is_some());
-        Streams { joints, links, command, count }
+        Streams {
+            joints,
+            links,
+            command,
+            count,
+        }
     }
 }
 
@@ -127,13 +132,27 @@ pub fn convert_file(
     let mut fps = cfg.fps.unwrap_or(DEFAULT_FPS);
     let mut episode: Option<Episode> = None;
     let mut episodes: Vec<EpisodePart> = Vec::new();
-    let mut out = Output { temp: temp.to_owned(), writer: None, layout: None, schema: None, row_groups: 0 };
+    let mut out = Output {
+        temp: temp.to_owned(),
+        writer: None,
+        layout: None,
+        schema: None,
+        row_groups: 0,
+    };
     let mut any_message = false;
-    let stem = path.file_stem().map_or_else(|| "episode".to_owned(), |s| s.to_string_lossy().into_owned());
-    let source_name = path.file_name().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let stem = path.file_stem().map_or_else(
+        || "episode".to_owned(),
+        |s| s.to_string_lossy().into_owned(),
+    );
+    let source_name = path
+        .file_name()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
 
     let wanted: Vec<(&str, Role, &'static str)> = {
-        let mut w = vec![(cfg.topics.image.as_str(), Role::Image, "image"), (cfg.topics.pose.as_str(), Role::State(0), "pose")];
+        let mut w = vec![
+            (cfg.topics.image.as_str(), Role::Image, "image"),
+            (cfg.topics.pose.as_str(), Role::State(0), "pose"),
+        ];
         if let (Some(t), Some(i)) = (&cfg.topics.joint_states, streams.joints) {
             w.push((t.as_str(), Role::State(i), "joint states"));
         }
@@ -146,17 +165,35 @@ pub fn convert_file(
         w
     };
 
-    let mut ctx = Ctx { cfg, path, streams: &streams, uid_base: String::new(), seed: None, source: source_name.clone() };
+    let mut ctx = Ctx {
+        cfg,
+        path,
+        streams: &streams,
+        uid_base: String::new(),
+        seed: None,
+        source: source_name.clone(),
+    };
 
     let end = read_mcap(path, |rec| {
         match rec {
-            SourceRecord::Schema { id, name, encoding, data } => {
+            SourceRecord::Schema {
+                id,
+                name,
+                encoding,
+                data,
+            } => {
                 schemas.insert(id, (name.to_owned(), encoding.to_owned(), data.to_vec()));
             }
-            SourceRecord::Channel { id, schema_id, topic, message_encoding } => {
+            SourceRecord::Channel {
+                id,
+                schema_id,
+                topic,
+                message_encoding,
+            } => {
                 topics_present.insert(topic.to_owned());
                 if let Some(&(_, role, role_name)) = wanted.iter().find(|(t, _, _)| *t == topic) {
-                    let (sname, sencoding, sdata) = schemas.get(&schema_id).cloned().unwrap_or_default();
+                    let (sname, sencoding, sdata) =
+                        schemas.get(&schema_id).cloned().unwrap_or_default();
                     let unsupported = || ConvertError::UnsupportedSchema {
                         path: path.to_owned(),
                         topic: topic.to_owned(),
@@ -175,7 +212,11 @@ pub fn convert_file(
                     if !fits || sencoding != "protobuf" || message_encoding != "protobuf" {
                         return Err(unsupported());
                     }
-                    let child = if role == Role::State(0) { cfg.topics.pose_child_frame.clone() } else { None };
+                    let child = if role == Role::State(0) {
+                        cfg.topics.pose_child_frame.clone()
+                    } else {
+                        None
+                    };
                     let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
                     roles.insert(id, (role, decoder));
                 }
@@ -185,12 +226,20 @@ pub fn convert_file(
                     metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
                 }
             }
-            SourceRecord::Message { channel_id, log_time_ns, data } => {
-                let Some((role, decoder)) = roles.get(&channel_id) else { return Ok(()) };
+            SourceRecord::Message {
+                channel_id,
+                log_time_ns,
+                data,
+            } => {
+                let Some((role, decoder)) = roles.get(&channel_id) else {
+                    return Ok(());
+                };
                 if !any_message {
                     any_message = true;
                     if cfg.fps.is_none()
-                        && let Some(f) = metadata.get(metadata_keys::FPS).and_then(|v| v.parse::<u32>().ok())
+                        && let Some(f) = metadata
+                            .get(metadata_keys::FPS)
+                            .and_then(|v| v.parse::<u32>().ok())
                     {
                         fps = f;
                     }
@@ -205,19 +254,32 @@ pub fn convert_file(
                         .and_then(|v| v.parse().ok());
                     joiner = Some(Joiner::new(join_config(cfg, fps), streams.count));
                 }
-                let j = joiner.as_mut().expect("invariant: created at the first message");
-                let Some(value) = decoder.decode(path, log_time_ns, data)? else { return Ok(()) };
+                let j = joiner
+                    .as_mut()
+                    .expect("invariant: created at the first message");
+                let Some(value) = decoder.decode(path, log_time_ns, data)? else {
+                    return Ok(());
+                };
                 match (role, value) {
                     (Role::Image, Decoded::Image(img)) => j.push_frame(log_time_ns, img),
                     (Role::State(i), Decoded::Poses(p)) if *i == 0 => {
                         let h = p.first().copied().unwrap_or_default();
-                        j.push_state(0, log_time_ns, vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32]);
+                        j.push_state(
+                            0,
+                            log_time_ns,
+                            vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32],
+                        );
                     }
                     (Role::State(i), Decoded::Poses(p)) => {
-                        let flat = p.iter().flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32]).collect();
+                        let flat = p
+                            .iter()
+                            .flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32])
+                            .collect();
                         j.push_state(*i, log_time_ns, flat);
                     }
-                    (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => j.push_state(*i, log_time_ns, v),
+                    (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => {
+                        j.push_state(*i, log_time_ns, v)
+                    }
                     _ => {}
                 }
                 let ready: Vec<_> = j.drain().collect();
@@ -233,10 +295,17 @@ pub fn convert_file(
         SourceEnd::Complete { .. } => None,
         SourceEnd::Damaged { offset, error } => {
             if joiner.is_none() {
-                return Err(ConvertError::Unreadable { path: path.to_owned(), offset, source: error });
+                return Err(ConvertError::Unreadable {
+                    path: path.to_owned(),
+                    offset,
+                    source: error,
+                });
             }
             tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
-            Some(Damage { offset, error: error.to_string() })
+            Some(Damage {
+                offset,
+                error: error.to_string(),
+            })
         }
     };
     // Channels may be announced late (after other topics' first messages): check once the file is read.
@@ -256,7 +325,16 @@ pub fn convert_file(
     if let Some(mut w) = out.writer.take() {
         w.finish().map_err(pq_err(temp))?;
     }
-    Ok(FileOutput { path: path.to_owned(), temp: temp.to_owned(), fps, layout: out.layout, episodes, counts, damage, bytes_in })
+    Ok(FileOutput {
+        path: path.to_owned(),
+        temp: temp.to_owned(),
+        fps,
+        layout: out.layout,
+        episodes,
+        counts,
+        damage,
+        bytes_in,
+    })
 }
 
 fn check_topics(
@@ -271,7 +349,11 @@ fn check_topics(
                 path: path.to_owned(),
                 role: role_name,
                 wanted: topic.to_owned(),
-                present: if present.is_empty() { "(none)".to_owned() } else { present.iter().cloned().collect::<Vec<_>>().join(", ") },
+                present: if present.is_empty() {
+                    "(none)".to_owned()
+                } else {
+                    present.iter().cloned().collect::<Vec<_>>().join(", ")
+                },
             });
         }
     }
@@ -288,7 +370,9 @@ pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
         period_ns,
         tolerance_ns,
         horizons: cfg.horizons.clone(),
-        piece_frames: cfg.episode_seconds.map(|s| ((s * f64::from(fps)).round() as u64).max(1)),
+        piece_frames: cfg
+            .episode_seconds
+            .map(|s| ((s * f64::from(fps)).round() as u64).max(1)),
         gap_frames: max_h,
     }
 }
@@ -317,7 +401,12 @@ impl Ctx<'_> {
         {
             self.finish_episode(ep, episodes, out, fps)?;
         }
-        let ep = episode.get_or_insert_with(|| Episode { piece: row.piece, rows: Vec::new(), written: 0, stats: FeatureStats::default() });
+        let ep = episode.get_or_insert_with(|| Episode {
+            piece: row.piece,
+            rows: Vec::new(),
+            written: 0,
+            stats: FeatureStats::default(),
+        });
         ep.rows.push(row);
         if ep.rows.len() >= BATCH_ROWS {
             let n = ep.rows.len() as u64;
@@ -328,14 +417,27 @@ impl Ctx<'_> {
     }
 
     fn uid(&self, piece: u64) -> String {
-        if self.cfg.episode_seconds.is_some() { format!("{}-p{piece:04}", self.uid_base) } else { self.uid_base.clone() }
+        if self.cfg.episode_seconds.is_some() {
+            format!("{}-p{piece:04}", self.uid_base)
+        } else {
+            self.uid_base.clone()
+        }
     }
 
-    fn finish_episode(&self, mut ep: Episode, episodes: &mut Vec<EpisodePart>, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
+    fn finish_episode(
+        &self,
+        mut ep: Episode,
+        episodes: &mut Vec<EpisodePart>,
+        out: &mut Output,
+        fps: u32,
+    ) -> Result<(), ConvertError> {
         if !ep.rows.is_empty() {
             self.write_rows(&mut ep, out, fps)?;
         }
-        let w = out.writer.as_mut().expect("invariant: an episode with rows opened the writer");
+        let w = out
+            .writer
+            .as_mut()
+            .expect("invariant: an episode with rows opened the writer");
         w.flush().map_err(pq_err(&out.temp))?;
         episodes.push(EpisodePart {
             uid: self.uid(ep.piece),
@@ -367,7 +469,14 @@ impl Ctx<'_> {
         // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
         let encoded: Vec<(Vec<u8>, (u32, u32), Option<Vec<u8>>)> = rows
             .par_iter()
-            .map(|r| to_png(path, r.time_ns, &r.image, r.frame_in_piece % IMAGE_STATS_EVERY == 0))
+            .map(|r| {
+                to_png(
+                    path,
+                    r.time_ns,
+                    &r.image,
+                    r.frame_in_piece % IMAGE_STATS_EVERY == 0,
+                )
+            })
             .collect::<Result<_, _>>()?;
         let dims = encoded[0].1;
         if out.layout.is_none() {
@@ -382,7 +491,10 @@ impl Ctx<'_> {
             if &l != layout {
                 return Err(ConvertError::LayoutMismatch {
                     path: path.to_owned(),
-                    detail: format!("frame at {} ns has {l:?}, the first frame {layout:?}", r.time_ns),
+                    detail: format!(
+                        "frame at {} ns has {l:?}, the first frame {layout:?}",
+                        r.time_ns
+                    ),
                 });
             }
         }
@@ -395,7 +507,11 @@ impl Ctx<'_> {
             arrow::datatypes::DataType::Struct(f) => f,
             _ => unreachable!("invariant: the image type is a struct"),
         };
-        columns.push(Arc::new(StructArray::new(image_fields, vec![Arc::new(bytes), Arc::new(paths)], None)));
+        columns.push(Arc::new(StructArray::new(
+            image_fields,
+            vec![Arc::new(bytes), Arc::new(paths)],
+            None,
+        )));
         let s = self.streams;
         let head = |r: &JoinedFrame<ImageData>| r.states[0].clone();
         let mut vector = |f: &dyn Fn(&JoinedFrame<ImageData>) -> Vec<f32>, len: usize| {
@@ -405,13 +521,16 @@ impl Ctx<'_> {
             }
             columns.push(float_list(flat, len));
         };
-        vector(&|r| {
-            let mut v = head(r);
-            if let Some(i) = s.joints {
-                v.extend_from_slice(&r.states[i]);
-            }
-            v
-        }, layout.state_len());
+        vector(
+            &|r| {
+                let mut v = head(r);
+                if let Some(i) = s.joints {
+                    v.extend_from_slice(&r.states[i]);
+                }
+                v
+            },
+            layout.state_len(),
+        );
         vector(&head, 3);
         if let (Some(i), Some(j)) = (s.joints, layout.joint_count) {
             vector(&|r| r.states[i].clone(), j);
@@ -426,14 +545,20 @@ impl Ctx<'_> {
             vector(&|r| r.targets[h].to_vec(), 2);
         }
         let frame: Vec<i64> = rows.iter().map(|r| r.frame_in_piece as i64).collect();
-        columns.push(Arc::new(Float32Array::from_iter_values(frame.iter().map(|&f| timestamp_s(f, fps)))));
+        columns.push(Arc::new(Float32Array::from_iter_values(
+            frame.iter().map(|&f| timestamp_s(f, fps)),
+        )));
         columns.push(Arc::new(Int64Array::from(frame.clone())));
         columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
         columns.push(Arc::new(Int64Array::from(frame)));
         columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
         let uid = self.uid(ep.piece);
-        columns.push(Arc::new(StringArray::from_iter_values(std::iter::repeat_n(uid.as_str(), n))));
-        columns.push(Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.time_ns as i64))));
+        columns.push(Arc::new(StringArray::from_iter_values(
+            std::iter::repeat_n(uid.as_str(), n),
+        )));
+        columns.push(Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| r.time_ns as i64),
+        )));
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(path))?;
         let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
         ep.stats.push_batch(&batch, &float_names);
@@ -443,11 +568,21 @@ impl Ctx<'_> {
             }
         }
         if out.writer.is_none() {
-            let file = std::io::BufWriter::with_capacity(1 << 20, fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?);
+            let file = std::io::BufWriter::with_capacity(
+                1 << 20,
+                fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?,
+            );
             let props = writer_properties(self.cfg.zstd_level, &schema, Vec::new());
-            out.writer = Some(ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq_err(&out.temp))?);
+            out.writer = Some(
+                ArrowWriter::try_new(file, schema.clone(), Some(props))
+                    .map_err(pq_err(&out.temp))?,
+            );
         }
-        out.writer.as_mut().expect("invariant: opened above").write(&batch).map_err(pq_err(&out.temp))?;
+        out.writer
+            .as_mut()
+            .expect("invariant: opened above")
+            .write(&batch)
+            .map_err(pq_err(&out.temp))?;
         ep.written += n as u64;
         Ok(())
     }
@@ -460,23 +595,42 @@ pub fn timestamp_s(frame_index: i64, fps: u32) -> f32 {
 }
 
 fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
-    let item = Arc::new(Field::new("item", arrow::datatypes::DataType::Float32, true));
-    Arc::new(FixedSizeListArray::new(item, len as i32, Arc::new(Float32Array::from(flat)), None))
+    let item = Arc::new(Field::new(
+        "item",
+        arrow::datatypes::DataType::Float32,
+        true,
+    ));
+    Arc::new(FixedSizeListArray::new(
+        item,
+        len as i32,
+        Arc::new(Float32Array::from(flat)),
+        None,
+    ))
 }
 
 /// Parquet writer properties of every frame file: zstd, no dictionary or statistics on the image bytes, the
 /// `huggingface` key and any `extra` key-value pairs.
 #[must_use]
-pub fn writer_properties(zstd_level: i32, schema: &Schema, extra: Vec<(String, String)>) -> WriterProperties {
+pub fn writer_properties(
+    zstd_level: i32,
+    schema: &Schema,
+    extra: Vec<(String, String)>,
+) -> WriterProperties {
     let mut kv = vec![parquet::file::metadata::KeyValue::new(
         cols::HUGGINGFACE_METADATA_KEY.to_owned(),
         cols::huggingface_metadata(),
     )];
-    kv.extend(extra.into_iter().map(|(k, v)| parquet::file::metadata::KeyValue::new(k, v)));
+    kv.extend(
+        extra
+            .into_iter()
+            .map(|(k, v)| parquet::file::metadata::KeyValue::new(k, v)),
+    );
     let _ = schema;
     let image_bytes = ColumnPath::new(vec![cols::IMAGE.to_owned(), "bytes".to_owned()]);
     WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(zstd_level).unwrap_or_default()))
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(zstd_level).unwrap_or_default(),
+        ))
         .set_dictionary_enabled(false)
         .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
         .set_column_statistics_enabled(image_bytes, EnabledStatistics::None)
@@ -486,37 +640,72 @@ pub fn writer_properties(zstd_level: i32, schema: &Schema, extra: Vec<(String, S
 }
 
 /// PNG bytes of a frame, its (width, height), and its rgb8 pixels when `want_pixels`.
-fn to_png(path: &Path, t: u64, img: &ImageData, want_pixels: bool) -> Result<(Vec<u8>, (u32, u32), Option<Vec<u8>>), ConvertError> {
-    let codec = |source| ConvertError::ImageCodec { path: path.to_owned(), log_time_ns: t, source };
+fn to_png(
+    path: &Path,
+    t: u64,
+    img: &ImageData,
+    want_pixels: bool,
+) -> Result<(Vec<u8>, (u32, u32), Option<Vec<u8>>), ConvertError> {
+    let codec = |source| ConvertError::ImageCodec {
+        path: path.to_owned(),
+        log_time_ns: t,
+        source,
+    };
     match img {
         ImageData::Png(bytes) => {
-            let dec = image::codecs::png::PngDecoder::new(std::io::Cursor::new(bytes.as_slice())).map_err(codec)?;
+            let dec = image::codecs::png::PngDecoder::new(std::io::Cursor::new(bytes.as_slice()))
+                .map_err(codec)?;
             let dims = image::ImageDecoder::dimensions(&dec);
             let px = if want_pixels {
-                Some(image::load_from_memory_with_format(bytes, image::ImageFormat::Png).map_err(codec)?.to_rgb8().into_raw())
+                Some(
+                    image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
+                        .map_err(codec)?
+                        .to_rgb8()
+                        .into_raw(),
+                )
             } else {
                 None
             };
             Ok((bytes.clone(), dims, px))
         }
         ImageData::Jpeg(bytes) => {
-            let rgb = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg).map_err(codec)?.to_rgb8();
+            let rgb = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
+                .map_err(codec)?
+                .to_rgb8();
             let dims = rgb.dimensions();
             let png = encode_png(path, t, rgb.as_raw(), dims.0, dims.1)?;
             Ok((png, dims, want_pixels.then(|| rgb.into_raw())))
         }
-        ImageData::Rgb8 { width_px, height_px, pixels } => {
+        ImageData::Rgb8 {
+            width_px,
+            height_px,
+            pixels,
+        } => {
             let png = encode_png(path, t, pixels, *width_px, *height_px)?;
-            Ok((png, (*width_px, *height_px), want_pixels.then(|| pixels.clone())))
+            Ok((
+                png,
+                (*width_px, *height_px),
+                want_pixels.then(|| pixels.clone()),
+            ))
         }
     }
 }
 
 /// Encodes rgb8 pixels as PNG with the image crate's default (fast, fdeflate) settings.
-pub fn encode_png(path: &Path, t: u64, rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, ConvertError> {
+pub fn encode_png(
+    path: &Path,
+    t: u64,
+    rgb: &[u8],
+    w: u32,
+    h: u32,
+) -> Result<Vec<u8>, ConvertError> {
     let mut out = Vec::with_capacity(rgb.len() / 4);
     image::codecs::png::PngEncoder::new(&mut out)
         .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
-        .map_err(|source| ConvertError::ImageCodec { path: path.to_owned(), log_time_ns: t, source })?;
+        .map_err(|source| ConvertError::ImageCodec {
+            path: path.to_owned(),
+            log_time_ns: t,
+            source,
+        })?;
     Ok(out)
 }

@@ -38,11 +38,14 @@ pub const CODEBASE_VERSION: &str = "v3.0";
 /// LeRobot's default data path template.
 pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
 /// Data path template of the `arrow` profile.
-pub const DATA_PATH_TEMPLATE_ARROW: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.arrow";
+pub const DATA_PATH_TEMPLATE_ARROW: &str =
+    "data/chunk-{chunk_index:03d}/file-{file_index:03d}.arrow";
 /// LeRobot's number of files per chunk directory.
 pub const CHUNKS_SIZE: usize = 1000;
 /// The dtypes LeRobot accepts in `meta/info.json` features.
-pub const LEROBOT_DTYPES: [&str; 7] = ["float32", "float64", "int64", "bool", "string", "image", "video"];
+pub const LEROBOT_DTYPES: [&str; 7] = [
+    "float32", "float64", "int64", "bool", "string", "image", "video",
+];
 
 /// Columns of `meta/episodes/chunk-000/file-000.parquet`.
 pub mod episodes {
@@ -99,24 +102,40 @@ impl FrameLayout {
     /// The float vector columns (name, length, names of the elements) in schema order.
     #[must_use]
     pub fn float_columns(&self) -> Vec<(String, usize, Vec<String>)> {
-        let joints: Vec<String> = (0..self.joint_count.unwrap_or(0)).map(|i| format!("joint_{i}")).collect();
+        let joints: Vec<String> = (0..self.joint_count.unwrap_or(0))
+            .map(|i| format!("joint_{i}"))
+            .collect();
         let mut state = vec!["x_m".to_owned(), "y_m".to_owned(), "yaw_rad".to_owned()];
         state.extend(joints.iter().cloned());
         let mut out = vec![
             (STATE.to_owned(), self.state_len(), state),
-            (HEAD_POSE.to_owned(), 3, vec!["x_m".into(), "y_m".into(), "yaw_rad".into()]),
+            (
+                HEAD_POSE.to_owned(),
+                3,
+                vec!["x_m".into(), "y_m".into(), "yaw_rad".into()],
+            ),
         ];
         if let Some(j) = self.joint_count {
             out.push((JOINT_POSITIONS.to_owned(), j, joints));
         }
         if let Some(l) = self.link_count {
             let names = (0..l)
-                .flat_map(|i| [format!("link_{i}.x_m"), format!("link_{i}.y_m"), format!("link_{i}.yaw_rad")])
+                .flat_map(|i| {
+                    [
+                        format!("link_{i}.x_m"),
+                        format!("link_{i}.y_m"),
+                        format!("link_{i}.yaw_rad"),
+                    ]
+                })
                 .collect();
             out.push((LINK_POSES.to_owned(), 3 * l, names));
         }
         if let Some(k) = self.action_len {
-            let names = ACTION_NAMES.iter().take(k).map(|s| (*s).to_owned()).collect();
+            let names = ACTION_NAMES
+                .iter()
+                .take(k)
+                .map(|s| (*s).to_owned())
+                .collect();
             out.push((ACTION.to_owned(), k, names));
         }
         for &h in &self.horizons {
