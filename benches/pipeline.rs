@@ -29,7 +29,9 @@ fn config(width_px: u32) -> GenerateConfig {
 fn floor(c: &mut Criterion) {
     let mut group = c.benchmark_group("floor");
     group.throughput(Throughput::Elements(FRAMES));
-    group.sample_size(10).measurement_time(Duration::from_secs(8));
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8));
     let cfg = config(128);
     group.bench_function("physics/128", |b| {
         b.iter(|| {
@@ -81,7 +83,9 @@ fn floor(c: &mut Criterion) {
 fn generate(c: &mut Criterion) {
     let mut group = c.benchmark_group("generate");
     group.throughput(Throughput::Elements(FRAMES));
-    group.sample_size(10).measurement_time(Duration::from_secs(8));
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

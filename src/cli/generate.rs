@@ -140,7 +140,10 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
 pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let config = resolve_config(&args)?;
     if args.print_config {
-        print!("{}", toml::to_string(&config).context("cannot render the config")?);
+        print!(
+            "{}",
+            toml::to_string(&config).context("cannot render the config")?
+        );
         return Ok(Outcome::Ok);
     }
     let shard = Shard {
@@ -183,12 +186,18 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         Err(err @ (FarmError::DifferentRun { .. } | FarmError::ForeignDirectory { .. })) => {
             return Err(usage(err));
         }
-        Err(FarmError::Episodes { failed, total, first, all }) => {
+        Err(FarmError::Episodes {
+            failed,
+            total,
+            first,
+            all,
+        }) => {
             for err in all {
                 tracing::error!("{:#}", anyhow::Error::new(err));
             }
-            return Err(anyhow::Error::new(*first)
-                .context(format!("{failed}/{total} episodes failed")));
+            return Err(
+                anyhow::Error::new(*first).context(format!("{failed}/{total} episodes failed"))
+            );
         }
         Err(err) => return Err(err.into()),
     };

@@ -6,7 +6,6 @@ use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
 use image::ImageEncoder as _;
-use prost::Message as _;
 use serde::{Deserialize, Serialize};
 
 use crate::schema::frame::FrameState;

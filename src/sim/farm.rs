@@ -433,63 +433,66 @@ fn write_episode(
         "{}{PARTIAL_SUFFIX}",
         episode_file_name(episode_index)
     ));
-    let result = (|| {
-        let file = fs_err::File::create(&partial_path)?;
-        let mut episode = Episode::new(&config.sim, config.episode_seed(episode_index))
-            .map_err(|source| FarmError::Sim {
-                episode_index,
-                source,
-            })?;
-        let mut camera = Camera::new(&config.sim).map_err(|source| FarmError::Sim {
-            episode_index,
-            source,
-        })?;
-        let mut writer = EpisodeWriter::new(
-            BufWriter::with_capacity(256 * 1024, file),
-            &partial_path,
-            &config.mcap,
-            episode_metadata(config, episode_index),
-            camera.width_px(),
-            camera.height_px(),
-            config.sim.snake.links.saturating_sub(1) as usize,
-        )
-        .map_err(|source| FarmError::Write {
-            episode_index,
-            source,
-        })?;
-        let mut state = FrameState::default();
-        const PROGRESS_EVERY: u64 = 50;
-        for frame in 0..config.frames_per_episode {
-            if frame > 0 {
-                episode.advance_frame();
-            }
-            episode.state_into(&mut state);
-            let rgb = camera.render(&state);
-            writer
-                .write_frame(&state, rgb)
-                .map_err(|source| FarmError::Write {
+    let result =
+        (|| {
+            let file = fs_err::File::create(&partial_path)?;
+            let mut episode = Episode::new(&config.sim, config.episode_seed(episode_index))
+                .map_err(|source| FarmError::Sim {
                     episode_index,
                     source,
                 })?;
-            if (frame + 1) % PROGRESS_EVERY == 0 {
-                on_frames(PROGRESS_EVERY);
-                if cancel.load(Ordering::Relaxed) {
-                    return Err(FarmError::Interrupted);
+            let mut camera = Camera::new(&config.sim).map_err(|source| FarmError::Sim {
+                episode_index,
+                source,
+            })?;
+            let mut writer = EpisodeWriter::new(
+                BufWriter::with_capacity(256 * 1024, file),
+                &partial_path,
+                &config.mcap,
+                episode_metadata(config, episode_index),
+                camera.width_px(),
+                camera.height_px(),
+                config.sim.snake.links.saturating_sub(1) as usize,
+            )
+            .map_err(|source| FarmError::Write {
+                episode_index,
+                source,
+            })?;
+            let mut state = FrameState::default();
+            const PROGRESS_EVERY: u64 = 50;
+            for frame in 0..config.frames_per_episode {
+                if frame > 0 {
+                    episode.advance_frame();
+                }
+                episode.state_into(&mut state);
+                let rgb = camera.render(&state);
+                writer
+                    .write_frame(&state, rgb)
+                    .map_err(|source| FarmError::Write {
+                        episode_index,
+                        source,
+                    })?;
+                if (frame + 1) % PROGRESS_EVERY == 0 {
+                    on_frames(PROGRESS_EVERY);
+                    if cancel.load(Ordering::Relaxed) {
+                        return Err(FarmError::Interrupted);
+                    }
                 }
             }
-        }
-        on_frames(config.frames_per_episode % PROGRESS_EVERY);
-        let buffered = writer.finish().map_err(|source| FarmError::Write {
-            episode_index,
-            source,
-        })?;
-        let file = buffered.into_inner().map_err(std::io::IntoInnerError::into_error)?;
-        file.sync_all()?;
-        drop(file);
-        fs_err::rename(&partial_path, &final_path)?;
-        sync_dir(out_dir)?;
-        Ok(())
-    })();
+            on_frames(config.frames_per_episode % PROGRESS_EVERY);
+            let buffered = writer.finish().map_err(|source| FarmError::Write {
+                episode_index,
+                source,
+            })?;
+            let file = buffered
+                .into_inner()
+                .map_err(std::io::IntoInnerError::into_error)?;
+            file.sync_all()?;
+            drop(file);
+            fs_err::rename(&partial_path, &final_path)?;
+            sync_dir(out_dir)?;
+            Ok(())
+        })();
     if result.is_err() {
         // Nothing half-written stays behind; a failure to remove it is not worth hiding the real error.
         let _ = std::fs::remove_file(&partial_path);

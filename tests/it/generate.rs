@@ -95,7 +95,10 @@ fn shards_union_equals_the_unsharded_run() {
     );
     union.extend(shard1);
     let unsharded: BTreeMap<String, Vec<u8>> = mcap_files(all.path()).into_iter().collect();
-    assert!(union == unsharded, "the union of the shards differs from the unsharded run");
+    assert!(
+        union == unsharded,
+        "the union of the shards differs from the unsharded run"
+    );
 }
 
 /// The digest of the message payloads of a fixed small run. It changes whenever the simulation, the renderer
@@ -230,22 +233,25 @@ fn bad_input_is_a_usage_error_naming_the_problem() {
         let out = run(&args);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
-        assert!(stderr.contains(needle), "{extra:?} should mention {needle}: {stderr}");
-        assert!(!out_dir.join("manifest.json").exists(), "{extra:?} wrote a manifest");
+        assert!(
+            stderr.contains(needle),
+            "{extra:?} should mention {needle}: {stderr}"
+        );
+        assert!(
+            !out_dir.join("manifest.json").exists(),
+            "{extra:?} wrote a manifest"
+        );
     }
 
     let config = dir.path().join("bad.toml");
     std::fs::write(&config, "episodes = 2\n[sim.snake]\nlegs = 4\n").unwrap();
-    let out = run([
-        "generate",
-        "--out",
-        o,
-        "--config",
-        config.to_str().unwrap(),
-    ]);
+    let out = run(["generate", "--out", o, "--config", config.to_str().unwrap()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("legs") && stderr.contains("bad.toml"), "{stderr}");
+    assert!(
+        stderr.contains("legs") && stderr.contains("bad.toml"),
+        "{stderr}"
+    );
 
     let not_a_dir = dir.path().join("a-file");
     std::fs::write(&not_a_dir, "x").unwrap();
@@ -288,7 +294,14 @@ fn full_disk_fails_cleanly() {
     let mnt = dir.path().join("tiny");
     std::fs::create_dir(&mnt).unwrap();
     let mounted = std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=256k", "tmpfs", mnt.to_str().unwrap()])
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=256k",
+            "tmpfs",
+            mnt.to_str().unwrap(),
+        ])
         .status()
         .is_ok_and(|s| s.success());
     if !mounted {
