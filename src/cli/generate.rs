@@ -17,6 +17,7 @@ use super::{GlobalArgs, Outcome, progress_bar, usage};
 /// `--jobs` is and however the run is sharded. Files are written under a temporary name and renamed when
 /// complete; rerunning an interrupted command finishes only what is missing.
 #[derive(Debug, clap::Args)]
+#[command(args_override_self = true)]
 pub struct GenerateArgs {
     /// Output directory. Created if missing; if it holds a run already, it must be the same config and shard.
     #[arg(long, short)]

@@ -104,7 +104,8 @@ fn shards_union_equals_the_unsharded_run() {
 /// The digest of the message payloads of a fixed small run. It changes whenever the simulation, the renderer
 /// or the message encoding changes. To update it deliberately: run this test, check that the change in
 /// behaviour is intended, and paste the digest it prints.
-const GOLDEN_PAYLOAD_DIGEST: &str = "to be pinned";
+const GOLDEN_PAYLOAD_DIGEST: &str =
+    "814047e272df4d9de7275c01aea1fefa7ebac5b1b0f03a67bc60e1c3b0b3d172";
 
 #[test]
 fn golden_payload_digest() {
@@ -221,7 +222,7 @@ fn bad_input_is_a_usage_error_naming_the_problem() {
     let out_dir = dir.path().join("out");
     let o = out_dir.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["--episodes", "-3"], "--episodes"),
+        (vec!["--episodes=-3"], "--episodes"),
         (vec!["--seed", "seven"], "--seed"),
         (vec!["--width", "0"], "sim.camera.width_px"),
         (vec!["--frames-per-episode", "0"], "frames_per_episode"),
