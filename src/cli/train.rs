@@ -1,11 +1,115 @@
-//! `snakefarm train`.
+//! `snakefarm train`: fit the autoencoder and the predictor on a dataset and write the report.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use indicatif::ProgressBar;
+use snakefarm::train::adam::AdamConfig;
+use snakefarm::train::data::{SplitName, load_split};
+use snakefarm::train::experiment::{self, TrainConfig};
+use snakefarm::train::fit::{FitConfig, FitEvent};
+use snakefarm::train::model::ModelConfig;
+use snakefarm::train::predictor::PredictorConfig;
 
 use super::{GlobalArgs, Outcome};
 
 /// Arguments of `snakefarm train`.
 #[derive(Debug, clap::Args)]
-pub struct TrainArgs {}
+pub struct TrainArgs {
+    /// The dataset directory written by `snakefarm convert` (train and validation splits).
+    pub dataset: PathBuf,
+    /// Directory for model.safetensors, checkpoint.safetensors, codes.parquet, report.json, report.md and the
+    /// plots. A checkpoint already there with the same settings is resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Passes over the training split.
+    #[arg(long, default_value_t = 10)]
+    pub epochs: usize,
+    /// Size of the code (the paper's N = 25).
+    #[arg(long, default_value_t = 25)]
+    pub latent: usize,
+    /// Input side in pixels: 128 is the paper's network (7 layers), 64 the small one (6 layers, frames
+    /// area-averaged 2×2).
+    #[arg(long, default_value_t = 128, value_parser = clap::builder::PossibleValuesParser::new(["64", "128"]).map(|s| s.parse::<usize>().expect("invariant: listed values are numbers")))]
+    pub image_size: usize,
+    /// Worker threads (one rayon pool for decoding and training). The results do not depend on it.
+    #[arg(long, short = 'j', default_value_t = 2)]
+    pub jobs: usize,
+    /// Frames per optimiser step.
+    #[arg(long, default_value_t = 64)]
+    pub batch_size: usize,
+    /// Adam's learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// Seeds the initial weights, the shuffles and the predictor.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Prediction horizons in frames, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [3, 20, 40])]
+    pub horizons: Vec<usize>,
+    /// Frames of each split used for the per-epoch reconstruction MSE (0: all).
+    #[arg(long, default_value_t = 2000)]
+    pub eval_frames: usize,
+}
 
-pub fn run(_args: TrainArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm train` is not implemented yet")
+/// The dataset's frame rate from `meta/info.json` (20 when absent).
+fn dataset_fps(root: &std::path::Path) -> f64 {
+    fs_err::read_to_string(root.join("meta").join("info.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+        .and_then(|v| v.get("fps").and_then(serde_json::Value::as_f64))
+        .unwrap_or(20.0)
+}
+
+pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    if args.jobs == 0 {
+        return Err(super::usage(anyhow::anyhow!("--jobs must be at least 1")));
+    }
+    let config = TrainConfig {
+        fit: FitConfig {
+            model: ModelConfig::for_image_size(args.image_size, args.latent),
+            adam: AdamConfig { lr: args.lr, ..AdamConfig::default() },
+            epochs: args.epochs,
+            batch_size: args.batch_size,
+            seed: args.seed,
+            eval_frames: args.eval_frames,
+        },
+        predictor: PredictorConfig { seed: args.seed, ..PredictorConfig::default() },
+        horizons: args.horizons.clone(),
+        fps: dataset_fps(&args.dataset),
+        neighbourhood_queries: 1000,
+        threads: args.jobs,
+    };
+    config.fit.validate().map_err(super::usage)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.jobs).build().context("cannot start the thread pool")?;
+    pool.install(|| {
+        let train = load_split(&args.dataset, SplitName::Train).context("cannot read the train split")?;
+        let validation = load_split(&args.dataset, SplitName::Validation).context("cannot read the validation split")?;
+        tracing::info!(train = train.len(), validation = validation.len(), "frames decoded");
+        let bar: RefCell<Option<ProgressBar>> = RefCell::new(None);
+        let on_event = |event: FitEvent| match event {
+            FitEvent::EpochStart { epoch, batches } => {
+                let b = super::progress_bar(global, batches as u64, "batches");
+                b.set_message(format!("epoch {epoch}/{}", args.epochs));
+                *bar.borrow_mut() = Some(b);
+            }
+            FitEvent::Step { loss, samples_per_s } => {
+                if let Some(b) = bar.borrow().as_ref() {
+                    b.inc(1);
+                    b.set_message(format!("loss {loss:.5}, {samples_per_s:.0} samples/s"));
+                }
+            }
+            FitEvent::EpochEnd { epoch, train_loss, validation_mse } => {
+                if let Some(b) = bar.borrow_mut().take() {
+                    b.finish_and_clear();
+                }
+                tracing::info!(epoch, train_loss, validation_mse, "epoch done");
+            }
+        };
+        let report = experiment::run(&config, &train, &validation, &args.out, &on_event)
+            .with_context(|| format!("training into {}", args.out.display()))?;
+        println!("{}", serde_json::to_string_pretty(&report).expect("invariant: report serialises"));
+        Ok(Outcome::Ok)
+    })
 }

@@ -1,1 +1,34 @@
-//! train: (being written)
+//! train: fits the paper's autoencoder and the head-position predictor on a dataset and reports what the code
+//! is worth. Reads ndarray batches of frames (from [`crate::dataset`] through [`data`]), writes
+//! `model.safetensors`, `codes.parquet`, `report.json`/`report.md` and PNG plots.
+//!
+//! | module | what |
+//! |---|---|
+//! | [`im2col`] | the 4×4 / stride-2 / pad-1 gather and its adjoint |
+//! | [`conv`], [`norm`], [`linear`], [`param`] | layers with forward and backward passes |
+//! | [`model`] | the autoencoder (the PyTorch peer's network, same state-dict names) |
+//! | [`adam`] | the optimiser |
+//! | [`data`] | a split's frames and poses, and the scaled image source the fit loop draws from |
+//! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
+//! | [`fit`], [`checkpoint`] | the fit loop; weights and resumable checkpoints as safetensors |
+
+pub mod adam;
+pub mod checkpoint;
+pub mod codes;
+pub mod conv;
+pub mod data;
+pub mod eval;
+pub mod experiment;
+pub mod fit;
+pub mod im2col;
+pub mod linalg;
+pub mod linear;
+pub mod model;
+pub mod norm;
+pub mod param;
+pub mod plots;
+pub mod predictor;
+pub mod report;
+
+#[cfg(test)]
+mod gradcheck;

@@ -1,1 +1,3 @@
 //! Integration tests: the real binary and the real file formats, end to end. One module per area.
+
+mod train;

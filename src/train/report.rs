@@ -1,0 +1,179 @@
+//! train (report): the numbers of one training run — reconstruction, prediction against baselines and the
+//! paper's figures, probes, dynamics, neighbourhood, throughput — as `report.json` (stable keys other tools read)
+//! and `report.md` (the same struct rendered for people).
+
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use super::eval::{Dynamics, Neighbourhood, Probe};
+use super::fit::FitConfig;
+use super::predictor::PredictorConfig;
+
+/// The paper's reported errors (Greer, CS 331B) at 3 frames ahead: LSTM, room centre, current position.
+pub const PAPER_MODEL_CM: f64 = 30.0;
+pub const PAPER_ROOM_CENTRE_CM: f64 = 208.0;
+pub const PAPER_CURRENT_POSITION_CM: f64 = 90.0;
+
+/// Prediction error at one horizon on the validation split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictionRow {
+    pub horizon_frames: usize,
+    pub horizon_s: f64,
+    pub samples: usize,
+    pub model_cm: f64,
+    pub room_centre_cm: f64,
+    pub current_position_cm: f64,
+    pub constant_velocity_cm: f64,
+    /// The paper's figures (only reported for its horizon, 3 frames).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_model_cm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_room_centre_cm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_current_position_cm: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReconstructionMse {
+    pub train: f64,
+    pub validation: f64,
+    /// MSE of the mean training image on validation (a trivial baseline).
+    pub mean_image_validation: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Throughput {
+    /// Training samples per second over all epochs of this run (forward + backward + Adam, data included).
+    pub train_samples_per_s: f64,
+    pub threads: usize,
+    pub params: usize,
+    pub macs_per_sample: usize,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub prediction: Vec<PredictionRow>,
+    pub probe: Probe,
+    pub dynamics: Dynamics,
+    pub neighbourhood: Neighbourhood,
+    pub reconstruction_mse: ReconstructionMse,
+    pub throughput: Throughput,
+    pub frames: SplitSizes,
+    pub fit: FitConfig,
+    pub predictor: PredictorConfig,
+    /// Per epoch: train loss, eval-mode MSE on both splits.
+    pub epochs: Vec<EpochSummary>,
+    /// Plots written next to the report (relative names).
+    pub plots: Vec<String>,
+    /// Whether the plots carry text (a TTF font was found at run time).
+    pub plot_text: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SplitSizes {
+    pub train: usize,
+    pub validation: usize,
+    pub train_episodes: usize,
+    pub validation_episodes: usize,
+    pub fps: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochSummary {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub train_mse: f64,
+    pub validation_mse: f64,
+    pub samples_per_s: f64,
+}
+
+impl Report {
+    /// `report.md`.
+    #[must_use]
+    pub fn markdown(&self) -> String {
+        let mut s = String::new();
+        let f = &self.frames;
+        let _ = writeln!(s, "# snakefarm train report\n");
+        let _ = writeln!(
+            s,
+            "Model: {}² input, widths {:?}, code {}, {} parameters, {:.1} M multiply-adds per sample. \
+             Trained {} epochs on {} frames ({} episodes); evaluated on {} validation frames ({} episodes). \
+             Throughput {:.0} samples/s on {} threads.\n",
+            self.fit.model.image_size,
+            self.fit.model.widths,
+            self.fit.model.latent,
+            self.throughput.params,
+            self.throughput.macs_per_sample as f64 / 1e6,
+            self.fit.epochs,
+            f.train,
+            f.train_episodes,
+            f.validation,
+            f.validation_episodes,
+            self.throughput.train_samples_per_s,
+            self.throughput.threads,
+        );
+        let r = &self.reconstruction_mse;
+        let _ = writeln!(
+            s,
+            "## Reconstruction\n\nEval-mode MSE: train {:.6}, validation {:.6} (mean training image: {:.6}).\n",
+            r.train, r.validation, r.mean_image_validation
+        );
+        let _ = writeln!(s, "## Head position k frames ahead (validation, mean error in cm)\n");
+        let _ = writeln!(s, "| k | seconds | samples | model (codes only) | room centre | current position | constant velocity | paper: model / centre / current |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        for p in &self.prediction {
+            let paper = match (p.paper_model_cm, p.paper_room_centre_cm, p.paper_current_position_cm) {
+                (Some(a), Some(b), Some(c)) => format!("{a:.0} / {b:.0} / {c:.0}"),
+                _ => "—".into(),
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {:.2} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {paper} |",
+                p.horizon_frames, p.horizon_s, p.samples, p.model_cm, p.room_centre_cm, p.current_position_cm, p.constant_velocity_cm
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nThe predictor is an MLP over a window of {} codes of the frozen encoder; it never sees the pose. \
+             The baselines use the true pose. The paper's ≈ 90 cm for the current position at 0.15 s implies a \
+             head speed of ≈ 6 m/s; this snake moves at tens of cm/s, so at k = 3 the current position is a hard \
+             baseline (a few cm, below one pixel at 128²) and is reported as it is.\n",
+            self.predictor.window
+        );
+        let p = &self.probe;
+        let _ = writeln!(
+            s,
+            "## Expressive: linear probes (fit on train, scored on validation)\n\n\
+             | target | R² | mean error (cm) |\n|---|---|---|\n| head position | {:.4} | {:.1} |\n| every link position | {:.4} | {:.1} |\n",
+            p.head_position_r2, p.head_position_cm, p.link_poses_r2, p.link_positions_cm
+        );
+        let d = &self.dynamics;
+        let _ = writeln!(
+            s,
+            "## Simple dynamics: z(t+1) = A z(t) + B u(t) + c\n\nOne-step R² {:.4} (persistence z(t+1) = z(t): {:.4}); \
+             10-step roll-out R² {:.4}.\n",
+            d.one_step_r2, d.one_step_persistence_r2, d.ten_step_r2
+        );
+        let n = &self.neighbourhood;
+        let _ = writeln!(
+            s,
+            "## Neighbourhood\n\nFor {} validation frames, the nearest training frame in code space has a mean link \
+             distance of {:.1} cm; random pairs {:.1} cm (ratio {:.3}).\n",
+            n.queries, n.nearest_neighbour_cm, n.random_pair_cm, n.ratio
+        );
+        let _ = writeln!(s, "## Epochs\n\n| epoch | train loss | train MSE | validation MSE | samples/s |\n|---|---|---|---|---|");
+        for e in &self.epochs {
+            let _ = writeln!(s, "| {} | {:.6} | {:.6} | {:.6} | {:.0} |", e.epoch, e.train_loss, e.train_mse, e.validation_mse, e.samples_per_s);
+        }
+        let _ = writeln!(s, "\n## Plots\n");
+        for p in &self.plots {
+            let _ = writeln!(s, "![{p}]({p})");
+        }
+        if !self.plot_text {
+            let _ = writeln!(s, "\n(No TrueType font was found on this machine, so the plots carry no text: axes are described here.)");
+        }
+        s
+    }
+}
