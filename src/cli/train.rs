@@ -4,6 +4,7 @@ use std::cell::RefCell;
 use std::path::PathBuf;
 
 use anyhow::Context as _;
+use clap::builder::TypedValueParser as _;
 use indicatif::ProgressBar;
 use snakefarm::train::adam::AdamConfig;
 use snakefarm::train::data::{SplitName, load_split};

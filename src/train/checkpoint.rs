@@ -124,7 +124,10 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
     let entry = |key: &'static str| meta.get(key).ok_or(CheckpointError::Metadata { path: path.to_path_buf(), key });
     let bad = |key: &'static str| CheckpointError::Metadata { path: path.to_path_buf(), key };
     let config: serde_json::Value = serde_json::from_str(entry(FIT_CONFIG)?).map_err(|_| bad(FIT_CONFIG))?;
-    let ours = serde_json::to_value(&trainer.config).expect("invariant: config serialises");
+    // Compared after the same text round trip, so that f32 fields compare as they were written.
+    let ours: serde_json::Value =
+        serde_json::from_str(&serde_json::to_string(&trainer.config).expect("invariant: config serialises"))
+            .expect("invariant: our JSON parses");
     if config != ours {
         return Err(CheckpointError::ConfigMismatch { path: path.to_path_buf() });
     }

@@ -3,7 +3,7 @@
 
 The dataset is written here with pyarrow in the dataset layout (meta/episodes with a split column, data/ frames
 with PNG images and poses), so the test does not depend on the simulator. The binary comes from SNAKEFARM_BIN
-(default target/debug/snakefarm).
+(default target/debug/snakefarm). Shards are zstd-compressed like the converter writes them (the crate reads no snappy).
 """
 import io
 import math
@@ -29,7 +29,7 @@ def make_dataset(root):
     os.makedirs(f"{root}/data/chunk-000", exist_ok=True)
     split = ["train"] * 3 + ["validation"] * 2
     pq.write_table(pa.table({"episode_index": pa.array(range(EPISODES), pa.int64()), "split": split}),
-                   f"{root}/meta/episodes/chunk-000/file-000.parquet")
+                   f"{root}/meta/episodes/chunk-000/file-000.parquet", compression="zstd")
     pngs, eps, frames, heads, links, actions = [], [], [], [], [], []
     yy, xx = np.mgrid[0:SIZE, 0:SIZE]
     for e in range(EPISODES):
@@ -56,7 +56,7 @@ def make_dataset(root):
         "action": fsl(actions, 2),
         "episode_index": pa.array(eps, pa.int64()),
         "frame_index": pa.array(frames, pa.int64()),
-    }), f"{root}/data/chunk-000/file-000.parquet")
+    }), f"{root}/data/chunk-000/file-000.parquet", compression="zstd")
 
 
 def test_model_and_codes_load_in_python(tmp_path):
@@ -78,7 +78,9 @@ def test_model_and_codes_load_in_python(tmp_path):
 
     codes = pq.read_table(str(out / "codes.parquet"))
     assert codes.num_rows == EPISODES * FRAMES
-    assert codes.schema.field("code").type == pa.list_(pa.float32(), LATENT)
+    code_type = codes.schema.field("code").type
+    assert pa.types.is_fixed_size_list(code_type) and code_type.list_size == LATENT
+    assert code_type.value_type == pa.float32()
     assert set(codes.column("split").to_pylist()) == {"train", "validation"}
     z = np.asarray(codes.column("code").combine_chunks().flatten()).reshape(-1, LATENT)
     assert np.isfinite(z).all() and z.std() > 0
