@@ -27,10 +27,19 @@ fn scenes(n: usize, size: usize, seed: u64) -> Array4<f32> {
     for b in 0..n {
         let mut img = out.slice_mut(s![b, .., .., ..]);
         img.fill(30.0 / 255.0);
-        img.slice_mut(s![.., (20.0 * k) as usize..(108.0 * k) as usize, ..]).fill(0.5);
-        let (mut x, mut y, mut yaw) = (rng.random_range(20.0..108.0) * k, rng.random_range(34.0..94.0) * k, rng.random_range(-3.1..3.1f32));
+        img.slice_mut(s![.., (20.0 * k) as usize..(108.0 * k) as usize, ..])
+            .fill(0.5);
+        let (mut x, mut y, mut yaw) = (
+            rng.random_range(20.0..108.0) * k,
+            rng.random_range(34.0..94.0) * k,
+            rng.random_range(-3.1..3.1f32),
+        );
         for link in 0..12 {
-            let colour = [0.5 + 0.45 * (link as f32 * 0.5).cos(), 0.5 + 0.45 * (link as f32 * 0.5 + 2.1).cos(), 0.5 + 0.45 * (link as f32 * 0.5 + 4.2).cos()];
+            let colour = [
+                0.5 + 0.45 * (link as f32 * 0.5).cos(),
+                0.5 + 0.45 * (link as f32 * 0.5 + 2.1).cos(),
+                0.5 + 0.45 * (link as f32 * 0.5 + 4.2).cos(),
+            ];
             let r = 3.5 * k;
             for py in 0..size {
                 for px in 0..size {
@@ -60,7 +69,13 @@ struct Setup {
 impl Setup {
     fn new(name: &'static str, config: &ModelConfig, preload: usize) -> Self {
         let model = Autoencoder::new(config, 0).expect("valid config");
-        Setup { name, model, adam: Adam::new(AdamConfig::default()), data: scenes(preload, config.image_size, 1), next: 0 }
+        Setup {
+            name,
+            model,
+            adam: Adam::new(AdamConfig::default()),
+            data: scenes(preload, config.image_size, 1),
+            next: 0,
+        }
     }
 
     fn step(&mut self) -> f64 {
@@ -78,7 +93,11 @@ impl Setup {
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 /// The peer's measurement: `warmup` untimed steps, then the median of `timed` steps.
@@ -88,7 +107,14 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
     println!(
         "model {}: input {0}x{0}x3 widths {} code {} | parameters: {params} | {:.1} M multiply-adds per sample forward | threads {threads}",
         setup.model.config.image_size,
-        setup.model.config.widths.iter().map(ToString::to_string).collect::<Vec<_>>().join("-"),
+        setup
+            .model
+            .config
+            .widths
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+            .join("-"),
         setup.model.config.latent,
         macs as f64 / 1e6,
     );
@@ -102,7 +128,11 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
             t.elapsed().as_secs_f64()
         })
         .collect();
-    let (min, max, sum) = (times.iter().copied().fold(f64::INFINITY, f64::min), times.iter().copied().fold(0.0, f64::max), times.iter().sum::<f64>());
+    let (min, max, sum) = (
+        times.iter().copied().fold(f64::INFINITY, f64::min),
+        times.iter().copied().fold(0.0, f64::max),
+        times.iter().sum::<f64>(),
+    );
     let med = median(&mut times);
     let rate = BATCH as f64 / med;
     println!(
@@ -124,11 +154,20 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
 
 fn main() {
     let test_mode = std::env::args().any(|a| a == "--test");
-    let threads: usize = std::env::var("BENCH_THREADS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    let threads: usize = std::env::var("BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
     let preload = if test_mode { BATCH } else { 1024 };
     let mut setups = pool.install(|| {
-        vec![Setup::new("default_b64", &ModelConfig::paper(25), preload), Setup::new("small_b64", &ModelConfig::small(25), preload)]
+        vec![
+            Setup::new("default_b64", &ModelConfig::paper(25), preload),
+            Setup::new("small_b64", &ModelConfig::small(25), preload),
+        ]
     });
     for setup in &mut setups {
         let (warmup, timed) = if test_mode { (0, 1) } else { (5, 30) };
@@ -142,7 +181,9 @@ fn main() {
     group.throughput(Throughput::Elements(BATCH as u64));
     for setup in &mut setups {
         let name = setup.name;
-        group.bench_function(name, |b| b.iter(|| pool.install(|| black_box(setup.step()))));
+        group.bench_function(name, |b| {
+            b.iter(|| pool.install(|| black_box(setup.step())))
+        });
     }
     group.finish();
     criterion.final_summary();

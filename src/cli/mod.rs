@@ -25,7 +25,13 @@ pub use progress::progress_bar;
 /// stdout carries data (reports, JSON, NDJSON); logs and progress go to stderr.
 /// Exit codes: 0 ok, 1 failure, 2 usage error, 3 finished but some data was dropped or skipped.
 #[derive(Debug, Parser)]
-#[command(name = "snakefarm", version, about, long_about, propagate_version = true)]
+#[command(
+    name = "snakefarm",
+    version,
+    about,
+    long_about,
+    propagate_version = true
+)]
 pub struct Cli {
     #[command(flatten)]
     pub global: GlobalArgs,

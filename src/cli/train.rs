@@ -70,24 +70,39 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let config = TrainConfig {
         fit: FitConfig {
             model: ModelConfig::for_image_size(args.image_size, args.latent),
-            adam: AdamConfig { lr: args.lr, ..AdamConfig::default() },
+            adam: AdamConfig {
+                lr: args.lr,
+                ..AdamConfig::default()
+            },
             epochs: args.epochs,
             batch_size: args.batch_size,
             seed: args.seed,
             eval_frames: args.eval_frames,
         },
-        predictor: PredictorConfig { seed: args.seed, ..PredictorConfig::default() },
+        predictor: PredictorConfig {
+            seed: args.seed,
+            ..PredictorConfig::default()
+        },
         horizons: args.horizons.clone(),
         fps: dataset_fps(&args.dataset),
         neighbourhood_queries: 1000,
         threads: args.jobs,
     };
     config.fit.validate().map_err(super::usage)?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.jobs).build().context("cannot start the thread pool")?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.jobs)
+        .build()
+        .context("cannot start the thread pool")?;
     pool.install(|| {
-        let train = load_split(&args.dataset, SplitName::Train).context("cannot read the train split")?;
-        let validation = load_split(&args.dataset, SplitName::Validation).context("cannot read the validation split")?;
-        tracing::info!(train = train.len(), validation = validation.len(), "frames decoded");
+        let train =
+            load_split(&args.dataset, SplitName::Train).context("cannot read the train split")?;
+        let validation = load_split(&args.dataset, SplitName::Validation)
+            .context("cannot read the validation split")?;
+        tracing::info!(
+            train = train.len(),
+            validation = validation.len(),
+            "frames decoded"
+        );
         let bar: RefCell<Option<ProgressBar>> = RefCell::new(None);
         let on_event = |event: FitEvent| match event {
             FitEvent::EpochStart { epoch, batches } => {
@@ -95,13 +110,20 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
                 b.set_message(format!("epoch {epoch}/{}", args.epochs));
                 *bar.borrow_mut() = Some(b);
             }
-            FitEvent::Step { loss, samples_per_s } => {
+            FitEvent::Step {
+                loss,
+                samples_per_s,
+            } => {
                 if let Some(b) = bar.borrow().as_ref() {
                     b.inc(1);
                     b.set_message(format!("loss {loss:.5}, {samples_per_s:.0} samples/s"));
                 }
             }
-            FitEvent::EpochEnd { epoch, train_loss, validation_mse } => {
+            FitEvent::EpochEnd {
+                epoch,
+                train_loss,
+                validation_mse,
+            } => {
                 if let Some(b) = bar.borrow_mut().take() {
                     b.finish_and_clear();
                 }
@@ -110,7 +132,10 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         };
         let report = experiment::run(&config, &train, &validation, &args.out, &on_event)
             .with_context(|| format!("training into {}", args.out.display()))?;
-        println!("{}", serde_json::to_string_pretty(&report).expect("invariant: report serialises"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("invariant: report serialises")
+        );
         Ok(Outcome::Ok)
     })
 }

@@ -17,7 +17,9 @@ use crate::schema::messages::{
 use crate::schema::topics::{CAMERA_FRAME_ID, EPISODE_METADATA_NAME, Topic, WORLD_FRAME_ID};
 
 /// How camera frames are stored in the MCAP file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, PartialOrd, Ord, Hash)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, PartialOrd, Ord, Hash,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum ImageEncoding {
     /// `foxglove.RawImage` with `rgb8` pixels: consecutive frames share the background, so zstd chunks make
@@ -159,8 +161,14 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         let channels = Channels {
             camera: add(Topic::Camera, camera_schema)?,
             head_pose: add(Topic::HeadPose, messages::foxglove_schema::<PoseInFrame>())?,
-            link_poses: add(Topic::LinkPoses, messages::foxglove_schema::<PosesInFrame>())?,
-            joint_states: add(Topic::JointStates, messages::foxglove_schema::<JointStates>())?,
+            link_poses: add(
+                Topic::LinkPoses,
+                messages::foxglove_schema::<PosesInFrame>(),
+            )?,
+            joint_states: add(
+                Topic::JointStates,
+                messages::foxglove_schema::<JointStates>(),
+            )?,
             command: add(Topic::Command, messages::gait_command_schema())?,
         };
         mcap.write_metadata(&mcap::records::Metadata {

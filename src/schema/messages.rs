@@ -2,8 +2,8 @@
 //! `schemas/*.proto` at build time. Each comes with the schema record that describes it in an MCAP file.
 
 pub use foxglove::messages::{
-    CompressedImage, JointState, JointStates, Pose, PoseInFrame, PosesInFrame, Quaternion, RawImage,
-    Timestamp, Vector3,
+    CompressedImage, JointState, JointStates, Pose, PoseInFrame, PosesInFrame, Quaternion,
+    RawImage, Timestamp, Vector3,
 };
 
 /// Our own messages (`package snakefarm`).
@@ -97,8 +97,14 @@ mod tests {
     #[test]
     fn schema_names_are_the_foxglove_ones() {
         assert_eq!(foxglove_schema::<RawImage>().name, "foxglove.RawImage");
-        assert_eq!(foxglove_schema::<PoseInFrame>().name, "foxglove.PoseInFrame");
-        assert_eq!(foxglove_schema::<JointStates>().name, "foxglove.JointStates");
+        assert_eq!(
+            foxglove_schema::<PoseInFrame>().name,
+            "foxglove.PoseInFrame"
+        );
+        assert_eq!(
+            foxglove_schema::<JointStates>().name,
+            "foxglove.JointStates"
+        );
         assert_eq!(gait_command_schema().name, GAIT_COMMAND_SCHEMA_NAME);
     }
 }

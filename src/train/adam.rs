@@ -18,7 +18,12 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        AdamConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
     }
 }
 
@@ -34,31 +39,52 @@ pub struct Adam {
 impl Adam {
     #[must_use]
     pub fn new(config: AdamConfig) -> Self {
-        Adam { config, step: 0, m: Vec::new(), v: Vec::new() }
+        Adam {
+            config,
+            step: 0,
+            m: Vec::new(),
+            v: Vec::new(),
+        }
     }
 
     /// One update of every parameter from its gradient.
     pub fn step(&mut self, params: &mut [&mut Param]) {
         if self.m.len() != params.len() {
-            self.m = params.iter().map(|p| Array2::zeros(p.value.dim())).collect();
+            self.m = params
+                .iter()
+                .map(|p| Array2::zeros(p.value.dim()))
+                .collect();
             self.v = self.m.clone();
         }
         self.step += 1;
-        let AdamConfig { lr, beta1, beta2, eps } = self.config;
+        let AdamConfig {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        } = self.config;
         let t = self.step as i32;
         let bias1 = 1.0 - f64::from(beta1).powi(t);
         let bias2_sqrt = (1.0 - f64::from(beta2).powi(t)).sqrt();
         let step_size = (f64::from(lr) / bias1) as f32;
         let bias2_sqrt = bias2_sqrt as f32;
-        params.par_iter_mut().zip(self.m.par_iter_mut()).zip(self.v.par_iter_mut()).for_each(|((p, m), v)| {
-            let (value, grad) = (&mut p.value, &p.grad);
-            ndarray::Zip::from(value).and(grad).and(m).and(v).for_each(|x, &g, m, v| {
-                *m = beta1 * *m + (1.0 - beta1) * g;
-                *v = beta2 * *v + (1.0 - beta2) * g * g;
-                let denom = v.sqrt() / bias2_sqrt + eps;
-                *x -= step_size * *m / denom;
+        params
+            .par_iter_mut()
+            .zip(self.m.par_iter_mut())
+            .zip(self.v.par_iter_mut())
+            .for_each(|((p, m), v)| {
+                let (value, grad) = (&mut p.value, &p.grad);
+                ndarray::Zip::from(value)
+                    .and(grad)
+                    .and(m)
+                    .and(v)
+                    .for_each(|x, &g, m, v| {
+                        *m = beta1 * *m + (1.0 - beta1) * g;
+                        *v = beta2 * *v + (1.0 - beta2) * g * g;
+                        let denom = v.sqrt() / bias2_sqrt + eps;
+                        *x -= step_size * *m / denom;
+                    });
             });
-        });
     }
 }
 
@@ -70,7 +96,10 @@ mod tests {
     fn two_steps_match_a_hand_computation() {
         // One scalar, g = 0.5 then g = -1.0, lr 0.1.
         let mut p = Param::constant("w", vec![1], 1, 1, 1.0);
-        let mut adam = Adam::new(AdamConfig { lr: 0.1, ..AdamConfig::default() });
+        let mut adam = Adam::new(AdamConfig {
+            lr: 0.1,
+            ..AdamConfig::default()
+        });
         p.grad[[0, 0]] = 0.5;
         adam.step(&mut [&mut p]);
         // m = 0.05, v = 0.00025; m̂ = 0.5, v̂ = 0.25 → step 0.1 · 0.5 / (0.5 + 1e-8) ≈ 0.1.
@@ -82,7 +111,11 @@ mod tests {
         let m_hat = m / (1.0 - 0.81);
         let v_hat = v / (1.0 - 0.999f64.powi(2));
         let expected = 0.9 - 0.1 * m_hat / (v_hat.sqrt() + 1e-8);
-        assert!((f64::from(p.value[[0, 0]]) - expected).abs() < 1e-6, "{} vs {expected}", p.value[[0, 0]]);
+        assert!(
+            (f64::from(p.value[[0, 0]]) - expected).abs() < 1e-6,
+            "{} vs {expected}",
+            p.value[[0, 0]]
+        );
         assert_eq!(adam.step, 2);
     }
 }

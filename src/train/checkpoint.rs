@@ -14,9 +14,17 @@ use super::model::Autoencoder;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     #[error("cannot read or write {path}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{path} is not a valid safetensors file")]
-    Format { path: PathBuf, #[source] source: safetensors::SafeTensorError },
+    Format {
+        path: PathBuf,
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
     #[error("{path}: tensor {name} is missing or has the wrong size for this model")]
     Tensor { path: PathBuf, name: String },
     #[error("{path}: metadata entry {key} is missing or invalid")]
@@ -30,15 +38,26 @@ fn f32_bytes(values: &[f32]) -> Vec<u8> {
 }
 
 fn bytes_f32(bytes: &[u8]) -> Vec<f32> {
-    bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 
 /// Every tensor of `model` as (name, dtype, shape, bytes).
 fn model_tensors(model: &Autoencoder) -> Vec<(String, Dtype, Vec<usize>, Vec<u8>)> {
-    let mut out: Vec<_> =
-        model.state_dict().into_iter().map(|(name, shape, values)| (name, Dtype::F32, shape, f32_bytes(values))).collect();
+    let mut out: Vec<_> = model
+        .state_dict()
+        .into_iter()
+        .map(|(name, shape, values)| (name, Dtype::F32, shape, f32_bytes(values)))
+        .collect();
     for (prefix, count) in model.batch_counters() {
-        out.push((format!("{prefix}.num_batches_tracked"), Dtype::I64, vec![], count.to_le_bytes().to_vec()));
+        out.push((
+            format!("{prefix}.num_batches_tracked"),
+            Dtype::I64,
+            vec![],
+            count.to_le_bytes().to_vec(),
+        ));
     }
     out
 }
@@ -49,27 +68,51 @@ fn write(
     metadata: HashMap<String, String>,
 ) -> Result<(), CheckpointError> {
     let views = tensors.iter().map(|(name, dtype, shape, bytes)| {
-        (name.clone(), TensorView::new(*dtype, shape.clone(), bytes).expect("invariant: sizes match shapes"))
+        (
+            name.clone(),
+            TensorView::new(*dtype, shape.clone(), bytes).expect("invariant: sizes match shapes"),
+        )
     });
-    let bytes = safetensors::serialize(views, Some(metadata))
-        .map_err(|source| CheckpointError::Format { path: path.to_path_buf(), source })?;
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|source| {
+        CheckpointError::Format {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
     let tmp = path.with_extension("safetensors.tmp");
-    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     fs_err::write(&tmp, bytes).map_err(io)?;
     fs_err::rename(&tmp, path).map_err(io)
 }
 
 /// Writes `model.safetensors`: the state dict, with `metadata` (e.g. the config as JSON) in the header.
-pub fn save_weights(path: &Path, model: &Autoencoder, metadata: HashMap<String, String>) -> Result<(), CheckpointError> {
+pub fn save_weights(
+    path: &Path,
+    model: &Autoencoder,
+    metadata: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     write(path, &model_tensors(model), metadata)
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
-    fs_err::read(path).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })
+    fs_err::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
-fn load_model_tensors(path: &Path, st: &SafeTensors<'_>, model: &mut Autoencoder) -> Result<(), CheckpointError> {
-    let missing = |name: &str| CheckpointError::Tensor { path: path.to_path_buf(), name: name.to_string() };
+fn load_model_tensors(
+    path: &Path,
+    st: &SafeTensors<'_>,
+    model: &mut Autoencoder,
+) -> Result<(), CheckpointError> {
+    let missing = |name: &str| CheckpointError::Tensor {
+        path: path.to_path_buf(),
+        name: name.to_string(),
+    };
     let names: Vec<String> = model.state_dict().into_iter().map(|(n, _, _)| n).collect();
     for name in names {
         let t = st.tensor(&name).map_err(|_| missing(&name))?;
@@ -89,7 +132,10 @@ fn load_model_tensors(path: &Path, st: &SafeTensors<'_>, model: &mut Autoencoder
 /// Loads weights written by [`save_weights`] (or by PyTorch's `save_file(model.state_dict())`) into `model`.
 pub fn load_weights(path: &Path, model: &mut Autoencoder) -> Result<(), CheckpointError> {
     let bytes = read(path)?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|source| CheckpointError::Format { path: path.to_path_buf(), source })?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|source| CheckpointError::Format {
+        path: path.to_path_buf(),
+        source,
+    })?;
     load_model_tensors(path, &st, model)
 }
 
@@ -101,15 +147,41 @@ const ADAM_STEP: &str = "adam_step";
 /// the history and the optimiser step.
 pub fn save(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
     let mut tensors = model_tensors(&trainer.model);
-    let shapes: Vec<Vec<usize>> = trainer.model.params_mut().iter().map(|p| p.shape.clone()).collect();
-    for (i, ((m, v), shape)) in trainer.adam.m.iter().zip(&trainer.adam.v).zip(shapes).enumerate() {
-        let (m, v) = (m.as_slice().expect("contiguous"), v.as_slice().expect("contiguous"));
-        tensors.push((format!("adam.m.{i:03}"), Dtype::F32, shape.clone(), f32_bytes(m)));
+    let shapes: Vec<Vec<usize>> = trainer
+        .model
+        .params_mut()
+        .iter()
+        .map(|p| p.shape.clone())
+        .collect();
+    for (i, ((m, v), shape)) in trainer
+        .adam
+        .m
+        .iter()
+        .zip(&trainer.adam.v)
+        .zip(shapes)
+        .enumerate()
+    {
+        let (m, v) = (
+            m.as_slice().expect("contiguous"),
+            v.as_slice().expect("contiguous"),
+        );
+        tensors.push((
+            format!("adam.m.{i:03}"),
+            Dtype::F32,
+            shape.clone(),
+            f32_bytes(m),
+        ));
         tensors.push((format!("adam.v.{i:03}"), Dtype::F32, shape, f32_bytes(v)));
     }
     let metadata = HashMap::from([
-        (FIT_CONFIG.to_string(), serde_json::to_string(&trainer.config).expect("invariant: config serialises")),
-        (HISTORY.to_string(), serde_json::to_string(&trainer.history).expect("invariant: history serialises")),
+        (
+            FIT_CONFIG.to_string(),
+            serde_json::to_string(&trainer.config).expect("invariant: config serialises"),
+        ),
+        (
+            HISTORY.to_string(),
+            serde_json::to_string(&trainer.history).expect("invariant: history serialises"),
+        ),
         (ADAM_STEP.to_string(), trainer.adam.step.to_string()),
     ]);
     write(path, &tensors, metadata)
@@ -118,31 +190,59 @@ pub fn save(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
 /// Restores a checkpoint written by [`save`] into a trainer built with the same config.
 pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
     let bytes = read(path)?;
-    let format = |source| CheckpointError::Format { path: path.to_path_buf(), source };
+    let format = |source| CheckpointError::Format {
+        path: path.to_path_buf(),
+        source,
+    };
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(format)?;
     let meta = header.metadata().clone().unwrap_or_default();
-    let entry = |key: &'static str| meta.get(key).ok_or(CheckpointError::Metadata { path: path.to_path_buf(), key });
-    let bad = |key: &'static str| CheckpointError::Metadata { path: path.to_path_buf(), key };
-    let config: serde_json::Value = serde_json::from_str(entry(FIT_CONFIG)?).map_err(|_| bad(FIT_CONFIG))?;
+    let entry = |key: &'static str| {
+        meta.get(key).ok_or(CheckpointError::Metadata {
+            path: path.to_path_buf(),
+            key,
+        })
+    };
+    let bad = |key: &'static str| CheckpointError::Metadata {
+        path: path.to_path_buf(),
+        key,
+    };
+    let config: serde_json::Value =
+        serde_json::from_str(entry(FIT_CONFIG)?).map_err(|_| bad(FIT_CONFIG))?;
     // Compared after the same text round trip, so that f32 fields compare as they were written.
-    let ours: serde_json::Value =
-        serde_json::from_str(&serde_json::to_string(&trainer.config).expect("invariant: config serialises"))
-            .expect("invariant: our JSON parses");
+    let ours: serde_json::Value = serde_json::from_str(
+        &serde_json::to_string(&trainer.config).expect("invariant: config serialises"),
+    )
+    .expect("invariant: our JSON parses");
     if config != ours {
-        return Err(CheckpointError::ConfigMismatch { path: path.to_path_buf() });
+        return Err(CheckpointError::ConfigMismatch {
+            path: path.to_path_buf(),
+        });
     }
     let history = serde_json::from_str(entry(HISTORY)?).map_err(|_| bad(HISTORY))?;
     let step: u64 = entry(ADAM_STEP)?.parse().map_err(|_| bad(ADAM_STEP))?;
     let st = SafeTensors::deserialize(&bytes).map_err(format)?;
     load_model_tensors(path, &st, &mut trainer.model)?;
-    let dims: Vec<(usize, usize)> = trainer.model.params_mut().iter().map(|p| p.value.dim()).collect();
+    let dims: Vec<(usize, usize)> = trainer
+        .model
+        .params_mut()
+        .iter()
+        .map(|p| p.value.dim())
+        .collect();
     let (mut ms, mut vs) = (Vec::new(), Vec::new());
     for (i, dim) in dims.into_iter().enumerate() {
         for (kind, out) in [("m", &mut ms), ("v", &mut vs)] {
             let name = format!("adam.{kind}.{i:03}");
-            let t = st.tensor(&name).map_err(|_| CheckpointError::Tensor { path: path.to_path_buf(), name: name.clone() })?;
-            let values = ndarray::Array2::from_shape_vec(dim, bytes_f32(t.data()))
-                .map_err(|_| CheckpointError::Tensor { path: path.to_path_buf(), name })?;
+            let t = st.tensor(&name).map_err(|_| CheckpointError::Tensor {
+                path: path.to_path_buf(),
+                name: name.clone(),
+            })?;
+            let values =
+                ndarray::Array2::from_shape_vec(dim, bytes_f32(t.data())).map_err(|_| {
+                    CheckpointError::Tensor {
+                        path: path.to_path_buf(),
+                        name,
+                    }
+                })?;
             out.push(values);
         }
     }

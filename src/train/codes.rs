@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray};
+use arrow::array::{
+    ArrayRef, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray,
+};
 use arrow::datatypes::{DataType, Field, Schema};
 use ndarray::ArrayView2;
 use parquet::arrow::ArrowWriter;
@@ -23,11 +25,23 @@ pub const HEAD_YAW_RAD: &str = "head_yaw_rad";
 #[derive(Debug, thiserror::Error)]
 pub enum CodesError {
     #[error("cannot write {path}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("cannot encode {path}")]
-    Parquet { path: PathBuf, #[source] source: parquet::errors::ParquetError },
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
     #[error("cannot build the record batch for {path}")]
-    Arrow { path: PathBuf, #[source] source: arrow::error::ArrowError },
+    Arrow {
+        path: PathBuf,
+        #[source]
+        source: arrow::error::ArrowError,
+    },
 }
 
 /// One split's rows.
@@ -46,10 +60,21 @@ pub struct CodeRows<'a> {
 #[must_use]
 pub fn schema(latent: usize) -> Schema {
     Schema::new(vec![
-        Field::new(crate::schema::dataset::EPISODE_INDEX, DataType::Int64, false),
+        Field::new(
+            crate::schema::dataset::EPISODE_INDEX,
+            DataType::Int64,
+            false,
+        ),
         Field::new(crate::schema::dataset::FRAME_INDEX, DataType::Int64, false),
         Field::new(SPLIT, DataType::Utf8, false),
-        Field::new(CODE, DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), latent as i32), false),
+        Field::new(
+            CODE,
+            DataType::FixedSizeList(
+                Arc::new(Field::new("item", DataType::Float32, false)),
+                latent as i32,
+            ),
+            false,
+        ),
         Field::new(HEAD_X_M, DataType::Float32, false),
         Field::new(HEAD_Y_M, DataType::Float32, false),
         Field::new(HEAD_YAW_RAD, DataType::Float32, false),
@@ -62,18 +87,38 @@ pub fn write(path: &Path, splits: &[CodeRows<'_>], config_json: &str) -> Result<
     let schema = Arc::new(schema(latent));
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
-        .set_key_value_metadata(Some(vec![KeyValue::new("snakefarm".into(), config_json.to_string())]))
+        .set_key_value_metadata(Some(vec![KeyValue::new(
+            "snakefarm".into(),
+            config_json.to_string(),
+        )]))
         .build();
-    let file = fs_err::File::create(path).map_err(|source| CodesError::Io { path: path.to_path_buf(), source })?;
-    let parquet = |source| CodesError::Parquet { path: path.to_path_buf(), source };
-    let mut writer = ArrowWriter::try_new(file.into_parts().0, schema.clone(), Some(props)).map_err(parquet)?;
+    let file = fs_err::File::create(path).map_err(|source| CodesError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let parquet = |source| CodesError::Parquet {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut writer =
+        ArrowWriter::try_new(file.into_parts().0, schema.clone(), Some(props)).map_err(parquet)?;
     for s in splits {
         let n = s.episode_index.len();
-        let values = Float32Array::from(s.codes.as_standard_layout().iter().copied().collect::<Vec<f32>>());
+        let values = Float32Array::from(
+            s.codes
+                .as_standard_layout()
+                .iter()
+                .copied()
+                .collect::<Vec<f32>>(),
+        );
         let item = Arc::new(Field::new("item", DataType::Float32, false));
         let list = FixedSizeListArray::try_new(item, latent as i32, Arc::new(values), None)
-            .map_err(|source| CodesError::Arrow { path: path.to_path_buf(), source })?;
-        let col = |c: usize| Arc::new(Float32Array::from(s.head_pose.column(c).to_vec())) as ArrayRef;
+            .map_err(|source| CodesError::Arrow {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        let col =
+            |c: usize| Arc::new(Float32Array::from(s.head_pose.column(c).to_vec())) as ArrayRef;
         let columns: Vec<ArrayRef> = vec![
             Arc::new(Int64Array::from(s.episode_index.to_vec())),
             Arc::new(Int64Array::from(s.frame_index.to_vec())),
@@ -83,7 +128,11 @@ pub fn write(path: &Path, splits: &[CodeRows<'_>], config_json: &str) -> Result<
             col(1),
             col(2),
         ];
-        let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|source| CodesError::Arrow { path: path.to_path_buf(), source })?;
+        let batch =
+            RecordBatch::try_new(schema.clone(), columns).map_err(|source| CodesError::Arrow {
+                path: path.to_path_buf(),
+                source,
+            })?;
         writer.write(&batch).map_err(parquet)?;
         writer.flush().map_err(parquet)?;
     }

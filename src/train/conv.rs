@@ -43,8 +43,19 @@ fn slab_samples(rows: usize, small_hw: usize) -> usize {
 }
 
 fn ensure_blocks(scratch: &mut Vec<Block>, n: usize, cols: usize, dw: (usize, usize), db: usize) {
-    if scratch.len() != n || scratch.first().is_some_and(|b| b.cols.len() != cols || b.dw.dim() != dw) {
-        *scratch = vec![Block { cols: vec![0.0; cols], dw: Array2::zeros(dw), db: vec![0.0; db] }; n];
+    if scratch.len() != n
+        || scratch
+            .first()
+            .is_some_and(|b| b.cols.len() != cols || b.dw.dim() != dw)
+    {
+        *scratch = vec![
+            Block {
+                cols: vec![0.0; cols],
+                dw: Array2::zeros(dw),
+                db: vec![0.0; db]
+            };
+            n
+        ];
     }
 }
 
@@ -72,8 +83,22 @@ pub struct Conv2d {
 impl Conv2d {
     #[must_use]
     pub fn new(cin: usize, cout: usize, h: usize, w: usize, rng: &mut ChaCha8Rng) -> Self {
-        let weight = Param::uniform("weight", vec![cout, cin, 4, 4], cout, cin * TAPS, cin * TAPS, rng);
-        Conv2d { cin, cout, h, w, weight, scratch: Vec::new() }
+        let weight = Param::uniform(
+            "weight",
+            vec![cout, cin, 4, 4],
+            cout,
+            cin * TAPS,
+            cin * TAPS,
+            rng,
+        );
+        Conv2d {
+            cin,
+            cout,
+            h,
+            w,
+            weight,
+            scratch: Vec::new(),
+        }
     }
 
     fn small_hw(&self) -> usize {
@@ -94,15 +119,20 @@ impl Conv2d {
         let (hw, shw, rows) = (self.h * self.w, self.small_hw(), self.cin * TAPS);
         let (h, w) = (self.h, self.w);
         let weight = self.weight.value.view();
-        let jobs: Vec<_> = y.axis_chunks_iter_mut(Axis(1), per * shw).zip(self.scratch.iter_mut()).enumerate().collect();
+        let jobs: Vec<_> = y
+            .axis_chunks_iter_mut(Axis(1), per * shw)
+            .zip(self.scratch.iter_mut())
+            .enumerate()
+            .collect();
         jobs.into_par_iter().for_each(|(t, (mut yb, block))| {
             let (first, count) = (t * per, yb.ncols() / shw);
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
                 let xs = x.slice(s![.., b * hw..(b + nb) * hw]);
-                let mut cols = ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
-                    .expect("invariant: the slab buffer holds a whole slab");
+                let mut cols =
+                    ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
+                        .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
                 let mut ys = yb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
                 general_mat_mul(1.0, &weight, &cols, 0.0, &mut ys);
@@ -124,7 +154,10 @@ impl Conv2d {
         let weight = self.weight.value.view();
         let mut dx = dx;
         let dxs: Vec<Option<ArrayViewMut2<'_, f32>>> = match dx.as_mut() {
-            Some(dx) => dx.axis_chunks_iter_mut(Axis(1), per * hw).map(Some).collect(),
+            Some(dx) => dx
+                .axis_chunks_iter_mut(Axis(1), per * hw)
+                .map(Some)
+                .collect(),
             None => (0..n).map(|_| None).collect(),
         };
         let jobs: Vec<_> = self.scratch.iter_mut().zip(dxs).enumerate().collect();
@@ -137,8 +170,9 @@ impl Conv2d {
                 let b = first + s0;
                 let xs = x.slice(s![.., b * hw..(b + nb) * hw]);
                 let dys = dy.slice(s![.., b * shw..(b + nb) * shw]);
-                let mut cols = ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
-                    .expect("invariant: the slab buffer holds a whole slab");
+                let mut cols =
+                    ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
+                        .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
                 general_mat_mul(1.0, &dys, &cols.t(), 1.0, &mut block.dw);
                 if let Some(dxb) = dxb.as_mut() {
@@ -168,12 +202,34 @@ pub struct ConvTranspose2d {
 
 impl ConvTranspose2d {
     #[must_use]
-    pub fn new(cin: usize, cout: usize, h: usize, w: usize, bias: bool, rng: &mut ChaCha8Rng) -> Self {
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        h: usize,
+        w: usize,
+        bias: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
         // PyTorch computes fan_in from dim 1 of the [cin, cout, k, k] weight.
         let fan_in = cout * TAPS;
-        let weight = Param::uniform("weight", vec![cin, cout, 4, 4], cin, cout * TAPS, fan_in, rng);
+        let weight = Param::uniform(
+            "weight",
+            vec![cin, cout, 4, 4],
+            cin,
+            cout * TAPS,
+            fan_in,
+            rng,
+        );
         let bias = bias.then(|| Param::uniform("bias", vec![cout], cout, 1, fan_in, rng));
-        ConvTranspose2d { cin, cout, h, w, weight, bias, scratch: Vec::new() }
+        ConvTranspose2d {
+            cin,
+            cout,
+            h,
+            w,
+            weight,
+            bias,
+            scratch: Vec::new(),
+        }
     }
 
     fn prepare(&mut self, batch: usize) -> (usize, usize, usize) {
@@ -181,7 +237,13 @@ impl ConvTranspose2d {
         let (per, n) = blocks(batch, shw);
         let slab = slab_samples(self.cout * TAPS, shw).min(per);
         let cols = self.cout * TAPS * slab * shw;
-        ensure_blocks(&mut self.scratch, n, cols, self.weight.value.dim(), self.cout);
+        ensure_blocks(
+            &mut self.scratch,
+            n,
+            cols,
+            self.weight.value.dim(),
+            self.cout,
+        );
         (per, n, slab)
     }
 
@@ -192,16 +254,20 @@ impl ConvTranspose2d {
         let (bh, bw) = (2 * self.h, 2 * self.w);
         let weight = self.weight.value.view();
         let bias = self.bias.as_ref().map(|b| b.value.view());
-        let jobs: Vec<_> =
-            y.axis_chunks_iter_mut(Axis(1), per * bh * bw).zip(self.scratch.iter_mut()).enumerate().collect();
+        let jobs: Vec<_> = y
+            .axis_chunks_iter_mut(Axis(1), per * bh * bw)
+            .zip(self.scratch.iter_mut())
+            .enumerate()
+            .collect();
         jobs.into_par_iter().for_each(|(t, (mut yb, block))| {
             let (first, count) = (t * per, yb.ncols() / (bh * bw));
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
                 let xs = x.slice(s![.., b * shw..(b + nb) * shw]);
-                let mut cols = ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
-                    .expect("invariant: the slab buffer holds a whole slab");
+                let mut cols =
+                    ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
+                        .expect("invariant: the slab buffer holds a whole slab");
                 general_mat_mul(1.0, &weight.t(), &xs, 0.0, &mut cols);
                 let mut ys = yb.slice_mut(s![.., s0 * bh * bw..(s0 + nb) * bh * bw]);
                 col2im(&cols.view(), nb, bh, bw, &mut ys);
@@ -215,13 +281,24 @@ impl ConvTranspose2d {
     }
 
     /// Accumulates `weight.grad` and `bias.grad` (overwritten) from `dy` and writes `dx`.
-    pub fn backward(&mut self, x: ArrayView2<'_, f32>, dy: ArrayView2<'_, f32>, batch: usize, mut dx: ArrayViewMut2<'_, f32>) {
+    pub fn backward(
+        &mut self,
+        x: ArrayView2<'_, f32>,
+        dy: ArrayView2<'_, f32>,
+        batch: usize,
+        mut dx: ArrayViewMut2<'_, f32>,
+    ) {
         let (per, n, slab) = self.prepare(batch);
         let (shw, rows) = (self.h * self.w, self.cout * TAPS);
         let (bh, bw) = (2 * self.h, 2 * self.w);
         let weight = self.weight.value.view();
         let with_bias = self.bias.is_some();
-        let jobs: Vec<_> = self.scratch.iter_mut().zip(dx.axis_chunks_iter_mut(Axis(1), per * shw)).enumerate().collect();
+        let jobs: Vec<_> = self
+            .scratch
+            .iter_mut()
+            .zip(dx.axis_chunks_iter_mut(Axis(1), per * shw))
+            .enumerate()
+            .collect();
         jobs.into_par_iter().for_each(|(t, (block, mut dxb))| {
             let first = t * per;
             let count = dxb.ncols() / shw;
@@ -231,8 +308,9 @@ impl ConvTranspose2d {
                 let b = first + s0;
                 let xs = x.slice(s![.., b * shw..(b + nb) * shw]);
                 let dys = dy.slice(s![.., b * bh * bw..(b + nb) * bh * bw]);
-                let mut cols = ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
-                    .expect("invariant: the slab buffer holds a whole slab");
+                let mut cols =
+                    ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
+                        .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&dys, nb, bh, bw, &mut cols);
                 general_mat_mul(1.0, &xs, &cols.t(), 1.0, &mut block.dw);
                 let mut dxs = dxb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);

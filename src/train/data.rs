@@ -85,22 +85,25 @@ impl ImageSource for ScaledFrames<'_> {
         let native = self.frames.image_size();
         let f = (native / self.size).max(1);
         let norm = 1.0 / (255.0 * (f * f) as f32);
-        out.outer_iter_mut().into_par_iter().zip(indices.par_iter()).for_each(|(mut dst, &i)| {
-            let src = self.frames.images.slice(s![i, .., .., ..]);
-            for c in 0..3 {
-                for y in 0..self.size {
-                    for x in 0..self.size {
-                        let mut acc = 0u32;
-                        for dy in 0..f {
-                            for dx in 0..f {
-                                acc += u32::from(src[[y * f + dy, x * f + dx, c]]);
+        out.outer_iter_mut()
+            .into_par_iter()
+            .zip(indices.par_iter())
+            .for_each(|(mut dst, &i)| {
+                let src = self.frames.images.slice(s![i, .., .., ..]);
+                for c in 0..3 {
+                    for y in 0..self.size {
+                        for x in 0..self.size {
+                            let mut acc = 0u32;
+                            for dy in 0..f {
+                                for dx in 0..f {
+                                    acc += u32::from(src[[y * f + dy, x * f + dx, c]]);
+                                }
                             }
+                            dst[[c, y, x]] = acc as f32 * norm;
                         }
-                        dst[[c, y, x]] = acc as f32 * norm;
                     }
                 }
-            }
-        });
+            });
     }
 }
 
@@ -125,17 +128,41 @@ impl SplitName {
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     #[error("cannot read {path}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{path} is not a readable Parquet file")]
-    Parquet { path: PathBuf, #[source] source: parquet::errors::ParquetError },
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
     #[error("{path}: cannot decode record batch")]
-    Arrow { path: PathBuf, #[source] source: arrow::error::ArrowError },
+    Arrow {
+        path: PathBuf,
+        #[source]
+        source: arrow::error::ArrowError,
+    },
     #[error("{path}: column {column} is missing or has an unexpected type")]
     Column { path: PathBuf, column: &'static str },
     #[error("{path}: row {row}: the image is not a decodable PNG")]
-    Image { path: PathBuf, row: usize, #[source] source: image::ImageError },
-    #[error("{path}: row {row}: image is {got}×{got}, expected {expected}×{expected} like the first frame")]
-    ImageSize { path: PathBuf, row: usize, got: u32, expected: u32 },
+    Image {
+        path: PathBuf,
+        row: usize,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error(
+        "{path}: row {row}: image is {got}×{got}, expected {expected}×{expected} like the first frame"
+    )]
+    ImageSize {
+        path: PathBuf,
+        row: usize,
+        got: u32,
+        expected: u32,
+    },
     #[error("{root}: no frames of the {split} split")]
     Empty { root: PathBuf, split: &'static str },
 }
@@ -144,9 +171,17 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let entries = fs_err::read_dir(&d).map_err(|source| DataError::Io { path: d.clone(), source })?;
+        let entries = fs_err::read_dir(&d).map_err(|source| DataError::Io {
+            path: d.clone(),
+            source,
+        })?;
         for entry in entries {
-            let path = entry.map_err(|source| DataError::Io { path: d.clone(), source })?.path();
+            let path = entry
+                .map_err(|source| DataError::Io {
+                    path: d.clone(),
+                    source,
+                })?
+                .path();
             if path.is_dir() {
                 stack.push(path);
             } else if path.extension().is_some_and(|e| e == "parquet") {
@@ -159,11 +194,22 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
 }
 
 fn read_batches(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
-    let file = fs_err::File::open(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
+    let file = fs_err::File::open(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file.into_parts().0)
         .and_then(|b| b.build())
-        .map_err(|source| DataError::Parquet { path: path.to_path_buf(), source })?;
-    reader.collect::<Result<Vec<_>, _>>().map_err(|source| DataError::Arrow { path: path.to_path_buf(), source })
+        .map_err(|source| DataError::Parquet {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    reader
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|source| DataError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Episodes of `split` according to `meta/episodes/**.parquet` (column `split`).
@@ -171,26 +217,56 @@ fn split_episodes(root: &Path, split: SplitName) -> Result<Vec<i64>, DataError> 
     let mut out = Vec::new();
     for path in parquet_files(&root.join("meta").join("episodes"))? {
         for batch in read_batches(&path)? {
-            let missing = |column| DataError::Column { path: path.clone(), column };
-            let ep = batch.column_by_name(col::EPISODE_INDEX).and_then(|c| c.as_primitive_opt::<Int64Type>());
-            let sp = batch.column_by_name("split").and_then(|c| c.as_string_opt::<i32>());
-            let (ep, sp) = (ep.ok_or_else(|| missing(col::EPISODE_INDEX))?, sp.ok_or_else(|| missing("split"))?);
-            out.extend((0..batch.num_rows()).filter(|&r| sp.value(r) == split.as_str()).map(|r| ep.value(r)));
+            let missing = |column| DataError::Column {
+                path: path.clone(),
+                column,
+            };
+            let ep = batch
+                .column_by_name(col::EPISODE_INDEX)
+                .and_then(|c| c.as_primitive_opt::<Int64Type>());
+            let sp = batch
+                .column_by_name("split")
+                .and_then(|c| c.as_string_opt::<i32>());
+            let (ep, sp) = (
+                ep.ok_or_else(|| missing(col::EPISODE_INDEX))?,
+                sp.ok_or_else(|| missing("split"))?,
+            );
+            out.extend(
+                (0..batch.num_rows())
+                    .filter(|&r| sp.value(r) == split.as_str())
+                    .map(|r| ep.value(r)),
+            );
         }
     }
     out.sort_unstable();
     Ok(out)
 }
 
-fn fixed_f32(batch: &RecordBatch, path: &Path, column: &'static str) -> Result<(usize, Vec<f32>), DataError> {
+fn fixed_f32(
+    batch: &RecordBatch,
+    path: &Path,
+    column: &'static str,
+) -> Result<(usize, Vec<f32>), DataError> {
     let list: &FixedSizeListArray = batch
         .column_by_name(column)
         .and_then(|c| c.as_fixed_size_list_opt())
-        .ok_or_else(|| DataError::Column { path: path.to_path_buf(), column })?;
+        .ok_or_else(|| DataError::Column {
+            path: path.to_path_buf(),
+            column,
+        })?;
     let width = list.value_length() as usize;
-    let values = list.values().as_primitive_opt::<Float32Type>().ok_or_else(|| DataError::Column { path: path.to_path_buf(), column })?;
+    let values = list
+        .values()
+        .as_primitive_opt::<Float32Type>()
+        .ok_or_else(|| DataError::Column {
+            path: path.to_path_buf(),
+            column,
+        })?;
     let start = list.offset() * width;
-    Ok((width, values.values()[start..start + list.len() * width].to_vec()))
+    Ok((
+        width,
+        values.values()[start..start + list.len() * width].to_vec(),
+    ))
 }
 
 /// Reads every frame of `split` from the dataset at `root`, decoding the PNGs in parallel.
@@ -202,11 +278,26 @@ pub fn load_split(root: &Path, split: SplitName) -> Result<Frames, DataError> {
     let mut origin: Vec<(PathBuf, usize)> = Vec::new();
     for path in parquet_files(&root.join("data"))? {
         for batch in read_batches(&path)? {
-            let missing = |column| DataError::Column { path: path.clone(), column };
-            let e = batch.column_by_name(col::EPISODE_INDEX).and_then(|c| c.as_primitive_opt::<Int64Type>()).ok_or_else(|| missing(col::EPISODE_INDEX))?;
-            let f = batch.column_by_name(col::FRAME_INDEX).and_then(|c| c.as_primitive_opt::<Int64Type>()).ok_or_else(|| missing(col::FRAME_INDEX))?;
-            let img = batch.column_by_name(col::IMAGE).and_then(|c| c.as_struct_opt()).ok_or_else(|| missing(col::IMAGE))?;
-            let bytes = img.column_by_name("bytes").and_then(|c| c.as_binary_opt::<i32>()).ok_or_else(|| missing(col::IMAGE))?;
+            let missing = |column| DataError::Column {
+                path: path.clone(),
+                column,
+            };
+            let e = batch
+                .column_by_name(col::EPISODE_INDEX)
+                .and_then(|c| c.as_primitive_opt::<Int64Type>())
+                .ok_or_else(|| missing(col::EPISODE_INDEX))?;
+            let f = batch
+                .column_by_name(col::FRAME_INDEX)
+                .and_then(|c| c.as_primitive_opt::<Int64Type>())
+                .ok_or_else(|| missing(col::FRAME_INDEX))?;
+            let img = batch
+                .column_by_name(col::IMAGE)
+                .and_then(|c| c.as_struct_opt())
+                .ok_or_else(|| missing(col::IMAGE))?;
+            let bytes = img
+                .column_by_name("bytes")
+                .and_then(|c| c.as_binary_opt::<i32>())
+                .ok_or_else(|| missing(col::IMAGE))?;
             let (_, h) = fixed_f32(&batch, &path, col::HEAD_POSE)?;
             let (lw, l) = fixed_f32(&batch, &path, col::LINK_POSES)?;
             let (aw, a) = fixed_f32(&batch, &path, col::ACTION)?;
@@ -225,7 +316,10 @@ pub fn load_split(root: &Path, split: SplitName) -> Result<Frames, DataError> {
         }
     }
     if pngs.is_empty() {
-        return Err(DataError::Empty { root: root.to_path_buf(), split: split.as_str() });
+        return Err(DataError::Empty {
+            root: root.to_path_buf(),
+            split: split.as_str(),
+        });
     }
     let decoded: Vec<Result<image::RgbImage, DataError>> = pngs
         .par_iter()
@@ -233,25 +327,46 @@ pub fn load_split(root: &Path, split: SplitName) -> Result<Frames, DataError> {
         .map(|(png, (path, row))| {
             image::load_from_memory_with_format(png, image::ImageFormat::Png)
                 .map(|i| i.to_rgb8())
-                .map_err(|source| DataError::Image { path: path.clone(), row: *row, source })
+                .map_err(|source| DataError::Image {
+                    path: path.clone(),
+                    row: *row,
+                    source,
+                })
         })
         .collect();
     let n = pngs.len();
-    let first = decoded[0].as_ref().map_err(|_| ()).map(image::RgbImage::width).unwrap_or(0) as usize;
+    let first = decoded[0]
+        .as_ref()
+        .map_err(|_| ())
+        .map(image::RgbImage::width)
+        .unwrap_or(0) as usize;
     let mut images = Array4::<u8>::zeros((n, first, first, 3));
     for (i, (img, (path, row))) in decoded.into_iter().zip(&origin).enumerate() {
         let img = img?;
         if img.width() as usize != first || img.height() as usize != first {
-            return Err(DataError::ImageSize { path: path.clone(), row: *row, got: img.width(), expected: first as u32 });
+            return Err(DataError::ImageSize {
+                path: path.clone(),
+                row: *row,
+                got: img.width(),
+                expected: first as u32,
+            });
         }
-        images.slice_mut(s![i, .., .., ..]).as_slice_mut().expect("invariant: standard layout").copy_from_slice(img.as_raw());
+        images
+            .slice_mut(s![i, .., .., ..])
+            .as_slice_mut()
+            .expect("invariant: standard layout")
+            .copy_from_slice(img.as_raw());
     }
     // Order by (episode, frame): shards are written that way, but nothing downstream should depend on it.
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by_key(|&i| (ep[i], fr[i]));
     let take = |v: &[i64]| order.iter().map(|&i| v[i]).collect::<Vec<_>>();
     let rows = |v: &[f32], w: usize| Array2::from_shape_fn((n, w), |(r, c)| v[order[r] * w + c]);
-    let images = if order.windows(2).all(|w| w[0] < w[1]) { images } else { images.select(ndarray::Axis(0), &order) };
+    let images = if order.windows(2).all(|w| w[0] < w[1]) {
+        images
+    } else {
+        images.select(ndarray::Axis(0), &order)
+    };
     Ok(Frames {
         images,
         episode_index: take(&ep),

@@ -59,19 +59,31 @@ fn mean_distance_cm(pred: &Array2<f64>, truth: &Array2<f64>) -> f64 {
 
 #[must_use]
 pub fn probe(train: &SplitView<'_>, validation: &SplitView<'_>) -> Probe {
-    let (xt, xv) = (train.codes.mapv(f64::from), validation.codes.mapv(f64::from));
+    let (xt, xv) = (
+        train.codes.mapv(f64::from),
+        validation.codes.mapv(f64::from),
+    );
     let fit_score = |yt: Array2<f64>, yv: Array2<f64>| {
         let fit = ridge(&xt.view(), &yt.view(), RIDGE);
         let pred = fit.predict(&xv.view());
         (r2(&yv.view(), &pred.view()), mean_distance_cm(&pred, &yv))
     };
     let head = [0, 1];
-    let (head_position_r2, head_position_cm) =
-        fit_score(columns(&train.head_pose, &head), columns(&validation.head_pose, &head));
+    let (head_position_r2, head_position_cm) = fit_score(
+        columns(&train.head_pose, &head),
+        columns(&validation.head_pose, &head),
+    );
     let links = xy_columns(train.link_poses.ncols());
-    let (link_poses_r2, link_positions_cm) =
-        fit_score(columns(&train.link_poses, &links), columns(&validation.link_poses, &links));
-    Probe { head_position_r2, link_poses_r2, head_position_cm, link_positions_cm }
+    let (link_poses_r2, link_positions_cm) = fit_score(
+        columns(&train.link_poses, &links),
+        columns(&validation.link_poses, &links),
+    );
+    Probe {
+        head_position_r2,
+        link_poses_r2,
+        head_position_cm,
+        link_positions_cm,
+    }
 }
 
 /// Linear dynamics in code space.
@@ -87,7 +99,10 @@ pub struct Dynamics {
 
 /// Rows `t` of each episode such that `t + horizon` is in the same episode.
 fn pairs(episodes: &[Range<usize>], horizon: usize) -> Vec<usize> {
-    episodes.iter().flat_map(|e| e.start..e.end.saturating_sub(horizon).max(e.start)).collect()
+    episodes
+        .iter()
+        .flat_map(|e| e.start..e.end.saturating_sub(horizon).max(e.start))
+        .collect()
 }
 
 #[must_use]
@@ -98,25 +113,41 @@ pub fn dynamics(train: &SplitView<'_>, validation: &SplitView<'_>) -> Dynamics {
         concatenate(Axis(1), &[z.view(), u.view()]).expect("invariant: equal rows")
     };
     let next = |v: &SplitView<'_>, idx: &[usize], h: usize| {
-        v.codes.select(Axis(0), &idx.iter().map(|t| t + h).collect::<Vec<_>>()).mapv(f64::from)
+        v.codes
+            .select(Axis(0), &idx.iter().map(|t| t + h).collect::<Vec<_>>())
+            .mapv(f64::from)
     };
     let it = pairs(train.episodes, 1);
-    let fit = ridge(&design(train, &it).view(), &next(train, &it, 1).view(), RIDGE);
+    let fit = ridge(
+        &design(train, &it).view(),
+        &next(train, &it, 1).view(),
+        RIDGE,
+    );
     let iv = pairs(validation.episodes, 1);
     let truth1 = next(validation, &iv, 1);
-    let one_step_r2 = r2(&truth1.view(), &fit.predict(&design(validation, &iv).view()).view());
+    let one_step_r2 = r2(
+        &truth1.view(),
+        &fit.predict(&design(validation, &iv).view()).view(),
+    );
     let persistence = validation.codes.select(Axis(0), &iv).mapv(f64::from);
     let one_step_persistence_r2 = r2(&truth1.view(), &persistence.view());
     let latent = validation.codes.ncols();
     let i10 = pairs(validation.episodes, 10);
     let mut z = validation.codes.select(Axis(0), &i10).mapv(f64::from);
     for h in 0..10 {
-        let u = validation.action.select(Axis(0), &i10.iter().map(|t| t + h).collect::<Vec<_>>()).mapv(f64::from);
+        let u = validation
+            .action
+            .select(Axis(0), &i10.iter().map(|t| t + h).collect::<Vec<_>>())
+            .mapv(f64::from);
         let x = concatenate(Axis(1), &[z.view(), u.view()]).expect("invariant: equal rows");
         z = fit.predict(&x.view()).slice(s![.., ..latent]).to_owned();
     }
     let ten_step_r2 = r2(&next(validation, &i10, 10).view(), &z.view());
-    Dynamics { one_step_r2, ten_step_r2, one_step_persistence_r2 }
+    Dynamics {
+        one_step_r2,
+        ten_step_r2,
+        one_step_persistence_r2,
+    }
 }
 
 /// Neighbourhood: does closeness in code space mean closeness in pose?
@@ -135,14 +166,22 @@ pub struct Neighbourhood {
 fn pose_distance_cm(a: ArrayView2<'_, f32>, i: usize, b: ArrayView2<'_, f32>, j: usize) -> f64 {
     let links = a.ncols() / 3;
     let sum: f64 = (0..links)
-        .map(|l| f64::from(a[[i, 3 * l]] - b[[j, 3 * l]]).hypot(f64::from(a[[i, 3 * l + 1]] - b[[j, 3 * l + 1]])))
+        .map(|l| {
+            f64::from(a[[i, 3 * l]] - b[[j, 3 * l]])
+                .hypot(f64::from(a[[i, 3 * l + 1]] - b[[j, 3 * l + 1]]))
+        })
         .sum();
     100.0 * sum / links as f64
 }
 
 /// Up to `queries` validation frames (evenly spaced) against every training frame.
 #[must_use]
-pub fn neighbourhood(train: &SplitView<'_>, validation: &SplitView<'_>, queries: usize, seed: u64) -> Neighbourhood {
+pub fn neighbourhood(
+    train: &SplitView<'_>,
+    validation: &SplitView<'_>,
+    queries: usize,
+    seed: u64,
+) -> Neighbourhood {
     let n = validation.codes.nrows();
     let step = n.div_ceil(queries.max(1)).max(1);
     let picks: Vec<usize> = (0..n).step_by(step).collect();
@@ -152,7 +191,11 @@ pub fn neighbourhood(train: &SplitView<'_>, validation: &SplitView<'_>, queries:
         let zq = validation.codes.row(q);
         let (mut best, mut best_d) = (0, f32::INFINITY);
         for (j, zt) in train.codes.outer_iter().enumerate() {
-            let d: f32 = zq.iter().zip(zt.iter()).map(|(a, b)| (a - b) * (a - b)).sum();
+            let d: f32 = zq
+                .iter()
+                .zip(zt.iter())
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
             if d < best_d {
                 (best, best_d) = (j, d);
             }
@@ -163,7 +206,12 @@ pub fn neighbourhood(train: &SplitView<'_>, validation: &SplitView<'_>, queries:
     }
     let m = picks.len() as f64;
     let (nearest_neighbour_cm, random_pair_cm) = (nn_sum / m, rand_sum / m);
-    Neighbourhood { queries: picks.len(), nearest_neighbour_cm, random_pair_cm, ratio: nearest_neighbour_cm / random_pair_cm }
+    Neighbourhood {
+        queries: picks.len(),
+        nearest_neighbour_cm,
+        random_pair_cm,
+        ratio: nearest_neighbour_cm / random_pair_cm,
+    }
 }
 
 #[cfg(test)]
@@ -190,7 +238,13 @@ mod tests {
         }
         let episodes: Vec<Range<usize>> = (0..eps).map(|e| e * len..(e + 1) * len).collect();
         let poses = Array2::zeros((n, 3));
-        let view = SplitView { codes: z.view(), head_pose: poses.view(), link_poses: poses.view(), action: u.view(), episodes: &episodes };
+        let view = SplitView {
+            codes: z.view(),
+            head_pose: poses.view(),
+            link_poses: poses.view(),
+            action: u.view(),
+            episodes: &episodes,
+        };
         let d = dynamics(&view, &view);
         assert!(d.one_step_r2 > 0.999_99, "{d:?}");
         assert!(d.ten_step_r2 > 0.999_9, "{d:?}");
@@ -213,10 +267,22 @@ mod tests {
         });
         let action = Array2::zeros((n, 1));
         let episodes = vec![0..n];
-        let view = SplitView { codes: codes.view(), head_pose: head.view(), link_poses: links.view(), action: action.view(), episodes: &episodes };
+        let view = SplitView {
+            codes: codes.view(),
+            head_pose: head.view(),
+            link_poses: links.view(),
+            action: action.view(),
+            episodes: &episodes,
+        };
         let p = probe(&view, &view);
-        assert!(p.head_position_r2 > 0.999_9 && p.link_poses_r2 > 0.999_9, "{p:?}");
-        assert!(p.head_position_cm < 0.1 && p.link_positions_cm < 0.1, "{p:?}");
+        assert!(
+            p.head_position_r2 > 0.999_9 && p.link_poses_r2 > 0.999_9,
+            "{p:?}"
+        );
+        assert!(
+            p.head_position_cm < 0.1 && p.link_positions_cm < 0.1,
+            "{p:?}"
+        );
     }
 
     #[test]
@@ -226,7 +292,13 @@ mod tests {
         let codes = links.clone();
         let action = Array2::zeros((n, 1));
         let episodes = vec![0..n];
-        let view = SplitView { codes: codes.view(), head_pose: links.view(), link_poses: links.view(), action: action.view(), episodes: &episodes };
+        let view = SplitView {
+            codes: codes.view(),
+            head_pose: links.view(),
+            link_poses: links.view(),
+            action: action.view(),
+            episodes: &episodes,
+        };
         let nb = neighbourhood(&view, &view, 10, 0);
         assert_eq!(nb.queries, 10);
         assert!(nb.nearest_neighbour_cm.abs() < 1e-9);

@@ -19,8 +19,8 @@ use super::model::{Autoencoder, IMAGE_CHANNELS};
 use super::plots::{self, PlotError};
 use super::predictor::{self, Predictor, PredictorConfig};
 use super::report::{
-    EpochSummary, PAPER_CURRENT_POSITION_CM, PAPER_MODEL_CM, PAPER_ROOM_CENTRE_CM, PredictionRow, ReconstructionMse,
-    Report, SplitSizes, Throughput,
+    EpochSummary, PAPER_CURRENT_POSITION_CM, PAPER_MODEL_CM, PAPER_ROOM_CENTRE_CM, PredictionRow,
+    ReconstructionMse, Report, SplitSizes, Throughput,
 };
 
 /// Everything `snakefarm train` needs to know; written into `report.json`, the safetensors header and the
@@ -51,13 +51,27 @@ pub enum TrainError {
     #[error(transparent)]
     Plot(#[from] PlotError),
     #[error("cannot write {path}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
-    #[error("the {split} split has no episode long enough for a {window}-frame window and horizon {horizon}")]
-    NoSamples { split: &'static str, window: usize, horizon: usize },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "the {split} split has no episode long enough for a {window}-frame window and horizon {horizon}"
+    )]
+    NoSamples {
+        split: &'static str,
+        window: usize,
+        horizon: usize,
+    },
 }
 
 /// Codes and reconstruction MSE of every frame of `source`, in eval mode.
-fn encode_all(model: &mut Autoencoder, source: &dyn ImageSource, batch: usize) -> (Array2<f32>, f64) {
+fn encode_all(
+    model: &mut Autoencoder,
+    source: &dyn ImageSource,
+    batch: usize,
+) -> (Array2<f32>, f64) {
     let n = source.len();
     let s = model.config.image_size;
     let mut codes = Array2::zeros((n, model.config.latent));
@@ -67,7 +81,9 @@ fn encode_all(model: &mut Autoencoder, source: &dyn ImageSource, batch: usize) -
         let mut buf = Array4::zeros((idx.len(), IMAGE_CHANNELS, s, s));
         source.fill(&idx, &mut buf);
         sum += model.evaluate(&buf.view()) * idx.len() as f64;
-        codes.slice_mut(ndarray::s![start..start + idx.len(), ..]).assign(&model.last_codes().t());
+        codes
+            .slice_mut(ndarray::s![start..start + idx.len(), ..])
+            .assign(&model.last_codes().t());
     }
     (codes, sum / n.max(1) as f64)
 }
@@ -82,13 +98,21 @@ fn mean_image_mse(train: &dyn ImageSource, validation: &dyn ImageSource, s: usiz
     let mut one = Array4::zeros((1, IMAGE_CHANNELS, s, s));
     for i in 0..n {
         validation.fill(&[i], &mut one);
-        sum += one.index_axis(Axis(0), 0).iter().zip(mean.iter()).map(|(a, b)| f64::from((a - b) * (a - b))).sum::<f64>();
+        sum += one
+            .index_axis(Axis(0), 0)
+            .iter()
+            .zip(mean.iter())
+            .map(|(a, b)| f64::from((a - b) * (a - b)))
+            .sum::<f64>();
     }
     sum / (n * IMAGE_CHANNELS * s * s).max(1) as f64
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), TrainError> {
-    fs_err::write(path, text).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })
+    fs_err::write(path, text).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Runs the job; `on_event` sees the fit's progress.
@@ -99,16 +123,28 @@ pub fn run(
     out_dir: &Path,
     on_event: &dyn Fn(FitEvent),
 ) -> Result<Report, TrainError> {
-    fs_err::create_dir_all(out_dir).map_err(|source| TrainError::Io { path: out_dir.to_path_buf(), source })?;
+    fs_err::create_dir_all(out_dir).map_err(|source| TrainError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
     let size = config.fit.model.image_size;
     let (train_src, val_src) = (train.at_size(size), validation.at_size(size));
     let ckpt = checkpoint_path(out_dir);
     let mut trainer = Trainer::resume_or_new(config.fit.clone(), &ckpt)?;
     let started = Instant::now();
-    trainer.fit(&train_src, Some(&val_src as &dyn ImageSource), Some(ckpt.as_path()), on_event)?;
+    trainer.fit(
+        &train_src,
+        Some(&val_src as &dyn ImageSource),
+        Some(ckpt.as_path()),
+        on_event,
+    )?;
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "fit done");
     let config_json = serde_json::to_string(config).expect("invariant: config serialises");
-    checkpoint::save_weights(&out_dir.join("model.safetensors"), &trainer.model, HashMap::from([("snakefarm".to_string(), config_json.clone())]))?;
+    checkpoint::save_weights(
+        &out_dir.join("model.safetensors"),
+        &trainer.model,
+        HashMap::from([("snakefarm".to_string(), config_json.clone())]),
+    )?;
 
     let bs = config.fit.batch_size;
     let (train_codes, train_mse) = encode_all(&mut trainer.model, &train_src, bs);
@@ -116,18 +152,43 @@ pub fn run(
     codes::write(
         &out_dir.join("codes.parquet"),
         &[
-            CodeRows { split: "train", episode_index: &train.episode_index, frame_index: &train.frame_index, codes: train_codes.view(), head_pose: train.head_pose.view() },
-            CodeRows { split: "validation", episode_index: &validation.episode_index, frame_index: &validation.frame_index, codes: val_codes.view(), head_pose: validation.head_pose.view() },
+            CodeRows {
+                split: "train",
+                episode_index: &train.episode_index,
+                frame_index: &train.frame_index,
+                codes: train_codes.view(),
+                head_pose: train.head_pose.view(),
+            },
+            CodeRows {
+                split: "validation",
+                episode_index: &validation.episode_index,
+                frame_index: &validation.frame_index,
+                codes: val_codes.view(),
+                head_pose: validation.head_pose.view(),
+            },
         ],
         &config_json,
     )?;
 
     let (train_eps, val_eps) = (train.episodes(), validation.episodes());
-    let tv = SplitView { codes: train_codes.view(), head_pose: train.head_pose.view(), link_poses: train.link_poses.view(), action: train.action.view(), episodes: &train_eps };
-    let vv = SplitView { codes: val_codes.view(), head_pose: validation.head_pose.view(), link_poses: validation.link_poses.view(), action: validation.action.view(), episodes: &val_eps };
+    let tv = SplitView {
+        codes: train_codes.view(),
+        head_pose: train.head_pose.view(),
+        link_poses: train.link_poses.view(),
+        action: train.action.view(),
+        episodes: &train_eps,
+    };
+    let vv = SplitView {
+        codes: val_codes.view(),
+        head_pose: validation.head_pose.view(),
+        link_poses: validation.link_poses.view(),
+        action: validation.action.view(),
+        episodes: &val_eps,
+    };
     let probe = eval::probe(&tv, &vv);
     let dynamics = eval::dynamics(&tv, &vv);
-    let neighbourhood = eval::neighbourhood(&tv, &vv, config.neighbourhood_queries, config.fit.seed);
+    let neighbourhood =
+        eval::neighbourhood(&tv, &vv, config.neighbourhood_queries, config.fit.seed);
 
     let head_t = train.head_pose.slice(ndarray::s![.., ..2]);
     let head_v = validation.head_pose.slice(ndarray::s![.., ..2]);
@@ -140,7 +201,11 @@ pub fn run(
         let iv = predictor::samples(&val_eps, window, k);
         if it.is_empty() || iv.is_empty() {
             let split = if it.is_empty() { "train" } else { "validation" };
-            return Err(TrainError::NoSamples { split, window, horizon: k });
+            return Err(TrainError::NoSamples {
+                split,
+                window,
+                horizon: k,
+            });
         }
         let model = Predictor::fit(&config.predictor, &train_codes.view(), &head_t, &it, k);
         let pred = model.predict(&val_codes.view(), &iv);
@@ -161,9 +226,22 @@ pub fn run(
         });
         if trajectory_plot.is_none() || k == 20 {
             // The samples of the first validation episode that has any.
-            let first = val_eps.iter().find(|e| e.contains(&iv[0])).expect("invariant: samples lie in episodes").clone();
-            let rows: Vec<usize> = iv.iter().enumerate().filter(|(_, t)| first.contains(t)).map(|(i, _)| i).collect();
-            trajectory_plot = Some((k, b.truth.select(Axis(0), &rows), pred.select(Axis(0), &rows)));
+            let first = val_eps
+                .iter()
+                .find(|e| e.contains(&iv[0]))
+                .expect("invariant: samples lie in episodes")
+                .clone();
+            let rows: Vec<usize> = iv
+                .iter()
+                .enumerate()
+                .filter(|(_, t)| first.contains(t))
+                .map(|(i, _)| i)
+                .collect();
+            trajectory_plot = Some((
+                k,
+                b.truth.select(Axis(0), &rows),
+                pred.select(Axis(0), &rows),
+            ));
         }
     }
 
@@ -174,21 +252,55 @@ pub fn run(
         plot_names.push(name.to_string());
         Ok(())
     };
-    let all_losses: Vec<f64> = trainer.history.iter().flat_map(|e| e.batch_losses.iter().copied()).collect();
+    let all_losses: Vec<f64> = trainer
+        .history
+        .iter()
+        .flat_map(|e| e.batch_losses.iter().copied())
+        .collect();
     let steps = trainer.history.first().map_or(1, |e| e.batch_losses.len());
     let val_curve: Vec<f64> = trainer.history.iter().map(|e| e.validation_mse).collect();
-    plot("loss.png", plots::loss_curves(&out_dir.join("loss.png"), &all_losses, steps, &val_curve))?;
+    plot(
+        "loss.png",
+        plots::loss_curves(&out_dir.join("loss.png"), &all_losses, steps, &val_curve),
+    )?;
     let picks: Vec<usize> = (0..8).map(|i| i * validation.len() / 8).collect();
     let mut inputs = Array4::zeros((picks.len(), IMAGE_CHANNELS, size, size));
     val_src.fill(&picks, &mut inputs);
     trainer.model.evaluate(&inputs.view());
     let outputs = trainer.model.reconstructions();
-    plot("reconstructions.png", plots::reconstructions(&out_dir.join("reconstructions.png"), &inputs.view(), &outputs.view()))?;
+    plot(
+        "reconstructions.png",
+        plots::reconstructions(
+            &out_dir.join("reconstructions.png"),
+            &inputs.view(),
+            &outputs.view(),
+        ),
+    )?;
     if let Some((k, truth, pred)) = &trajectory_plot {
-        plot("trajectory.png", plots::trajectory(&out_dir.join("trajectory.png"), &truth.view(), &pred.view(), *k))?;
+        plot(
+            "trajectory.png",
+            plots::trajectory(
+                &out_dir.join("trajectory.png"),
+                &truth.view(),
+                &pred.view(),
+                *k,
+            ),
+        )?;
     }
-    plot("embedding.png", plots::embedding(&out_dir.join("embedding.png"), &val_codes.view(), &head_v))?;
-    plot("distances.png", plots::distances(&out_dir.join("distances.png"), &val_codes.view(), &head_v, 3000, config.fit.seed))?;
+    plot(
+        "embedding.png",
+        plots::embedding(&out_dir.join("embedding.png"), &val_codes.view(), &head_v),
+    )?;
+    plot(
+        "distances.png",
+        plots::distances(
+            &out_dir.join("distances.png"),
+            &val_codes.view(),
+            &head_v,
+            3000,
+            config.fit.seed,
+        ),
+    )?;
 
     let total_samples: usize = trainer.history.iter().map(|e| e.samples).sum();
     let total_s: f64 = trainer.history.iter().map(|e| e.train_s).sum();
@@ -197,25 +309,44 @@ pub fn run(
         probe,
         dynamics,
         neighbourhood,
-        reconstruction_mse: ReconstructionMse { train: train_mse, validation: val_mse, mean_image_validation: mean_image_mse(&train_src, &val_src, size) },
+        reconstruction_mse: ReconstructionMse {
+            train: train_mse,
+            validation: val_mse,
+            mean_image_validation: mean_image_mse(&train_src, &val_src, size),
+        },
         throughput: Throughput {
             train_samples_per_s: total_samples as f64 / total_s.max(1e-9),
             threads: config.threads,
             params: trainer.model.param_count(),
             macs_per_sample: trainer.model.macs_per_sample(),
         },
-        frames: SplitSizes { train: train.len(), validation: validation.len(), train_episodes: train_eps.len(), validation_episodes: val_eps.len(), fps: config.fps },
+        frames: SplitSizes {
+            train: train.len(),
+            validation: validation.len(),
+            train_episodes: train_eps.len(),
+            validation_episodes: val_eps.len(),
+            fps: config.fps,
+        },
         fit: config.fit.clone(),
         predictor: config.predictor.clone(),
         epochs: trainer
             .history
             .iter()
-            .map(|e| EpochSummary { epoch: e.epoch, train_loss: e.train_loss, train_mse: e.train_mse, validation_mse: e.validation_mse, samples_per_s: e.samples_per_s })
+            .map(|e| EpochSummary {
+                epoch: e.epoch,
+                train_loss: e.train_loss,
+                train_mse: e.train_mse,
+                validation_mse: e.validation_mse,
+                samples_per_s: e.samples_per_s,
+            })
             .collect(),
         plots: plot_names,
         plot_text: text,
     };
-    write_text(&out_dir.join("report.json"), &(serde_json::to_string_pretty(&report).expect("invariant: report serialises") + "\n"))?;
+    write_text(
+        &out_dir.join("report.json"),
+        &(serde_json::to_string_pretty(&report).expect("invariant: report serialises") + "\n"),
+    )?;
     write_text(&out_dir.join("report.md"), &report.markdown())?;
     Ok(report)
 }

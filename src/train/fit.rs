@@ -47,7 +47,9 @@ impl FitConfig {
     pub fn validate(&self) -> Result<(), FitError> {
         self.model.validate()?;
         if self.batch_size < 2 {
-            return Err(FitError::BatchTooSmall { batch_size: self.batch_size });
+            return Err(FitError::BatchTooSmall {
+                batch_size: self.batch_size,
+            });
         }
         Ok(())
     }
@@ -92,7 +94,11 @@ pub enum FitEvent {
     /// A step finished.
     Step { loss: f64, samples_per_s: f64 },
     /// An epoch (and its evaluation) finished.
-    EpochEnd { epoch: usize, train_loss: f64, validation_mse: f64 },
+    EpochEnd {
+        epoch: usize,
+        train_loss: f64,
+        validation_mse: f64,
+    },
 }
 
 /// A model being fitted, with its optimiser and history.
@@ -158,7 +164,10 @@ impl Trainer {
     ) -> Result<(), FitError> {
         let bs = self.config.batch_size;
         if train.len() < bs {
-            return Err(FitError::TooFewFrames { frames: train.len(), batch_size: bs });
+            return Err(FitError::TooFewFrames {
+                frames: train.len(),
+                batch_size: bs,
+            });
         }
         let batches = train.len() / bs;
         while self.history.len() < self.config.epochs {
@@ -170,11 +179,16 @@ impl Trainer {
                 let t = Instant::now();
                 let loss = self.step(train, chunk);
                 losses.push(loss);
-                on_event(FitEvent::Step { loss, samples_per_s: bs as f64 / t.elapsed().as_secs_f64() });
+                on_event(FitEvent::Step {
+                    loss,
+                    samples_per_s: bs as f64 / t.elapsed().as_secs_f64(),
+                });
             }
             let train_s = start.elapsed().as_secs_f64();
             let train_mse = mse(&mut self.model, train, self.config.eval_frames, bs);
-            let validation_mse = validation.map_or(f64::NAN, |v| mse(&mut self.model, v, self.config.eval_frames, bs));
+            let validation_mse = validation.map_or(f64::NAN, |v| {
+                mse(&mut self.model, v, self.config.eval_frames, bs)
+            });
             let record = EpochRecord {
                 epoch,
                 train_loss: losses.iter().sum::<f64>() / losses.len() as f64,
@@ -185,7 +199,11 @@ impl Trainer {
                 samples_per_s: (batches * bs) as f64 / train_s,
                 batch_losses: losses,
             };
-            on_event(FitEvent::EpochEnd { epoch, train_loss: record.train_loss, validation_mse });
+            on_event(FitEvent::EpochEnd {
+                epoch,
+                train_loss: record.train_loss,
+                validation_mse,
+            });
             self.history.push(record);
             if let Some(path) = checkpoint {
                 checkpoint::save(path, self)?;
@@ -198,7 +216,8 @@ impl Trainer {
 /// Epoch `epoch`'s order of `n` frames: a permutation that depends only on the seed and the epoch.
 #[must_use]
 pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
     let mut order: Vec<usize> = (0..n).collect();
     order.shuffle(&mut rng);
     order
@@ -206,7 +225,11 @@ pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
 
 /// Eval-mode MSE over the first `limit` frames of `source` (all of them when `limit` is 0), in batches.
 pub fn mse(model: &mut Autoencoder, source: &dyn ImageSource, limit: usize, batch: usize) -> f64 {
-    let n = if limit == 0 { source.len() } else { source.len().min(limit) };
+    let n = if limit == 0 {
+        source.len()
+    } else {
+        source.len().min(limit)
+    };
     let s = model.config.image_size;
     let (mut sum, mut count) = (0.0, 0usize);
     let mut buf = Array4::zeros((batch.min(n), IMAGE_CHANNELS, s, s));
@@ -219,7 +242,11 @@ pub fn mse(model: &mut Autoencoder, source: &dyn ImageSource, limit: usize, batc
         sum += model.evaluate(&buf.view()) * idx.len() as f64;
         count += idx.len();
     }
-    if count == 0 { f64::NAN } else { sum / count as f64 }
+    if count == 0 {
+        f64::NAN
+    } else {
+        sum / count as f64
+    }
 }
 
 /// Where a fit keeps its checkpoint inside an output directory.

@@ -16,14 +16,20 @@ fn random(shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<f32> {
 }
 
 fn dot(a: &Array2<f32>, b: &Array2<f32>) -> f64 {
-    a.iter().zip(b).map(|(x, y)| f64::from(*x) * f64::from(*y)).sum()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(*y))
+        .sum()
 }
 
 /// Checks `analytic` against the central difference of `loss` along `dir`.
 fn assert_close(what: &str, analytic: f64, plus: f64, minus: f64, eps: f64) {
     let numeric = (plus - minus) / (2.0 * eps);
     let tol = 2e-2 * numeric.abs().max(analytic.abs()).max(1e-2);
-    assert!((analytic - numeric).abs() <= tol, "{what}: analytic {analytic} vs numeric {numeric}");
+    assert!(
+        (analytic - numeric).abs() <= tol,
+        "{what}: analytic {analytic} vs numeric {numeric}"
+    );
 }
 
 #[test]
@@ -75,7 +81,10 @@ fn conv_transpose_gradients_match_finite_differences() {
     };
     let eps = 1e-2;
     let dir = random(x.dim(), &mut rng);
-    let (lp, lm) = (loss(&mut conv, &(&x + &(&dir * eps as f32))), loss(&mut conv, &(&x - &(&dir * eps as f32))));
+    let (lp, lm) = (
+        loss(&mut conv, &(&x + &(&dir * eps as f32))),
+        loss(&mut conv, &(&x - &(&dir * eps as f32))),
+    );
     assert_close("convT dx", dot(&dx, &dir), lp, lm, eps);
     let grad = conv.weight.grad.clone();
     let dirw = random(grad.dim(), &mut rng);
@@ -114,7 +123,10 @@ fn batchnorm_leaky_gradients_match_finite_differences() {
     bn.backward(xhat.view(), a.view(), g.view_mut());
     let eps = 1e-3;
     let dir = random(z.dim(), &mut rng);
-    let (lp, lm) = (loss(&mut bn, &(&z + &(&dir * eps as f32))), loss(&mut bn, &(&z - &(&dir * eps as f32))));
+    let (lp, lm) = (
+        loss(&mut bn, &(&z + &(&dir * eps as f32))),
+        loss(&mut bn, &(&z - &(&dir * eps as f32))),
+    );
     assert_close("bn dz", dot(&g, &dir), lp, lm, eps);
     let (dgamma, dbeta) = (bn.gamma.grad.clone(), bn.beta.grad.clone());
     for c in 0..channels {
@@ -172,7 +184,10 @@ fn linear_gradients_match_finite_differences() {
     };
     let eps = 1e-2;
     let dir = random(x.dim(), &mut rng);
-    let (lp, lm) = (loss(&lin, &(&x + &(&dir * eps as f32))), loss(&lin, &(&x - &(&dir * eps as f32))));
+    let (lp, lm) = (
+        loss(&lin, &(&x + &(&dir * eps as f32))),
+        loss(&lin, &(&x - &(&dir * eps as f32))),
+    );
     assert_close("linear dx", dot(&dx, &dir), lp, lm, eps);
     let dirw = random(lin.weight.value.dim(), &mut rng);
     let w0 = lin.weight.value.clone();
@@ -185,7 +200,11 @@ fn linear_gradients_match_finite_differences() {
 
 #[test]
 fn whole_network_gradient_matches_finite_differences() {
-    let config = ModelConfig { image_size: 8, widths: vec![3, 4, 2], latent: 3 };
+    let config = ModelConfig {
+        image_size: 8,
+        widths: vec![3, 4, 2],
+        latent: 3,
+    };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let images = Array4::from_shape_fn((4, 3, 8, 8), |_| rng.random_range(0.0..1.0f32));
@@ -223,9 +242,18 @@ fn whole_network_gradient_matches_finite_differences() {
         let numeric = (lp - lm) / (2.0 * f64::from(eps));
         let analytic = f64::from(g[[r, c]]);
         let tol = 5e-2 * numeric.abs().max(analytic.abs()) + 1e-7;
-        assert!((numeric - analytic).abs() <= tol, "tensor {k}: analytic {analytic} vs numeric {numeric}");
+        assert!(
+            (numeric - analytic).abs() <= tol,
+            "tensor {k}: analytic {analytic} vs numeric {numeric}"
+        );
     }
-    assert_close("network", directional.0, directional.1, directional.2, f64::from(small));
+    assert_close(
+        "network",
+        directional.0,
+        directional.1,
+        directional.2,
+        f64::from(small),
+    );
 }
 
 #[test]
@@ -236,4 +264,3 @@ fn paper_and_small_networks_have_the_peers_parameter_counts() {
     let mut small = Autoencoder::new(&ModelConfig::small(25), 0).expect("valid");
     assert_eq!(small.param_count(), 517_212);
 }
-

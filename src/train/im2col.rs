@@ -22,20 +22,30 @@ fn valid_range(k: usize, small: usize) -> (usize, usize) {
 
 /// Gathers `nb` samples of `x` (`C × [nb·H·W]`, big grid `h × w`, rows contiguous) into `cols`
 /// (`C·16 × [nb·(h/2)·(w/2)]`, contiguous).
-pub fn im2col(x: &ArrayView2<'_, f32>, nb: usize, h: usize, w: usize, cols: &mut ArrayViewMut2<'_, f32>) {
+pub fn im2col(
+    x: &ArrayView2<'_, f32>,
+    nb: usize,
+    h: usize,
+    w: usize,
+    cols: &mut ArrayViewMut2<'_, f32>,
+) {
     let (hs, ws) = (h / 2, w / 2);
     let channels = x.nrows();
     debug_assert_eq!(x.ncols(), nb * h * w);
     debug_assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
     for c in 0..channels {
         let xrow = x.row(c);
-        let xs = xrow.as_slice().expect("invariant: activation rows are contiguous");
+        let xs = xrow
+            .as_slice()
+            .expect("invariant: activation rows are contiguous");
         for ky in 0..KERNEL {
             let (ylo, yhi) = valid_range(ky, hs);
             for kx in 0..KERNEL {
                 let (xlo, xhi) = valid_range(kx, ws);
                 let mut crow = cols.row_mut(c * TAPS + ky * KERNEL + kx);
-                let cs = crow.as_slice_mut().expect("invariant: column rows are contiguous");
+                let cs = crow
+                    .as_slice_mut()
+                    .expect("invariant: column rows are contiguous");
                 for b in 0..nb {
                     let src = &xs[b * h * w..(b + 1) * h * w];
                     let dst = &mut cs[b * hs * ws..(b + 1) * hs * ws];
@@ -62,21 +72,31 @@ pub fn im2col(x: &ArrayView2<'_, f32>, nb: usize, h: usize, w: usize, cols: &mut
 
 /// Scatter-adds `cols` (`C·16 × [nb·(h/2)·(w/2)]`) into `x` (`C × [nb·H·W]`, big grid `h × w`), which is
 /// overwritten (zeroed first): the adjoint of [`im2col`].
-pub fn col2im(cols: &ArrayView2<'_, f32>, nb: usize, h: usize, w: usize, x: &mut ArrayViewMut2<'_, f32>) {
+pub fn col2im(
+    cols: &ArrayView2<'_, f32>,
+    nb: usize,
+    h: usize,
+    w: usize,
+    x: &mut ArrayViewMut2<'_, f32>,
+) {
     let (hs, ws) = (h / 2, w / 2);
     let channels = x.nrows();
     debug_assert_eq!(x.ncols(), nb * h * w);
     debug_assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
     for c in 0..channels {
         let mut xrow = x.row_mut(c);
-        let xs = xrow.as_slice_mut().expect("invariant: activation rows are contiguous");
+        let xs = xrow
+            .as_slice_mut()
+            .expect("invariant: activation rows are contiguous");
         xs.fill(0.0);
         for ky in 0..KERNEL {
             let (ylo, yhi) = valid_range(ky, hs);
             for kx in 0..KERNEL {
                 let (xlo, xhi) = valid_range(kx, ws);
                 let crow = cols.row(c * TAPS + ky * KERNEL + kx);
-                let cs = crow.as_slice().expect("invariant: column rows are contiguous");
+                let cs = crow
+                    .as_slice()
+                    .expect("invariant: column rows are contiguous");
                 for b in 0..nb {
                     let dst = &mut xs[b * h * w..(b + 1) * h * w];
                     let src = &cs[b * hs * ws..(b + 1) * hs * ws];

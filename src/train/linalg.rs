@@ -66,7 +66,10 @@ pub fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<f64>> {
 #[must_use]
 pub fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> LinearFit {
     let n = x.nrows() as f64;
-    let (xm, ym) = (x.mean_axis(Axis(0)).expect("invariant: rows"), y.mean_axis(Axis(0)).expect("invariant: rows"));
+    let (xm, ym) = (
+        x.mean_axis(Axis(0)).expect("invariant: rows"),
+        y.mean_axis(Axis(0)).expect("invariant: rows"),
+    );
     let xc = x - &xm;
     let yc = y - &ym;
     let mut gram = xc.t().dot(&xc) / n;
@@ -75,7 +78,8 @@ pub fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> L
         gram[[i, i]] += lambda * scale + 1e-12;
     }
     let rhs = xc.t().dot(&yc) / n;
-    let weight = cholesky_solve(&gram, &rhs).expect("invariant: a ridge-regularised Gram matrix is positive definite");
+    let weight = cholesky_solve(&gram, &rhs)
+        .expect("invariant: a ridge-regularised Gram matrix is positive definite");
     let bias = &ym - &xm.dot(&weight);
     LinearFit { weight, bias }
 }
@@ -86,13 +90,20 @@ pub fn r2(y: &ArrayView2<'_, f64>, pred: &ArrayView2<'_, f64>) -> f64 {
     let mean = y.mean_axis(Axis(0)).expect("invariant: rows");
     let ss_res: f64 = (y - pred).mapv(|v| v * v).sum();
     let ss_tot: f64 = (y - &mean).mapv(|v| v * v).sum();
-    if ss_tot == 0.0 { f64::NAN } else { 1.0 - ss_res / ss_tot }
+    if ss_tot == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - ss_res / ss_tot
+    }
 }
 
 /// Columns `cols` of `m`, as f64.
 #[must_use]
 pub fn columns(m: &ArrayView2<'_, f32>, cols: &[usize]) -> Array2<f64> {
-    let parts: Vec<Array2<f64>> = cols.iter().map(|&c| m.column(c).mapv(f64::from).insert_axis(Axis(1))).collect();
+    let parts: Vec<Array2<f64>> = cols
+        .iter()
+        .map(|&c| m.column(c).mapv(f64::from).insert_axis(Axis(1)))
+        .collect();
     let views: Vec<ArrayView2<'_, f64>> = parts.iter().map(|p| p.view()).collect();
     concatenate(Axis(1), &views).expect("invariant: equal rows")
 }
@@ -108,7 +119,8 @@ mod tests {
     fn ridge_recovers_a_known_affine_map() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let x = Array2::from_shape_fn((500, 4), |_| rng.random_range(-1.0..1.0));
-        let w = Array2::from_shape_vec((4, 2), vec![1.0, -2.0, 0.5, 0.0, 3.0, 1.0, -1.0, 0.25]).expect("shape");
+        let w = Array2::from_shape_vec((4, 2), vec![1.0, -2.0, 0.5, 0.0, 3.0, 1.0, -1.0, 0.25])
+            .expect("shape");
         let b = Array1::from(vec![0.3, -0.7]);
         let y = x.dot(&w) + &b;
         let fit = ridge(&x.view(), &y.view(), 0.0);

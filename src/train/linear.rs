@@ -19,9 +19,21 @@ pub struct Linear {
 impl Linear {
     #[must_use]
     pub fn new(inputs: usize, outputs: usize, bias: bool, rng: &mut ChaCha8Rng) -> Self {
-        let weight = Param::uniform("weight", vec![outputs, inputs], outputs, inputs, inputs, rng);
+        let weight = Param::uniform(
+            "weight",
+            vec![outputs, inputs],
+            outputs,
+            inputs,
+            inputs,
+            rng,
+        );
         let bias = bias.then(|| Param::uniform("bias", vec![outputs], outputs, 1, inputs, rng));
-        Linear { inputs, outputs, weight, bias }
+        Linear {
+            inputs,
+            outputs,
+            weight,
+            bias,
+        }
     }
 
     /// `y = W x + b` for `x` of `inputs × B`, `y` of `outputs × B`.
@@ -33,7 +45,12 @@ impl Linear {
     }
 
     /// Writes `weight.grad`, `bias.grad` (overwritten) and, when given, `dx = Wᵀ dy`.
-    pub fn backward(&mut self, x: ArrayView2<'_, f32>, dy: ArrayView2<'_, f32>, dx: Option<ArrayViewMut2<'_, f32>>) {
+    pub fn backward(
+        &mut self,
+        x: ArrayView2<'_, f32>,
+        dy: ArrayView2<'_, f32>,
+        dx: Option<ArrayViewMut2<'_, f32>>,
+    ) {
         general_mat_mul(1.0, &dy, &x.t(), 0.0, &mut self.weight.grad);
         if let Some(b) = self.bias.as_mut() {
             b.grad.assign(&dy.sum_axis(Axis(1)).insert_axis(Axis(1)));

@@ -12,6 +12,16 @@
 //! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
 //! | [`fit`], [`checkpoint`] | the fit loop; weights and resumable checkpoints as safetensors |
 
+#![allow(
+    clippy::many_single_char_names,
+    reason = "layer and linear-algebra code uses the textbook names (x, y, z, a, w, b, n)"
+)]
+#![allow(
+    clippy::needless_pass_by_value,
+    reason = "ndarray views are cheap handles; layers take them by value, like slices"
+)]
+#![cfg_attr(test, allow(clippy::single_range_in_vec_init, reason = "tests use datasets of a single episode"))]
+
 pub mod adam;
 pub mod checkpoint;
 pub mod codes;

@@ -36,7 +36,9 @@ pub struct ModelConfig {
 /// A model shape that cannot be built.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ModelConfigError {
-    #[error("{layers} stride-2 layers do not fit a {size}×{size} input: the size must be a multiple of 2^{layers}")]
+    #[error(
+        "{layers} stride-2 layers do not fit a {size}×{size} input: the size must be a multiple of 2^{layers}"
+    )]
     SizeNotDivisible { size: usize, layers: usize },
     #[error("the model needs at least one layer, every width ≥ 1 and a code of at least 1 value")]
     Empty,
@@ -46,28 +48,50 @@ impl ModelConfig {
     /// The default 128² network of the PyTorch peer: widths 16-32-32-64-64-128-128, 1,042,012 parameters.
     #[must_use]
     pub fn paper(latent: usize) -> Self {
-        ModelConfig { image_size: 128, widths: vec![16, 32, 32, 64, 64, 128, 128], latent }
+        ModelConfig {
+            image_size: 128,
+            widths: vec![16, 32, 32, 64, 64, 128, 128],
+            latent,
+        }
     }
 
     /// The peer's `--small`: 64² input, widths 16-32-32-64-64-128 (the default net without its first layer).
     #[must_use]
     pub fn small(latent: usize) -> Self {
-        ModelConfig { image_size: 64, widths: vec![16, 32, 32, 64, 64, 128], latent }
+        ModelConfig {
+            image_size: 64,
+            widths: vec![16, 32, 32, 64, 64, 128],
+            latent,
+        }
     }
 
     /// The network for `image_size` 128 (paper) or 64 (small); other sizes keep 7 layers' worth of halving.
     #[must_use]
     pub fn for_image_size(image_size: usize, latent: usize) -> Self {
-        if image_size == 64 { Self::small(latent) } else { ModelConfig { image_size, ..Self::paper(latent) } }
+        if image_size == 64 {
+            Self::small(latent)
+        } else {
+            ModelConfig {
+                image_size,
+                ..Self::paper(latent)
+            }
+        }
     }
 
     pub fn validate(&self) -> Result<(), ModelConfigError> {
-        if self.widths.is_empty() || self.widths.contains(&0) || self.latent == 0 || self.image_size == 0 {
+        if self.widths.is_empty()
+            || self.widths.contains(&0)
+            || self.latent == 0
+            || self.image_size == 0
+        {
             return Err(ModelConfigError::Empty);
         }
         let layers = self.widths.len();
         if layers >= usize::BITS as usize || self.image_size % (1 << layers) != 0 {
-            return Err(ModelConfigError::SizeNotDivisible { size: self.image_size, layers });
+            return Err(ModelConfigError::SizeNotDivisible {
+                size: self.image_size,
+                layers,
+            });
         }
         Ok(())
     }
@@ -90,7 +114,11 @@ struct Level {
 
 impl Level {
     fn new(channels: usize, n: usize) -> Self {
-        Level { z: Array2::zeros((channels, n)), a: Array2::zeros((channels, n)), g: Array2::zeros((channels, n)) }
+        Level {
+            z: Array2::zeros((channels, n)),
+            a: Array2::zeros((channels, n)),
+            g: Array2::zeros((channels, n)),
+        }
     }
 }
 
@@ -156,7 +184,10 @@ const CHUNK: usize = 1 << 14;
 type StateEntry<'a> = (String, Vec<usize>, &'a [f32]);
 
 fn push_param<'a>(out: &mut Vec<StateEntry<'a>>, prefix: &str, p: &'a Param) {
-    let values = p.value.as_slice().expect("invariant: parameters are contiguous");
+    let values = p
+        .value
+        .as_slice()
+        .expect("invariant: parameters are contiguous");
     out.push((format!("{prefix}.{}", p.name), p.shape.clone(), values));
 }
 
@@ -164,8 +195,16 @@ fn push_bn<'a>(out: &mut Vec<StateEntry<'a>>, prefix: &str, bn: &'a BnLeaky) {
     push_param(out, prefix, &bn.gamma);
     push_param(out, prefix, &bn.beta);
     let c = vec![bn.channels];
-    out.push((format!("{prefix}.running_mean"), c.clone(), bn.running_mean.as_slice().expect("invariant: contiguous")));
-    out.push((format!("{prefix}.running_var"), c, bn.running_var.as_slice().expect("invariant: contiguous")));
+    out.push((
+        format!("{prefix}.running_mean"),
+        c.clone(),
+        bn.running_mean.as_slice().expect("invariant: contiguous"),
+    ));
+    out.push((
+        format!("{prefix}.running_var"),
+        c,
+        bn.running_var.as_slice().expect("invariant: contiguous"),
+    ));
 }
 
 impl Autoencoder {
@@ -197,7 +236,17 @@ impl Autoencoder {
             cin = c;
             side *= 2;
         }
-        Ok(Autoencoder { config: config.clone(), enc_conv, enc_bn, enc_fc, dec_fc, dec_bn0, dec_conv, dec_bn, buffers: None })
+        Ok(Autoencoder {
+            config: config.clone(),
+            enc_conv,
+            enc_bn,
+            enc_fc,
+            dec_fc,
+            dec_bn0,
+            dec_conv,
+            dec_bn,
+            buffers: None,
+        })
     }
 
     /// Learnable parameters, in state-dict order.
@@ -233,8 +282,16 @@ impl Autoencoder {
     /// Multiply-adds of one forward pass per sample (convolutions and linear layers).
     #[must_use]
     pub fn macs_per_sample(&self) -> usize {
-        let enc: usize = self.enc_conv.iter().map(|c| c.cout * (c.h / 2) * (c.w / 2) * c.cin * 16).sum();
-        let dec: usize = self.dec_conv.iter().map(|c| c.cin * c.h * c.w * c.cout * 16).sum();
+        let enc: usize = self
+            .enc_conv
+            .iter()
+            .map(|c| c.cout * (c.h / 2) * (c.w / 2) * c.cin * 16)
+            .sum();
+        let dec: usize = self
+            .dec_conv
+            .iter()
+            .map(|c| c.cin * c.h * c.w * c.cout * 16)
+            .sum();
         enc + dec + 2 * self.enc_fc.inputs * self.enc_fc.outputs
     }
 
@@ -268,10 +325,19 @@ impl Autoencoder {
     /// `num_batches_tracked` of every BatchNorm layer, by state-dict prefix.
     #[must_use]
     pub fn batch_counters(&self) -> Vec<(String, i64)> {
-        let mut out: Vec<(String, i64)> =
-            self.enc_bn.iter().enumerate().map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn.batches_tracked)).collect();
+        let mut out: Vec<(String, i64)> = self
+            .enc_bn
+            .iter()
+            .enumerate()
+            .map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn.batches_tracked))
+            .collect();
         out.push(("decoder.bn0".into(), self.dec_bn0.batches_tracked));
-        out.extend(self.dec_bn.iter().enumerate().map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn.batches_tracked)));
+        out.extend(
+            self.dec_bn
+                .iter()
+                .enumerate()
+                .map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn.batches_tracked)),
+        );
         out
     }
 
@@ -306,13 +372,17 @@ impl Autoencoder {
                     }
                 }
             }
-            ["encoder", "fc", "weight"] => set(self.enc_fc.weight.value.as_slice_mut().expect("contiguous")),
+            ["encoder", "fc", "weight"] => {
+                set(self.enc_fc.weight.value.as_slice_mut().expect("contiguous"))
+            }
             ["encoder", "fc", "bias"] => {
                 if let Some(b) = self.enc_fc.bias.as_mut() {
                     set(b.value.as_slice_mut().expect("contiguous"));
                 }
             }
-            ["decoder", "fc", "weight"] => set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous")),
+            ["decoder", "fc", "weight"] => {
+                set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous"))
+            }
             ["decoder", "bn0", field] => bn_set(&mut self.dec_bn0, field, &mut set),
             ["decoder", "deconv", idx, field] => {
                 let idx: usize = idx.parse().unwrap_or(usize::MAX);
@@ -341,9 +411,23 @@ impl Autoencoder {
 
     /// Sets `num_batches_tracked` of the BatchNorm layer with state-dict prefix `prefix`.
     pub fn set_batch_counter(&mut self, prefix: &str, value: i64) {
-        let bns = self.enc_bn.iter_mut().enumerate().map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn));
-        let dec = self.dec_bn.iter_mut().enumerate().map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn));
-        for (name, bn) in bns.chain(std::iter::once(("decoder.bn0".to_string(), &mut self.dec_bn0))).chain(dec) {
+        let bns = self
+            .enc_bn
+            .iter_mut()
+            .enumerate()
+            .map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn));
+        let dec = self
+            .dec_bn
+            .iter_mut()
+            .enumerate()
+            .map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn));
+        for (name, bn) in bns
+            .chain(std::iter::once((
+                "decoder.bn0".to_string(),
+                &mut self.dec_bn0,
+            )))
+            .chain(dec)
+        {
             if name == prefix {
                 bn.batches_tracked = value;
             }
@@ -353,7 +437,11 @@ impl Autoencoder {
     fn buffers(&mut self, batch: usize) -> &mut Buffers {
         if self.buffers.as_ref().is_none_or(|b| b.batch != batch) {
             let size = self.config.image_size;
-            let enc = self.enc_conv.iter().map(|c| Level::new(c.cout, batch * (c.h / 2) * (c.w / 2))).collect();
+            let enc = self
+                .enc_conv
+                .iter()
+                .map(|c| Level::new(c.cout, batch * (c.h / 2) * (c.w / 2)))
+                .collect();
             let bottom_hw = self.config.bottom_size().pow(2);
             let c0 = self.dec_bn0.channels;
             let mut dec = vec![Level::new(c0, batch * bottom_hw)];
@@ -382,7 +470,15 @@ impl Autoencoder {
     /// Copies an NCHW batch into the channel-major input buffer.
     fn load(&mut self, images: &ArrayView4<'_, f32>) {
         let (batch, c, h, w) = images.dim();
-        assert_eq!((c, h, w), (IMAGE_CHANNELS, self.config.image_size, self.config.image_size), "input shape");
+        assert_eq!(
+            (c, h, w),
+            (
+                IMAGE_CHANNELS,
+                self.config.image_size,
+                self.config.image_size
+            ),
+            "input shape"
+        );
         let buf = self.buffers(batch);
         for ch in 0..c {
             let mut row = buf.x.row_mut(ch);
@@ -397,7 +493,11 @@ impl Autoencoder {
 
     /// Runs the network on the loaded input; `train` selects batch statistics (and updates the running ones).
     fn forward(&mut self, train: bool) {
-        let batch = self.buffers.as_ref().expect("invariant: input loaded").batch;
+        let batch = self
+            .buffers
+            .as_ref()
+            .expect("invariant: input loaded")
+            .batch;
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: input loaded");
         for i in 0..self.enc_conv.len() {
@@ -418,9 +518,11 @@ impl Autoencoder {
         from_features(&buf.h.view(), bottom_hw, buf.dec[0].z.view_mut());
         let level = &mut buf.dec[0];
         if train {
-            self.dec_bn0.forward_train(level.z.view_mut(), level.a.view_mut());
+            self.dec_bn0
+                .forward_train(level.z.view_mut(), level.a.view_mut());
         } else {
-            self.dec_bn0.forward_eval(level.z.view(), level.a.view_mut());
+            self.dec_bn0
+                .forward_eval(level.z.view(), level.a.view_mut());
         }
         let last = self.dec_conv.len() - 1;
         for j in 0..last {
@@ -435,7 +537,8 @@ impl Autoencoder {
         }
         self.dec_conv[last].forward(buf.dec[last].a.view(), batch, buf.y.view_mut());
         let ys = buf.y.as_slice_mut().expect("invariant: contiguous");
-        ys.par_chunks_mut(CHUNK).for_each(|c| c.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())));
+        ys.par_chunks_mut(CHUNK)
+            .for_each(|c| c.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())));
     }
 
     /// MSE of the current output against the input, and ∂L/∂logit into `dy` when `grad`.
@@ -443,7 +546,10 @@ impl Autoencoder {
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
         let n = buf.y.len() as f64;
         let scale = (2.0 / n) as f32;
-        let (x, y) = (buf.x.as_slice().expect("contiguous"), buf.y.as_slice().expect("contiguous"));
+        let (x, y) = (
+            buf.x.as_slice().expect("contiguous"),
+            buf.y.as_slice().expect("contiguous"),
+        );
         let dy = buf.dy.as_slice_mut().expect("contiguous");
         let partial: Vec<f64> = x
             .par_chunks(CHUNK)
@@ -477,13 +583,24 @@ impl Autoencoder {
             let (prev, rest) = buf.dec.split_at_mut(j + 1);
             let level = &mut rest[0];
             self.dec_bn[j].backward(level.z.view(), level.a.view(), level.g.view_mut());
-            self.dec_conv[j].backward(prev[j].a.view(), level.g.view(), batch, prev[j].g.view_mut());
+            self.dec_conv[j].backward(
+                prev[j].a.view(),
+                level.g.view(),
+                batch,
+                prev[j].g.view_mut(),
+            );
         }
         let level = &mut buf.dec[0];
-        self.dec_bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
+        self.dec_bn0
+            .backward(level.z.view(), level.a.view(), level.g.view_mut());
         to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
-        self.dec_fc.backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
-        self.enc_fc.backward(buf.feat.view(), buf.dcode.view(), Some(buf.dfeat.view_mut()));
+        self.dec_fc
+            .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
+        self.enc_fc.backward(
+            buf.feat.view(),
+            buf.dcode.view(),
+            Some(buf.dfeat.view_mut()),
+        );
         let top = buf.enc.last_mut().expect("invariant: at least one layer");
         from_features(&buf.dfeat.view(), bottom_hw, top.g.view_mut());
         for i in (0..self.enc_conv.len()).rev() {
@@ -491,7 +608,12 @@ impl Autoencoder {
             let level = &mut rest[0];
             self.enc_bn[i].backward(level.z.view(), level.a.view(), level.g.view_mut());
             match prev.last_mut() {
-                Some(p) => self.enc_conv[i].backward(p.a.view(), level.g.view(), batch, Some(p.g.view_mut())),
+                Some(p) => self.enc_conv[i].backward(
+                    p.a.view(),
+                    level.g.view(),
+                    batch,
+                    Some(p.g.view_mut()),
+                ),
                 None => self.enc_conv[i].backward(buf.x.view(), level.g.view(), batch, None),
             }
         }
@@ -519,8 +641,14 @@ impl Autoencoder {
     pub fn reconstructions(&self) -> ndarray::Array4<f32> {
         let buf = self.buffers.as_ref().expect("invariant: forward ran");
         let s = self.config.image_size;
-        let y = buf.y.view().into_shape_with_order((IMAGE_CHANNELS, buf.batch, s, s)).expect("invariant: shape");
-        y.permuted_axes([1, 0, 2, 3]).as_standard_layout().into_owned()
+        let y = buf
+            .y
+            .view()
+            .into_shape_with_order((IMAGE_CHANNELS, buf.batch, s, s))
+            .expect("invariant: shape");
+        y.permuted_axes([1, 0, 2, 3])
+            .as_standard_layout()
+            .into_owned()
     }
 
     /// Eval-mode codes of `images`: `[B, latent]`. Runs the whole network (the decoder's cost is small next to
@@ -528,13 +656,21 @@ impl Autoencoder {
     pub fn encode(&mut self, images: &ArrayView4<'_, f32>) -> Array2<f32> {
         self.load(images);
         self.forward(false);
-        self.buffers.as_ref().expect("invariant: forward ran").code.t().to_owned()
+        self.buffers
+            .as_ref()
+            .expect("invariant: forward ran")
+            .code
+            .t()
+            .to_owned()
     }
 
     /// The codes of the last forward pass, `[latent, B]`.
     #[must_use]
     pub fn last_codes(&self) -> ArrayView2<'_, f32> {
-        self.buffers.as_ref().expect("invariant: forward ran").code.view()
+        self.buffers
+            .as_ref()
+            .expect("invariant: forward ran")
+            .code
+            .view()
     }
-
 }

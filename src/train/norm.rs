@@ -57,9 +57,15 @@ impl BnLeaky {
             .and(self.beta.value.rows())
             .and(&mut stats[..])
             .par_for_each(|mut zr, mut ar, g, b, st| {
-                let zs = zr.as_slice_mut().expect("invariant: activation rows are contiguous");
+                let zs = zr
+                    .as_slice_mut()
+                    .expect("invariant: activation rows are contiguous");
                 let mean = zs.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
-                let var = zs.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n as f64;
+                let var = zs
+                    .iter()
+                    .map(|&v| (f64::from(v) - mean).powi(2))
+                    .sum::<f64>()
+                    / n as f64;
                 let inv = 1.0 / (var as f32 + BN_EPS).sqrt();
                 let (mean, g, b) = (mean as f32, g[0], b[0]);
                 for (zv, av) in zs.iter_mut().zip(ar.iter_mut()) {
@@ -69,11 +75,16 @@ impl BnLeaky {
                 }
                 *st = (mean, var as f32);
             });
-        let unbiased = if n > 1 { n as f32 / (n - 1) as f32 } else { 1.0 };
+        let unbiased = if n > 1 {
+            n as f32 / (n - 1) as f32
+        } else {
+            1.0
+        };
         for (c, &(mean, var)) in stats.iter().enumerate() {
             self.inv_std[c] = 1.0 / (var + BN_EPS).sqrt();
             self.running_mean[c] = (1.0 - BN_MOMENTUM) * self.running_mean[c] + BN_MOMENTUM * mean;
-            self.running_var[c] = (1.0 - BN_MOMENTUM) * self.running_var[c] + BN_MOMENTUM * var * unbiased;
+            self.running_var[c] =
+                (1.0 - BN_MOMENTUM) * self.running_var[c] + BN_MOMENTUM * var * unbiased;
         }
         self.batches_tracked += 1;
     }
@@ -89,13 +100,20 @@ impl BnLeaky {
             .par_for_each(|zr, mut ar, g, b, &m, &v| {
                 let scale = g[0] / (v + BN_EPS).sqrt();
                 let shift = b[0] - m * scale;
-                Zip::from(&mut ar).and(&zr).for_each(|av, &zv| *av = leaky(zv * scale + shift));
+                Zip::from(&mut ar)
+                    .and(&zr)
+                    .for_each(|av, &zv| *av = leaky(zv * scale + shift));
             });
     }
 
     /// Backward of [`Self::forward_train`]: `g` holds ∂L/∂a on entry and ∂L/∂z on return; `xhat` and `a` are
     /// what the forward pass left. Writes `gamma.grad` and `beta.grad`.
-    pub fn backward(&mut self, xhat: ArrayView2<'_, f32>, a: ArrayView2<'_, f32>, mut g: ArrayViewMut2<'_, f32>) {
+    pub fn backward(
+        &mut self,
+        xhat: ArrayView2<'_, f32>,
+        a: ArrayView2<'_, f32>,
+        mut g: ArrayViewMut2<'_, f32>,
+    ) {
         let n = g.ncols() as f64;
         let mut sums = vec![(0.0f32, 0.0f32); self.channels];
         Zip::from(g.rows_mut())
@@ -105,9 +123,15 @@ impl BnLeaky {
             .and(&self.inv_std[..])
             .and(&mut sums[..])
             .par_for_each(|mut gr, xr, ar, gamma, &inv, out| {
-                let gs = gr.as_slice_mut().expect("invariant: gradient rows are contiguous");
-                let xs = xr.as_slice().expect("invariant: activation rows are contiguous");
-                let avs = ar.as_slice().expect("invariant: activation rows are contiguous");
+                let gs = gr
+                    .as_slice_mut()
+                    .expect("invariant: gradient rows are contiguous");
+                let xs = xr
+                    .as_slice()
+                    .expect("invariant: activation rows are contiguous");
+                let avs = ar
+                    .as_slice()
+                    .expect("invariant: activation rows are contiguous");
                 // ∂L/∂(γx̂+β): the LeakyReLU's slope is read off the sign of its output.
                 let (mut sum_d, mut sum_dx) = (0.0f64, 0.0f64);
                 for ((gv, &xv), &av) in gs.iter_mut().zip(xs).zip(avs) {

@@ -20,9 +20,20 @@ pub struct Param {
 impl Param {
     /// A parameter of `rows × cols` filled with `fill`.
     #[must_use]
-    pub fn constant(name: &'static str, shape: Vec<usize>, rows: usize, cols: usize, fill: f32) -> Self {
+    pub fn constant(
+        name: &'static str,
+        shape: Vec<usize>,
+        rows: usize,
+        cols: usize,
+        fill: f32,
+    ) -> Self {
         debug_assert_eq!(shape.iter().product::<usize>(), rows * cols);
-        Param { name, shape, value: Array2::from_elem((rows, cols), fill), grad: Array2::zeros((rows, cols)) }
+        Param {
+            name,
+            shape,
+            value: Array2::from_elem((rows, cols), fill),
+            grad: Array2::zeros((rows, cols)),
+        }
     }
 
     /// PyTorch's default for `Linear`, `Conv2d` and `ConvTranspose2d` weights and biases

@@ -20,7 +20,11 @@ pub enum PlotError {
     #[error("cannot draw {path}: {message}")]
     Draw { path: PathBuf, message: String },
     #[error("cannot write {path}")]
-    Write { path: PathBuf, #[source] source: image::ImageError },
+    Write {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
 }
 
 const FONT_PATHS: &[&str] = &[
@@ -54,16 +58,27 @@ const W: u32 = 800;
 const H: u32 = 600;
 
 fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
-    PlotError::Draw { path: path.to_path_buf(), message: e.to_string() }
+    PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
 }
 
 fn save(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Result<(), PlotError> {
     let img = image::RgbImage::from_raw(w, h, buf).expect("invariant: buffer is w·h·3");
-    img.save_with_format(path, image::ImageFormat::Png).map_err(|source| PlotError::Write { path: path.to_path_buf(), source })
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| PlotError::Write {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -90,17 +105,34 @@ fn chart(
         let mut builder = ChartBuilder::on(&root);
         builder.margin(20);
         if text {
-            builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(70);
+            builder
+                .caption(title, ("sans-serif", 24))
+                .x_label_area_size(40)
+                .y_label_area_size(70);
         }
-        let mut ch = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| draw_err(path, e))?;
+        let mut ch = builder
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| draw_err(path, e))?;
         if text {
-            ch.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw().map_err(|e| draw_err(path, e))?;
+            ch.configure_mesh()
+                .x_desc(x_desc)
+                .y_desc(y_desc)
+                .draw()
+                .map_err(|e| draw_err(path, e))?;
         } else {
-            ch.configure_mesh().x_labels(0).y_labels(0).draw().map_err(|e| draw_err(path, e))?;
+            ch.configure_mesh()
+                .x_labels(0)
+                .y_labels(0)
+                .draw()
+                .map_err(|e| draw_err(path, e))?;
         }
         for (points, colour, line) in series {
             if *line {
-                ch.draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2))).map_err(|e| draw_err(path, e))?;
+                ch.draw_series(LineSeries::new(
+                    points.iter().copied(),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(path, e))?;
             } else {
                 let colours = point_colours.unwrap_or(&[]);
                 ch.draw_series(points.iter().enumerate().map(|(i, &p)| {
@@ -116,33 +148,82 @@ fn chart(
 }
 
 /// Batch loss per step (blue) and eval-mode validation MSE per epoch (red), log-free.
-pub fn loss_curves(path: &Path, batch_losses: &[f64], steps_per_epoch: usize, validation: &[f64]) -> Result<(), PlotError> {
-    let train: Vec<(f64, f64)> = batch_losses.iter().enumerate().map(|(i, &l)| (i as f64, l)).collect();
-    let val: Vec<(f64, f64)> = validation.iter().enumerate().map(|(e, &m)| (((e + 1) * steps_per_epoch) as f64, m)).collect();
-    chart(path, "loss (blue: train batches, red: validation per epoch)", "step", "MSE", &[(train, BLUE, true), (val.clone(), RED, true), (val, RED, false)], None)
+pub fn loss_curves(
+    path: &Path,
+    batch_losses: &[f64],
+    steps_per_epoch: usize,
+    validation: &[f64],
+) -> Result<(), PlotError> {
+    let train: Vec<(f64, f64)> = batch_losses
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| (i as f64, l))
+        .collect();
+    let val: Vec<(f64, f64)> = validation
+        .iter()
+        .enumerate()
+        .map(|(e, &m)| (((e + 1) * steps_per_epoch) as f64, m))
+        .collect();
+    chart(
+        path,
+        "loss (blue: train batches, red: validation per epoch)",
+        "step",
+        "MSE",
+        &[
+            (train, BLUE, true),
+            (val.clone(), RED, true),
+            (val, RED, false),
+        ],
+        None,
+    )
 }
 
 /// Top row inputs, bottom row reconstructions (NCHW in [0, 1]).
-pub fn reconstructions(path: &Path, inputs: &ArrayView4<'_, f32>, outputs: &ArrayView4<'_, f32>) -> Result<(), PlotError> {
+pub fn reconstructions(
+    path: &Path,
+    inputs: &ArrayView4<'_, f32>,
+    outputs: &ArrayView4<'_, f32>,
+) -> Result<(), PlotError> {
     let (n, _, h, w) = inputs.dim();
     let mut img = image::RgbImage::new((n * w) as u32, (2 * h) as u32);
     for (row, batch) in [inputs, outputs].into_iter().enumerate() {
         for b in 0..n {
             for y in 0..h {
                 for x in 0..w {
-                    let px = [0, 1, 2].map(|c| (batch[[b, c, y, x]].clamp(0.0, 1.0) * 255.0).round() as u8);
+                    let px = [0, 1, 2]
+                        .map(|c| (batch[[b, c, y, x]].clamp(0.0, 1.0) * 255.0).round() as u8);
                     img.put_pixel((b * w + x) as u32, (row * h + y) as u32, image::Rgb(px));
                 }
             }
         }
     }
-    img.save_with_format(path, image::ImageFormat::Png).map_err(|source| PlotError::Write { path: path.to_path_buf(), source })
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| PlotError::Write {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// True (black) and predicted (red) head trajectory, metres.
-pub fn trajectory(path: &Path, truth: &ArrayView2<'_, f32>, predicted: &ArrayView2<'_, f32>, k: usize) -> Result<(), PlotError> {
-    let pts = |m: &ArrayView2<'_, f32>| m.outer_iter().map(|r| (f64::from(r[0]), f64::from(r[1]))).collect::<Vec<_>>();
-    chart(path, &format!("head position {k} frames ahead: true (black) vs predicted (red)"), "x (m)", "y (m)", &[(pts(truth), BLACK, true), (pts(predicted), RED, true)], None)
+pub fn trajectory(
+    path: &Path,
+    truth: &ArrayView2<'_, f32>,
+    predicted: &ArrayView2<'_, f32>,
+    k: usize,
+) -> Result<(), PlotError> {
+    let pts = |m: &ArrayView2<'_, f32>| {
+        m.outer_iter()
+            .map(|r| (f64::from(r[0]), f64::from(r[1])))
+            .collect::<Vec<_>>()
+    };
+    chart(
+        path,
+        &format!("head position {k} frames ahead: true (black) vs predicted (red)"),
+        "x (m)",
+        "y (m)",
+        &[(pts(truth), BLACK, true), (pts(predicted), RED, true)],
+        None,
+    )
 }
 
 /// The top two principal directions of `codes` (`[N, latent]`), by power iteration with deflation.
@@ -169,7 +250,11 @@ pub fn pca2(codes: &ArrayView2<'_, f32>) -> Array2<f64> {
 }
 
 /// The codes' first two principal components, each point coloured by head position (x → red, y → blue).
-pub fn embedding(path: &Path, codes: &ArrayView2<'_, f32>, head_xy: &ArrayView2<'_, f32>) -> Result<(), PlotError> {
+pub fn embedding(
+    path: &Path,
+    codes: &ArrayView2<'_, f32>,
+    head_xy: &ArrayView2<'_, f32>,
+) -> Result<(), PlotError> {
     let pc = pca2(codes);
     let pts: Vec<(f64, f64)> = pc.outer_iter().map(|r| (r[0], r[1])).collect();
     let (x0, x1) = range(head_xy.column(0).iter().map(|&v| f64::from(v)));
@@ -182,22 +267,48 @@ pub fn embedding(path: &Path, codes: &ArrayView2<'_, f32>, head_xy: &ArrayView2<
             RGBColor(u, 80, v)
         })
         .collect();
-    chart(path, "codes, first two principal components (colour: head x → red, y → blue)", "PC 1", "PC 2", &[(pts, BLACK, false)], Some(&colours))
+    chart(
+        path,
+        "codes, first two principal components (colour: head x → red, y → blue)",
+        "PC 1",
+        "PC 2",
+        &[(pts, BLACK, false)],
+        Some(&colours),
+    )
 }
 
 /// Code distance against head distance (cm) for `pairs` random pairs of frames.
-pub fn distances(path: &Path, codes: &ArrayView2<'_, f32>, head_xy: &ArrayView2<'_, f32>, pairs: usize, seed: u64) -> Result<(), PlotError> {
+pub fn distances(
+    path: &Path,
+    codes: &ArrayView2<'_, f32>,
+    head_xy: &ArrayView2<'_, f32>,
+    pairs: usize,
+    seed: u64,
+) -> Result<(), PlotError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n = codes.nrows();
     let pts: Vec<(f64, f64)> = (0..pairs)
         .map(|_| {
             let (i, j) = (rng.random_range(0..n), rng.random_range(0..n));
-            let dz: f32 = codes.row(i).iter().zip(codes.row(j).iter()).map(|(a, b)| (a - b) * (a - b)).sum();
-            let dp = f64::from(head_xy[[i, 0]] - head_xy[[j, 0]]).hypot(f64::from(head_xy[[i, 1]] - head_xy[[j, 1]]));
+            let dz: f32 = codes
+                .row(i)
+                .iter()
+                .zip(codes.row(j).iter())
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
+            let dp = f64::from(head_xy[[i, 0]] - head_xy[[j, 0]])
+                .hypot(f64::from(head_xy[[i, 1]] - head_xy[[j, 1]]));
             (100.0 * dp, f64::from(dz.sqrt()))
         })
         .collect();
-    chart(path, "code distance vs head distance (random pairs)", "head distance (cm)", "code distance", &[(pts, BLUE, false)], None)
+    chart(
+        path,
+        "code distance vs head distance (random pairs)",
+        "head distance (cm)",
+        "code distance",
+        &[(pts, BLUE, false)],
+        None,
+    )
 }
 
 #[cfg(test)]

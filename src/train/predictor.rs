@@ -28,14 +28,24 @@ pub struct PredictorConfig {
 
 impl Default for PredictorConfig {
     fn default() -> Self {
-        PredictorConfig { window: 5, hidden: vec![256, 128], steps: 3000, batch_size: 128, lr: 1e-3, seed: 0 }
+        PredictorConfig {
+            window: 5,
+            hidden: vec![256, 128],
+            steps: 3000,
+            batch_size: 128,
+            lr: 1e-3,
+            seed: 0,
+        }
     }
 }
 
 /// Sample frames `t` of each episode that have a whole window behind them and a target `k` frames ahead.
 #[must_use]
 pub fn samples(episodes: &[Range<usize>], window: usize, k: usize) -> Vec<usize> {
-    episodes.iter().flat_map(|e| (e.start + window - 1)..e.end.saturating_sub(k).max(e.start + window - 1)).collect()
+    episodes
+        .iter()
+        .flat_map(|e| (e.start + window - 1)..e.end.saturating_sub(k).max(e.start + window - 1))
+        .collect()
 }
 
 /// Standardisation of each column (train statistics).
@@ -62,7 +72,12 @@ pub struct Predictor {
     target: Scaler,
 }
 
-fn window_input(codes: &ArrayView2<'_, f32>, scaler: &Scaler, idx: &[usize], window: usize) -> Array2<f32> {
+fn window_input(
+    codes: &ArrayView2<'_, f32>,
+    scaler: &Scaler,
+    idx: &[usize],
+    window: usize,
+) -> Array2<f32> {
     let latent = codes.ncols();
     let mut x = Array2::zeros((window * latent, idx.len()));
     for (b, &t) in idx.iter().enumerate() {
@@ -91,7 +106,10 @@ impl Predictor {
         let mut dims = vec![config.window * latent];
         dims.extend(&config.hidden);
         dims.push(2);
-        let layers = dims.windows(2).map(|d| Linear::new(d[0], d[1], true, &mut rng)).collect();
+        let layers = dims
+            .windows(2)
+            .map(|d| Linear::new(d[0], d[1], true, &mut rng))
+            .collect();
         let target_rows = head_xy.select(Axis(0), &idx.iter().map(|t| t + k).collect::<Vec<_>>());
         let mut p = Predictor {
             config: config.clone(),
@@ -99,7 +117,10 @@ impl Predictor {
             codes: Scaler::fit(codes),
             target: Scaler::fit(&target_rows.view()),
         };
-        let mut adam = Adam::new(AdamConfig { lr: config.lr, ..AdamConfig::default() });
+        let mut adam = Adam::new(AdamConfig {
+            lr: config.lr,
+            ..AdamConfig::default()
+        });
         let mut order: Vec<usize> = idx.to_vec();
         let mut pos = order.len();
         for _ in 0..config.steps {
@@ -150,8 +171,11 @@ impl Predictor {
             }
             grad = dx;
         }
-        let mut params: Vec<_> =
-            self.layers.iter_mut().flat_map(|l| std::iter::once(&mut l.weight).chain(l.bias.as_mut())).collect();
+        let mut params: Vec<_> = self
+            .layers
+            .iter_mut()
+            .flat_map(|l| std::iter::once(&mut l.weight).chain(l.bias.as_mut()))
+            .collect();
         adam.step(&mut params);
     }
 
@@ -159,7 +183,10 @@ impl Predictor {
     #[must_use]
     pub fn predict(&self, codes: &ArrayView2<'_, f32>, idx: &[usize]) -> Array2<f32> {
         let mut out = Array2::zeros((idx.len(), 2));
-        for (chunk, mut rows) in idx.chunks(1024).zip(out.axis_chunks_iter_mut(Axis(0), 1024)) {
+        for (chunk, mut rows) in idx
+            .chunks(1024)
+            .zip(out.axis_chunks_iter_mut(Axis(0), 1024))
+        {
             let x = window_input(codes, &self.codes, chunk, self.config.window);
             let y = self.forward(&x).pop().expect("invariant: layers");
             for (b, mut row) in rows.outer_iter_mut().enumerate() {
@@ -178,7 +205,10 @@ pub fn mean_error_cm(pred: &ArrayView2<'_, f32>, truth: &ArrayView2<'_, f32>) ->
     let n = pred.nrows();
     let sum: f64 = (0..n)
         .map(|i| {
-            let (dx, dy) = (f64::from(pred[[i, 0]] - truth[[i, 0]]), f64::from(pred[[i, 1]] - truth[[i, 1]]));
+            let (dx, dy) = (
+                f64::from(pred[[i, 0]] - truth[[i, 0]]),
+                f64::from(pred[[i, 1]] - truth[[i, 1]]),
+            );
             dx.hypot(dy)
         })
         .sum();
@@ -197,7 +227,13 @@ pub struct Baselines {
 /// Room centre (`centre`), current position, and constant velocity estimated over the window
 /// (`(p(t) − p(t − window + 1)) / (window − 1)` per frame, extrapolated k frames).
 #[must_use]
-pub fn baselines(head_xy: &ArrayView2<'_, f32>, idx: &[usize], k: usize, window: usize, centre: [f32; 2]) -> Baselines {
+pub fn baselines(
+    head_xy: &ArrayView2<'_, f32>,
+    idx: &[usize],
+    k: usize,
+    window: usize,
+    centre: [f32; 2],
+) -> Baselines {
     let n = idx.len();
     let mut b = Baselines {
         truth: Array2::zeros((n, 2)),
@@ -226,7 +262,11 @@ pub fn bounding_box_centre(head_xy: &ArrayView2<'_, f32>) -> [f32; 2] {
     let mut out = [0.0; 2];
     for (c, o) in out.iter_mut().enumerate() {
         let col = head_xy.slice(s![.., c]);
-        let (lo, hi) = col.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        let (lo, hi) = col
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+                (lo.min(v), hi.max(v))
+            });
         *o = 0.5 * (lo + hi);
     }
     out
@@ -259,23 +299,39 @@ mod tests {
         assert!((mean_error_cm(&b.current_position.view(), &b.truth.view()) - 10.0).abs() < 1e-3);
         // The room centre (0, 0) is √(x² + 1) away; check the first sample, t = 4 → target x = 0.14.
         let first = f64::from(0.14f32).hypot(1.0) * 100.0;
-        let d = 100.0 * f64::from(b.room_centre[[0, 0]] - b.truth[[0, 0]]).hypot(f64::from(b.room_centre[[0, 1]] - b.truth[[0, 1]]));
+        let d = 100.0
+            * f64::from(b.room_centre[[0, 0]] - b.truth[[0, 0]])
+                .hypot(f64::from(b.room_centre[[0, 1]] - b.truth[[0, 1]]));
         assert!((d - first).abs() < 1e-3);
         let c = bounding_box_centre(&head.view());
-        assert!((c[0] - 0.245).abs() < 1e-6 && (c[1] - 1.0).abs() < 1e-6, "{c:?}");
+        assert!(
+            (c[0] - 0.245).abs() < 1e-6 && (c[1] - 1.0).abs() < 1e-6,
+            "{c:?}"
+        );
     }
 
     #[test]
     fn the_mlp_learns_a_map_from_codes_to_future_position() {
         // Codes are a noisy linear image of the position; the predictor must beat the current position at k = 10.
         let head = line();
-        let codes = Array2::from_shape_fn((50, 3), |(t, c)| [head[[t, 0]] * 5.0, head[[t, 1]], (t % 3) as f32][c]);
+        let codes = Array2::from_shape_fn((50, 3), |(t, c)| {
+            [head[[t, 0]] * 5.0, head[[t, 1]], (t % 3) as f32][c]
+        });
         let idx = samples(&[0..50], 3, 10);
-        let config = PredictorConfig { window: 3, hidden: vec![16], steps: 1500, batch_size: 16, ..PredictorConfig::default() };
+        let config = PredictorConfig {
+            window: 3,
+            hidden: vec![16],
+            steps: 1500,
+            batch_size: 16,
+            ..PredictorConfig::default()
+        };
         let p = Predictor::fit(&config, &codes.view(), &head.view(), &idx, 10);
         let pred = p.predict(&codes.view(), &idx);
         let b = baselines(&head.view(), &idx, 10, 3, [0.0, 0.0]);
         let model = mean_error_cm(&pred.view(), &b.truth.view());
-        assert!(model < 3.0, "model error {model} cm (current position: 10 cm)");
+        assert!(
+            model < 3.0,
+            "model error {model} cm (current position: 10 cm)"
+        );
     }
 }

@@ -120,18 +120,34 @@ impl Report {
             "## Reconstruction\n\nEval-mode MSE: train {:.6}, validation {:.6} (mean training image: {:.6}).\n",
             r.train, r.validation, r.mean_image_validation
         );
-        let _ = writeln!(s, "## Head position k frames ahead (validation, mean error in cm)\n");
-        let _ = writeln!(s, "| k | seconds | samples | model (codes only) | room centre | current position | constant velocity | paper: model / centre / current |");
+        let _ = writeln!(
+            s,
+            "## Head position k frames ahead (validation, mean error in cm)\n"
+        );
+        let _ = writeln!(
+            s,
+            "| k | seconds | samples | model (codes only) | room centre | current position | constant velocity | paper: model / centre / current |"
+        );
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
         for p in &self.prediction {
-            let paper = match (p.paper_model_cm, p.paper_room_centre_cm, p.paper_current_position_cm) {
+            let paper = match (
+                p.paper_model_cm,
+                p.paper_room_centre_cm,
+                p.paper_current_position_cm,
+            ) {
                 (Some(a), Some(b), Some(c)) => format!("{a:.0} / {b:.0} / {c:.0}"),
                 _ => "—".into(),
             };
             let _ = writeln!(
                 s,
                 "| {} | {:.2} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {paper} |",
-                p.horizon_frames, p.horizon_s, p.samples, p.model_cm, p.room_centre_cm, p.current_position_cm, p.constant_velocity_cm
+                p.horizon_frames,
+                p.horizon_s,
+                p.samples,
+                p.model_cm,
+                p.room_centre_cm,
+                p.current_position_cm,
+                p.constant_velocity_cm
             );
         }
         let _ = writeln!(
@@ -163,16 +179,26 @@ impl Report {
              distance of {:.1} cm; random pairs {:.1} cm (ratio {:.3}).\n",
             n.queries, n.nearest_neighbour_cm, n.random_pair_cm, n.ratio
         );
-        let _ = writeln!(s, "## Epochs\n\n| epoch | train loss | train MSE | validation MSE | samples/s |\n|---|---|---|---|---|");
+        let _ = writeln!(
+            s,
+            "## Epochs\n\n| epoch | train loss | train MSE | validation MSE | samples/s |\n|---|---|---|---|---|"
+        );
         for e in &self.epochs {
-            let _ = writeln!(s, "| {} | {:.6} | {:.6} | {:.6} | {:.0} |", e.epoch, e.train_loss, e.train_mse, e.validation_mse, e.samples_per_s);
+            let _ = writeln!(
+                s,
+                "| {} | {:.6} | {:.6} | {:.6} | {:.0} |",
+                e.epoch, e.train_loss, e.train_mse, e.validation_mse, e.samples_per_s
+            );
         }
         let _ = writeln!(s, "\n## Plots\n");
         for p in &self.plots {
             let _ = writeln!(s, "![{p}]({p})");
         }
         if !self.plot_text {
-            let _ = writeln!(s, "\n(No TrueType font was found on this machine, so the plots carry no text: axes are described here.)");
+            let _ = writeln!(
+                s,
+                "\n(No TrueType font was found on this machine, so the plots carry no text: axes are described here.)"
+            );
         }
         s
     }

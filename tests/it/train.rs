@@ -7,7 +7,10 @@ use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray, StructArray};
+use arrow::array::{
+    Array, ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
+    StringArray, StructArray,
+};
 use arrow::datatypes::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
 use snakefarm::schema::dataset as col;
@@ -18,7 +21,10 @@ const FRAMES: usize = 80;
 
 fn fsl(values: Vec<f32>, width: i32) -> ArrayRef {
     let item = Arc::new(Field::new("item", DataType::Float32, false));
-    Arc::new(FixedSizeListArray::try_new(item, width, Arc::new(Float32Array::from(values)), None).expect("fsl"))
+    Arc::new(
+        FixedSizeListArray::try_new(item, width, Arc::new(Float32Array::from(values)), None)
+            .expect("fsl"),
+    )
 }
 
 fn write_parquet(path: &Path, batch: &RecordBatch) {
@@ -32,30 +38,50 @@ fn write_parquet(path: &Path, batch: &RecordBatch) {
 /// Head position (metres, arena ±1.5 m) of episode e at frame t: a slow circle with an episode-specific phase.
 fn head(e: usize, t: usize) -> (f32, f32) {
     let phase = e as f32 * 1.1 + t as f32 * 0.04;
-    (1.1 * phase.cos() * (1.0 - 0.05 * e as f32), 1.1 * phase.sin())
+    (
+        1.1 * phase.cos() * (1.0 - 0.05 * e as f32),
+        1.1 * phase.sin(),
+    )
 }
 
 fn make_dataset(root: &Path) {
     let ep: Vec<i64> = (0..EPISODES as i64).collect();
-    let split: Vec<&str> = (0..EPISODES).map(|e| if e < 4 { "train" } else { "validation" }).collect();
+    let split: Vec<&str> = (0..EPISODES)
+        .map(|e| if e < 4 { "train" } else { "validation" })
+        .collect();
     let meta = RecordBatch::try_from_iter([
-        (col::EPISODE_INDEX, Arc::new(Int64Array::from(ep)) as ArrayRef),
+        (
+            col::EPISODE_INDEX,
+            Arc::new(Int64Array::from(ep)) as ArrayRef,
+        ),
         ("split", Arc::new(StringArray::from(split)) as ArrayRef),
     ])
     .expect("meta batch");
-    write_parquet(&root.join("meta/episodes/chunk-000/file-000.parquet"), &meta);
+    write_parquet(
+        &root.join("meta/episodes/chunk-000/file-000.parquet"),
+        &meta,
+    );
     for (file, episodes) in [(0, 0..4), (1, 4..EPISODES)] {
-        let (mut pngs, mut eps, mut frames, mut heads, mut links, mut actions) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut pngs, mut eps, mut frames, mut heads, mut links, mut actions) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
         for e in episodes {
             for t in 0..FRAMES {
                 let (x, y) = head(e, t);
-                let (px, py) = ((x / 1.5 + 1.0) * 0.5 * SIZE as f32, (y / 1.5 + 1.0) * 0.5 * SIZE as f32);
+                let (px, py) = (
+                    (x / 1.5 + 1.0) * 0.5 * SIZE as f32,
+                    (y / 1.5 + 1.0) * 0.5 * SIZE as f32,
+                );
                 let img = image::RgbImage::from_fn(SIZE, SIZE, |i, j| {
                     let d2 = (i as f32 - px).powi(2) + (j as f32 - py).powi(2);
-                    if d2 < 16.0 { image::Rgb([250, 40, 40]) } else { image::Rgb([120, 120, 120]) }
+                    if d2 < 16.0 {
+                        image::Rgb([250, 40, 40])
+                    } else {
+                        image::Rgb([120, 120, 120])
+                    }
                 });
                 let mut png = Vec::new();
-                img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("png");
+                img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .expect("png");
                 pngs.push(png);
                 eps.push(e as i64);
                 frames.push(t as i64);
@@ -66,17 +92,35 @@ fn make_dataset(root: &Path) {
             }
         }
         let n = pngs.len();
-        let image_fields = Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)]);
+        let image_fields = Fields::from(vec![
+            Field::new("bytes", DataType::Binary, true),
+            Field::new("path", DataType::Utf8, true),
+        ]);
         let image = StructArray::new(
             image_fields,
-            vec![Arc::new(BinaryArray::from_iter_values(pngs.iter())) as ArrayRef, Arc::new(StringArray::from(vec![None::<&str>; n]))],
+            vec![
+                Arc::new(BinaryArray::from_iter_values(pngs.iter())) as ArrayRef,
+                Arc::new(StringArray::from(vec![None::<&str>; n])),
+            ],
             None,
         );
         let schema = Arc::new(Schema::new(vec![
             Field::new(col::IMAGE, image.data_type().clone(), false),
-            Field::new(col::HEAD_POSE, DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 3), false),
-            Field::new(col::LINK_POSES, DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 6), false),
-            Field::new(col::ACTION, DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 2), false),
+            Field::new(
+                col::HEAD_POSE,
+                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 3),
+                false,
+            ),
+            Field::new(
+                col::LINK_POSES,
+                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 6),
+                false,
+            ),
+            Field::new(
+                col::ACTION,
+                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 2),
+                false,
+            ),
             Field::new(col::EPISODE_INDEX, DataType::Int64, false),
             Field::new(col::FRAME_INDEX, DataType::Int64, false),
         ]));
@@ -92,12 +136,18 @@ fn make_dataset(root: &Path) {
             ],
         )
         .expect("frames batch");
-        write_parquet(&root.join(format!("data/chunk-000/file-{file:03}.parquet")), &batch);
+        write_parquet(
+            &root.join(format!("data/chunk-000/file-{file:03}.parquet")),
+            &batch,
+        );
     }
 }
 
 fn read_codes(path: &Path) -> Vec<RecordBatch> {
-    let file = fs_err::File::open(path).expect("codes.parquet").into_parts().0;
+    let file = fs_err::File::open(path)
+        .expect("codes.parquet")
+        .into_parts()
+        .0;
     parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
         .expect("reader")
         .build()
@@ -117,27 +167,61 @@ fn train_writes_a_report_that_matches_recomputation() {
             .arg(&data)
             .arg("--out")
             .arg(&out)
-            .args(["--epochs", "2", "--image-size", "64", "--latent", "8", "--batch-size", "16", "--horizons", "3,20", "--jobs", "2"])
+            .args([
+                "--epochs",
+                "2",
+                "--image-size",
+                "64",
+                "--latent",
+                "8",
+                "--batch-size",
+                "16",
+                "--horizons",
+                "3,20",
+                "--jobs",
+                "2",
+            ])
             .output()
             .expect("run snakefarm")
     };
     let output = run();
-    assert!(output.status.success(), "stderr: {}", String::from_utf8_lossy(&output.stderr));
-    let report: serde_json::Value = serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json")).expect("json");
+    assert!(
+        output.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json"))
+            .expect("json");
     // stdout carries the same report.
-    let stdout: serde_json::Value = serde_json::from_slice(&output.stdout).expect("stdout is the report");
+    let stdout: serde_json::Value =
+        serde_json::from_slice(&output.stdout).expect("stdout is the report");
     assert_eq!(stdout, report);
     for key in ["prediction", "probe", "dynamics", "reconstruction_mse"] {
         assert!(report.get(key).is_some(), "report.json lacks {key}");
     }
     for key in ["head_position_r2", "link_poses_r2"] {
-        assert!(report["probe"][key].as_f64().is_some_and(f64::is_finite), "probe.{key}");
+        assert!(
+            report["probe"][key].as_f64().is_some_and(f64::is_finite),
+            "probe.{key}"
+        );
     }
     for key in ["one_step_r2", "ten_step_r2"] {
-        assert!(report["dynamics"][key].as_f64().is_some_and(f64::is_finite), "dynamics.{key}");
+        assert!(
+            report["dynamics"][key].as_f64().is_some_and(f64::is_finite),
+            "dynamics.{key}"
+        );
     }
-    let (train_mse, val_mse) = (report["reconstruction_mse"]["train"].as_f64().expect("mse"), report["reconstruction_mse"]["validation"].as_f64().expect("mse"));
-    assert!(train_mse > 0.0 && train_mse < 0.25 && val_mse > 0.0 && val_mse < 0.25, "{train_mse} {val_mse}");
+    let (train_mse, val_mse) = (
+        report["reconstruction_mse"]["train"].as_f64().expect("mse"),
+        report["reconstruction_mse"]["validation"]
+            .as_f64()
+            .expect("mse"),
+    );
+    assert!(
+        train_mse > 0.0 && train_mse < 0.25 && val_mse > 0.0 && val_mse < 0.25,
+        "{train_mse} {val_mse}"
+    );
     assert_eq!(report["epochs"].as_array().expect("epochs").len(), 2);
 
     // Recompute the current-position and room-centre baselines from codes.parquet's head columns.
@@ -145,11 +229,41 @@ fn train_writes_a_report_that_matches_recomputation() {
     let (mut train_xy, mut val_rows) = (Vec::new(), Vec::new());
     let mut total = 0;
     for b in &batches {
-        let ep = b.column_by_name(col::EPISODE_INDEX).expect("ep").as_any().downcast_ref::<Int64Array>().expect("i64").clone();
-        let split = b.column_by_name("split").expect("split").as_any().downcast_ref::<StringArray>().expect("str").clone();
-        let x = b.column_by_name("head_x_m").expect("x").as_any().downcast_ref::<Float32Array>().expect("f32").clone();
-        let y = b.column_by_name("head_y_m").expect("y").as_any().downcast_ref::<Float32Array>().expect("f32").clone();
-        let code = b.column_by_name("code").expect("code").as_any().downcast_ref::<FixedSizeListArray>().expect("fsl").clone();
+        let ep = b
+            .column_by_name(col::EPISODE_INDEX)
+            .expect("ep")
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .expect("i64")
+            .clone();
+        let split = b
+            .column_by_name("split")
+            .expect("split")
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .expect("str")
+            .clone();
+        let x = b
+            .column_by_name("head_x_m")
+            .expect("x")
+            .as_any()
+            .downcast_ref::<Float32Array>()
+            .expect("f32")
+            .clone();
+        let y = b
+            .column_by_name("head_y_m")
+            .expect("y")
+            .as_any()
+            .downcast_ref::<Float32Array>()
+            .expect("f32")
+            .clone();
+        let code = b
+            .column_by_name("code")
+            .expect("code")
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .expect("fsl")
+            .clone();
         assert_eq!(code.value_length(), 8);
         total += b.num_rows();
         for r in 0..b.num_rows() {
@@ -161,15 +275,27 @@ fn train_writes_a_report_that_matches_recomputation() {
         }
     }
     assert_eq!(total, EPISODES * FRAMES);
-    let (lo_x, hi_x) = train_xy.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |a, p| (a.0.min(p.0), a.1.max(p.0)));
-    let (lo_y, hi_y) = train_xy.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let (lo_x, hi_x) = train_xy
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |a, p| {
+            (a.0.min(p.0), a.1.max(p.0))
+        });
+    let (lo_y, hi_y) = train_xy
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |a, p| {
+            (a.0.min(p.1), a.1.max(p.1))
+        });
     let centre = (0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y));
     let window = report["predictor"]["window"].as_u64().expect("window") as usize;
     for row in report["prediction"].as_array().expect("rows") {
         let k = row["horizon_frames"].as_u64().expect("k") as usize;
         let (mut cur, mut room, mut n) = (0.0f64, 0.0f64, 0usize);
         for e in [4i64, 5] {
-            let pts: Vec<(f32, f32)> = val_rows.iter().filter(|r| r.0 == e).map(|r| (r.1, r.2)).collect();
+            let pts: Vec<(f32, f32)> = val_rows
+                .iter()
+                .filter(|r| r.0 == e)
+                .map(|r| (r.1, r.2))
+                .collect();
             for t in window - 1..pts.len() - k {
                 let target = pts[t + k];
                 cur += f64::from(pts[t].0 - target.0).hypot(f64::from(pts[t].1 - target.1));
@@ -179,25 +305,59 @@ fn train_writes_a_report_that_matches_recomputation() {
         }
         assert_eq!(row["samples"].as_u64(), Some(n as u64));
         let close = |a: f64, b: f64| (a - b).abs() < 1e-3 * b.max(1.0);
-        assert!(close(row["current_position_cm"].as_f64().expect("cm"), 100.0 * cur / n as f64), "k={k}: {row}");
-        assert!(close(row["room_centre_cm"].as_f64().expect("cm"), 100.0 * room / n as f64), "k={k}: {row}");
+        assert!(
+            close(
+                row["current_position_cm"].as_f64().expect("cm"),
+                100.0 * cur / n as f64
+            ),
+            "k={k}: {row}"
+        );
+        assert!(
+            close(
+                row["room_centre_cm"].as_f64().expect("cm"),
+                100.0 * room / n as f64
+            ),
+            "k={k}: {row}"
+        );
         assert!(row["model_cm"].as_f64().is_some_and(f64::is_finite));
     }
 
     // The weights load with the safetensors crate under the PyTorch peer's names and layouts.
     let bytes = fs_err::read(out.join("model.safetensors")).expect("weights");
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
-    assert_eq!(st.tensor("encoder.conv.0.weight").expect("conv").shape(), &[16, 3, 4, 4]);
-    assert_eq!(st.tensor("encoder.fc.weight").expect("fc").shape(), &[8, 128]);
-    assert_eq!(st.tensor("decoder.deconv.15.weight").expect("last").shape(), &[16, 3, 4, 4]);
-    assert_eq!(st.tensor("decoder.deconv.15.bias").expect("bias").shape(), &[3]);
-    for plot in ["loss.png", "reconstructions.png", "trajectory.png", "embedding.png", "distances.png"] {
+    assert_eq!(
+        st.tensor("encoder.conv.0.weight").expect("conv").shape(),
+        &[16, 3, 4, 4]
+    );
+    assert_eq!(
+        st.tensor("encoder.fc.weight").expect("fc").shape(),
+        &[8, 128]
+    );
+    assert_eq!(
+        st.tensor("decoder.deconv.15.weight").expect("last").shape(),
+        &[16, 3, 4, 4]
+    );
+    assert_eq!(
+        st.tensor("decoder.deconv.15.bias").expect("bias").shape(),
+        &[3]
+    );
+    for plot in [
+        "loss.png",
+        "reconstructions.png",
+        "trajectory.png",
+        "embedding.png",
+        "distances.png",
+    ] {
         assert!(image::open(out.join(plot)).is_ok(), "{plot}");
     }
 
     // A second run resumes from the finished checkpoint: no more training, the same report numbers.
     let again = run();
-    assert!(again.status.success(), "stderr: {}", String::from_utf8_lossy(&again.stderr));
+    assert!(
+        again.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     let report2: serde_json::Value = serde_json::from_slice(&again.stdout).expect("json");
     assert_eq!(report2["epochs"], report["epochs"]);
     assert_eq!(report2["reconstruction_mse"], report["reconstruction_mse"]);
