@@ -20,6 +20,7 @@ use snakefarm::train::model::{Autoencoder, ModelConfig};
 const BATCH: usize = 64;
 
 /// `n` scenes like the peer's `--synthetic`: dark border, grey floor, a chain of 12 coloured discs.
+#[allow(clippy::many_single_char_names, reason = "drawing code: x, y, k, r, b are the usual names")]
 fn scenes(n: usize, size: usize, seed: u64) -> Array4<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = Array4::zeros((n, 3, size, size));
@@ -182,7 +183,7 @@ fn main() {
     for setup in &mut setups {
         let name = setup.name;
         group.bench_function(name, |b| {
-            b.iter(|| pool.install(|| black_box(setup.step())))
+            b.iter(|| pool.install(|| black_box(setup.step())));
         });
     }
     group.finish();

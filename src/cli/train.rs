@@ -63,6 +63,10 @@ fn dataset_fps(root: &std::path::Path) -> f64 {
         .unwrap_or(20.0)
 }
 
+#[allow(
+    clippy::needless_pass_by_value,
+    reason = "every verb's run takes its Args by value"
+)]
 pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if args.jobs == 0 {
         return Err(super::usage(anyhow::anyhow!("--jobs must be at least 1")));

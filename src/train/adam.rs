@@ -106,7 +106,7 @@ mod tests {
         assert!((p.value[[0, 0]] - 0.9).abs() < 1e-6, "{}", p.value[[0, 0]]);
         p.grad[[0, 0]] = -1.0;
         adam.step(&mut [&mut p]);
-        let m: f64 = 0.9 * 0.05 + 0.1 * -1.0;
+        let m: f64 = 0.9 * 0.05 - 0.1;
         let v: f64 = 0.999 * 0.00025 + 0.001 * 1.0;
         let m_hat = m / (1.0 - 0.81);
         let v_hat = v / (1.0 - 0.999f64.powi(2));

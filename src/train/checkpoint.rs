@@ -89,11 +89,15 @@ fn write(
 }
 
 /// Writes `model.safetensors`: the state dict, with `metadata` (e.g. the config as JSON) in the header.
-pub fn save_weights(
+pub fn save_weights<S: std::hash::BuildHasher>(
     path: &Path,
     model: &Autoencoder,
-    metadata: HashMap<String, String>,
+    metadata: &HashMap<String, String, S>,
 ) -> Result<(), CheckpointError> {
+    let metadata = metadata
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
     write(path, &model_tensors(model), metadata)
 }
 

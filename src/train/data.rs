@@ -199,7 +199,7 @@ fn read_batches(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
         source,
     })?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file.into_parts().0)
-        .and_then(|b| b.build())
+        .and_then(ParquetRecordBatchReaderBuilder::build)
         .map_err(|source| DataError::Parquet {
             path: path.to_path_buf(),
             source,
@@ -335,11 +335,7 @@ pub fn load_split(root: &Path, split: SplitName) -> Result<Frames, DataError> {
         })
         .collect();
     let n = pngs.len();
-    let first = decoded[0]
-        .as_ref()
-        .map_err(|_| ())
-        .map(image::RgbImage::width)
-        .unwrap_or(0) as usize;
+    let first = decoded[0].as_ref().map_or(0, image::RgbImage::width) as usize;
     let mut images = Array4::<u8>::zeros((n, first, first, 3));
     for (i, (img, (path, row))) in decoded.into_iter().zip(&origin).enumerate() {
         let img = img?;
@@ -399,7 +395,7 @@ mod tests {
         frames.at_size(2).fill(&[0], &mut out);
         assert!((out[[0, 0, 0, 0]] - 0.5).abs() < 1e-6);
         assert!((out[[0, 1, 1, 1]] - 0.2).abs() < 1e-6);
-        assert_eq!(out[[0, 0, 1, 1]], 0.0);
+        assert!(out[[0, 0, 1, 1]].abs() < 1e-9);
     }
 
     #[test]

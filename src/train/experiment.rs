@@ -143,7 +143,7 @@ pub fn run(
     checkpoint::save_weights(
         &out_dir.join("model.safetensors"),
         &trainer.model,
-        HashMap::from([("snakefarm".to_string(), config_json.clone())]),
+        &HashMap::from([("snakefarm".to_string(), config_json.clone())]),
     )?;
 
     let bs = config.fit.batch_size;

@@ -217,7 +217,7 @@ fn whole_network_gradient_matches_finite_differences() {
     let analytic = norm;
     let (eps, small) = (1e-2f32, 1e-3f32);
     let values: Vec<Array2<f32>> = model.params_mut().iter().map(|p| p.value.clone()).collect();
-    let mut at = |sign: f32, model: &mut Autoencoder| {
+    let at = |sign: f32, model: &mut Autoencoder| {
         for ((p, v), d) in model.params_mut().into_iter().zip(&values).zip(&dirs) {
             p.value = v + &(d * (sign * small));
         }
@@ -229,7 +229,7 @@ fn whole_network_gradient_matches_finite_differences() {
     for (k, (v, g)) in values.iter().zip(&grads).enumerate() {
         let flat = v.len() / 2;
         let (r, c) = (flat / v.ncols(), flat % v.ncols());
-        let mut eval = |delta: f32, model: &mut Autoencoder| {
+        let eval = |delta: f32, model: &mut Autoencoder| {
             for (j, (p, v0)) in model.params_mut().into_iter().zip(&values).enumerate() {
                 p.value.assign(v0);
                 if j == k {

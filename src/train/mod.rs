@@ -20,7 +20,13 @@
     clippy::needless_pass_by_value,
     reason = "ndarray views are cheap handles; layers take them by value, like slices"
 )]
-#![cfg_attr(test, allow(clippy::single_range_in_vec_init, reason = "tests use datasets of a single episode"))]
+#![cfg_attr(
+    test,
+    allow(
+        clippy::single_range_in_vec_init,
+        reason = "tests use datasets of a single episode"
+    )
+)]
 
 pub mod adam;
 pub mod checkpoint;

@@ -87,7 +87,7 @@ impl ModelConfig {
             return Err(ModelConfigError::Empty);
         }
         let layers = self.widths.len();
-        if layers >= usize::BITS as usize || self.image_size % (1 << layers) != 0 {
+        if layers >= usize::BITS as usize || !self.image_size.is_multiple_of(1 << layers) {
             return Err(ModelConfigError::SizeNotDivisible {
                 size: self.image_size,
                 layers,
@@ -362,18 +362,18 @@ impl Autoencoder {
         match parts.as_slice() {
             ["encoder", "conv", idx, field] => {
                 let idx: usize = idx.parse().unwrap_or(usize::MAX);
-                if idx % 3 == 0 && *field == "weight" {
+                if idx.is_multiple_of(3) && *field == "weight" {
                     if let Some(c) = self.enc_conv.get_mut(idx / 3) {
                         set(c.weight.value.as_slice_mut().expect("contiguous"));
                     }
-                } else if idx % 3 == 1 {
-                    if let Some(bn) = self.enc_bn.get_mut(idx / 3) {
-                        bn_set(bn, field, &mut set);
-                    }
+                } else if idx % 3 == 1
+                    && let Some(bn) = self.enc_bn.get_mut(idx / 3)
+                {
+                    bn_set(bn, field, &mut set);
                 }
             }
             ["encoder", "fc", "weight"] => {
-                set(self.enc_fc.weight.value.as_slice_mut().expect("contiguous"))
+                set(self.enc_fc.weight.value.as_slice_mut().expect("contiguous"));
             }
             ["encoder", "fc", "bias"] => {
                 if let Some(b) = self.enc_fc.bias.as_mut() {
@@ -381,12 +381,12 @@ impl Autoencoder {
                 }
             }
             ["decoder", "fc", "weight"] => {
-                set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous"))
+                set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous"));
             }
             ["decoder", "bn0", field] => bn_set(&mut self.dec_bn0, field, &mut set),
             ["decoder", "deconv", idx, field] => {
                 let idx: usize = idx.parse().unwrap_or(usize::MAX);
-                if idx % 3 == 0 {
+                if idx.is_multiple_of(3) {
                     if let Some(c) = self.dec_conv.get_mut(idx / 3) {
                         match *field {
                             "weight" => set(c.weight.value.as_slice_mut().expect("contiguous")),
@@ -398,10 +398,10 @@ impl Autoencoder {
                             _ => {}
                         }
                     }
-                } else if idx % 3 == 1 {
-                    if let Some(bn) = self.dec_bn.get_mut(idx / 3) {
-                        bn_set(bn, field, &mut set);
-                    }
+                } else if idx % 3 == 1
+                    && let Some(bn) = self.dec_bn.get_mut(idx / 3)
+                {
+                    bn_set(bn, field, &mut set);
                 }
             }
             _ => {}

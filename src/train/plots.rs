@@ -54,6 +54,9 @@ pub fn font_available() -> bool {
     })
 }
 
+/// Points, colour, and whether they are joined by a line (else drawn as dots).
+type Series = (Vec<(f64, f64)>, RGBColor, bool);
+
 const W: u32 = 800;
 const H: u32 = 600;
 
@@ -92,7 +95,7 @@ fn chart(
     title: &str,
     x_desc: &str,
     y_desc: &str,
-    series: &[(Vec<(f64, f64)>, RGBColor, bool)],
+    series: &[Series],
     point_colours: Option<&[RGBColor]>,
 ) -> Result<(), PlotError> {
     let text = font_available();
