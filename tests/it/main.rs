@@ -4,3 +4,4 @@ mod common;
 mod conformance;
 mod generate;
 mod inspect;
+mod train;
