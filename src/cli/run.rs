@@ -1,11 +1,165 @@
-//! `snakefarm run`.
+//! `snakefarm run`: the whole pipeline as the sequence of verbs a user would type — generate → convert → check →
+//! train — each logged as its command line so that any step can be rerun by hand.
 
-use super::{GlobalArgs, Outcome};
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
 
-/// Arguments of `snakefarm run`.
+use anyhow::Context as _;
+use clap::Parser as _;
+
+use super::{Cli, GlobalArgs, Outcome};
+
+/// Run the whole job end to end on a preset: generate episodes, convert them into a dataset, check it, train the
+/// autoencoder and the predictor, and write the report. Prints where the dataset, the report and the pictures
+/// are (JSON on stdout). A stage whose output is already complete is not redone, so an interrupted run resumes.
 #[derive(Debug, clap::Args)]
-pub struct RunArgs {}
+pub struct RunArgs {
+    /// Directory for everything: `mcap/` (episodes), `dataset/` (the converted dataset), `model/` (weights,
+    /// codes, report, plots).
+    #[arg(long, default_value = "demo")]
+    pub out: PathBuf,
+    /// `quick`: 16 episodes × 30 s, the 64×64 network, a few minutes on 2 cores. `paper`: the paper's 144,000
+    /// frames at 128×128 and its 7-layer network (hours on a CPU).
+    #[arg(long, value_enum, default_value = "quick")]
+    pub preset: RunPreset,
+    /// Training epochs (default: 8 for quick, 10 for paper).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// The run seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads for every stage. Defaults to the number of CPUs.
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+}
 
-pub fn run(_args: RunArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`snakefarm run` is not implemented yet")
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RunPreset {
+    Quick,
+    Paper,
+}
+
+pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+        .to_string();
+    let (preset, image_size, epochs) = match args.preset {
+        RunPreset::Quick => ("quick", "64", args.epochs.unwrap_or(8)),
+        RunPreset::Paper => ("paper", "128", args.epochs.unwrap_or(10)),
+    };
+    let mcap_dir = args.out.join("mcap");
+    let dataset_dir = args.out.join("dataset");
+    let model_dir = args.out.join("model");
+    let mut outcome = Outcome::Ok;
+
+    let seed = args.seed.to_string();
+    outcome = worst(
+        outcome,
+        stage(
+            global,
+            &[
+                "generate".as_ref(),
+                "--out".as_ref(),
+                mcap_dir.as_os_str(),
+                "--preset".as_ref(),
+                preset.as_ref(),
+                "--seed".as_ref(),
+                seed.as_ref(),
+                "--jobs".as_ref(),
+                jobs.as_ref(),
+            ],
+        )?,
+    );
+    if dataset_dir.join("manifest.json").exists() {
+        tracing::info!(dataset = %dataset_dir.display(), "the dataset is already there; not converting again");
+    } else {
+        outcome = worst(
+            outcome,
+            stage(
+                global,
+                &[
+                    "convert".as_ref(),
+                    mcap_dir.as_os_str(),
+                    "--out".as_ref(),
+                    dataset_dir.as_os_str(),
+                    "--jobs".as_ref(),
+                    jobs.as_ref(),
+                ],
+            )?,
+        );
+    }
+    let checked = stage(global, &["check".as_ref(), dataset_dir.as_os_str()])?;
+    if checked == Outcome::Failure {
+        anyhow::bail!(
+            "the dataset {} does not pass `snakefarm check`",
+            dataset_dir.display()
+        );
+    }
+    let epochs = epochs.to_string();
+    outcome = worst(
+        outcome,
+        stage(
+            global,
+            &[
+                "train".as_ref(),
+                dataset_dir.as_os_str(),
+                "--out".as_ref(),
+                model_dir.as_os_str(),
+                "--epochs".as_ref(),
+                epochs.as_ref(),
+                "--image-size".as_ref(),
+                image_size.as_ref(),
+                "--jobs".as_ref(),
+                jobs.as_ref(),
+            ],
+        )?,
+    );
+
+    let summary = serde_json::json!({
+        "mcap": mcap_dir,
+        "dataset": dataset_dir,
+        "model": model_dir.join("model.safetensors"),
+        "report": model_dir.join("report.md"),
+        "report_json": model_dir.join("report.json"),
+        "plots": png_files(&model_dir)?,
+    });
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(outcome)
+}
+
+/// Runs one verb exactly as if it had been typed after `snakefarm`, with the same `-v`/`-q`.
+fn stage(global: &GlobalArgs, args: &[&std::ffi::OsStr]) -> anyhow::Result<Outcome> {
+    let mut argv: Vec<OsString> = vec!["snakefarm".into()];
+    if global.quiet {
+        argv.push("-q".into());
+    }
+    argv.extend(std::iter::repeat_n("-v".into(), global.verbose.into()));
+    argv.extend(args.iter().map(|a| (*a).to_owned()));
+    let line = argv
+        .iter()
+        .map(|a| a.to_string_lossy())
+        .collect::<Vec<_>>()
+        .join(" ");
+    tracing::info!("$ {line}");
+    let cli = Cli::try_parse_from(&argv).expect("invariant: the pipeline's own command lines parse");
+    super::run(cli).with_context(|| format!("stage failed: {line}"))
+}
+
+/// The more severe of two outcomes (data dropped beats ok).
+fn worst(a: Outcome, b: Outcome) -> Outcome {
+    match (a, b) {
+        (Outcome::Ok, other) | (other, Outcome::Ok) => other,
+        (a, _) => a,
+    }
+}
+
+fn png_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out: Vec<PathBuf> = fs_err::read_dir(dir)?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
+    out.sort();
+    Ok(out)
 }

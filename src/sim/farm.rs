@@ -26,6 +26,8 @@ use crate::sim::error::SimError;
 pub const MANIFEST_FILE: &str = "manifest.json";
 /// Suffix of files being written; they get their final name only when complete.
 const PARTIAL_SUFFIX: &str = ".partial";
+/// Frames between progress reports (and checks of the cancel flag).
+const PROGRESS_EVERY: u64 = 50;
 
 /// Everything that determines the bytes of a run's files. Written into every MCAP file and the manifest.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -581,9 +583,11 @@ mod tests {
 
     #[test]
     fn validation_lists_every_problem() {
-        let mut config = GenerateConfig::default();
-        config.episodes = 0;
-        config.frames_per_episode = 0;
+        let mut config = GenerateConfig {
+            episodes: 0,
+            frames_per_episode: 0,
+            ..GenerateConfig::default()
+        };
         config.mcap.zstd_level = 0;
         let Err(FarmError::InvalidConfig { problems }) = config.validate() else {
             panic!("expected an invalid config");
