@@ -461,7 +461,6 @@ fn write_episode(
                 source,
             })?;
             let mut state = FrameState::default();
-            const PROGRESS_EVERY: u64 = 50;
             for frame in 0..config.frames_per_episode {
                 if frame > 0 {
                     episode.advance_frame();
