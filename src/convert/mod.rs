@@ -23,6 +23,8 @@ pub mod decode;
 pub mod error;
 pub mod join;
 pub mod meta;
+pub mod merge;
+pub mod ondisk;
 pub mod run;
 pub mod source;
 pub mod split;

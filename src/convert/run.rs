@@ -1,7 +1,7 @@
 //! Convert, the whole conversion: input files in parallel (the caller's rayon pool) → temporary per-file
 //! Parquet → split assignment → final data files + metadata in a temporary directory, renamed when complete.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -40,7 +40,7 @@ impl ConvertReport {
 }
 
 /// A temporary sibling of `out`, renamed to `out` when the dataset is complete.
-fn temp_dir_for(out: &Path) -> PathBuf {
+pub(crate) fn temp_dir_for(out: &Path) -> PathBuf {
     let name = out
         .file_name()
         .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
@@ -231,7 +231,6 @@ fn convert_into(
         &train_stats,
         &manifest,
     )?;
-    let _: BTreeSet<()> = BTreeSet::new();
     Ok(ConvertReport {
         out: root.to_owned(),
         inputs: total,

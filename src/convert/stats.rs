@@ -153,6 +153,47 @@ impl FeatureStats {
     }
 }
 
+/// Adds frame-table rows the way the converter does: every float vector column in `float_columns`, and the
+/// decoded PNG of each row whose `frame_index` is a multiple of `image_every` (`check` and `merge` recompute
+/// stats from the data with this). Returns the first row whose image is not a decodable PNG.
+pub fn push_frames(
+    stats: &mut FeatureStats,
+    batch: &arrow::record_batch::RecordBatch,
+    float_columns: &[String],
+    image_every: u64,
+) -> Result<(), (usize, String)> {
+    use rayon::prelude::*;
+    stats.push_batch(batch, float_columns);
+    let frames = batch
+        .column_by_name(crate::schema::dataset::FRAME_INDEX)
+        .and_then(|c| c.as_primitive_opt::<arrow::datatypes::Int64Type>())
+        .ok_or((0, "no int64 frame_index column".to_owned()))?;
+    let images = batch
+        .column_by_name(crate::schema::dataset::IMAGE)
+        .and_then(|c| c.as_struct_opt())
+        .and_then(|s| s.column_by_name("bytes"))
+        .and_then(|b| b.as_binary_opt::<i32>())
+        .ok_or((0, "no image struct with binary bytes".to_owned()))?;
+    let rows: Vec<usize> = (0..batch.num_rows())
+        .filter(|&r| (frames.value(r) as u64).is_multiple_of(image_every))
+        .collect();
+    let decoded: Vec<Result<Vec<u8>, (usize, String)>> = rows
+        .par_iter()
+        .map(|&r| {
+            if images.is_null(r) {
+                return Err((r, "null image bytes".to_owned()));
+            }
+            image::load_from_memory_with_format(images.value(r), image::ImageFormat::Png)
+                .map(|img| img.to_rgb8().into_raw())
+                .map_err(|e| (r, e.to_string()))
+        })
+        .collect();
+    for px in decoded {
+        stats.push_rgb8(crate::schema::dataset::IMAGE, &px?);
+    }
+    Ok(())
+}
+
 /// The flat `f32` values and the list size of a `fixed_size_list<float32>` column.
 #[must_use]
 pub fn flat_f32(list: &FixedSizeListArray) -> (&[f32], usize) {

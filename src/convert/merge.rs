@@ -1,0 +1,362 @@
+//! Merge: datasets written by separate workers (any one profile, same frame layout and fps) → one dataset with
+//! episodes renumbered in the converter's order (train first, then by uid), `index` rewritten, metadata
+//! rewritten and stats recomputed from the train data. Splits are kept (they are a function of the episode uid).
+//! Parquet column chunks are copied by the assembler; Arrow IPC inputs are first rewritten as Parquet.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{Array as _, AsArray as _};
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::ArrowWriter;
+use serde::{Deserialize, Serialize};
+
+use super::assemble::{DataFile, EpisodeSource, write_data};
+use super::config::{DEFAULT_TASK, Profile};
+use super::error::{ConvertError, DatasetProblem, io_err, pq_err};
+use super::join::JoinCounts;
+use super::meta::{Manifest, write_meta};
+use super::ondisk::{self, DatasetDir};
+use super::run::temp_dir_for;
+use super::split::Split;
+use super::stats::{FeatureStats, push_frames};
+use super::worker::{Damage, IMAGE_STATS_EVERY, writer_properties};
+use crate::schema::dataset as cols;
+
+/// Everything that decides what `merge` writes (recorded in `manifest.json` and the Parquet metadata).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MergeConfig {
+    /// The datasets to merge, in the order given.
+    pub inputs: Vec<PathBuf>,
+    pub out: PathBuf,
+    /// Data files are closed before they pass this size; `None`: the first input's cap.
+    pub max_file_bytes: Option<u64>,
+}
+
+/// What a merge did.
+#[derive(Debug, Clone, Serialize)]
+pub struct MergeReport {
+    pub out: PathBuf,
+    pub inputs: usize,
+    pub episodes: u64,
+    pub frames: u64,
+    pub frames_per_split: BTreeMap<String, u64>,
+    pub files: Vec<DataFile>,
+}
+
+fn mismatch(detail: String) -> ConvertError {
+    ConvertError::MergeMismatch(DatasetProblem(detail))
+}
+
+/// Merges `cfg.inputs` into `cfg.out` (which must not exist), through a temporary directory renamed at the end.
+pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
+    if cfg.out.exists() {
+        return Err(ConvertError::BadDataset {
+            path: cfg.out.clone(),
+            detail: DatasetProblem("the output directory exists already; choose a new one".into()),
+        });
+    }
+    if cfg.inputs.is_empty() {
+        return Err(mismatch("no input datasets".into()));
+    }
+    let inputs = cfg
+        .inputs
+        .iter()
+        .map(|p| DatasetDir::open(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let first = &inputs[0];
+    for ds in &inputs[1..] {
+        let (a, b) = (&first.manifest, &ds.manifest);
+        if b.layout != a.layout {
+            return Err(mismatch(format!(
+                "{} has the frame layout {:?}, {} has {:?}",
+                ds.root.display(),
+                b.layout,
+                first.root.display(),
+                a.layout
+            )));
+        }
+        if b.fps != a.fps {
+            return Err(mismatch(format!(
+                "{} is at {} fps, {} at {} fps",
+                ds.root.display(),
+                b.fps,
+                first.root.display(),
+                a.fps
+            )));
+        }
+        if b.profile != a.profile {
+            return Err(mismatch(format!(
+                "{} has the profile {}, {} has {}",
+                ds.root.display(),
+                b.profile.as_str(),
+                first.root.display(),
+                a.profile.as_str()
+            )));
+        }
+    }
+    let tmp = temp_dir_for(&cfg.out);
+    if tmp.exists() {
+        fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let work = tmp.join(".work");
+    fs_err::create_dir_all(&work).map_err(io_err(&work))?;
+    let result = merge_into(cfg, &inputs, &tmp, &work);
+    if result.is_err() {
+        let _ = fs_err::remove_dir_all(&tmp);
+        return result;
+    }
+    fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
+    fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    result.map(|mut r| {
+        r.out.clone_from(&cfg.out);
+        r
+    })
+}
+
+/// Seed, source and split of each episode uid, from `meta/episodes` (LeRobot and arrow profiles).
+fn episode_meta(ds: &DatasetDir) -> Result<BTreeMap<String, (Option<i64>, String, Split)>, ConvertError> {
+    if ds.manifest.profile == Profile::Hf {
+        return Ok(BTreeMap::new());
+    }
+    Ok(ondisk::read_episodes(&ds.episodes_table())?
+        .into_iter()
+        .map(|e| (e.uid, (e.seed, e.source, e.split)))
+        .collect())
+}
+
+/// Rewrites an Arrow IPC data file as Parquet with one row group per episode (the assembler copies row groups).
+fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), ConvertError> {
+    let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
+    let mut current: Option<i64> = None;
+    ondisk::for_each_unit(src, |_, batch| {
+        let w = match &mut writer {
+            Some(w) => w,
+            None => {
+                let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
+                let props = writer_properties(zstd_level, &batch.schema(), Vec::new());
+                writer.insert(
+                    ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?,
+                )
+            }
+        };
+        let episodes = ondisk::i64_column(src, &batch, cols::EPISODE_INDEX)?;
+        let n = batch.num_rows();
+        let mut start = 0;
+        for r in 0..n {
+            let e = episodes.value(r);
+            if current != Some(e) {
+                if r > start {
+                    w.write(&batch.slice(start, r - start)).map_err(pq_err(dst))?;
+                    start = r;
+                }
+                if current.is_some() {
+                    w.flush().map_err(pq_err(dst))?;
+                }
+                current = Some(e);
+            }
+        }
+        if n > start {
+            w.write(&batch.slice(start, n - start)).map_err(pq_err(dst))?;
+        }
+        Ok(())
+    })?;
+    if let Some(w) = writer {
+        w.close().map_err(pq_err(dst))?;
+    }
+    Ok(())
+}
+
+/// The episodes of one input dataset, one per row group of its (Parquet) data files, with their train stats.
+fn input_episodes(
+    ds: &DatasetDir,
+    work: &Path,
+    input_no: usize,
+    zstd_level: i32,
+) -> Result<Vec<EpisodeSource>, ConvertError> {
+    let meta = episode_meta(ds)?;
+    let float_names: Vec<String> = ds
+        .manifest
+        .layout
+        .float_columns()
+        .into_iter()
+        .map(|c| c.0)
+        .collect();
+    let mut out: Vec<EpisodeSource> = Vec::new();
+    for (fi, rel) in ds.data_files.iter().enumerate() {
+        let mut file = ds.root.join(rel);
+        if ds.manifest.profile == Profile::Arrow {
+            let dst = work.join(format!("input-{input_no:04}-{fi:06}.parquet"));
+            ipc_to_parquet(&file, &dst, zstd_level)?;
+            file = dst;
+        }
+        let hf_split = ondisk::hf_file_split(rel);
+        let mut last_group: Option<usize> = None;
+        ondisk::for_each_unit(&file, |rg, batch: RecordBatch| {
+            if last_group != Some(rg) {
+                last_group = Some(rg);
+                let uid = batch
+                    .column_by_name(cols::EPISODE_UID)
+                    .and_then(|c| c.as_string_opt::<i32>())
+                    .filter(|c| !c.is_empty() && c.is_valid(0))
+                    .ok_or_else(|| ConvertError::BadDataset {
+                        path: file.clone(),
+                        detail: DatasetProblem(format!("row group {rg} has no episode_uid")),
+                    })?
+                    .value(0)
+                    .to_owned();
+                let (seed, source, split) = match (meta.get(&uid), hf_split) {
+                    (Some((seed, source, split)), _) => (*seed, source.clone(), *split),
+                    (None, Some(split)) => (None, ds.root.display().to_string(), split),
+                    (None, None) => {
+                        return Err(ConvertError::BadDataset {
+                            path: ds.episodes_table(),
+                            detail: DatasetProblem(format!("no row for episode uid {uid}")),
+                        });
+                    }
+                };
+                out.push(EpisodeSource {
+                    uid,
+                    seed,
+                    source,
+                    split,
+                    rows: 0,
+                    file: file.clone(),
+                    row_group: rg,
+                    stats: FeatureStats::default(),
+                });
+            }
+            let ep = out.last_mut().expect("invariant: pushed above");
+            ep.rows += batch.num_rows() as u64;
+            if ep.split == Split::Train {
+                push_frames(&mut ep.stats, &batch, &float_names, IMAGE_STATS_EVERY).map_err(
+                    |(row, e)| ConvertError::BadDataset {
+                        path: file.clone(),
+                        detail: DatasetProblem(format!("row group {rg}, row {row}: {e}")),
+                    },
+                )?;
+            }
+            Ok(())
+        })?;
+    }
+    Ok(out)
+}
+
+fn merge_into(
+    cfg: &MergeConfig,
+    inputs: &[DatasetDir],
+    root: &Path,
+    work: &Path,
+) -> Result<MergeReport, ConvertError> {
+    let first = &inputs[0].manifest;
+    let zstd_level = first
+        .config
+        .get("zstd_level")
+        .and_then(serde_json::Value::as_i64)
+        .map_or(1, |l| l as i32);
+    let max_file_bytes = cfg.max_file_bytes.unwrap_or_else(|| {
+        first
+            .config
+            .get("max_file_bytes")
+            .and_then(serde_json::Value::as_u64)
+            .unwrap_or(super::config::DEFAULT_MAX_FILE_BYTES)
+    });
+    let task = first
+        .config
+        .get("task")
+        .and_then(serde_json::Value::as_str)
+        .unwrap_or(DEFAULT_TASK)
+        .to_owned();
+    let mut episodes = Vec::new();
+    let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
+    for (i, ds) in inputs.iter().enumerate() {
+        let _span = tracing::info_span!("merge input", path = %ds.root.display()).entered();
+        for e in input_episodes(ds, work, i, zstd_level)? {
+            if let Some(prev) = seen.insert(e.uid.clone(), ds.root.clone()) {
+                return Err(mismatch(format!(
+                    "episode uid {} is in both {} and {}",
+                    e.uid,
+                    prev.display(),
+                    ds.root.display()
+                )));
+            }
+            episodes.push(e);
+        }
+    }
+    // The converter's order: train first, then by uid.
+    episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
+    let config = serde_json::json!({
+        "merge": cfg,
+        "max_file_bytes": max_file_bytes,
+        "zstd_level": zstd_level,
+        "task": task,
+        "sources": inputs.iter().map(|d| d.manifest.config.clone()).collect::<Vec<_>>(),
+    });
+    let config_json = config.to_string();
+    let layout = first.layout.clone();
+    let schema = Arc::new(layout.arrow_schema());
+    let (placed, files) = write_data(
+        root,
+        first.profile,
+        &episodes,
+        max_file_bytes,
+        zstd_level,
+        &config_json,
+        &schema,
+    )?;
+    let mut train_stats = FeatureStats::default();
+    for e in episodes.iter().filter(|e| e.split == Split::Train) {
+        train_stats.merge(&e.stats);
+    }
+    let mut counts = JoinCounts::default();
+    let mut damaged_inputs: Vec<(String, Damage)> = Vec::new();
+    for ds in inputs {
+        counts.add(&ds.manifest.counts);
+        damaged_inputs.extend(ds.manifest.damaged_inputs.iter().cloned());
+    }
+    let mut frames_per_split = BTreeMap::new();
+    let mut episodes_per_split = BTreeMap::new();
+    for e in &placed {
+        *frames_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += e.length as u64;
+        *episodes_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += 1;
+    }
+    let frames: u64 = placed.iter().map(|e| e.length as u64).sum();
+    let manifest = Manifest {
+        snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
+        profile: first.profile,
+        fps: first.fps,
+        layout: layout.clone(),
+        config,
+        total_frames: frames,
+        total_episodes: placed.len() as u64,
+        frames_per_split: frames_per_split.clone(),
+        episodes_per_split,
+        counts,
+        damaged_inputs,
+        files: files.clone(),
+    };
+    write_meta(
+        root,
+        first.profile,
+        first.fps,
+        &layout,
+        &task,
+        &placed,
+        &files,
+        &train_stats,
+        &manifest,
+    )?;
+    Ok(MergeReport {
+        out: root.to_owned(),
+        inputs: inputs.len(),
+        episodes: placed.len() as u64,
+        frames,
+        frames_per_split,
+        files,
+    })
+}
