@@ -24,7 +24,10 @@ pub struct MergeArgs {
 pub fn run(args: MergeArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
     for p in &args.inputs {
         if !p.is_dir() {
-            return Err(usage(anyhow::anyhow!("{} is not a dataset directory", p.display())));
+            return Err(usage(anyhow::anyhow!(
+                "{} is not a dataset directory",
+                p.display()
+            )));
         }
     }
     let cfg = merge::MergeConfig {

@@ -362,14 +362,23 @@ fn check_row_groups(path: &Path, relpath: &str, p: &mut Problems) {
             p.add(
                 Rule::RowGroups,
                 relpath,
-                format!("row group {i} has {bytes} bytes, above the viewer's {MAX_ROW_GROUP_BYTES}"),
+                format!(
+                    "row group {i} has {bytes} bytes, above the viewer's {MAX_ROW_GROUP_BYTES}"
+                ),
             );
         }
     }
 }
 
-fn check_schema(relpath: &str, schema: &Schema, expected: &Schema, profile: Profile, p: &mut Problems) {
-    let names = |s: &Schema| -> Vec<String> { s.fields().iter().map(|f| f.name().clone()).collect() };
+fn check_schema(
+    relpath: &str,
+    schema: &Schema,
+    expected: &Schema,
+    profile: Profile,
+    p: &mut Problems,
+) {
+    let names =
+        |s: &Schema| -> Vec<String> { s.fields().iter().map(|f| f.name().clone()).collect() };
     if names(schema) != names(expected) {
         p.add(
             Rule::Schema,
@@ -457,7 +466,8 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
         return;
     };
     let (Some(bytes), Some(paths)) = (
-        img.column_by_name("bytes").and_then(|b| b.as_binary_opt::<i32>()),
+        img.column_by_name("bytes")
+            .and_then(|b| b.as_binary_opt::<i32>()),
         img.column_by_name("path"),
     ) else {
         return;
@@ -469,16 +479,27 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
             continue;
         }
         match png_dims(bytes.value(r)) {
-            None => p.add(Rule::Image, relpath, format!("row {r}: the image bytes are not a PNG")),
+            None => p.add(
+                Rule::Image,
+                relpath,
+                format!("row {r}: the image bytes are not a PNG"),
+            ),
             Some(d) if d != want => p.add(
                 Rule::Image,
                 relpath,
-                format!("row {r}: PNG is {}x{}, the layout says {}x{}", d.0, d.1, want.0, want.1),
+                format!(
+                    "row {r}: PNG is {}x{}, the layout says {}x{}",
+                    d.0, d.1, want.0, want.1
+                ),
             ),
             Some(_) => {}
         }
         if paths.is_valid(r) {
-            p.add(Rule::Image, relpath, format!("row {r}: image path is not null"));
+            p.add(
+                Rule::Image,
+                relpath,
+                format!("row {r}: image path is not null"),
+            );
         }
     }
 }
@@ -531,7 +552,10 @@ fn check_batch(
             p.add(
                 Rule::Indices,
                 relpath,
-                format!("row {r}: index {i}, expected {} (contiguous over the dataset)", cur.next_index),
+                format!(
+                    "row {r}: index {i}, expected {} (contiguous over the dataset)",
+                    cur.next_index
+                ),
             );
         }
         cur.next_index = i + 1;
@@ -539,14 +563,23 @@ fn check_batch(
             p.add(
                 Rule::Indices,
                 relpath,
-                format!("row {r}: task_index {} is not in meta/tasks (only 0)", task.value(r)),
+                format!(
+                    "row {r}: task_index {} is not in meta/tasks (only 0)",
+                    task.value(r)
+                ),
             );
         }
         let row_uid = uid.map_or("", |u| u.value(r));
         let same = scan.episodes.last().is_some_and(|l| l.index == e);
         if !same {
             if r > start {
-                push_stats(relpath, &batch.slice(start, r - start), episode_stats, float_names, scan);
+                push_stats(
+                    relpath,
+                    &batch.slice(start, r - start),
+                    episode_stats,
+                    float_names,
+                    scan,
+                );
             }
             start = r;
             flush_episode(scan, episode_stats);
@@ -555,7 +588,10 @@ fn check_batch(
                 p.add(
                     Rule::Indices,
                     relpath,
-                    format!("row {r}: episode_index {e} follows {}, expected {want}", want - 1),
+                    format!(
+                        "row {r}: episode_index {e} follows {}, expected {want}",
+                        want - 1
+                    ),
                 );
             }
             if let Some(prev) = scan.episodes.iter().find(|x| x.index == e) {
@@ -577,7 +613,9 @@ fn check_batch(
                 p.add(
                     Rule::RowGroups,
                     relpath,
-                    format!("row group {unit} holds more than one episode (episode {e} among them)"),
+                    format!(
+                        "row group {unit} holds more than one episode (episode {e} among them)"
+                    ),
                 );
             }
             let split = file_split.or_else(|| {
@@ -620,7 +658,10 @@ fn check_batch(
             p.add(
                 Rule::Indices,
                 relpath,
-                format!("row {r}: frame_index {f} in episode {e}, expected {}", cur.next_frame),
+                format!(
+                    "row {r}: frame_index {f} in episode {e}, expected {}",
+                    cur.next_frame
+                ),
             );
         }
         cur.next_frame = f + 1;
@@ -642,7 +683,13 @@ fn check_batch(
         }
     }
     if batch.num_rows() > start {
-        push_stats(relpath, &batch.slice(start, batch.num_rows() - start), episode_stats, float_names, scan);
+        push_stats(
+            relpath,
+            &batch.slice(start, batch.num_rows() - start),
+            episode_stats,
+            float_names,
+            scan,
+        );
     }
 }
 
@@ -653,7 +700,11 @@ fn push_stats(
     float_names: &[String],
     scan: &mut Scan,
 ) {
-    if scan.episodes.last().is_some_and(|e| e.split != Some(Split::Train)) {
+    if scan
+        .episodes
+        .last()
+        .is_some_and(|e| e.split != Some(Split::Train))
+    {
         return;
     }
     if let Err((row, e)) = push_frames(episode_stats, batch, float_names, IMAGE_STATS_EVERY)
@@ -739,7 +790,10 @@ fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
         p.add(
             Rule::Manifest,
             f,
-            format!("total_frames {} but the data has {}", m.total_frames, scan.frames),
+            format!(
+                "total_frames {} but the data has {}",
+                m.total_frames, scan.frames
+            ),
         );
     }
     if m.total_episodes != scan.episodes.len() as u64 {
@@ -758,14 +812,20 @@ fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
         p.add(
             Rule::Manifest,
             f,
-            format!("frames_per_split {:?} but the data has {frames:?}", m.frames_per_split),
+            format!(
+                "frames_per_split {:?} but the data has {frames:?}",
+                m.frames_per_split
+            ),
         );
     }
     if m.episodes_per_split != episodes {
         p.add(
             Rule::Manifest,
             f,
-            format!("episodes_per_split {:?} but the data has {episodes:?}", m.episodes_per_split),
+            format!(
+                "episodes_per_split {:?} but the data has {episodes:?}",
+                m.episodes_per_split
+            ),
         );
     }
     let listed: Vec<&str> = m.files.iter().map(|x| x.path.as_str()).collect();
@@ -830,7 +890,10 @@ fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
             p.add(
                 Rule::Info,
                 f,
-                format!("{key} is {}, expected {want}", info.get(key).unwrap_or(&serde_json::Value::Null)),
+                format!(
+                    "{key} is {}, expected {want}",
+                    info.get(key).unwrap_or(&serde_json::Value::Null)
+                ),
             );
         }
     }
@@ -855,16 +918,26 @@ fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
         None => p.add(Rule::Info, f, "no features object"),
         Some(features) => {
             for (name, feat) in features {
-                let dtype = feat.get("dtype").and_then(serde_json::Value::as_str).unwrap_or("");
+                let dtype = feat
+                    .get("dtype")
+                    .and_then(serde_json::Value::as_str)
+                    .unwrap_or("");
                 if !cols::LEROBOT_DTYPES.contains(&dtype) {
                     p.add(
                         Rule::Info,
                         f,
-                        format!("feature {name} has dtype {dtype:?}, not one of LeRobot's {:?}", cols::LEROBOT_DTYPES),
+                        format!(
+                            "feature {name} has dtype {dtype:?}, not one of LeRobot's {:?}",
+                            cols::LEROBOT_DTYPES
+                        ),
                     );
                 }
                 match want.get(name) {
-                    None => p.add(Rule::Info, f, format!("feature {name} is not a column of the data")),
+                    None => p.add(
+                        Rule::Info,
+                        f,
+                        format!("feature {name} is not a column of the data"),
+                    ),
                     Some(w) if w != feat => p.add(
                         Rule::Info,
                         f,
@@ -952,7 +1025,11 @@ fn check_card(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
 }
 
 fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
-    let f = format!("{}.{}", ondisk::TASKS_TABLE, ondisk::table_ext(ds.manifest.profile));
+    let f = format!(
+        "{}.{}",
+        ondisk::TASKS_TABLE,
+        ondisk::table_ext(ds.manifest.profile)
+    );
     let (schema, batches) = match ondisk::read_table(&ds.root.join(&f)) {
         Ok(t) => t,
         Err(e) => {
@@ -981,18 +1058,33 @@ fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
             .column_by_name(cols::tasks::TASK)
             .and_then(|c| c.as_string_opt::<i32>());
         let (Some(idx), Some(task)) = (idx, task) else {
-            p.add(Rule::Tasks, &f, "columns task_index (int64) and task (string) are required");
+            p.add(
+                Rule::Tasks,
+                &f,
+                "columns task_index (int64) and task (string) are required",
+            );
             return;
         };
         for r in 0..b.num_rows() {
             if idx.value(r) != n || task.is_null(r) || task.value(r).is_empty() {
-                p.add(Rule::Tasks, &f, format!("row {r}: task_index {} (expected {n}) or empty task", idx.value(r)));
+                p.add(
+                    Rule::Tasks,
+                    &f,
+                    format!(
+                        "row {r}: task_index {} (expected {n}) or empty task",
+                        idx.value(r)
+                    ),
+                );
             }
             n += 1;
         }
     }
     if n != 1 {
-        p.add(Rule::Tasks, &f, format!("{n} tasks, the frames use task 0 of exactly one"));
+        p.add(
+            Rule::Tasks,
+            &f,
+            format!("{n} tasks, the frames use task 0 of exactly one"),
+        );
     }
 }
 
@@ -1001,22 +1093,44 @@ fn chunk_file(rel: &str) -> Option<(i64, i64)> {
     let mut parts = rel.split('/');
     let _data = parts.next()?;
     let chunk = parts.next()?.strip_prefix("chunk-")?.parse().ok()?;
-    let file = parts.next()?.strip_prefix("file-")?.split('.').next()?.parse().ok()?;
+    let file = parts
+        .next()?
+        .strip_prefix("file-")?
+        .split('.')
+        .next()?
+        .parse()
+        .ok()?;
     Some((chunk, file))
 }
 
 fn check_episodes_meta(ds: &DatasetDir, meta: &[PlacedEpisode], scan: &Scan, p: &mut Problems) {
-    let f = format!("{}.{}", ondisk::EPISODES_TABLE, ondisk::table_ext(ds.manifest.profile));
+    let f = format!(
+        "{}.{}",
+        ondisk::EPISODES_TABLE,
+        ondisk::table_ext(ds.manifest.profile)
+    );
     if meta.len() != scan.episodes.len() {
         p.add(
             Rule::EpisodesMeta,
             &f,
-            format!("{} rows, the data has {} episodes", meta.len(), scan.episodes.len()),
+            format!(
+                "{} rows, the data has {} episodes",
+                meta.len(),
+                scan.episodes.len()
+            ),
         );
     }
     for (row, (m, e)) in meta.iter().zip(&scan.episodes).enumerate() {
         let (chunk, file) = chunk_file(&ds.data_files[e.file]).unwrap_or((-1, -1));
-        let found = (e.index, e.uid.as_str(), e.rows, e.from, e.from + e.rows, chunk, file);
+        let found = (
+            e.index,
+            e.uid.as_str(),
+            e.rows,
+            e.from,
+            e.from + e.rows,
+            chunk,
+            file,
+        );
         let listed = (
             m.episode_index,
             m.uid.as_str(),
@@ -1047,9 +1161,10 @@ fn json_close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
         (serde_json::Value::Array(x), serde_json::Value::Array(y)) => {
             x.len() == y.len() && x.iter().zip(y).all(|(a, b)| json_close(a, b))
         }
-        (serde_json::Value::Number(x), serde_json::Value::Number(y)) => {
-            close(x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN))
-        }
+        (serde_json::Value::Number(x), serde_json::Value::Number(y)) => close(
+            x.as_f64().unwrap_or(f64::NAN),
+            y.as_f64().unwrap_or(f64::NAN),
+        ),
         _ => a == b,
     }
 }
@@ -1070,7 +1185,11 @@ fn shape(v: &serde_json::Value) -> Vec<usize> {
 fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     let f = "meta/stats.json";
     if let Some((file, e)) = &scan.stats_error {
-        p.add(Rule::Image, file, format!("cannot decode an image for the stats: {e}"));
+        p.add(
+            Rule::Image,
+            file,
+            format!("cannot decode an image for the stats: {e}"),
+        );
     }
     let stats: serde_json::Value = match fs_err::read_to_string(ds.root.join(f))
         .map_err(|e| e.to_string())
@@ -1084,8 +1203,14 @@ fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     };
     let want = stats_json(&scan.train_stats);
     let layout = &ds.manifest.layout;
-    let mut expected_shapes: Vec<(String, Vec<usize>)> = vec![(cols::IMAGE.to_owned(), vec![3, 1, 1])];
-    expected_shapes.extend(layout.float_columns().into_iter().map(|(n, len, _)| (n, vec![len])));
+    let mut expected_shapes: Vec<(String, Vec<usize>)> =
+        vec![(cols::IMAGE.to_owned(), vec![3, 1, 1])];
+    expected_shapes.extend(
+        layout
+            .float_columns()
+            .into_iter()
+            .map(|(n, len, _)| (n, vec![len])),
+    );
     for (name, shp) in expected_shapes {
         let Some(got) = stats.get(&name) else {
             p.add(Rule::Stats, f, format!("no statistics of {name}"));
@@ -1094,7 +1219,11 @@ fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
         for key in ["min", "max", "mean", "std"] {
             let s = got.get(key).map(shape).unwrap_or_default();
             if s != shp {
-                p.add(Rule::Stats, f, format!("{name}.{key} has shape {s:?}, expected {shp:?}"));
+                p.add(
+                    Rule::Stats,
+                    f,
+                    format!("{name}.{key} has shape {s:?}, expected {shp:?}"),
+                );
             }
         }
         let Some(w) = want.get(&name) else {

@@ -116,7 +116,9 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
 }
 
 /// Seed, source and split of each episode uid, from `meta/episodes` (LeRobot and arrow profiles).
-fn episode_meta(ds: &DatasetDir) -> Result<BTreeMap<String, (Option<i64>, String, Split)>, ConvertError> {
+fn episode_meta(
+    ds: &DatasetDir,
+) -> Result<BTreeMap<String, (Option<i64>, String, Split)>, ConvertError> {
     if ds.manifest.profile == Profile::Hf {
         return Ok(BTreeMap::new());
     }
@@ -148,7 +150,8 @@ fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), Convert
             let e = episodes.value(r);
             if current != Some(e) {
                 if r > start {
-                    w.write(&batch.slice(start, r - start)).map_err(pq_err(dst))?;
+                    w.write(&batch.slice(start, r - start))
+                        .map_err(pq_err(dst))?;
                     start = r;
                 }
                 if current.is_some() {
@@ -158,7 +161,8 @@ fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), Convert
             }
         }
         if n > start {
-            w.write(&batch.slice(start, n - start)).map_err(pq_err(dst))?;
+            w.write(&batch.slice(start, n - start))
+                .map_err(pq_err(dst))?;
         }
         Ok(())
     })?;

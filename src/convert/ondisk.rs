@@ -85,9 +85,13 @@ pub fn hf_file_split(rel: &str) -> Option<Split> {
 
 /// Reads a whole small table (Parquet or Arrow IPC, by extension) and its schema.
 pub fn read_table(path: &Path) -> Result<(SchemaRef, Vec<RecordBatch>), ConvertError> {
-    let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+    let file = fs_err::File::open(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let reader = arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
+        let reader =
+            arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
         let schema = reader.schema();
         let batches = reader
             .collect::<Result<Vec<_>, _>>()
@@ -110,9 +114,13 @@ pub fn for_each_unit(
     path: &Path,
     mut f: impl FnMut(usize, RecordBatch) -> Result<(), ConvertError>,
 ) -> Result<SchemaRef, ConvertError> {
-    let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+    let file = fs_err::File::open(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let reader = arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
+        let reader =
+            arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
         let schema = reader.schema();
         for (i, batch) in reader.enumerate() {
             f(i, batch.map_err(arrow_err(path))?)?;
@@ -123,7 +131,10 @@ pub fn for_each_unit(
     let schema = builder.schema().clone();
     let groups = builder.metadata().num_row_groups();
     for rg in 0..groups {
-        let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+        let file = fs_err::File::open(path)
+            .map_err(io_err(path))?
+            .into_parts()
+            .0;
         let reader = ParquetRecordBatchReaderBuilder::try_new(file)
             .map_err(pq_err(path))?
             .with_row_groups(vec![rg])
@@ -179,7 +190,10 @@ pub fn read_episodes(path: &Path) -> Result<Vec<PlacedEpisode>, ConvertError> {
             let split = Split::from_name(split.value(r)).ok_or_else(|| {
                 bad(
                     path,
-                    format!("row {r}: split {:?} is neither train nor validation", split.value(r)),
+                    format!(
+                        "row {r}: split {:?} is neither train nor validation",
+                        split.value(r)
+                    ),
                 )
             })?;
             out.push(PlacedEpisode {

@@ -2,5 +2,6 @@
 
 mod common;
 mod conformance;
+mod convert;
 mod generate;
 mod inspect;
