@@ -1,0 +1,113 @@
+"""Converted datasets read by the real loaders: Hugging Face `datasets.load_dataset(root)` gives train and
+validation with the right row counts and PIL images of the right size; pyarrow, DuckDB and Polars read every file
+and agree on the counts; no episode is in both splits. Once for our episodes, once for the Python peer's MCAP
+(one long recording, other topic names) cut with --episode-seconds, which must also pass `snakefarm check`."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import datasets
+import duckdb
+import polars as pl
+import pyarrow.parquet as pq
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def peers_dir():
+    candidates = [os.environ.get("SNAKEFARM_PEERS_DIR"), ROOT.parent / "shared" / "peers",
+                  ROOT.parents[1] / "shared" / "peers"]
+    for c in candidates:
+        if c and (Path(c) / "write_mcap.py").exists():
+            return Path(c)
+    pytest.fail(f"write_mcap.py not found in {candidates}; set SNAKEFARM_PEERS_DIR")
+
+
+@pytest.fixture(scope="module")
+def ours(snakefarm, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ours")
+    snakefarm("generate", "--out", tmp / "raw", "--episodes", "6", "--frames-per-episode", "60",
+              "--width", "64", "--height", "48", "--seed", "3", "-q")
+    report = json.loads(snakefarm("convert", tmp / "raw", "--out", tmp / "ds", "--horizons", "3,20",
+                                  "--validation-fraction", "0.3", "-q").stdout)
+    return tmp / "ds", report, (64, 48)
+
+
+@pytest.fixture(scope="module")
+def peer(snakefarm, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("peer")
+    mcap = tmp / "peer.mcap"
+    subprocess.run([sys.executable, str(peers_dir() / "write_mcap.py"), str(mcap), "--frames", "900"],
+                   check=True, capture_output=True)
+    report = json.loads(snakefarm("convert", mcap, "--out", tmp / "ds", "--image-topic", "/camera",
+                                  "--pose-topic", "/snake/head", "--episode-seconds", "8", "--horizons", "3,20",
+                                  "--validation-fraction", "0.3", "-q").stdout)
+    return tmp / "ds", report, (128, 128)
+
+
+def data_files(root):
+    manifest = json.loads((root / "manifest.json").read_text())
+    return manifest, [(f["path"], f["split"], f["rows"]) for f in manifest["files"]]
+
+
+@pytest.mark.parametrize("which", ["ours", "peer"])
+def test_loaders_agree(which, request, snakefarm):
+    root, report, (width, height) = request.getfixturevalue(which)
+    check = json.loads(snakefarm("check", root, "--json", "-q").stdout)
+    assert check["problems"] == []
+    manifest, files = data_files(root)
+    per_split = report["frames_per_split"]
+    assert set(per_split) == {"train", "validation"}
+    assert sum(per_split.values()) == report["frames"] == manifest["total_frames"] > 0
+
+    ds = datasets.load_dataset(str(root), cache_dir=str(root.parent / "hf-cache"))
+    assert set(ds.keys()) == {"train", "validation"}
+    for split, n in per_split.items():
+        assert ds[split].num_rows == n
+    first = ds["train"][0]["observation.image"]
+    assert first.size == (width, height) and first.mode == "RGB"
+    last = ds["validation"][-1]["observation.image"]
+    assert last.size == (width, height)
+
+    for rel, split, rows in files:
+        path = root / rel
+        table = pq.read_table(path)
+        assert table.num_rows == rows
+        assert duckdb.sql(f"select count(*) from read_parquet('{path}')").fetchall() == [(rows,)]
+        assert pl.read_parquet(path).height == rows
+        # One row group per episode.
+        assert pq.ParquetFile(path).num_row_groups == len(set(table.column("episode_index").to_pylist()))
+
+    glob = str(root / "data" / "**" / "*.parquet")
+    splits_of_uid = {}
+    for rel, split, _ in files:
+        for (uid,) in duckdb.sql(f"select distinct episode_uid from read_parquet('{root / rel}')").fetchall():
+            splits_of_uid.setdefault(uid, set()).add(split)
+    assert len(splits_of_uid) == report["episodes"]
+    assert all(len(s) == 1 for s in splits_of_uid.values())
+    episodes = pl.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    by_split = episodes.group_by("split").agg(pl.col("episode_uid").n_unique())
+    train = set(episodes.filter(pl.col("split") == "train")["episode_uid"])
+    validation = set(episodes.filter(pl.col("split") == "validation")["episode_uid"])
+    assert train and validation and not (train & validation)
+    assert by_split["episode_uid"].sum() == report["episodes"]
+    # Polars over all the data files agrees with DuckDB and the manifest.
+    assert pl.scan_parquet(glob).select(pl.len()).collect().item() == report["frames"]
+
+
+def test_peer_recording_is_cut_into_episodes_with_gaps(peer):
+    root, report, _ = peer
+    # 900 frames at 20 fps, 8 s pieces with a gap of the largest horizon (20 frames) between them.
+    assert report["episodes"] == 5
+    counts = report["counts"]
+    assert counts["frames_in"] == 900
+    assert counts["frames_in"] == sum(counts[k] for k in ["emitted", "resampled", "no_state", "no_future", "in_gap"])
+    table = pl.scan_parquet(str(root / "data" / "**" / "*.parquet")).collect()
+    lengths = table.group_by("episode_uid").agg(pl.len().alias("n"))["n"].to_list()
+    assert sorted(lengths) == [160] * 5
+    assert counts["in_gap"] == 4 * 20
+    assert (table["timestamp"] == (table["frame_index"] / 20).cast(pl.Float32)).all()
+    assert table["episode_uid"].str.contains("-p000[0-4]$").all()
