@@ -2,6 +2,7 @@
 
 mod common;
 mod conformance;
+mod convert;
 mod generate;
 mod inspect;
 mod train;
