@@ -276,7 +276,7 @@ fn scan_data(ds: &DatasetDir, meta: Option<&[PlacedEpisode]>, p: &mut Problems) 
     }
     for (fi, relpath) in ds.data_files.iter().enumerate() {
         let path = ds.root.join(relpath);
-        let bytes = fs_err::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        let bytes = fs_err::metadata(&path).map_or(0, |m| m.len());
         let file_split = if m.profile == Profile::Hf {
             let s = ondisk::hf_file_split(relpath);
             if s.is_none() {
@@ -504,6 +504,7 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
     }
 }
 
+#[allow(clippy::many_single_char_names)] // r(ow), i(ndex), e(pisode), f(rame), p(roblems)
 fn check_batch(
     ds: &DatasetDir,
     relpath: &str,
@@ -852,6 +853,7 @@ fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     }
 }
 
+#[allow(clippy::many_single_char_names)]
 fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     let f = "meta/info.json";
     let path = ds.root.join(f);

@@ -274,6 +274,7 @@ impl ChannelDecoder {
     }
 
     /// The dynamic path: `None` when a needed field is absent from the descriptor; `Some(None)` for "nothing".
+    #[allow(clippy::option_option)] // absent field vs. nothing to emit, as documented above
     fn decode_dynamic(&self, m: &DynamicMessage) -> Option<Option<Decoded>> {
         let out = match self.kind {
             Kind::RawImage => {
@@ -456,8 +457,8 @@ fn compressed_image(
 }
 
 fn pose2_typed(p: &messages::Pose) -> Pose2 {
-    let pos = p.position.clone().unwrap_or_default();
-    let q = p.orientation.clone().unwrap_or(Quaternion {
+    let pos = p.position.unwrap_or_default();
+    let q = p.orientation.unwrap_or(Quaternion {
         x: 0.0,
         y: 0.0,
         z: 0.0,
@@ -471,8 +472,8 @@ fn pose2_typed(p: &messages::Pose) -> Pose2 {
 }
 
 fn transform_typed(t: &foxglove::messages::FrameTransform) -> Pose2 {
-    let pos = t.translation.clone().unwrap_or_default();
-    let q = t.rotation.clone().unwrap_or(Quaternion {
+    let pos = t.translation.unwrap_or_default();
+    let q = t.rotation.unwrap_or(Quaternion {
         x: 0.0,
         y: 0.0,
         z: 0.0,

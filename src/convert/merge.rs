@@ -115,10 +115,11 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
     })
 }
 
+/// Seed, source and split by episode uid.
+type EpisodeMeta = BTreeMap<String, (Option<i64>, String, Split)>;
+
 /// Seed, source and split of each episode uid, from `meta/episodes` (LeRobot and arrow profiles).
-fn episode_meta(
-    ds: &DatasetDir,
-) -> Result<BTreeMap<String, (Option<i64>, String, Split)>, ConvertError> {
+fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
     if ds.manifest.profile == Profile::Hf {
         return Ok(BTreeMap::new());
     }
@@ -133,16 +134,13 @@ fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), Convert
     let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
     let mut current: Option<i64> = None;
     ondisk::for_each_unit(src, |_, batch| {
-        let w = match &mut writer {
-            Some(w) => w,
-            None => {
-                let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
-                let props = writer_properties(zstd_level, &batch.schema(), Vec::new());
-                writer.insert(
-                    ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?,
-                )
-            }
-        };
+        if writer.is_none() {
+            let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
+            let props = writer_properties(zstd_level, &batch.schema(), Vec::new());
+            writer =
+                Some(ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?);
+        }
+        let w = writer.as_mut().expect("invariant: opened above");
         let episodes = ondisk::i64_column(src, &batch, cols::EPISODE_INDEX)?;
         let n = batch.num_rows();
         let mut start = 0;

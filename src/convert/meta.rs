@@ -3,6 +3,7 @@
 //! `manifest.json` (config + counts), as DATASET.md lays them out.
 
 use std::collections::HashMap;
+use std::fmt::Write as _;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -285,28 +286,31 @@ fn card(files: &[DataFile], episodes: &[PlacedEpisode], manifest: &Manifest) -> 
         if paths.is_empty() {
             continue;
         }
-        s += &format!("  - split: {}\n    path:\n", split.as_str());
+        let _ = write!(s, "  - split: {}\n    path:\n", split.as_str());
         for p in paths {
-            s += &format!("    - {p}\n");
+            let _ = writeln!(s, "    - {p}");
         }
     }
     s += "tags:\n- LeRobot\n- snakefarm\n---\n\n# snakefarm dataset\n\n";
-    s += &format!(
+    let _ = write!(
+        s,
         "LeRobot v3.0 layout, {} fps, {} frames in {} episodes. Splits are by episode, from SHA-256 of the \
          episode uid; normalisation statistics (`meta/stats.json`) are computed on the train split only.\n\n\
          | split | episodes | frames |\n|---|---|---|\n",
         manifest.fps, manifest.total_frames, manifest.total_episodes
     );
     for (split, n) in &manifest.episodes_per_split {
-        s += &format!(
-            "| {split} | {n} | {} |\n",
+        let _ = writeln!(
+            s,
+            "| {split} | {n} | {} |",
             manifest.frames_per_split.get(split).copied().unwrap_or(0)
         );
     }
     s += "\n## Episode assignment\n\n| episode_index | episode_uid | split | length |\n|---|---|---|---|\n";
     for e in episodes {
-        s += &format!(
-            "| {} | {} | {} | {} |\n",
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} |",
             e.episode_index,
             e.uid,
             e.split.as_str(),

@@ -92,8 +92,8 @@ mod tests {
         // SHA-256("seed7-ep000003") starts with these bytes; a change here reshuffles every dataset.
         let h = split_hash("seed7-ep000003");
         assert!((0.0..1.0).contains(&h));
-        assert_eq!(h, split_hash("seed7-ep000003"));
-        assert_ne!(h, split_hash("seed7-ep000004"));
+        assert_eq!(h.to_bits(), split_hash("seed7-ep000003").to_bits());
+        assert_ne!(h.to_bits(), split_hash("seed7-ep000004").to_bits());
     }
 
     #[test]

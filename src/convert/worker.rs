@@ -278,7 +278,7 @@ pub fn convert_file(
                         j.push_state(*i, log_time_ns, flat);
                     }
                     (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => {
-                        j.push_state(*i, log_time_ns, v)
+                        j.push_state(*i, log_time_ns, v);
                     }
                     _ => {}
                 }
@@ -467,7 +467,7 @@ impl Ctx<'_> {
         let rows = std::mem::take(&mut ep.rows);
         let path = self.path;
         // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
-        let encoded: Vec<(Vec<u8>, (u32, u32), Option<Vec<u8>>)> = rows
+        let encoded: Vec<Encoded> = rows
             .par_iter()
             .map(|r| {
                 to_png(
@@ -503,9 +503,8 @@ impl Ctx<'_> {
         let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e.0.as_slice()));
         let paths = StringArray::new_null(n);
         let cols::FrameLayout { .. } = layout;
-        let image_fields = match cols::image_type() {
-            arrow::datatypes::DataType::Struct(f) => f,
-            _ => unreachable!("invariant: the image type is a struct"),
+        let arrow::datatypes::DataType::Struct(image_fields) = cols::image_type() else {
+            unreachable!("invariant: the image type is a struct")
         };
         columns.push(Arc::new(StructArray::new(
             image_fields,
@@ -639,13 +638,16 @@ pub fn writer_properties(
         .build()
 }
 
+/// A frame's PNG bytes, (width, height) and, when sampled for the stats, its rgb8 pixels.
+type Encoded = (Vec<u8>, (u32, u32), Option<Vec<u8>>);
+
 /// PNG bytes of a frame, its (width, height), and its rgb8 pixels when `want_pixels`.
 fn to_png(
     path: &Path,
     t: u64,
     img: &ImageData,
     want_pixels: bool,
-) -> Result<(Vec<u8>, (u32, u32), Option<Vec<u8>>), ConvertError> {
+) -> Result<Encoded, ConvertError> {
     let codec = |source| ConvertError::ImageCodec {
         path: path.to_owned(),
         log_time_ns: t,

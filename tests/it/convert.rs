@@ -140,20 +140,9 @@ fn write_groups(path: &Path, schema: &Arc<Schema>, batches: &[RecordBatch], one_
 
 /// Replaces column `name` of a batch.
 fn with_column(batch: &RecordBatch, name: &str, col: ArrayRef) -> RecordBatch {
-    let schema = batch.schema();
-    let cols = schema
-        .fields()
-        .iter()
-        .zip(batch.columns())
-        .map(|(f, c)| {
-            if f.name() == name {
-                col.clone()
-            } else {
-                c.clone()
-            }
-        })
-        .collect();
-    RecordBatch::try_new(schema, cols).unwrap()
+    let mut cols = batch.columns().to_vec();
+    cols[batch.schema().index_of(name).unwrap()] = col;
+    RecordBatch::try_new(batch.schema(), cols).unwrap()
 }
 
 fn edit_json(path: &Path, f: impl FnOnce(&mut Value)) {
@@ -353,8 +342,8 @@ const BREAKAGES: &[Breakage] = &[
         file: "data/chunk-000/file-000.parquet",
         breaks: |root| {
             edit_json(&root.join("manifest.json"), |v| {
-                v["config"]["max_file_bytes"] = 1000.into()
-            })
+                v["config"]["max_file_bytes"] = 1000.into();
+            });
         },
     },
     Breakage {

@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# snakefarm convert vs the Python peer (mcap_to_parquet.py) on the same files, in one run. Inputs: the peer's
+# default scene, its --noise 6 variant, and our own episodes; each at 1x and 10x size. snakefarm runs with
+# --jobs 1 and --jobs 2. Prints one table: command, rows/s, MB/s (input MCAP bytes), peak RSS (/usr/bin/time -v),
+# ratio to the peer on the same input, median of $REPS runs.
+#
+#   SNAKEFARM_BIN=target/release/snakefarm bash benches/convert_vs_peer.sh          # what the lead runs
+#   SNAKEFARM_BIN=target/debug/snakefarm FRAMES=400 OUR_EPISODES=2 REPS=1 bash benches/convert_vs_peer.sh   # smoke
+#
+# Env: PEERS_DIR (default ../shared/peers from the repo root), PEERS_VENV (the peer's venv), WORK (scratch,
+# default /tmp/snakefarm-convert-bench), FRAMES (peer frames at 1x, default 20000), OUR_EPISODES (at 1x,
+# default 20, 1000 frames each), REPS (default 3).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+BIN="${SNAKEFARM_BIN:-$ROOT/target/release/snakefarm}"
+PEERS_DIR="${PEERS_DIR:-$ROOT/../shared/peers}"
+[ -f "$PEERS_DIR/mcap_to_parquet.py" ] || PEERS_DIR=/work/shared/peers
+PY="${PEERS_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/snakefarm-peers/venv}/bin/python"
+WORK="${WORK:-/tmp/snakefarm-convert-bench}"
+FRAMES="${FRAMES:-20000}"; OUR_EPISODES="${OUR_EPISODES:-20}"; REPS="${REPS:-3}"
+[ -x "$BIN" ] || { echo "no snakefarm binary at $BIN (set SNAKEFARM_BIN)" >&2; exit 2; }
+[ -x "$PY" ] || bash "$PEERS_DIR/setup.sh"
+mkdir -p "$WORK"
+
+# --- inputs: name -> list of MCAP files ------------------------------------------------------------------------
+declare -A INPUT
+make_peer() {  # name noise frames
+  local f="$WORK/peer-$1.mcap"
+  [ -f "$f" ] || "$PY" "$PEERS_DIR/write_mcap.py" "$f" --frames "$3" --noise "$2" >/dev/null 2>&1
+  INPUT[$1]="$f"
+}
+make_ours() {  # name episodes
+  local d="$WORK/ours-$1"
+  [ -d "$d" ] || "$BIN" generate --out "$d" --episodes "$2" --frames-per-episode 1000 -q
+  INPUT[$1]="$(ls "$d"/*.mcap | tr '\n' ' ')"
+}
+make_peer peer-default-1x 0 "$FRAMES"
+make_peer peer-default-10x 0 $((FRAMES * 10))
+make_peer peer-noise6-1x 6 "$FRAMES"
+make_peer peer-noise6-10x 6 $((FRAMES * 10))
+make_ours ours-1x "$OUR_EPISODES"
+make_ours ours-10x $((OUR_EPISODES * 10))
+
+# --- one timed run: prints "seconds peak_rss_kb rows" ------------------------------------------------------------
+timed() {  # out_dir log cmd...
+  local out="$1" log="$2"; shift 2
+  rm -rf "$out"
+  /usr/bin/time -v "$@" > "$log.stdout" 2> "$log" || { echo "FAILED: $* (see $log)" >&2; return 1; }
+  local wall rss
+  wall=$(awk '/Elapsed \(wall clock\)/{print $NF}' "$log" | awk -F: '{ if (NF==3) print $1*3600+$2*60+$3; else print $1*60+$2 }')
+  rss=$(awk '/Maximum resident set size/{print $NF}' "$log")
+  echo "$wall $rss"
+}
+rows_of() {  # dataset dir -> rows (sum over parquet files)
+  "$PY" -c "import pyarrow.dataset as d,sys; print(d.dataset(sys.argv[1], format='parquet').count_rows())" "$1"
+}
+median() { sort -g | awk '{a[NR]=$1} END{print a[int((NR+1)/2)]}'; }
+
+printf '%-18s %-26s %10s %9s %9s %8s\n' input command rows/s MB/s RSS_MB ratio
+declare -A PEER_RPS
+for name in peer-default-1x peer-default-10x peer-noise6-1x peer-noise6-10x ours-1x ours-10x; do
+  # shellcheck disable=SC2206
+  files=(${INPUT[$name]})
+  bytes=$(du -cb "${files[@]}" | tail -1 | cut -f1)
+  if [[ $name == peer-* ]]; then
+    topics=(--image-topic /camera --pose-topic /snake/head --episode-seconds 50)
+  else
+    topics=()
+  fi
+  for cmd in peer sf-j1 sf-j2; do
+    if [[ $cmd == peer && $name == ours-* ]]; then
+      continue  # the peer reads only its own topics (/camera CompressedImage, /snake/head)
+    fi
+    secs=(); rsss=(); rows=0
+    for r in $(seq 1 "$REPS"); do
+      out="$WORK/out-$name-$cmd"; log="$WORK/log-$name-$cmd-$r.txt"
+      case $cmd in
+        peer) res=$(timed "$out" "$log" "$PY" "$PEERS_DIR/mcap_to_parquet.py" "${files[@]}" --out "$out") ;;
+        sf-j1) res=$(timed "$out" "$log" "$BIN" convert "${files[@]}" --out "$out" --jobs 1 -q "${topics[@]}") ;;
+        sf-j2) res=$(timed "$out" "$log" "$BIN" convert "${files[@]}" --out "$out" --jobs 2 -q "${topics[@]}") ;;
+      esac
+      secs+=("${res% *}"); rsss+=("${res#* }")
+      [ "$r" = 1 ] && rows=$(rows_of "$out")
+    done
+    s=$(printf '%s\n' "${secs[@]}" | median); rss=$(printf '%s\n' "${rsss[@]}" | median)
+    rps=$(awk -v n="$rows" -v s="$s" 'BEGIN{printf "%.0f", n / (s > 0 ? s : 0.001)}')
+    mbs=$(awk -v b="$bytes" -v s="$s" 'BEGIN{printf "%.1f", b / 1e6 / (s > 0 ? s : 0.001)}')
+    [ "$cmd" = peer ] && PEER_RPS[$name]=$rps
+    ratio="-"
+    [ -n "${PEER_RPS[$name]:-}" ] && ratio=$(awk -v a="$rps" -v b="${PEER_RPS[$name]}" 'BEGIN{printf "%.2fx", a / b}')
+    printf '%-18s %-26s %10s %9s %9.0f %8s\n' "$name" "$cmd (${rows} rows)" "$rps" "$mbs" "$(awk -v k="$rss" 'BEGIN{print k/1024}')" "$ratio"
+  done
+done
+echo "(median of $REPS; MB/s over the input MCAP bytes; ratio = rows/s over the peer's on the same input;"
+echo " our episodes have no peer run: the peer cannot read RawImage / our topics. Compare ours-* rows/s with"
+echo " peer-default-* rows/s for the 'on our episodes' target. binary: $BIN)"
