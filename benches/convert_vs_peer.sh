@@ -52,7 +52,8 @@ timed() {  # out_dir log cmd...
   echo "$wall $rss"
 }
 rows_of() {  # dataset dir -> rows (sum over parquet files)
-  "$PY" -c "import pyarrow.dataset as d,sys; print(d.dataset(sys.argv[1], format='parquet').count_rows())" "$1"
+  local dir="$1"; [ -d "$1/data" ] && dir="$1/data"   # ours: frames under data/, metadata beside them
+  "$PY" -c "import pyarrow.dataset as d,sys; print(d.dataset(sys.argv[1], format='parquet').count_rows())" "$dir"
 }
 median() { sort -g | awk '{a[NR]=$1} END{print a[int((NR+1)/2)]}'; }
 
