@@ -107,7 +107,9 @@ pub enum DatasetError {
         stats: usize,
         data: usize,
     },
-    #[error("the loader needs a batch size ≥ 1 and a buffer ≥ 1 row (batch {batch_size}, buffer {buffer_rows})")]
+    #[error(
+        "the loader needs a batch size ≥ 1 and a buffer ≥ 1 row (batch {batch_size}, buffer {buffer_rows})"
+    )]
     BadLoaderConfig {
         batch_size: usize,
         buffer_rows: usize,

@@ -52,7 +52,11 @@ pub struct ShuffleLoader {
 }
 
 impl ShuffleLoader {
-    pub fn new(ds: &Dataset, split: Split, cfg: LoaderConfig) -> Result<ShuffleLoader, DatasetError> {
+    pub fn new(
+        ds: &Dataset,
+        split: Split,
+        cfg: LoaderConfig,
+    ) -> Result<ShuffleLoader, DatasetError> {
         cfg.validate()?;
         Ok(ShuffleLoader {
             positions: ds.split_positions(split),
@@ -66,7 +70,11 @@ impl ShuffleLoader {
     #[must_use]
     pub fn batches_per_epoch(&self) -> usize {
         let (n, b) = (self.rows as usize, self.cfg.batch_size);
-        if self.cfg.drop_last { n / b } else { n.div_ceil(b) }
+        if self.cfg.drop_last {
+            n / b
+        } else {
+            n.div_ceil(b)
+        }
     }
 
     /// The batches of epoch `epoch` (same seed and epoch → same batches).
@@ -170,7 +178,12 @@ impl Iterator for ShuffleIter {
             .collect();
         let batches: Vec<&RecordBatch> = local
             .iter()
-            .map(|&s| &self.slots[s].as_ref().expect("invariant: buffered rows live in a slot").0)
+            .map(|&s| {
+                &self.slots[s]
+                    .as_ref()
+                    .expect("invariant: buffered rows live in a slot")
+                    .0
+            })
             .collect();
         let out = arrow::compute::interleave_record_batch(&batches, &indices)
             .map_err(arrow_err(self.ds.root(), None));

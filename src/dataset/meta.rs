@@ -348,7 +348,10 @@ pub fn hf_episodes(shards: &[(String, Split, &Shard)]) -> Result<Vec<Episode>, D
             let ep = i64_col(path, &b, cols::EPISODE_INDEX)?;
             let idx = i64_col(path, &b, cols::INDEX)?;
             let uid = if shard.schema().index_of(cols::EPISODE_UID).is_ok() {
-                str_col(&shard.read_unit(unit, &[cols::EPISODE_UID])?, cols::EPISODE_UID)
+                str_col(
+                    &shard.read_unit(unit, &[cols::EPISODE_UID])?,
+                    cols::EPISODE_UID,
+                )
             } else {
                 None
             };

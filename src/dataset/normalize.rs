@@ -103,7 +103,10 @@ mod tests {
         Stats(
             [
                 ("a".to_owned(), f(vec![1.0, 10.0], vec![2.0, 0.0])),
-                ("img".to_owned(), f(vec![0.5, 0.5, 0.0], vec![0.5, 0.25, 1.0])),
+                (
+                    "img".to_owned(),
+                    f(vec![0.5, 0.5, 0.0], vec![0.5, 0.25, 1.0]),
+                ),
             ]
             .into(),
         )
@@ -120,7 +123,11 @@ mod tests {
         let mut wrong = Array2::zeros((1, 3));
         assert!(matches!(
             n.normalize(&mut wrong),
-            Err(DatasetError::StatsShape { stats: 2, data: 3, .. })
+            Err(DatasetError::StatsShape {
+                stats: 2,
+                data: 3,
+                ..
+            })
         ));
         assert!(matches!(
             stats().normalizer("missing"),

@@ -85,7 +85,13 @@ impl Dataset {
                 });
                 f.rows += e.length;
             }
-            (profile, info, stats, episodes, files.into_values().collect())
+            (
+                profile,
+                info,
+                stats,
+                episodes,
+                files.into_values().collect(),
+            )
         } else {
             let data = meta::files_with_ext(&root.join("data"), "parquet")?;
             if data.is_empty() {

@@ -218,8 +218,8 @@ impl Shard {
                 dictionaries,
                 blocks,
             } => {
-                let mut decoder = FileDecoder::new(self.schema.clone(), *version)
-                    .with_projection(sorted.clone());
+                let mut decoder =
+                    FileDecoder::new(self.schema.clone(), *version).with_projection(sorted.clone());
                 for block in dictionaries {
                     decoder
                         .read_dictionary(block, &block_data(buffer, block))
@@ -317,7 +317,9 @@ fn ipc_footer(path: &Path, buffer: &Buffer) -> Result<Footer, DatasetError> {
     let footer = arrow::ipc::root_as_footer(&buffer[trailer_start - footer_len..trailer_start])
         .map_err(|e| bad(&format!("invalid footer: {e}")))?;
     let schema = arrow::ipc::convert::try_fb_to_schema(
-        footer.schema().ok_or_else(|| bad("footer without schema"))?,
+        footer
+            .schema()
+            .ok_or_else(|| bad("footer without schema"))?,
     )
     .map_err(arrow_err(path, None))?;
     let dictionaries = footer

@@ -367,10 +367,7 @@ mod tests {
         );
         let sliced = list.slice(1, 2);
         let m = float_matrix(&sliced, "x").unwrap();
-        assert_eq!(
-            m,
-            ndarray::arr2(&[[3.0, 4.0, 5.0], [6.0, 7.0, 8.0]])
-        );
+        assert_eq!(m, ndarray::arr2(&[[3.0, 4.0, 5.0], [6.0, 7.0, 8.0]]));
         let err = float_matrix(&Float32Array::from(vec![1.0]), "x").unwrap_err();
         assert!(matches!(err, DatasetError::ColumnType { .. }));
     }

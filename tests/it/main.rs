@@ -2,5 +2,6 @@
 
 mod common;
 mod conformance;
+mod dataset;
 mod generate;
 mod inspect;
