@@ -127,12 +127,11 @@ impl ShuffleIter {
             if n == 0 {
                 continue;
             }
-            let slot = match self.slots.iter().position(Option::is_none) {
-                Some(free) => free,
-                None => {
-                    self.slots.push(None);
-                    self.slots.len() - 1
-                }
+            let slot = if let Some(free) = self.slots.iter().position(Option::is_none) {
+                free
+            } else {
+                self.slots.push(None);
+                self.slots.len() - 1
             };
             self.slots[slot] = Some((batch, n));
             self.buffer.extend((0..n).map(|r| (slot, r)));

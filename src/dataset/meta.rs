@@ -442,7 +442,7 @@ mod tests {
         assert_eq!(s.0["observation.image"].mean, vec![0.5, 0.25, 1.0]);
         assert_eq!(s.0["observation.image"].count, 7);
         assert_eq!(s.0["action"].std, vec![3.0, 4.0]);
-        fs_err::write(&p, r#"{"action": {"mean": [1]}}"#).unwrap();
+        fs_err::write(&p, r#"{"action": {"mean": [1], "count": [2]}}"#).unwrap();
         let err = read_stats(&p).unwrap_err().to_string();
         assert!(err.contains("action.std"), "{err}");
     }

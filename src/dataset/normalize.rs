@@ -88,6 +88,10 @@ impl Normalizer {
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::float_cmp,
+    reason = "small integers and powers of two are exact in f32"
+)]
 mod tests {
     use super::super::meta::FeatureStats;
     use super::*;

@@ -199,17 +199,16 @@ impl Shard {
                 let batches = reader
                     .collect::<Result<Vec<_>, _>>()
                     .map_err(arrow_err(path, Some(unit)))?;
-                match batches.len() {
-                    1 => batches.into_iter().next().expect("invariant: one batch"),
-                    _ => {
-                        let schema = Arc::new(
-                            self.schema
-                                .project(&sorted)
-                                .map_err(arrow_err(path, Some(unit)))?,
-                        );
-                        arrow::compute::concat_batches(&schema, &batches)
-                            .map_err(arrow_err(path, Some(unit)))?
-                    }
+                if batches.len() == 1 {
+                    batches.into_iter().next().expect("invariant: one batch")
+                } else {
+                    let schema = Arc::new(
+                        self.schema
+                            .project(&sorted)
+                            .map_err(arrow_err(path, Some(unit)))?,
+                    );
+                    arrow::compute::concat_batches(&schema, &batches)
+                        .map_err(arrow_err(path, Some(unit)))?
                 }
             }
             Body::Ipc {

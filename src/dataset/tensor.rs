@@ -171,12 +171,12 @@ fn decode_into(
         match scale {
             ImageScale::Full => {
                 let plane = w * h;
-                let (r, rest) = out.split_at_mut(plane);
-                let (g, b) = rest.split_at_mut(plane);
-                for (i, p) in rgb.chunks_exact(3).enumerate() {
-                    r[i] = f32::from(p[0]) / 255.0;
-                    g[i] = f32::from(p[1]) / 255.0;
-                    b[i] = f32::from(p[2]) / 255.0;
+                let (red, rest) = out.split_at_mut(plane);
+                let (green, blue) = rest.split_at_mut(plane);
+                for (i, px) in rgb.chunks_exact(3).enumerate() {
+                    red[i] = f32::from(px[0]) / 255.0;
+                    green[i] = f32::from(px[1]) / 255.0;
+                    blue[i] = f32::from(px[2]) / 255.0;
                 }
             }
             ImageScale::Half => {
@@ -261,6 +261,10 @@ pub fn images_nchw(
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::float_cmp,
+    reason = "the expected values are computed by the same expression as the decoder's"
+)]
 mod tests {
     use std::sync::Arc;
 

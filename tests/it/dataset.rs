@@ -276,8 +276,8 @@ fn images_decode_to_the_source_frame() {
             }
         }
     }
-    assert_eq!(
-        max_err, 0.0,
+    assert!(
+        max_err <= 0.0,
         "PNG is lossless: the frame must match the RawImage"
     );
     // 2×2 area average of the same frame.
@@ -455,11 +455,11 @@ fn broken_datasets_are_refused_with_the_file() {
         )
     };
     let e = broken("info", &|r| {
-        std::fs::write(r.join("meta/info.json"), "{").unwrap()
+        std::fs::write(r.join("meta/info.json"), "{").unwrap();
     });
     assert!(e.contains("meta/info.json"), "{e}");
     let e = broken("missing", &|r| {
-        std::fs::remove_file(r.join("data/chunk-000/file-001.parquet")).unwrap()
+        std::fs::remove_file(r.join("data/chunk-000/file-001.parquet")).unwrap();
     });
     assert!(
         e.contains("data/chunk-000/file-001.parquet") && e.contains("episode"),
@@ -476,7 +476,7 @@ fn broken_datasets_are_refused_with_the_file() {
             r.join("meta/stats.json"),
             r#"{"action": {"mean": [1], "count": [3]}}"#,
         )
-        .unwrap()
+        .unwrap();
     });
     assert!(e.contains("stats.json") && e.contains("action.std"), "{e}");
 }
