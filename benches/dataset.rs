@@ -16,7 +16,7 @@ use snakefarm::schema::dataset as cols;
 use snakefarm::sim::farm::{self, GenerateConfig, Shard};
 
 const EPISODES: usize = 4;
-const FRAMES: u64 = 250;
+const FRAMES: u64 = 300;
 const BATCH: usize = 256;
 
 /// Generates and converts a 128² dataset into `dir/ds`.
@@ -63,11 +63,11 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .unwrap()
 }
 
-/// A stand-in for a training step: a few passes over the images (≈ the cost of decoding them).
+/// A stand-in for a training step: two passes over the images (about the cost of decoding them on one thread).
 fn compute(t: &Tensors) -> f32 {
     let images = t.images.as_ref().unwrap();
     let mut acc = 0f32;
-    for _ in 0..12 {
+    for _ in 0..2 {
         acc += images.iter().map(|v| v * v).sum::<f32>();
     }
     acc
