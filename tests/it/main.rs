@@ -3,6 +3,7 @@
 mod common;
 mod conformance;
 mod convert;
+mod dataset;
 mod generate;
 mod inspect;
 mod train;
