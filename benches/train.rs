@@ -5,7 +5,9 @@
 //! `RESULT {json}` line. Under `--test` every measurement runs a single step.
 //!
 //! `cargo bench --profile dev --bench train` (the dev profile is opt-level 3). `BENCH_THREADS` overrides the 2
-//! threads.
+//! threads, `BENCH_TIMED` the 30 timed batches. Each peer-style line also gives the CPU time per sample (all threads' on-CPU time from
+//! `/proc/self/task/*/schedstat`), which a shared machine does not inflate the way it inflates wall time.
+//! `BENCH_PEER_ONLY=1` stops after the peer-style lines (no criterion groups).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -20,7 +22,10 @@ use snakefarm::train::model::{Autoencoder, ModelConfig};
 const BATCH: usize = 64;
 
 /// `n` scenes like the peer's `--synthetic`: dark border, grey floor, a chain of 12 coloured discs.
-#[allow(clippy::many_single_char_names, reason = "drawing code: x, y, k, r, b are the usual names")]
+#[allow(
+    clippy::many_single_char_names,
+    reason = "drawing code: x, y, k, r, b are the usual names"
+)]
 fn scenes(n: usize, size: usize, seed: u64) -> Array4<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = Array4::zeros((n, 3, size, size));
@@ -91,6 +96,16 @@ impl Setup {
     }
 }
 
+/// On-CPU time of every thread of this process so far, in seconds (Linux; `None` elsewhere).
+fn process_cpu_s() -> Option<f64> {
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        ns += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -122,6 +137,7 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
     for _ in 0..warmup {
         black_box(setup.step());
     }
+    let cpu0 = process_cpu_s();
     let mut times: Vec<f64> = (0..timed)
         .map(|_| {
             let t = Instant::now();
@@ -129,6 +145,9 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
             t.elapsed().as_secs_f64()
         })
         .collect();
+    let cpu_per_sample_ms = cpu0
+        .zip(process_cpu_s())
+        .map_or(f64::NAN, |(a, b)| (b - a) * 1e3 / (timed * BATCH) as f64);
     let (min, max, sum) = (
         times.iter().copied().fold(f64::INFINITY, f64::min),
         times.iter().copied().fold(0.0, f64::max),
@@ -146,10 +165,14 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
         3.0 * 2.0 * macs as f64 * rate / 1e9,
     );
     println!(
+        "    CPU time: {cpu_per_sample_ms:.3} ms per sample over all threads ({:.1} samples per CPU-second)",
+        1e3 / cpu_per_sample_ms
+    );
+    println!(
         "RESULT {}",
         serde_json::json!({"model": setup.name, "threads": threads, "batch": BATCH, "params": params, "macs_fwd": macs,
             "a_preloaded": {"samples_per_s": rate, "median_batch_s": med, "batch_s_min": min, "batch_s_max": max,
-            "samples_per_s_mean": BATCH as f64 * timed as f64 / sum}})
+            "samples_per_s_mean": BATCH as f64 * timed as f64 / sum, "cpu_ms_per_sample": cpu_per_sample_ms}})
     );
 }
 
@@ -171,8 +194,15 @@ fn main() {
         ]
     });
     for setup in &mut setups {
-        let (warmup, timed) = if test_mode { (0, 1) } else { (5, 30) };
+        let timed = std::env::var("BENCH_TIMED")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(30);
+        let (warmup, timed) = if test_mode { (0, 1) } else { (5, timed) };
         pool.install(|| peer_style(setup, threads, warmup, timed));
+    }
+    if std::env::var_os("BENCH_PEER_ONLY").is_some() {
+        return;
     }
     let mut criterion = Criterion::default().configure_from_args();
     if !test_mode {

@@ -1,5 +1,4 @@
-//! train: 4×4 stride-2 convolution and transposed convolution as im2col + GEMM (matrixmultiply through
-//! ndarray), parallel over fixed blocks of samples on the caller's rayon pool. Reads and writes channel-major
+//! train: 4×4 stride-2 convolution and transposed convolution as im2col + GEMM ([`super::gemm`]), parallel over fixed blocks of samples on the caller's rayon pool. Reads and writes channel-major
 //! activations `C × [B·H·W]`; accumulates weight gradients.
 //!
 //! The batch is cut into at most [`MAX_TASKS`] blocks whose number depends only on the batch and the layer (never
@@ -7,11 +6,11 @@
 //! whatever `--jobs` is. Inside a block, samples go through the GEMM a few at a time so that the column matrix
 //! stays in cache; column buffers and per-block gradients live in the layer and are reused every step.
 
-use ndarray::linalg::general_mat_mul;
 use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis, s};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use super::gemm::{gemm_nn, gemm_nt};
 use super::im2col::{TAPS, col2im, im2col};
 use super::param::Param;
 
@@ -135,7 +134,7 @@ impl Conv2d {
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
                 let mut ys = yb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
-                general_mat_mul(1.0, &weight, &cols, 0.0, &mut ys);
+                gemm_nn(&weight, &cols.view(), &mut ys, false);
             }
         });
     }
@@ -174,9 +173,9 @@ impl Conv2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
-                general_mat_mul(1.0, &dys, &cols.t(), 1.0, &mut block.dw);
+                gemm_nt(&dys, &cols.view(), &mut block.dw.view_mut(), true);
                 if let Some(dxb) = dxb.as_mut() {
-                    general_mat_mul(1.0, &weight.t(), &dys, 0.0, &mut cols);
+                    gemm_nn(&weight.t(), &dys, &mut cols, false);
                     let mut dxs = dxb.slice_mut(s![.., s0 * hw..(s0 + nb) * hw]);
                     col2im(&cols.view(), nb, h, w, &mut dxs);
                 }
@@ -268,7 +267,7 @@ impl ConvTranspose2d {
                 let mut cols =
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
-                general_mat_mul(1.0, &weight.t(), &xs, 0.0, &mut cols);
+                gemm_nn(&weight.t(), &xs, &mut cols, false);
                 let mut ys = yb.slice_mut(s![.., s0 * bh * bw..(s0 + nb) * bh * bw]);
                 col2im(&cols.view(), nb, bh, bw, &mut ys);
             }
@@ -312,9 +311,9 @@ impl ConvTranspose2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&dys, nb, bh, bw, &mut cols);
-                general_mat_mul(1.0, &xs, &cols.t(), 1.0, &mut block.dw);
+                gemm_nt(&xs, &cols.view(), &mut block.dw.view_mut(), true);
                 let mut dxs = dxb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
-                general_mat_mul(1.0, &weight, &cols, 0.0, &mut dxs);
+                gemm_nn(&weight, &cols.view(), &mut dxs, false);
             }
             if with_bias {
                 let dyb = dy.slice(s![.., first * bh * bw..(first + count) * bh * bw]);

@@ -4,6 +4,7 @@
 //!
 //! | module | what |
 //! |---|---|
+//! | [`gemm`] | the two f32 matrix products of the convolutions, with run-time CPU dispatch |
 //! | [`im2col`] | the 4×4 / stride-2 / pad-1 gather and its adjoint |
 //! | [`conv`], [`norm`], [`linear`], [`param`] | layers with forward and backward passes |
 //! | [`model`] | the autoencoder (the PyTorch peer's network, same state-dict names) |
@@ -36,6 +37,7 @@ pub mod data;
 pub mod eval;
 pub mod experiment;
 pub mod fit;
+pub mod gemm;
 pub mod im2col;
 pub mod linalg;
 pub mod linear;
