@@ -17,9 +17,11 @@ use snakefarm::sim::farm::{self, GenerateConfig, Shard};
 const FRAMES: u64 = 600;
 
 fn config(width_px: u32) -> GenerateConfig {
-    let mut config = GenerateConfig::default();
-    config.episodes = 1;
-    config.frames_per_episode = FRAMES;
+    let mut config = GenerateConfig {
+        episodes: 1,
+        frames_per_episode: FRAMES,
+        ..GenerateConfig::default()
+    };
     config.sim.camera.width_px = width_px;
     config.sim.camera.height_px = width_px;
     config

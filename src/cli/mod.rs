@@ -1,6 +1,9 @@
 //! Command line: one file per verb, each with its clap `Args` and a `run` that turns them into a validated
 //! library config and calls the library. Only the binary sees this module.
 
+// Each verb's `run` consumes its parsed arguments once; taking them by value is the natural signature.
+#![allow(clippy::needless_pass_by_value)]
+
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
@@ -102,8 +105,8 @@ impl Outcome {
 
 /// An error in the user's arguments or config (exit code 2), as opposed to a failure while working.
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct UsageError(#[source] pub anyhow::Error);
+#[error(transparent)]
+pub struct UsageError(pub anyhow::Error);
 
 /// Wraps an error as a usage error (exit code 2).
 pub fn usage(err: impl Into<anyhow::Error>) -> anyhow::Error {

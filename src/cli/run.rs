@@ -142,7 +142,8 @@ fn stage(global: &GlobalArgs, args: &[&std::ffi::OsStr]) -> anyhow::Result<Outco
         .collect::<Vec<_>>()
         .join(" ");
     tracing::info!("$ {line}");
-    let cli = Cli::try_parse_from(&argv).expect("invariant: the pipeline's own command lines parse");
+    let cli =
+        Cli::try_parse_from(&argv).expect("invariant: the pipeline's own command lines parse");
     super::run(cli).with_context(|| format!("stage failed: {line}"))
 }
 

@@ -34,7 +34,7 @@ fn generate(out: &Path, extra: &[&str]) -> std::process::Output {
 fn mcap_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     files(dir)
         .into_iter()
-        .filter(|(name, _)| name.ends_with(".mcap"))
+        .filter(|(name, _)| Path::new(name).extension().is_some_and(|e| e == "mcap"))
         .collect()
 }
 
