@@ -56,7 +56,7 @@ impl Default for McapOptions {
     fn default() -> Self {
         Self {
             image_encoding: ImageEncoding::Raw,
-            zstd_level: 3,
+            zstd_level: 1,
             chunk_size_bytes: 1024 * 1024,
         }
     }
