@@ -88,6 +88,29 @@ fn open(cache: &mut HashMap<PathBuf, Opened>, path: &Path) -> Result<(), Convert
     Ok(())
 }
 
+/// Frames per split, episodes per split (keyed by split name) and total frames of placed episodes.
+#[must_use]
+pub fn split_totals(
+    placed: &[PlacedEpisode],
+) -> (
+    std::collections::BTreeMap<String, u64>,
+    std::collections::BTreeMap<String, u64>,
+    u64,
+) {
+    let mut frames_per_split = std::collections::BTreeMap::new();
+    let mut episodes_per_split = std::collections::BTreeMap::new();
+    for e in placed {
+        *frames_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += e.length as u64;
+        *episodes_per_split
+            .entry(e.split.as_str().to_owned())
+            .or_insert(0) += 1;
+    }
+    let frames = placed.iter().map(|e| e.length as u64).sum();
+    (frames_per_split, episodes_per_split, frames)
+}
+
 /// Writes `episodes` (already in dataset order: train first) under `root/data/`.
 pub fn write_data(
     root: &Path,

@@ -317,17 +317,7 @@ fn merge_into(
         counts.add(&ds.manifest.counts);
         damaged_inputs.extend(ds.manifest.damaged_inputs.iter().cloned());
     }
-    let mut frames_per_split = BTreeMap::new();
-    let mut episodes_per_split = BTreeMap::new();
-    for e in &placed {
-        *frames_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += e.length as u64;
-        *episodes_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += 1;
-    }
-    let frames: u64 = placed.iter().map(|e| e.length as u64).sum();
+    let (frames_per_split, episodes_per_split, frames) = super::assemble::split_totals(&placed);
     let manifest = Manifest {
         snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
         profile: first.profile,

@@ -191,21 +191,11 @@ fn convert_into(
     for o in &outputs {
         counts.add(&o.counts);
     }
-    let mut frames_per_split = BTreeMap::new();
-    let mut episodes_per_split = BTreeMap::new();
-    for e in &placed {
-        *frames_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += e.length as u64;
-        *episodes_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += 1;
-    }
+    let (frames_per_split, episodes_per_split, frames) = super::assemble::split_totals(&placed);
     let damaged_inputs: Vec<(String, Damage)> = outputs
         .iter()
         .filter_map(|o| o.damage.clone().map(|d| (o.path.display().to_string(), d)))
         .collect();
-    let frames: u64 = placed.iter().map(|e| e.length as u64).sum();
     let manifest = Manifest {
         snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
         profile: cfg.profile,
