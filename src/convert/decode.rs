@@ -457,23 +457,17 @@ fn compressed_image(
 }
 
 fn pose2_typed(p: &messages::Pose) -> Pose2 {
-    let pos = p.position.unwrap_or_default();
-    let q = p.orientation.unwrap_or(Quaternion {
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-        w: 1.0,
-    });
-    Pose2 {
-        x_m: pos.x,
-        y_m: pos.y,
-        yaw_rad: messages::yaw_from_quaternion(&q),
-    }
+    pose2_from(p.position, p.orientation)
 }
 
 fn transform_typed(t: &foxglove::messages::FrameTransform) -> Pose2 {
-    let pos = t.translation.unwrap_or_default();
-    let q = t.rotation.unwrap_or(Quaternion {
+    pose2_from(t.translation, t.rotation)
+}
+
+/// A planar pose from a translation and a rotation, each possibly absent (origin, identity).
+fn pose2_from(position: Option<messages::Vector3>, orientation: Option<Quaternion>) -> Pose2 {
+    let pos = position.unwrap_or_default();
+    let q = orientation.unwrap_or(Quaternion {
         x: 0.0,
         y: 0.0,
         z: 0.0,
