@@ -52,6 +52,15 @@ pub struct TrainArgs {
     /// Frames of each split used for the per-epoch reconstruction MSE (0: all).
     #[arg(long, default_value_t = 2000)]
     pub eval_frames: usize,
+    /// Extra weight of the robot's pixels in the training loss: a pixel's squared error counts
+    /// 1 + W·(its largest colour difference from the empty arena, the per-pixel median of training frames).
+    /// The robot covers under 1 % of the frame; with plain MSE (0) the network learns the floor and loses it.
+    #[arg(long, default_value_t = 50.0)]
+    pub foreground_weight: f32,
+    /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), so that where the
+    /// robot is becomes code values that vary linearly with its position.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub coord_channels: bool,
 }
 
 /// The dataset's frame rate from `meta/info.json` (20 when absent).
@@ -73,7 +82,10 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     }
     let config = TrainConfig {
         fit: FitConfig {
-            model: ModelConfig::for_image_size(args.image_size, args.latent),
+            model: ModelConfig {
+                coord_channels: args.coord_channels,
+                ..ModelConfig::for_image_size(args.image_size, args.latent)
+            },
             adam: AdamConfig {
                 lr: args.lr,
                 ..AdamConfig::default()
@@ -82,6 +94,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             batch_size: args.batch_size,
             seed: args.seed,
             eval_frames: args.eval_frames,
+            foreground_weight: args.foreground_weight,
         },
         predictor: PredictorConfig {
             seed: args.seed,

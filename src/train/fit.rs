@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use ndarray::Array4;
+use ndarray::{Array3, Array4, s};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
 use super::checkpoint::{self, CheckpointError};
-use super::model::{Autoencoder, IMAGE_CHANNELS, ModelConfig, ModelConfigError};
+use super::model::{Autoencoder, IMAGE_CHANNELS, LossWeighting, ModelConfig, ModelConfigError};
 
 /// Frames a trainer can draw batches from: NCHW floats in [0, 1] at the model's input size.
 pub trait ImageSource: Sync {
@@ -41,6 +41,32 @@ pub struct FitConfig {
     pub seed: u64,
     /// Frames of each split used for the per-epoch reconstruction MSE (the first ones, in order).
     pub eval_frames: usize,
+    /// Weight of the robot's pixels in the training loss (see [`LossWeighting`]; 0 = plain MSE). The
+    /// background is the per-pixel median of [`BACKGROUND_FRAMES`] training frames.
+    #[serde(default)]
+    pub foreground_weight: f32,
+}
+
+/// Training frames (evenly spaced) whose per-pixel median is the static background.
+pub const BACKGROUND_FRAMES: usize = 255;
+
+/// The per-pixel median of up to [`BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
+/// With a fixed camera and a robot that moves, that is the empty arena.
+#[must_use]
+pub fn background(source: &dyn ImageSource, size: usize) -> Array3<f32> {
+    let n = source.len().min(BACKGROUND_FRAMES).max(1);
+    let idx: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
+    let mut frames = Array4::zeros((n, IMAGE_CHANNELS, size, size));
+    source.fill(&idx, &mut frames);
+    let mut out = Array3::zeros((IMAGE_CHANNELS, size, size));
+    let mut column = Vec::with_capacity(n);
+    for ((c, y, x), v) in out.indexed_iter_mut() {
+        column.clear();
+        column.extend(frames.slice(s![.., c, y, x]).iter().copied());
+        column.sort_unstable_by(f32::total_cmp);
+        *v = column[n / 2];
+    }
+    out
 }
 
 impl FitConfig {
@@ -170,6 +196,12 @@ impl Trainer {
             });
         }
         let batches = train.len() / bs;
+        if self.config.foreground_weight > 0.0 && self.history.len() < self.config.epochs {
+            self.model.set_loss_weighting(Some(LossWeighting {
+                background: background(train, self.config.model.image_size),
+                foreground_weight: self.config.foreground_weight,
+            }));
+        }
         while self.history.len() < self.config.epochs {
             let epoch = self.history.len() + 1;
             on_event(FitEvent::EpochStart { epoch, batches });

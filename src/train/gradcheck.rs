@@ -2,13 +2,13 @@
 //! Each check compares the analytic directional derivative ⟨∇L, d⟩ with (L(θ + εd) − L(θ − εd)) / 2ε for a
 //! random direction d, and a few single coordinates, with L = ⟨layer(x), r⟩ for a random r.
 
-use ndarray::{Array2, Array4};
+use ndarray::{Array2, Array3, Array4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::linear::Linear;
-use super::model::{Autoencoder, ModelConfig};
+use super::model::{Autoencoder, LossWeighting, ModelConfig};
 use super::norm::BnLeaky;
 
 fn random(shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<f32> {
@@ -200,14 +200,34 @@ fn linear_gradients_match_finite_differences() {
 
 #[test]
 fn whole_network_gradient_matches_finite_differences() {
+    network_gradient_check(None);
+}
+
+#[test]
+fn foreground_weighted_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let background = Array3::from_shape_fn((3, 8, 8), |_| rng.random_range(0.0..1.0f32));
+    network_gradient_check(Some(LossWeighting {
+        background,
+        foreground_weight: 20.0,
+    }));
+}
+
+fn network_gradient_check(weighting: Option<LossWeighting>) {
     let config = ModelConfig {
         image_size: 8,
         widths: vec![3, 4, 2],
         latent: 3,
+        coord_channels: weighting.is_some(),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    model.set_loss_weighting(weighting);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let images = Array4::from_shape_fn((4, 3, 8, 8), |_| rng.random_range(0.0..1.0f32));
+    let objective = |model: &mut Autoencoder| {
+        model.train_step(&images.view());
+        model.last_objective()
+    };
     model.train_step(&images.view());
     let grads: Vec<Array2<f32>> = model.params_mut().iter().map(|p| p.grad.clone()).collect();
     // Along the normalised gradient the directional derivative is ‖∇L‖, with no cancellation between tensors
@@ -221,7 +241,7 @@ fn whole_network_gradient_matches_finite_differences() {
         for ((p, v), d) in model.params_mut().into_iter().zip(&values).zip(&dirs) {
             p.value = v + &(d * (sign * small));
         }
-        model.train_step(&images.view())
+        objective(model)
     };
     let (lp, lm) = (at(1.0, &mut model), at(-1.0, &mut model));
     let directional = (analytic, lp, lm);
@@ -236,7 +256,7 @@ fn whole_network_gradient_matches_finite_differences() {
                     p.value[[r, c]] += delta;
                 }
             }
-            model.train_step(&images.view())
+            objective(model)
         };
         let (lp, lm) = (eval(eps, &mut model), eval(-eps, &mut model));
         let numeric = (lp - lm) / (2.0 * f64::from(eps));

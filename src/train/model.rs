@@ -31,6 +31,11 @@ pub struct ModelConfig {
     pub widths: Vec<usize>,
     /// Size of the code (the paper's N = 25).
     pub latent: usize,
+    /// Two constant input planes with each pixel's x and y in [−1, 1] next to the colour channels
+    /// ("CoordConv", Liu et al. 2018): convolutions are translation-equivariant, and these planes let the
+    /// encoder turn *where* the robot is into code values that vary linearly with its position.
+    #[serde(default)]
+    pub coord_channels: bool,
 }
 
 /// A model shape that cannot be built.
@@ -52,6 +57,7 @@ impl ModelConfig {
             image_size: 128,
             widths: vec![16, 32, 32, 64, 64, 128, 128],
             latent,
+            coord_channels: false,
         }
     }
 
@@ -62,6 +68,7 @@ impl ModelConfig {
             image_size: 64,
             widths: vec![16, 32, 32, 64, 64, 128],
             latent,
+            coord_channels: false,
         }
     }
 
@@ -94,6 +101,12 @@ impl ModelConfig {
             });
         }
         Ok(())
+    }
+
+    /// Channels the encoder sees: the three colours, plus the coordinate planes when asked.
+    #[must_use]
+    pub fn input_channels(&self) -> usize {
+        IMAGE_CHANNELS + if self.coord_channels { 2 } else { 0 }
     }
 
     /// Side of the innermost grid.
@@ -139,6 +152,22 @@ struct Buffers {
     /// Sigmoid output; its gradient buffer holds ∂L/∂logit.
     y: Array2<f32>,
     dy: Array2<f32>,
+    /// Per-pixel loss weight `[B·H·W]` (all ones without a [`LossWeighting`]).
+    weight: Vec<f32>,
+    /// The last pass's weighted squared error.
+    objective: f64,
+}
+
+/// Foreground-weighted reconstruction loss: the camera is fixed, so the static `background` (e.g. the per-pixel
+/// median of training frames) is known, and a pixel's squared error is weighted by
+/// `1 + foreground_weight · max_c |x_c − background_c|`. The robot covers well under 1 % of the frame; with plain
+/// MSE the network learns the floor and blurs the robot away, which is exactly what the representation must
+/// not lose. Reported losses stay plain MSE; only the gradient is weighted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LossWeighting {
+    /// `[3, H, W]` in [0, 1].
+    pub background: ndarray::Array3<f32>,
+    pub foreground_weight: f32,
 }
 
 /// The autoencoder: parameters, BatchNorm statistics and reusable buffers.
@@ -152,6 +181,7 @@ pub struct Autoencoder {
     dec_bn0: BnLeaky,
     dec_conv: Vec<ConvTranspose2d>,
     dec_bn: Vec<BnLeaky>,
+    weighting: Option<LossWeighting>,
     buffers: Option<Buffers>,
 }
 
@@ -212,7 +242,7 @@ impl Autoencoder {
     pub fn new(config: &ModelConfig, seed: u64) -> Result<Self, ModelConfigError> {
         config.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let (mut cin, mut side) = (IMAGE_CHANNELS, config.image_size);
+        let (mut cin, mut side) = (config.input_channels(), config.image_size);
         let (mut enc_conv, mut enc_bn) = (Vec::new(), Vec::new());
         for &c in &config.widths {
             enc_conv.push(Conv2d::new(cin, c, side, side, &mut rng));
@@ -245,6 +275,7 @@ impl Autoencoder {
             dec_bn0,
             dec_conv,
             dec_bn,
+            weighting: None,
             buffers: None,
         })
     }
@@ -449,9 +480,19 @@ impl Autoencoder {
                 dec.push(Level::new(conv.cout, batch * 4 * conv.h * conv.w));
             }
             let pixels = batch * size * size;
+            let mut x = Array2::zeros((self.config.input_channels(), pixels));
+            if self.config.coord_channels {
+                // Constant planes: written once per buffer, never touched by `load`.
+                let coord = |i: usize| (2 * i + 1) as f32 / size as f32 - 1.0;
+                for p in 0..pixels {
+                    let (row, col) = ((p / size) % size, p % size);
+                    x[[IMAGE_CHANNELS, p]] = coord(col);
+                    x[[IMAGE_CHANNELS + 1, p]] = -coord(row);
+                }
+            }
             self.buffers = Some(Buffers {
                 batch,
-                x: Array2::zeros((IMAGE_CHANNELS, pixels)),
+                x,
                 enc,
                 feat: Array2::zeros((self.enc_fc.inputs, batch)),
                 dfeat: Array2::zeros((self.enc_fc.inputs, batch)),
@@ -462,6 +503,8 @@ impl Autoencoder {
                 dec,
                 y: Array2::zeros((IMAGE_CHANNELS, pixels)),
                 dy: Array2::zeros((IMAGE_CHANNELS, pixels)),
+                weight: vec![1.0; pixels],
+                objective: f64::NAN,
             });
         }
         self.buffers.as_mut().expect("invariant: just made")
@@ -479,7 +522,8 @@ impl Autoencoder {
             ),
             "input shape"
         );
-        let buf = self.buffers(batch);
+        self.buffers(batch);
+        let buf = self.buffers.as_mut().expect("invariant: just made");
         for ch in 0..c {
             let mut row = buf.x.row_mut(ch);
             let dst = row.as_slice_mut().expect("invariant: rows are contiguous");
@@ -489,6 +533,40 @@ impl Autoencoder {
                 }
             }
         }
+        if let Some(lw) = &self.weighting {
+            let hw = h * w;
+            let bg = lw.background.as_slice().expect("invariant: standard layout");
+            let x = &buf.x;
+            buf.weight
+                .par_chunks_mut(hw)
+                .enumerate()
+                .for_each(|(b, wb)| {
+                    for (p, wv) in wb.iter_mut().enumerate() {
+                        let mut d = 0.0f32;
+                        for ch in 0..c {
+                            d = d.max((x[[ch, b * hw + p]] - bg[ch * hw + p]).abs());
+                        }
+                        *wv = 1.0 + lw.foreground_weight * d;
+                    }
+                });
+        }
+    }
+
+    /// Sets (or clears) the foreground weighting of the training loss.
+    ///
+    /// # Panics
+    /// When the background's shape is not `[3, image_size, image_size]`.
+    pub fn set_loss_weighting(&mut self, weighting: Option<LossWeighting>) {
+        if let Some(lw) = &weighting {
+            let s = self.config.image_size;
+            assert_eq!(lw.background.dim(), (IMAGE_CHANNELS, s, s), "background shape");
+        }
+        if weighting.is_none() {
+            if let Some(buf) = self.buffers.as_mut() {
+                buf.weight.fill(1.0);
+            }
+        }
+        self.weighting = weighting;
     }
 
     /// Runs the network on the loaded input; `train` selects batch statistics (and updates the running ones).
@@ -541,33 +619,51 @@ impl Autoencoder {
             .for_each(|c| c.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())));
     }
 
-    /// MSE of the current output against the input, and ∂L/∂logit into `dy` when `grad`.
+    /// MSE of the current output against the input, and ∂L/∂logit of the (weighted, see [`LossWeighting`])
+    /// squared error into `dy` when `grad`.
     fn loss(&mut self, grad: bool) -> f64 {
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
         let n = buf.y.len() as f64;
         let scale = (2.0 / n) as f32;
-        let (x, y) = (
-            buf.x.as_slice().expect("contiguous"),
-            buf.y.as_slice().expect("contiguous"),
-        );
-        let dy = buf.dy.as_slice_mut().expect("contiguous");
-        let partial: Vec<f64> = x
-            .par_chunks(CHUNK)
-            .zip(y.par_chunks(CHUNK))
-            .zip(dy.par_chunks_mut(CHUNK))
-            .map(|((xc, yc), dc)| {
-                let mut sum = 0.0f64;
-                for ((&xv, &yv), d) in xc.iter().zip(yc).zip(dc.iter_mut()) {
-                    let e = yv - xv;
-                    sum += f64::from(e * e);
-                    if grad {
-                        *d = scale * e * yv * (1.0 - yv);
+        let weight = &buf.weight;
+        let (mut total, mut total_weighted) = (0.0, 0.0);
+        for ch in 0..IMAGE_CHANNELS {
+            let (x, y) = (
+                buf.x.row(ch).to_slice().expect("contiguous"),
+                buf.y.row(ch).to_slice().expect("contiguous"),
+            );
+            let mut dy_row = buf.dy.row_mut(ch);
+            let dy = dy_row.as_slice_mut().expect("contiguous");
+            let partial: Vec<(f64, f64)> = x
+                .par_chunks(CHUNK)
+                .zip(y.par_chunks(CHUNK))
+                .zip(dy.par_chunks_mut(CHUNK))
+                .zip(weight.par_chunks(CHUNK))
+                .map(|(((xc, yc), dc), wc)| {
+                    let (mut sum, mut weighted) = (0.0f64, 0.0f64);
+                    for (((&xv, &yv), d), &wv) in xc.iter().zip(yc).zip(dc.iter_mut()).zip(wc) {
+                        let e = yv - xv;
+                        sum += f64::from(e * e);
+                        weighted += f64::from(wv * e * e);
+                        if grad {
+                            *d = scale * wv * e * yv * (1.0 - yv);
+                        }
                     }
-                }
-                sum
-            })
-            .collect();
-        partial.iter().sum::<f64>() / n
+                    (sum, weighted)
+                })
+                .collect();
+            total += partial.iter().map(|p| p.0).sum::<f64>();
+            total_weighted += partial.iter().map(|p| p.1).sum::<f64>();
+        }
+        buf.objective = total_weighted / n;
+        total / n
+    }
+
+    /// The objective the last pass differentiated: the weighted squared error (equal to the MSE without a
+    /// [`LossWeighting`]).
+    #[must_use]
+    pub fn last_objective(&self) -> f64 {
+        self.buffers.as_ref().map_or(f64::NAN, |b| b.objective)
     }
 
     fn backward(&mut self) {
