@@ -6,8 +6,11 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 use clap::builder::TypedValueParser as _;
 use indicatif::ProgressBar;
+use snakefarm::convert::Split;
+use snakefarm::dataset::Dataset;
 use snakefarm::train::adam::AdamConfig;
-use snakefarm::train::data::{SplitName, load_split};
+use snakefarm::train::data::open_split;
+use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
 use snakefarm::train::fit::{FitConfig, FitEvent};
 use snakefarm::train::model::ModelConfig;
@@ -61,15 +64,10 @@ pub struct TrainArgs {
     /// robot is becomes code values that vary linearly with its position.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub coord_channels: bool,
-}
-
-/// The dataset's frame rate from `meta/info.json` (20 when absent).
-fn dataset_fps(root: &std::path::Path) -> f64 {
-    fs_err::read_to_string(root.join("meta").join("info.json"))
-        .ok()
-        .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
-        .and_then(|v| v.get("fps").and_then(serde_json::Value::as_f64))
-        .unwrap_or(20.0)
+    /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
+    /// random from the buffer). More mixes better and holds more compressed frames in memory.
+    #[arg(long, default_value_t = 8192)]
+    pub shuffle_buffer: usize,
 }
 
 #[allow(
@@ -80,6 +78,8 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if args.jobs == 0 {
         return Err(super::usage(anyhow::anyhow!("--jobs must be at least 1")));
     }
+    let dataset = Dataset::open(&args.dataset)
+        .with_context(|| format!("cannot open the dataset {}", args.dataset.display()))?;
     let config = TrainConfig {
         fit: FitConfig {
             model: ModelConfig {
@@ -101,7 +101,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             ..PredictorConfig::default()
         },
         horizons: args.horizons.clone(),
-        fps: dataset_fps(&args.dataset),
+        fps: f64::from(dataset.fps().unwrap_or(20)),
         neighbourhood_queries: 1000,
         threads: args.jobs,
     };
@@ -111,14 +111,21 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .build()
         .context("cannot start the thread pool")?;
     pool.install(|| {
-        let train =
-            load_split(&args.dataset, SplitName::Train).context("cannot read the train split")?;
-        let validation = load_split(&args.dataset, SplitName::Validation)
-            .context("cannot read the validation split")?;
+        let size = config.fit.model.image_size;
+        let train = open_split(&dataset, Split::Train, size, args.shuffle_buffer, &pool)
+            .context("cannot read the train split")?;
+        let validation = open_split(
+            &dataset,
+            Split::Validation,
+            size,
+            args.shuffle_buffer,
+            &pool,
+        )
+        .context("cannot read the validation split")?;
         tracing::info!(
-            train = train.len(),
-            validation = validation.len(),
-            "frames decoded"
+            train = train.truth.len(),
+            validation = validation.truth.len(),
+            "splits opened (images are streamed)"
         );
         let bar: RefCell<Option<ProgressBar>> = RefCell::new(None);
         let on_event = |event: FitEvent| match event {
@@ -147,8 +154,20 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
                 tracing::info!(epoch, train_loss, validation_mse, "epoch done");
             }
         };
-        let report = experiment::run(&config, &train, &validation, &args.out, &on_event)
-            .with_context(|| format!("training into {}", args.out.display()))?;
+        let report = experiment::run(
+            &config,
+            SplitInput {
+                truth: &train.truth,
+                images: &train.images,
+            },
+            SplitInput {
+                truth: &validation.truth,
+                images: &validation.images,
+            },
+            &args.out,
+            &on_event,
+        )
+        .with_context(|| format!("training into {}", args.out.display()))?;
         println!(
             "{}",
             serde_json::to_string_pretty(&report).expect("invariant: report serialises")

@@ -323,14 +323,46 @@ where
         if !self.in_flight {
             return None;
         }
-        let item = self
-            .rx
-            .recv()
-            .expect("invariant: the spawned task always sends");
+        let item = if rayon::current_thread_index().is_some() {
+            // On a worker of a pool: blocking here could starve the task that makes the item (with one
+            // thread, forever). Run pool work while waiting instead.
+            loop {
+                match self.rx.try_recv() {
+                    Ok(item) => break item,
+                    Err(mpsc::TryRecvError::Empty) => {
+                        if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                            std::thread::yield_now();
+                        }
+                    }
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        unreachable!("invariant: the spawned task always sends")
+                    }
+                }
+            }
+        } else {
+            self.rx
+                .recv()
+                .expect("invariant: the spawned task always sends")
+        };
         self.in_flight = false;
         if item.is_some() {
             self.launch();
         }
         item
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::prefetch;
+
+    #[test]
+    fn prefetch_from_inside_a_one_thread_pool_makes_progress() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("pool");
+        let got: Vec<u32> = pool.install(|| prefetch(0..50u32, &pool).collect());
+        assert_eq!(got, (0..50).collect::<Vec<_>>());
     }
 }

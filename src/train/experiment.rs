@@ -1,20 +1,22 @@
 //! train (experiment): the whole `snakefarm train` job on two in-memory splits — fit (resumable), freeze,
 //! encode every frame, evaluate the paper's properties and the predictor, and write the artefacts.
-//! Reads [`Frames`] of the train and validation splits, writes into the output directory: `model.safetensors`,
+//! Reads the train and validation splits ([`Truth`] + an [`ImageSource`] each), writes into the output directory: `model.safetensors`,
 //! `checkpoint.safetensors`, `codes.parquet`, `report.json`, `report.md` and the PNG plots.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use ndarray::{Array2, Array4, Axis};
+use ndarray::{Array2, Axis};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, CheckpointError};
 use super::codes::{self, CodeRows, CodesError};
-use super::data::Frames;
+use super::data::{DataError, Truth};
 use super::eval::{self, SplitView};
-use super::fit::{FitConfig, FitError, FitEvent, ImageSource, Trainer, checkpoint_path};
+use super::fit::{
+    FitConfig, FitError, FitEvent, ImageSource, Trainer, checkpoint_path, pick_frames,
+};
 use super::model::{Autoencoder, IMAGE_CHANNELS};
 use super::plots::{self, PlotError};
 use super::predictor::{self, Predictor, PredictorConfig};
@@ -50,6 +52,8 @@ pub enum TrainError {
     Codes(#[from] CodesError),
     #[error(transparent)]
     Plot(#[from] PlotError),
+    #[error(transparent)]
+    Data(#[from] DataError),
     #[error("cannot write {path}")]
     Io {
         path: PathBuf,
@@ -71,41 +75,52 @@ fn encode_all(
     model: &mut Autoencoder,
     source: &dyn ImageSource,
     batch: usize,
-) -> (Array2<f32>, f64) {
+) -> Result<(Array2<f32>, f64), DataError> {
     let n = source.len();
-    let s = model.config.image_size;
     let mut codes = Array2::zeros((n, model.config.latent));
-    let mut sum = 0.0;
-    for start in (0..n).step_by(batch) {
-        let idx: Vec<usize> = (start..(start + batch).min(n)).collect();
-        let mut buf = Array4::zeros((idx.len(), IMAGE_CHANNELS, s, s));
-        source.fill(&idx, &mut buf);
-        sum += model.evaluate(&buf.view()) * idx.len() as f64;
+    let (mut sum, mut row) = (0.0, 0usize);
+    for images in source.ordered(batch, n) {
+        let images = images?;
+        let b = images.dim().0;
+        sum += model.evaluate(&images.view()) * b as f64;
         codes
-            .slice_mut(ndarray::s![start..start + idx.len(), ..])
+            .slice_mut(ndarray::s![row..row + b, ..])
             .assign(&model.last_codes().t());
+        row += b;
     }
-    (codes, sum / n.max(1) as f64)
+    assert_eq!(row, n, "invariant: a source yields len() frames in order");
+    Ok((codes, sum / n.max(1) as f64))
 }
 
 /// MSE of the mean of `train`'s first frames against every frame of `validation`.
-fn mean_image_mse(train: &dyn ImageSource, validation: &dyn ImageSource, s: usize) -> f64 {
-    let take = train.len().min(2048);
-    let mut buf = Array4::zeros((take, IMAGE_CHANNELS, s, s));
-    train.fill(&(0..take).collect::<Vec<_>>(), &mut buf);
-    let mean = buf.mean_axis(Axis(0)).expect("invariant: frames");
-    let (mut sum, n) = (0.0, validation.len());
-    let mut one = Array4::zeros((1, IMAGE_CHANNELS, s, s));
-    for i in 0..n {
-        validation.fill(&[i], &mut one);
-        sum += one
-            .index_axis(Axis(0), 0)
-            .iter()
-            .zip(mean.iter())
-            .map(|(a, b)| f64::from((a - b) * (a - b)))
-            .sum::<f64>();
+fn mean_image_mse(
+    train: &dyn ImageSource,
+    validation: &dyn ImageSource,
+    s: usize,
+) -> Result<f64, DataError> {
+    let mut mean = ndarray::Array3::<f64>::zeros((IMAGE_CHANNELS, s, s));
+    let mut taken = 0usize;
+    for images in train.ordered(256, 2048) {
+        let images = images?;
+        for frame in images.outer_iter() {
+            mean.zip_mut_with(&frame, |m, &v| *m += f64::from(v));
+        }
+        taken += images.dim().0;
     }
-    sum / (n * IMAGE_CHANNELS * s * s).max(1) as f64
+    mean /= taken.max(1) as f64;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for images in validation.ordered(256, usize::MAX) {
+        let images = images?;
+        for frame in images.outer_iter() {
+            sum += frame
+                .iter()
+                .zip(mean.iter())
+                .map(|(&a, &b)| (f64::from(a) - b).powi(2))
+                .sum::<f64>();
+        }
+        n += images.dim().0;
+    }
+    Ok(sum / (n * IMAGE_CHANNELS * s * s).max(1) as f64)
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), TrainError> {
@@ -115,11 +130,18 @@ fn write_text(path: &Path, text: &str) -> Result<(), TrainError> {
     })
 }
 
+/// One split as the job reads it.
+#[derive(Clone, Copy)]
+pub struct SplitInput<'a> {
+    pub truth: &'a Truth,
+    pub images: &'a dyn ImageSource,
+}
+
 /// Runs the job; `on_event` sees the fit's progress.
 pub fn run(
     config: &TrainConfig,
-    train: &Frames,
-    validation: &Frames,
+    train_split: SplitInput<'_>,
+    validation_split: SplitInput<'_>,
     out_dir: &Path,
     on_event: &dyn Fn(FitEvent),
 ) -> Result<Report, TrainError> {
@@ -128,16 +150,12 @@ pub fn run(
         source,
     })?;
     let size = config.fit.model.image_size;
-    let (train_src, val_src) = (train.at_size(size), validation.at_size(size));
+    let (train, validation) = (train_split.truth, validation_split.truth);
+    let (train_src, val_src) = (train_split.images, validation_split.images);
     let ckpt = checkpoint_path(out_dir);
     let mut trainer = Trainer::resume_or_new(config.fit.clone(), &ckpt)?;
     let started = Instant::now();
-    trainer.fit(
-        &train_src,
-        Some(&val_src as &dyn ImageSource),
-        Some(ckpt.as_path()),
-        on_event,
-    )?;
+    trainer.fit(train_src, Some(val_src), Some(ckpt.as_path()), on_event)?;
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "fit done");
     let config_json = serde_json::to_string(config).expect("invariant: config serialises");
     checkpoint::save_weights(
@@ -147,8 +165,8 @@ pub fn run(
     )?;
 
     let bs = config.fit.batch_size;
-    let (train_codes, train_mse) = encode_all(&mut trainer.model, &train_src, bs);
-    let (val_codes, val_mse) = encode_all(&mut trainer.model, &val_src, bs);
+    let (train_codes, train_mse) = encode_all(&mut trainer.model, train_src, bs)?;
+    let (val_codes, val_mse) = encode_all(&mut trainer.model, val_src, bs)?;
     codes::write(
         &out_dir.join("codes.parquet"),
         &[
@@ -264,8 +282,7 @@ pub fn run(
         plots::loss_curves(&out_dir.join("loss.png"), &all_losses, steps, &val_curve),
     )?;
     let picks: Vec<usize> = (0..8).map(|i| i * validation.len() / 8).collect();
-    let mut inputs = Array4::zeros((picks.len(), IMAGE_CHANNELS, size, size));
-    val_src.fill(&picks, &mut inputs);
+    let inputs = pick_frames(val_src, &picks, size)?;
     trainer.model.evaluate(&inputs.view());
     let outputs = trainer.model.reconstructions();
     plot(
@@ -312,7 +329,7 @@ pub fn run(
         reconstruction_mse: ReconstructionMse {
             train: train_mse,
             validation: val_mse,
-            mean_image_validation: mean_image_mse(&train_src, &val_src, size),
+            mean_image_validation: mean_image_mse(train_src, val_src, size)?,
         },
         throughput: Throughput {
             train_samples_per_s: total_samples as f64 / total_s.max(1e-9),

@@ -16,18 +16,26 @@ use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
 use super::checkpoint::{self, CheckpointError};
+use super::data::DataError;
 use super::model::{Autoencoder, IMAGE_CHANNELS, LossWeighting, ModelConfig, ModelConfigError};
 
-/// Frames a trainer can draw batches from: NCHW floats in [0, 1] at the model's input size.
-pub trait ImageSource: Sync {
+/// Batches of frames, `[b, 3, size, size]` in [0, 1], or the error that ended the stream.
+pub type Batches<'a> = Box<dyn Iterator<Item = Result<Array4<f32>, DataError>> + 'a>;
+
+/// Frames a trainer can draw batches from, as NCHW floats in [0, 1] at the model's input size: streamed from
+/// a dataset ([`super::data::DatasetImages`]) or held in memory ([`super::data::Frames`]).
+pub trait ImageSource {
     /// Number of frames.
     fn len(&self) -> usize;
     /// Whether there is no frame.
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
-    /// Writes frames `indices` into `out` (`[indices.len(), 3, size, size]`).
-    fn fill(&self, indices: &[usize], out: &mut Array4<f32>);
+    /// One epoch's training batches: full batches of `batch` frames, each frame at most once, in an order that
+    /// depends only on `seed` and `epoch`.
+    fn shuffled(&self, batch: usize, seed: u64, epoch: usize) -> Batches<'_>;
+    /// The first `limit` frames in dataset order, in batches of `batch` (the last one may be short).
+    fn ordered(&self, batch: usize, limit: usize) -> Batches<'_>;
 }
 
 /// How to fit the autoencoder.
@@ -47,17 +55,19 @@ pub struct FitConfig {
     pub foreground_weight: f32,
 }
 
+/// Batches whose statistics replace the BatchNorm running averages after every epoch (see
+/// [`Autoencoder::recalibrate_batch_norm`]).
+pub const BN_RECALIBRATION_BATCHES: usize = 16;
+
 /// Training frames (evenly spaced) whose per-pixel median is the static background.
 pub const BACKGROUND_FRAMES: usize = 255;
 
 /// The per-pixel median of up to [`BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
-/// With a fixed camera and a robot that moves, that is the empty arena.
-#[must_use]
-pub fn background(source: &dyn ImageSource, size: usize) -> Array3<f32> {
-    let n = source.len().min(BACKGROUND_FRAMES).max(1);
-    let idx: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
-    let mut frames = Array4::zeros((n, IMAGE_CHANNELS, size, size));
-    source.fill(&idx, &mut frames);
+/// With a fixed camera and a robot that moves, that is the empty arena. Streams the source once.
+pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, DataError> {
+    let n = source.len().clamp(1, BACKGROUND_FRAMES);
+    let picks: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
+    let frames = pick_frames(source, &picks, size)?;
     let mut out = Array3::zeros((IMAGE_CHANNELS, size, size));
     let mut column = Vec::with_capacity(n);
     for ((c, y, x), v) in out.indexed_iter_mut() {
@@ -66,7 +76,33 @@ pub fn background(source: &dyn ImageSource, size: usize) -> Array3<f32> {
         column.sort_unstable_by(f32::total_cmp);
         *v = column[n / 2];
     }
-    out
+    Ok(out)
+}
+
+/// Frames `picks` (ascending) of `source`, found by streaming it in order: `[picks.len(), 3, size, size]`.
+pub fn pick_frames(
+    source: &dyn ImageSource,
+    picks: &[usize],
+    size: usize,
+) -> Result<Array4<f32>, DataError> {
+    let mut out = Array4::zeros((picks.len(), IMAGE_CHANNELS, size, size));
+    let limit = picks.last().map_or(0, |&p| p + 1);
+    let (mut row, mut next) = (0usize, 0usize);
+    for batch in source.ordered(256, limit) {
+        let batch = batch?;
+        let rows = batch.dim().0;
+        while next < picks.len() && picks[next] < row + rows {
+            out.slice_mut(s![next, .., .., ..]).assign(&batch.slice(s![
+                picks[next] - row,
+                ..,
+                ..,
+                ..
+            ]));
+            next += 1;
+        }
+        row += rows;
+    }
+    Ok(out)
 }
 
 impl FitConfig {
@@ -110,6 +146,8 @@ pub enum FitError {
     TooFewFrames { frames: usize, batch_size: usize },
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Data(#[from] DataError),
 }
 
 /// Progress of a running fit, for a progress bar.
@@ -134,7 +172,6 @@ pub struct Trainer {
     pub model: Autoencoder,
     pub adam: Adam,
     pub history: Vec<EpochRecord>,
-    batch: Array4<f32>,
 }
 
 impl Trainer {
@@ -142,12 +179,10 @@ impl Trainer {
     pub fn new(config: FitConfig) -> Result<Self, FitError> {
         config.validate()?;
         let model = Autoencoder::new(&config.model, config.seed)?;
-        let s = config.model.image_size;
         Ok(Trainer {
             adam: Adam::new(config.adam),
             model,
             history: Vec::new(),
-            batch: Array4::zeros((config.batch_size, IMAGE_CHANNELS, s, s)),
             config,
         })
     }
@@ -167,17 +202,28 @@ impl Trainer {
         self.history.len()
     }
 
-    /// One optimiser step on `indices` of `source`. Returns the batch MSE.
-    pub fn step(&mut self, source: &dyn ImageSource, indices: &[usize]) -> f64 {
-        if self.batch.dim().0 != indices.len() {
-            let s = self.config.model.image_size;
-            self.batch = Array4::zeros((indices.len(), IMAGE_CHANNELS, s, s));
-        }
-        source.fill(indices, &mut self.batch);
-        let loss = self.model.train_step(&self.batch.view());
+    /// One optimiser step on a batch. Returns the batch MSE.
+    pub fn step(&mut self, images: &Array4<f32>) -> f64 {
+        let loss = self.model.train_step(&images.view());
         let mut params = self.model.params_mut();
         self.adam.step(&mut params);
         loss
+    }
+
+    /// Precise BatchNorm statistics for the current weights, from the first
+    /// [`BN_RECALIBRATION_BATCHES`] batches of a shuffle of `train` drawn from the seed and `epoch`.
+    fn recalibrate(&mut self, train: &dyn ImageSource, epoch: usize) -> Result<(), FitError> {
+        let batches: Vec<Array4<f32>> = train
+            .shuffled(
+                self.config.batch_size,
+                self.config.seed ^ 0xB47C_4E0B,
+                epoch,
+            )
+            .take(BN_RECALIBRATION_BATCHES)
+            .collect::<Result<_, _>>()?;
+        self.model
+            .recalibrate_batch_norm(batches.iter().map(|b| b.view()));
+        Ok(())
     }
 
     /// Runs the remaining epochs up to `config.epochs`, checkpointing into `checkpoint` after each when given.
@@ -198,37 +244,40 @@ impl Trainer {
         let batches = train.len() / bs;
         if self.config.foreground_weight > 0.0 && self.history.len() < self.config.epochs {
             self.model.set_loss_weighting(Some(LossWeighting {
-                background: background(train, self.config.model.image_size),
+                background: background(train, self.config.model.image_size)?,
                 foreground_weight: self.config.foreground_weight,
             }));
         }
         while self.history.len() < self.config.epochs {
             let epoch = self.history.len() + 1;
             on_event(FitEvent::EpochStart { epoch, batches });
-            let order = epoch_order(train.len(), self.config.seed, epoch);
             let (mut losses, start) = (Vec::with_capacity(batches), Instant::now());
-            for chunk in order.chunks_exact(bs) {
-                let t = Instant::now();
-                let loss = self.step(train, chunk);
+            let mut t = Instant::now();
+            for images in train.shuffled(bs, self.config.seed, epoch) {
+                let loss = self.step(&images?);
                 losses.push(loss);
                 on_event(FitEvent::Step {
                     loss,
                     samples_per_s: bs as f64 / t.elapsed().as_secs_f64(),
                 });
+                t = Instant::now();
             }
             let train_s = start.elapsed().as_secs_f64();
-            let train_mse = mse(&mut self.model, train, self.config.eval_frames, bs);
-            let validation_mse = validation.map_or(f64::NAN, |v| {
-                mse(&mut self.model, v, self.config.eval_frames, bs)
-            });
+            let samples = losses.len() * bs;
+            self.recalibrate(train, epoch)?;
+            let train_mse = mse(&mut self.model, train, self.config.eval_frames, bs)?;
+            let validation_mse = match validation {
+                Some(v) => mse(&mut self.model, v, self.config.eval_frames, bs)?,
+                None => f64::NAN,
+            };
             let record = EpochRecord {
                 epoch,
                 train_loss: losses.iter().sum::<f64>() / losses.len() as f64,
                 train_mse,
                 validation_mse,
-                samples: batches * bs,
+                samples,
                 train_s,
-                samples_per_s: (batches * bs) as f64 / train_s,
+                samples_per_s: samples as f64 / train_s,
                 batch_losses: losses,
             };
             on_event(FitEvent::EpochEnd {
@@ -256,29 +305,25 @@ pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
 }
 
 /// Eval-mode MSE over the first `limit` frames of `source` (all of them when `limit` is 0), in batches.
-pub fn mse(model: &mut Autoencoder, source: &dyn ImageSource, limit: usize, batch: usize) -> f64 {
-    let n = if limit == 0 {
-        source.len()
-    } else {
-        source.len().min(limit)
-    };
-    let s = model.config.image_size;
+pub fn mse(
+    model: &mut Autoencoder,
+    source: &dyn ImageSource,
+    limit: usize,
+    batch: usize,
+) -> Result<f64, DataError> {
+    let limit = if limit == 0 { usize::MAX } else { limit };
     let (mut sum, mut count) = (0.0, 0usize);
-    let mut buf = Array4::zeros((batch.min(n), IMAGE_CHANNELS, s, s));
-    for start in (0..n).step_by(batch) {
-        let idx: Vec<usize> = (start..(start + batch).min(n)).collect();
-        if buf.dim().0 != idx.len() {
-            buf = Array4::zeros((idx.len(), IMAGE_CHANNELS, s, s));
-        }
-        source.fill(&idx, &mut buf);
-        sum += model.evaluate(&buf.view()) * idx.len() as f64;
-        count += idx.len();
+    for images in source.ordered(batch, limit) {
+        let images = images?;
+        let n = images.dim().0;
+        sum += model.evaluate(&images.view()) * n as f64;
+        count += n;
     }
-    if count == 0 {
+    Ok(if count == 0 {
         f64::NAN
     } else {
         sum / count as f64
-    }
+    })
 }
 
 /// Where a fit keeps its checkpoint inside an output directory.

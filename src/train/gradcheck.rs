@@ -200,27 +200,36 @@ fn linear_gradients_match_finite_differences() {
 
 #[test]
 fn whole_network_gradient_matches_finite_differences() {
-    network_gradient_check(None);
+    network_gradient_check(None, false);
+}
+
+#[test]
+fn coordinate_planes_gradient_matches_finite_differences() {
+    network_gradient_check(None, true);
 }
 
 #[test]
 fn foreground_weighted_gradient_matches_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let background = Array3::from_shape_fn((3, 8, 8), |_| rng.random_range(0.0..1.0f32));
-    network_gradient_check(Some(LossWeighting {
-        background,
-        foreground_weight: 20.0,
-    }));
+    network_gradient_check(
+        Some(LossWeighting {
+            background,
+            foreground_weight: 20.0,
+        }),
+        false,
+    );
 }
 
-fn network_gradient_check(weighting: Option<LossWeighting>) {
+fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool) {
     let config = ModelConfig {
         image_size: 8,
         widths: vec![3, 4, 2],
         latent: 3,
-        coord_channels: weighting.is_some(),
+        coord_channels,
     };
-    let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    let mut model =
+        Autoencoder::new(&config, if coord_channels { 4 } else { 3 }).expect("valid config");
     model.set_loss_weighting(weighting);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let images = Array4::from_shape_fn((4, 3, 8, 8), |_| rng.random_range(0.0..1.0f32));

@@ -535,7 +535,10 @@ impl Autoencoder {
         }
         if let Some(lw) = &self.weighting {
             let hw = h * w;
-            let bg = lw.background.as_slice().expect("invariant: standard layout");
+            let bg = lw
+                .background
+                .as_slice()
+                .expect("invariant: standard layout");
             let x = &buf.x;
             buf.weight
                 .par_chunks_mut(hw)
@@ -552,6 +555,86 @@ impl Autoencoder {
         }
     }
 
+    /// Every BatchNorm layer, encoder first.
+    fn batch_norms_mut(&mut self) -> Vec<&mut BnLeaky> {
+        let mut out: Vec<&mut BnLeaky> = self.enc_bn.iter_mut().collect();
+        out.push(&mut self.dec_bn0);
+        out.extend(self.dec_bn.iter_mut());
+        out
+    }
+
+    /// Replaces every BatchNorm's running statistics by the plain average of the batch statistics over
+    /// `batches` ("precise BN", as Detectron does before evaluating). The running averages of training
+    /// (momentum 0.1) follow the last few batches of weights that were still moving; eval mode then sees
+    /// statistics that do not belong to the final weights, and the codes drift from what training optimised.
+    /// Weights and gradients are not touched; the batches go through the network in train mode.
+    pub fn recalibrate_batch_norm<'a>(
+        &mut self,
+        batches: impl IntoIterator<Item = ArrayView4<'a, f32>>,
+    ) {
+        use super::norm::BN_MOMENTUM;
+        let saved_tracked: Vec<i64> = self
+            .batch_norms_mut()
+            .iter()
+            .map(|b| b.batches_tracked)
+            .collect();
+        let mut sums: Option<Vec<(ndarray::Array1<f64>, ndarray::Array1<f64>)>> = None;
+        let mut count = 0usize;
+        for images in batches {
+            let before: Vec<(ndarray::Array1<f32>, ndarray::Array1<f32>)> = self
+                .batch_norms_mut()
+                .iter()
+                .map(|b| (b.running_mean.clone(), b.running_var.clone()))
+                .collect();
+            self.load(&images);
+            self.forward(true);
+            // Each layer did r ← (1 − m)·r + m·s: recover this batch's s from r before and after.
+            let stats: Vec<(ndarray::Array1<f64>, ndarray::Array1<f64>)> = self
+                .batch_norms_mut()
+                .iter()
+                .zip(&before)
+                .map(|(b, (m0, v0))| {
+                    let back = |after: &ndarray::Array1<f32>, prev: &ndarray::Array1<f32>| {
+                        after
+                            .iter()
+                            .zip(prev)
+                            .map(|(&a, &p)| {
+                                (f64::from(a) - f64::from(1.0 - BN_MOMENTUM) * f64::from(p))
+                                    / f64::from(BN_MOMENTUM)
+                            })
+                            .collect::<ndarray::Array1<f64>>()
+                    };
+                    (back(&b.running_mean, m0), back(&b.running_var, v0))
+                })
+                .collect();
+            for (bn, (m0, v0)) in self.batch_norms_mut().into_iter().zip(before) {
+                bn.running_mean = m0;
+                bn.running_var = v0;
+            }
+            match sums.as_mut() {
+                None => sums = Some(stats),
+                Some(acc) => {
+                    for ((am, av), (m, v)) in acc.iter_mut().zip(stats) {
+                        *am += &m;
+                        *av += &v;
+                    }
+                }
+            }
+            count += 1;
+        }
+        let Some(sums) = sums else { return };
+        for ((bn, (m, v)), tracked) in self
+            .batch_norms_mut()
+            .into_iter()
+            .zip(sums)
+            .zip(saved_tracked)
+        {
+            bn.running_mean = m.mapv(|x| (x / count as f64) as f32);
+            bn.running_var = v.mapv(|x| (x / count as f64) as f32);
+            bn.batches_tracked = tracked;
+        }
+    }
+
     /// Sets (or clears) the foreground weighting of the training loss.
     ///
     /// # Panics
@@ -559,12 +642,16 @@ impl Autoencoder {
     pub fn set_loss_weighting(&mut self, weighting: Option<LossWeighting>) {
         if let Some(lw) = &weighting {
             let s = self.config.image_size;
-            assert_eq!(lw.background.dim(), (IMAGE_CHANNELS, s, s), "background shape");
+            assert_eq!(
+                lw.background.dim(),
+                (IMAGE_CHANNELS, s, s),
+                "background shape"
+            );
         }
-        if weighting.is_none() {
-            if let Some(buf) = self.buffers.as_mut() {
-                buf.weight.fill(1.0);
-            }
+        if weighting.is_none()
+            && let Some(buf) = self.buffers.as_mut()
+        {
+            buf.weight.fill(1.0);
         }
         self.weighting = weighting;
     }

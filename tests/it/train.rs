@@ -1,6 +1,6 @@
-//! `snakefarm train` end to end through the real binary, on a small dataset written here in the dataset layout
-//! (`meta/episodes/…parquet` with a split column, `data/…parquet` frames with PNG images and poses): a bright
-//! disc (the "head") moving smoothly over a grey floor. The report's baselines are recomputed from
+//! `snakefarm train` end to end through the real binary, on a small dataset written here in the `hf` layout
+//! (`data/{split}-00000-of-00001.parquet`: frames with PNG images and poses): a bright disc (the "head")
+//! moving smoothly over a grey floor. The report's baselines are recomputed from
 //! `codes.parquet`, and `model.safetensors` is read back with the safetensors crate.
 
 use std::path::Path;
@@ -45,25 +45,11 @@ fn head(e: usize, t: usize) -> (f32, f32) {
 }
 
 fn make_dataset(root: &Path) {
-    let ep: Vec<i64> = (0..EPISODES as i64).collect();
-    let split: Vec<&str> = (0..EPISODES)
-        .map(|e| if e < 4 { "train" } else { "validation" })
-        .collect();
-    let meta = RecordBatch::try_from_iter([
-        (
-            col::EPISODE_INDEX,
-            Arc::new(Int64Array::from(ep)) as ArrayRef,
-        ),
-        ("split", Arc::new(StringArray::from(split)) as ArrayRef),
-    ])
-    .expect("meta batch");
-    write_parquet(
-        &root.join("meta/episodes/chunk-000/file-000.parquet"),
-        &meta,
-    );
-    for (file, episodes) in [(0, 0..4), (1, 4..EPISODES)] {
+    let mut index = 0i64;
+    for (split, episodes) in [("train", 0..4), ("validation", 4..EPISODES)] {
         let (mut pngs, mut eps, mut frames, mut heads, mut links, mut actions) =
             (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut indices = vec![];
         for e in episodes {
             for t in 0..FRAMES {
                 let (x, y) = head(e, t);
@@ -85,6 +71,8 @@ fn make_dataset(root: &Path) {
                 pngs.push(png);
                 eps.push(e as i64);
                 frames.push(t as i64);
+                indices.push(index);
+                index += 1;
                 heads.extend([x, y, 0.3]);
                 let (tx, ty) = head(e, t.saturating_sub(3));
                 links.extend([x, y, 0.3, tx, ty, 0.1]);
@@ -123,6 +111,7 @@ fn make_dataset(root: &Path) {
             ),
             Field::new(col::EPISODE_INDEX, DataType::Int64, false),
             Field::new(col::FRAME_INDEX, DataType::Int64, false),
+            Field::new(col::INDEX, DataType::Int64, false),
         ]));
         let batch = RecordBatch::try_new(
             schema,
@@ -133,11 +122,12 @@ fn make_dataset(root: &Path) {
                 fsl(actions, 2),
                 Arc::new(Int64Array::from(eps)),
                 Arc::new(Int64Array::from(frames)),
+                Arc::new(Int64Array::from(indices)),
             ],
         )
         .expect("frames batch");
         write_parquet(
-            &root.join(format!("data/chunk-000/file-{file:03}.parquet")),
+            &root.join(format!("data/{split}-00000-of-00001.parquet")),
             &batch,
         );
     }
@@ -327,7 +317,8 @@ fn train_writes_a_report_that_matches_recomputation() {
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
     assert_eq!(
         st.tensor("encoder.conv.0.weight").expect("conv").shape(),
-        &[16, 3, 4, 4]
+        &[16, 5, 4, 4],
+        "three colours and the two coordinate planes"
     );
     assert_eq!(
         st.tensor("encoder.fc.weight").expect("fc").shape(),

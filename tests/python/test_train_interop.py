@@ -1,8 +1,8 @@
 """An external trainer reads what `snakefarm train` writes: model.safetensors with the `safetensors` package
 (PyTorch peer's state-dict names and layouts) and codes.parquet with pyarrow.
 
-The dataset is written here with pyarrow in the dataset layout (meta/episodes with a split column, data/ frames
-with PNG images and poses), so the test does not depend on the simulator. The binary comes from SNAKEFARM_BIN
+The dataset is written here with pyarrow in the `hf` layout (data/{split}-00000-of-00001.parquet: frames with PNG
+images and poses), so the test does not depend on the simulator. The binary comes from SNAKEFARM_BIN
 (default target/debug/snakefarm). Shards are zstd-compressed like the converter writes them (the crate reads no snappy).
 """
 import io
@@ -25,11 +25,7 @@ def fsl(rows, width):
 
 
 def make_dataset(root):
-    os.makedirs(f"{root}/meta/episodes/chunk-000", exist_ok=True)
-    os.makedirs(f"{root}/data/chunk-000", exist_ok=True)
-    split = ["train"] * 3 + ["validation"] * 2
-    pq.write_table(pa.table({"episode_index": pa.array(range(EPISODES), pa.int64()), "split": split}),
-                   f"{root}/meta/episodes/chunk-000/file-000.parquet", compression="zstd")
+    os.makedirs(f"{root}/data", exist_ok=True)
     pngs, eps, frames, heads, links, actions = [], [], [], [], [], []
     yy, xx = np.mgrid[0:SIZE, 0:SIZE]
     for e in range(EPISODES):
@@ -49,24 +45,28 @@ def make_dataset(root):
             actions.append([0.05, 0.0])
     image = pa.StructArray.from_arrays([pa.array(pngs, pa.binary()), pa.array([None] * len(pngs), pa.string())],
                                        names=["bytes", "path"])
-    pq.write_table(pa.table({
+    table = pa.table({
         "observation.image": image,
         "observation.head_pose": fsl(heads, 3),
         "observation.link_poses": fsl(links, 6),
         "action": fsl(actions, 2),
         "episode_index": pa.array(eps, pa.int64()),
         "frame_index": pa.array(frames, pa.int64()),
-    }), f"{root}/data/chunk-000/file-000.parquet", compression="zstd")
+        "index": pa.array(range(len(eps)), pa.int64()),
+    })
+    cut = 3 * FRAMES  # episodes 0-2 train, 3-4 validation
+    pq.write_table(table.slice(0, cut), f"{root}/data/train-00000-of-00001.parquet", compression="zstd")
+    pq.write_table(table.slice(cut), f"{root}/data/validation-00000-of-00001.parquet", compression="zstd")
 
 
 def test_model_and_codes_load_in_python(tmp_path):
     ds, out = tmp_path / "ds", tmp_path / "out"
     make_dataset(str(ds))
     subprocess.run([BIN, "-q", "train", str(ds), "--out", str(out), "--epochs", "1", "--image-size", "64",
-                    "--batch-size", "16", "--horizons", "3,10"], check=True, stdout=subprocess.DEVNULL)
+                    "--batch-size", "16", "--horizons", "3,10", "--coord-channels", "false"], check=True, stdout=subprocess.DEVNULL)
 
     weights = load_file(str(out / "model.safetensors"))
-    assert weights["encoder.conv.0.weight"].shape == (16, 3, 4, 4)
+    assert weights["encoder.conv.0.weight"].shape == (16, 3, 4, 4)  # no coordinate planes: the peer's input
     assert weights["encoder.conv.1.running_var"].shape == (16,)
     assert weights["encoder.conv.1.num_batches_tracked"].dtype == np.int64
     assert weights["encoder.fc.weight"].shape == (LATENT, 128)
