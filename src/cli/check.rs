@@ -18,14 +18,18 @@ pub struct CheckArgs {
     pub json: bool,
 }
 
-pub fn run(args: CheckArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
+pub fn run(args: CheckArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let report = check::check(&args.dataset)
         .with_context(|| format!("checking {}", args.dataset.display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        super::emit(global, &serde_json::to_string_pretty(&report)?);
     } else {
         for p in &report.problems {
-            println!("{p}");
+            if global.inner_stage {
+                tracing::error!("{p}");
+            } else {
+                println!("{p}");
+            }
         }
     }
     if report.ok() {

@@ -181,7 +181,7 @@ pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         Err(e @ convert::ConvertError::BadDataset { .. }) => return Err(usage(e)),
         other => other.with_context(|| format!("converting into {}", cfg.out.display()))?,
     };
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    super::emit(global, &serde_json::to_string_pretty(&report)?);
     let c = &report.counts;
     tracing::info!(
         frames = report.frames,

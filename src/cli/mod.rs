@@ -51,6 +51,16 @@ pub struct GlobalArgs {
     /// No progress bars and only warnings and errors on stderr.
     #[arg(short, long, global = true)]
     pub quiet: bool,
+    /// Set by `snakefarm run` for its stages: their stdout documents are not printed (run prints one summary).
+    #[arg(skip)]
+    pub inner_stage: bool,
+}
+
+/// Prints a verb's stdout document, unless the verb runs as a stage of `snakefarm run`.
+pub(crate) fn emit(global: &GlobalArgs, text: &str) {
+    if !global.inner_stage {
+        println!("{text}");
+    }
 }
 
 #[derive(Debug, Subcommand)]

@@ -142,8 +142,9 @@ fn stage(global: &GlobalArgs, args: &[&std::ffi::OsStr]) -> anyhow::Result<Outco
         .collect::<Vec<_>>()
         .join(" ");
     tracing::info!("$ {line}");
-    let cli =
+    let mut cli =
         Cli::try_parse_from(&argv).expect("invariant: the pipeline's own command lines parse");
+    cli.global.inner_stage = true;
     super::run(cli).with_context(|| format!("stage failed: {line}"))
 }
 

@@ -60,9 +60,11 @@ pub struct TrainArgs {
     /// The robot covers under 1 % of the frame; with plain MSE (0) the network learns the floor and loses it.
     #[arg(long, default_value_t = 50.0)]
     pub foreground_weight: f32,
-    /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), so that where the
-    /// robot is becomes code values that vary linearly with its position.
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
+    /// the robot is into code values that vary linearly with its position. Off by default: the network is
+    /// then exactly the PyTorch peer's (its state dict loads there), and in our 8-epoch runs the planes did
+    /// not raise the linear probe.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub coord_channels: bool,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
@@ -168,9 +170,9 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             &on_event,
         )
         .with_context(|| format!("training into {}", args.out.display()))?;
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).expect("invariant: report serialises")
+        super::emit(
+            global,
+            &serde_json::to_string_pretty(&report).expect("invariant: report serialises"),
         );
         Ok(Outcome::Ok)
     })

@@ -317,8 +317,7 @@ fn train_writes_a_report_that_matches_recomputation() {
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
     assert_eq!(
         st.tensor("encoder.conv.0.weight").expect("conv").shape(),
-        &[16, 5, 4, 4],
-        "three colours and the two coordinate planes"
+        &[16, 3, 4, 4]
     );
     assert_eq!(
         st.tensor("encoder.fc.weight").expect("fc").shape(),

@@ -63,7 +63,7 @@ def test_model_and_codes_load_in_python(tmp_path):
     ds, out = tmp_path / "ds", tmp_path / "out"
     make_dataset(str(ds))
     subprocess.run([BIN, "-q", "train", str(ds), "--out", str(out), "--epochs", "1", "--image-size", "64",
-                    "--batch-size", "16", "--horizons", "3,10", "--coord-channels", "false"], check=True, stdout=subprocess.DEVNULL)
+                    "--batch-size", "16", "--horizons", "3,10"], check=True, stdout=subprocess.DEVNULL)
 
     weights = load_file(str(out / "model.safetensors"))
     assert weights["encoder.conv.0.weight"].shape == (16, 3, 4, 4)  # no coordinate planes: the peer's input
