@@ -5,11 +5,13 @@
 //! |---|---|
 //! | [`source`] | stream one MCAP file's records (sans-io `LinearReader`), damage → byte offset |
 //! | [`decode`] | protobuf → image / poses / joints / command, typed when the file's descriptor matches |
+//! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
 //! | [`worker`] | one input file → a temporary Parquet file, one row group per episode |
 //! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
+//! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
 //! | [`check`] | every rule of DATASET.md |
 //!
@@ -21,10 +23,12 @@ pub mod check;
 pub mod config;
 pub mod decode;
 pub mod error;
+pub mod ingest;
 pub mod join;
 pub mod merge;
 pub mod meta;
 pub mod ondisk;
+pub mod profile;
 pub mod run;
 pub mod source;
 pub mod split;

@@ -13,6 +13,7 @@ use super::config::ConvertConfig;
 use super::error::{ConvertError, DatasetProblem, io_err};
 use super::join::JoinCounts;
 use super::meta::{Manifest, write_meta};
+use super::profile::{Stage, Timer};
 use super::split::{Split, assign_splits};
 use super::stats::FeatureStats;
 use super::worker::{Damage, FileOutput, convert_file};
@@ -58,6 +59,7 @@ pub fn convert(
             detail: DatasetProblem("the output directory exists already; choose a new one".into()),
         });
     }
+    let started = std::time::Instant::now();
     let tmp = temp_dir_for(&cfg.out);
     if tmp.exists() {
         fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
@@ -71,6 +73,7 @@ pub fn convert(
     }
     fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
     fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    super::profile::report(started.elapsed().as_secs_f64());
     result.map(|mut r| {
         r.out.clone_from(&cfg.out);
         r
@@ -174,6 +177,7 @@ fn convert_into(
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
     let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
     let schema = Arc::new(layout.arrow_schema());
+    let assemble_timer = Timer::start(Stage::Assemble);
     let (placed, files) = write_data(
         root,
         cfg.profile,
@@ -183,6 +187,8 @@ fn convert_into(
         &config_json,
         &schema,
     )?;
+    drop(assemble_timer);
+    let _meta_timer = Timer::start(Stage::Meta);
     let mut train_stats = FeatureStats::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);

@@ -10,6 +10,7 @@ use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::error::{ConvertError, io_err};
+use super::profile::{Stage, Timer};
 
 /// One record the converter cares about.
 pub enum SourceRecord<'a> {
@@ -60,7 +61,11 @@ pub fn read_mcap(
         .with_emit_chunks(false);
     let mut reader = LinearReader::new_with_options(options);
     let mut offset: u64 = 0;
-    while let Some(event) = reader.next_event() {
+    loop {
+        let read_timer = Timer::start(Stage::Read);
+        let Some(event) = reader.next_event() else {
+            break;
+        };
         let event = match event {
             Ok(event) => event,
             Err(error) => return Ok(SourceEnd::Damaged { offset, error }),
@@ -76,6 +81,7 @@ pub fn read_mcap(
                 };
                 offset += n as u64;
                 reader.notify_read(n);
+                drop(read_timer);
             }
             LinearReadEvent::Record { opcode, data } => {
                 if opcode == mcap::records::op::DATA_END {
@@ -85,6 +91,7 @@ pub fn read_mcap(
                     Ok(record) => record,
                     Err(error) => return Ok(SourceEnd::Damaged { offset, error }),
                 };
+                drop(read_timer);
                 match &record {
                     Record::Schema { header, data } => on_record(SourceRecord::Schema {
                         id: header.id,

@@ -1,7 +1,6 @@
 //! Convert, stage 4 (one rayon task per input file): MCAP → joined rows → one temporary Parquet file with one
 //! row group per episode (piece), images as PNG (RawImage frames encoded in parallel), plus per-episode stats.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -19,13 +18,13 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::config::{ConvertConfig, DEFAULT_FPS};
-use super::decode::{ChannelDecoder, Decoded, ImageData, Kind};
+use super::decode::ImageData;
+use super::ingest::{Msg, Streams, read_rows, wanted_topics};
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::join::{JoinConfig, JoinCounts, JoinedFrame, Joiner};
-use super::source::{SourceEnd, SourceRecord, read_mcap};
+use super::join::{JoinConfig, JoinCounts, JoinedFrame};
+use super::profile::{Stage, Timer};
 use super::stats::FeatureStats;
 use crate::schema::dataset::{self as cols, FrameLayout};
-use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
 /// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
 const BATCH_ROWS: usize = 256;
@@ -64,42 +63,6 @@ pub struct FileOutput {
     pub bytes_in: u64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Role {
-    Image,
-    /// A state stream (index into the joiner's streams).
-    State(usize),
-}
-
-/// State streams in order: 0 head pose, then the optional ones that the topic map names.
-struct Streams {
-    joints: Option<usize>,
-    links: Option<usize>,
-    command: Option<usize>,
-    count: usize,
-}
-
-impl Streams {
-    fn new(cfg: &ConvertConfig) -> Streams {
-        let mut count = 1;
-        let mut next = |on: bool| {
-            on.then(|| {
-                count += 1;
-                count - 1
-            })
-        };
-        let joints = next(cfg.topics.joint_states.is_some());
-        let links = next(cfg.topics.link_poses.is_some());
-        let command = next(cfg.topics.command.is_some());
-        Streams {
-            joints,
-            links,
-            command,
-            count,
-        }
-    }
-}
-
 struct Episode {
     piece: u64,
     rows: Vec<JoinedFrame<ImageData>>,
@@ -116,6 +79,10 @@ struct Output {
 }
 
 /// Converts one input file into `temp` (a Parquet file with one row group per episode).
+///
+/// With more than one thread in the current rayon pool, reading (chunk decompression, protobuf decode, join)
+/// runs on its own thread, a bounded channel of row batches ahead of the writing side (PNG work, Arrow
+/// batches, Parquet encoding); with one thread both run inline. The rows, and so the bytes, are the same.
 pub fn convert_file(
     cfg: &ConvertConfig,
     path: &Path,
@@ -124,240 +91,114 @@ pub fn convert_file(
 ) -> Result<FileOutput, ConvertError> {
     let bytes_in = fs_err::metadata(path).map_err(io_err(path))?.len();
     let streams = Streams::new(cfg);
-    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
-    let mut roles: HashMap<u16, (Role, ChannelDecoder)> = HashMap::new();
-    let mut topics_present: BTreeSet<String> = BTreeSet::new();
-    let mut metadata: BTreeMap<String, String> = BTreeMap::new();
-    let mut joiner: Option<Joiner<ImageData>> = None;
-    let mut fps = cfg.fps.unwrap_or(DEFAULT_FPS);
-    let mut episode: Option<Episode> = None;
-    let mut episodes: Vec<EpisodePart> = Vec::new();
-    let mut out = Output {
-        temp: temp.to_owned(),
-        writer: None,
-        layout: None,
-        schema: None,
-        row_groups: 0,
-    };
-    let mut any_message = false;
-    let stem = path.file_stem().map_or_else(
-        || "episode".to_owned(),
-        |s| s.to_string_lossy().into_owned(),
-    );
     let source_name = path
         .file_name()
         .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-
-    let wanted: Vec<(&str, Role, &'static str)> = {
-        let mut w = vec![
-            (cfg.topics.image.as_str(), Role::Image, "image"),
-            (cfg.topics.pose.as_str(), Role::State(0), "pose"),
-        ];
-        if let (Some(t), Some(i)) = (&cfg.topics.joint_states, streams.joints) {
-            w.push((t.as_str(), Role::State(i), "joint states"));
-        }
-        if let (Some(t), Some(i)) = (&cfg.topics.link_poses, streams.links) {
-            w.push((t.as_str(), Role::State(i), "link poses"));
-        }
-        if let (Some(t), Some(i)) = (&cfg.topics.command, streams.command) {
-            w.push((t.as_str(), Role::State(i), "command"));
-        }
-        w
-    };
-
     let mut ctx = Ctx {
         cfg,
         path,
         streams: &streams,
         uid_base: String::new(),
         seed: None,
-        source: source_name.clone(),
+        source: source_name,
     };
-
-    let end = read_mcap(path, |rec| {
-        match rec {
-            SourceRecord::Schema {
-                id,
-                name,
-                encoding,
-                data,
-            } => {
-                schemas.insert(id, (name.to_owned(), encoding.to_owned(), data.to_vec()));
-            }
-            SourceRecord::Channel {
-                id,
-                schema_id,
-                topic,
-                message_encoding,
-            } => {
-                topics_present.insert(topic.to_owned());
-                if let Some(&(_, role, role_name)) = wanted.iter().find(|(t, _, _)| *t == topic) {
-                    let (sname, sencoding, sdata) =
-                        schemas.get(&schema_id).cloned().unwrap_or_default();
-                    let unsupported = || ConvertError::UnsupportedSchema {
-                        path: path.to_owned(),
-                        topic: topic.to_owned(),
-                        schema: sname.clone(),
-                        encoding: format!("{sencoding}/{message_encoding}"),
-                        role: role_name,
-                    };
-                    let kind = Kind::from_schema_name(&sname).ok_or_else(unsupported)?;
-                    let fits = match role {
-                        Role::Image => kind.is_image(),
-                        Role::State(0) => kind.is_pose(),
-                        Role::State(i) if Some(i) == streams.links => kind == Kind::PosesInFrame,
-                        Role::State(i) if Some(i) == streams.joints => kind == Kind::JointStates,
-                        Role::State(_) => kind == Kind::GaitCommand,
-                    };
-                    if !fits || sencoding != "protobuf" || message_encoding != "protobuf" {
-                        return Err(unsupported());
-                    }
-                    let child = if role == Role::State(0) {
-                        cfg.topics.pose_child_frame.clone()
-                    } else {
-                        None
-                    };
-                    let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
-                    roles.insert(id, (role, decoder));
-                }
-            }
-            SourceRecord::Metadata { name, entries } => {
-                if name == EPISODE_METADATA_NAME || name == "episode" {
-                    metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
-                }
-            }
-            SourceRecord::Message {
-                channel_id,
-                log_time_ns,
-                data,
-            } => {
-                let Some((role, decoder)) = roles.get(&channel_id) else {
-                    return Ok(());
-                };
-                if !any_message {
-                    any_message = true;
-                    if cfg.fps.is_none()
-                        && let Some(f) = metadata
-                            .get(metadata_keys::FPS)
-                            .and_then(|v| v.parse::<u32>().ok())
-                    {
-                        fps = f;
-                    }
-                    ctx.uid_base = metadata
-                        .get(metadata_keys::EPISODE_UID)
-                        .or_else(|| metadata.get("episode_id"))
-                        .cloned()
-                        .unwrap_or_else(|| stem.clone());
-                    ctx.seed = metadata
-                        .get(metadata_keys::EPISODE_SEED)
-                        .or_else(|| metadata.get("seed"))
-                        .and_then(|v| v.parse().ok());
-                    joiner = Some(Joiner::new(join_config(cfg, fps), streams.count));
-                }
-                let j = joiner
-                    .as_mut()
-                    .expect("invariant: created at the first message");
-                let Some(value) = decoder.decode(path, log_time_ns, data)? else {
-                    return Ok(());
-                };
-                match (role, value) {
-                    (Role::Image, Decoded::Image(img)) => j.push_frame(log_time_ns, img),
-                    (Role::State(i), Decoded::Poses(p)) if *i == 0 => {
-                        let h = p.first().copied().unwrap_or_default();
-                        j.push_state(
-                            0,
-                            log_time_ns,
-                            vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32],
-                        );
-                    }
-                    (Role::State(i), Decoded::Poses(p)) => {
-                        let flat = p
-                            .iter()
-                            .flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32])
-                            .collect();
-                        j.push_state(*i, log_time_ns, flat);
-                    }
-                    (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => {
-                        j.push_state(*i, log_time_ns, v);
-                    }
-                    _ => {}
-                }
-                let ready: Vec<_> = j.drain().collect();
-                for row in ready {
-                    ctx.accept(&mut episode, &mut episodes, &mut out, fps, row, on_rows)?;
-                }
-            }
-        }
-        Ok(())
-    })?;
-
-    let damage = match end {
-        SourceEnd::Complete { .. } => None,
-        SourceEnd::Damaged { offset, error } => {
-            if joiner.is_none() {
-                return Err(ConvertError::Unreadable {
-                    path: path.to_owned(),
-                    offset,
-                    source: error,
-                });
-            }
-            tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
-            Some(Damage {
-                offset,
-                error: error.to_string(),
-            })
-        }
+    let mut sink = Sink {
+        fps: cfg.fps.unwrap_or(DEFAULT_FPS),
+        episode: None,
+        episodes: Vec::new(),
+        out: Output {
+            temp: temp.to_owned(),
+            writer: None,
+            layout: None,
+            schema: None,
+            row_groups: 0,
+        },
     };
-    // Channels may be announced late (after other topics' first messages): check once the file is read.
-    check_topics(path, &wanted, &roles, &topics_present)?;
-    let mut counts = JoinCounts::default();
-    if let Some(mut j) = joiner {
-        j.finish();
-        let ready: Vec<_> = j.drain().collect();
-        for row in ready {
-            ctx.accept(&mut episode, &mut episodes, &mut out, fps, row, on_rows)?;
-        }
-        counts = j.counts;
+    let wanted = wanted_topics(cfg, &streams);
+    let read = if rayon::current_num_threads() > 1 {
+        std::thread::scope(|scope| {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Msg>(ROW_BATCHES_IN_FLIGHT);
+            let reader = scope.spawn(|| {
+                let tx = tx;
+                read_rows(cfg, path, &streams, &wanted, &mut |m| {
+                    tx.send(m).map_err(|_| ConvertError::Empty(0))
+                })
+            });
+            let written = rx
+                .iter()
+                .try_for_each(|m| sink.take(&mut ctx, m, on_rows));
+            drop(rx);
+            let read = reader.join().expect("invariant: the reader does not panic");
+            // A writing error stops the reader (its channel closes): report the writing error.
+            written.and(read)
+        })?
+    } else {
+        read_rows(cfg, path, &streams, &wanted, &mut |m| {
+            sink.take(&mut ctx, m, on_rows)
+        })?
+    };
+    if let Some(ep) = sink.episode.take() {
+        ctx.finish_episode(ep, &mut sink.episodes, &mut sink.out, sink.fps)?;
     }
-    if let Some(ep) = episode.take() {
-        ctx.finish_episode(ep, &mut episodes, &mut out, fps)?;
-    }
-    if let Some(mut w) = out.writer.take() {
+    if let Some(mut w) = sink.out.writer.take() {
+        let _t = Timer::start(Stage::Parquet);
         w.finish().map_err(pq_err(temp))?;
     }
     Ok(FileOutput {
         path: path.to_owned(),
         temp: temp.to_owned(),
-        fps,
-        layout: out.layout,
-        episodes,
-        counts,
-        damage,
+        fps: read.fps,
+        layout: sink.out.layout,
+        episodes: sink.episodes,
+        counts: read.counts,
+        damage: read.damage,
         bytes_in,
     })
 }
 
-fn check_topics(
-    path: &Path,
-    wanted: &[(&str, Role, &'static str)],
-    roles: &HashMap<u16, (Role, ChannelDecoder)>,
-    present: &BTreeSet<String>,
-) -> Result<(), ConvertError> {
-    for &(topic, role, role_name) in wanted {
-        if !roles.values().any(|(r, _)| *r == role) {
-            return Err(ConvertError::MissingTopic {
-                path: path.to_owned(),
-                role: role_name,
-                wanted: topic.to_owned(),
-                present: if present.is_empty() {
-                    "(none)".to_owned()
-                } else {
-                    present.iter().cloned().collect::<Vec<_>>().join(", ")
-                },
-            });
+/// Row batches the reading side may be ahead of the writing side.
+const ROW_BATCHES_IN_FLIGHT: usize = 4;
+
+/// The writing side of one input file.
+struct Sink {
+    fps: u32,
+    episode: Option<Episode>,
+    episodes: Vec<EpisodePart>,
+    out: Output,
+}
+
+impl Sink {
+    fn take(
+        &mut self,
+        ctx: &mut Ctx<'_>,
+        m: Msg,
+        on_rows: &(dyn Fn(u64) + Sync),
+    ) -> Result<(), ConvertError> {
+        match m {
+            Msg::Start {
+                fps,
+                uid_base,
+                seed,
+            } => {
+                self.fps = fps;
+                ctx.uid_base = uid_base;
+                ctx.seed = seed;
+            }
+            Msg::Rows(rows) => {
+                for row in rows {
+                    ctx.accept(
+                        &mut self.episode,
+                        &mut self.episodes,
+                        &mut self.out,
+                        self.fps,
+                        row,
+                        on_rows,
+                    )?;
+                }
+            }
         }
+        Ok(())
     }
-    Ok(())
 }
 
 /// The join settings of a conversion at `fps`.
@@ -438,7 +279,9 @@ impl Ctx<'_> {
             .writer
             .as_mut()
             .expect("invariant: an episode with rows opened the writer");
+        let parquet_timer = Timer::start(Stage::Parquet);
         w.flush().map_err(pq_err(&out.temp))?;
+        drop(parquet_timer);
         episodes.push(EpisodePart {
             uid: self.uid(ep.piece),
             seed: self.seed,
@@ -464,20 +307,22 @@ impl Ctx<'_> {
     }
 
     fn write_rows(&self, ep: &mut Episode, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
-        let rows = std::mem::take(&mut ep.rows);
+        let mut rows = std::mem::take(&mut ep.rows);
         let path = self.path;
         // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
         let encoded: Vec<Encoded> = rows
-            .par_iter()
+            .par_iter_mut()
             .map(|r| {
+                let _t = Timer::start(Stage::Png);
                 to_png(
                     path,
                     r.time_ns,
-                    &r.image,
+                    &mut r.image,
                     r.frame_in_piece % IMAGE_STATS_EVERY == 0,
                 )
             })
             .collect::<Result<_, _>>()?;
+        let batch_timer = Timer::start(Stage::Batch);
         let dims = encoded[0].1;
         if out.layout.is_none() {
             let layout = self.layout_of(&rows[0], dims);
@@ -566,6 +411,8 @@ impl Ctx<'_> {
                 ep.stats.push_rgb8(cols::IMAGE, px);
             }
         }
+        drop(batch_timer);
+        let _parquet_timer = Timer::start(Stage::Parquet);
         if out.writer.is_none() {
             let file = std::io::BufWriter::with_capacity(
                 1 << 20,
@@ -607,7 +454,8 @@ fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
     ))
 }
 
-/// Parquet writer properties of every frame file: zstd, no dictionary or statistics on the image bytes, the
+/// Parquet writer properties of every frame file: zstd (the PNG bytes uncompressed), no dictionary or
+/// statistics on the image bytes, the
 /// `huggingface` key and any `extra` key-value pairs.
 #[must_use]
 pub fn writer_properties(
@@ -632,7 +480,9 @@ pub fn writer_properties(
         ))
         .set_dictionary_enabled(false)
         .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
-        .set_column_statistics_enabled(image_bytes, EnabledStatistics::None)
+        .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
+        // PNG bytes are compressed already: zstd on them costs most of the encode time and saves < 1 %.
+        .set_column_compression(image_bytes, Compression::UNCOMPRESSED)
         .set_max_row_group_row_count(None)
         .set_key_value_metadata(Some(kv))
         .build()
@@ -641,11 +491,25 @@ pub fn writer_properties(
 /// A frame's PNG bytes, (width, height) and, when sampled for the stats, its rgb8 pixels.
 type Encoded = (Vec<u8>, (u32, u32), Option<Vec<u8>>);
 
-/// PNG bytes of a frame, its (width, height), and its rgb8 pixels when `want_pixels`.
+/// The (width, height) of a PNG from its IHDR chunk (signature, length 13, `IHDR`, width, height), without
+/// decoding; `None` when the bytes do not start that way.
+#[must_use]
+pub fn png_dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
+    const SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
+    let head = bytes.get(..24)?;
+    if head[..8] != SIGNATURE || head[8..12] != [0, 0, 0, 13] || &head[12..16] != b"IHDR" {
+        return None;
+    }
+    let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
+    Some((be(&head[16..20]), be(&head[20..24])))
+}
+
+/// PNG bytes of a frame (PNG input is passed through, moved out of `img`), its (width, height), and its rgb8
+/// pixels when `want_pixels`.
 fn to_png(
     path: &Path,
     t: u64,
-    img: &ImageData,
+    img: &mut ImageData,
     want_pixels: bool,
 ) -> Result<Encoded, ConvertError> {
     let codec = |source| ConvertError::ImageCodec {
@@ -655,9 +519,6 @@ fn to_png(
     };
     match img {
         ImageData::Png(bytes) => {
-            let dec = image::codecs::png::PngDecoder::new(std::io::Cursor::new(bytes.as_slice()))
-                .map_err(codec)?;
-            let dims = image::ImageDecoder::dimensions(&dec);
             let px = if want_pixels {
                 Some(
                     image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
@@ -668,7 +529,12 @@ fn to_png(
             } else {
                 None
             };
-            Ok((bytes.clone(), dims, px))
+            let dims = png_dimensions(bytes).ok_or_else(|| ConvertError::BadImage {
+                path: path.to_owned(),
+                log_time_ns: t,
+                reason: "CompressedImage format png, but the data has no PNG signature and IHDR".into(),
+            })?;
+            Ok((std::mem::take(bytes), dims, px))
         }
         ImageData::Jpeg(bytes) => {
             let rgb = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
@@ -687,7 +553,7 @@ fn to_png(
             Ok((
                 png,
                 (*width_px, *height_px),
-                want_pixels.then(|| pixels.clone()),
+                want_pixels.then(|| std::mem::take(pixels)),
             ))
         }
     }
