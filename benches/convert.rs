@@ -36,6 +36,7 @@ fn cfg(
         max_file_bytes: config::DEFAULT_MAX_FILE_BYTES,
         task: config::DEFAULT_TASK.to_owned(),
         zstd_level: 1,
+        image_zstd_level: None,
     }
 }
 

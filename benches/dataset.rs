@@ -51,6 +51,7 @@ fn dataset(dir: &std::path::Path) -> Dataset {
         max_file_bytes: 100 << 20,
         task: "bench".into(),
         zstd_level: 1,
+        image_zstd_level: None,
     };
     snakefarm::convert::convert(&cfg, &|_| {}).unwrap();
     Dataset::open(dir.join("ds")).unwrap()

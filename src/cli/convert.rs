@@ -68,6 +68,10 @@ pub struct ConvertArgs {
     /// zstd level of the Parquet pages (1 is pyarrow's default).
     #[arg(long, default_value_t = 1)]
     pub zstd_level: i32,
+    /// Also compress the PNG bytes with zstd at this level. Default: store them as they are (PNG is compressed
+    /// already; zstd over it costs most of the Parquet encode time and saves ≈ 27 % on the peer's scene).
+    #[arg(long)]
+    pub image_zstd_level: Option<i32>,
     /// Worker threads (input files are converted in parallel). Default: the number of CPUs.
     #[arg(long, short = 'j')]
     pub jobs: Option<usize>,
@@ -161,6 +165,7 @@ impl ConvertArgs {
             max_file_bytes: self.max_file_mb.max(1) * 1024 * 1024,
             task: self.task.clone(),
             zstd_level: self.zstd_level,
+            image_zstd_level: self.image_zstd_level,
         })
     }
 }

@@ -21,7 +21,7 @@ use super::config::Profile;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::split::Split;
 use super::stats::FeatureStats;
-use super::worker::writer_properties;
+use super::worker::{PageCodecs, writer_properties};
 use crate::schema::dataset as cols;
 
 /// An episode to place: where its rows are and what is known about it.
@@ -117,7 +117,7 @@ pub fn write_data(
     profile: Profile,
     episodes: &[EpisodeSource],
     max_file_bytes: u64,
-    zstd_level: i32,
+    codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
 ) -> Result<(Vec<PlacedEpisode>, Vec<DataFile>), ConvertError> {
@@ -200,7 +200,7 @@ pub fn write_data(
                 episodes,
                 &placements,
                 &mut cache,
-                zstd_level,
+                codecs,
                 config_json,
                 schema,
             )?,
@@ -222,7 +222,7 @@ fn write_parquet(
     episodes: &[EpisodeSource],
     placements: &[(usize, i64, i64)],
     cache: &mut HashMap<PathBuf, Opened>,
-    zstd_level: i32,
+    codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
 ) -> Result<(), ConvertError> {
@@ -241,7 +241,7 @@ fn write_parquet(
     if let Some(kv) = arrow_schema_kv.and_then(|k| k.value.map(|v| (k.key, v))) {
         extra.push(kv);
     }
-    let props = Arc::new(writer_properties(zstd_level, schema, extra));
+    let props = Arc::new(writer_properties(codecs, schema, extra));
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
         fs_err::File::create(path).map_err(io_err(path))?,

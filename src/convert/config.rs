@@ -91,6 +91,9 @@ pub struct ConvertConfig {
     pub task: String,
     /// zstd level of the Parquet pages.
     pub zstd_level: i32,
+    /// zstd level of the PNG bytes' pages; `None`: uncompressed.
+    #[serde(default)]
+    pub image_zstd_level: Option<i32>,
 }
 
 /// The default task text of our episodes.

@@ -21,7 +21,7 @@ use super::ondisk::{self, DatasetDir};
 use super::run::temp_dir_for;
 use super::split::Split;
 use super::stats::{FeatureStats, push_frames};
-use super::worker::{Damage, IMAGE_STATS_EVERY, writer_properties};
+use super::worker::{Damage, IMAGE_STATS_EVERY, PageCodecs, writer_properties};
 use crate::schema::dataset as cols;
 
 /// Everything that decides what `merge` writes (recorded in `manifest.json` and the Parquet metadata).
@@ -130,13 +130,13 @@ fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
 }
 
 /// Rewrites an Arrow IPC data file as Parquet with one row group per episode (the assembler copies row groups).
-fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), ConvertError> {
+fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), ConvertError> {
     let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
     let mut current: Option<i64> = None;
     ondisk::for_each_unit(src, |_, batch| {
         if writer.is_none() {
             let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
-            let props = writer_properties(zstd_level, &batch.schema(), Vec::new());
+            let props = writer_properties(codecs, &batch.schema(), Vec::new());
             writer =
                 Some(ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?);
         }
@@ -175,7 +175,7 @@ fn input_episodes(
     ds: &DatasetDir,
     work: &Path,
     input_no: usize,
-    zstd_level: i32,
+    codecs: PageCodecs,
 ) -> Result<Vec<EpisodeSource>, ConvertError> {
     let meta = episode_meta(ds)?;
     let float_names: Vec<String> = ds
@@ -190,7 +190,7 @@ fn input_episodes(
         let mut file = ds.root.join(rel);
         if ds.manifest.profile == Profile::Arrow {
             let dst = work.join(format!("input-{input_no:04}-{fi:06}.parquet"));
-            ipc_to_parquet(&file, &dst, zstd_level)?;
+            ipc_to_parquet(&file, &dst, codecs)?;
             file = dst;
         }
         let hf_split = ondisk::hf_file_split(rel);
@@ -252,11 +252,7 @@ fn merge_into(
     work: &Path,
 ) -> Result<MergeReport, ConvertError> {
     let first = &inputs[0].manifest;
-    let zstd_level = first
-        .config
-        .get("zstd_level")
-        .and_then(serde_json::Value::as_i64)
-        .map_or(1, |l| l as i32);
+    let codecs = PageCodecs::from_config_json(&first.config);
     let max_file_bytes = cfg.max_file_bytes.unwrap_or_else(|| {
         first
             .config
@@ -274,7 +270,7 @@ fn merge_into(
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     for (i, ds) in inputs.iter().enumerate() {
         let _span = tracing::info_span!("merge input", path = %ds.root.display()).entered();
-        for e in input_episodes(ds, work, i, zstd_level)? {
+        for e in input_episodes(ds, work, i, codecs)? {
             if let Some(prev) = seen.insert(e.uid.clone(), ds.root.clone()) {
                 return Err(mismatch(format!(
                     "episode uid {} is in both {} and {}",
@@ -291,7 +287,8 @@ fn merge_into(
     let config = serde_json::json!({
         "merge": cfg,
         "max_file_bytes": max_file_bytes,
-        "zstd_level": zstd_level,
+        "zstd_level": codecs.zstd_level,
+        "image_zstd_level": codecs.image_zstd_level,
         "task": task,
         "sources": inputs.iter().map(|d| d.manifest.config.clone()).collect::<Vec<_>>(),
     });
@@ -303,7 +300,7 @@ fn merge_into(
         first.profile,
         &episodes,
         max_file_bytes,
-        zstd_level,
+        codecs,
         &config_json,
         &schema,
     )?;

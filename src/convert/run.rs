@@ -183,7 +183,7 @@ fn convert_into(
         cfg.profile,
         &episodes,
         cfg.max_file_bytes,
-        cfg.zstd_level,
+        super::worker::PageCodecs::of(cfg),
         &config_json,
         &schema,
     )?;

@@ -123,25 +123,13 @@ impl FeatureStats {
     pub fn push_rgb8(&mut self, column: &str, pixels: &[u8]) {
         let s = self.0.entry(column.to_owned()).or_default();
         s.ensure(3);
-        let mut sum = [0u64; 3];
-        let mut sum_sq = [0u64; 3];
-        let mut min = [255u8; 3];
-        let mut max = [0u8; 3];
-        for p in pixels.chunks_exact(3) {
-            for c in 0..3 {
-                let v = p[c];
-                sum[c] += u64::from(v);
-                sum_sq[c] += u64::from(v) * u64::from(v);
-                min[c] = min[c].min(v);
-                max[c] = max[c].max(v);
-            }
-        }
+        let m = rgb8_moments(pixels);
         let n = (pixels.len() / 3) as u64;
         for c in 0..3 {
-            s.min[c] = s.min[c].min(f64::from(min[c]) / 255.0);
-            s.max[c] = s.max[c].max(f64::from(max[c]) / 255.0);
-            s.sum[c] += sum[c] as f64 / 255.0;
-            s.sum_sq[c] += sum_sq[c] as f64 / (255.0 * 255.0);
+            s.min[c] = s.min[c].min(f64::from(m.min[c]) / 255.0);
+            s.max[c] = s.max[c].max(f64::from(m.max[c]) / 255.0);
+            s.sum[c] += m.sum[c] as f64 / 255.0;
+            s.sum_sq[c] += m.sum_sq[c] as f64 / (255.0 * 255.0);
         }
         s.count += n;
     }
@@ -151,6 +139,70 @@ impl FeatureStats {
             self.0.entry(k.clone()).or_default().merge(v);
         }
     }
+}
+
+/// Exact per-channel integer moments of rgb8 pixels.
+#[derive(Debug, PartialEq, Eq)]
+struct Rgb8Moments {
+    min: [u8; 3],
+    max: [u8; 3],
+    sum: [u64; 3],
+    sum_sq: [u64; 3],
+}
+
+/// Per-channel moments, 16 pixels (48 lanes) at a time so that the compiler vectorises the lanes; the u32
+/// lane sums are folded into u64 before they can overflow (4096 blocks × 255² < 2³²).
+fn rgb8_moments(pixels: &[u8]) -> Rgb8Moments {
+    const LANES: usize = 48;
+    const FOLD_EVERY: usize = 4096;
+    let mut m = Rgb8Moments {
+        min: [255; 3],
+        max: [0; 3],
+        sum: [0; 3],
+        sum_sq: [0; 3],
+    };
+    let blocks = pixels.chunks_exact(LANES);
+    let tail = blocks.remainder();
+    let mut lane_min = [255u8; LANES];
+    let mut lane_max = [0u8; LANES];
+    let mut lane_sum = [0u32; LANES];
+    let mut lane_sq = [0u32; LANES];
+    let fold = |m: &mut Rgb8Moments, sum: &mut [u32; LANES], sq: &mut [u32; LANES]| {
+        for k in 0..LANES {
+            m.sum[k % 3] += u64::from(sum[k]);
+            m.sum_sq[k % 3] += u64::from(sq[k]);
+        }
+        *sum = [0; LANES];
+        *sq = [0; LANES];
+    };
+    for (i, block) in blocks.enumerate() {
+        for k in 0..LANES {
+            let v = block[k];
+            lane_min[k] = lane_min[k].min(v);
+            lane_max[k] = lane_max[k].max(v);
+            // Wrapping ops (never wrap: folded in time) keep the loop vectorisable with overflow checks on.
+            lane_sum[k] = lane_sum[k].wrapping_add(u32::from(v));
+            lane_sq[k] = lane_sq[k].wrapping_add(u32::from(v).wrapping_mul(u32::from(v)));
+        }
+        if (i + 1) % FOLD_EVERY == 0 {
+            fold(&mut m, &mut lane_sum, &mut lane_sq);
+        }
+    }
+    fold(&mut m, &mut lane_sum, &mut lane_sq);
+    for k in 0..LANES {
+        m.min[k % 3] = m.min[k % 3].min(lane_min[k]);
+        m.max[k % 3] = m.max[k % 3].max(lane_max[k]);
+    }
+    for p in tail.chunks_exact(3) {
+        for c in 0..3 {
+            let v = p[c];
+            m.min[c] = m.min[c].min(v);
+            m.max[c] = m.max[c].max(v);
+            m.sum[c] += u64::from(v);
+            m.sum_sq[c] += u64::from(v) * u64::from(v);
+        }
+    }
+    m
 }
 
 /// Adds frame-table rows the way the converter does: every float vector column in `float_columns`, and the
@@ -227,6 +279,31 @@ mod tests {
             (a.min.clone(), a.max.clone()),
             (vec![1.0, 10.0], vec![5.0, 50.0])
         );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn rgb8_moments_equal_the_plain_loop(pixels in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
+            let pixels = &pixels[..pixels.len() / 3 * 3];
+            let mut want = Rgb8Moments { min: [255; 3], max: [0; 3], sum: [0; 3], sum_sq: [0; 3] };
+            for p in pixels.chunks_exact(3) {
+                for c in 0..3 {
+                    want.min[c] = want.min[c].min(p[c]);
+                    want.max[c] = want.max[c].max(p[c]);
+                    want.sum[c] += u64::from(p[c]);
+                    want.sum_sq[c] += u64::from(p[c]) * u64::from(p[c]);
+                }
+            }
+            proptest::prop_assert_eq!(rgb8_moments(pixels), want);
+        }
+    }
+
+    #[test]
+    fn rgb8_moments_fold_before_overflow() {
+        let pixels = vec![255u8; 48 * 5000];
+        let m = rgb8_moments(&pixels);
+        assert_eq!(m.sum, [255 * 16 * 5000; 3]);
+        assert_eq!(m.sum_sq, [255 * 255 * 16 * 5000; 3]);
     }
 
     #[test]

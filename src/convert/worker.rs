@@ -418,7 +418,7 @@ impl Ctx<'_> {
                 1 << 20,
                 fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?,
             );
-            let props = writer_properties(self.cfg.zstd_level, &schema, Vec::new());
+            let props = writer_properties(PageCodecs::of(self.cfg), &schema, Vec::new());
             out.writer = Some(
                 ArrowWriter::try_new(file, schema.clone(), Some(props))
                     .map_err(pq_err(&out.temp))?,
@@ -454,12 +454,50 @@ fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
     ))
 }
 
-/// Parquet writer properties of every frame file: zstd (the PNG bytes uncompressed), no dictionary or
-/// statistics on the image bytes, the
-/// `huggingface` key and any `extra` key-value pairs.
+/// How the pages of frame files are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PageCodecs {
+    /// zstd level of every column but the PNG bytes.
+    pub zstd_level: i32,
+    /// zstd level of the PNG bytes; `None`: uncompressed (PNG is compressed already: zstd on it costs most of
+    /// the encode time and saves ≈ 27 % on the peer's scene, where consecutive frames share the background).
+    pub image_zstd_level: Option<i32>,
+}
+
+impl PageCodecs {
+    /// The codecs a conversion's config asks for.
+    #[must_use]
+    pub fn of(cfg: &ConvertConfig) -> PageCodecs {
+        PageCodecs {
+            zstd_level: cfg.zstd_level,
+            image_zstd_level: cfg.image_zstd_level,
+        }
+    }
+
+    /// The codecs recorded in a conversion's config (JSON, as in `manifest.json`); pre-existing datasets
+    /// without `image_zstd_level` compressed the PNG bytes at `zstd_level`.
+    #[must_use]
+    pub fn from_config_json(config: &serde_json::Value) -> PageCodecs {
+        let zstd_level = config
+            .get("zstd_level")
+            .and_then(serde_json::Value::as_i64)
+            .map_or(1, |l| l as i32);
+        let image_zstd_level = match config.get("image_zstd_level") {
+            Some(v) => v.as_i64().map(|l| l as i32),
+            None => Some(zstd_level),
+        };
+        PageCodecs {
+            zstd_level,
+            image_zstd_level,
+        }
+    }
+}
+
+/// Parquet writer properties of every frame file: zstd (the PNG bytes as `codecs` says), no dictionary or
+/// statistics on the image bytes, the `huggingface` key and any `extra` key-value pairs.
 #[must_use]
 pub fn writer_properties(
-    zstd_level: i32,
+    codecs: PageCodecs,
     schema: &Schema,
     extra: Vec<(String, String)>,
 ) -> WriterProperties {
@@ -476,13 +514,17 @@ pub fn writer_properties(
     let image_bytes = ColumnPath::new(vec![cols::IMAGE.to_owned(), "bytes".to_owned()]);
     WriterProperties::builder()
         .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(zstd_level).unwrap_or_default(),
+            ZstdLevel::try_new(codecs.zstd_level).unwrap_or_default(),
         ))
         .set_dictionary_enabled(false)
         .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
         .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
-        // PNG bytes are compressed already: zstd on them costs most of the encode time and saves < 1 %.
-        .set_column_compression(image_bytes, Compression::UNCOMPRESSED)
+        .set_column_compression(
+            image_bytes,
+            codecs.image_zstd_level.map_or(Compression::UNCOMPRESSED, |l| {
+                Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
+            }),
+        )
         .set_max_row_group_row_count(None)
         .set_key_value_metadata(Some(kv))
         .build()
