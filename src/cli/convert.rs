@@ -195,6 +195,7 @@ pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         no_state = c.no_state,
         no_future = c.no_future,
         in_gap = c.in_gap,
+        held = c.held,
         "wrote {}",
         report.out.display()
     );

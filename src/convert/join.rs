@@ -4,6 +4,12 @@
 //!
 //! Every input frame ends in exactly one bucket of [`JoinCounts`]: emitted, resampled away (more than one frame
 //! in a grid slot), no state within tolerance, no future for a horizon, or in the gap between pieces.
+//!
+//! Empty grid slots (the grid is faster than the camera, `--fps` above the recording's rate) are filled with
+//! the previous frame (image and states) while it is at most the tolerance older than the slot: sample and
+//! hold, so that `timestamp = frame_index / fps` stays the real time and horizon targets k slots ahead exist.
+//! Each such repeated row is counted as `held` and then goes into a bucket like an input frame, so
+//! `frames_in + held = emitted + resampled + no_state + no_future + in_gap`.
 //! Rows whose largest-horizon target does not exist (the last `max(horizons)` frames of a recording, or a target
 //! slot whose frame was dropped) are not written: every written row has every target.
 
@@ -39,6 +45,10 @@ pub struct JoinCounts {
     pub no_future: u64,
     /// In the gap between two pieces: intended.
     pub in_gap: u64,
+    /// Rows that repeat the previous frame in an empty grid slot (upsampling); each also lands in one of the
+    /// buckets above.
+    #[serde(default)]
+    pub held: u64,
 }
 
 impl JoinCounts {
@@ -50,6 +60,7 @@ impl JoinCounts {
         self.no_state += o.no_state;
         self.no_future += o.no_future;
         self.in_gap += o.in_gap;
+        self.held += o.held;
     }
 }
 
@@ -114,13 +125,16 @@ pub struct Joiner<P> {
     pending: VecDeque<(u64, P)>,
     t0: Option<u64>,
     last_slot: Option<u64>,
+    /// Whether the newest entry of `horizon` is the latest input frame (none dropped for a missing state
+    /// since): only then may it fill the empty slots before the next frame.
+    back_is_latest: bool,
     horizon: VecDeque<Aligned<P>>,
     next_row: Vec<u64>,
     ready: VecDeque<JoinedFrame<P>>,
     pub counts: JoinCounts,
 }
 
-impl<P> Joiner<P> {
+impl<P: Clone> Joiner<P> {
     /// A join over `stream_count` state streams; stream 0 is the head pose (x, y, yaw).
     #[must_use]
     pub fn new(cfg: JoinConfig, stream_count: usize) -> Self {
@@ -130,6 +144,7 @@ impl<P> Joiner<P> {
             pending: VecDeque::new(),
             t0: None,
             last_slot: None,
+            back_is_latest: false,
             horizon: VecDeque::new(),
             next_row: Vec::new(),
             ready: VecDeque::new(),
@@ -186,9 +201,12 @@ impl<P> Joiner<P> {
             .collect();
         let Some(states) = states else {
             self.counts.no_state += 1;
+            self.back_is_latest = false;
             return;
         };
+        self.hold_until(slot, t0, period);
         self.last_slot = Some(slot);
+        self.back_is_latest = true;
         self.horizon.push_back(Aligned {
             slot,
             time_ns: t,
@@ -196,10 +214,38 @@ impl<P> Joiner<P> {
             image,
         });
         let max_h = u64::from(self.cfg.horizons.last().copied().unwrap_or(0));
-        while self.horizon.front().is_some_and(|f| f.slot + max_h <= slot) {
+        // The newest entry stays until the next frame: it may have to fill the slots before that one.
+        while self.horizon.len() > 1 && self.horizon.front().is_some_and(|f| f.slot + max_h <= slot)
+        {
             let front = self.horizon.pop_front().expect("invariant: front exists");
             self.finalize(front);
         }
+    }
+
+    /// Fills the empty slots between the newest frame and `slot` with copies of it while it is within the
+    /// tolerance of the slot's time.
+    fn hold_until(&mut self, slot: u64, t0: u64, period: u64) {
+        if !self.back_is_latest {
+            return;
+        }
+        let Some(back) = self.horizon.back() else {
+            return;
+        };
+        let mut fill = Vec::new();
+        for k in back.slot + 1..slot {
+            let slot_time = t0 + k * period;
+            if slot_time.saturating_sub(back.time_ns) > self.cfg.tolerance_ns {
+                break;
+            }
+            fill.push(Aligned {
+                slot: k,
+                time_ns: back.time_ns,
+                states: back.states.clone(),
+                image: back.image.clone(),
+            });
+        }
+        self.counts.held += fill.len() as u64;
+        self.horizon.extend(fill);
     }
 
     fn finalize(&mut self, f: Aligned<P>) {
@@ -332,6 +378,46 @@ mod tests {
     }
 
     #[test]
+    fn upsampling_holds_frames_so_horizons_have_a_future() {
+        // A 20 fps camera (every 50) on a 40 fps grid (period 25, tolerance one grid period).
+        let c = JoinConfig {
+            period_ns: 25,
+            tolerance_ns: 25,
+            horizons: vec![3],
+            piece_frames: None,
+            gap_frames: 0,
+        };
+        let events: Vec<_> = (0..10)
+            .flat_map(|i| [(false, i * 50), (true, i * 50)])
+            .collect();
+        let (rows, counts) = run(c, &events);
+        // 10 frames + 9 held copies = 19 slots; the last 3 have no slot 3 ahead.
+        assert_eq!(counts.held, 9);
+        assert_eq!((counts.emitted, counts.no_future), (16, 3));
+        assert_eq!(
+            rows.iter().map(|r| r.slot).collect::<Vec<_>>(),
+            (0..16).collect::<Vec<_>>()
+        );
+        // Row 1 (slot 1, 25) repeats the frame at 0; its target (slot 4, 100) is the pose at 100.
+        assert_eq!((rows[1].time_ns, rows[1].states[0][0]), (0, 0.0));
+        assert_eq!(rows[1].targets, vec![[100.0, 0.0]]);
+        assert_eq!(rows[2].targets, vec![[100.0, 0.0]]);
+    }
+
+    #[test]
+    fn a_gap_longer_than_the_tolerance_is_not_filled() {
+        let (rows, counts) = run(
+            cfg(vec![], None, 0),
+            &[(false, 0), (true, 0), (false, 200), (true, 200)],
+        );
+        assert_eq!(counts.held, 1);
+        assert_eq!(
+            rows.iter().map(|r| (r.slot, r.time_ns)).collect::<Vec<_>>(),
+            vec![(0, 0), (1, 0), (4, 200)]
+        );
+    }
+
+    #[test]
     fn stale_states_are_not_used() {
         let (rows, counts) = run(cfg(vec![], None, 0), &[(false, 0), (true, 50), (true, 200)]);
         assert_eq!(rows.len(), 1);
@@ -350,7 +436,7 @@ mod tests {
             let (rows, c) = run(cfg(horizons, piece, gap), &raw);
             let frames = raw.iter().filter(|e| e.0).count() as u64;
             prop_assert_eq!(c.frames_in, frames);
-            prop_assert_eq!(c.emitted + c.resampled + c.no_state + c.no_future + c.in_gap, frames);
+            prop_assert_eq!(c.emitted + c.resampled + c.no_state + c.no_future + c.in_gap, frames + c.held);
             prop_assert_eq!(rows.len() as u64, c.emitted);
             for r in &rows {
                 // The state value is the state's log time: never after the frame, never older than the tolerance.

@@ -86,7 +86,12 @@ pub fn sub(stage: Stage, nanos: u64) {
 pub fn totals() -> Vec<(&'static str, f64)> {
     STAGES
         .iter()
-        .map(|&(s, name)| (name, NANOS[s as usize].load(Ordering::Relaxed) as f64 * 1e-9))
+        .map(|&(s, name)| {
+            (
+                name,
+                NANOS[s as usize].load(Ordering::Relaxed) as f64 * 1e-9,
+            )
+        })
         .collect()
 }
 

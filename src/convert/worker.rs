@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
-use super::ingest::{Msg, Streams, read_rows, wanted_topics};
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::ingest::{Msg, Streams, read_rows, wanted_topics};
 use super::join::{JoinConfig, JoinCounts, JoinedFrame};
 use super::profile::{Stage, Timer};
 use super::stats::FeatureStats;
@@ -124,9 +124,7 @@ pub fn convert_file(
                     tx.send(m).map_err(|_| ConvertError::Empty(0))
                 })
             });
-            let written = rx
-                .iter()
-                .try_for_each(|m| sink.take(&mut ctx, m, on_rows));
+            let written = rx.iter().try_for_each(|m| sink.take(&mut ctx, m, on_rows));
             drop(rx);
             let read = reader.join().expect("invariant: the reader does not panic");
             // A writing error stops the reader (its channel closes): report the writing error.
@@ -521,9 +519,11 @@ pub fn writer_properties(
         .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
         .set_column_compression(
             image_bytes,
-            codecs.image_zstd_level.map_or(Compression::UNCOMPRESSED, |l| {
-                Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
-            }),
+            codecs
+                .image_zstd_level
+                .map_or(Compression::UNCOMPRESSED, |l| {
+                    Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
+                }),
         )
         .set_max_row_group_row_count(None)
         .set_key_value_metadata(Some(kv))
@@ -574,7 +574,8 @@ fn to_png(
             let dims = png_dimensions(bytes).ok_or_else(|| ConvertError::BadImage {
                 path: path.to_owned(),
                 log_time_ns: t,
-                reason: "CompressedImage format png, but the data has no PNG signature and IHDR".into(),
+                reason: "CompressedImage format png, but the data has no PNG signature and IHDR"
+                    .into(),
             })?;
             Ok((std::mem::take(bytes), dims, px))
         }

@@ -637,6 +637,105 @@ fn a_missing_topic_lists_the_topics_there_are() {
     assert!(!dir.path().join("ds").exists());
 }
 
+/// Every file of a dataset, relative path → bytes.
+fn tree_bytes(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let p = entry.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(root, root, &mut out);
+    out
+}
+
+#[test]
+fn jobs_do_not_change_a_byte_on_many_files_and_on_one_large_file() {
+    let dir = scratch();
+    // One large recording (its reading runs on its own thread when --jobs > 1) cut into pieces.
+    let big = dir.path().join("big");
+    run_ok([
+        "generate",
+        "--out",
+        s(&big),
+        "--episodes",
+        "1",
+        "--frames-per-episode",
+        "1500",
+        "--width",
+        "32",
+        "--height",
+        "32",
+        "--seed",
+        "9",
+        "-q",
+    ]);
+    for (name, inputs, extra) in [
+        ("many", raw().to_owned(), vec!["--horizons", "3"]),
+        (
+            "one",
+            big,
+            vec!["--horizons", "2,5", "--episode-seconds", "7"],
+        ),
+    ] {
+        let out = dir.path().join(format!("ds-{name}"));
+        let mut trees = Vec::new();
+        for jobs in ["1", "3"] {
+            let mut flags = extra.clone();
+            flags.extend(["--jobs", jobs]);
+            convert(&[&inputs], &out, &flags);
+            trees.push(tree_bytes(&out));
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+        assert!(trees[0].len() > 5, "{name}: {:?}", trees[0].keys());
+        assert_eq!(
+            trees[0].keys().collect::<Vec<_>>(),
+            trees[1].keys().collect::<Vec<_>>()
+        );
+        for (k, v) in &trees[0] {
+            assert!(
+                *v == trees[1][k],
+                "{name}: {k} differs between --jobs 1 and --jobs 3"
+            );
+        }
+    }
+}
+
+#[test]
+fn upsampling_with_horizons_holds_frames_instead_of_dropping_them_all() {
+    let dir = scratch();
+    let out = dir.path().join("ds");
+    // Our episodes are 20 fps; a 40 fps grid leaves every other slot to be held.
+    let report = convert(&[raw()], &out, &["--fps", "40", "--horizons", "3,20"]);
+    let c = &report["counts"];
+    let get = |k: &str| c[k].as_u64().unwrap();
+    let episodes = EPISODES as u64;
+    let frames = episodes * FRAMES as u64;
+    assert_eq!(get("frames_in"), frames);
+    // Between consecutive frames one slot: FRAMES − 1 held per episode; the last 20 slots have no future.
+    assert_eq!(get("held"), episodes * (FRAMES as u64 - 1));
+    assert_eq!(get("no_future"), episodes * 20);
+    assert_eq!(get("emitted"), episodes * (2 * FRAMES as u64 - 1 - 20));
+    let (code, _, text) = check(&out);
+    assert_eq!(code, Some(0), "{text}");
+    // Held rows repeat the previous frame's provenance time; timestamps follow the 40 fps grid.
+    let r = rows(&out);
+    assert_eq!(r.len() as u64, get("emitted"));
+    let first: Vec<i64> = r
+        .iter()
+        .filter(|x| x.3 == r[0].3)
+        .take(4)
+        .map(|x| x.4)
+        .collect();
+    assert_eq!(first, vec![0, 0, 50_000_000, 50_000_000]);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
 
@@ -675,7 +774,8 @@ proptest! {
         let report: Value = serde_json::from_slice(&out.stdout).unwrap();
         let c = &report["counts"];
         let get = |k: &str| c[k].as_u64().unwrap();
-        prop_assert_eq!(get("frames_in"), get("emitted") + get("resampled") + get("no_state") + get("no_future") + get("in_gap"));
+        prop_assert_eq!(get("frames_in") + get("held"), get("emitted") + get("resampled") + get("no_state") + get("no_future") + get("in_gap"));
+        prop_assert_eq!(get("held"), 0, "our 20 fps episodes have no empty slot at 10 or 20 fps");
         if cut.is_none() {
             prop_assert_eq!(get("frames_in"), (EPISODES * FRAMES) as u64);
         }

@@ -104,7 +104,7 @@ def test_peer_recording_is_cut_into_episodes_with_gaps(peer):
     assert report["episodes"] == 5
     counts = report["counts"]
     assert counts["frames_in"] == 900
-    assert counts["frames_in"] == sum(counts[k] for k in ["emitted", "resampled", "no_state", "no_future", "in_gap"])
+    assert counts["frames_in"] + counts["held"] == sum(counts[k] for k in ["emitted", "resampled", "no_state", "no_future", "in_gap"])
     table = pl.scan_parquet(str(root / "data" / "**" / "*.parquet")).collect()
     lengths = table.group_by("episode_uid").agg(pl.len().alias("n"))["n"].to_list()
     assert sorted(lengths) == [160] * 5
