@@ -19,7 +19,7 @@ use super::join::JoinCounts;
 use super::meta::{Manifest, write_meta};
 use super::ondisk::{self, DatasetDir};
 use super::run::temp_dir_for;
-use super::split::Split;
+use super::split::{Split, assign_splits};
 use super::stats::{FeatureStats, push_frames};
 use super::worker::{Damage, IMAGE_STATS_EVERY, PageCodecs, writer_properties};
 use crate::schema::dataset as cols;
@@ -170,6 +170,52 @@ fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), Conv
     Ok(())
 }
 
+/// The `validation_fraction` every input was converted (or merged) with; `None` when an input does not
+/// record one (its splits are then kept as they are). Different fractions are refused.
+fn common_validation_fraction(inputs: &[DatasetDir]) -> Result<Option<f64>, ConvertError> {
+    let mut fractions = inputs.iter().map(|d| {
+        d.manifest
+            .config
+            .get("validation_fraction")
+            .and_then(serde_json::Value::as_f64)
+    });
+    let first = fractions.next().flatten();
+    for (d, f) in inputs.iter().zip(std::iter::once(first).chain(fractions)) {
+        if f.is_none() {
+            tracing::warn!(path = %d.root.display(), "no validation_fraction in manifest.json: the splits of all inputs are kept as they are");
+            return Ok(None);
+        }
+        if f != first {
+            return Err(mismatch(format!(
+                "{} was split with validation fraction {f:?}, {} with {first:?}",
+                d.root.display(),
+                inputs[0].root.display()
+            )));
+        }
+    }
+    Ok(first)
+}
+
+/// Assigns the splits of the merged dataset as one conversion of all its episodes would
+/// ([`assign_splits`] over every uid): the hash split, plus at least one episode per split when there are
+/// two or more. An input split on its own may have moved an episode for its own minimum (a shard of one
+/// or two episodes) or had no validation episode at all; such episodes change split here, with a warning.
+fn resplit(episodes: &mut [EpisodeSource], validation_fraction: f64) {
+    let uids: Vec<&str> = episodes.iter().map(|e| e.uid.as_str()).collect();
+    let splits = assign_splits(&uids, validation_fraction);
+    for (e, s) in episodes.iter_mut().zip(splits) {
+        if e.split != s {
+            tracing::warn!(
+                uid = %e.uid,
+                "episode moves from {} to {} (the split of the merged dataset, as one conversion of all episodes gives)",
+                e.split.as_str(),
+                s.as_str()
+            );
+            e.split = s;
+        }
+    }
+}
+
 /// The episodes of one input dataset, one per row group of its (Parquet) data files, with their train stats.
 fn input_episodes(
     ds: &DatasetDir,
@@ -231,14 +277,13 @@ fn input_episodes(
             }
             let ep = out.last_mut().expect("invariant: pushed above");
             ep.rows += batch.num_rows() as u64;
-            if ep.split == Split::Train {
-                push_frames(&mut ep.stats, &batch, &float_names, IMAGE_STATS_EVERY).map_err(
-                    |(row, e)| ConvertError::BadDataset {
-                        path: file.clone(),
-                        detail: DatasetProblem(format!("row group {rg}, row {row}: {e}")),
-                    },
-                )?;
-            }
+            // Every episode's stats: the merge may move an episode into train (see `resplit`).
+            push_frames(&mut ep.stats, &batch, &float_names, IMAGE_STATS_EVERY).map_err(
+                |(row, e)| ConvertError::BadDataset {
+                    path: file.clone(),
+                    detail: DatasetProblem(format!("row group {rg}, row {row}: {e}")),
+                },
+            )?;
             Ok(())
         })?;
     }
@@ -282,11 +327,16 @@ fn merge_into(
             episodes.push(e);
         }
     }
+    let validation_fraction = common_validation_fraction(inputs)?;
+    if let Some(f) = validation_fraction {
+        resplit(&mut episodes, f);
+    }
     // The converter's order: train first, then by uid.
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
     let config = serde_json::json!({
         "merge": cfg,
         "max_file_bytes": max_file_bytes,
+        "validation_fraction": validation_fraction,
         "zstd_level": codecs.zstd_level,
         "image_zstd_level": codecs.image_zstd_level,
         "task": task,
