@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # snakefarm convert vs the Python peer (mcap_to_parquet.py) on the same files, in one run. Inputs: the peer's
-# default scene, its --noise 6 variant, and our own episodes; each at 1x and 10x size. snakefarm runs with
+# default scene, its --noise 6 variant, our own episodes (RawImage, which the peer cannot read) and our episodes
+# written with `generate --image-encoding png` (CompressedImage, which the peer reads with --camera-topic
+# /camera/image --pose-topic /snake/head_pose); each at 1x and 10x size. snakefarm runs with
 # --jobs 1 and --jobs 2. Prints one table: command, rows/s, MB/s (input MCAP bytes), peak RSS (/usr/bin/time -v),
 # ratio to the peer on the same input, median of $REPS runs.
 #
@@ -29,10 +31,10 @@ make_peer() {  # name noise frames
   [ -f "$f" ] || "$PY" "$PEERS_DIR/write_mcap.py" "$f" --frames "$3" --noise "$2" >/dev/null 2>&1
   INPUT[$1]="$f"
 }
-make_ours() {  # name episodes
-  local d="$WORK/ours-$1"
-  [ -d "$d" ] || "$BIN" generate --out "$d" --episodes "$2" --frames-per-episode 1000 -q
-  INPUT[$1]="$(ls "$d"/*.mcap | tr '\n' ' ')"
+make_ours() {  # name episodes [generate flags...]
+  local name="$1" d="$WORK/ours-$1" n="$2"; shift 2
+  [ -d "$d" ] || "$BIN" generate --out "$d" --episodes "$n" --frames-per-episode 1000 -q "$@"
+  INPUT[$name]="$(ls "$d"/*.mcap | tr '\n' ' ')"
 }
 make_peer peer-default-1x 0 "$FRAMES"
 make_peer peer-default-10x 0 $((FRAMES * 10))
@@ -40,6 +42,8 @@ make_peer peer-noise6-1x 6 "$FRAMES"
 make_peer peer-noise6-10x 6 $((FRAMES * 10))
 make_ours ours-1x "$OUR_EPISODES"
 make_ours ours-10x $((OUR_EPISODES * 10))
+make_ours ourspng-1x "$OUR_EPISODES" --image-encoding png
+make_ours ourspng-10x $((OUR_EPISODES * 10)) --image-encoding png
 
 # --- one timed run: prints "seconds peak_rss_kb rows" ------------------------------------------------------------
 timed() {  # out_dir log cmd...
@@ -59,24 +63,26 @@ median() { sort -g | awk '{a[NR]=$1} END{print a[int((NR+1)/2)]}'; }
 
 printf '%-18s %-26s %10s %9s %9s %8s\n' input command rows/s MB/s RSS_MB ratio
 declare -A PEER_RPS
-for name in peer-default-1x peer-default-10x peer-noise6-1x peer-noise6-10x ours-1x ours-10x; do
+for name in peer-default-1x peer-default-10x peer-noise6-1x peer-noise6-10x ours-1x ours-10x ourspng-1x ourspng-10x; do
   # shellcheck disable=SC2206
   files=(${INPUT[$name]})
   bytes=$(du -cb "${files[@]}" | tail -1 | cut -f1)
+  peer_topics=()
   if [[ $name == peer-* ]]; then
     topics=(--image-topic /camera --pose-topic /snake/head --episode-seconds 50)
   else
     topics=()
+    [[ $name == ourspng-* ]] && peer_topics=(--camera-topic /camera/image --pose-topic /snake/head_pose)
   fi
   for cmd in peer sf-j1 sf-j2; do
     if [[ $cmd == peer && $name == ours-* ]]; then
-      continue  # the peer reads only its own topics (/camera CompressedImage, /snake/head)
+      continue  # the peer reads only CompressedImage: our RawImage episodes are compared via ourspng-*
     fi
     secs=(); rsss=(); rows=0
     for r in $(seq 1 "$REPS"); do
       out="$WORK/out-$name-$cmd"; log="$WORK/log-$name-$cmd-$r.txt"
       case $cmd in
-        peer) res=$(timed "$out" "$log" "$PY" "$PEERS_DIR/mcap_to_parquet.py" "${files[@]}" --out "$out") ;;
+        peer) res=$(timed "$out" "$log" "$PY" "$PEERS_DIR/mcap_to_parquet.py" "${files[@]}" --out "$out" "${peer_topics[@]}") ;;
         sf-j1) res=$(timed "$out" "$log" "$BIN" convert "${files[@]}" --out "$out" --jobs 1 -q "${topics[@]}") ;;
         sf-j2) res=$(timed "$out" "$log" "$BIN" convert "${files[@]}" --out "$out" --jobs 2 -q "${topics[@]}") ;;
       esac
@@ -93,5 +99,5 @@ for name in peer-default-1x peer-default-10x peer-noise6-1x peer-noise6-10x ours
   done
 done
 echo "(median of $REPS; MB/s over the input MCAP bytes; ratio = rows/s over the peer's on the same input;"
-echo " our episodes have no peer run: the peer cannot read RawImage / our topics. Compare ours-* rows/s with"
-echo " peer-default-* rows/s for the 'on our episodes' target. binary: $BIN)"
+echo " ours-* (RawImage) has no peer run: the peer reads only CompressedImage; ourspng-* are the same kind of"
+echo " episodes with PNG frames, which the peer reads. binary: $BIN)"

@@ -552,9 +552,24 @@ fn merge_of_one_episode_shards_still_has_both_splits() {
     for i in 0..2 {
         let raw = dir.path().join(format!("raw-{i}"));
         run_ok([
-            "generate", "--out", s(&raw), "--episodes", "2", "--shard-index", &i.to_string(),
-            "--shard-count", "2", "--frames-per-episode", "30", "--width", "32", "--height", "32",
-            "--seed", "5", "-q",
+            "generate",
+            "--out",
+            s(&raw),
+            "--episodes",
+            "2",
+            "--shard-index",
+            &i.to_string(),
+            "--shard-count",
+            "2",
+            "--frames-per-episode",
+            "30",
+            "--width",
+            "32",
+            "--height",
+            "32",
+            "--seed",
+            "5",
+            "-q",
         ]);
         let ds = dir.path().join(format!("ds-{i}"));
         let report = convert(&[&raw], &ds, &[]);
@@ -563,14 +578,24 @@ fn merge_of_one_episode_shards_still_has_both_splits() {
         raws.push(raw);
     }
     let merged = dir.path().join("merged");
-    run_ok(["merge", s(&shards[0]), s(&shards[1]), "--out", s(&merged), "-q"]);
+    run_ok([
+        "merge",
+        s(&shards[0]),
+        s(&shards[1]),
+        "--out",
+        s(&merged),
+        "-q",
+    ]);
     let (code, _, text) = check(&merged);
     assert_eq!(code, Some(0), "{text}");
     let manifest: Value =
         serde_json::from_str(&std::fs::read_to_string(merged.join("manifest.json")).unwrap())
             .unwrap();
     assert_eq!(manifest["episodes_per_split"]["train"], 1, "{manifest}");
-    assert_eq!(manifest["episodes_per_split"]["validation"], 1, "{manifest}");
+    assert_eq!(
+        manifest["episodes_per_split"]["validation"], 1,
+        "{manifest}"
+    );
     // The same assignment as one conversion of both shards' episodes.
     let once = dir.path().join("once");
     convert(&[&raws[0], &raws[1]], &once, &[]);
@@ -581,7 +606,10 @@ fn merge_of_one_episode_shards_still_has_both_splits() {
         m["frames_per_split"].clone()
     };
     assert_eq!(read(&merged), read(&once));
-    assert!(rows(&merged) == rows(&once), "merged rows differ from one conversion's");
+    assert!(
+        rows(&merged) == rows(&once),
+        "merged rows differ from one conversion's"
+    );
 }
 
 #[test]
