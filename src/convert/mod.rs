@@ -8,7 +8,8 @@
 //! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
-//! | [`worker`] | one input file → a temporary Parquet file, one row group per episode |
+//! | [`worker`] | one input file → a temporary Parquet file, one row group per episode (reading on its own thread
+//! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
 //! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |

@@ -194,8 +194,7 @@ fn rgb8_moments(pixels: &[u8]) -> Rgb8Moments {
         m.max[k % 3] = m.max[k % 3].max(lane_max[k]);
     }
     for p in tail.chunks_exact(3) {
-        for c in 0..3 {
-            let v = p[c];
+        for (c, &v) in p.iter().enumerate() {
             m.min[c] = m.min[c].min(v);
             m.max[c] = m.max[c].max(v);
             m.sum[c] += u64::from(v);
@@ -287,11 +286,11 @@ mod tests {
             let pixels = &pixels[..pixels.len() / 3 * 3];
             let mut want = Rgb8Moments { min: [255; 3], max: [0; 3], sum: [0; 3], sum_sq: [0; 3] };
             for p in pixels.chunks_exact(3) {
-                for c in 0..3 {
-                    want.min[c] = want.min[c].min(p[c]);
-                    want.max[c] = want.max[c].max(p[c]);
-                    want.sum[c] += u64::from(p[c]);
-                    want.sum_sq[c] += u64::from(p[c]) * u64::from(p[c]);
+                for (c, &v) in p.iter().enumerate() {
+                    want.min[c] = want.min[c].min(v);
+                    want.max[c] = want.max[c].max(v);
+                    want.sum[c] += u64::from(v);
+                    want.sum_sq[c] += u64::from(v) * u64::from(v);
                 }
             }
             proptest::prop_assert_eq!(rgb8_moments(pixels), want);
