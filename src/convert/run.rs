@@ -86,6 +86,11 @@ fn convert_into(
     work: &Path,
     on_rows: &(dyn Fn(u64) + Sync),
 ) -> Result<ConvertReport, ConvertError> {
+    // A file's reading gets its own thread only when files alone would leave threads idle: with enough files
+    // the extra thread costs CPU (buffers freed on another thread than the one that allocated them) and
+    // gains nothing (measured on our RawImage episodes: --jobs 2 at 8.4k rows/s pipelined vs 16k inline).
+    let pipelined =
+        rayon::current_num_threads() > 1 && cfg.inputs.len() < rayon::current_num_threads();
     let results: Vec<Result<FileOutput, ConvertError>> = cfg
         .inputs
         .par_iter()
@@ -96,6 +101,7 @@ fn convert_into(
                 cfg,
                 path,
                 &work.join(format!("input-{i:06}.parquet")),
+                pipelined,
                 on_rows,
             )
         })

@@ -80,13 +80,15 @@ struct Output {
 
 /// Converts one input file into `temp` (a Parquet file with one row group per episode).
 ///
-/// With more than one thread in the current rayon pool, reading (chunk decompression, protobuf decode, join)
-/// runs on its own thread, a bounded channel of row batches ahead of the writing side (PNG work, Arrow
-/// batches, Parquet encoding); with one thread both run inline. The rows, and so the bytes, are the same.
+/// With `pipelined` (the caller's choice when threads would otherwise idle: fewer input files than threads),
+/// reading (chunk decompression, protobuf decode, join) runs on its own thread, a bounded channel of row
+/// batches ahead of the writing side (PNG work, Arrow batches, Parquet encoding); else both run inline. The
+/// rows, and so the bytes, are the same either way.
 pub fn convert_file(
     cfg: &ConvertConfig,
     path: &Path,
     temp: &Path,
+    pipelined: bool,
     on_rows: &(dyn Fn(u64) + Sync),
 ) -> Result<FileOutput, ConvertError> {
     let bytes_in = fs_err::metadata(path).map_err(io_err(path))?.len();
@@ -115,7 +117,7 @@ pub fn convert_file(
         },
     };
     let wanted = wanted_topics(cfg, &streams);
-    let read = if rayon::current_num_threads() > 1 {
+    let read = if pipelined {
         std::thread::scope(|scope| {
             let (tx, rx) = std::sync::mpsc::sync_channel::<Msg>(ROW_BATCHES_IN_FLIGHT);
             let reader = scope.spawn(|| {
