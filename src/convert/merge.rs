@@ -19,9 +19,9 @@ use super::join::JoinCounts;
 use super::meta::{Manifest, write_meta};
 use super::ondisk::{self, DatasetDir};
 use super::run::temp_dir_for;
-use super::split::Split;
+use super::split::{Split, assign_splits};
 use super::stats::{FeatureStats, push_frames};
-use super::worker::{Damage, IMAGE_STATS_EVERY, writer_properties};
+use super::worker::{Damage, IMAGE_STATS_EVERY, PageCodecs, writer_properties};
 use crate::schema::dataset as cols;
 
 /// Everything that decides what `merge` writes (recorded in `manifest.json` and the Parquet metadata).
@@ -130,13 +130,13 @@ fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
 }
 
 /// Rewrites an Arrow IPC data file as Parquet with one row group per episode (the assembler copies row groups).
-fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), ConvertError> {
+fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), ConvertError> {
     let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
     let mut current: Option<i64> = None;
     ondisk::for_each_unit(src, |_, batch| {
         if writer.is_none() {
             let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
-            let props = writer_properties(zstd_level, &batch.schema(), Vec::new());
+            let props = writer_properties(codecs, &batch.schema(), Vec::new());
             writer =
                 Some(ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?);
         }
@@ -170,12 +170,58 @@ fn ipc_to_parquet(src: &Path, dst: &Path, zstd_level: i32) -> Result<(), Convert
     Ok(())
 }
 
+/// The `validation_fraction` every input was converted (or merged) with; `None` when an input does not
+/// record one (its splits are then kept as they are). Different fractions are refused.
+fn common_validation_fraction(inputs: &[DatasetDir]) -> Result<Option<f64>, ConvertError> {
+    let mut fractions = inputs.iter().map(|d| {
+        d.manifest
+            .config
+            .get("validation_fraction")
+            .and_then(serde_json::Value::as_f64)
+    });
+    let first = fractions.next().flatten();
+    for (d, f) in inputs.iter().zip(std::iter::once(first).chain(fractions)) {
+        if f.is_none() {
+            tracing::warn!(path = %d.root.display(), "no validation_fraction in manifest.json: the splits of all inputs are kept as they are");
+            return Ok(None);
+        }
+        if f != first {
+            return Err(mismatch(format!(
+                "{} was split with validation fraction {f:?}, {} with {first:?}",
+                d.root.display(),
+                inputs[0].root.display()
+            )));
+        }
+    }
+    Ok(first)
+}
+
+/// Assigns the splits of the merged dataset as one conversion of all its episodes would
+/// ([`assign_splits`] over every uid): the hash split, plus at least one episode per split when there are
+/// two or more. An input split on its own may have moved an episode for its own minimum (a shard of one
+/// or two episodes) or had no validation episode at all; such episodes change split here, with a warning.
+fn resplit(episodes: &mut [EpisodeSource], validation_fraction: f64) {
+    let uids: Vec<&str> = episodes.iter().map(|e| e.uid.as_str()).collect();
+    let splits = assign_splits(&uids, validation_fraction);
+    for (e, s) in episodes.iter_mut().zip(splits) {
+        if e.split != s {
+            tracing::warn!(
+                uid = %e.uid,
+                "episode moves from {} to {} (the split of the merged dataset, as one conversion of all episodes gives)",
+                e.split.as_str(),
+                s.as_str()
+            );
+            e.split = s;
+        }
+    }
+}
+
 /// The episodes of one input dataset, one per row group of its (Parquet) data files, with their train stats.
 fn input_episodes(
     ds: &DatasetDir,
     work: &Path,
     input_no: usize,
-    zstd_level: i32,
+    codecs: PageCodecs,
 ) -> Result<Vec<EpisodeSource>, ConvertError> {
     let meta = episode_meta(ds)?;
     let float_names: Vec<String> = ds
@@ -190,7 +236,7 @@ fn input_episodes(
         let mut file = ds.root.join(rel);
         if ds.manifest.profile == Profile::Arrow {
             let dst = work.join(format!("input-{input_no:04}-{fi:06}.parquet"));
-            ipc_to_parquet(&file, &dst, zstd_level)?;
+            ipc_to_parquet(&file, &dst, codecs)?;
             file = dst;
         }
         let hf_split = ondisk::hf_file_split(rel);
@@ -231,14 +277,13 @@ fn input_episodes(
             }
             let ep = out.last_mut().expect("invariant: pushed above");
             ep.rows += batch.num_rows() as u64;
-            if ep.split == Split::Train {
-                push_frames(&mut ep.stats, &batch, &float_names, IMAGE_STATS_EVERY).map_err(
-                    |(row, e)| ConvertError::BadDataset {
-                        path: file.clone(),
-                        detail: DatasetProblem(format!("row group {rg}, row {row}: {e}")),
-                    },
-                )?;
-            }
+            // Every episode's stats: the merge may move an episode into train (see `resplit`).
+            push_frames(&mut ep.stats, &batch, &float_names, IMAGE_STATS_EVERY).map_err(
+                |(row, e)| ConvertError::BadDataset {
+                    path: file.clone(),
+                    detail: DatasetProblem(format!("row group {rg}, row {row}: {e}")),
+                },
+            )?;
             Ok(())
         })?;
     }
@@ -252,11 +297,7 @@ fn merge_into(
     work: &Path,
 ) -> Result<MergeReport, ConvertError> {
     let first = &inputs[0].manifest;
-    let zstd_level = first
-        .config
-        .get("zstd_level")
-        .and_then(serde_json::Value::as_i64)
-        .map_or(1, |l| l as i32);
+    let codecs = PageCodecs::from_config_json(&first.config);
     let max_file_bytes = cfg.max_file_bytes.unwrap_or_else(|| {
         first
             .config
@@ -274,7 +315,7 @@ fn merge_into(
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     for (i, ds) in inputs.iter().enumerate() {
         let _span = tracing::info_span!("merge input", path = %ds.root.display()).entered();
-        for e in input_episodes(ds, work, i, zstd_level)? {
+        for e in input_episodes(ds, work, i, codecs)? {
             if let Some(prev) = seen.insert(e.uid.clone(), ds.root.clone()) {
                 return Err(mismatch(format!(
                     "episode uid {} is in both {} and {}",
@@ -286,12 +327,18 @@ fn merge_into(
             episodes.push(e);
         }
     }
+    let validation_fraction = common_validation_fraction(inputs)?;
+    if let Some(f) = validation_fraction {
+        resplit(&mut episodes, f);
+    }
     // The converter's order: train first, then by uid.
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
     let config = serde_json::json!({
         "merge": cfg,
         "max_file_bytes": max_file_bytes,
-        "zstd_level": zstd_level,
+        "validation_fraction": validation_fraction,
+        "zstd_level": codecs.zstd_level,
+        "image_zstd_level": codecs.image_zstd_level,
         "task": task,
         "sources": inputs.iter().map(|d| d.manifest.config.clone()).collect::<Vec<_>>(),
     });
@@ -303,7 +350,7 @@ fn merge_into(
         first.profile,
         &episodes,
         max_file_bytes,
-        zstd_level,
+        codecs,
         &config_json,
         &schema,
     )?;
