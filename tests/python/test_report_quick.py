@@ -1,0 +1,140 @@
+"""`snakefarm run --preset quick` end to end, and the numbers of its report recomputed here from what it wrote.
+
+One run (the quick preset's dataset: 16 episodes × 600 frames; 2 training epochs instead of 8 to keep the test
+short) feeds every test. The report's probe, dynamics and baselines are recomputed with numpy from codes.parquet
+and the dataset's own Parquet shards (read with pyarrow), never from the trainer's code. The quality targets of
+the issue (probe R² ≥ 0.9, beating the current position at 1 s and 2 s) are not asserted: the trainer does not
+reach them yet, and the report says so in its numbers.
+"""
+import json
+import os
+import subprocess
+
+import numpy as np
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+import pytest
+
+BIN = os.environ.get("SNAKEFARM_BIN", "target/debug/snakefarm")
+EPOCHS = 2
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick") / "demo"
+    done = subprocess.run([BIN, "-q", "run", "--preset", "quick", "--out", str(out), "--epochs", str(EPOCHS)],
+                          check=True, capture_output=True, text=True)
+    summary = json.loads(done.stdout)  # exactly one JSON document on stdout
+    report = json.loads((out / "model" / "report.json").read_text())
+    codes = pq.read_table(out / "model" / "codes.parquet").to_pandas()
+    frames = pads.dataset(str(out / "dataset" / "data"), format="parquet").to_table(
+        columns=["episode_index", "frame_index", "observation.head_pose", "action"]).to_pandas()
+    episodes = pq.read_table(out / "dataset" / "meta" / "episodes").to_pandas()
+    return out, summary, report, codes, frames, episodes
+
+
+def split_arrays(codes, split):
+    part = codes[codes.split == split]
+    z = np.stack(part.code.to_numpy()).astype(np.float64)
+    xy = part[["head_x_m", "head_y_m"]].to_numpy(np.float64)
+    return part, z, xy
+
+
+def ols(x, y):
+    a = np.hstack([x, np.ones((len(x), 1))])
+    return np.linalg.lstsq(a, y, rcond=None)[0], a
+
+
+def pooled_r2(y, pred):
+    return 1 - ((y - pred) ** 2).sum() / ((y - y.mean(0)) ** 2).sum()
+
+
+def test_run_prints_one_summary_and_writes_everything(quick):
+    out, summary, report, *_ = quick
+    for key in ["mcap", "dataset", "model", "report", "report_json", "plots"]:
+        assert key in summary
+    assert os.path.exists(summary["model"]) and os.path.exists(summary["report"])
+    assert {os.path.basename(p) for p in summary["plots"]} >= {
+        "loss.png", "reconstructions.png", "trajectory.png", "embedding.png", "distances.png"}
+    assert len(report["epochs"]) == EPOCHS
+    assert report["frames"]["train"] + report["frames"]["validation"] == 16 * 600
+
+
+def test_codes_are_the_datasets_frames_in_order(quick):
+    _, _, report, codes, frames, episodes = quick
+    split_of = dict(zip(episodes.episode_index, episodes.split))
+    frames = frames.assign(split=frames.episode_index.map(split_of))
+    for split in ["train", "validation"]:
+        ours = codes[codes.split == split]
+        theirs = frames[frames.split == split].sort_values(["episode_index", "frame_index"])
+        assert len(ours) == len(theirs) == report["frames"][split]
+        assert (ours.episode_index.to_numpy() == theirs.episode_index.to_numpy()).all()
+        assert (ours.frame_index.to_numpy() == theirs.frame_index.to_numpy()).all()
+        head = np.stack(theirs["observation.head_pose"].to_numpy())
+        assert np.allclose(ours.head_x_m.to_numpy(), head[:, 0]) and np.allclose(ours.head_y_m.to_numpy(), head[:, 1])
+    assert set(codes[codes.split == "train"].episode_index).isdisjoint(codes[codes.split == "validation"].episode_index)
+
+
+def test_linear_probe_matches_recomputation(quick):
+    _, _, report, codes, *_ = quick
+    _, zt, yt = split_arrays(codes, "train")
+    _, zv, yv = split_arrays(codes, "validation")
+    w, _ = ols(zt, yt)
+    pred = np.hstack([zv, np.ones((len(zv), 1))]) @ w
+    assert report["probe"]["head_position_r2"] == pytest.approx(pooled_r2(yv, pred), abs=2e-3)
+    cm = 100 * np.linalg.norm(pred - yv, axis=1).mean()
+    assert report["probe"]["head_position_cm"] == pytest.approx(cm, rel=2e-3)
+
+
+def episode_runs(part):
+    ep = part.episode_index.to_numpy()
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], len(ep)]
+    return list(zip(starts, ends))
+
+
+def test_baselines_match_recomputation(quick):
+    _, _, report, codes, *_ = quick
+    _, _, yt = split_arrays(codes, "train")
+    part, _, yv = split_arrays(codes, "validation")
+    centre = 0.5 * (yt.min(0) + yt.max(0))
+    window = report["predictor"]["window"]
+    runs = episode_runs(part)
+    for row in report["prediction"]:
+        k = row["horizon_frames"]
+        idx = np.concatenate([np.arange(s + window - 1, e - k) for s, e in runs if e - k > s + window - 1])
+        assert row["samples"] == len(idx)
+        truth, now = yv[idx + k], yv[idx]
+        back = yv[idx - (max(window, 2) - 1)]
+        velocity = (now - back) / (max(window, 2) - 1)
+        err = lambda p: 100 * np.linalg.norm(p - truth, axis=1).mean()
+        assert row["room_centre_cm"] == pytest.approx(err(np.broadcast_to(centre, truth.shape)), rel=1e-3)
+        assert row["current_position_cm"] == pytest.approx(err(now), rel=1e-3)
+        assert row["constant_velocity_cm"] == pytest.approx(err(now + velocity * k), rel=1e-3)
+        assert np.isfinite(row["model_cm"]) and row["model_cm"] > 0
+
+
+def test_one_step_dynamics_matches_recomputation(quick):
+    _, _, report, codes, frames, _ = quick
+    action = {(e, f): a for e, f, a in zip(frames.episode_index, frames.frame_index, frames.action)}
+
+    def pairs(split):
+        part, z, _ = split_arrays(codes, split)
+        u = np.stack([action[(e, f)] for e, f in zip(part.episode_index, part.frame_index)]).astype(np.float64)
+        t = np.concatenate([np.arange(s, e - 1) for s, e in episode_runs(part)])
+        return np.hstack([z[t], u[t]]), z[t + 1]
+
+    xt, yt = pairs("train")
+    xv, yv = pairs("validation")
+    w, _ = ols(xt, yt)
+    pred = np.hstack([xv, np.ones((len(xv), 1))]) @ w
+    assert report["dynamics"]["one_step_r2"] == pytest.approx(pooled_r2(yv, pred), abs=2e-3)
+    assert report["dynamics"]["one_step_persistence_r2"] == pytest.approx(pooled_r2(yv, xv[:, : yv.shape[1]]), abs=1e-6)
+
+
+def test_report_md_shows_the_json_numbers(quick):
+    out, _, report, *_ = quick
+    md = (out / "model" / "report.md").read_text()
+    assert f"{report['probe']['head_position_r2']:.4f}" in md
+    for row in report["prediction"]:
+        assert f"{row['model_cm']:.1f}" in md and f"{row['current_position_cm']:.1f}" in md
