@@ -15,13 +15,13 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::Serialize;
 
 use super::Location;
+use super::chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
+pub use super::chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
 
 /// Opcode + record length prefix of every MCAP record.
 pub const RECORD_PREFIX_LEN: u64 = 9;
 /// Length of the magic bytes at each end of a file.
 pub const MAGIC_LEN: u64 = 8;
-/// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
-const CHUNK_FIXED_HEADER_LEN: u64 = 8 + 8 + 8 + 4 + 4 + 8;
 /// How much the scanner reads from the source per request.
 const READ_SIZE: usize = 256 * 1024;
 /// Bytes examined per window while looking for the next valid record.
@@ -108,13 +108,14 @@ pub struct ChunkInfo {
     pub header: Option<mcap::records::ChunkHeader>,
 }
 
-/// A record inside a chunk with its offset in the chunk's uncompressed records.
+/// A record inside a chunk with its offset in the chunk's uncompressed records (borrowed from the chunk's
+/// decompressed bytes for as long as the visitor call lasts).
 #[derive(Debug)]
-pub struct ChunkItem {
+pub struct ChunkItem<'a> {
     pub at: Location,
     /// Length of the record body (without the 9-byte prefix).
     pub len: u64,
-    pub record: Record<'static>,
+    pub record: Record<'a>,
 }
 
 /// Whether a chunk's records can be trusted.
@@ -135,6 +136,18 @@ pub trait ScanVisitor {
     fn record(&mut self, offset: u64, len: u64, record: &Record<'_>);
     /// A chunk, its records, and whether they can be trusted.
     fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus);
+    /// A chunk with its whole record as it is in the file (`record`: opcode, length and body; cut short for a
+    /// chunk cut off by the end of the file). Calls [`ScanVisitor::chunk`] unless overridden.
+    fn chunk_record(
+        &mut self,
+        info: &ChunkInfo,
+        record: &[u8],
+        items: &[ChunkItem],
+        status: &ChunkStatus,
+    ) {
+        let _ = record;
+        self.chunk(info, items, status);
+    }
     /// Damage outside a chunk's contents.
     fn damage(&mut self, damage: &Damage);
 }
@@ -277,10 +290,15 @@ impl<R: Read + Seek> Scanner<'_, R> {
             pass.offset
         };
         let mut records_seen = 0u64;
+        let mut batch = Batch::new();
         loop {
             let event = match reader.next_event() {
-                None => return Ok(PassEnd::Clean),
+                None => {
+                    batch.flush(visitor);
+                    return Ok(PassEnd::Clean);
+                }
                 Some(Err(error)) => {
+                    batch.flush(visitor);
                     let start_magic_failed = matches!(error, McapError::BadMagic)
                         && pass.start_magic
                         && records_seen == 0;
@@ -301,7 +319,8 @@ impl<R: Read + Seek> Scanner<'_, R> {
                     next = offset + RECORD_PREFIX_LEN + len;
                     records_seen += 1;
                     if opcode == op::CHUNK {
-                        let mut bytes = Vec::with_capacity(data.len() + RECORD_PREFIX_LEN as usize);
+                        let mut bytes = batch.buffer();
+                        bytes.reserve(data.len() + RECORD_PREFIX_LEN as usize);
                         bytes.push(op::CHUNK);
                         bytes.extend_from_slice(&len.to_le_bytes());
                         bytes.extend_from_slice(data);
@@ -314,18 +333,19 @@ impl<R: Read + Seek> Scanner<'_, R> {
                             record_len: RECORD_PREFIX_LEN + len,
                             header,
                         };
-                        let (items, status) = expand_chunk(offset, &bytes, false);
-                        visitor.chunk(&info, &items, &status);
+                        batch.push_chunk(info, bytes, visitor);
                         continue;
                     }
                     match mcap::parse_record(opcode, data) {
                         Ok(record) => {
-                            visitor.record(offset, len, &record);
+                            batch.push_record(offset, len, record, visitor);
                             if opcode == op::DATA_END && self.options.stop_at_data_end {
+                                batch.flush(visitor);
                                 return Ok(PassEnd::DataEnd);
                             }
                         }
                         Err(error) => {
+                            batch.flush(visitor);
                             let kind = match error {
                                 McapError::BadAttachmentCrc { .. } => DamageKind::BadAttachmentCrc,
                                 _ => DamageKind::BadRecord,
@@ -408,8 +428,9 @@ impl<R: Read + Seek> Scanner<'_, R> {
         {
             // A chunk cut off by the end of the file: its records up to the cut are exact. The chunk's status
             // carries the damage.
-            let (info, items, status, floor) = self.salvage_truncated_chunk(offset, &damage)?;
-            visitor.chunk(&info, &items, &status);
+            let (info, bytes, items, status, floor) =
+                self.salvage_truncated_chunk(offset, &damage)?;
+            visitor.chunk_record(&info, &bytes, &items, &status);
             if !self.options.resync {
                 return Ok(None);
             }
@@ -446,7 +467,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
         &mut self,
         offset: u64,
         damage: &Damage,
-    ) -> Result<(ChunkInfo, Vec<ChunkItem>, ChunkStatus, u64), std::io::Error> {
+    ) -> Result<(ChunkInfo, Vec<u8>, Vec<ChunkItem<'static>>, ChunkStatus, u64), std::io::Error> {
         let tail_len = self.file_len - offset;
         let mut bytes = vec![0u8; usize::try_from(tail_len).unwrap_or(usize::MAX)];
         self.source.seek(SeekFrom::Start(offset))?;
@@ -478,7 +499,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
             record_len: tail_len,
             header: None,
         };
-        Ok((info, items, status, floor))
+        Ok((info, bytes, items, status, floor))
     }
 
     /// The first offset at or after `from` where a valid record starts (see the module docs).
@@ -564,235 +585,6 @@ fn read_retrying<R: Read>(source: &mut R, buf: &mut [u8]) -> Result<usize, std::
             other => return other,
         }
     }
-}
-
-/// Expands one chunk record (`bytes`: opcode, length and body, possibly cut short) into its records.
-///
-/// `truncated` says the bytes stop before the record's end; the records read up to the cut are returned
-/// with [`ChunkStatus::Ok`] (the caller turns it into `Truncated`).
-#[must_use]
-pub fn expand_chunk(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkItem>, ChunkStatus) {
-    if let Some(records) = uncompressed_records(bytes, truncated) {
-        return expand_uncompressed(offset, bytes, records, truncated);
-    }
-    expand_compressed(offset, bytes, truncated)
-}
-
-/// The records field of an uncompressed chunk (cut at the end of `bytes`), or `None` for a compressed chunk.
-///
-/// mcap 0.26's `LinearReader` subtracts an inner record's length from the chunk's remaining bytes without a
-/// check (an overflow panic in debug builds, garbage in release) when a record claims more bytes than the
-/// chunk's records field holds; the fuzz target found it. Uncompressed chunks are therefore read as a plain
-/// run of records, bounded by this field: the compression string length and the compressed size are read at
-/// their fixed offsets (`opcode, length, start, end, size, crc, string length = 0, compressed size`).
-fn uncompressed_records(bytes: &[u8], truncated: bool) -> Option<&[u8]> {
-    let le = |range: std::ops::Range<usize>| {
-        bytes.get(range).map(|b| {
-            b.iter()
-                .rev()
-                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
-        })
-    };
-    if le(9 + 28..9 + 32)? != 0 {
-        return None;
-    }
-    let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
-    let declared = le(9 + 32..9 + 40)?;
-    let available = bytes.len().saturating_sub(start) as u64;
-    let len = if truncated {
-        declared.min(available)
-    } else {
-        declared
-    };
-    if len > available {
-        // Not truncated but the records field does not fit the record: the compressed path reports it.
-        return None;
-    }
-    Some(&bytes[start..start + len as usize])
-}
-
-fn expand_uncompressed(
-    offset: u64,
-    bytes: &[u8],
-    records: &[u8],
-    truncated: bool,
-) -> (Vec<ChunkItem>, ChunkStatus) {
-    let bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
-        kind,
-        at: Location {
-            offset,
-            chunk_offset: inner,
-        },
-        detail,
-        resumed_at: None,
-        skipped_bytes: 0,
-    };
-    if !truncated {
-        let body = &bytes[RECORD_PREFIX_LEN as usize..];
-        let header = match mcap::parse_record(op::CHUNK, body) {
-            Ok(Record::Chunk { header, .. }) => header,
-            Ok(_) => unreachable!("invariant: a chunk opcode parses as a chunk"),
-            Err(e) => {
-                return (
-                    Vec::new(),
-                    ChunkStatus::Bad(bad(DamageKind::BadChunkData, e.to_string(), None)),
-                );
-            }
-        };
-        let calculated = crc32fast::hash(records);
-        if header.uncompressed_crc != 0 && header.uncompressed_crc != calculated {
-            let e = McapError::BadChunkCrc {
-                saved: header.uncompressed_crc,
-                calculated,
-            };
-            return (
-                Vec::new(),
-                ChunkStatus::Bad(bad(DamageKind::BadChunkCrc, e.to_string(), None)),
-            );
-        }
-    }
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            .with_emit_chunks(true)
-            .with_record_length_limit(records.len().max(1)),
-    );
-    let mut rest = records;
-    let mut items = Vec::new();
-    let mut inner_offset = 0u64;
-    loop {
-        match reader.next_event() {
-            None => return (items, ChunkStatus::Ok),
-            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
-                let n = need.min(rest.len());
-                reader.insert(n).copy_from_slice(&rest[..n]);
-                reader.notify_read(n);
-                rest = &rest[n..];
-            }
-            Some(Ok(LinearReadEvent::Record { data, opcode })) => {
-                let len = data.len() as u64;
-                let at = Some(inner_offset);
-                inner_offset += RECORD_PREFIX_LEN + len;
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => items.push(ChunkItem {
-                        at: Location {
-                            offset,
-                            chunk_offset: at,
-                        },
-                        len,
-                        record: record.into_owned(),
-                    }),
-                    Err(error) => {
-                        let detail =
-                            format!("{} record inside chunk: {error}", opcode_name(opcode));
-                        return (
-                            items,
-                            ChunkStatus::Bad(bad(DamageKind::BadRecord, detail, at)),
-                        );
-                    }
-                }
-            }
-            Some(Err(_)) if truncated => return (items, ChunkStatus::Ok),
-            Some(Err(error)) => {
-                let detail = format!("records do not fit the chunk: {error}");
-                return (
-                    items,
-                    ChunkStatus::Bad(bad(DamageKind::BadChunkData, detail, Some(inner_offset))),
-                );
-            }
-        }
-    }
-}
-
-/// A compressed chunk, expanded by the crate's reader (which decompresses and checks the CRC).
-fn expand_compressed(offset: u64, bytes: &[u8], truncated: bool) -> (Vec<ChunkItem>, ChunkStatus) {
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            .with_emit_chunks(false)
-            .with_validate_chunk_crcs(true)
-            .with_record_length_limit(chunk_record_limit(bytes)),
-    );
-    let mut rest = bytes;
-    let mut items = Vec::new();
-    let mut inner_offset = 0u64;
-    let bad = |kind: DamageKind, detail: String, inner: Option<u64>| Damage {
-        kind,
-        at: Location {
-            offset,
-            chunk_offset: inner,
-        },
-        detail,
-        resumed_at: None,
-        skipped_bytes: 0,
-    };
-    loop {
-        match reader.next_event() {
-            None => return (items, ChunkStatus::Ok),
-            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
-                let n = need.min(rest.len());
-                reader.insert(n).copy_from_slice(&rest[..n]);
-                reader.notify_read(n);
-                rest = &rest[n..];
-            }
-            Some(Ok(LinearReadEvent::Record { data, opcode })) => {
-                let len = data.len() as u64;
-                let at = Location {
-                    offset,
-                    chunk_offset: Some(inner_offset),
-                };
-                inner_offset += RECORD_PREFIX_LEN + len;
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => items.push(ChunkItem {
-                        at,
-                        len,
-                        record: record.into_owned(),
-                    }),
-                    Err(error) => {
-                        let detail =
-                            format!("{} record inside chunk: {error}", opcode_name(opcode));
-                        return (
-                            items,
-                            ChunkStatus::Bad(bad(DamageKind::BadRecord, detail, at.chunk_offset)),
-                        );
-                    }
-                }
-            }
-            Some(Err(error)) => {
-                if truncated && matches!(error, McapError::UnexpectedEof) {
-                    return (items, ChunkStatus::Ok);
-                }
-                let kind = match error {
-                    McapError::BadChunkCrc { .. } => DamageKind::BadChunkCrc,
-                    McapError::UnsupportedCompression(_) => DamageKind::UnsupportedCompression,
-                    _ => DamageKind::BadChunkData,
-                };
-                let inner = (kind != DamageKind::BadChunkCrc).then_some(inner_offset);
-                return (items, ChunkStatus::Bad(bad(kind, error.to_string(), inner)));
-            }
-        }
-    }
-}
-
-/// The largest uncompressed chunk this reader accepts: memory is bounded by the largest chunk, and a corrupt
-/// header must not make it allocate more than this.
-pub const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
-
-/// An upper bound for any record inside a chunk, so that a corrupt length cannot make the reader allocate more
-/// than the chunk can hold: the record bytes for an uncompressed chunk, else its declared uncompressed size
-/// (at most [`MAX_CHUNK_UNCOMPRESSED_BYTES`]).
-fn chunk_record_limit(bytes: &[u8]) -> usize {
-    let field = |range: std::ops::Range<usize>| {
-        bytes.get(range).map_or(0, |b| {
-            b.iter()
-                .rev()
-                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
-        })
-    };
-    let limit = field(9 + 16..9 + 24).clamp(bytes.len() as u64, MAX_CHUNK_UNCOMPRESSED_BYTES);
-    usize::try_from(limit.max(1)).unwrap_or(usize::MAX)
 }
 
 /// The record type name used in reports (the spec's names).

@@ -1,0 +1,467 @@
+//! Recording reader, chunks: one chunk record's bytes → its records with their offsets in the chunk's
+//! uncompressed records, CRC checked; several chunks at once on the rayon pool ([`Batch`]), handed on in file
+//! order.
+//!
+//! Uncompressed and zstd chunks are read here directly (zstd through one bulk call, the records borrowed from
+//! the decompressed buffer, no copy per record); other compressions and chunks cut off by the end of the file
+//! go through the `mcap` crate's sans-io reader.
+
+use mcap::McapError;
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use rayon::prelude::*;
+
+use super::Location;
+use super::scan::{
+    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, RECORD_PREFIX_LEN, ScanVisitor,
+    opcode_name,
+};
+
+/// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
+pub(super) const CHUNK_FIXED_HEADER_LEN: u64 = 8 + 8 + 8 + 4 + 4 + 8;
+
+/// The largest uncompressed chunk this reader accepts: memory is bounded by the largest chunk, and a corrupt
+/// header must not make it allocate more than this.
+pub const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
+
+/// Expands one chunk record (`bytes`: opcode, length and body, possibly cut short) into its records.
+///
+/// `truncated` says the bytes stop before the record's end; the records read up to the cut are returned
+/// with [`ChunkStatus::Ok`] (the caller turns it into `Truncated`).
+#[must_use]
+pub fn expand_chunk(
+    offset: u64,
+    bytes: &[u8],
+    truncated: bool,
+) -> (Vec<ChunkItem<'static>>, ChunkStatus) {
+    if truncated {
+        if let Some(records) = uncompressed_records(bytes, true) {
+            let (items, status) = parse_records(offset, records, true);
+            return (owned(items), status);
+        }
+        return expand_compressed(offset, bytes, true);
+    }
+    match prepare(offset, bytes) {
+        Prepared::Plain { start, end } => {
+            let (items, status) = parse_records(offset, &bytes[start..end], false);
+            (owned(items), status)
+        }
+        Prepared::Decompressed(buf) => {
+            let (items, status) = parse_records(offset, &buf, false);
+            (owned(items), status)
+        }
+        Prepared::Expanded(items, status) => (items, status),
+    }
+}
+
+fn owned(items: Vec<ChunkItem<'_>>) -> Vec<ChunkItem<'static>> {
+    items
+        .into_iter()
+        .map(|i| ChunkItem {
+            at: i.at,
+            len: i.len,
+            record: i.record.into_owned(),
+        })
+        .collect()
+}
+
+/// A chunk ready to have its records parsed.
+enum Prepared {
+    /// Uncompressed, CRC checked: its records are `bytes[start..end]`.
+    Plain { start: usize, end: usize },
+    /// zstd, decompressed and CRC checked.
+    Decompressed(Vec<u8>),
+    /// Expanded already (another compression, or damaged).
+    Expanded(Vec<ChunkItem<'static>>, ChunkStatus),
+}
+
+fn damage_at(offset: u64, kind: DamageKind, detail: String, inner: Option<u64>) -> ChunkStatus {
+    ChunkStatus::Bad(Damage {
+        kind,
+        at: Location {
+            offset,
+            chunk_offset: inner,
+        },
+        detail,
+        resumed_at: None,
+        skipped_bytes: 0,
+    })
+}
+
+/// Checks and decompresses the whole chunk record `bytes` (not cut short).
+fn prepare(offset: u64, bytes: &[u8]) -> Prepared {
+    let failed = |kind, detail: String| Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None));
+    let body = &bytes[RECORD_PREFIX_LEN as usize..];
+    let (header, data) = match mcap::parse_record(op::CHUNK, body) {
+        Ok(Record::Chunk { header, data }) => (header, data),
+        Ok(_) => unreachable!("invariant: a chunk opcode parses as a chunk"),
+        Err(e) => return failed(DamageKind::BadChunkData, e.to_string()),
+    };
+    let check_crc = |records: &[u8]| {
+        let calculated = crc32fast::hash(records);
+        if header.uncompressed_crc != 0 && header.uncompressed_crc != calculated {
+            let e = McapError::BadChunkCrc {
+                saved: header.uncompressed_crc,
+                calculated,
+            };
+            return Err(failed(DamageKind::BadChunkCrc, e.to_string()));
+        }
+        Ok(())
+    };
+    match header.compression.as_str() {
+        "" => {
+            let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
+            let end = start + data.len();
+            if let Err(bad) = check_crc(&bytes[start..end]) {
+                return bad;
+            }
+            Prepared::Plain { start, end }
+        }
+        "zstd" => {
+            let declared = header.uncompressed_size;
+            if declared > MAX_CHUNK_UNCOMPRESSED_BYTES {
+                return failed(
+                    DamageKind::BadChunkData,
+                    format!(
+                        "declared uncompressed size {declared} is over the limit of {MAX_CHUNK_UNCOMPRESSED_BYTES}"
+                    ),
+                );
+            }
+            // A frame that says how big it is must agree with the header before anything is allocated.
+            if let Ok(Some(frame)) = zstd::zstd_safe::get_frame_content_size(&data)
+                && frame != declared
+            {
+                return failed(
+                    DamageKind::BadChunkData,
+                    format!("zstd frame holds {frame} bytes, the chunk header says {declared}"),
+                );
+            }
+            let mut buf = Vec::with_capacity(
+                usize::try_from(declared).expect("invariant: at most 1 GiB"),
+            );
+            let result = zstd::bulk::Decompressor::new()
+                .and_then(|mut d| d.decompress_to_buffer(&data[..], &mut buf));
+            match result {
+                Err(e) => failed(DamageKind::BadChunkData, format!("zstd: {e}")),
+                Ok(n) if n as u64 != declared => failed(
+                    DamageKind::BadChunkData,
+                    format!("decompressed to {n} bytes, the chunk header says {declared}"),
+                ),
+                Ok(_) => match check_crc(&buf) {
+                    Err(bad) => bad,
+                    Ok(()) => Prepared::Decompressed(buf),
+                },
+            }
+        }
+        _ => {
+            let (items, status) = expand_compressed(offset, bytes, false);
+            Prepared::Expanded(items, status)
+        }
+    }
+}
+
+/// Parses the run of records `records` (a chunk's uncompressed records field). With `truncated`, a record cut
+/// off at the end is not damage: the records before it are returned as [`ChunkStatus::Ok`].
+fn parse_records(
+    offset: u64,
+    records: &[u8],
+    truncated: bool,
+) -> (Vec<ChunkItem<'_>>, ChunkStatus) {
+    let mut items = Vec::new();
+    let mut at = 0usize;
+    while at < records.len() {
+        let inner = at as u64;
+        let rest = &records[at..];
+        let fits = rest.len() >= RECORD_PREFIX_LEN as usize && {
+            let len = u64::from_le_bytes(rest[1..9].try_into().expect("invariant: 8 bytes"));
+            len <= (rest.len() - RECORD_PREFIX_LEN as usize) as u64
+        };
+        if !fits {
+            if truncated {
+                break;
+            }
+            let detail = format!(
+                "records do not fit the chunk: the record at {inner} needs more than the {} bytes left",
+                rest.len()
+            );
+            return (
+                items,
+                damage_at(offset, DamageKind::BadChunkData, detail, Some(inner)),
+            );
+        }
+        let opcode = rest[0];
+        let len = u64::from_le_bytes(rest[1..9].try_into().expect("invariant: 8 bytes"));
+        let body_end = RECORD_PREFIX_LEN as usize + usize::try_from(len).expect("invariant: fits");
+        match mcap::parse_record(opcode, &rest[RECORD_PREFIX_LEN as usize..body_end]) {
+            Ok(record) => items.push(ChunkItem {
+                at: Location {
+                    offset,
+                    chunk_offset: Some(inner),
+                },
+                len,
+                record,
+            }),
+            Err(error) => {
+                let detail = format!("{} record inside chunk: {error}", opcode_name(opcode));
+                return (
+                    items,
+                    damage_at(offset, DamageKind::BadRecord, detail, Some(inner)),
+                );
+            }
+        }
+        at += body_end;
+    }
+    (items, ChunkStatus::Ok)
+}
+
+/// The records field of an uncompressed chunk (cut at the end of `bytes`), or `None` for a compressed chunk.
+///
+/// mcap 0.26's `LinearReader` subtracts an inner record's length from the chunk's remaining bytes without a
+/// check (an overflow panic in debug builds, garbage in release) when a record claims more bytes than the
+/// chunk's records field holds; the fuzz target found it. Uncompressed chunks are therefore read as a plain
+/// run of records, bounded by this field: the compression string length and the compressed size are read at
+/// their fixed offsets (`opcode, length, start, end, size, crc, string length = 0, compressed size`).
+fn uncompressed_records(bytes: &[u8], truncated: bool) -> Option<&[u8]> {
+    let le = |range: std::ops::Range<usize>| {
+        bytes.get(range).map(|b| {
+            b.iter()
+                .rev()
+                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
+        })
+    };
+    if le(9 + 28..9 + 32)? != 0 {
+        return None;
+    }
+    let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
+    let declared = le(9 + 32..9 + 40)?;
+    let available = bytes.len().saturating_sub(start) as u64;
+    let len = if truncated {
+        declared.min(available)
+    } else {
+        declared
+    };
+    if len > available {
+        // Not truncated but the records field does not fit the record: the compressed path reports it.
+        return None;
+    }
+    Some(&bytes[start..start + usize::try_from(len).expect("invariant: fits the bytes")])
+}
+
+/// A compressed chunk, expanded by the crate's reader (which decompresses and checks the CRC).
+fn expand_compressed(
+    offset: u64,
+    bytes: &[u8],
+    truncated: bool,
+) -> (Vec<ChunkItem<'static>>, ChunkStatus) {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_emit_chunks(false)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(chunk_record_limit(bytes)),
+    );
+    let mut rest = bytes;
+    let mut items = Vec::new();
+    let mut inner_offset = 0u64;
+    loop {
+        match reader.next_event() {
+            None => return (items, ChunkStatus::Ok),
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Some(Ok(LinearReadEvent::Record { data, opcode })) => {
+                let len = data.len() as u64;
+                let at = Location {
+                    offset,
+                    chunk_offset: Some(inner_offset),
+                };
+                inner_offset += RECORD_PREFIX_LEN + len;
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => items.push(ChunkItem {
+                        at,
+                        len,
+                        record: record.into_owned(),
+                    }),
+                    Err(error) => {
+                        let detail =
+                            format!("{} record inside chunk: {error}", opcode_name(opcode));
+                        return (
+                            items,
+                            damage_at(offset, DamageKind::BadRecord, detail, at.chunk_offset),
+                        );
+                    }
+                }
+            }
+            Some(Err(error)) => {
+                if truncated && matches!(error, McapError::UnexpectedEof) {
+                    return (items, ChunkStatus::Ok);
+                }
+                let kind = match error {
+                    McapError::BadChunkCrc { .. } => DamageKind::BadChunkCrc,
+                    McapError::UnsupportedCompression(_) => DamageKind::UnsupportedCompression,
+                    _ => DamageKind::BadChunkData,
+                };
+                let inner = (kind != DamageKind::BadChunkCrc).then_some(inner_offset);
+                return (items, damage_at(offset, kind, error.to_string(), inner));
+            }
+        }
+    }
+}
+
+/// An upper bound for any record inside a chunk, so that a corrupt length cannot make the reader allocate more
+/// than the chunk can hold: the record bytes for an uncompressed chunk, else its declared uncompressed size
+/// (at most [`MAX_CHUNK_UNCOMPRESSED_BYTES`]).
+fn chunk_record_limit(bytes: &[u8]) -> usize {
+    let field = |range: std::ops::Range<usize>| {
+        bytes.get(range).map_or(0, |b| {
+            b.iter()
+                .rev()
+                .fold(0u64, |acc, &byte| (acc << 8) | u64::from(byte))
+        })
+    };
+    let limit = field(9 + 16..9 + 24).clamp(bytes.len() as u64, MAX_CHUNK_UNCOMPRESSED_BYTES);
+    usize::try_from(limit.max(1)).unwrap_or(usize::MAX)
+}
+
+/// A chunk record waiting in a [`Batch`].
+struct PendingChunk {
+    info: ChunkInfo,
+    /// Opcode, length and body.
+    bytes: Vec<u8>,
+    prepared: Option<Prepared>,
+}
+
+/// What a batch holds, in file order.
+enum Queued {
+    Chunk(PendingChunk),
+    Record {
+        offset: u64,
+        len: u64,
+        record: Record<'static>,
+    },
+}
+
+/// Chunks (and the records between them) waiting to be expanded together on the rayon pool. Visitors see
+/// everything in file order, on the calling thread; memory is bounded by `capacity` chunks.
+pub(super) struct Batch {
+    queue: Vec<Queued>,
+    chunks: usize,
+    capacity: usize,
+    /// Byte buffers of chunks already handed on, reused for the next ones.
+    spare: Vec<Vec<u8>>,
+}
+
+impl Batch {
+    /// A batch of about two chunks per thread of the current rayon pool.
+    pub(super) fn new() -> Self {
+        let capacity = (2 * rayon::current_num_threads()).clamp(1, 16);
+        Self {
+            queue: Vec::with_capacity(4 * capacity),
+            chunks: 0,
+            capacity,
+            spare: Vec::new(),
+        }
+    }
+
+    /// A buffer for the next chunk's bytes.
+    pub(super) fn buffer(&mut self) -> Vec<u8> {
+        let mut buf = self.spare.pop().unwrap_or_default();
+        buf.clear();
+        buf
+    }
+
+    /// Adds a chunk record (`bytes` = opcode, length, body); expands the batch when it is full.
+    pub(super) fn push_chunk(
+        &mut self,
+        info: ChunkInfo,
+        bytes: Vec<u8>,
+        visitor: &mut impl ScanVisitor,
+    ) {
+        self.queue.push(Queued::Chunk(PendingChunk {
+            info,
+            bytes,
+            prepared: None,
+        }));
+        self.chunks += 1;
+        if self.chunks >= self.capacity {
+            self.flush(visitor);
+        }
+    }
+
+    /// Adds a record outside any chunk (handed on directly when nothing is waiting).
+    pub(super) fn push_record(
+        &mut self,
+        offset: u64,
+        len: u64,
+        record: Record<'_>,
+        visitor: &mut impl ScanVisitor,
+    ) {
+        if self.queue.is_empty() {
+            visitor.record(offset, len, &record);
+        } else {
+            self.queue.push(Queued::Record {
+                offset,
+                len,
+                record: record.into_owned(),
+            });
+        }
+    }
+
+    /// Expands the waiting chunks in parallel and hands everything on in file order.
+    pub(super) fn flush(&mut self, visitor: &mut impl ScanVisitor) {
+        if self.queue.is_empty() {
+            return;
+        }
+        self.queue.par_iter_mut().for_each(|q| {
+            if let Queued::Chunk(c) = q {
+                c.prepared = Some(prepare(c.info.offset, &c.bytes));
+            }
+        });
+        let parsed: Vec<Option<(Vec<ChunkItem<'_>>, ChunkStatus)>> = self
+            .queue
+            .par_iter()
+            .map(|q| match q {
+                Queued::Chunk(c) => match c.prepared.as_ref() {
+                    Some(Prepared::Plain { start, end }) => {
+                        Some(parse_records(c.info.offset, &c.bytes[*start..*end], false))
+                    }
+                    Some(Prepared::Decompressed(buf)) => {
+                        Some(parse_records(c.info.offset, buf, false))
+                    }
+                    Some(Prepared::Expanded(..)) | None => None,
+                },
+                Queued::Record { .. } => None,
+            })
+            .collect();
+        for (q, parsed) in self.queue.iter().zip(&parsed) {
+            match q {
+                Queued::Record {
+                    offset,
+                    len,
+                    record,
+                } => visitor.record(*offset, *len, record),
+                Queued::Chunk(c) => {
+                    let (items, status) = match (parsed, &c.prepared) {
+                        (Some((items, status)), _) => (&items[..], status),
+                        (None, Some(Prepared::Expanded(items, status))) => (&items[..], status),
+                        _ => unreachable!("invariant: every chunk of the batch was prepared"),
+                    };
+                    visitor.chunk_record(&c.info, &c.bytes, items, status);
+                }
+            }
+        }
+        drop(parsed);
+        for q in self.queue.drain(..) {
+            if let Queued::Chunk(c) = q {
+                if self.spare.len() < self.capacity {
+                    self.spare.push(c.bytes);
+                }
+            }
+        }
+        self.chunks = 0;
+    }
+}
