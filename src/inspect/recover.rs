@@ -2,16 +2,17 @@
 //! schema, channel, message, attachment and metadata record, verified by reading it back, and a
 //! [`RecoverReport`] saying what was dropped.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use mcap::records::Record;
+use mcap::records::{ChunkHeader, Record, SchemaHeader};
 use serde::{Deserialize, Serialize};
 
 use crate::recording::reader::{
     ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
 };
+use crate::recording::rewriter::{RewriteOptions, Rewriter};
 use crate::schema::topics::RECOVER_METADATA_NAME;
 
 use super::InspectError;
@@ -86,36 +87,36 @@ pub struct RecoverReport {
 }
 
 /// Recovers `config.input` into `config.output`.
+///
+/// Intact chunks are copied as they are (no recompression); only the records salvaged from damaged chunks
+/// and records outside chunks are chunked anew.
 pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectError> {
     let mut input = McapFile::open(&config.input)?;
     let summary = input.read_summary().ok().and_then(|s| s.summary);
     let header = input.read_header().ok();
     let tmp = temp_path(&config.output);
-    let out = fs_err::File::create(&tmp).map_err(|source| InspectError::Write {
+    let write_err = |source: std::io::Error| InspectError::Write {
         path: tmp.clone(),
         source: source.into(),
-    })?;
+    };
+    let out = fs_err::File::create(&tmp).map_err(write_err)?;
     let result = (|| {
-        let writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(config.zstd_level)
-            .compression_threads(0)
-            .chunk_size(Some(config.chunk_size_bytes))
-            .profile(header.as_ref().map_or("", |h| h.profile.as_str()))
-            .library(format!("snakefarm {} recover", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(out))
-            .map_err(|source| InspectError::Write {
-                path: tmp.clone(),
-                source,
-            })?;
+        let writer = Rewriter::new(
+            BufWriter::with_capacity(1 << 20, out),
+            RewriteOptions {
+                profile: header.as_ref().map_or(String::new(), |h| h.profile.clone()),
+                library: format!("snakefarm {} recover", env!("CARGO_PKG_VERSION")),
+                zstd_level: i32::try_from(config.zstd_level).unwrap_or(i32::MAX),
+                chunk_size_bytes: config.chunk_size_bytes,
+            },
+        )
+        .map_err(write_err)?;
         let mut salvage = Salvage {
             writer,
             report_counts: RecordCounts::default(),
             from_truncated: 0,
             dropped: Dropped::default(),
             damage: Vec::new(),
-            schemas: HashSet::new(),
-            channels: HashSet::new(),
             pending_dropped_chunk: None,
             error: None,
         };
@@ -125,10 +126,7 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
         input.scan(ScanOptions::SALVAGE, &mut salvage)?;
         salvage.flush_dropped_chunk();
         if let Some(source) = salvage.error.take() {
-            return Err(InspectError::Write {
-                path: tmp.clone(),
-                source,
-            });
+            return Err(write_err(source));
         }
         let mut meta = BTreeMap::new();
         meta.insert(
@@ -139,25 +137,21 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
             "snakefarm_version".to_owned(),
             env!("CARGO_PKG_VERSION").to_owned(),
         );
-        let write_err = |source| InspectError::Write {
-            path: tmp.clone(),
-            source,
-        };
         salvage
             .writer
-            .write_metadata(&mcap::records::Metadata {
+            .metadata(&mcap::records::Metadata {
                 name: RECOVER_METADATA_NAME.to_owned(),
                 metadata: meta,
             })
             .map_err(write_err)?;
-        salvage.writer.finish().map_err(write_err)?;
         salvage
             .writer
+            .finish()
+            .map_err(write_err)?
             .into_inner()
-            .into_inner()
-            .map_err(|e| write_err(e.into_error().into()))?
+            .map_err(|e| write_err(e.into_error()))?
             .sync_all()
-            .map_err(|e| write_err(e.into()))?;
+            .map_err(write_err)?;
         let verified = verify(&tmp, &salvage.report_counts)?;
         Ok(RecoverReport {
             config: config.clone(),
@@ -239,16 +233,14 @@ fn verify(path: &Path, written: &RecordCounts) -> Result<RecordCounts, InspectEr
 }
 
 struct Salvage<W: std::io::Write + std::io::Seek> {
-    writer: mcap::Writer<W>,
+    writer: Rewriter<W>,
     report_counts: RecordCounts,
     from_truncated: u64,
     dropped: Dropped,
     damage: Vec<Damage>,
-    schemas: HashSet<u16>,
-    channels: HashSet<u16>,
     /// A damaged chunk: messages read from it, and entries of the message indexes after it so far.
     pending_dropped_chunk: Option<(u64, u64)>,
-    error: Option<mcap::McapError>,
+    error: Option<std::io::Error>,
 }
 
 impl<W: std::io::Write + std::io::Seek> Salvage<W> {
@@ -258,7 +250,12 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
         let mut schemas: Vec<_> = summary.schemas.values().collect();
         schemas.sort_by_key(|s| s.id);
         for s in schemas {
-            self.add_schema(s.id, &s.name, &s.encoding, &s.data);
+            let header = SchemaHeader {
+                id: s.id,
+                name: s.name.clone(),
+                encoding: s.encoding.clone(),
+            };
+            self.add_schema(&header, &s.data);
         }
         let mut channels: Vec<_> = summary.channels.values().collect();
         channels.sort_by_key(|c| c.id);
@@ -274,36 +271,30 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
         }
     }
 
-    fn add_schema(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) {
-        if self.schemas.contains(&id) {
+    /// Keeps the first schema with each id (id 0 is invalid).
+    fn add_schema(&mut self, header: &SchemaHeader, data: &[u8]) {
+        if self.writer.has_schema(header.id) {
             return;
         }
-        match self.writer.add_schema_with_id(id, name, encoding, data) {
-            Ok(_) => {
-                self.schemas.insert(id);
-                self.report_counts.schemas += 1;
-            }
-            Err(_) => self.dropped.schemas += 1,
+        if header.id == 0 {
+            self.dropped.schemas += 1;
+            return;
         }
+        self.writer.declare_schema(header, data);
+        self.report_counts.schemas += 1;
     }
 
+    /// Keeps the first channel with each id, when its schema is known (or 0).
     fn add_channel(&mut self, c: &mcap::records::Channel) {
-        if self.channels.contains(&c.id) {
+        if self.writer.channel(c.id).is_some() {
             return;
         }
-        match self.writer.add_channel_with_id(
-            c.id,
-            c.schema_id,
-            &c.topic,
-            &c.message_encoding,
-            &c.metadata,
-        ) {
-            Ok(_) => {
-                self.channels.insert(c.id);
-                self.report_counts.channels += 1;
-            }
-            Err(_) => self.dropped.channels += 1,
+        if c.schema_id != 0 && !self.writer.has_schema(c.schema_id) {
+            self.dropped.channels += 1;
+            return;
         }
+        self.writer.declare_channel(c);
+        self.report_counts.channels += 1;
     }
 
     fn keep(&mut self, record: &Record<'_>) -> bool {
@@ -312,7 +303,7 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
         }
         let result = match record {
             Record::Schema { header, data } => {
-                self.add_schema(header.id, &header.name, &header.encoding, data);
+                self.add_schema(header, data);
                 Ok(())
             }
             Record::Channel(c) => {
@@ -320,27 +311,21 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
                 Ok(())
             }
             Record::Message { header, data } => {
-                if !self.channels.contains(&header.channel_id) {
+                if self.writer.channel(header.channel_id).is_none() {
                     self.dropped.messages += 1;
                     self.dropped.messages_without_channel += 1;
                     return false;
                 }
                 self.report_counts.messages += 1;
-                self.writer.write_to_known_channel(header, data)
+                self.writer.message(header, data)
             }
             Record::Attachment { header, data, .. } => {
                 self.report_counts.attachments += 1;
-                self.writer.attach(&mcap::Attachment {
-                    log_time: header.log_time,
-                    create_time: header.create_time,
-                    name: header.name.clone(),
-                    media_type: header.media_type.clone(),
-                    data: std::borrow::Cow::Borrowed(&data[..]),
-                })
+                self.writer.attachment(header, data)
             }
             Record::Metadata(m) => {
                 self.report_counts.metadata += 1;
-                self.writer.write_metadata(m)
+                self.writer.metadata(m)
             }
             _ => return false,
         };
@@ -349,6 +334,79 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
             return false;
         }
         matches!(record, Record::Message { .. })
+    }
+
+    /// Whether an intact chunk can be copied as it is: every schema and channel it defines is new and valid
+    /// or the same as the one already kept, every message's channel is known when the message comes, and the
+    /// header's time bounds are those of its messages. Anything else goes record by record.
+    fn copyable(&self, header: Option<&ChunkHeader>, items: &[ChunkItem]) -> bool {
+        let Some(header) = header else {
+            return false;
+        };
+        let mut schemas: Vec<(&SchemaHeader, &[u8])> = Vec::new();
+        let mut channels: Vec<&mcap::records::Channel> = Vec::new();
+        let mut bounds: Option<(u64, u64)> = None;
+        for item in items {
+            match &item.record {
+                Record::Schema { header, data } => {
+                    let known = self
+                        .writer
+                        .schema(header.id)
+                        .or_else(|| schemas.iter().find(|(h, _)| h.id == header.id).copied());
+                    match known {
+                        Some((h, d)) if h == header && d == &data[..] => {}
+                        Some(_) => return false,
+                        None if header.id == 0 => return false,
+                        None => schemas.push((header, data)),
+                    }
+                }
+                Record::Channel(c) => {
+                    let known = self
+                        .writer
+                        .channel(c.id)
+                        .or_else(|| channels.iter().find(|k| k.id == c.id).copied());
+                    match known {
+                        Some(k) if k == c => {}
+                        Some(_) => return false,
+                        None => {
+                            let schema_known = c.schema_id == 0
+                                || self.writer.has_schema(c.schema_id)
+                                || schemas.iter().any(|(h, _)| h.id == c.schema_id);
+                            if !schema_known {
+                                return false;
+                            }
+                            channels.push(c);
+                        }
+                    }
+                }
+                Record::Message { header, .. } => {
+                    let known = self.writer.channel(header.channel_id).is_some()
+                        || channels.iter().any(|c| c.id == header.channel_id);
+                    if !known {
+                        return false;
+                    }
+                    let t = header.log_time;
+                    bounds = Some(bounds.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+                }
+                _ => return false,
+            }
+        }
+        bounds.is_none_or(|(a, b)| a == header.message_start_time && b == header.message_end_time)
+    }
+
+    /// Copies an intact chunk as it is (see [`Salvage::copyable`]).
+    fn copy_chunk(&mut self, header: &ChunkHeader, record: &[u8], items: &[ChunkItem]) {
+        for item in items {
+            match &item.record {
+                Record::Schema { header, data } => self.add_schema(header, data),
+                Record::Channel(c) => self.add_channel(c),
+                Record::Message { .. } => self.report_counts.messages += 1,
+                _ => {}
+            }
+        }
+        if let Err(e) = self.writer.copy_chunk(record, header, items) {
+            self.error = Some(e);
+        }
     }
 
     fn flush_dropped_chunk(&mut self) {
@@ -368,6 +426,28 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
         }
         self.flush_dropped_chunk();
         self.keep(record);
+    }
+
+    fn chunk_record(
+        &mut self,
+        info: &ChunkInfo,
+        record: &[u8],
+        items: &[ChunkItem],
+        status: &ChunkStatus,
+    ) {
+        if *status == ChunkStatus::Ok
+            && self.error.is_none()
+            && self.copyable(info.header.as_ref(), items)
+        {
+            self.flush_dropped_chunk();
+            let header = info
+                .header
+                .as_ref()
+                .expect("invariant: copyable chunks have a header");
+            self.copy_chunk(header, record, items);
+            return;
+        }
+        self.chunk(info, items, status);
     }
 
     fn chunk(&mut self, _info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
@@ -396,7 +476,6 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
             }
         }
     }
-
     fn damage(&mut self, damage: &Damage) {
         use crate::recording::reader::DamageKind as K;
         self.dropped.bytes_skipped += damage.skipped_bytes;

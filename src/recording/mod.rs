@@ -2,4 +2,5 @@
 //! inspect, doctor, recover, cat and convert. Errors carry the file path and, where it applies, the byte offset.
 
 pub mod reader;
+pub mod rewriter;
 pub mod writer;

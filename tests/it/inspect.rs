@@ -347,6 +347,48 @@ fn a_flipped_byte_in_a_chunk_drops_exactly_that_chunk() {
 }
 
 #[test]
+fn recover_copies_intact_chunks_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    for fixture in [ZSTD_MANY, LZ4_MANY, PLAIN_MANY] {
+        let bytes = write_fixture(fixture);
+        let good = save(dir.path(), "good.mcap", &bytes);
+        let input = messages_of(&good);
+        let damaged = 2;
+        let (offset, lost, len) = input.chunks[damaged].clone();
+        let mut bad = bytes.clone();
+        bad[(offset + len / 2) as usize] ^= 0x55;
+        let path = save(dir.path(), "flipped.mcap", &bad);
+        let out = dir.path().join("recovered.mcap");
+        let _ = std::fs::remove_file(&out);
+        let r = recover(&path, &out);
+        assert_eq!(r.dropped.chunks, 1);
+        assert_eq!(r.dropped.messages, lost.len() as u64);
+        let written = std::fs::read(&out).unwrap();
+        let output = messages_of(&out);
+        let copies: std::collections::HashSet<&[u8]> = output
+            .chunks
+            .iter()
+            .map(|(o, _, l)| &written[*o as usize..(*o + *l) as usize])
+            .collect();
+        for (i, (o, _, l)) in input.chunks.iter().enumerate() {
+            let chunk = &bytes[*o as usize..(*o + *l) as usize];
+            assert_eq!(
+                copies.contains(chunk),
+                i != damaged,
+                "input chunk {i} at {o}: copied as it is iff intact"
+            );
+        }
+        // The damaged chunk's neighbours are intact, so nothing but the dropped chunk is rebuilt.
+        assert_eq!(output.chunks.len(), input.chunks.len() - 1);
+        assert!(
+            doctor_file(&out, &DoctorConfig::default())
+                .unwrap()
+                .is_healthy()
+        );
+    }
+}
+
+#[test]
 fn truncation_at_many_offsets_keeps_every_complete_message() {
     let dir = tempfile::tempdir().unwrap();
     let bytes = write_fixture(PLAIN_MANY);

@@ -90,7 +90,9 @@ fn damage_at(offset: u64, kind: DamageKind, detail: String, inner: Option<u64>) 
 
 /// Checks and decompresses the whole chunk record `bytes` (not cut short).
 fn prepare(offset: u64, bytes: &[u8]) -> Prepared {
-    let failed = |kind, detail: String| Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None));
+    let failed = |kind, detail: String| {
+        Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None))
+    };
     let body = &bytes[RECORD_PREFIX_LEN as usize..];
     let (header, data) = match mcap::parse_record(op::CHUNK, body) {
         Ok(Record::Chunk { header, data }) => (header, data),
@@ -136,9 +138,8 @@ fn prepare(offset: u64, bytes: &[u8]) -> Prepared {
                     format!("zstd frame holds {frame} bytes, the chunk header says {declared}"),
                 );
             }
-            let mut buf = Vec::with_capacity(
-                usize::try_from(declared).expect("invariant: at most 1 GiB"),
-            );
+            let mut buf =
+                Vec::with_capacity(usize::try_from(declared).expect("invariant: at most 1 GiB"));
             let result = zstd::bulk::Decompressor::new()
                 .and_then(|mut d| d.decompress_to_buffer(&data[..], &mut buf));
             match result {
@@ -446,8 +447,8 @@ impl Batch {
                 } => visitor.record(*offset, *len, record),
                 Queued::Chunk(c) => {
                     let (items, status) = match (parsed, &c.prepared) {
-                        (Some((items, status)), _) => (&items[..], status),
-                        (None, Some(Prepared::Expanded(items, status))) => (&items[..], status),
+                        (Some((items, status)), _)
+                        | (None, Some(Prepared::Expanded(items, status))) => (&items[..], status),
                         _ => unreachable!("invariant: every chunk of the batch was prepared"),
                     };
                     visitor.chunk_record(&c.info, &c.bytes, items, status);
@@ -456,10 +457,10 @@ impl Batch {
         }
         drop(parsed);
         for q in self.queue.drain(..) {
-            if let Queued::Chunk(c) = q {
-                if self.spare.len() < self.capacity {
-                    self.spare.push(c.bytes);
-                }
+            if let Queued::Chunk(c) = q
+                && self.spare.len() < self.capacity
+            {
+                self.spare.push(c.bytes);
             }
         }
         self.chunks = 0;

@@ -187,6 +187,16 @@ struct Scanner<'s, R> {
     options: ScanOptions,
 }
 
+/// A chunk cut off by the end of the file: its info, its bytes, its records, their status, and the first
+/// offset after the records that were read as plain bytes.
+type TruncatedChunk = (
+    ChunkInfo,
+    Vec<u8>,
+    Vec<ChunkItem<'static>>,
+    ChunkStatus,
+    u64,
+);
+
 /// Where a pass of the top-level reader starts, and how.
 #[derive(Debug, Clone, Copy)]
 struct Pass {
@@ -467,7 +477,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
         &mut self,
         offset: u64,
         damage: &Damage,
-    ) -> Result<(ChunkInfo, Vec<u8>, Vec<ChunkItem<'static>>, ChunkStatus, u64), std::io::Error> {
+    ) -> Result<TruncatedChunk, std::io::Error> {
         let tail_len = self.file_len - offset;
         let mut bytes = vec![0u8; usize::try_from(tail_len).unwrap_or(usize::MAX)];
         self.source.seek(SeekFrom::Start(offset))?;
