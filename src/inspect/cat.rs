@@ -2,13 +2,16 @@
 //! the schema (protobuf via the embedded descriptor, JSON as is, anything else as base64). Streams: memory is
 //! bounded by the largest chunk.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
 use std::io::Write;
 use std::path::Path;
+use std::sync::Arc;
 
 use base64::Engine as _;
 use mcap::read::ChannelAccumulator;
 use mcap::records::Record;
+use prost_reflect::{DynamicMessage, MessageDescriptor};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::recording::reader::{
@@ -16,7 +19,8 @@ use crate::recording::reader::{
 };
 
 use super::InspectError;
-use super::decode::{Decoded, Decoder};
+use super::decode::{DecodeError, Decoded, JSON, PROTOBUF, descriptor_of};
+use super::protojson::Plan;
 
 /// Output formats of `cat`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -52,7 +56,7 @@ pub struct CatSummary {
     pub damage: Vec<Damage>,
 }
 
-/// One output line.
+/// One output line (the reference rendering; [`protojson`] writes the same bytes directly).
 #[derive(Serialize)]
 struct Line<'a> {
     topic: &'a str,
@@ -69,21 +73,71 @@ struct Line<'a> {
     decode_error: Option<String>,
 }
 
+/// How the messages of one schema are decoded: its descriptor (or why there is none) and the JSON plan.
+struct Codec {
+    descriptor: Result<MessageDescriptor, String>,
+    plan: Option<Plan>,
+}
+
+impl Codec {
+    fn new(schema: &mcap::Schema<'_>) -> Self {
+        match descriptor_of(schema) {
+            Ok(d) => Self {
+                plan: Some(Plan::new(&d)),
+                descriptor: Ok(d),
+            },
+            Err(e) => Self {
+                descriptor: Err(e.to_string()),
+                plan: None,
+            },
+        }
+    }
+}
+
+/// What a line needs to know about its channel.
+struct ChannelView {
+    channel: Arc<mcap::Channel<'static>>,
+    /// `{"topic":…,"log_time_ns":`
+    head: Vec<u8>,
+    /// `,"schema":…` (`null` without a schema).
+    schema_json: Vec<u8>,
+    /// For protobuf channels with a protobuf schema.
+    codec: Option<Arc<Codec>>,
+}
+
+/// Messages rendered per parallel task.
+const MESSAGES_PER_TASK: usize = 256;
+
 /// Writes the messages of `path` selected by `config` to `out`.
+///
+/// Messages are decoded and formatted in parallel on the rayon pool, a chunk at a time, and written in file
+/// order.
 pub fn cat_file(
     path: &Path,
     config: &CatConfig,
     out: &mut impl Write,
 ) -> Result<CatSummary, InspectError> {
+    cat_with(path, config, out, true)
+}
+
+/// [`cat_file`], with the direct protobuf → JSON path or (`fast = false`) prost-reflect's only.
+fn cat_with(
+    path: &Path,
+    config: &CatConfig,
+    out: &mut impl Write,
+    fast: bool,
+) -> Result<CatSummary, InspectError> {
     let mut file = McapFile::open(path)?;
     let mut cat = Cat {
+        fast,
         config,
         out,
         channels: ChannelAccumulator::default(),
-        decoder: Decoder::default(),
+        views: HashMap::new(),
+        codecs: HashMap::new(),
         summary: CatSummary::default(),
         error: None,
-        line: Vec::with_capacity(4096),
+        line: Vec::with_capacity(64 * 1024),
     };
     file.scan(
         ScanOptions {
@@ -101,13 +155,100 @@ pub fn cat_file(
 }
 
 struct Cat<'c, W> {
+    fast: bool,
     config: &'c CatConfig,
     out: &'c mut W,
     channels: ChannelAccumulator<'static>,
-    decoder: Decoder,
+    views: HashMap<u16, ChannelView>,
+    codecs: HashMap<u16, Arc<Codec>>,
     summary: CatSummary,
     error: Option<std::io::Error>,
     line: Vec<u8>,
+}
+
+/// Appends one NDJSON line for a message; returns whether it could not be decoded.
+fn render_line(
+    out: &mut Vec<u8>,
+    view: &ChannelView,
+    header: &mcap::records::MessageHeader,
+    data: &[u8],
+) -> bool {
+    if let Some(plan) = view.codec.as_ref().and_then(|c| c.plan.as_ref()) {
+        let start = out.len();
+        out.extend_from_slice(&view.head);
+        let _ = write!(
+            out,
+            "{},\"publish_time_ns\":{},\"sequence\":{},\"channel_id\":{}",
+            header.log_time, header.publish_time, header.sequence, header.channel_id
+        );
+        out.extend_from_slice(&view.schema_json);
+        out.extend_from_slice(b",\"message\":");
+        if plan.write_json(data, out) {
+            out.extend_from_slice(b"}\n");
+            return false;
+        }
+        out.truncate(start);
+    }
+    render_reference(out, view, header, data)
+}
+
+/// The reference rendering: prost-reflect's `DynamicMessage` (or `serde_json::Value`) through serde.
+fn render_reference(
+    out: &mut Vec<u8>,
+    view: &ChannelView,
+    header: &mcap::records::MessageHeader,
+    data: &[u8],
+) -> bool {
+    let channel = &view.channel;
+    let schema = channel.schema.as_deref();
+    let decoded: Result<Option<Decoded>, String> =
+        match (&view.codec, channel.message_encoding.as_str()) {
+            (Some(codec), _) => match &codec.descriptor {
+                Err(e) => Err(e.clone()),
+                Ok(d) => DynamicMessage::decode(d.clone(), data)
+                    .map(|m| Some(Decoded::Protobuf(m)))
+                    .map_err(|source| {
+                        DecodeError::Protobuf {
+                            name: schema.map_or_else(String::new, |s| s.name.clone()),
+                            source,
+                        }
+                        .to_string()
+                    }),
+            },
+            (None, JSON) => serde_json::from_slice(data)
+                .map(|v| Some(Decoded::Json(v)))
+                .map_err(|e| DecodeError::Json(e).to_string()),
+            (None, _) => Ok(None),
+        };
+    let (message, decode_error) = match decoded {
+        Ok(m) => (m, None),
+        Err(e) => (None, Some(e)),
+    };
+    let mut line = Line {
+        topic: &channel.topic,
+        log_time_ns: header.log_time,
+        publish_time_ns: header.publish_time,
+        sequence: header.sequence,
+        channel_id: header.channel_id,
+        schema: schema.map(|s| s.name.as_str()),
+        message_base64: message
+            .is_none()
+            .then(|| base64::engine::general_purpose::STANDARD.encode(data)),
+        message,
+        decode_error,
+    };
+    let start = out.len();
+    if let Err(e) = serde_json::to_writer(&mut *out, &line) {
+        // A decoded message that has no JSON form (a timestamp out of range): raw bytes, and why.
+        out.truncate(start);
+        line.message = None;
+        line.message_base64 = Some(base64::engine::general_purpose::STANDARD.encode(data));
+        line.decode_error = Some(format!("message has no JSON form: {e}"));
+        serde_json::to_writer(&mut *out, &line)
+            .expect("invariant: a line without a message serializes");
+    }
+    out.push(b'\n');
+    line.decode_error.is_some()
 }
 
 impl<W: Write> Cat<'_, W> {
@@ -120,64 +261,128 @@ impl<W: Write> Cat<'_, W> {
                 // A conflicting or invalid schema is doctor's business; cat keeps the first definition.
                 let _ = self.channels.add_schema_from_slice(header.clone(), data);
             }
-            Record::Channel(c) => {
-                let _ = self.channels.add_channel(c.clone());
+            Record::Channel(c)
+                if self.channels.add_channel(c.clone()).is_ok()
+                    && !self.views.contains_key(&c.id) =>
+            {
+                self.add_view(c.id);
             }
-            Record::Message { header, data } => self.message(header, data),
+            Record::Message { header, data } => {
+                if let Some(id) = self.select(header) {
+                    self.line.clear();
+                    let view = &self.views[&id];
+                    let failed = render_line(&mut self.line, view, header, data);
+                    self.summary.decode_errors += u64::from(failed);
+                    self.write_line_buffer(1);
+                }
+            }
             _ => {}
         }
     }
 
-    fn message(&mut self, header: &mcap::records::MessageHeader, data: &[u8]) {
+    fn add_view(&mut self, id: u16) {
+        let Some(channel) = self.channels.get(id) else {
+            return;
+        };
+        let schema = channel.schema.as_deref();
+        let fast = self.fast;
+        let codec = match schema {
+            Some(s) if channel.message_encoding == PROTOBUF && s.encoding == PROTOBUF => Some(
+                self.codecs
+                    .entry(s.id)
+                    .or_insert_with(|| {
+                        let mut codec = Codec::new(s);
+                        if !fast {
+                            codec.plan = None;
+                        }
+                        Arc::new(codec)
+                    })
+                    .clone(),
+            ),
+            _ => None,
+        };
+        let mut head = b"{\"topic\":".to_vec();
+        serde_json::to_writer(&mut head, channel.topic.as_str())
+            .expect("invariant: a str serializes");
+        head.extend_from_slice(b",\"log_time_ns\":");
+        let mut schema_json = b",\"schema\":".to_vec();
+        serde_json::to_writer(&mut schema_json, &schema.map(|s| s.name.as_str()))
+            .expect("invariant: a str serializes");
+        self.views.insert(
+            id,
+            ChannelView {
+                channel,
+                head,
+                schema_json,
+                codec,
+            },
+        );
+    }
+
+    /// The channel of a message `cat` prints, after the time, channel and topic filters.
+    fn select(&mut self, header: &mcap::records::MessageHeader) -> Option<u16> {
         let t = header.log_time;
         if self.config.start_ns.is_some_and(|s| t < s) || self.config.end_ns.is_some_and(|e| t >= e)
         {
-            return;
+            return None;
         }
-        let Some(channel) = self.channels.get(header.channel_id) else {
+        let Some(view) = self.views.get(&header.channel_id) else {
             self.summary.messages_without_channel += 1;
-            return;
+            return None;
         };
         if self
             .config
             .topics
             .as_ref()
-            .is_some_and(|topics| !topics.contains(&channel.topic))
+            .is_some_and(|topics| !topics.contains(&view.channel.topic))
         {
-            return;
+            return None;
         }
-        let schema = channel.schema.as_deref();
-        let (message, decode_error) =
-            match self.decoder.decode(&channel.message_encoding, schema, data) {
-                Ok(m) => (m, None),
-                Err(e) => (None, Some(e.to_string())),
-            };
-        let message_base64 = message
-            .is_none()
-            .then(|| base64::engine::general_purpose::STANDARD.encode(data));
-        if decode_error.is_some() {
-            self.summary.decode_errors += 1;
-        }
-        let line = Line {
-            topic: &channel.topic,
-            log_time_ns: t,
-            publish_time_ns: header.publish_time,
-            sequence: header.sequence,
-            channel_id: header.channel_id,
-            schema: schema.map(|s| s.name.as_str()),
-            message,
-            message_base64,
-            decode_error,
-        };
-        self.line.clear();
-        serde_json::to_writer(&mut self.line, &line)
-            .expect("invariant: a line serializes to a Vec");
-        self.line.push(b'\n');
+        Some(header.channel_id)
+    }
+
+    fn write_line_buffer(&mut self, lines: u64) {
         if let Err(e) = self.out.write_all(&self.line) {
             self.error = Some(e);
             return;
         }
-        self.summary.messages_written += 1;
+        self.summary.messages_written += lines;
+    }
+
+    /// Renders the selected messages `run` (indexes into `items`) in parallel and writes them in order.
+    fn flush_run(&mut self, items: &[ChunkItem], run: &[usize]) {
+        if run.is_empty() || self.error.is_some() {
+            return;
+        }
+        let views = &self.views;
+        let render = |indexes: &[usize]| {
+            let mut buf = Vec::with_capacity(indexes.len() * 256);
+            let mut failed = 0u64;
+            for &i in indexes {
+                if let Record::Message { header, data } = &items[i].record {
+                    failed += u64::from(render_line(
+                        &mut buf,
+                        &views[&header.channel_id],
+                        header,
+                        data,
+                    ));
+                }
+            }
+            (buf, failed)
+        };
+        let parts: Vec<(Vec<u8>, u64)> = if run.len() <= MESSAGES_PER_TASK {
+            vec![render(run)]
+        } else {
+            run.par_chunks(MESSAGES_PER_TASK).map(render).collect()
+        };
+        for (part, (buf, failed)) in run.chunks(MESSAGES_PER_TASK).zip(parts) {
+            self.summary.decode_errors += failed;
+            self.line = buf;
+            self.write_line_buffer(part.len() as u64);
+            if self.error.is_some() {
+                return;
+            }
+        }
     }
 }
 
@@ -189,9 +394,22 @@ impl<W: Write> ScanVisitor for Cat<'_, W> {
     fn chunk(&mut self, _info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
         match status {
             ChunkStatus::Ok | ChunkStatus::Truncated(_) => {
-                for item in items {
-                    self.take(&item.record);
+                let mut run = Vec::new();
+                for (i, item) in items.iter().enumerate() {
+                    match &item.record {
+                        Record::Message { header, .. } => {
+                            if let Some(_id) = self.select(header) {
+                                run.push(i);
+                            }
+                        }
+                        other => {
+                            self.flush_run(items, &run);
+                            run.clear();
+                            self.take(other);
+                        }
+                    }
                 }
+                self.flush_run(items, &run);
             }
             ChunkStatus::Bad(_) => {}
         }
@@ -202,5 +420,118 @@ impl<W: Write> ScanVisitor for Cat<'_, W> {
 
     fn damage(&mut self, damage: &Damage) {
         self.summary.damage.push(damage.clone());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schema::messages::{PoseInFrame, RawImage, foxglove_schema, timestamp_from_ns};
+    use prost::Message as _;
+    use std::collections::BTreeMap;
+
+    /// Protobuf (direct and prost-reflect paths), JSON, an undecodable message, a schemaless binary channel,
+    /// in zstd chunks small enough that runs are rendered in parallel and across chunk boundaries.
+    fn sample_file(path: &Path) {
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .chunk_size(Some(64 * 1024))
+            .create(std::io::BufWriter::new(
+                std::fs::File::create(path).unwrap(),
+            ))
+            .unwrap();
+        let pose = foxglove_schema::<PoseInFrame>();
+        let raw = foxglove_schema::<RawImage>();
+        let ps = w
+            .add_schema(&pose.name, &pose.encoding, &pose.data)
+            .unwrap();
+        let rs = w.add_schema(&raw.name, &raw.encoding, &raw.data).unwrap();
+        let none = BTreeMap::new();
+        let channels = [
+            w.add_channel(ps, "/pose", "protobuf", &none).unwrap(),
+            w.add_channel(rs, "/camera", "protobuf", &none).unwrap(),
+            w.add_channel(0, "/json", "json", &none).unwrap(),
+            w.add_channel(0, "/cdr", "cdr", &none).unwrap(),
+        ];
+        for i in 0..3000u32 {
+            let t = u64::from(i) * 1_000_000;
+            let (channel, data) = match i % 7 {
+                0 => (
+                    channels[1],
+                    RawImage {
+                        timestamp: Some(timestamp_from_ns(t)),
+                        width: 4,
+                        height: 1,
+                        encoding: "mono8".into(),
+                        data: vec![i as u8; 4].into(),
+                        ..RawImage::default()
+                    }
+                    .encode_to_vec(),
+                ),
+                1 => (
+                    channels[2],
+                    format!(r#"{{"z":{i},"a":[1,2]}}"#).into_bytes(),
+                ),
+                2 => (channels[3], vec![0xde, 0xad, i as u8]),
+                // A singular field twice: prost-reflect's path.
+                3 => {
+                    let one = PoseInFrame {
+                        frame_id: format!("f{i}"),
+                        ..PoseInFrame::default()
+                    }
+                    .encode_to_vec();
+                    (channels[0], [one.clone(), one].concat())
+                }
+                4 if i % 5 == 0 => (channels[0], vec![0xff, 0x01]),
+                _ => (
+                    channels[0],
+                    PoseInFrame {
+                        timestamp: Some(timestamp_from_ns(t)),
+                        frame_id: "world".into(),
+                        ..PoseInFrame::default()
+                    }
+                    .encode_to_vec(),
+                ),
+            };
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: i,
+                    log_time: t,
+                    publish_time: t + 1,
+                },
+                &data,
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn output_is_the_reference_rendering_byte_for_byte() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.mcap");
+        sample_file(&path);
+        for config in [
+            CatConfig::default(),
+            CatConfig {
+                topics: Some(["/pose".to_owned(), "/cdr".to_owned()].into()),
+                start_ns: Some(5_000_000),
+                end_ns: Some(2_500_000_000),
+                ..CatConfig::default()
+            },
+        ] {
+            let (mut fast, mut reference) = (Vec::new(), Vec::new());
+            let a = cat_with(&path, &config, &mut fast, true).unwrap();
+            let b = cat_with(&path, &config, &mut reference, false).unwrap();
+            assert_eq!(a, b);
+            assert!(a.messages_written > 100);
+            assert!(a.decode_errors > 0, "the sample has undecodable messages");
+            assert_eq!(
+                String::from_utf8(fast).unwrap(),
+                String::from_utf8(reference).unwrap()
+            );
+        }
     }
 }

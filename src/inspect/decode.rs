@@ -95,7 +95,8 @@ impl Decoder {
     }
 }
 
-fn descriptor_of(schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, DecodeError> {
+/// The message descriptor of a protobuf schema (its `FileDescriptorSet` parsed).
+pub fn descriptor_of(schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, DecodeError> {
     let pool =
         DescriptorPool::decode(schema.data.as_ref()).map_err(|source| DecodeError::Descriptor {
             schema_id: schema.id,

@@ -9,12 +9,14 @@
 //! | [`cat`] | its messages, decoded, as NDJSON | [`cat_file`] |
 //! | [`census`] | counts of one scan (shared by the above) | [`census::Census`] |
 //! | [`decode`] | protobuf/JSON decoding and image frame sizes | [`decode::Decoder`] |
+//! | [`protojson`] | protobuf bytes → prost-reflect's JSON text, directly | [`protojson::Plan`] |
 //! | [`render`] | the text form of the reports | [`render::inspect_text`] |
 
 pub mod cat;
 pub mod census;
 pub mod decode;
 pub mod doctor;
+pub mod protojson;
 pub mod recover;
 pub mod render;
 pub mod report;
