@@ -25,14 +25,14 @@ use snakefarm::schema::messages::{PoseInFrame, foxglove_schema};
 const MESSAGES_PER_CHANNEL: u64 = 300;
 
 #[derive(Clone, Copy)]
-struct Fixture {
+pub(crate) struct Fixture {
     compression: Option<mcap::Compression>,
     chunk_size: Option<u64>,
     summary: bool,
 }
 
 /// Two channels (protobuf `foxglove.PoseInFrame` and schemaless JSON), an attachment and a metadata record.
-fn write_fixture(f: Fixture) -> Vec<u8> {
+pub(crate) fn write_fixture(f: Fixture) -> Vec<u8> {
     let mut out = Cursor::new(Vec::new());
     let mut w = mcap::WriteOptions::new()
         .compression(f.compression)
@@ -107,7 +107,7 @@ fn write_fixture(f: Fixture) -> Vec<u8> {
     out.into_inner()
 }
 
-const ZSTD_MANY: Fixture = Fixture {
+pub(crate) const ZSTD_MANY: Fixture = Fixture {
     compression: Some(mcap::Compression::Zstd),
     chunk_size: Some(4096),
     summary: true,
@@ -122,7 +122,7 @@ const PLAIN_MANY: Fixture = Fixture {
     chunk_size: Some(4096),
     summary: true,
 };
-const NO_SUMMARY: Fixture = Fixture {
+pub(crate) const NO_SUMMARY: Fixture = Fixture {
     compression: Some(mcap::Compression::Zstd),
     chunk_size: Some(4096),
     summary: false,

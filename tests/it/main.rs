@@ -6,4 +6,5 @@ mod convert;
 mod dataset;
 mod generate;
 mod inspect;
+mod inspect_snapshots;
 mod train;
