@@ -20,7 +20,7 @@ use crate::recording::reader::{
 
 use super::InspectError;
 use super::decode::{DecodeError, Decoded, JSON, PROTOBUF, descriptor_of};
-use super::protojson::Plan;
+use super::protojson::{Plan, Scratch, push_u64};
 
 /// Output formats of `cat`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -169,6 +169,7 @@ struct Cat<'c, W> {
 /// Appends one NDJSON line for a message; returns whether it could not be decoded.
 fn render_line(
     out: &mut Vec<u8>,
+    scratch: &mut Scratch,
     view: &ChannelView,
     header: &mcap::records::MessageHeader,
     data: &[u8],
@@ -176,14 +177,16 @@ fn render_line(
     if let Some(plan) = view.codec.as_ref().and_then(|c| c.plan.as_ref()) {
         let start = out.len();
         out.extend_from_slice(&view.head);
-        let _ = write!(
-            out,
-            "{},\"publish_time_ns\":{},\"sequence\":{},\"channel_id\":{}",
-            header.log_time, header.publish_time, header.sequence, header.channel_id
-        );
+        push_u64(out, header.log_time);
+        out.extend_from_slice(b",\"publish_time_ns\":");
+        push_u64(out, header.publish_time);
+        out.extend_from_slice(b",\"sequence\":");
+        push_u64(out, u64::from(header.sequence));
+        out.extend_from_slice(b",\"channel_id\":");
+        push_u64(out, u64::from(header.channel_id));
         out.extend_from_slice(&view.schema_json);
         out.extend_from_slice(b",\"message\":");
-        if plan.write_json(data, out) {
+        if plan.write_json_with(data, out, scratch) {
             out.extend_from_slice(b"}\n");
             return false;
         }
@@ -271,7 +274,8 @@ impl<W: Write> Cat<'_, W> {
                 if let Some(id) = self.select(header) {
                     self.line.clear();
                     let view = &self.views[&id];
-                    let failed = render_line(&mut self.line, view, header, data);
+                    let failed =
+                        render_line(&mut self.line, &mut Scratch::default(), view, header, data);
                     self.summary.decode_errors += u64::from(failed);
                     self.write_line_buffer(1);
                 }
@@ -357,15 +361,12 @@ impl<W: Write> Cat<'_, W> {
         let views = &self.views;
         let render = |indexes: &[usize]| {
             let mut buf = Vec::with_capacity(indexes.len() * 256);
+            let mut scratch = Scratch::default();
             let mut failed = 0u64;
             for &i in indexes {
                 if let Record::Message { header, data } = &items[i].record {
-                    failed += u64::from(render_line(
-                        &mut buf,
-                        &views[&header.channel_id],
-                        header,
-                        data,
-                    ));
+                    let view = &views[&header.channel_id];
+                    failed += u64::from(render_line(&mut buf, &mut scratch, view, header, data));
                 }
             }
             (buf, failed)

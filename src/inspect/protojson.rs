@@ -100,6 +100,14 @@ pub struct Plan {
     messages: Vec<MessagePlan>,
 }
 
+/// Buffers reused across messages: field occurrences, and the date and time of the last timestamp.
+#[derive(Default)]
+pub struct Scratch {
+    occurrences: Vec<Occurrence>,
+    /// Seconds of the last timestamp written, and its `YYYY-MM-DDTHH:MM:SS` text.
+    last_second: Option<(i64, Vec<u8>)>,
+}
+
 /// One field occurrence on the wire: plan field index, wire type, value span.
 #[derive(Clone, Copy)]
 struct Occurrence {
@@ -190,9 +198,14 @@ impl Plan {
     /// Appends the JSON of the message `data` to `out`; `false` (and nothing appended) when this message
     /// needs prost-reflect's path.
     pub fn write_json(&self, data: &[u8], out: &mut Vec<u8>) -> bool {
+        self.write_json_with(data, out, &mut Scratch::default())
+    }
+
+    /// [`Plan::write_json`] with buffers kept from one message to the next.
+    pub fn write_json_with(&self, data: &[u8], out: &mut Vec<u8>, scratch: &mut Scratch) -> bool {
         let start = out.len();
-        let mut scratch = Vec::new();
-        let ok = self.message(0, data, out, &mut scratch, 0).is_some();
+        scratch.occurrences.clear();
+        let ok = self.message(0, data, out, scratch, 0).is_some();
         if !ok {
             out.truncate(start);
         }
@@ -204,7 +217,7 @@ impl Plan {
         index: usize,
         data: &[u8],
         out: &mut Vec<u8>,
-        scratch: &mut Vec<Occurrence>,
+        scratch: &mut Scratch,
         depth: u32,
     ) -> Option<()> {
         if depth > MAX_DEPTH {
@@ -213,10 +226,10 @@ impl Plan {
         let plan = &self.messages[index];
         match plan.special {
             Special::Normal => {}
-            Special::Timestamp => return timestamp(data, out),
+            Special::Timestamp => return timestamp(data, out, &mut scratch.last_second),
             Special::Unsupported => return None,
         }
-        let base = scratch.len();
+        let base = scratch.occurrences.len();
         let mut pos = 0;
         while pos < data.len() {
             let key = varint(data, &mut pos)?;
@@ -251,7 +264,7 @@ impl Plan {
                 _ => return None,
             };
             match plan.field(number) {
-                Some(field) => scratch.push(Occurrence {
+                Some(field) => scratch.occurrences.push(Occurrence {
                     field,
                     wire,
                     start,
@@ -261,18 +274,18 @@ impl Plan {
                 None => {}
             }
         }
-        let end = scratch.len();
-        if !scratch[base..end].is_sorted_by_key(|occ| occ.field) {
-            scratch[base..end].sort_by_key(|occ| occ.field);
+        let end = scratch.occurrences.len();
+        if !scratch.occurrences[base..end].is_sorted_by_key(|occ| occ.field) {
+            scratch.occurrences[base..end].sort_by_key(|occ| occ.field);
         }
         out.push(b'{');
         let mut first = true;
         let mut oneofs_seen: u64 = 0;
         let mut at = base;
         while at < end {
-            let field_index = scratch[at].field;
+            let field_index = scratch.occurrences[at].field;
             let mut next = at + 1;
-            while next < end && scratch[next].field == field_index {
+            while next < end && scratch.occurrences[next].field == field_index {
                 next += 1;
             }
             let field_plan = &plan.fields[field_index];
@@ -288,7 +301,7 @@ impl Plan {
                 out.push(b'[');
                 let mut count = 0usize;
                 for slot in at..next {
-                    let occ = scratch[slot];
+                    let occ = scratch.occurrences[slot];
                     let span = &data[occ.start..occ.end];
                     let element_wire = field_plan.kind.wire();
                     if occ.wire == 2 && element_wire != 2 {
@@ -343,7 +356,7 @@ impl Plan {
                 if next - at > 1 {
                     return None;
                 }
-                let occ = scratch[at];
+                let occ = scratch.occurrences[at];
                 if occ.wire != field_plan.kind.wire() {
                     return None;
                 }
@@ -370,7 +383,7 @@ impl Plan {
             at = next;
         }
         out.push(b'}');
-        scratch.truncate(base);
+        scratch.occurrences.truncate(base);
         Some(())
     }
 
@@ -380,7 +393,7 @@ impl Plan {
         kind: &Kind,
         span: &[u8],
         out: &mut Vec<u8>,
-        scratch: &mut Vec<Occurrence>,
+        scratch: &mut Scratch,
         depth: u32,
     ) -> Option<bool> {
         let v = || {
@@ -487,12 +500,21 @@ fn float<T: Into<f64> + Copy + serde::Serialize>(out: &mut Vec<u8>, x: T) -> boo
     wide == 0.0
 }
 
-/// `google.protobuf.Timestamp` as prost-reflect prints it (RFC 3339 through `prost_types`).
-fn timestamp(data: &[u8], out: &mut Vec<u8>) -> Option<()> {
+/// `google.protobuf.Timestamp` as prost-reflect prints it (RFC 3339, as `prost_types::Timestamp` displays
+/// it). The date and time of the last second written is kept in `last_second`: consecutive messages mostly
+/// share it, and only the fraction is formatted anew.
+fn timestamp(
+    data: &[u8],
+    out: &mut Vec<u8>,
+    last_second: &mut Option<(i64, Vec<u8>)>,
+) -> Option<()> {
     let (mut seconds, mut nanos) = (0i64, 0i32);
     let mut pos = 0;
     while pos < data.len() {
         let key = varint(data, &mut pos)?;
+        if key > u64::from(u32::MAX) {
+            return None;
+        }
         let wire = (key & 7) as u8;
         let number = u32::try_from(key >> 3).ok()?;
         if number == 0 {
@@ -525,9 +547,60 @@ fn timestamp(data: &[u8], out: &mut Vec<u8>) -> Option<()> {
     if !(MIN_TIMESTAMP_SECONDS..=MAX_TIMESTAMP_SECONDS).contains(&seconds) {
         return None;
     }
-    let ts = prost_types::Timestamp { seconds, nanos };
-    write!(out, "\"{ts}\"").expect("invariant: writing to a Vec cannot fail");
+    if !(0..1_000_000_000).contains(&nanos) {
+        // Normalisation moves whole seconds: let prost_types do all of it.
+        let ts = prost_types::Timestamp { seconds, nanos };
+        write!(out, "\"{ts}\"").expect("invariant: writing to a Vec cannot fail");
+        return Some(());
+    }
+    if last_second.as_ref().is_none_or(|(s, _)| *s != seconds) {
+        let whole = prost_types::Timestamp { seconds, nanos: 0 }.to_string();
+        let text = whole
+            .strip_suffix('Z')
+            .expect("invariant: RFC 3339 in UTC ends with Z");
+        *last_second = Some((seconds, text.as_bytes().to_vec()));
+    }
+    let (_, text) = last_second.as_ref().expect("invariant: set above");
+    out.push(b'"');
+    out.extend_from_slice(text);
+    #[expect(clippy::cast_sign_loss, reason = "0 <= nanos < 1e9 here")]
+    let n = nanos as u32;
+    let (digits, value) = if n == 0 {
+        (0, 0)
+    } else if n.is_multiple_of(1_000_000) {
+        (3, n / 1_000_000)
+    } else if n.is_multiple_of(1_000) {
+        (6, n / 1_000)
+    } else {
+        (9, n)
+    };
+    if digits > 0 {
+        out.push(b'.');
+        let mut buf = [b'0'; 9];
+        let mut v = value;
+        for slot in buf[..digits].iter_mut().rev() {
+            *slot = b'0' + (v % 10) as u8;
+            v /= 10;
+        }
+        out.extend_from_slice(&buf[..digits]);
+    }
+    out.extend_from_slice(b"Z\"");
     Some(())
+}
+
+/// Appends the decimal digits of `v` (what `Display` prints).
+pub fn push_u64(out: &mut Vec<u8>, mut v: u64) {
+    let mut buf = [0u8; 20];
+    let mut at = buf.len();
+    loop {
+        at -= 1;
+        buf[at] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[at..]);
 }
 
 /// A varint as prost reads it (at most 10 bytes, the 10th at most 1).
@@ -790,6 +863,35 @@ mod tests {
             ran > 100 && declined > 100,
             "ran {ran}, declined {declined}"
         );
+    }
+
+    #[test]
+    fn timestamps_print_like_prost_types() {
+        let mut last = None;
+        for (seconds, nanos) in [
+            (0, 0),
+            (0, 1),
+            (0, 1_000),
+            (0, 5_000_000),
+            (1, 999_999_999),
+            (1, 20),
+            (-1, 5),
+            (-62_135_596_800, 0),
+            (253_402_300_799, 999_000_000),
+            (1_700_000_000, -3),
+            (1_700_000_000, 1_500_000_000),
+        ] {
+            let ts = prost_types::Timestamp { seconds, nanos };
+            let mut out = Vec::new();
+            timestamp(&ts.encode_to_vec(), &mut out, &mut last).unwrap();
+            assert_eq!(String::from_utf8(out).unwrap(), format!("\"{ts}\""));
+        }
+        let mut out = Vec::new();
+        for v in [0, 7, 10, 99, 1_234_567_890, u64::MAX] {
+            out.clear();
+            push_u64(&mut out, v);
+            assert_eq!(out, v.to_string().as_bytes());
+        }
     }
 
     #[test]
