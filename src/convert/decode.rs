@@ -5,9 +5,7 @@
 use std::path::Path;
 
 use prost::Message as _;
-use prost_reflect::{
-    DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMessage as _, Value,
-};
+use prost_reflect::{DynamicMessage, MessageDescriptor, ReflectMessage as _, Value};
 
 use super::error::ConvertError;
 use crate::schema::frame::Pose2;
@@ -131,7 +129,8 @@ impl ChannelDecoder {
             schema: schema_name.to_owned(),
             source,
         };
-        let pool = DescriptorPool::decode(descriptor_set).map_err(desc_err)?;
+        let pool =
+            crate::schema::messages::decode_descriptor_set(descriptor_set).map_err(desc_err)?;
         let actual = pool.get_message_by_name(schema_name).ok_or_else(|| {
             ConvertError::UnsupportedSchema {
                 path: path.to_owned(),
@@ -142,7 +141,9 @@ impl ChannelDecoder {
             }
         })?;
         let reference = kind.reference_schema();
-        let reference_pool = DescriptorPool::decode(reference.data.as_slice()).map_err(desc_err)?;
+        let reference_pool =
+            crate::schema::messages::decode_descriptor_set(reference.data.as_slice())
+                .map_err(desc_err)?;
         let expected = reference_pool
             .get_message_by_name(&reference.name)
             .expect("invariant: a reference schema describes its own message");

@@ -43,7 +43,7 @@ pub enum ConvertError {
         topic: String,
         schema: String,
         #[source]
-        source: prost_reflect::DescriptorError,
+        source: crate::schema::messages::DescriptorSetError,
     },
     #[error("{path}: cannot decode the message at log time {log_time_ns} ns on {topic}")]
     Decode {

@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use prost_reflect::{DescriptorPool, DynamicMessage, MessageDescriptor};
+use prost_reflect::{DynamicMessage, MessageDescriptor};
 use serde::Serialize;
 
 /// Schema encoding and message encoding of protobuf channels.
@@ -23,7 +23,7 @@ pub enum DecodeError {
         schema_id: u16,
         name: String,
         #[source]
-        source: prost_reflect::DescriptorError,
+        source: crate::schema::messages::DescriptorSetError,
     },
     #[error("schema {schema_id}: the descriptor set has no message type {name}")]
     MissingType { schema_id: u16, name: String },
@@ -98,10 +98,12 @@ impl Decoder {
 /// The message descriptor of a protobuf schema (its `FileDescriptorSet` parsed).
 pub fn descriptor_of(schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, DecodeError> {
     let pool =
-        DescriptorPool::decode(schema.data.as_ref()).map_err(|source| DecodeError::Descriptor {
-            schema_id: schema.id,
-            name: schema.name.clone(),
-            source,
+        crate::schema::messages::decode_descriptor_set(schema.data.as_ref()).map_err(|source| {
+            DecodeError::Descriptor {
+                schema_id: schema.id,
+                name: schema.name.clone(),
+                source,
+            }
         })?;
     pool.get_message_by_name(&schema.name)
         .ok_or_else(|| DecodeError::MissingType {

@@ -108,3 +108,23 @@ mod tests {
         assert_eq!(gait_command_schema().name, GAIT_COMMAND_SCHEMA_NAME);
     }
 }
+
+/// A schema's FileDescriptorSet that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum DescriptorSetError {
+    #[error(transparent)]
+    Invalid(#[from] prost_reflect::DescriptorError),
+    #[error("the descriptor set is malformed (prost-reflect panicked while decoding it)")]
+    Malformed,
+}
+
+/// Decodes a FileDescriptorSet found in a file. prost-reflect 0.16 panics on some malformed sets (an index out
+/// of bounds while it builds its error, found by fuzzing `cat`): the panic is caught and reported as a bad
+/// schema, so no input makes a verb panic.
+pub fn decode_descriptor_set(
+    bytes: &[u8],
+) -> Result<prost_reflect::DescriptorPool, DescriptorSetError> {
+    std::panic::catch_unwind(|| prost_reflect::DescriptorPool::decode(bytes))
+        .map_err(|_| DescriptorSetError::Malformed)?
+        .map_err(DescriptorSetError::from)
+}
