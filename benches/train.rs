@@ -7,7 +7,10 @@
 //! `cargo bench --profile dev --bench train` (the dev profile is opt-level 3). `BENCH_THREADS` overrides the 2
 //! threads, `BENCH_TIMED` the 30 timed batches. Each peer-style line also gives the CPU time per sample (all threads' on-CPU time from
 //! `/proc/self/task/*/schedstat`), which a shared machine does not inflate the way it inflates wall time.
-//! `BENCH_PEER_ONLY=1` stops after the peer-style lines (no criterion groups).
+//! `BENCH_PEER_ONLY=1` stops after the peer-style lines (no criterion groups); `BENCH_MODEL=default` or
+//! `small` measures one model only (what `benches/train_vs_torch.sh` runs). `BENCH_LAYERS=1` first prints a
+//! per-layer profile of each model: forward, backward (weights + data) and BatchNorm + LeakyReLU of every
+//! convolution at batch 64, the median of `BENCH_LAYER_REPS` (5) runs, plus im2col of the whole batch alone.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -16,8 +19,12 @@ use criterion::{Criterion, Throughput};
 use ndarray::{Array4, s};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use ndarray::Array2;
 use snakefarm::train::adam::{Adam, AdamConfig};
+use snakefarm::train::conv::{Conv2d, ConvTranspose2d};
+use snakefarm::train::im2col::{TAPS, im2col};
 use snakefarm::train::model::{Autoencoder, ModelConfig};
+use snakefarm::train::norm::BnLeaky;
 
 const BATCH: usize = 64;
 
@@ -176,6 +183,123 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
     );
 }
 
+
+fn random(rows: usize, cols: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
+    Array2::from_shape_fn((rows, cols), |_| rng.random_range(-1.0..1.0f32))
+}
+
+/// Median wall time of `reps` calls of `f`, in ms.
+fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    median(&mut t)
+}
+
+/// One convolution's row of the per-layer profile: forward, backward, BN + LeakyReLU forward and backward,
+/// im2col of the whole batch (ms), and the GEMM rate of forward + backward.
+fn layer_row(name: &str, shape: &str, macs: usize, reps: usize, times: [f64; 5]) -> f64 {
+    let [fwd, bwd, bn_fwd, bn_bwd, cols] = times;
+    println!(
+        "  {name:<4} {shape:<22} fwd {fwd:7.2}  bwd {bwd:7.2}  bn fwd {bn_fwd:6.2}  bn bwd {bn_bwd:6.2}  im2col {cols:6.2} ms  ({:5.1} GFLOP/s conv fwd+bwd, median of {reps})",
+        3.0 * 2.0 * macs as f64 / ((fwd + bwd) * 1e6),
+    );
+    fwd + bwd + bn_fwd + bn_bwd
+}
+
+/// BN + LeakyReLU forward and backward on `channels × n` values: (fwd ms, bwd ms).
+fn bn_times(channels: usize, n: usize, reps: usize, rng: &mut ChaCha8Rng) -> (f64, f64) {
+    let mut bn = BnLeaky::new(channels);
+    let z0 = random(channels, n, rng);
+    let (mut z, mut a, mut g) = (z0.clone(), Array2::zeros((channels, n)), z0.clone());
+    let fwd = time_ms(reps, || {
+        z.assign(&z0);
+        bn.forward_train(z.view_mut(), a.view_mut());
+    });
+    let bwd = time_ms(reps, || {
+        g.assign(&z0);
+        bn.backward(z.view(), a.view(), g.view_mut());
+    });
+    (fwd, bwd)
+}
+
+/// The per-layer profile of one model at batch 64 on the current rayon pool (all times in ms; `bn` times
+/// include one copy of the input, which the model does not make).
+fn layer_profile(config: &ModelConfig, reps: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let b = BATCH;
+    println!(
+        "layers of the {0}² model, batch {b}, {1} threads:",
+        config.image_size,
+        rayon::current_num_threads()
+    );
+    let mut total = 0.0;
+    let (mut cin, mut side) = (config.input_channels(), config.image_size);
+    for (i, &cout) in config.widths.iter().enumerate() {
+        let mut conv = Conv2d::new(cin, cout, side, side, &mut rng);
+        let x = random(cin, b * side * side, &mut rng);
+        let shw = (side / 2) * (side / 2);
+        let mut y = Array2::zeros((cout, b * shw));
+        let dy = random(cout, b * shw, &mut rng);
+        let mut dx = Array2::zeros(x.dim());
+        let fwd = time_ms(reps, || conv.forward(x.view(), b, y.view_mut()));
+        let bwd = time_ms(reps, || {
+            conv.backward(x.view(), dy.view(), b, (i > 0).then(|| dx.view_mut()));
+        });
+        let (bn_fwd, bn_bwd) = bn_times(cout, b * shw, reps, &mut rng);
+        let mut cols = Array2::zeros((cin * TAPS, b * shw));
+        let im = time_ms(reps, || im2col(&x.view(), b, side, side, &mut cols.view_mut()));
+        let macs = cout * cin * TAPS * shw * b;
+        total += layer_row(
+            &format!("E{}", i + 1),
+            &format!("{cin}->{cout} {side}²->{}²", side / 2),
+            macs,
+            reps,
+            [fwd, bwd, bn_fwd, bn_bwd, im],
+        );
+        cin = cout;
+        side /= 2;
+    }
+    let mut outs: Vec<usize> = config.widths.iter().rev().skip(1).copied().collect();
+    outs.push(3);
+    for (j, &cout) in outs.iter().enumerate() {
+        let last = j + 1 == outs.len();
+        let mut conv = ConvTranspose2d::new(cin, cout, side, side, last, &mut rng);
+        let big = 4 * side * side;
+        let x = random(cin, b * side * side, &mut rng);
+        let mut y = Array2::zeros((cout, b * big));
+        let dy = random(cout, b * big, &mut rng);
+        let mut dx = Array2::zeros(x.dim());
+        let fwd = time_ms(reps, || conv.forward(x.view(), b, y.view_mut()));
+        let bwd = time_ms(reps, || conv.backward(x.view(), dy.view(), b, dx.view_mut()));
+        let (bn_fwd, bn_bwd) = if last {
+            (0.0, 0.0)
+        } else {
+            bn_times(cout, b * big, reps, &mut rng)
+        };
+        let mut cols = Array2::zeros((cout * TAPS, b * side * side));
+        let im = time_ms(reps, || {
+            im2col(&dy.view(), b, 2 * side, 2 * side, &mut cols.view_mut());
+        });
+        let macs = cout * cin * TAPS * side * side * b;
+        total += layer_row(
+            &format!("D{}", j + 2),
+            &format!("{cin}->{cout} {side}²->{}²", 2 * side),
+            macs,
+            reps,
+            [fwd, bwd, bn_fwd, bn_bwd, im],
+        );
+        cin = cout;
+        side *= 2;
+    }
+    println!("  sum of conv + BN rows: {total:.1} ms per batch of {b}");
+}
+
 fn main() {
     let test_mode = std::env::args().any(|a| a == "--test");
     let threads: usize = std::env::var("BENCH_THREADS")
@@ -187,11 +311,28 @@ fn main() {
         .build()
         .expect("thread pool");
     let preload = if test_mode { BATCH } else { 1024 };
-    let mut setups = pool.install(|| {
-        vec![
-            Setup::new("default_b64", &ModelConfig::paper(25), preload),
-            Setup::new("small_b64", &ModelConfig::small(25), preload),
-        ]
+    let only = std::env::var("BENCH_MODEL").ok();
+    let models: Vec<(&'static str, ModelConfig)> = [
+        ("default_b64", ModelConfig::paper(25)),
+        ("small_b64", ModelConfig::small(25)),
+    ]
+    .into_iter()
+    .filter(|(name, _)| only.as_deref().is_none_or(|m| name.starts_with(m)))
+    .collect();
+    if std::env::var_os("BENCH_LAYERS").is_some() {
+        let reps = std::env::var("BENCH_LAYER_REPS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(5);
+        for (_, config) in &models {
+            pool.install(|| layer_profile(config, if test_mode { 1 } else { reps }));
+        }
+    }
+    let mut setups: Vec<Setup> = pool.install(|| {
+        models
+            .iter()
+            .map(|(name, config)| Setup::new(name, config, preload))
+            .collect()
     });
     for setup in &mut setups {
         let timed = std::env::var("BENCH_TIMED")

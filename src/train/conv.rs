@@ -10,7 +10,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis, s};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::gemm::{gemm_nn, gemm_nt};
+use super::gemm::{NtLanes, gemm_nn, gemm_nt};
 use super::im2col::{TAPS, col2im, im2col};
 use super::param::Param;
 
@@ -21,12 +21,37 @@ const MIN_TASK_COLS: usize = 256;
 /// Floats of one column-matrix slab (1 MiB): samples are fed to the GEMM in slabs of about this size.
 const SLAB_FLOATS: usize = 1 << 18;
 
-/// Per-block scratch: the column slab and this block's share of the weight (and bias) gradient.
+/// Per-block scratch: the column slab and this block's share of the weight (and bias) gradient, with the
+/// vector lanes it is summed in when the block takes more than one slab.
 #[derive(Debug, Clone)]
 struct Block {
     cols: Vec<f32>,
     dw: Array2<f32>,
     db: Vec<f32>,
+    lanes: NtLanes,
+}
+
+/// `dw (+)= a · bᵀ` for slab `s0` of a block of `count` samples taken `slab` at a time: a single slab goes
+/// straight to `dw`; several are summed in `lanes` and reduced into `dw` after the last one.
+fn add_dw(
+    dw: &mut Array2<f32>,
+    lanes: &mut NtLanes,
+    a: &ArrayView2<'_, f32>,
+    b: &ArrayView2<'_, f32>,
+    (s0, slab, count): (usize, usize, usize),
+) {
+    if count <= slab {
+        gemm_nt(a, b, &mut dw.view_mut(), false);
+        return;
+    }
+    if s0 == 0 {
+        let (m, n) = dw.dim();
+        lanes.reset(m, n);
+    }
+    lanes.add(a, b);
+    if s0 + slab >= count {
+        lanes.finish(&mut dw.view_mut(), false);
+    }
 }
 
 /// How a batch of `batch` samples with `small_hw` small-grid pixels each is cut: (samples per block, blocks).
@@ -51,7 +76,8 @@ fn ensure_blocks(scratch: &mut Vec<Block>, n: usize, cols: usize, dw: (usize, us
             Block {
                 cols: vec![0.0; cols],
                 dw: Array2::zeros(dw),
-                db: vec![0.0; db]
+                db: vec![0.0; db],
+                lanes: NtLanes::default(),
             };
             n
         ];
@@ -163,7 +189,6 @@ impl Conv2d {
         jobs.into_par_iter().for_each(|(t, (block, mut dxb))| {
             let first = t * per;
             let count = per.min(batch - first);
-            block.dw.fill(0.0);
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
@@ -173,11 +198,11 @@ impl Conv2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
-                gemm_nt(&dys, &cols.view(), &mut block.dw.view_mut(), true);
+                add_dw(&mut block.dw, &mut block.lanes, &dys, &cols.view(), (s0, slab, count));
                 if let Some(dxb) = dxb.as_mut() {
                     gemm_nn(&weight.t(), &dys, &mut cols, false);
                     let mut dxs = dxb.slice_mut(s![.., s0 * hw..(s0 + nb) * hw]);
-                    col2im(&cols.view(), nb, h, w, &mut dxs);
+                    col2im(&mut cols, nb, h, w, &mut dxs);
                 }
             }
         });
@@ -269,7 +294,7 @@ impl ConvTranspose2d {
                         .expect("invariant: the slab buffer holds a whole slab");
                 gemm_nn(&weight.t(), &xs, &mut cols, false);
                 let mut ys = yb.slice_mut(s![.., s0 * bh * bw..(s0 + nb) * bh * bw]);
-                col2im(&cols.view(), nb, bh, bw, &mut ys);
+                col2im(&mut cols, nb, bh, bw, &mut ys);
             }
             if let Some(bias) = &bias {
                 for (mut row, b) in yb.rows_mut().into_iter().zip(bias.iter()) {
@@ -301,7 +326,6 @@ impl ConvTranspose2d {
         jobs.into_par_iter().for_each(|(t, (block, mut dxb))| {
             let first = t * per;
             let count = dxb.ncols() / shw;
-            block.dw.fill(0.0);
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
@@ -311,7 +335,7 @@ impl ConvTranspose2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&dys, nb, bh, bw, &mut cols);
-                gemm_nt(&xs, &cols.view(), &mut block.dw.view_mut(), true);
+                add_dw(&mut block.dw, &mut block.lanes, &xs, &cols.view(), (s0, slab, count));
                 let mut dxs = dxb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
                 gemm_nn(&weight, &cols.view(), &mut dxs, false);
             }

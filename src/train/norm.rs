@@ -18,6 +18,77 @@ fn leaky(v: f32) -> f32 {
     if v > 0.0 { v } else { LEAKY_SLOPE * v }
 }
 
+/// Values summed in f32 vector lanes before a block's total is added in f64.
+const SUM_BLOCK: usize = 1024;
+/// Independent f32 accumulators per block (vector lanes; a fixed order, so sums do not depend on threads).
+const SUM_LANES: usize = 16;
+
+/// `(Σ (v − shift), Σ (v − shift)²)` over `xs` in one pass: [`SUM_LANES`] f32 lanes per block of
+/// [`SUM_BLOCK`] values, block totals in f64. The lanes are independent, so the compiler vectorises the loop
+/// (a single running sum cannot be reordered); the shift (any value of the row) keeps the squares small.
+fn shifted_sums(xs: &[f32], shift: f32) -> (f64, f64) {
+    let (mut s1, mut s2) = (0.0f64, 0.0f64);
+    for block in xs.chunks(SUM_BLOCK) {
+        let (mut a1, mut a2) = ([0.0f32; SUM_LANES], [0.0f32; SUM_LANES]);
+        let mut chunks = block.chunks_exact(SUM_LANES);
+        for chunk in &mut chunks {
+            for l in 0..SUM_LANES {
+                let d = chunk[l] - shift;
+                a1[l] += d;
+                a2[l] += d * d;
+            }
+        }
+        let (mut t1, mut t2) = (0.0f32, 0.0f32);
+        for &v in chunks.remainder() {
+            let d = v - shift;
+            t1 += d;
+            t2 += d * d;
+        }
+        s1 += f64::from(a1.iter().sum::<f32>() + t1);
+        s2 += f64::from(a2.iter().sum::<f32>() + t2);
+    }
+    (s1, s2)
+}
+
+/// Turns `g` (∂L/∂a) into ∂L/∂(γx̂+β) in place — the LeakyReLU's slope is read off the sign of its output
+/// `a` — and returns `(Σ d, Σ d·x̂)`, summed like [`shifted_sums`].
+fn leaky_backward_sums(g: &mut [f32], xhat: &[f32], a: &[f32]) -> (f64, f64) {
+    let (mut sum_d, mut sum_dx) = (0.0f64, 0.0f64);
+    for ((gb, xb), ab) in g
+        .chunks_mut(SUM_BLOCK)
+        .zip(xhat.chunks(SUM_BLOCK))
+        .zip(a.chunks(SUM_BLOCK))
+    {
+        let (mut acc_d, mut acc_dx) = ([0.0f32; SUM_LANES], [0.0f32; SUM_LANES]);
+        let mut gc = gb.chunks_exact_mut(SUM_LANES);
+        let mut xc = xb.chunks_exact(SUM_LANES);
+        let mut ac = ab.chunks_exact(SUM_LANES);
+        for ((gl, xl), al) in (&mut gc).zip(&mut xc).zip(&mut ac) {
+            for l in 0..SUM_LANES {
+                let d = if al[l] > 0.0 { gl[l] } else { LEAKY_SLOPE * gl[l] };
+                gl[l] = d;
+                acc_d[l] += d;
+                acc_dx[l] += d * xl[l];
+            }
+        }
+        let (mut tail_d, mut tail_dx) = (0.0f32, 0.0f32);
+        for ((gv, &xv), &av) in gc
+            .into_remainder()
+            .iter_mut()
+            .zip(xc.remainder())
+            .zip(ac.remainder())
+        {
+            let d = if av > 0.0 { *gv } else { LEAKY_SLOPE * *gv };
+            *gv = d;
+            tail_d += d;
+            tail_dx += d * xv;
+        }
+        sum_d += f64::from(acc_d.iter().sum::<f32>() + tail_d);
+        sum_dx += f64::from(acc_dx.iter().sum::<f32>() + tail_dx);
+    }
+    (sum_d, sum_dx)
+}
+
 /// BatchNorm2d(channels) + LeakyReLU(0.2).
 #[derive(Debug, Clone)]
 pub struct BnLeaky {
@@ -60,14 +131,13 @@ impl BnLeaky {
                 let zs = zr
                     .as_slice_mut()
                     .expect("invariant: activation rows are contiguous");
-                let mean = zs.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
-                let var = zs
-                    .iter()
-                    .map(|&v| (f64::from(v) - mean).powi(2))
-                    .sum::<f64>()
-                    / n as f64;
+                let shift = zs.first().copied().unwrap_or(0.0);
+                let (s1, s2) = shifted_sums(zs, shift);
+                let mean_shifted = s1 / n as f64;
+                let mean = (f64::from(shift) + mean_shifted) as f32;
+                let var = (s2 / n as f64 - mean_shifted * mean_shifted).max(0.0);
                 let inv = 1.0 / (var as f32 + BN_EPS).sqrt();
-                let (mean, g, b) = (mean as f32, g[0], b[0]);
+                let (g, b) = (g[0], b[0]);
                 for (zv, av) in zs.iter_mut().zip(ar.iter_mut()) {
                     let xhat = (*zv - mean) * inv;
                     *zv = xhat;
@@ -133,13 +203,7 @@ impl BnLeaky {
                     .as_slice()
                     .expect("invariant: activation rows are contiguous");
                 // ∂L/∂(γx̂+β): the LeakyReLU's slope is read off the sign of its output.
-                let (mut sum_d, mut sum_dx) = (0.0f64, 0.0f64);
-                for ((gv, &xv), &av) in gs.iter_mut().zip(xs).zip(avs) {
-                    let d = if av > 0.0 { *gv } else { LEAKY_SLOPE * *gv };
-                    *gv = d;
-                    sum_d += f64::from(d);
-                    sum_dx += f64::from(d) * f64::from(xv);
-                }
+                let (sum_d, sum_dx) = leaky_backward_sums(gs, xs, avs);
                 let (mean_d, mean_dx) = ((sum_d / n) as f32, (sum_dx / n) as f32);
                 let k = gamma[0] * inv;
                 for (gv, &xv) in gs.iter_mut().zip(xs) {
@@ -158,4 +222,40 @@ impl BnLeaky {
 #[must_use]
 pub fn buffer(channels: usize, n: usize) -> Array2<f32> {
     Array2::zeros((channels, n))
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    #[test]
+    fn lane_sums_match_f64_sums_on_ragged_lengths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in [1, 15, 16, 1000, 1024, 2500] {
+            let xs: Vec<f32> = (0..n).map(|_| rng.random_range(2.0..3.0)).collect();
+            let mean = xs.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
+            let var = xs.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n as f64;
+            let (s1, s2) = shifted_sums(&xs, xs[0]);
+            let m = s1 / n as f64;
+            assert!((f64::from(xs[0]) + m - mean).abs() < 1e-5, "mean, n = {n}");
+            assert!((s2 / n as f64 - m * m - var).abs() < 1e-5, "variance, n = {n}");
+
+            let a: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let g0: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut g = g0.clone();
+            let (sd, sdx) = leaky_backward_sums(&mut g, &xs, &a);
+            let d: Vec<f64> = g0
+                .iter()
+                .zip(&a)
+                .map(|(&gv, &av)| f64::from(if av > 0.0 { gv } else { LEAKY_SLOPE * gv }))
+                .collect();
+            assert!((sd - d.iter().sum::<f64>()).abs() < 1e-4, "Σ d, n = {n}");
+            let dx: f64 = d.iter().zip(&xs).map(|(dv, &x)| dv * f64::from(x)).sum();
+            assert!((sdx - dx).abs() < 1e-4, "Σ d·x, n = {n}");
+            assert!(g.iter().zip(&d).all(|(&gv, &dv)| f64::from(gv) == dv), "d in place");
+        }
+    }
 }
