@@ -357,3 +357,55 @@ impl ConvTranspose2d {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+
+    use super::*;
+
+    fn random(rows: usize, cols: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
+        Array2::from_shape_fn((rows, cols), |_| rng.random_range(-1.0..1.0))
+    }
+
+    /// Forward output, weight gradient and input gradient of one Conv2d and one ConvTranspose2d on a pool of
+    /// `threads` threads.
+    fn run(threads: usize) -> Vec<Array2<f32>> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(4);
+            let (batch, side) = (16, 64);
+            // 16 → 8 channels at 64²: one sample per slab, so blocks of 2 samples sum their gradient in lanes.
+            let mut conv = Conv2d::new(16, 8, side, side, &mut rng);
+            let x = random(16, batch * side * side, &mut rng);
+            let mut y = Array2::zeros((8, batch * side * side / 4));
+            conv.forward(x.view(), batch, y.view_mut());
+            let dy = random(8, y.ncols(), &mut rng);
+            let mut dx = Array2::zeros(x.dim());
+            conv.backward(x.view(), dy.view(), batch, Some(dx.view_mut()));
+            let mut convt = ConvTranspose2d::new(8, 16, side / 2, side / 2, true, &mut rng);
+            let mut yt = Array2::zeros(x.dim());
+            convt.forward(y.view(), batch, yt.view_mut());
+            let mut dxt = Array2::zeros(y.dim());
+            convt.backward(y.view(), x.view(), batch, dxt.view_mut());
+            let bias_grad = convt.bias.as_ref().expect("bias").grad.clone();
+            vec![y, conv.weight.grad.clone(), dx, yt, convt.weight.grad.clone(), bias_grad, dxt]
+        })
+    }
+
+    #[test]
+    fn results_are_bit_identical_whatever_the_thread_count() {
+        let one = run(1);
+        for threads in [2, 3] {
+            for (k, (a, b)) in one.iter().zip(run(threads)).enumerate() {
+                assert!(
+                    a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "output {k} differs between 1 and {threads} threads"
+                );
+            }
+        }
+    }
+}

@@ -151,7 +151,20 @@ pub fn gemm_nt(
     if m == 0 || n == 0 {
         return;
     }
+    let short = p > 0 && p <= NT_TRANSPOSE_MAX_P && m >= NT_TRANSPOSE_MIN_M;
     match isa() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU supports AVX-512F; shapes were checked above; `bt` is the p × n transpose of b.
+        Isa::Avx512 if short => unsafe {
+            let bt = transpose(raw(b));
+            avx512::nn(a, Raw { ptr: bt.as_ptr(), rows: p, cols: n, ld: n }, out(c), accumulate);
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, AVX2 and FMA.
+        Isa::Avx2 if short => unsafe {
+            let bt = transpose(raw(b));
+            avx2::nn(a, Raw { ptr: bt.as_ptr(), rows: p, cols: n, ld: n }, out(c), accumulate);
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU supports AVX-512F; shapes were checked above.
         Isa::Avx512 => unsafe { avx512::nt(raw(a), raw(b), out(c), accumulate) },
@@ -160,6 +173,32 @@ pub fn gemm_nt(
         Isa::Avx2 => unsafe { avx2::nt(raw(a), raw(b), out(c), accumulate) },
         _ => general_mat_mul(1.0, a, &b.t(), if accumulate { 1.0 } else { 0.0 }, c),
     }
+}
+
+/// Longest inner dimension for which [`gemm_nt`] transposes `B` and runs the [`gemm_nn`] kernel instead of
+/// dot products: for short rows the final sum of each dot product's vector lanes costs more than its
+/// multiply-adds, while the transpose costs one copy of `B`, small next to `M` passes over it.
+const NT_TRANSPOSE_MAX_P: usize = 512;
+/// Fewest rows of `A` for which that copy of `B` pays off.
+const NT_TRANSPOSE_MIN_M: usize = 16;
+
+/// The `cols × rows` transpose of `b`, row-major, in blocks of 16 rows of `b`.
+fn transpose(b: Raw) -> Vec<f32> {
+    let (n, p) = (b.rows, b.cols);
+    let mut t = vec![0.0f32; n * p];
+    for i0 in (0..n).step_by(16) {
+        let rows = 16.min(n - i0);
+        // SAFETY: rows i0..i0 + rows < n of b, p columns each.
+        let src: [&[f32]; 16] = std::array::from_fn(|r| unsafe {
+            std::slice::from_raw_parts(b.ptr.add((i0 + r.min(rows - 1)) * b.ld), p)
+        });
+        for q in 0..p {
+            for (d, row) in t[q * n + i0..q * n + i0 + rows].iter_mut().zip(&src) {
+                *d = row[q];
+            }
+        }
+    }
+    t
 }
 
 /// `Σ A·Bᵀ` over several calls of [`Self::add`] (`A` is `M × P`, `B` is `N × P`, `P` may differ per call),
@@ -565,7 +604,15 @@ mod tests {
 
     #[test]
     fn gemm_nt_matches_ndarray_on_ragged_shapes() {
-        for &(m, n, p) in &[(1, 1, 1), (4, 6, 16), (5, 7, 33), (16, 48, 256), (9, 3, 15)] {
+        for &(m, n, p) in &[
+            (1, 1, 1),
+            (4, 6, 16),
+            (5, 7, 33),
+            (16, 48, 256),
+            (9, 3, 15),
+            (20, 50, 600),
+            (33, 70, 3),
+        ] {
             let a = random(m, p, 5);
             let b = random(n, p + 4, 6);
             let bv = b.slice(s![.., 4..]);
