@@ -16,10 +16,10 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{Criterion, Throughput};
+use ndarray::Array2;
 use ndarray::{Array4, s};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use ndarray::Array2;
 use snakefarm::train::adam::{Adam, AdamConfig};
 use snakefarm::train::conv::{Conv2d, ConvTranspose2d};
 use snakefarm::train::im2col::{TAPS, im2col};
@@ -183,7 +183,6 @@ fn peer_style(setup: &mut Setup, threads: usize, warmup: usize, timed: usize) {
     );
 }
 
-
 fn random(rows: usize, cols: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
     Array2::from_shape_fn((rows, cols), |_| rng.random_range(-1.0..1.0f32))
 }
@@ -253,7 +252,9 @@ fn layer_profile(config: &ModelConfig, reps: usize) {
         });
         let (bn_fwd, bn_bwd) = bn_times(cout, b * shw, reps, &mut rng);
         let mut cols = Array2::zeros((cin * TAPS, b * shw));
-        let im = time_ms(reps, || im2col(&x.view(), b, side, side, &mut cols.view_mut()));
+        let im = time_ms(reps, || {
+            im2col(&x.view(), b, side, side, &mut cols.view_mut());
+        });
         let macs = cout * cin * TAPS * shw * b;
         total += layer_row(
             &format!("E{}", i + 1),
@@ -276,7 +277,9 @@ fn layer_profile(config: &ModelConfig, reps: usize) {
         let dy = random(cout, b * big, &mut rng);
         let mut dx = Array2::zeros(x.dim());
         let fwd = time_ms(reps, || conv.forward(x.view(), b, y.view_mut()));
-        let bwd = time_ms(reps, || conv.backward(x.view(), dy.view(), b, dx.view_mut()));
+        let bwd = time_ms(reps, || {
+            conv.backward(x.view(), dy.view(), b, dx.view_mut());
+        });
         let (bn_fwd, bn_bwd) = if last {
             (0.0, 0.0)
         } else {

@@ -198,7 +198,13 @@ impl Conv2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
-                add_dw(&mut block.dw, &mut block.lanes, &dys, &cols.view(), (s0, slab, count));
+                add_dw(
+                    &mut block.dw,
+                    &mut block.lanes,
+                    &dys,
+                    &cols.view(),
+                    (s0, slab, count),
+                );
                 if let Some(dxb) = dxb.as_mut() {
                     gemm_nn(&weight.t(), &dys, &mut cols, false);
                     let mut dxs = dxb.slice_mut(s![.., s0 * hw..(s0 + nb) * hw]);
@@ -335,7 +341,13 @@ impl ConvTranspose2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&dys, nb, bh, bw, &mut cols);
-                add_dw(&mut block.dw, &mut block.lanes, &xs, &cols.view(), (s0, slab, count));
+                add_dw(
+                    &mut block.dw,
+                    &mut block.lanes,
+                    &xs,
+                    &cols.view(),
+                    (s0, slab, count),
+                );
                 let mut dxs = dxb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
                 gemm_nn(&weight, &cols.view(), &mut dxs, false);
             }
@@ -392,7 +404,15 @@ mod tests {
             let mut dxt = Array2::zeros(y.dim());
             convt.backward(y.view(), x.view(), batch, dxt.view_mut());
             let bias_grad = convt.bias.as_ref().expect("bias").grad.clone();
-            vec![y, conv.weight.grad.clone(), dx, yt, convt.weight.grad.clone(), bias_grad, dxt]
+            vec![
+                y,
+                conv.weight.grad.clone(),
+                dx,
+                yt,
+                convt.weight.grad.clone(),
+                bias_grad,
+                dxt,
+            ]
         })
     }
 

@@ -157,13 +157,33 @@ pub fn gemm_nt(
         // SAFETY: the CPU supports AVX-512F; shapes were checked above; `bt` is the p × n transpose of b.
         Isa::Avx512 if short => unsafe {
             let bt = transpose(raw(b));
-            avx512::nn(a, Raw { ptr: bt.as_ptr(), rows: p, cols: n, ld: n }, out(c), accumulate);
+            avx512::nn(
+                a,
+                Raw {
+                    ptr: bt.as_ptr(),
+                    rows: p,
+                    cols: n,
+                    ld: n,
+                },
+                out(c),
+                accumulate,
+            );
         },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above, AVX2 and FMA.
         Isa::Avx2 if short => unsafe {
             let bt = transpose(raw(b));
-            avx2::nn(a, Raw { ptr: bt.as_ptr(), rows: p, cols: n, ld: n }, out(c), accumulate);
+            avx2::nn(
+                a,
+                Raw {
+                    ptr: bt.as_ptr(),
+                    rows: p,
+                    cols: n,
+                    ld: n,
+                },
+                out(c),
+                accumulate,
+            );
         },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU supports AVX-512F; shapes were checked above.
@@ -234,7 +254,9 @@ impl NtLanes {
         match isa() {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the CPU supports AVX-512F; shapes were checked above and `lanes` holds m·n·16 floats.
-            Isa::Avx512 => unsafe { avx512::nt_lanes(raw(a), raw(b), self.lanes.as_mut_ptr(), fresh) },
+            Isa::Avx512 => unsafe {
+                avx512::nt_lanes(raw(a), raw(b), self.lanes.as_mut_ptr(), fresh);
+            },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the CPU supports AVX2 and FMA; as above with 8 lanes.
             Isa::Avx2 => unsafe { avx2::nt_lanes(raw(a), raw(b), self.lanes.as_mut_ptr(), fresh) },
@@ -352,8 +374,14 @@ macro_rules! kernels {
                                         for v in 0..$nv {
                                             // SAFETY: row panel·MR + i < m, columns n0 + v·lanes.. inside c.
                                             unsafe {
-                                                let o = c.ptr.add((panel * MR + i) * c.ld + n0 + v * $w);
-                                                let r = if add { $addv($load(o), acc[i][v]) } else { acc[i][v] };
+                                                let o = c
+                                                    .ptr
+                                                    .add((panel * MR + i) * c.ld + n0 + v * $w);
+                                                let r = if add {
+                                                    $addv($load(o), acc[i][v])
+                                                } else {
+                                                    acc[i][v]
+                                                };
                                                 $store(o, r);
                                             }
                                         }
@@ -365,7 +393,9 @@ macro_rules! kernels {
                             for i in 0..MR {
                                 for v in 0..$nv {
                                     // SAFETY: `buf` holds MR·NR floats.
-                                    unsafe { $store(buf.as_mut_ptr().add(i * NR + v * $w), acc[i][v]) };
+                                    unsafe {
+                                        $store(buf.as_mut_ptr().add(i * NR + v * $w), acc[i][v])
+                                    };
                                 }
                             }
                             for i in 0..rows {

@@ -65,7 +65,11 @@ fn leaky_backward_sums(g: &mut [f32], xhat: &[f32], a: &[f32]) -> (f64, f64) {
         let mut ac = ab.chunks_exact(SUM_LANES);
         for ((gl, xl), al) in (&mut gc).zip(&mut xc).zip(&mut ac) {
             for l in 0..SUM_LANES {
-                let d = if al[l] > 0.0 { gl[l] } else { LEAKY_SLOPE * gl[l] };
+                let d = if al[l] > 0.0 {
+                    gl[l]
+                } else {
+                    LEAKY_SLOPE * gl[l]
+                };
                 gl[l] = d;
                 acc_d[l] += d;
                 acc_dx[l] += d * xl[l];
@@ -234,14 +238,21 @@ mod tests {
     #[test]
     fn lane_sums_match_f64_sums_on_ragged_lengths() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for n in [1, 15, 16, 1000, 1024, 2500] {
+        for n in [1usize, 15, 16, 1000, 1024, 2500] {
             let xs: Vec<f32> = (0..n).map(|_| rng.random_range(2.0..3.0)).collect();
             let mean = xs.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
-            let var = xs.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n as f64;
+            let var = xs
+                .iter()
+                .map(|&v| (f64::from(v) - mean).powi(2))
+                .sum::<f64>()
+                / n as f64;
             let (s1, s2) = shifted_sums(&xs, xs[0]);
             let m = s1 / n as f64;
             assert!((f64::from(xs[0]) + m - mean).abs() < 1e-5, "mean, n = {n}");
-            assert!((s2 / n as f64 - m * m - var).abs() < 1e-5, "variance, n = {n}");
+            assert!(
+                (s2 / n as f64 - m * m - var).abs() < 1e-5,
+                "variance, n = {n}"
+            );
 
             let a: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
             let g0: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -255,7 +266,12 @@ mod tests {
             assert!((sd - d.iter().sum::<f64>()).abs() < 1e-4, "Σ d, n = {n}");
             let dx: f64 = d.iter().zip(&xs).map(|(dv, &x)| dv * f64::from(x)).sum();
             assert!((sdx - dx).abs() < 1e-4, "Σ d·x, n = {n}");
-            assert!(g.iter().zip(&d).all(|(&gv, &dv)| f64::from(gv) == dv), "d in place");
+            assert!(
+                g.iter()
+                    .zip(&d)
+                    .all(|(&gv, &dv)| gv.to_bits() == (dv as f32).to_bits()),
+                "d in place"
+            );
         }
     }
 }
