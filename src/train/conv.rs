@@ -10,7 +10,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis, s};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::gemm::{gemm_nn, gemm_nt};
+use super::gemm::{NtLanes, gemm_nn, gemm_nt};
 use super::im2col::{TAPS, col2im, im2col};
 use super::param::Param;
 
@@ -21,12 +21,37 @@ const MIN_TASK_COLS: usize = 256;
 /// Floats of one column-matrix slab (1 MiB): samples are fed to the GEMM in slabs of about this size.
 const SLAB_FLOATS: usize = 1 << 18;
 
-/// Per-block scratch: the column slab and this block's share of the weight (and bias) gradient.
+/// Per-block scratch: the column slab and this block's share of the weight (and bias) gradient, with the
+/// vector lanes it is summed in when the block takes more than one slab.
 #[derive(Debug, Clone)]
 struct Block {
     cols: Vec<f32>,
     dw: Array2<f32>,
     db: Vec<f32>,
+    lanes: NtLanes,
+}
+
+/// `dw (+)= a · bᵀ` for slab `s0` of a block of `count` samples taken `slab` at a time: a single slab goes
+/// straight to `dw`; several are summed in `lanes` and reduced into `dw` after the last one.
+fn add_dw(
+    dw: &mut Array2<f32>,
+    lanes: &mut NtLanes,
+    a: &ArrayView2<'_, f32>,
+    b: &ArrayView2<'_, f32>,
+    (s0, slab, count): (usize, usize, usize),
+) {
+    if count <= slab {
+        gemm_nt(a, b, &mut dw.view_mut(), false);
+        return;
+    }
+    if s0 == 0 {
+        let (m, n) = dw.dim();
+        lanes.reset(m, n);
+    }
+    lanes.add(a, b);
+    if s0 + slab >= count {
+        lanes.finish(&mut dw.view_mut(), false);
+    }
 }
 
 /// How a batch of `batch` samples with `small_hw` small-grid pixels each is cut: (samples per block, blocks).
@@ -51,7 +76,8 @@ fn ensure_blocks(scratch: &mut Vec<Block>, n: usize, cols: usize, dw: (usize, us
             Block {
                 cols: vec![0.0; cols],
                 dw: Array2::zeros(dw),
-                db: vec![0.0; db]
+                db: vec![0.0; db],
+                lanes: NtLanes::default(),
             };
             n
         ];
@@ -163,7 +189,6 @@ impl Conv2d {
         jobs.into_par_iter().for_each(|(t, (block, mut dxb))| {
             let first = t * per;
             let count = per.min(batch - first);
-            block.dw.fill(0.0);
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
@@ -173,11 +198,17 @@ impl Conv2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&xs, nb, h, w, &mut cols);
-                gemm_nt(&dys, &cols.view(), &mut block.dw.view_mut(), true);
+                add_dw(
+                    &mut block.dw,
+                    &mut block.lanes,
+                    &dys,
+                    &cols.view(),
+                    (s0, slab, count),
+                );
                 if let Some(dxb) = dxb.as_mut() {
                     gemm_nn(&weight.t(), &dys, &mut cols, false);
                     let mut dxs = dxb.slice_mut(s![.., s0 * hw..(s0 + nb) * hw]);
-                    col2im(&cols.view(), nb, h, w, &mut dxs);
+                    col2im(&mut cols, nb, h, w, &mut dxs);
                 }
             }
         });
@@ -269,7 +300,7 @@ impl ConvTranspose2d {
                         .expect("invariant: the slab buffer holds a whole slab");
                 gemm_nn(&weight.t(), &xs, &mut cols, false);
                 let mut ys = yb.slice_mut(s![.., s0 * bh * bw..(s0 + nb) * bh * bw]);
-                col2im(&cols.view(), nb, bh, bw, &mut ys);
+                col2im(&mut cols, nb, bh, bw, &mut ys);
             }
             if let Some(bias) = &bias {
                 for (mut row, b) in yb.rows_mut().into_iter().zip(bias.iter()) {
@@ -301,7 +332,6 @@ impl ConvTranspose2d {
         jobs.into_par_iter().for_each(|(t, (block, mut dxb))| {
             let first = t * per;
             let count = dxb.ncols() / shw;
-            block.dw.fill(0.0);
             for s0 in (0..count).step_by(slab) {
                 let nb = slab.min(count - s0);
                 let b = first + s0;
@@ -311,7 +341,13 @@ impl ConvTranspose2d {
                     ArrayViewMut2::from_shape((rows, nb * shw), &mut block.cols[..rows * nb * shw])
                         .expect("invariant: the slab buffer holds a whole slab");
                 im2col(&dys, nb, bh, bw, &mut cols);
-                gemm_nt(&xs, &cols.view(), &mut block.dw.view_mut(), true);
+                add_dw(
+                    &mut block.dw,
+                    &mut block.lanes,
+                    &xs,
+                    &cols.view(),
+                    (s0, slab, count),
+                );
                 let mut dxs = dxb.slice_mut(s![.., s0 * shw..(s0 + nb) * shw]);
                 gemm_nn(&weight, &cols.view(), &mut dxs, false);
             }
@@ -329,6 +365,66 @@ impl ConvTranspose2d {
                 for (g, d) in bias.grad.iter_mut().zip(&block.db) {
                     *g += d;
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+
+    use super::*;
+
+    fn random(rows: usize, cols: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
+        Array2::from_shape_fn((rows, cols), |_| rng.random_range(-1.0..1.0))
+    }
+
+    /// Forward output, weight gradient and input gradient of one Conv2d and one ConvTranspose2d on a pool of
+    /// `threads` threads.
+    fn run(threads: usize) -> Vec<Array2<f32>> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(4);
+            let (batch, side) = (16, 64);
+            // 16 → 8 channels at 64²: one sample per slab, so blocks of 2 samples sum their gradient in lanes.
+            let mut conv = Conv2d::new(16, 8, side, side, &mut rng);
+            let x = random(16, batch * side * side, &mut rng);
+            let mut y = Array2::zeros((8, batch * side * side / 4));
+            conv.forward(x.view(), batch, y.view_mut());
+            let dy = random(8, y.ncols(), &mut rng);
+            let mut dx = Array2::zeros(x.dim());
+            conv.backward(x.view(), dy.view(), batch, Some(dx.view_mut()));
+            let mut convt = ConvTranspose2d::new(8, 16, side / 2, side / 2, true, &mut rng);
+            let mut yt = Array2::zeros(x.dim());
+            convt.forward(y.view(), batch, yt.view_mut());
+            let mut dxt = Array2::zeros(y.dim());
+            convt.backward(y.view(), x.view(), batch, dxt.view_mut());
+            let bias_grad = convt.bias.as_ref().expect("bias").grad.clone();
+            vec![
+                y,
+                conv.weight.grad.clone(),
+                dx,
+                yt,
+                convt.weight.grad.clone(),
+                bias_grad,
+                dxt,
+            ]
+        })
+    }
+
+    #[test]
+    fn results_are_bit_identical_whatever_the_thread_count() {
+        let one = run(1);
+        for threads in [2, 3] {
+            for (k, (a, b)) in one.iter().zip(run(threads)).enumerate() {
+                assert!(
+                    a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "output {k} differs between 1 and {threads} threads"
+                );
             }
         }
     }
