@@ -99,6 +99,7 @@ fn bench(c: &mut Criterion) {
             link_poses: None,
             joint_states: None,
             command: None,
+            numeric: Vec::new(),
         };
         cases.push((
             "peer".into(),

@@ -42,7 +42,13 @@ pub struct ConvertArgs {
     /// Command topic (snakefarm.GaitCommand) of a foreign log.
     #[arg(long)]
     pub command_topic: Option<String>,
-    /// A TOML file with the topic mapping (keys: image, pose, pose_child_frame, link_poses, joint_states, command).
+    /// A numeric topic (any protobuf message, or JSON): every numeric field of its messages becomes one element
+    /// of the float32 column `observation.<topic>` (`/imu/data` → `observation.imu.data`), joined like the pose.
+    /// Repeatable; works with our episodes, with --image-topic/--pose-topic and with --topics.
+    #[arg(long = "numeric-topic", value_name = "TOPIC")]
+    pub numeric_topics: Vec<String>,
+    /// A TOML file with the topic mapping (keys: image, pose, pose_child_frame, link_poses, joint_states,
+    /// command, and `numeric = ["/a", "/b"]`).
     #[arg(long, conflicts_with_all = ["image_topic", "pose_topic"])]
     pub topics: Option<PathBuf>,
     /// Frames per second of the output grid. Default: the fps in our episode metadata, else 20.
@@ -128,7 +134,7 @@ impl ConvertArgs {
         {
             return Err(usage(anyhow::anyhow!("--episode-seconds must be positive")));
         }
-        let topics = if let Some(path) = &self.topics {
+        let mut topics = if let Some(path) = &self.topics {
             let text = fs_err::read_to_string(path)?;
             toml::from_str::<TopicMap>(&text)
                 .map_err(|e| usage(anyhow::anyhow!("{}: {e}", path.display())))?
@@ -141,10 +147,17 @@ impl ConvertArgs {
                 link_poses: self.link_poses_topic.clone(),
                 joint_states: self.joint_states_topic.clone(),
                 command: self.command_topic.clone(),
+                numeric: Vec::new(),
             }
         } else {
             TopicMap::snakefarm()
         };
+        for t in &self.numeric_topics {
+            if !topics.numeric.contains(t) {
+                topics.numeric.push(t.clone());
+            }
+        }
+        topics.check_numeric().map_err(usage)?;
         let mut horizons = self.horizons.clone();
         horizons.sort_unstable();
         horizons.dedup();

@@ -64,6 +64,10 @@ pub(crate) fn emit(global: &GlobalArgs, text: &str) {
 }
 
 #[derive(Debug, Subcommand)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "parsed once per process; boxing would only obscure the dispatch"
+)]
 pub enum Command {
     /// Simulate snake-robot episodes in parallel and write one MCAP file per episode.
     Generate(generate::GenerateArgs),

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::schema::Topic;
+use crate::schema::dataset as cols;
 
 /// Which layout the dataset is written in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -51,6 +52,27 @@ pub struct TopicMap {
     /// The gait command (snakefarm.GaitCommand) → `action`.
     #[serde(default)]
     pub command: Option<String>,
+    /// Numeric topics (any protobuf message, or JSON): every numeric field → `observation.<topic>` (see
+    /// [`cols::numeric_column`]), in this order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub numeric: Vec<String>,
+}
+
+/// Why the numeric topics of a [`TopicMap`] cannot be used (a usage error).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum NumericTopicError {
+    #[error("numeric topic {topic:?} gives no column name")]
+    Empty { topic: String },
+    #[error("numeric topics {first:?} and {second:?} both give the column {column}")]
+    Duplicate {
+        first: String,
+        second: String,
+        column: String,
+    },
+    #[error(
+        "numeric topic {topic:?} gives the column {column}, which the converter writes already"
+    )]
+    Reserved { topic: String, column: String },
 }
 
 impl TopicMap {
@@ -64,7 +86,43 @@ impl TopicMap {
             link_poses: Some(Topic::LinkPoses.name().to_owned()),
             joint_states: Some(Topic::JointStates.name().to_owned()),
             command: Some(Topic::Command.name().to_owned()),
+            numeric: Vec::new(),
         }
+    }
+
+    /// Checks that every numeric topic gives its own column, distinct from the columns the converter writes.
+    pub fn check_numeric(&self) -> Result<(), NumericTopicError> {
+        const RESERVED: [&str; 5] = [
+            cols::IMAGE,
+            cols::STATE,
+            cols::HEAD_POSE,
+            cols::JOINT_POSITIONS,
+            cols::LINK_POSES,
+        ];
+        let mut seen: Vec<(&str, String)> = Vec::new();
+        for topic in &self.numeric {
+            let column = cols::numeric_column(topic);
+            if column.len() <= "observation.".len() || column.ends_with('.') {
+                return Err(NumericTopicError::Empty {
+                    topic: topic.clone(),
+                });
+            }
+            if RESERVED.contains(&column.as_str()) {
+                return Err(NumericTopicError::Reserved {
+                    topic: topic.clone(),
+                    column,
+                });
+            }
+            if let Some((first, _)) = seen.iter().find(|(_, c)| *c == column) {
+                return Err(NumericTopicError::Duplicate {
+                    first: (*first).to_owned(),
+                    second: topic.clone(),
+                    column,
+                });
+            }
+            seen.push((topic, column));
+        }
+        Ok(())
     }
 }
 
@@ -102,3 +160,57 @@ pub const DEFAULT_TASK: &str = "crawl to the waypoints";
 pub const DEFAULT_MAX_FILE_BYTES: u64 = 100 * 1024 * 1024;
 /// Frames per second when neither `--fps` nor the file says.
 pub const DEFAULT_FPS: u32 = 20;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_numeric(topics: &[&str]) -> TopicMap {
+        TopicMap {
+            numeric: topics.iter().map(|t| (*t).to_owned()).collect(),
+            ..TopicMap::snakefarm()
+        }
+    }
+
+    #[test]
+    fn numeric_topics_need_their_own_column() {
+        assert_eq!(
+            with_numeric(&["/imu/data", "/odom"]).check_numeric(),
+            Ok(())
+        );
+        assert_eq!(
+            with_numeric(&["/imu/data", "imu.data"]).check_numeric(),
+            Err(NumericTopicError::Duplicate {
+                first: "/imu/data".into(),
+                second: "imu.data".into(),
+                column: "observation.imu.data".into()
+            })
+        );
+        assert_eq!(
+            with_numeric(&["/state"]).check_numeric(),
+            Err(NumericTopicError::Reserved {
+                topic: "/state".into(),
+                column: cols::STATE.into()
+            })
+        );
+        assert!(matches!(
+            with_numeric(&["/"]).check_numeric(),
+            Err(NumericTopicError::Empty { .. })
+        ));
+        assert!(matches!(
+            with_numeric(&["/imu/"]).check_numeric(),
+            Err(NumericTopicError::Empty { .. })
+        ));
+    }
+
+    #[test]
+    fn the_toml_mapping_takes_a_numeric_list() {
+        let m: TopicMap = toml::from_str(
+            "image = \"/cam\"\npose = \"/tf\"\nnumeric = [\"/imu/data\", \"/odom\"]\n",
+        )
+        .unwrap();
+        assert_eq!(m.numeric, vec!["/imu/data", "/odom"]);
+        let m: TopicMap = toml::from_str("image = \"/cam\"\npose = \"/tf\"\n").unwrap();
+        assert!(m.numeric.is_empty());
+    }
+}

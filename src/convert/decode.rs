@@ -102,6 +102,8 @@ pub enum Decoded {
     Poses(Vec<Pose2>),
     Joints(Vec<f32>),
     Command(Vec<f32>),
+    /// Every numeric field of a `--numeric-topic` message, flattened ([`super::numeric`]).
+    Numeric(Vec<f32>),
 }
 
 /// Decodes the messages of one channel.

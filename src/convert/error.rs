@@ -60,6 +60,29 @@ pub enum ConvertError {
         log_time_ns: u64,
         field: &'static str,
     },
+    #[error("{path}: cannot parse the JSON message at log time {log_time_ns} ns on {topic}")]
+    DecodeJson {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path}: numeric topic {topic} has no numeric field (fields: {fields})")]
+    NoNumericField {
+        path: PathBuf,
+        topic: String,
+        fields: String,
+    },
+    #[error(
+        "{path}: message on numeric topic {topic} at log time {log_time_ns} ns has {detail}, unlike the first message"
+    )]
+    NumericShape {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        detail: String,
+    },
     #[error("{path}: image at log time {log_time_ns} ns cannot be used: {reason}")]
     BadImage {
         path: PathBuf,

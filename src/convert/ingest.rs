@@ -8,6 +8,7 @@ use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::{ChannelDecoder, Decoded, ImageData, Kind};
 use super::error::ConvertError;
 use super::join::{JoinCounts, JoinedFrame, Joiner};
+use super::numeric::NumericDecoder;
 use super::profile::{Stage, Timer};
 use super::source::{SourceEnd, SourceRecord, read_mcap};
 use super::worker::{Damage, join_config};
@@ -24,6 +25,9 @@ pub enum Msg {
         uid_base: String,
         seed: Option<i64>,
     },
+    /// The element names of the `ordinal`-th numeric topic, fixed by its first message (sent before any row
+    /// that holds a value of it).
+    NumericNames { ordinal: usize, names: Vec<String> },
     /// Joined rows in slot order.
     Rows(Vec<JoinedFrame<ImageData>>),
 }
@@ -43,11 +47,14 @@ pub enum Role {
     State(usize),
 }
 
-/// State streams in order: 0 head pose, then the optional ones that the topic map names.
+/// State streams in order: 0 head pose, then the optional ones that the topic map names, then one per numeric
+/// topic.
 pub struct Streams {
     pub joints: Option<usize>,
     pub links: Option<usize>,
     pub command: Option<usize>,
+    /// The stream of each numeric topic, in the topic map's order.
+    pub numeric: Vec<usize>,
     pub count: usize,
 }
 
@@ -64,10 +71,17 @@ impl Streams {
         let joints = next(cfg.topics.joint_states.is_some());
         let links = next(cfg.topics.link_poses.is_some());
         let command = next(cfg.topics.command.is_some());
+        let numeric = cfg
+            .topics
+            .numeric
+            .iter()
+            .filter_map(|_| next(true))
+            .collect();
         Streams {
             joints,
             links,
             command,
+            numeric,
             count,
         }
     }
@@ -92,6 +106,9 @@ pub fn wanted_topics<'a>(
     if let (Some(t), Some(i)) = (&cfg.topics.command, streams.command) {
         w.push((t.as_str(), Role::State(i), "command"));
     }
+    for (t, &i) in cfg.topics.numeric.iter().zip(&streams.numeric) {
+        w.push((t.as_str(), Role::State(i), "numeric"));
+    }
     w
 }
 
@@ -104,7 +121,8 @@ pub fn read_rows(
     emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
 ) -> Result<ReadEnd, ConvertError> {
     let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
-    let mut roles: HashMap<u16, (Role, ChannelDecoder)> = HashMap::new();
+    // A channel may feed several roles (a pose topic that is also a numeric topic).
+    let mut roles: HashMap<u16, Vec<(Role, Decoder)>> = HashMap::new();
     let mut topics_present: BTreeSet<String> = BTreeSet::new();
     let mut metadata: BTreeMap<String, String> = BTreeMap::new();
     let mut joiner: Option<Joiner<ImageData>> = None;
@@ -132,9 +150,26 @@ pub fn read_rows(
                 message_encoding,
             } => {
                 topics_present.insert(topic.to_owned());
-                if let Some(&(_, role, role_name)) = wanted.iter().find(|(t, _, _)| *t == topic) {
+                for &(_, role, role_name) in wanted.iter().filter(|(t, _, _)| *t == topic) {
                     let (sname, sencoding, sdata) =
                         schemas.get(&schema_id).cloned().unwrap_or_default();
+                    if let Role::State(i) = role
+                        && streams.numeric.contains(&i)
+                    {
+                        let decoder = NumericDecoder::new(
+                            path,
+                            topic,
+                            &sname,
+                            &sencoding,
+                            message_encoding,
+                            &sdata,
+                        )?;
+                        roles
+                            .entry(id)
+                            .or_default()
+                            .push((role, Decoder::Numeric(decoder)));
+                        continue;
+                    }
                     let unsupported = || ConvertError::UnsupportedSchema {
                         path: path.to_owned(),
                         topic: topic.to_owned(),
@@ -159,7 +194,10 @@ pub fn read_rows(
                         None
                     };
                     let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
-                    roles.insert(id, (role, decoder));
+                    roles
+                        .entry(id)
+                        .or_default()
+                        .push((role, Decoder::Typed(decoder)));
                 }
             }
             SourceRecord::Metadata { name, entries } => {
@@ -172,7 +210,7 @@ pub fn read_rows(
                 log_time_ns,
                 data,
             } => {
-                let Some((role, decoder)) = roles.get(&channel_id) else {
+                let Some(decoders) = roles.get_mut(&channel_id) else {
                     return Ok(());
                 };
                 if joiner.is_none() {
@@ -202,15 +240,32 @@ pub fn read_rows(
                 let j = joiner
                     .as_mut()
                     .expect("invariant: created at the first message");
-                let decode_timer = Timer::start(Stage::Decode);
-                let Some(value) = decoder.decode(path, log_time_ns, data)? else {
-                    return Ok(());
-                };
-                drop(decode_timer);
-                let join_timer = Timer::start(Stage::Join);
-                push(j, *role, log_time_ns, value);
-                batch.extend(j.drain());
-                drop(join_timer);
+                for (role, decoder) in decoders.iter_mut() {
+                    let decode_timer = Timer::start(Stage::Decode);
+                    let value = match decoder {
+                        Decoder::Typed(d) => match d.decode(path, log_time_ns, data)? {
+                            Some(value) => value,
+                            None => continue,
+                        },
+                        Decoder::Numeric(d) => {
+                            let (values, first) = d.decode(path, log_time_ns, data)?;
+                            if first && let Role::State(i) = *role {
+                                let ordinal =
+                                    streams.numeric.iter().position(|&s| s == i).expect(
+                                        "invariant: a numeric decoder has a numeric stream",
+                                    );
+                                let names = d.names().unwrap_or_default().to_vec();
+                                emit(Msg::NumericNames { ordinal, names })?;
+                            }
+                            Decoded::Numeric(values)
+                        }
+                    };
+                    drop(decode_timer);
+                    let join_timer = Timer::start(Stage::Join);
+                    push(j, *role, log_time_ns, value);
+                    batch.extend(j.drain());
+                    drop(join_timer);
+                }
                 if batch.len() >= ROWS_PER_MESSAGE {
                     emit(Msg::Rows(std::mem::replace(
                         &mut batch,
@@ -257,6 +312,14 @@ pub fn read_rows(
     })
 }
 
+/// How one channel is decoded for one role.
+enum Decoder {
+    /// The image, pose, joints and command kinds.
+    Typed(ChannelDecoder),
+    /// A `--numeric-topic`.
+    Numeric(NumericDecoder),
+}
+
 /// One decoded value into the join.
 fn push(j: &mut Joiner<ImageData>, role: Role, log_time_ns: u64, value: Decoded) {
     match (role, value) {
@@ -276,7 +339,7 @@ fn push(j: &mut Joiner<ImageData>, role: Role, log_time_ns: u64, value: Decoded)
                 .collect();
             j.push_state(i, log_time_ns, flat);
         }
-        (Role::State(i), Decoded::Joints(v) | Decoded::Command(v)) => {
+        (Role::State(i), Decoded::Joints(v) | Decoded::Command(v) | Decoded::Numeric(v)) => {
             j.push_state(i, log_time_ns, v);
         }
         _ => {}
@@ -286,11 +349,11 @@ fn push(j: &mut Joiner<ImageData>, role: Role, log_time_ns: u64, value: Decoded)
 fn check_topics(
     path: &Path,
     wanted: &[(&str, Role, &'static str)],
-    roles: &HashMap<u16, (Role, ChannelDecoder)>,
+    roles: &HashMap<u16, Vec<(Role, Decoder)>>,
     present: &BTreeSet<String>,
 ) -> Result<(), ConvertError> {
     for &(topic, role, role_name) in wanted {
-        if !roles.values().any(|(r, _)| *r == role) {
+        if !roles.values().flatten().any(|(r, _)| *r == role) {
             return Err(ConvertError::MissingTopic {
                 path: path.to_owned(),
                 role: role_name,

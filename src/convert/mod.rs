@@ -5,6 +5,7 @@
 //! |---|---|
 //! | [`source`] | stream one MCAP file's records (sans-io `LinearReader`), damage → byte offset |
 //! | [`decode`] | protobuf → image / poses / joints / command, typed when the file's descriptor matches |
+//! | [`numeric`] | any protobuf or JSON message of a `--numeric-topic` → its numeric fields, flattened |
 //! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
@@ -28,6 +29,7 @@ pub mod ingest;
 pub mod join;
 pub mod merge;
 pub mod meta;
+pub mod numeric;
 pub mod ondisk;
 pub mod profile;
 pub mod run;

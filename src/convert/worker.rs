@@ -103,6 +103,7 @@ pub fn convert_file(
         uid_base: String::new(),
         seed: None,
         source: source_name,
+        numeric_names: vec![None; streams.numeric.len()],
     };
     let mut sink = Sink {
         fps: cfg.fps.unwrap_or(DEFAULT_FPS),
@@ -184,6 +185,9 @@ impl Sink {
                 ctx.uid_base = uid_base;
                 ctx.seed = seed;
             }
+            Msg::NumericNames { ordinal, names } => {
+                ctx.numeric_names[ordinal] = Some(names);
+            }
             Msg::Rows(rows) => {
                 for row in rows {
                     ctx.accept(
@@ -225,6 +229,8 @@ struct Ctx<'a> {
     uid_base: String,
     seed: Option<i64>,
     source: String,
+    /// The element names of each numeric topic, once its first message was read.
+    numeric_names: Vec<Option<Vec<String>>>,
 }
 
 impl Ctx<'_> {
@@ -294,8 +300,30 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    fn layout_of(&self, row: &JoinedFrame<ImageData>, image_dims: (u32, u32)) -> FrameLayout {
+    /// The layout of a row; the numeric columns only `with_numeric` (their length is fixed by the decoder).
+    fn layout_of(
+        &self,
+        row: &JoinedFrame<ImageData>,
+        image_dims: (u32, u32),
+        with_numeric: bool,
+    ) -> FrameLayout {
         let s = self.streams;
+        let numeric = if with_numeric {
+            self.cfg
+                .topics
+                .numeric
+                .iter()
+                .zip(&self.numeric_names)
+                .map(|(topic, names)| cols::NumericColumn {
+                    column: cols::numeric_column(topic),
+                    names: names
+                        .clone()
+                        .expect("invariant: a row with a numeric value comes after its names"),
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         FrameLayout {
             image_height_px: image_dims.1,
             image_width_px: image_dims.0,
@@ -303,6 +331,7 @@ impl Ctx<'_> {
             link_count: s.links.map(|i| row.states[i].len() / 3),
             action_len: s.command.map(|i| row.states[i].len()),
             horizons: self.cfg.horizons.clone(),
+            numeric,
         }
     }
 
@@ -325,19 +354,23 @@ impl Ctx<'_> {
         let batch_timer = Timer::start(Stage::Batch);
         let dims = encoded[0].1;
         if out.layout.is_none() {
-            let layout = self.layout_of(&rows[0], dims);
+            let layout = self.layout_of(&rows[0], dims, true);
             out.schema = Some(Arc::new(layout.arrow_schema()));
             out.layout = Some(layout);
         }
         let layout = out.layout.as_ref().expect("invariant: set above");
         let schema = out.schema.clone().expect("invariant: set with the layout");
+        let plain = FrameLayout {
+            numeric: Vec::new(),
+            ..layout.clone()
+        };
         for (r, e) in rows.iter().zip(&encoded) {
-            let l = self.layout_of(r, e.1);
-            if &l != layout {
+            let l = self.layout_of(r, e.1, false);
+            if l != plain {
                 return Err(ConvertError::LayoutMismatch {
                     path: path.to_owned(),
                     detail: format!(
-                        "frame at {} ns has {l:?}, the first frame {layout:?}",
+                        "frame at {} ns has {l:?}, the first frame {plain:?}",
                         r.time_ns
                     ),
                 });
@@ -384,6 +417,9 @@ impl Ctx<'_> {
         }
         if let (Some(i), Some(k)) = (s.command, layout.action_len) {
             vector(&|r| r.states[i].clone(), k);
+        }
+        for (&i, n) in s.numeric.iter().zip(&layout.numeric) {
+            vector(&|r| r.states[i].clone(), n.names.len());
         }
         for h in 0..layout.horizons.len() {
             vector(&|r| r.targets[h].to_vec(), 2);

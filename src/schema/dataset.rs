@@ -76,6 +76,25 @@ pub fn target_column(horizon_frames: u32) -> String {
     format!("{TARGET_HEAD_POSITION_PREFIX}{horizon_frames}")
 }
 
+/// The column of a numeric topic (`--numeric-topic`): `observation.` + the topic without its leading `/`, every
+/// other `/` turned into `.` (`/imu/data` → `observation.imu.data`).
+#[must_use]
+pub fn numeric_column(topic: &str) -> String {
+    format!(
+        "observation.{}",
+        topic.strip_prefix('/').unwrap_or(topic).replace('/', ".")
+    )
+}
+
+/// One numeric topic's column: `fixed_size_list<float32>[names.len()]`.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct NumericColumn {
+    /// The column name ([`numeric_column`] of the topic).
+    pub column: String,
+    /// The flattened field paths of the messages, one per element (`linear_acceleration.x`, `covariance[0]`).
+    pub names: Vec<String>,
+}
+
 /// What a dataset's frame table holds besides the columns every dataset has. The converter fills it from the
 /// first file; `check` and `merge` compare it.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -90,6 +109,9 @@ pub struct FrameLayout {
     pub action_len: Option<usize>,
     /// Horizons in frames, ascending, each giving a `target.head_position.h{k}` column.
     pub horizons: Vec<u32>,
+    /// Numeric topics the user named, in the order given; each column comes after `action`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub numeric: Vec<NumericColumn>,
 }
 
 impl FrameLayout {
@@ -137,6 +159,9 @@ impl FrameLayout {
                 .map(|s| (*s).to_owned())
                 .collect();
             out.push((ACTION.to_owned(), k, names));
+        }
+        for n in &self.numeric {
+            out.push((n.column.clone(), n.names.len(), n.names.clone()));
         }
         for &h in &self.horizons {
             out.push((target_column(h), 2, vec!["x_m".into(), "y_m".into()]));

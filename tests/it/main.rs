@@ -3,6 +3,7 @@
 mod common;
 mod conformance;
 mod convert;
+mod convert_numeric;
 mod dataset;
 mod generate;
 mod inspect;
