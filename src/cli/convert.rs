@@ -221,9 +221,15 @@ pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             );
         }
         if c.no_state > 0 {
+            let by_topic: Vec<String> = report
+                .no_state_by_topic
+                .iter()
+                .map(|(topic, n)| format!("{topic}: {n}"))
+                .collect();
             tracing::warn!(
-                "{} frames had no pose within the tolerance and were dropped",
-                c.no_state
+                "{} frames had no state value (pose, joints, numeric, …) within the tolerance and were dropped ({})",
+                c.no_state,
+                by_topic.join(", ")
             );
         }
         return Ok(Outcome::DataDropped);

@@ -37,6 +37,8 @@ pub enum Msg {
 pub struct ReadEnd {
     pub fps: u32,
     pub counts: JoinCounts,
+    /// Per state topic: the dropped (`no_state`) frames at which it had no value in tolerance.
+    pub no_state_by_topic: BTreeMap<String, u64>,
     pub damage: Option<Damage>,
 }
 
@@ -297,10 +299,19 @@ pub fn read_rows(
     // Channels may be announced late (after other topics' first messages): check once the file is read.
     check_topics(path, wanted, &roles, &topics_present)?;
     let mut counts = JoinCounts::default();
+    let mut no_state_by_topic = BTreeMap::new();
     if let Some(mut j) = joiner {
         j.finish();
         batch.extend(j.drain());
         counts = j.counts;
+        for &(topic, role, _) in wanted {
+            if let Role::State(i) = role
+                && let Some(&n) = j.no_state_by_stream().get(i)
+                && n > 0
+            {
+                no_state_by_topic.insert(topic.to_owned(), n);
+            }
+        }
     }
     if !batch.is_empty() {
         emit(Msg::Rows(batch))?;
@@ -308,6 +319,7 @@ pub fn read_rows(
     Ok(ReadEnd {
         fps,
         counts,
+        no_state_by_topic,
         damage,
     })
 }

@@ -131,6 +131,8 @@ pub struct Joiner<P> {
     horizon: VecDeque<Aligned<P>>,
     next_row: Vec<u64>,
     ready: VecDeque<JoinedFrame<P>>,
+    /// Per state stream: dropped frames (`no_state`) at which that stream had no value in tolerance.
+    missing: Vec<u64>,
     pub counts: JoinCounts,
 }
 
@@ -148,8 +150,16 @@ impl<P: Clone> Joiner<P> {
             horizon: VecDeque::new(),
             next_row: Vec::new(),
             ready: VecDeque::new(),
+            missing: vec![0; stream_count],
             counts: JoinCounts::default(),
         }
+    }
+
+    /// Per state stream: how many of the `no_state` frames lacked a value of that stream (a frame may lack
+    /// several).
+    #[must_use]
+    pub fn no_state_by_stream(&self) -> &[u64] {
+        &self.missing
     }
 
     /// A state value at log time `t`.
@@ -194,16 +204,18 @@ impl<P: Clone> Joiner<P> {
             self.counts.resampled += 1;
             return;
         }
-        let states: Option<Vec<Vec<f32>>> = self
-            .streams
-            .iter()
-            .map(|s| s.at(t, self.cfg.tolerance_ns).cloned())
-            .collect();
-        let Some(states) = states else {
+        let mut states = Vec::with_capacity(self.streams.len());
+        for (s, missing) in self.streams.iter().zip(&mut self.missing) {
+            match s.at(t, self.cfg.tolerance_ns) {
+                Some(v) => states.push(v.clone()),
+                None => *missing += 1,
+            }
+        }
+        if states.len() < self.streams.len() {
             self.counts.no_state += 1;
             self.back_is_latest = false;
             return;
-        };
+        }
         self.hold_until(slot, t0, period);
         self.last_slot = Some(slot);
         self.back_is_latest = true;
@@ -415,6 +427,23 @@ mod tests {
             rows.iter().map(|r| (r.slot, r.time_ns)).collect::<Vec<_>>(),
             vec![(0, 0), (1, 0), (4, 200)]
         );
+    }
+
+    #[test]
+    fn dropped_frames_are_counted_per_stream_that_lacked_a_value() {
+        let mut j = Joiner::new(cfg(vec![], None, 0), 2);
+        j.push_state(0, 0, vec![0.0; 3]);
+        j.push_frame(0, 0u64); // stream 1 has nothing yet
+        j.push_state(1, 60, vec![1.0]);
+        j.push_frame(100, 100); // stream 0 is 100 old (tolerance 50), stream 1 is 40 old
+        j.push_state(0, 150, vec![0.0; 3]);
+        j.push_state(1, 150, vec![2.0]);
+        j.push_frame(150, 150); // both fresh
+        j.push_frame(300, 300); // both stale
+        j.finish();
+        assert_eq!(j.drain().map(|r| r.time_ns).collect::<Vec<_>>(), vec![150]);
+        assert_eq!(j.counts.no_state, 3);
+        assert_eq!(j.no_state_by_stream(), &[2, 2]);
     }
 
     #[test]

@@ -28,6 +28,10 @@ pub struct ConvertReport {
     pub frames: u64,
     pub frames_per_split: BTreeMap<String, u64>,
     pub counts: JoinCounts,
+    /// Per state topic (pose, joints, numeric, …): the dropped (`no_state`) frames at which it had no value
+    /// within the tolerance; a frame may count for several topics.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub no_state_by_topic: BTreeMap<String, u64>,
     pub damaged_inputs: Vec<(String, Damage)>,
     pub files: Vec<DataFile>,
 }
@@ -200,8 +204,12 @@ fn convert_into(
         train_stats.merge(&e.stats);
     }
     let mut counts = JoinCounts::default();
+    let mut no_state_by_topic: BTreeMap<String, u64> = BTreeMap::new();
     for o in &outputs {
         counts.add(&o.counts);
+        for (topic, n) in &o.no_state_by_topic {
+            *no_state_by_topic.entry(topic.clone()).or_default() += n;
+        }
     }
     let (frames_per_split, episodes_per_split, frames) = super::assemble::split_totals(&placed);
     let damaged_inputs: Vec<(String, Damage)> = outputs
@@ -241,6 +249,7 @@ fn convert_into(
         frames,
         frames_per_split,
         counts,
+        no_state_by_topic,
         damaged_inputs,
         files,
     })

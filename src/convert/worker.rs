@@ -59,6 +59,8 @@ pub struct FileOutput {
     pub layout: Option<FrameLayout>,
     pub episodes: Vec<EpisodePart>,
     pub counts: JoinCounts,
+    /// Per state topic: the dropped (`no_state`) frames at which it had no value in tolerance.
+    pub no_state_by_topic: std::collections::BTreeMap<String, u64>,
     pub damage: Option<Damage>,
     pub bytes_in: u64,
 }
@@ -152,6 +154,7 @@ pub fn convert_file(
         layout: sink.out.layout,
         episodes: sink.episodes,
         counts: read.counts,
+        no_state_by_topic: read.no_state_by_topic,
         damage: read.damage,
         bytes_in,
     })

@@ -205,6 +205,11 @@ fn numeric_topics_become_float_columns_joined_like_the_pose() {
     );
     let report: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["counts"]["no_state"], 1, "{report:#}");
+    assert_eq!(
+        report["no_state_by_topic"],
+        serde_json::json!({"/imu/data": 1}),
+        "{report:#}"
+    );
     assert_eq!(report["counts"]["emitted"], FRAMES - 1);
     assert_eq!(report["frames"], FRAMES - 1);
 
@@ -257,6 +262,22 @@ fn numeric_topics_become_float_columns_joined_like_the_pose() {
         serde_json::json!([FRAMES - 1])
     );
     check_ok(&root);
+
+    // `check` validates the numeric feature like the others: a stats entry of the wrong shape is caught.
+    let mut broken = stats.clone();
+    broken["observation.wheel"]["min"] = serde_json::json!([0.25, -58.0]);
+    std::fs::write(
+        root.join("meta/stats.json"),
+        serde_json::to_string_pretty(&broken).unwrap(),
+    )
+    .unwrap();
+    let out = run(["check", s(&root), "-q"]);
+    assert_eq!(out.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("observation.wheel.min has shape [2], expected [3]"),
+        "{text}"
+    );
 }
 
 #[test]
