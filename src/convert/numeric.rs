@@ -11,9 +11,7 @@ use std::collections::HashMap;
 use std::fmt;
 use std::path::Path;
 
-use prost_reflect::{
-    DescriptorPool, DynamicMessage, FieldDescriptor, Kind, MessageDescriptor, Value,
-};
+use prost_reflect::{DynamicMessage, FieldDescriptor, Kind, MessageDescriptor, Value};
 use serde::de::{DeserializeSeed, MapAccess, SeqAccess, Visitor};
 
 use super::error::ConvertError;
@@ -72,14 +70,14 @@ impl NumericDecoder {
         let format = match (schema_encoding, message_encoding) {
             (_, "json") => Format::Json,
             ("protobuf", "protobuf") => {
-                let pool = DescriptorPool::decode(descriptor_set).map_err(|source| {
-                    ConvertError::Descriptor {
+                let pool = crate::schema::messages::decode_descriptor_set(descriptor_set).map_err(
+                    |source| ConvertError::Descriptor {
                         path: path.to_owned(),
                         topic: topic.to_owned(),
                         schema: schema_name.to_owned(),
                         source,
-                    }
-                })?;
+                    },
+                )?;
                 let descriptor = pool.get_message_by_name(schema_name).ok_or_else(|| {
                     ConvertError::UnsupportedSchema {
                         path: path.to_owned(),

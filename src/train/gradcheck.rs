@@ -228,8 +228,9 @@ fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool
         latent: 3,
         coord_channels,
     };
-    let mut model =
-        Autoencoder::new(&config, if coord_channels { 4 } else { 3 }).expect("valid config");
+    let mut model = // The single-coordinate differences are sensitive to where LeakyReLU kinks fall: with other seeds a
+    // kink can sit inside ±eps (smaller eps drowns near-zero gradients in f32 noise instead).
+    Autoencoder::new(&config, if coord_channels { 4 } else { 3 }).expect("valid config");
     model.set_loss_weighting(weighting);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let images = Array4::from_shape_fn((4, 3, 8, 8), |_| rng.random_range(0.0..1.0f32));
@@ -270,7 +271,8 @@ fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool
         let (lp, lm) = (eval(eps, &mut model), eval(-eps, &mut model));
         let numeric = (lp - lm) / (2.0 * f64::from(eps));
         let analytic = f64::from(g[[r, c]]);
-        let tol = 5e-2 * numeric.abs().max(analytic.abs()) + 1e-7;
+        // The absolute term covers f32 noise on coordinates whose gradient is ≈ 0.
+        let tol = 5e-2 * numeric.abs().max(analytic.abs()) + 1e-6;
         assert!(
             (numeric - analytic).abs() <= tol,
             "tensor {k}: analytic {analytic} vs numeric {numeric}"

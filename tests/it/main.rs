@@ -5,6 +5,7 @@ mod conformance;
 mod convert;
 mod convert_numeric;
 mod dataset;
+mod fuzz_regressions;
 mod generate;
 mod inspect;
 mod inspect_snapshots;
