@@ -57,8 +57,10 @@ pub struct TrainArgs {
     pub eval_frames: usize,
     /// Extra weight of the robot's pixels in the training loss: a pixel's squared error counts
     /// 1 + W·(its largest colour difference from the empty arena, the per-pixel median of training frames).
-    /// The robot covers under 1 % of the frame; with plain MSE (0) the network learns the floor and loses it.
-    #[arg(long, default_value_t = 50.0)]
+    /// The robot covers under 1 % of the frame: with plain MSE (0, the default) the reconstructions show mostly
+    /// floor; 50 makes them show the snake, but in our 8-epoch runs it did not raise the linear probe or the
+    /// predictor, so it is not the default.
+    #[arg(long, default_value_t = 0.0)]
     pub foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
     /// the robot is into code values that vary linearly with its position. Off by default: the network is
