@@ -572,65 +572,35 @@ impl Autoencoder {
         &mut self,
         batches: impl IntoIterator<Item = ArrayView4<'a, f32>>,
     ) {
-        use super::norm::BN_MOMENTUM;
-        let saved_tracked: Vec<i64> = self
+        let tracked: Vec<i64> = self
             .batch_norms_mut()
             .iter()
             .map(|b| b.batches_tracked)
             .collect();
-        let mut sums: Option<Vec<(ndarray::Array1<f64>, ndarray::Array1<f64>)>> = None;
+        let mut sums: Vec<Vec<(f64, f64)>> = self
+            .batch_norms_mut()
+            .iter()
+            .map(|b| vec![(0.0, 0.0); b.channels])
+            .collect();
         let mut count = 0usize;
         for images in batches {
-            let before: Vec<(ndarray::Array1<f32>, ndarray::Array1<f32>)> = self
-                .batch_norms_mut()
-                .iter()
-                .map(|b| (b.running_mean.clone(), b.running_var.clone()))
-                .collect();
             self.load(&images);
             self.forward(true);
-            // Each layer did r ← (1 − m)·r + m·s: recover this batch's s from r before and after.
-            let stats: Vec<(ndarray::Array1<f64>, ndarray::Array1<f64>)> = self
-                .batch_norms_mut()
-                .iter()
-                .zip(&before)
-                .map(|(b, (m0, v0))| {
-                    let back = |after: &ndarray::Array1<f32>, prev: &ndarray::Array1<f32>| {
-                        after
-                            .iter()
-                            .zip(prev)
-                            .map(|(&a, &p)| {
-                                (f64::from(a) - f64::from(1.0 - BN_MOMENTUM) * f64::from(p))
-                                    / f64::from(BN_MOMENTUM)
-                            })
-                            .collect::<ndarray::Array1<f64>>()
-                    };
-                    (back(&b.running_mean, m0), back(&b.running_var, v0))
-                })
-                .collect();
-            for (bn, (m0, v0)) in self.batch_norms_mut().into_iter().zip(before) {
-                bn.running_mean = m0;
-                bn.running_var = v0;
-            }
-            match sums.as_mut() {
-                None => sums = Some(stats),
-                Some(acc) => {
-                    for ((am, av), (m, v)) in acc.iter_mut().zip(stats) {
-                        *am += &m;
-                        *av += &v;
-                    }
+            for (bn, sum) in self.batch_norms_mut().into_iter().zip(&mut sums) {
+                for (s, &(mean, var)) in sum.iter_mut().zip(&bn.last_batch) {
+                    s.0 += f64::from(mean);
+                    s.1 += f64::from(var);
                 }
             }
             count += 1;
         }
-        let Some(sums) = sums else { return };
-        for ((bn, (m, v)), tracked) in self
-            .batch_norms_mut()
-            .into_iter()
-            .zip(sums)
-            .zip(saved_tracked)
-        {
-            bn.running_mean = m.mapv(|x| (x / count as f64) as f32);
-            bn.running_var = v.mapv(|x| (x / count as f64) as f32);
+        if count == 0 {
+            return;
+        }
+        let n = count as f64;
+        for ((bn, sum), tracked) in self.batch_norms_mut().into_iter().zip(sums).zip(tracked) {
+            bn.running_mean = sum.iter().map(|s| (s.0 / n) as f32).collect();
+            bn.running_var = sum.iter().map(|s| (s.1 / n) as f32).collect();
             bn.batches_tracked = tracked;
         }
     }

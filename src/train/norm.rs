@@ -105,6 +105,8 @@ pub struct BnLeaky {
     pub batches_tracked: i64,
     /// 1/√(var + ε) of the last train-mode batch, per channel.
     inv_std: Vec<f32>,
+    /// The last train-mode batch's mean and unbiased variance per channel (what the running averages took in).
+    pub last_batch: Vec<(f32, f32)>,
 }
 
 impl BnLeaky {
@@ -118,6 +120,7 @@ impl BnLeaky {
             running_var: Array1::ones(channels),
             batches_tracked: 0,
             inv_std: vec![0.0; channels],
+            last_batch: vec![(0.0, 1.0); channels],
         }
     }
 
@@ -159,6 +162,7 @@ impl BnLeaky {
             self.running_mean[c] = (1.0 - BN_MOMENTUM) * self.running_mean[c] + BN_MOMENTUM * mean;
             self.running_var[c] =
                 (1.0 - BN_MOMENTUM) * self.running_var[c] + BN_MOMENTUM * var * unbiased;
+            self.last_batch[c] = (mean, var * unbiased);
         }
         self.batches_tracked += 1;
     }
