@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use clap::Parser as _;
 
+use super::train::BottleneckArg;
 use super::{Cli, GlobalArgs, Outcome};
 
 /// Run the whole job end to end on a preset: generate episodes, convert them into a dataset, check it, train the
@@ -31,6 +32,10 @@ pub struct RunArgs {
     /// Worker threads for every stage. Defaults to the number of CPUs.
     #[arg(long, short)]
     pub jobs: Option<usize>,
+    /// The autoencoder's bottleneck (see `snakefarm train --help`): `keypoints` by default, whose code a
+    /// linear probe reads the robot's pose from; `dense` is the paper's network as it was.
+    #[arg(long, value_enum, default_value = "keypoints")]
+    pub bottleneck: BottleneckArg,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -97,6 +102,10 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         );
     }
     let epochs = epochs.to_string();
+    let bottleneck = match args.bottleneck {
+        BottleneckArg::Dense => "dense",
+        BottleneckArg::Keypoints => "keypoints",
+    };
     outcome = worst(
         outcome,
         stage(
@@ -110,6 +119,8 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
                 epochs.as_ref(),
                 "--image-size".as_ref(),
                 image_size.as_ref(),
+                "--bottleneck".as_ref(),
+                bottleneck.as_ref(),
                 "--jobs".as_ref(),
                 jobs.as_ref(),
             ],

@@ -13,7 +13,7 @@ use snakefarm::train::data::open_split;
 use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
 use snakefarm::train::fit::{FitConfig, FitEvent};
-use snakefarm::train::model::ModelConfig;
+use snakefarm::train::model::{KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, ModelConfig};
 use snakefarm::train::predictor::PredictorConfig;
 
 use super::{GlobalArgs, Outcome};
@@ -68,10 +68,56 @@ pub struct TrainArgs {
     /// not raise the linear probe.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub coord_channels: bool,
+    /// The bottleneck between encoder and decoder. `dense`: the paper's — a fully connected layer from the
+    /// last grid's features to the code; the network of the PyTorch peer. `keypoints`: the frame minus the
+    /// empty arena goes through one stride-2 convolution (no normalisation, so the floor gives zero features),
+    /// a spatial softmax turns each of `--keypoints` feature maps into the expected image position of what it
+    /// responds to, a linear layer maps those positions to the code, and the decoder paints from Gaussian
+    /// blobs at positions decoded from the code, over a learned image of the empty arena. Its code is linear in
+    /// image positions, which is what a linear probe of the robot's pose asks for.
+    #[arg(long, value_enum, default_value = "dense")]
+    pub bottleneck: BottleneckArg,
+    /// Keypoints of the `keypoints` bottleneck (each gives 2 coordinates; keep 2·N ≤ --latent).
+    #[arg(long, default_value_t = KEYPOINTS)]
+    pub keypoints: usize,
+    /// Standard deviation of the decoder's blobs for the `keypoints` bottleneck, in image units (the
+    /// image spans −1 … 1, so 0.05 is 1.6 px at 64²).
+    #[arg(long, default_value_t = KEYPOINT_SIGMA)]
+    pub keypoint_sigma: f32,
+    /// Initial scale of the keypoint logits for the `keypoints` bottleneck (learned from there): large
+    /// enough that each softmax starts concentrated on the robot rather than spread over the floor.
+    #[arg(long, default_value_t = KEYPOINT_TEMPERATURE)]
+    pub keypoint_temperature: f32,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
     #[arg(long, default_value_t = 8192)]
     pub shuffle_buffer: usize,
+}
+
+/// The two bottlenecks of `--bottleneck`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BottleneckArg {
+    Dense,
+    Keypoints,
+}
+
+fn model_config(args: &TrainArgs) -> ModelConfig {
+    let base = match args.bottleneck {
+        BottleneckArg::Dense => ModelConfig::for_image_size(args.image_size, args.latent),
+        BottleneckArg::Keypoints => {
+            let mut config = ModelConfig::keypoint(args.image_size, args.latent);
+            if let Some(kp) = config.keypoints.as_mut() {
+                kp.count = args.keypoints;
+                kp.sigma = args.keypoint_sigma;
+                kp.temperature = args.keypoint_temperature;
+            }
+            config
+        }
+    };
+    ModelConfig {
+        coord_channels: args.coord_channels,
+        ..base
+    }
 }
 
 #[allow(
@@ -86,10 +132,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("cannot open the dataset {}", args.dataset.display()))?;
     let config = TrainConfig {
         fit: FitConfig {
-            model: ModelConfig {
-                coord_channels: args.coord_channels,
-                ..ModelConfig::for_image_size(args.image_size, args.latent)
-            },
+            model: model_config(&args),
             adam: AdamConfig {
                 lr: args.lr,
                 ..AdamConfig::default()

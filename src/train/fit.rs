@@ -242,11 +242,21 @@ impl Trainer {
             });
         }
         let batches = train.len() / bs;
-        if self.config.foreground_weight > 0.0 && self.history.len() < self.config.epochs {
-            self.model.set_loss_weighting(Some(LossWeighting {
-                background: background(train, self.config.model.image_size)?,
-                foreground_weight: self.config.foreground_weight,
-            }));
+        let fresh = self.history.is_empty() && self.config.epochs > 0;
+        let weighted =
+            self.config.foreground_weight > 0.0 && self.history.len() < self.config.epochs;
+        if weighted || (fresh && self.model.has_keypoints()) {
+            let background = background(train, self.config.model.image_size)?;
+            if fresh {
+                // Before the first step only: a resumed run has the background it learned in its checkpoint.
+                self.model.init_background(&background);
+            }
+            if weighted {
+                self.model.set_loss_weighting(Some(LossWeighting {
+                    background,
+                    foreground_weight: self.config.foreground_weight,
+                }));
+            }
         }
         while self.history.len() < self.config.epochs {
             let epoch = self.history.len() + 1;

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::linear::Linear;
-use super::model::{Autoencoder, LossWeighting, ModelConfig};
+use super::model::{Autoencoder, KeypointConfig, LossWeighting, ModelConfig};
 use super::norm::BnLeaky;
 
 fn random(shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<f32> {
@@ -221,19 +221,48 @@ fn foreground_weighted_gradient_matches_finite_differences() {
     );
 }
 
+#[test]
+fn keypoint_network_gradient_matches_finite_differences() {
+    let config = ModelConfig {
+        image_size: 16,
+        widths: vec![3, 4],
+        latent: 3,
+        coord_channels: false,
+        keypoints: Some(KeypointConfig {
+            count: 2,
+            sigma: 0.3,
+            temperature: 2.0,
+            decoder_layers: 2,
+        }),
+    };
+    let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let background = Array3::from_shape_fn((3, 16, 16), |_| rng.random_range(0.2..0.8f32));
+    model.init_background(&background);
+    // The Gaussian blobs curve faster than the convolutions: a smaller step keeps the central difference in
+    // its quadratic regime.
+    model_gradient_check(model, 1e-3);
+}
+
 fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool) {
     let config = ModelConfig {
         image_size: 8,
         widths: vec![3, 4, 2],
         latent: 3,
         coord_channels,
+        keypoints: None,
     };
     let mut model = // The single-coordinate differences are sensitive to where LeakyReLU kinks fall: with other seeds a
     // kink can sit inside ±eps (smaller eps drowns near-zero gradients in f32 noise instead).
     Autoencoder::new(&config, if coord_channels { 4 } else { 3 }).expect("valid config");
     model.set_loss_weighting(weighting);
+    model_gradient_check(model, 1e-2);
+}
+
+fn model_gradient_check(mut model: Autoencoder, eps: f32) {
+    let size = model.config.image_size;
     let mut rng = ChaCha8Rng::seed_from_u64(11);
-    let images = Array4::from_shape_fn((4, 3, 8, 8), |_| rng.random_range(0.0..1.0f32));
+    let images = Array4::from_shape_fn((4, 3, size, size), |_| rng.random_range(0.0..1.0f32));
     let objective = |model: &mut Autoencoder| {
         model.train_step(&images.view());
         model.last_objective()
@@ -245,7 +274,7 @@ fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool
     let norm = grads.iter().map(|g| dot(g, g)).sum::<f64>().sqrt();
     let dirs: Vec<Array2<f32>> = grads.iter().map(|g| g / norm as f32).collect();
     let analytic = norm;
-    let (eps, small) = (1e-2f32, 1e-3f32);
+    let small = 1e-3f32;
     let values: Vec<Array2<f32>> = model.params_mut().iter().map(|p| p.value.clone()).collect();
     let at = |sign: f32, model: &mut Autoencoder| {
         for ((p, v), d) in model.params_mut().into_iter().zip(&values).zip(&dirs) {

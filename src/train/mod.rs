@@ -7,7 +7,8 @@
 //! | [`gemm`] | the two f32 matrix products of the convolutions, with run-time CPU dispatch |
 //! | [`im2col`] | the 4×4 / stride-2 / pad-1 gather and its adjoint |
 //! | [`conv`], [`norm`], [`linear`], [`param`] | layers with forward and backward passes |
-//! | [`model`] | the autoencoder (the PyTorch peer's network, same state-dict names) |
+//! | [`model`] | the autoencoder (the PyTorch peer's network, same state-dict names; or a keypoint bottleneck) |
+//! | [`keypoints`] | spatial softmax and Gaussian maps, the layers of the keypoint bottleneck |
 //! | [`adam`] | the optimiser |
 //! | [`data`] | a split's frames and poses, and the scaled image source the fit loop draws from |
 //! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
@@ -39,6 +40,7 @@ pub mod experiment;
 pub mod fit;
 pub mod gemm;
 pub mod im2col;
+pub mod keypoints;
 pub mod linalg;
 pub mod linear;
 pub mod model;

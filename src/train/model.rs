@@ -1,10 +1,11 @@
 //! train: the paper's convolutional autoencoder — L × (4×4 stride-2 conv + BatchNorm + LeakyReLU 0.2) down to
 //! a small grid, a linear bottleneck to the code, and the mirrored decoder (linear + BN + LeakyReLU, L transposed
-//! convolutions, sigmoid) — with its forward and backward passes. Reads image batches (NCHW in [0, 1]), writes
-//! reconstructions, codes, the MSE loss and parameter gradients.
+//! convolutions, sigmoid) — with its forward and backward passes; or the same convolutions around a keypoint
+//! bottleneck ([`KeypointConfig`]). Reads image batches (NCHW in [0, 1]), writes reconstructions, codes, the
+//! MSE loss and parameter gradients.
 //!
-//! It is the network of `../shared/peers/torch_ae.py` layer for layer, with the same state-dict names and
-//! tensor layouts, so `model.safetensors` loads into that PyTorch model. Activations are stored channel-major
+//! With the dense bottleneck it is the network of `../shared/peers/torch_ae.py` layer for layer, with the same
+//! state-dict names and tensor layouts, so `model.safetensors` loads into that PyTorch model. Activations are stored channel-major
 //! (`C × [B·H·W]`), which makes every convolution one GEMM per slab of samples and every BatchNorm channel one
 //! contiguous row. All buffers are kept between steps and only re-made when the batch size changes.
 
@@ -12,109 +13,20 @@ use ndarray::{Array2, ArrayView2, ArrayView4, ArrayViewMut2, s};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 
 use super::conv::{Conv2d, ConvTranspose2d};
+use super::keypoints::{GaussianMaps, SpatialSoftmax};
 use super::linear::Linear;
-use super::norm::BnLeaky;
+use super::norm::{BnLeaky, leaky_backward, leaky_forward};
 use super::param::Param;
 
-/// Colour channels of the input.
-pub const IMAGE_CHANNELS: usize = 3;
+mod config;
+mod state;
 
-/// The network's shape.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ModelConfig {
-    /// Input side in pixels (square images).
-    pub image_size: usize,
-    /// Encoder widths, one stride-2 layer each; the decoder mirrors them.
-    pub widths: Vec<usize>,
-    /// Size of the code (the paper's N = 25).
-    pub latent: usize,
-    /// Two constant input planes with each pixel's x and y in [−1, 1] next to the colour channels
-    /// ("CoordConv", Liu et al. 2018): convolutions are translation-equivariant, and these planes let the
-    /// encoder turn *where* the robot is into code values that vary linearly with its position.
-    #[serde(default)]
-    pub coord_channels: bool,
-}
-
-/// A model shape that cannot be built.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-pub enum ModelConfigError {
-    #[error(
-        "{layers} stride-2 layers do not fit a {size}×{size} input: the size must be a multiple of 2^{layers}"
-    )]
-    SizeNotDivisible { size: usize, layers: usize },
-    #[error("the model needs at least one layer, every width ≥ 1 and a code of at least 1 value")]
-    Empty,
-}
-
-impl ModelConfig {
-    /// The default 128² network of the PyTorch peer: widths 16-32-32-64-64-128-128, 1,042,012 parameters.
-    #[must_use]
-    pub fn paper(latent: usize) -> Self {
-        ModelConfig {
-            image_size: 128,
-            widths: vec![16, 32, 32, 64, 64, 128, 128],
-            latent,
-            coord_channels: false,
-        }
-    }
-
-    /// The peer's `--small`: 64² input, widths 16-32-32-64-64-128 (the default net without its first layer).
-    #[must_use]
-    pub fn small(latent: usize) -> Self {
-        ModelConfig {
-            image_size: 64,
-            widths: vec![16, 32, 32, 64, 64, 128],
-            latent,
-            coord_channels: false,
-        }
-    }
-
-    /// The network for `image_size` 128 (paper) or 64 (small); other sizes keep 7 layers' worth of halving.
-    #[must_use]
-    pub fn for_image_size(image_size: usize, latent: usize) -> Self {
-        if image_size == 64 {
-            Self::small(latent)
-        } else {
-            ModelConfig {
-                image_size,
-                ..Self::paper(latent)
-            }
-        }
-    }
-
-    pub fn validate(&self) -> Result<(), ModelConfigError> {
-        if self.widths.is_empty()
-            || self.widths.contains(&0)
-            || self.latent == 0
-            || self.image_size == 0
-        {
-            return Err(ModelConfigError::Empty);
-        }
-        let layers = self.widths.len();
-        if layers >= usize::BITS as usize || !self.image_size.is_multiple_of(1 << layers) {
-            return Err(ModelConfigError::SizeNotDivisible {
-                size: self.image_size,
-                layers,
-            });
-        }
-        Ok(())
-    }
-
-    /// Channels the encoder sees: the three colours, plus the coordinate planes when asked.
-    #[must_use]
-    pub fn input_channels(&self) -> usize {
-        IMAGE_CHANNELS + if self.coord_channels { 2 } else { 0 }
-    }
-
-    /// Side of the innermost grid.
-    #[must_use]
-    pub fn bottom_size(&self) -> usize {
-        self.image_size >> self.widths.len()
-    }
-}
+pub use config::{
+    IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH, KEYPOINT_SIGMA,
+    KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig, ModelConfig, ModelConfigError,
+};
 
 /// One resolution level's activations: `z` (pre-activation, then x̂ after BatchNorm), `a` (activation) and `g`
 /// (the gradient with respect to `a`, then `z`).
@@ -140,6 +52,8 @@ impl Level {
 struct Buffers {
     batch: usize,
     x: Array2<f32>,
+    /// Keypoints only: the encoder's input, `x` minus the static background.
+    xin: Array2<f32>,
     enc: Vec<Level>,
     feat: Array2<f32>,
     dfeat: Array2<f32>,
@@ -147,7 +61,9 @@ struct Buffers {
     dcode: Array2<f32>,
     h: Array2<f32>,
     dh: Array2<f32>,
-    /// `dec[0]` is the level after the decoder's linear layer; `dec[j]` for j ≥ 1 follows transposed conv j − 1.
+    /// Keypoints only: the keypoint logits (`z`) and their gradient (`g`), `K × [B·s·s]`.
+    logits: Level,
+    /// `dec[0]` is the level after the decoder's linear layer (keypoints: the Gaussian maps, in `a`); `dec[j]` for j ≥ 1 follows transposed conv j − 1.
     dec: Vec<Level>,
     /// Sigmoid output; its gradient buffer holds ∂L/∂logit.
     y: Array2<f32>,
@@ -170,15 +86,35 @@ pub struct LossWeighting {
     pub foreground_weight: f32,
 }
 
+/// The layers of the keypoint bottleneck that the dense one does not have.
+#[derive(Debug, Clone)]
+struct KeypointLayers {
+    /// The 1×1 convolution to the keypoint maps (a [`Linear`] over every pixel of the channel-major grid).
+    conv: Linear,
+    softmax: SpatialSoftmax,
+    maps: GaussianMaps,
+    /// The natural log of the keypoint logits' scale (`[1]`): learned in log space, so that Adam's steps
+    /// change the scale by a factor, as sharpening a softmax needs.
+    log_temperature: Param,
+    /// Added to the last layer's logits: the static scene, so the convolutions only paint the robot.
+    background: Param,
+    /// Subtracted from the input (`[3, H·W]`, not learned): the empty scene.
+    input_background: Array2<f32>,
+}
+
 /// The autoencoder: parameters, BatchNorm statistics and reusable buffers.
 #[derive(Debug, Clone)]
 pub struct Autoencoder {
     pub config: ModelConfig,
     enc_conv: Vec<Conv2d>,
     enc_bn: Vec<BnLeaky>,
+    keypoints: Option<KeypointLayers>,
+    /// Dense: grid features → code. Keypoints: `2K` coordinates → code.
     enc_fc: Linear,
+    /// Dense: code → grid features (no bias, BatchNorm follows). Keypoints: code → `2K` coordinates.
     dec_fc: Linear,
-    dec_bn0: BnLeaky,
+    /// Dense only.
+    dec_bn0: Option<BnLeaky>,
     dec_conv: Vec<ConvTranspose2d>,
     dec_bn: Vec<BnLeaky>,
     weighting: Option<LossWeighting>,
@@ -211,32 +147,6 @@ fn from_features(src: &ArrayView2<'_, f32>, hw: usize, mut dst: ArrayViewMut2<'_
 
 const CHUNK: usize = 1 << 14;
 
-type StateEntry<'a> = (String, Vec<usize>, &'a [f32]);
-
-fn push_param<'a>(out: &mut Vec<StateEntry<'a>>, prefix: &str, p: &'a Param) {
-    let values = p
-        .value
-        .as_slice()
-        .expect("invariant: parameters are contiguous");
-    out.push((format!("{prefix}.{}", p.name), p.shape.clone(), values));
-}
-
-fn push_bn<'a>(out: &mut Vec<StateEntry<'a>>, prefix: &str, bn: &'a BnLeaky) {
-    push_param(out, prefix, &bn.gamma);
-    push_param(out, prefix, &bn.beta);
-    let c = vec![bn.channels];
-    out.push((
-        format!("{prefix}.running_mean"),
-        c.clone(),
-        bn.running_mean.as_slice().expect("invariant: contiguous"),
-    ));
-    out.push((
-        format!("{prefix}.running_var"),
-        c,
-        bn.running_var.as_slice().expect("invariant: contiguous"),
-    ));
-}
-
 impl Autoencoder {
     /// A freshly initialised network (PyTorch's default initialisation, drawn from `seed`).
     pub fn new(config: &ModelConfig, seed: u64) -> Result<Self, ModelConfigError> {
@@ -246,15 +156,57 @@ impl Autoencoder {
         let (mut enc_conv, mut enc_bn) = (Vec::new(), Vec::new());
         for &c in &config.widths {
             enc_conv.push(Conv2d::new(cin, c, side, side, &mut rng));
-            enc_bn.push(BnLeaky::new(c));
+            if config.keypoints.is_none() {
+                enc_bn.push(BnLeaky::new(c));
+            }
             cin = c;
             side /= 2;
         }
-        let bottom = cin * side * side;
-        let enc_fc = Linear::new(bottom, config.latent, true, &mut rng);
-        let dec_fc = Linear::new(config.latent, bottom, false, &mut rng);
-        let dec_bn0 = BnLeaky::new(cin);
-        let mut outs: Vec<usize> = config.widths.iter().rev().skip(1).copied().collect();
+        let (keypoints, enc_fc, dec_fc, dec_bn0) = match &config.keypoints {
+            None => {
+                let bottom = cin * side * side;
+                let enc_fc = Linear::new(bottom, config.latent, true, &mut rng);
+                let dec_fc = Linear::new(config.latent, bottom, false, &mut rng);
+                (None, enc_fc, dec_fc, Some(BnLeaky::new(cin)))
+            }
+            Some(kp) => {
+                let k = kp.count;
+                let mut conv = Linear::new(cin, k, true, &mut rng);
+                conv.weight.shape = vec![k, cin, 1, 1];
+                let s = config.image_size;
+                let decoder_side = s >> kp.decoder_layers;
+                let layers = KeypointLayers {
+                    conv,
+                    softmax: SpatialSoftmax::new(k, side),
+                    maps: GaussianMaps::new(k, decoder_side, kp.sigma),
+                    log_temperature: Param::constant(
+                        "log_temperature",
+                        vec![1],
+                        1,
+                        1,
+                        kp.temperature.ln(),
+                    ),
+                    background: Param::constant(
+                        "background",
+                        vec![IMAGE_CHANNELS, s, s],
+                        IMAGE_CHANNELS,
+                        s * s,
+                        0.0,
+                    ),
+                    input_background: Array2::zeros((IMAGE_CHANNELS, s * s)),
+                };
+                let enc_fc = Linear::new(2 * k, config.latent, true, &mut rng);
+                let dec_fc = Linear::new(config.latent, 2 * k, true, &mut rng);
+                cin = k;
+                side = decoder_side;
+                (Some(layers), enc_fc, dec_fc, None)
+            }
+        };
+        // Dense: the encoder's widths mirrored. Keypoints: from the K maps through hidden layers of one width.
+        let mut outs: Vec<usize> = match &config.keypoints {
+            Some(kp) => vec![KEYPOINT_DECODER_WIDTH; kp.decoder_layers - 1],
+            None => config.widths.iter().rev().skip(1).copied().collect(),
+        };
         outs.push(IMAGE_CHANNELS);
         let (mut dec_conv, mut dec_bn) = (Vec::new(), Vec::new());
         for (i, &c) in outs.iter().enumerate() {
@@ -270,6 +222,7 @@ impl Autoencoder {
             config: config.clone(),
             enc_conv,
             enc_bn,
+            keypoints,
             enc_fc,
             dec_fc,
             dec_bn0,
@@ -283,16 +236,35 @@ impl Autoencoder {
     /// Learnable parameters, in state-dict order.
     pub fn params_mut(&mut self) -> Vec<&mut Param> {
         let mut out: Vec<&mut Param> = Vec::new();
-        for (conv, bn) in self.enc_conv.iter_mut().zip(self.enc_bn.iter_mut()) {
+        let mut bns = self.enc_bn.iter_mut();
+        for conv in &mut self.enc_conv {
             out.push(&mut conv.weight);
-            out.push(&mut bn.gamma);
-            out.push(&mut bn.beta);
+            if let Some(bn) = bns.next() {
+                out.push(&mut bn.gamma);
+                out.push(&mut bn.beta);
+            }
         }
+        let (kp_conv, kp_temperature, kp_background) = match self.keypoints.as_mut() {
+            Some(kp) => (
+                Some(&mut kp.conv),
+                Some(&mut kp.log_temperature),
+                Some(&mut kp.background),
+            ),
+            None => (None, None, None),
+        };
+        if let Some(conv) = kp_conv {
+            out.push(&mut conv.weight);
+            out.extend(conv.bias.as_mut());
+        }
+        out.extend(kp_temperature);
         out.push(&mut self.enc_fc.weight);
         out.extend(self.enc_fc.bias.as_mut());
         out.push(&mut self.dec_fc.weight);
-        out.push(&mut self.dec_bn0.gamma);
-        out.push(&mut self.dec_bn0.beta);
+        out.extend(self.dec_fc.bias.as_mut());
+        if let Some(bn) = self.dec_bn0.as_mut() {
+            out.push(&mut bn.gamma);
+            out.push(&mut bn.beta);
+        }
         let mut bns = self.dec_bn.iter_mut();
         for conv in &mut self.dec_conv {
             out.push(&mut conv.weight);
@@ -302,6 +274,7 @@ impl Autoencoder {
                 out.push(&mut bn.beta);
             }
         }
+        out.extend(kp_background);
         out
     }
 
@@ -323,146 +296,10 @@ impl Autoencoder {
             .iter()
             .map(|c| c.cin * c.h * c.w * c.cout * 16)
             .sum();
-        enc + dec + 2 * self.enc_fc.inputs * self.enc_fc.outputs
-    }
-
-    /// State-dict entries (parameters and BatchNorm buffers) in PyTorch order: (name, shape, values).
-    /// `num_batches_tracked` is returned separately by [`Self::batch_counters`].
-    #[must_use]
-    pub fn state_dict(&self) -> Vec<(String, Vec<usize>, &[f32])> {
-        let mut out = Vec::new();
-        for (i, (conv, bn)) in self.enc_conv.iter().zip(&self.enc_bn).enumerate() {
-            push_param(&mut out, &format!("encoder.conv.{}", 3 * i), &conv.weight);
-            push_bn(&mut out, &format!("encoder.conv.{}", 3 * i + 1), bn);
-        }
-        push_param(&mut out, "encoder.fc", &self.enc_fc.weight);
-        if let Some(b) = &self.enc_fc.bias {
-            push_param(&mut out, "encoder.fc", b);
-        }
-        push_param(&mut out, "decoder.fc", &self.dec_fc.weight);
-        push_bn(&mut out, "decoder.bn0", &self.dec_bn0);
-        for (j, conv) in self.dec_conv.iter().enumerate() {
-            push_param(&mut out, &format!("decoder.deconv.{}", 3 * j), &conv.weight);
-            if let Some(b) = &conv.bias {
-                push_param(&mut out, &format!("decoder.deconv.{}", 3 * j), b);
-            }
-            if let Some(bn) = self.dec_bn.get(j) {
-                push_bn(&mut out, &format!("decoder.deconv.{}", 3 * j + 1), bn);
-            }
-        }
-        out
-    }
-
-    /// `num_batches_tracked` of every BatchNorm layer, by state-dict prefix.
-    #[must_use]
-    pub fn batch_counters(&self) -> Vec<(String, i64)> {
-        let mut out: Vec<(String, i64)> = self
-            .enc_bn
-            .iter()
-            .enumerate()
-            .map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn.batches_tracked))
-            .collect();
-        out.push(("decoder.bn0".into(), self.dec_bn0.batches_tracked));
-        out.extend(
-            self.dec_bn
-                .iter()
-                .enumerate()
-                .map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn.batches_tracked)),
-        );
-        out
-    }
-
-    /// Overwrites the state-dict entry `name` (as listed by [`Self::state_dict`]) with `values`.
-    /// Returns false when the name is unknown or the length differs.
-    pub fn set_tensor(&mut self, name: &str, values: &[f32]) -> bool {
-        let mut done = false;
-        let mut set = |dst: &mut [f32]| {
-            if dst.len() == values.len() {
-                dst.copy_from_slice(values);
-                done = true;
-            }
-        };
-        let bn_set = |bn: &mut BnLeaky, field: &str, set: &mut dyn FnMut(&mut [f32])| match field {
-            "weight" => set(bn.gamma.value.as_slice_mut().expect("contiguous")),
-            "bias" => set(bn.beta.value.as_slice_mut().expect("contiguous")),
-            "running_mean" => set(bn.running_mean.as_slice_mut().expect("contiguous")),
-            "running_var" => set(bn.running_var.as_slice_mut().expect("contiguous")),
-            _ => {}
-        };
-        let parts: Vec<&str> = name.split('.').collect();
-        match parts.as_slice() {
-            ["encoder", "conv", idx, field] => {
-                let idx: usize = idx.parse().unwrap_or(usize::MAX);
-                if idx.is_multiple_of(3) && *field == "weight" {
-                    if let Some(c) = self.enc_conv.get_mut(idx / 3) {
-                        set(c.weight.value.as_slice_mut().expect("contiguous"));
-                    }
-                } else if idx % 3 == 1
-                    && let Some(bn) = self.enc_bn.get_mut(idx / 3)
-                {
-                    bn_set(bn, field, &mut set);
-                }
-            }
-            ["encoder", "fc", "weight"] => {
-                set(self.enc_fc.weight.value.as_slice_mut().expect("contiguous"));
-            }
-            ["encoder", "fc", "bias"] => {
-                if let Some(b) = self.enc_fc.bias.as_mut() {
-                    set(b.value.as_slice_mut().expect("contiguous"));
-                }
-            }
-            ["decoder", "fc", "weight"] => {
-                set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous"));
-            }
-            ["decoder", "bn0", field] => bn_set(&mut self.dec_bn0, field, &mut set),
-            ["decoder", "deconv", idx, field] => {
-                let idx: usize = idx.parse().unwrap_or(usize::MAX);
-                if idx.is_multiple_of(3) {
-                    if let Some(c) = self.dec_conv.get_mut(idx / 3) {
-                        match *field {
-                            "weight" => set(c.weight.value.as_slice_mut().expect("contiguous")),
-                            "bias" => {
-                                if let Some(b) = c.bias.as_mut() {
-                                    set(b.value.as_slice_mut().expect("contiguous"));
-                                }
-                            }
-                            _ => {}
-                        }
-                    }
-                } else if idx % 3 == 1
-                    && let Some(bn) = self.dec_bn.get_mut(idx / 3)
-                {
-                    bn_set(bn, field, &mut set);
-                }
-            }
-            _ => {}
-        }
-        done
-    }
-
-    /// Sets `num_batches_tracked` of the BatchNorm layer with state-dict prefix `prefix`.
-    pub fn set_batch_counter(&mut self, prefix: &str, value: i64) {
-        let bns = self
-            .enc_bn
-            .iter_mut()
-            .enumerate()
-            .map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn));
-        let dec = self
-            .dec_bn
-            .iter_mut()
-            .enumerate()
-            .map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn));
-        for (name, bn) in bns
-            .chain(std::iter::once((
-                "decoder.bn0".to_string(),
-                &mut self.dec_bn0,
-            )))
-            .chain(dec)
-        {
-            if name == prefix {
-                bn.batches_tracked = value;
-            }
-        }
+        let keypoints = self.keypoints.as_ref().map_or(0, |kp| {
+            kp.conv.inputs * kp.conv.outputs * kp.softmax.side * kp.softmax.side
+        });
+        enc + dec + keypoints + 2 * self.enc_fc.inputs * self.enc_fc.outputs
     }
 
     fn buffers(&mut self, batch: usize) -> &mut Buffers {
@@ -474,8 +311,15 @@ impl Autoencoder {
                 .map(|c| Level::new(c.cout, batch * (c.h / 2) * (c.w / 2)))
                 .collect();
             let bottom_hw = self.config.bottom_size().pow(2);
-            let c0 = self.dec_bn0.channels;
-            let mut dec = vec![Level::new(c0, batch * bottom_hw)];
+            let first = &self.dec_conv[0];
+            let mut dec = vec![Level::new(first.cin, batch * first.h * first.w)];
+            let k = self.keypoints.as_ref().map_or(0, |kp| kp.conv.outputs);
+            let logits = Level::new(k, batch * bottom_hw);
+            let xin_channels = if self.keypoints.is_some() {
+                IMAGE_CHANNELS
+            } else {
+                0
+            };
             for conv in &self.dec_conv[..self.dec_conv.len() - 1] {
                 dec.push(Level::new(conv.cout, batch * 4 * conv.h * conv.w));
             }
@@ -493,6 +337,7 @@ impl Autoencoder {
             self.buffers = Some(Buffers {
                 batch,
                 x,
+                xin: Array2::zeros((xin_channels, pixels)),
                 enc,
                 feat: Array2::zeros((self.enc_fc.inputs, batch)),
                 dfeat: Array2::zeros((self.enc_fc.inputs, batch)),
@@ -500,6 +345,7 @@ impl Autoencoder {
                 dcode: Array2::zeros((self.config.latent, batch)),
                 h: Array2::zeros((self.dec_fc.outputs, batch)),
                 dh: Array2::zeros((self.dec_fc.outputs, batch)),
+                logits,
                 dec,
                 y: Array2::zeros((IMAGE_CHANNELS, pixels)),
                 dy: Array2::zeros((IMAGE_CHANNELS, pixels)),
@@ -533,6 +379,24 @@ impl Autoencoder {
                 }
             }
         }
+        if let Some(kp) = &self.keypoints {
+            let hw = h * w;
+            for ch in 0..c {
+                let x = buf.x.row(ch);
+                let x = x.to_slice().expect("invariant: rows are contiguous");
+                let bg = kp.input_background.row(ch);
+                let bg = bg.to_slice().expect("invariant: rows are contiguous");
+                let mut xin = buf.xin.row_mut(ch);
+                let xin = xin.as_slice_mut().expect("invariant: rows are contiguous");
+                xin.par_chunks_mut(hw)
+                    .zip(x.par_chunks(hw))
+                    .for_each(|(d, s)| {
+                        for ((d, &s), &b) in d.iter_mut().zip(s).zip(bg) {
+                            *d = s - b;
+                        }
+                    });
+            }
+        }
         if let Some(lw) = &self.weighting {
             let hw = h * w;
             let bg = lw
@@ -558,7 +422,7 @@ impl Autoencoder {
     /// Every BatchNorm layer, encoder first.
     fn batch_norms_mut(&mut self) -> Vec<&mut BnLeaky> {
         let mut out: Vec<&mut BnLeaky> = self.enc_bn.iter_mut().collect();
-        out.push(&mut self.dec_bn0);
+        out.extend(self.dec_bn0.as_mut());
         out.extend(self.dec_bn.iter_mut());
         out
     }
@@ -605,6 +469,45 @@ impl Autoencoder {
         }
     }
 
+    /// Whether the network has the keypoint bottleneck.
+    #[must_use]
+    pub fn has_keypoints(&self) -> bool {
+        self.keypoints.is_some()
+    }
+
+    /// Gives the keypoint network the empty scene `background` (`[3, size, size]` in [0, 1], e.g. the
+    /// per-pixel median of training frames): it is subtracted from every input, and the decoder's learned
+    /// background starts at the logits that make it, so training begins by painting the robot instead of
+    /// first learning the floor. No effect on the dense network.
+    ///
+    /// # Panics
+    /// When the shape is not `[3, image_size, image_size]`.
+    pub fn init_background(&mut self, background: &ndarray::Array3<f32>) {
+        let s = self.config.image_size;
+        assert_eq!(background.dim(), (IMAGE_CHANNELS, s, s), "background shape");
+        if let Some(kp) = self.keypoints.as_mut() {
+            for ((dst, input), &v) in kp
+                .background
+                .value
+                .iter_mut()
+                .zip(kp.input_background.iter_mut())
+                .zip(background.iter())
+            {
+                *input = v;
+                let v = v.clamp(0.01, 0.99);
+                *dst = (v / (1.0 - v)).ln();
+            }
+        }
+    }
+
+    /// The keypoint positions of the last forward pass, `[2K, B]` (rows 0..K are x, K..2K are y, in [−1, 1]
+    /// over the keypoint grid), or `None` for the dense network.
+    #[must_use]
+    pub fn last_keypoints(&self) -> Option<ArrayView2<'_, f32>> {
+        self.keypoints.as_ref()?;
+        Some(self.buffers.as_ref()?.feat.view())
+    }
+
     /// Sets (or clears) the foreground weighting of the training loss.
     ///
     /// # Panics
@@ -635,29 +538,45 @@ impl Autoencoder {
             .batch;
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: input loaded");
+        let x_enc = if self.keypoints.is_some() {
+            buf.xin.view()
+        } else {
+            buf.x.view()
+        };
         for i in 0..self.enc_conv.len() {
             let (prev, rest) = buf.enc.split_at_mut(i);
-            let input = prev.last().map_or(buf.x.view(), |l| l.a.view());
+            let input = prev.last().map_or(x_enc, |l| l.a.view());
             let level = &mut rest[0];
             self.enc_conv[i].forward(input, batch, level.z.view_mut());
-            if train {
-                self.enc_bn[i].forward_train(level.z.view_mut(), level.a.view_mut());
-            } else {
-                self.enc_bn[i].forward_eval(level.z.view(), level.a.view_mut());
+            match self.enc_bn.get_mut(i) {
+                Some(bn) if train => bn.forward_train(level.z.view_mut(), level.a.view_mut()),
+                Some(bn) => bn.forward_eval(level.z.view(), level.a.view_mut()),
+                None => leaky_forward(level.z.view(), level.a.view_mut()),
             }
         }
         let top = buf.enc.last().expect("invariant: at least one layer");
-        to_features(&top.a.view(), bottom_hw, buf.feat.view_mut());
+        if let Some(kp) = self.keypoints.as_mut() {
+            kp.conv.forward(top.a.view(), buf.logits.z.view_mut());
+            let t = kp.log_temperature.value[[0, 0]].exp();
+            buf.logits.z.par_mapv_inplace(|v| v * t);
+            kp.softmax.forward(buf.logits.z.view(), buf.feat.view_mut());
+        } else {
+            to_features(&top.a.view(), bottom_hw, buf.feat.view_mut());
+        }
         self.enc_fc.forward(buf.feat.view(), buf.code.view_mut());
         self.dec_fc.forward(buf.code.view(), buf.h.view_mut());
-        from_features(&buf.h.view(), bottom_hw, buf.dec[0].z.view_mut());
         let level = &mut buf.dec[0];
-        if train {
-            self.dec_bn0
-                .forward_train(level.z.view_mut(), level.a.view_mut());
-        } else {
-            self.dec_bn0
-                .forward_eval(level.z.view(), level.a.view_mut());
+        match (self.keypoints.as_ref(), self.dec_bn0.as_mut()) {
+            (Some(kp), _) => kp.maps.forward(buf.h.view(), level.a.view_mut()),
+            (None, Some(bn0)) => {
+                from_features(&buf.h.view(), bottom_hw, level.z.view_mut());
+                if train {
+                    bn0.forward_train(level.z.view_mut(), level.a.view_mut());
+                } else {
+                    bn0.forward_eval(level.z.view(), level.a.view_mut());
+                }
+            }
+            (None, None) => unreachable!("invariant: the dense bottleneck has its BatchNorm"),
         }
         let last = self.dec_conv.len() - 1;
         for j in 0..last {
@@ -671,6 +590,16 @@ impl Autoencoder {
             }
         }
         self.dec_conv[last].forward(buf.dec[last].a.view(), batch, buf.y.view_mut());
+        if let Some(kp) = &self.keypoints {
+            let hw = self.config.image_size.pow(2);
+            for (mut row, bg) in buf.y.outer_iter_mut().zip(kp.background.value.outer_iter()) {
+                let row = row.as_slice_mut().expect("invariant: contiguous");
+                let bg = bg.to_slice().expect("invariant: contiguous");
+                row.par_chunks_mut(hw).for_each(|sample| {
+                    sample.iter_mut().zip(bg).for_each(|(v, b)| *v += b);
+                });
+            }
+        }
         let ys = buf.y.as_slice_mut().expect("invariant: contiguous");
         ys.par_chunks_mut(CHUNK)
             .for_each(|c| c.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())));
@@ -728,6 +657,17 @@ impl Autoencoder {
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
         let last = self.dec_conv.len() - 1;
+        if let Some(kp) = self.keypoints.as_mut() {
+            let hw = self.config.image_size.pow(2);
+            for (dy, mut grad) in buf.dy.outer_iter().zip(kp.background.grad.outer_iter_mut()) {
+                let dy = dy.to_slice().expect("invariant: contiguous");
+                let grad = grad.as_slice_mut().expect("invariant: contiguous");
+                grad.fill(0.0);
+                for sample in dy.chunks(hw) {
+                    grad.iter_mut().zip(sample).for_each(|(g, d)| *g += d);
+                }
+            }
+        }
         {
             let level = &mut buf.dec[last];
             self.dec_conv[last].backward(level.a.view(), buf.dy.view(), batch, level.g.view_mut());
@@ -744,9 +684,19 @@ impl Autoencoder {
             );
         }
         let level = &mut buf.dec[0];
-        self.dec_bn0
-            .backward(level.z.view(), level.a.view(), level.g.view_mut());
-        to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
+        match (self.keypoints.as_ref(), self.dec_bn0.as_mut()) {
+            (Some(kp), _) => kp.maps.backward(
+                buf.h.view(),
+                level.a.view(),
+                level.g.view(),
+                buf.dh.view_mut(),
+            ),
+            (None, Some(bn0)) => {
+                bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
+                to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
+            }
+            (None, None) => unreachable!("invariant: the dense bottleneck has its BatchNorm"),
+        }
         self.dec_fc
             .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
         self.enc_fc.backward(
@@ -755,11 +705,51 @@ impl Autoencoder {
             Some(buf.dfeat.view_mut()),
         );
         let top = buf.enc.last_mut().expect("invariant: at least one layer");
-        from_features(&buf.dfeat.view(), bottom_hw, top.g.view_mut());
+        if let Some(kp) = self.keypoints.as_mut() {
+            kp.softmax
+                .backward(buf.feat.view(), buf.dfeat.view(), buf.logits.g.view_mut());
+            // The logits are t·(W a + b) with t = e^τ: ∂L/∂τ = t·Σ g·(W a + b) = Σ g·logit, and the layer
+            // sees t·g.
+            let t = kp.log_temperature.value[[0, 0]].exp();
+            let dt: f64 = buf
+                .logits
+                .g
+                .as_slice()
+                .expect("invariant: contiguous")
+                .par_chunks(CHUNK)
+                .zip(
+                    buf.logits
+                        .z
+                        .as_slice()
+                        .expect("invariant: contiguous")
+                        .par_chunks(CHUNK),
+                )
+                .map(|(g, z)| {
+                    g.iter()
+                        .zip(z)
+                        .map(|(&g, &z)| f64::from(g * z))
+                        .sum::<f64>()
+                })
+                .sum();
+            kp.log_temperature.grad[[0, 0]] = dt as f32;
+            buf.logits.g.par_mapv_inplace(|v| v * t);
+            kp.conv
+                .backward(top.a.view(), buf.logits.g.view(), Some(top.g.view_mut()));
+        } else {
+            from_features(&buf.dfeat.view(), bottom_hw, top.g.view_mut());
+        }
+        let x_enc = if self.keypoints.is_some() {
+            buf.xin.view()
+        } else {
+            buf.x.view()
+        };
         for i in (0..self.enc_conv.len()).rev() {
             let (prev, rest) = buf.enc.split_at_mut(i);
             let level = &mut rest[0];
-            self.enc_bn[i].backward(level.z.view(), level.a.view(), level.g.view_mut());
+            match self.enc_bn.get_mut(i) {
+                Some(bn) => bn.backward(level.z.view(), level.a.view(), level.g.view_mut()),
+                None => leaky_backward(level.a.view(), level.g.view_mut()),
+            }
             match prev.last_mut() {
                 Some(p) => self.enc_conv[i].backward(
                     p.a.view(),
@@ -767,7 +757,7 @@ impl Autoencoder {
                     batch,
                     Some(p.g.view_mut()),
                 ),
-                None => self.enc_conv[i].backward(buf.x.view(), level.g.view(), batch, None),
+                None => self.enc_conv[i].backward(x_enc, level.g.view(), batch, None),
             }
         }
     }

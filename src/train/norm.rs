@@ -226,6 +226,23 @@ impl BnLeaky {
     }
 }
 
+/// `LeakyReLU(0.2)` alone (layers without normalisation): `a = leaky(z)`.
+pub fn leaky_forward(z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
+    Zip::from(&mut a)
+        .and(&z)
+        .par_for_each(|av, &zv| *av = leaky(zv));
+}
+
+/// Backward of [`leaky_forward`]: `g` holds ∂L/∂a on entry and ∂L/∂z on return (the slope is read off the
+/// sign of the output `a`).
+pub fn leaky_backward(a: ArrayView2<'_, f32>, mut g: ArrayViewMut2<'_, f32>) {
+    Zip::from(&mut g).and(&a).par_for_each(|gv, &av| {
+        if av <= 0.0 {
+            *gv *= LEAKY_SLOPE;
+        }
+    });
+}
+
 /// Allocates a `channels × n` activation buffer.
 #[must_use]
 pub fn buffer(channels: usize, n: usize) -> Array2<f32> {

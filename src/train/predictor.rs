@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
+use super::linalg::{LinearFit, ridge};
 use super::linear::Linear;
 
 /// How the predictor is built and trained.
@@ -63,10 +64,17 @@ impl Scaler {
     }
 }
 
-/// An MLP from a window of codes to the head x, y (metres) k frames ahead.
+/// Ridge penalty of the predictor's linear part (relative to the mean variance of its inputs).
+pub const LINEAR_RIDGE: f64 = 1e-4;
+
+/// A window of codes to the head x, y (metres) k frames ahead: a ridge-regression map plus an MLP fitted to
+/// what the linear map leaves. The linear part alone already reads position and velocity off a code that is
+/// linear in them; the MLP adds what is not linear (turns, the walls).
 #[derive(Debug, Clone)]
 pub struct Predictor {
     pub config: PredictorConfig,
+    /// Standardised window → standardised target.
+    linear: LinearFit,
     layers: Vec<Linear>,
     codes: Scaler,
     target: Scaler,
@@ -111,11 +119,18 @@ impl Predictor {
             .map(|d| Linear::new(d[0], d[1], true, &mut rng))
             .collect();
         let target_rows = head_xy.select(Axis(0), &idx.iter().map(|t| t + k).collect::<Vec<_>>());
+        let (code_scaler, target) = (Scaler::fit(codes), Scaler::fit(&target_rows.view()));
+        let inputs = window_input(codes, &code_scaler, idx, config.window).mapv(f64::from);
+        let targets = Array2::from_shape_fn((idx.len(), 2), |(b, c)| {
+            f64::from((target_rows[[b, c]] - target.mean[c]) / target.std[c])
+        });
+        let linear = ridge(&inputs.t(), &targets.view(), LINEAR_RIDGE);
         let mut p = Predictor {
             config: config.clone(),
+            linear,
             layers,
-            codes: Scaler::fit(codes),
-            target: Scaler::fit(&target_rows.view()),
+            codes: code_scaler,
+            target,
         };
         let mut adam = Adam::new(AdamConfig {
             lr: config.lr,
@@ -131,15 +146,25 @@ impl Predictor {
             let batch = &order[pos..(pos + config.batch_size).min(order.len())];
             pos += config.batch_size;
             let x = window_input(codes, &p.codes, batch, config.window);
+            let lin = p.linear_part(&x);
             let mut y = Array2::zeros((2, batch.len()));
             for (b, &t) in batch.iter().enumerate() {
                 for c in 0..2 {
-                    y[[c, b]] = (head_xy[[t + k, c]] - p.target.mean[c]) / p.target.std[c];
+                    y[[c, b]] =
+                        (head_xy[[t + k, c]] - p.target.mean[c]) / p.target.std[c] - lin[[c, b]];
                 }
             }
             p.train_step(&x, &y, &mut adam);
         }
         p
+    }
+
+    /// The linear part's standardised prediction for window inputs `x` (`[inputs, B]`): `[2, B]`.
+    fn linear_part(&self, x: &Array2<f32>) -> Array2<f32> {
+        self.linear
+            .predict(&x.t().mapv(f64::from).view())
+            .t()
+            .mapv(|v| v as f32)
     }
 
     fn forward(&self, x: &Array2<f32>) -> Vec<Array2<f32>> {
@@ -188,7 +213,7 @@ impl Predictor {
             .zip(out.axis_chunks_iter_mut(Axis(0), 1024))
         {
             let x = window_input(codes, &self.codes, chunk, self.config.window);
-            let y = self.forward(&x).pop().expect("invariant: layers");
+            let y = self.forward(&x).pop().expect("invariant: layers") + self.linear_part(&x);
             for (b, mut row) in rows.outer_iter_mut().enumerate() {
                 for c in 0..2 {
                     row[c] = y[[c, b]] * self.target.std[c] + self.target.mean[c];

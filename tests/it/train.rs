@@ -352,3 +352,62 @@ fn train_writes_a_report_that_matches_recomputation() {
     assert_eq!(report2["epochs"], report["epochs"]);
     assert_eq!(report2["reconstruction_mse"], report["reconstruction_mse"]);
 }
+
+#[test]
+fn keypoint_bottleneck_finds_the_moving_disc() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (data, out) = (dir.path().join("ds"), dir.path().join("model"));
+    make_dataset(&data);
+    let output = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
+        .args(["-q", "train"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
+        .args([
+            "--bottleneck",
+            "keypoints",
+            "--epochs",
+            "6",
+            "--image-size",
+            "64",
+            "--batch-size",
+            "16",
+            "--horizons",
+            "3",
+            "--jobs",
+            "2",
+        ])
+        .output()
+        .expect("run snakefarm");
+    assert!(
+        output.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json"))
+            .expect("json");
+    assert!(report["fit"]["model"]["keypoints"]["count"].as_u64() == Some(12));
+    // The code is linear in image positions: a linear probe reads the disc's position off it on the
+    // validation episodes (the dense network gets nowhere near this in a few epochs).
+    let r2 = report["probe"]["head_position_r2"].as_f64().expect("r2");
+    assert!(r2 > 0.9, "head-position probe R² {r2}");
+    let bytes = fs_err::read(out.join("model.safetensors")).expect("weights");
+    let tensors = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
+    for (name, shape) in [
+        ("encoder.conv.0.weight", vec![16, 3, 4, 4]),
+        ("encoder.input_background", vec![3, 64, 64]),
+        ("encoder.keypoints.weight", vec![12, 16, 1, 1]),
+        ("encoder.keypoints.log_temperature", vec![1]),
+        ("encoder.fc.weight", vec![25, 24]),
+        ("decoder.fc.weight", vec![24, 25]),
+        ("decoder.deconv.0.weight", vec![12, 32, 4, 4]),
+        ("decoder.background", vec![3, 64, 64]),
+    ] {
+        assert_eq!(
+            tensors.tensor(name).expect(name).shape(),
+            shape.as_slice(),
+            "{name}"
+        );
+    }
+}

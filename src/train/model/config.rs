@@ -1,0 +1,172 @@
+//! train: the autoencoder's shape — input size, encoder widths, code size, and the dense or keypoint
+//! bottleneck — with the presets of the PyTorch peer and its validation.
+
+use serde::{Deserialize, Serialize};
+
+/// Colour channels of the input.
+pub const IMAGE_CHANNELS: usize = 3;
+
+/// Keypoints of [`ModelConfig::keypoint`]: 12 positions (24 coordinates) under a code of 25.
+pub const KEYPOINTS: usize = 12;
+/// Blob width of [`ModelConfig::keypoint`]: 0.05 of the half side, 1.6 px at 64².
+pub const KEYPOINT_SIGMA: f32 = 0.05;
+/// Initial logit scale of [`ModelConfig::keypoint`].
+pub const KEYPOINT_TEMPERATURE: f32 = 10.0;
+/// Decoder depth of [`ModelConfig::keypoint`].
+pub const KEYPOINT_DECODER_LAYERS: usize = 2;
+/// Width of the keypoint decoder's hidden layers.
+pub const KEYPOINT_DECODER_WIDTH: usize = 32;
+
+/// The keypoint bottleneck: a 1×1 convolution to `count` maps on the encoder's last grid, a spatial softmax
+/// that turns each map into the expected position of what it responds to (Levine, Finn et al. 2016), a linear
+/// layer from those `2·count` coordinates to the code, and, in the decoder, a linear layer back to `count`
+/// positions drawn as Gaussian blobs that the transposed convolutions paint from, over a learned background
+/// image (Jakab et al. 2018). The code is then a linear function of image positions — the property a linear
+/// probe of the robot's pose measures — where the dense bottleneck has to learn position through a fully
+/// connected layer from features that convolutions made translation-equivariant.
+///
+/// The encoder sees the frame minus the static background (the per-pixel median of training frames; the
+/// camera is fixed) through bias-free convolutions without normalisation, so the empty floor gives exactly zero
+/// features everywhere — the spatial softmax can only be drawn to the robot, not to the walls or to the border
+/// effects of zero padding — and the softmax's logits are scaled by a learned temperature.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeypointConfig {
+    pub count: usize,
+    /// Standard deviation of the decoder's blobs in grid coordinates (the grid spans [−1, 1]).
+    pub sigma: f32,
+    /// Initial scale of the keypoint logits (learned).
+    pub temperature: f32,
+    /// Transposed convolutions of the decoder; its blobs are drawn on a grid of `image_size / 2^layers`.
+    pub decoder_layers: usize,
+}
+
+/// The network's shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Input side in pixels (square images).
+    pub image_size: usize,
+    /// Encoder widths, one stride-2 layer each; the decoder mirrors them.
+    pub widths: Vec<usize>,
+    /// Size of the code (the paper's N = 25).
+    pub latent: usize,
+    /// Two constant input planes with each pixel's x and y in [−1, 1] next to the colour channels
+    /// ("CoordConv", Liu et al. 2018): convolutions are translation-equivariant, and these planes let the
+    /// encoder turn *where* the robot is into code values that vary linearly with its position.
+    #[serde(default)]
+    pub coord_channels: bool,
+    /// The keypoint bottleneck instead of the paper's dense one.
+    #[serde(default)]
+    pub keypoints: Option<KeypointConfig>,
+}
+
+/// A model shape that cannot be built.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ModelConfigError {
+    #[error(
+        "{layers} stride-2 layers do not fit a {size}×{size} input: the size must be a multiple of 2^{layers}"
+    )]
+    SizeNotDivisible { size: usize, layers: usize },
+    #[error(
+        "the model needs at least one layer, every width ≥ 1, a code of at least 1 value and, with keypoints, \
+         at least one keypoint and a blob width > 0"
+    )]
+    Empty,
+}
+
+impl ModelConfig {
+    /// The default 128² network of the PyTorch peer: widths 16-32-32-64-64-128-128, 1,042,012 parameters.
+    #[must_use]
+    pub fn paper(latent: usize) -> Self {
+        ModelConfig {
+            image_size: 128,
+            widths: vec![16, 32, 32, 64, 64, 128, 128],
+            latent,
+            coord_channels: false,
+            keypoints: None,
+        }
+    }
+
+    /// The peer's `--small`: 64² input, widths 16-32-32-64-64-128 (the default net without its first layer).
+    #[must_use]
+    pub fn small(latent: usize) -> Self {
+        ModelConfig {
+            image_size: 64,
+            widths: vec![16, 32, 32, 64, 64, 128],
+            latent,
+            coord_channels: false,
+            keypoints: None,
+        }
+    }
+
+    /// The keypoint network: one stride-2 layer of 16 feature maps (the softmax runs on a grid of half the
+    /// input side), [`KEYPOINTS`] keypoints, a decoder of [`KEYPOINT_DECODER_LAYERS`] transposed convolutions.
+    #[must_use]
+    pub fn keypoint(image_size: usize, latent: usize) -> Self {
+        ModelConfig {
+            image_size,
+            widths: vec![16],
+            latent,
+            coord_channels: false,
+            keypoints: Some(KeypointConfig {
+                count: KEYPOINTS,
+                sigma: KEYPOINT_SIGMA,
+                temperature: KEYPOINT_TEMPERATURE,
+                decoder_layers: KEYPOINT_DECODER_LAYERS,
+            }),
+        }
+    }
+
+    /// The network for `image_size` 128 (paper) or 64 (small); other sizes keep 7 layers' worth of halving.
+    #[must_use]
+    pub fn for_image_size(image_size: usize, latent: usize) -> Self {
+        if image_size == 64 {
+            Self::small(latent)
+        } else {
+            ModelConfig {
+                image_size,
+                ..Self::paper(latent)
+            }
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ModelConfigError> {
+        if self.widths.is_empty()
+            || self.widths.contains(&0)
+            || self.latent == 0
+            || self.image_size == 0
+            || self.keypoints.as_ref().is_some_and(|k| {
+                k.count == 0
+                    || k.sigma.is_nan()
+                    || k.sigma <= 0.0
+                    || k.temperature.is_nan()
+                    || k.temperature <= 0.0
+                    || k.decoder_layers == 0
+            })
+        {
+            return Err(ModelConfigError::Empty);
+        }
+        let layers = self
+            .widths
+            .len()
+            .max(self.keypoints.as_ref().map_or(0, |k| k.decoder_layers));
+        if layers >= usize::BITS as usize || !self.image_size.is_multiple_of(1 << layers) {
+            return Err(ModelConfigError::SizeNotDivisible {
+                size: self.image_size,
+                layers,
+            });
+        }
+        Ok(())
+    }
+
+    /// Channels the encoder sees: the three colours, plus the coordinate planes when asked.
+    #[must_use]
+    pub fn input_channels(&self) -> usize {
+        IMAGE_CHANNELS + if self.coord_channels { 2 } else { 0 }
+    }
+
+    /// Side of the innermost grid of the encoder.
+    #[must_use]
+    pub fn bottom_size(&self) -> usize {
+        self.image_size >> self.widths.len()
+    }
+}
