@@ -111,6 +111,16 @@ pub fn split_totals(
     (frames_per_split, episodes_per_split, frames)
 }
 
+/// The paths of the data files of one split.
+#[must_use]
+pub fn split_paths(root: &Path, files: &[DataFile], split: Split) -> Vec<PathBuf> {
+    files
+        .iter()
+        .filter(|f| f.split == split)
+        .map(|f| root.join(&f.path))
+        .collect()
+}
+
 /// Writes `episodes` (already in dataset order: train first) under `root/data/`.
 pub fn write_data(
     root: &Path,

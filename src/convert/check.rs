@@ -16,6 +16,7 @@ use super::config::Profile;
 use super::error::ConvertError;
 use super::meta::{Manifest, features_json, stats_json};
 use super::ondisk::{self, DatasetDir};
+use super::quantile::{FloatSketches, QUANTILES};
 use super::split::Split;
 use super::stats::{FeatureStats, push_frames};
 use super::worker::{IMAGE_STATS_EVERY, timestamp_s};
@@ -248,6 +249,8 @@ struct Scan {
     /// Per data file: rows, bytes, the splits of its episodes.
     files: Vec<(u64, u64, Vec<Split>)>,
     train_stats: FeatureStats,
+    /// The train rows' float summaries (for the quantiles).
+    train_quantiles: FloatSketches,
     stats_error: Option<(String, String)>,
 }
 
@@ -708,6 +711,7 @@ fn push_stats(
     {
         return;
     }
+    scan.train_quantiles.push_batch(batch, float_names);
     if let Err((row, e)) = push_frames(episode_stats, batch, float_names, IMAGE_STATS_EVERY)
         && scan.stats_error.is_none()
     {
@@ -1203,7 +1207,7 @@ fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
             return;
         }
     };
-    let want = stats_json(&scan.train_stats);
+    let want = stats_json(&scan.train_stats, &scan.train_quantiles);
     let layout = &ds.manifest.layout;
     let mut expected_shapes: Vec<(String, Vec<usize>)> =
         vec![(cols::IMAGE.to_owned(), vec![3, 1, 1])];
@@ -1218,7 +1222,11 @@ fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
             p.add(Rule::Stats, f, format!("no statistics of {name}"));
             continue;
         };
-        for key in ["min", "max", "mean", "std"] {
+        let quantile_keys = QUANTILES.iter().map(|q| q.1);
+        for key in ["min", "max", "mean", "std"]
+            .into_iter()
+            .chain(quantile_keys.clone())
+        {
             let s = got.get(key).map(shape).unwrap_or_default();
             if s != shp {
                 p.add(
@@ -1231,7 +1239,10 @@ fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
         let Some(w) = want.get(&name) else {
             continue;
         };
-        for key in ["min", "max", "mean", "std", "count"] {
+        for key in ["min", "max", "mean", "std", "count"]
+            .into_iter()
+            .chain(quantile_keys)
+        {
             let (g, w) = (got.get(key), w.get(key));
             if !matches!((g, w), (Some(g), Some(w)) if json_close(g, w)) {
                 p.add(

@@ -17,6 +17,7 @@ use super::assemble::{DataFile, PlacedEpisode};
 use super::config::Profile;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::join::JoinCounts;
+use super::quantile::FloatSketches;
 use super::split::Split;
 use super::stats::FeatureStats;
 use super::worker::Damage;
@@ -57,6 +58,7 @@ pub fn write_meta(
     episodes: &[PlacedEpisode],
     files: &[DataFile],
     train_stats: &FeatureStats,
+    train_quantiles: &FloatSketches,
     manifest: &Manifest,
 ) -> Result<(), ConvertError> {
     write_json(&root.join("manifest.json"), manifest)?;
@@ -69,7 +71,10 @@ pub fn write_meta(
         &meta.join("info.json"),
         &info_json(profile, fps, layout, episodes, files),
     )?;
-    write_json(&meta.join("stats.json"), &stats_json(train_stats))?;
+    write_json(
+        &meta.join("stats.json"),
+        &stats_json(train_stats, train_quantiles),
+    )?;
     let ext = if profile == Profile::Arrow {
         "arrow"
     } else {
@@ -265,12 +270,19 @@ fn info_json(
     })
 }
 
-/// `meta/stats.json` from the train split's accumulators.
+/// `meta/stats.json` from the train split's accumulators: moments, and quantiles from the image histograms and
+/// the float summaries.
 #[must_use]
-pub fn stats_json(stats: &FeatureStats) -> serde_json::Value {
+pub fn stats_json(stats: &FeatureStats, quantiles: &FloatSketches) -> serde_json::Value {
     let mut m = serde_json::Map::new();
     for (name, s) in &stats.0 {
-        m.insert(name.clone(), s.to_json(name == cols::IMAGE));
+        let image = name == cols::IMAGE;
+        let q = if image {
+            s.hist_quantiles()
+        } else {
+            quantiles.quantiles(name)
+        };
+        m.insert(name.clone(), s.to_json(image, q));
     }
     serde_json::Value::Object(m)
 }

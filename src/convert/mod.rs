@@ -13,6 +13,7 @@
 //! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
 //! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
+//! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
 //! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
 //! | [`check`] | every rule of DATASET.md |
@@ -32,6 +33,7 @@ pub mod meta;
 pub mod numeric;
 pub mod ondisk;
 pub mod profile;
+pub mod quantile;
 pub mod run;
 pub mod source;
 pub mod split;

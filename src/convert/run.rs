@@ -203,6 +203,14 @@ fn convert_into(
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
     }
+    let train_quantiles = super::quantile::sketch_files(
+        &super::assemble::split_paths(root, &files, Split::Train),
+        &layout
+            .float_columns()
+            .into_iter()
+            .map(|c| c.0)
+            .collect::<Vec<_>>(),
+    )?;
     let mut counts = JoinCounts::default();
     let mut no_state_by_topic: BTreeMap<String, u64> = BTreeMap::new();
     for o in &outputs {
@@ -239,6 +247,7 @@ fn convert_into(
         &placed,
         &files,
         &train_stats,
+        &train_quantiles,
         &manifest,
     )?;
     Ok(ConvertReport {

@@ -1,11 +1,14 @@
 //! Convert, statistics: per-feature min/max/mean/std/count accumulated per episode and merged over the train
-//! split only (`meta/stats.json`). Images: per channel in [0, 1], shape (3, 1, 1), from a sample of frames.
+//! split only (`meta/stats.json`). Images: per channel in [0, 1], shape (3, 1, 1), from a sample of frames,
+//! with an exact 256-bin histogram per channel for their quantiles (float quantiles: [`super::quantile`]).
 
 use std::collections::BTreeMap;
 
 use arrow::array::{Array as _, AsArray as _, FixedSizeListArray};
 use arrow::datatypes::Float32Type;
 use serde::{Deserialize, Serialize};
+
+use super::quantile::{QUANTILES, histogram_quantile};
 
 /// Frames of an episode whose image goes into the image statistics: every `k`-th, at most this many.
 pub const IMAGE_SAMPLES_PER_EPISODE: usize = 64;
@@ -18,6 +21,9 @@ pub struct VecStats {
     pub max: Vec<f64>,
     pub sum: Vec<f64>,
     pub sum_sq: Vec<f64>,
+    /// u8 features (images): 256 counts per element, of the raw values (before the scaling by 1/255).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hist: Vec<u64>,
 }
 
 impl VecStats {
@@ -60,6 +66,12 @@ impl VecStats {
             self.sum[d] += o.sum[d];
             self.sum_sq[d] += o.sum_sq[d];
         }
+        if self.hist.len() < o.hist.len() {
+            self.hist.resize(o.hist.len(), 0);
+        }
+        for (a, b) in self.hist.iter_mut().zip(&o.hist) {
+            *a += b;
+        }
         self.count += o.count;
     }
 
@@ -79,9 +91,32 @@ impl VecStats {
             .collect()
     }
 
-    /// The LeRobot `stats.json` entry; images nest each value as `[[v]]` (shape (3, 1, 1)).
+    /// The quantiles of a u8 feature from its histograms, scaled to [0, 1]; `None` without histograms.
     #[must_use]
-    pub fn to_json(&self, image: bool) -> serde_json::Value {
+    pub fn hist_quantiles(&self) -> Option<Vec<(&'static str, Vec<f64>)>> {
+        if self.hist.is_empty() {
+            return None;
+        }
+        QUANTILES
+            .iter()
+            .map(|&(q, k)| {
+                self.hist
+                    .chunks_exact(256)
+                    .map(|h| histogram_quantile(h, q, 255.0))
+                    .collect::<Option<Vec<f64>>>()
+                    .map(|v| (k, v))
+            })
+            .collect()
+    }
+
+    /// The LeRobot `stats.json` entry with `quantiles` (key, one value per element); images nest each value
+    /// as `[[v]]` (shape (3, 1, 1)).
+    #[must_use]
+    pub fn to_json(
+        &self,
+        image: bool,
+        quantiles: Option<Vec<(&'static str, Vec<f64>)>>,
+    ) -> serde_json::Value {
         let wrap = |v: Vec<f64>| -> serde_json::Value {
             if image {
                 serde_json::json!(v.iter().map(|x| vec![vec![*x]]).collect::<Vec<_>>())
@@ -89,13 +124,17 @@ impl VecStats {
                 serde_json::json!(v)
             }
         };
-        serde_json::json!({
+        let mut out = serde_json::json!({
             "min": wrap(self.min.clone()),
             "max": wrap(self.max.clone()),
             "mean": wrap(self.mean()),
             "std": wrap(self.std()),
             "count": [self.count],
-        })
+        });
+        for (k, v) in quantiles.unwrap_or_default() {
+            out[k] = wrap(v);
+        }
+        out
     }
 }
 
@@ -121,17 +160,27 @@ impl FeatureStats {
 
     /// Adds the pixels of one rgb8 image (values / 255) to `column`.
     pub fn push_rgb8(&mut self, column: &str, pixels: &[u8]) {
+        self.push_rgb8_histogram(column, &rgb8_histogram(pixels));
+    }
+
+    /// Adds one rgb8 image given by its [`rgb8_histogram`] to `column`.
+    pub fn push_rgb8_histogram(&mut self, column: &str, hist: &Rgb8Histogram) {
         let s = self.0.entry(column.to_owned()).or_default();
         s.ensure(3);
-        let m = rgb8_moments(pixels);
-        let n = (pixels.len() / 3) as u64;
+        if s.hist.is_empty() {
+            s.hist = vec![0; 3 * 256];
+        }
+        let m = Rgb8Moments::of(hist);
         for c in 0..3 {
             s.min[c] = s.min[c].min(f64::from(m.min[c]) / 255.0);
             s.max[c] = s.max[c].max(f64::from(m.max[c]) / 255.0);
             s.sum[c] += m.sum[c] as f64 / 255.0;
             s.sum_sq[c] += m.sum_sq[c] as f64 / (255.0 * 255.0);
         }
-        s.count += n;
+        for (a, &b) in s.hist.iter_mut().zip(hist.iter()) {
+            *a += u64::from(b);
+        }
+        s.count += hist[..256].iter().map(|&c| u64::from(c)).sum::<u64>();
     }
 
     pub fn merge(&mut self, o: &FeatureStats) {
@@ -139,6 +188,36 @@ impl FeatureStats {
             self.0.entry(k.clone()).or_default().merge(v);
         }
     }
+}
+
+/// Per-channel counts of each value of one rgb8 image: `[channel * 256 + value]`.
+pub type Rgb8Histogram = [u32; 3 * 256];
+
+/// The per-channel histogram of rgb8 pixels (an image has fewer than 2³² pixels). Two sets of tables for
+/// alternate pixels, so that runs of equal pixels (flat backgrounds) do not serialise on one counter.
+#[must_use]
+pub fn rgb8_histogram(pixels: &[u8]) -> Rgb8Histogram {
+    let mut a = [0u32; 3 * 256];
+    let mut b = [0u32; 3 * 256];
+    let pairs = pixels.chunks_exact(6);
+    let tail = pairs.remainder();
+    for p in pairs {
+        a[usize::from(p[0])] += 1;
+        a[256 + usize::from(p[1])] += 1;
+        a[512 + usize::from(p[2])] += 1;
+        b[usize::from(p[3])] += 1;
+        b[256 + usize::from(p[4])] += 1;
+        b[512 + usize::from(p[5])] += 1;
+    }
+    for p in tail.chunks_exact(3) {
+        for (c, &v) in p.iter().enumerate() {
+            a[c * 256 + usize::from(v)] += 1;
+        }
+    }
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+    a
 }
 
 /// Exact per-channel integer moments of rgb8 pixels.
@@ -150,58 +229,28 @@ struct Rgb8Moments {
     sum_sq: [u64; 3],
 }
 
-/// Per-channel moments, 16 pixels (48 lanes) at a time so that the compiler vectorises the lanes; the u32
-/// lane sums are folded into u64 before they can overflow (4096 blocks × 255² < 2³²).
-fn rgb8_moments(pixels: &[u8]) -> Rgb8Moments {
-    const LANES: usize = 48;
-    const FOLD_EVERY: usize = 4096;
-    let mut m = Rgb8Moments {
-        min: [255; 3],
-        max: [0; 3],
-        sum: [0; 3],
-        sum_sq: [0; 3],
-    };
-    let blocks = pixels.chunks_exact(LANES);
-    let tail = blocks.remainder();
-    let mut lane_min = [255u8; LANES];
-    let mut lane_max = [0u8; LANES];
-    let mut lane_sum = [0u32; LANES];
-    let mut lane_sq = [0u32; LANES];
-    let fold = |m: &mut Rgb8Moments, sum: &mut [u32; LANES], sq: &mut [u32; LANES]| {
-        for k in 0..LANES {
-            m.sum[k % 3] += u64::from(sum[k]);
-            m.sum_sq[k % 3] += u64::from(sq[k]);
+impl Rgb8Moments {
+    /// From the image's histogram (min/max 255/0 when it is empty).
+    fn of(hist: &Rgb8Histogram) -> Rgb8Moments {
+        let mut m = Rgb8Moments {
+            min: [255; 3],
+            max: [0; 3],
+            sum: [0; 3],
+            sum_sq: [0; 3],
+        };
+        for c in 0..3 {
+            for (v, &n) in hist[c * 256..(c + 1) * 256].iter().enumerate() {
+                if n > 0 {
+                    let v8 = v as u8;
+                    m.min[c] = m.min[c].min(v8);
+                    m.max[c] = m.max[c].max(v8);
+                    m.sum[c] += u64::from(n) * v as u64;
+                    m.sum_sq[c] += u64::from(n) * (v * v) as u64;
+                }
+            }
         }
-        *sum = [0; LANES];
-        *sq = [0; LANES];
-    };
-    for (i, block) in blocks.enumerate() {
-        for k in 0..LANES {
-            let v = block[k];
-            lane_min[k] = lane_min[k].min(v);
-            lane_max[k] = lane_max[k].max(v);
-            // Wrapping ops (never wrap: folded in time) keep the loop vectorisable with overflow checks on.
-            lane_sum[k] = lane_sum[k].wrapping_add(u32::from(v));
-            lane_sq[k] = lane_sq[k].wrapping_add(u32::from(v).wrapping_mul(u32::from(v)));
-        }
-        if (i + 1) % FOLD_EVERY == 0 {
-            fold(&mut m, &mut lane_sum, &mut lane_sq);
-        }
+        m
     }
-    fold(&mut m, &mut lane_sum, &mut lane_sq);
-    for k in 0..LANES {
-        m.min[k % 3] = m.min[k % 3].min(lane_min[k]);
-        m.max[k % 3] = m.max[k % 3].max(lane_max[k]);
-    }
-    for p in tail.chunks_exact(3) {
-        for (c, &v) in p.iter().enumerate() {
-            m.min[c] = m.min[c].min(v);
-            m.max[c] = m.max[c].max(v);
-            m.sum[c] += u64::from(v);
-            m.sum_sq[c] += u64::from(v) * u64::from(v);
-        }
-    }
-    m
 }
 
 /// Adds frame-table rows the way the converter does: every float vector column in `float_columns`, and the
@@ -282,27 +331,22 @@ mod tests {
 
     proptest::proptest! {
         #[test]
-        fn rgb8_moments_equal_the_plain_loop(pixels in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
+        fn histogram_moments_equal_the_plain_loop(pixels in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
             let pixels = &pixels[..pixels.len() / 3 * 3];
             let mut want = Rgb8Moments { min: [255; 3], max: [0; 3], sum: [0; 3], sum_sq: [0; 3] };
+            let mut hist = [0u32; 768];
             for p in pixels.chunks_exact(3) {
                 for (c, &v) in p.iter().enumerate() {
                     want.min[c] = want.min[c].min(v);
                     want.max[c] = want.max[c].max(v);
                     want.sum[c] += u64::from(v);
                     want.sum_sq[c] += u64::from(v) * u64::from(v);
+                    hist[c * 256 + usize::from(v)] += 1;
                 }
             }
-            proptest::prop_assert_eq!(rgb8_moments(pixels), want);
+            proptest::prop_assert_eq!(rgb8_histogram(pixels), hist);
+            proptest::prop_assert_eq!(Rgb8Moments::of(&hist), want);
         }
-    }
-
-    #[test]
-    fn rgb8_moments_fold_before_overflow() {
-        let pixels = vec![255u8; 48 * 5000];
-        let m = rgb8_moments(&pixels);
-        assert_eq!(m.sum, [255 * 16 * 5000; 3]);
-        assert_eq!(m.sum_sq, [255 * 255 * 16 * 5000; 3]);
     }
 
     #[test]
@@ -311,8 +355,12 @@ mod tests {
         f.push_rgb8("img", &[0, 255, 51, 255, 255, 51]);
         let s = &f.0["img"];
         assert_eq!(s.mean(), vec![0.5, 1.0, 0.2]);
-        let j = s.to_json(true);
+        let j = s.to_json(true, s.hist_quantiles());
         assert_eq!(j["mean"][2][0][0], 0.2);
         assert_eq!(j["count"][0], 2);
+        // Channel 0 holds [0, 255]: q50 at rank 0.5 → 0.5; q99 at rank 0.99.
+        assert_eq!(j["q50"][0][0][0], 0.5);
+        assert_eq!(j["q99"][0][0][0], 0.99);
+        assert_eq!(j["q10"][2][0][0], 0.2);
     }
 }

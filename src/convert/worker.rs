@@ -23,7 +23,7 @@ use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::ingest::{Msg, Streams, read_rows, wanted_topics};
 use super::join::{JoinConfig, JoinCounts, JoinedFrame};
 use super::profile::{Stage, Timer};
-use super::stats::FeatureStats;
+use super::stats::{FeatureStats, Rgb8Histogram, rgb8_histogram};
 use crate::schema::dataset::{self as cols, FrameLayout};
 
 /// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
@@ -446,8 +446,8 @@ impl Ctx<'_> {
         let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
         ep.stats.push_batch(&batch, &float_names);
         for e in &encoded {
-            if let Some(px) = &e.2 {
-                ep.stats.push_rgb8(cols::IMAGE, px);
+            if let Some(hist) = &e.2 {
+                ep.stats.push_rgb8_histogram(cols::IMAGE, hist);
             }
         }
         drop(batch_timer);
@@ -571,8 +571,8 @@ pub fn writer_properties(
         .build()
 }
 
-/// A frame's PNG bytes, (width, height) and, when sampled for the stats, its rgb8 pixels.
-type Encoded = (Vec<u8>, (u32, u32), Option<Vec<u8>>);
+/// A frame's PNG bytes, (width, height) and, when sampled for the stats, the histogram of its rgb8 pixels.
+type Encoded = (Vec<u8>, (u32, u32), Option<Box<Rgb8Histogram>>);
 
 /// The (width, height) of a PNG from its IHDR chunk (signature, length 13, `IHDR`, width, height), without
 /// decoding; `None` when the bytes do not start that way.
@@ -587,8 +587,8 @@ pub fn png_dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
     Some((be(&head[16..20]), be(&head[20..24])))
 }
 
-/// PNG bytes of a frame (PNG input is passed through, moved out of `img`), its (width, height), and its rgb8
-/// pixels when `want_pixels`.
+/// PNG bytes of a frame (PNG input is passed through, moved out of `img`), its (width, height), and the
+/// histogram of its rgb8 pixels when `want_pixels`.
 fn to_png(
     path: &Path,
     t: u64,
@@ -603,12 +603,12 @@ fn to_png(
     match img {
         ImageData::Png(bytes) => {
             let px = if want_pixels {
-                Some(
+                Some(Box::new(rgb8_histogram(
                     image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
                         .map_err(codec)?
                         .to_rgb8()
-                        .into_raw(),
-                )
+                        .as_raw(),
+                )))
             } else {
                 None
             };
@@ -626,7 +626,11 @@ fn to_png(
                 .to_rgb8();
             let dims = rgb.dimensions();
             let png = encode_png(path, t, rgb.as_raw(), dims.0, dims.1)?;
-            Ok((png, dims, want_pixels.then(|| rgb.into_raw())))
+            Ok((
+                png,
+                dims,
+                want_pixels.then(|| Box::new(rgb8_histogram(rgb.as_raw()))),
+            ))
         }
         ImageData::Rgb8 {
             width_px,
@@ -637,7 +641,7 @@ fn to_png(
             Ok((
                 png,
                 (*width_px, *height_px),
-                want_pixels.then(|| std::mem::take(pixels)),
+                want_pixels.then(|| Box::new(rgb8_histogram(pixels))),
             ))
         }
     }

@@ -415,6 +415,38 @@ const BREAKAGES: &[Breakage] = &[
         },
     },
     Breakage {
+        rule: "stats",
+        file: "meta/stats.json",
+        breaks: |root| {
+            edit_json(&root.join("meta/stats.json"), |v| {
+                let q = &mut v["observation.state"]["q50"][1];
+                *q = (q.as_f64().unwrap() + 1e-3).into();
+            });
+        },
+    },
+    Breakage {
+        rule: "stats",
+        file: "meta/stats.json",
+        breaks: |root| {
+            edit_json(&root.join("meta/stats.json"), |v| {
+                let q = &mut v["observation.image"]["q90"][2][0][0];
+                *q = (q.as_f64().unwrap() - 1.0 / 255.0).into();
+            });
+        },
+    },
+    Breakage {
+        rule: "stats",
+        file: "meta/stats.json",
+        breaks: |root| {
+            edit_json(&root.join("meta/stats.json"), |v| {
+                v["observation.head_pose"]
+                    .as_object_mut()
+                    .unwrap()
+                    .remove("q01");
+            });
+        },
+    },
+    Breakage {
         rule: "manifest",
         file: "manifest.json",
         breaks: |root| {

@@ -111,3 +111,36 @@ def test_peer_recording_is_cut_into_episodes_with_gaps(peer):
     assert counts["in_gap"] == 4 * 20
     assert (table["timestamp"] == (table["frame_index"] / 20).cast(pl.Float32)).all()
     assert table["episode_uid"].str.contains("-p000[0-4]$").all()
+
+
+@pytest.mark.parametrize("which", ["ours", "peer"])
+def test_stats_quantiles_are_numpys_on_the_train_split(which, request):
+    """q01..q99 in meta/stats.json (LeRobot v3.0 keys) equal numpy.quantile over the train split: every row of
+    each float column, and the pixels of the frames sampled for the image stats (frame_index % 50 == 0)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    root, _, _ = request.getfixturevalue(which)
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    _, files = data_files(root)
+    train = [pq.read_table(root / rel) for rel, split, _ in files if split == "train"]
+    keys = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+    floats = [name for name, s in stats.items() if name != "observation.image"]
+    assert "observation.state" in floats
+    for name in floats:
+        values = np.concatenate([np.array(t.column(name).to_pylist(), dtype=np.float32) for t in train])
+        for key, q in keys.items():
+            want = np.quantile(values.astype(np.float64), q, axis=0)
+            np.testing.assert_allclose(stats[name][key], want, rtol=1e-9, atol=1e-12, err_msg=f"{name}.{key}")
+    pixels = []
+    for t in train:
+        for frame, img in zip(t.column("frame_index").to_pylist(), t.column("observation.image").to_pylist()):
+            if frame % 50 == 0:
+                pixels.append(np.asarray(Image.open(io.BytesIO(img["bytes"])).convert("RGB")).reshape(-1, 3))
+    pixels = np.concatenate(pixels).astype(np.float64) / 255.0
+    assert stats["observation.image"]["count"] == [len(pixels)]
+    for key, q in keys.items():
+        want = np.quantile(pixels, q, axis=0).reshape(3, 1, 1)
+        np.testing.assert_allclose(stats["observation.image"][key], want, rtol=1e-9, atol=1e-12, err_msg=key)

@@ -1,0 +1,486 @@
+//! Convert, quantiles: the train split's frames (float vector columns; the sampled images' u8 pixels) →
+//! `q01 q10 q50 q90 q99` of `meta/stats.json` (LeRobot v3.0 keys, same shapes as `mean`).
+//!
+//! Every summary here is bounded in memory and mergeable, and its result depends only on the multiset of
+//! values it saw — never on their order, on `--jobs` or on how the work was split — so `convert`, `merge` and
+//! `check` reach the same numbers by different paths:
+//! - u8 pixels: a 256-bin histogram per channel (exact).
+//! - float columns: per element, a sparse histogram over the order-preserving bit pattern of each `f32`. It is
+//!   exact (one bucket per distinct value) until it holds more than [`MAX_BUCKETS`] buckets; then low bits are
+//!   dropped from every key, one bit at a time, to the finest width that fits. Dropping bits commutes with
+//!   adding counts, so the width reached is the finest that fits the whole multiset, whatever the merge tree.
+//!
+//! The quantile of a summary is numpy's default (`linear`): rank `h = (n − 1) q`, interpolated between the
+//! values at ranks `⌊h⌋` and `⌊h⌋ + 1`; a coarsened bucket stands for the midpoint of its range clamped to
+//! the element's exact min and max (which ranks 0 and n − 1 give as they are). NaN values are left out (as `numpy.nanquantile` does).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use arrow::array::AsArray as _;
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rayon::prelude::*;
+
+use super::error::{ConvertError, arrow_err, io_err, pq_err};
+
+/// The quantiles LeRobot writes, with their `stats.json` keys.
+pub const QUANTILES: [(f64, &str); 5] = [
+    (0.01, "q01"),
+    (0.10, "q10"),
+    (0.50, "q50"),
+    (0.90, "q90"),
+    (0.99, "q99"),
+];
+
+/// Buckets a float summary may hold before it coarsens (≈ 128 KiB per element).
+pub const MAX_BUCKETS: usize = 1 << 13;
+
+/// The `f32`'s bits mapped so that unsigned order is numeric order (negative values flipped).
+fn key(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b & 0x8000_0000 == 0 {
+        b | 0x8000_0000
+    } else {
+        !b
+    }
+}
+
+/// The inverse of [`key`].
+fn from_key(k: u32) -> f32 {
+    f32::from_bits(if k & 0x8000_0000 == 0 {
+        !k
+    } else {
+        k & 0x7fff_ffff
+    })
+}
+
+/// The quantile `q` of `n` sorted values given by `at(rank)` (numpy's `linear` method).
+fn linear_quantile(n: u64, q: f64, at: impl Fn(u64) -> f64) -> f64 {
+    let h = (n - 1) as f64 * q;
+    let lo = h.floor() as u64;
+    let frac = h - lo as f64;
+    let a = at(lo);
+    if frac == 0.0 || lo + 1 >= n {
+        return a;
+    }
+    a + (at(lo + 1) - a) * frac
+}
+
+/// A bounded, mergeable summary of the `f32` values of one element of a feature.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FloatSketch {
+    /// Low key bits dropped from every bucket.
+    level: u32,
+    /// (key >> level, count), sorted by key, counts > 0.
+    buckets: Vec<(u32, u64)>,
+    /// Exact keys of the smallest and largest value seen.
+    min_key: u32,
+    max_key: u32,
+}
+
+impl FloatSketch {
+    /// Values summarised (NaN excluded).
+    #[must_use]
+    pub fn count(&self) -> u64 {
+        self.buckets.iter().map(|b| b.1).sum()
+    }
+
+    /// Adds values (NaN values are skipped).
+    pub fn push(&mut self, values: impl Iterator<Item = f32>) {
+        let mut keys: Vec<u32> = values.filter(|v| !v.is_nan()).map(key).collect();
+        if keys.is_empty() {
+            return;
+        }
+        keys.sort_unstable();
+        let batch = FloatSketch {
+            level: 0,
+            min_key: keys[0],
+            max_key: keys[keys.len() - 1],
+            buckets: run_lengths(keys.into_iter().map(|k| (k, 1))),
+        };
+        self.merge(&batch);
+    }
+
+    /// Adds another summary: the result is the summary of both multisets.
+    pub fn merge(&mut self, other: &FloatSketch) {
+        if other.buckets.is_empty() {
+            return;
+        }
+        if self.buckets.is_empty() {
+            self.clone_from(other);
+            self.fit();
+            return;
+        }
+        let level = self.level.max(other.level);
+        let ours = coarsen(&self.buckets, level - self.level);
+        let theirs = coarsen(&other.buckets, level - other.level);
+        let mut merged = Vec::with_capacity(ours.len() + theirs.len());
+        let (mut next_ours, mut next_theirs) = (ours.iter().peekable(), theirs.iter().peekable());
+        loop {
+            let next = match (next_ours.peek(), next_theirs.peek()) {
+                (Some(x), Some(y)) if x.0 <= y.0 => next_ours.next(),
+                (Some(_) | None, Some(_)) => next_theirs.next(),
+                (Some(_), None) => next_ours.next(),
+                (None, None) => break,
+            };
+            let &(k, c) = next.expect("invariant: peeked");
+            match merged.last_mut() {
+                Some((last, n)) if *last == k => *n += c,
+                _ => merged.push((k, c)),
+            }
+        }
+        self.buckets = merged;
+        self.level = level;
+        self.min_key = self.min_key.min(other.min_key);
+        self.max_key = self.max_key.max(other.max_key);
+        self.fit();
+    }
+
+    /// Coarsens one bit at a time until the buckets fit.
+    fn fit(&mut self) {
+        while self.buckets.len() > MAX_BUCKETS {
+            self.buckets = coarsen(&self.buckets, 1);
+            self.level += 1;
+        }
+    }
+
+    /// The value a bucket stands for: exact at level 0, else its range's midpoint clamped to [min, max].
+    fn bucket_value(&self, bucket: u32) -> f64 {
+        if self.level == 0 {
+            return f64::from(from_key(bucket));
+        }
+        let lo = (u64::from(bucket) << self.level)
+            .clamp(u64::from(self.min_key), u64::from(self.max_key)) as u32;
+        let hi = ((u64::from(bucket) << self.level) | ((1u64 << self.level) - 1))
+            .clamp(u64::from(self.min_key), u64::from(self.max_key)) as u32;
+        f64::midpoint(f64::from(from_key(lo)), f64::from(from_key(hi)))
+    }
+
+    /// The value at `rank` (0-based) in sorted order of `n` values: exact at the ends (the min and max).
+    fn at_rank(&self, rank: u64, n: u64) -> f64 {
+        if rank == 0 {
+            return f64::from(from_key(self.min_key));
+        }
+        if rank + 1 >= n {
+            return f64::from(from_key(self.max_key));
+        }
+        let mut seen = 0u64;
+        for &(k, c) in &self.buckets {
+            seen += c;
+            if rank < seen {
+                return self.bucket_value(k);
+            }
+        }
+        self.bucket_value(self.buckets.last().expect("invariant: not empty").0)
+    }
+
+    /// The quantile `q` in [0, 1]; `None` without values.
+    #[must_use]
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        let n = self.count();
+        (n > 0).then(|| linear_quantile(n, q, |r| self.at_rank(r, n)))
+    }
+}
+
+/// Sorted (key, count) pairs with equal keys summed.
+fn run_lengths(sorted: impl Iterator<Item = (u32, u64)>) -> Vec<(u32, u64)> {
+    let mut out: Vec<(u32, u64)> = Vec::new();
+    for (k, c) in sorted {
+        match out.last_mut() {
+            Some((last, n)) if *last == k => *n += c,
+            _ => out.push((k, c)),
+        }
+    }
+    out
+}
+
+/// Drops `bits` low bits from every key (order is kept, so equal neighbours merge).
+fn coarsen(buckets: &[(u32, u64)], bits: u32) -> Vec<(u32, u64)> {
+    if bits == 0 {
+        return buckets.to_vec();
+    }
+    run_lengths(
+        buckets
+            .iter()
+            .map(|&(k, c)| (k.checked_shr(bits).unwrap_or(0), c)),
+    )
+}
+
+/// The quantile `q` of u8 values from their 256-bin histogram, each value divided by `divisor`; `None` when
+/// empty.
+#[must_use]
+pub fn histogram_quantile(hist: &[u64], q: f64, divisor: f64) -> Option<f64> {
+    let n: u64 = hist.iter().sum();
+    (n > 0).then(|| {
+        linear_quantile(n, q, |rank| {
+            let mut seen = 0u64;
+            for (v, &c) in hist.iter().enumerate() {
+                seen += c;
+                if rank < seen {
+                    return v as f64 / divisor;
+                }
+            }
+            (hist.len() - 1) as f64 / divisor
+        })
+    })
+}
+
+/// Float summaries of several features, by column name, one per element.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FloatSketches(pub BTreeMap<String, Vec<FloatSketch>>);
+
+impl FloatSketches {
+    /// Adds every `fixed_size_list<float32>` column of `batch` named in `columns`.
+    pub fn push_batch(&mut self, batch: &RecordBatch, columns: &[String]) {
+        for name in columns {
+            if let Some(list) = batch
+                .column_by_name(name)
+                .and_then(|c| c.as_fixed_size_list_opt())
+            {
+                let (values, dim) = super::stats::flat_f32(list);
+                let sketches = self.0.entry(name.clone()).or_default();
+                if sketches.len() < dim {
+                    sketches.resize_with(dim, FloatSketch::default);
+                }
+                for (d, s) in sketches.iter_mut().enumerate().take(dim) {
+                    s.push(values.iter().skip(d).step_by(dim).copied());
+                }
+            }
+        }
+    }
+
+    pub fn merge(&mut self, other: &FloatSketches) {
+        for (name, theirs) in &other.0 {
+            let ours = self.0.entry(name.clone()).or_default();
+            if ours.len() < theirs.len() {
+                ours.resize_with(theirs.len(), FloatSketch::default);
+            }
+            for (a, b) in ours.iter_mut().zip(theirs) {
+                a.merge(b);
+            }
+        }
+    }
+
+    /// The quantiles of a feature, `[(key, one value per element)]`; `None` when it has no values.
+    #[must_use]
+    pub fn quantiles(&self, name: &str) -> Option<Vec<(&'static str, Vec<f64>)>> {
+        let sketches = self.0.get(name)?;
+        QUANTILES
+            .iter()
+            .map(|&(q, k)| {
+                sketches
+                    .iter()
+                    .map(|s| s.quantile(q))
+                    .collect::<Option<Vec<f64>>>()
+                    .map(|v| (k, v))
+            })
+            .collect()
+    }
+}
+
+/// The float summaries of `columns` over every row of `paths` (data files, Parquet or Arrow IPC), reading only
+/// those columns; one rayon task per Parquet row group (per file for Arrow IPC). The result does not depend on
+/// the pool's size.
+pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketches, ConvertError> {
+    let open = |path: &Path| {
+        fs_err::File::open(path)
+            .map(|f| f.into_parts().0)
+            .map_err(io_err(path))
+    };
+    let mut units: Vec<(&Path, Option<usize>)> = Vec::new();
+    for path in paths {
+        if path.extension().is_some_and(|e| e == "arrow") {
+            units.push((path, None));
+        } else {
+            let groups = ParquetRecordBatchReaderBuilder::try_new(open(path)?)
+                .map_err(pq_err(path))?
+                .metadata()
+                .num_row_groups();
+            units.extend((0..groups).map(|g| (path.as_path(), Some(g))));
+        }
+    }
+    let wanted = |schema: &arrow::datatypes::Schema| -> Vec<usize> {
+        columns
+            .iter()
+            .filter_map(|c| schema.index_of(c).ok())
+            .collect()
+    };
+    units
+        .par_iter()
+        .map(|&(path, group)| -> Result<FloatSketches, ConvertError> {
+            let mut out = FloatSketches::default();
+            if let Some(g) = group {
+                let builder =
+                    ParquetRecordBatchReaderBuilder::try_new(open(path)?).map_err(pq_err(path))?;
+                let mask =
+                    ProjectionMask::roots(builder.parquet_schema(), wanted(builder.schema()));
+                let reader = builder
+                    .with_projection(mask)
+                    .with_row_groups(vec![g])
+                    .with_batch_size(8192)
+                    .build()
+                    .map_err(pq_err(path))?;
+                for batch in reader {
+                    out.push_batch(&batch.map_err(arrow_err(path))?, columns);
+                }
+            } else {
+                let schema = arrow::ipc::reader::FileReader::try_new(open(path)?, None)
+                    .map_err(arrow_err(path))?
+                    .schema();
+                let reader =
+                    arrow::ipc::reader::FileReader::try_new(open(path)?, Some(wanted(&schema)))
+                        .map_err(arrow_err(path))?;
+                for batch in reader {
+                    out.push_batch(&batch.map_err(arrow_err(path))?, columns);
+                }
+            }
+            Ok(out)
+        })
+        .try_reduce(FloatSketches::default, |mut a, b| {
+            a.merge(&b);
+            Ok(a)
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    /// numpy.quantile(values, q) (method `linear`) on f64 values, by sorting.
+    fn exact(values: &[f32], q: f64) -> f64 {
+        let mut v: Vec<f64> = values
+            .iter()
+            .filter(|x| !x.is_nan())
+            .map(|&x| f64::from(x))
+            .collect();
+        v.sort_by(f64::total_cmp);
+        linear_quantile(v.len() as u64, q, |r| v[r as usize])
+    }
+
+    #[test]
+    fn keys_keep_the_order_of_floats() {
+        let vals = [
+            f32::NEG_INFINITY,
+            -3.5,
+            -1e-30,
+            -0.0,
+            0.0,
+            1e-30,
+            2.0,
+            f32::MAX,
+            f32::INFINITY,
+        ];
+        for w in vals.windows(2) {
+            assert!(key(w[0]) < key(w[1]), "{} < {}", w[0], w[1]);
+        }
+        for v in vals {
+            assert_eq!(from_key(key(v)).to_bits(), v.to_bits());
+        }
+    }
+
+    #[test]
+    fn few_values_give_numpy_quantiles_exactly() {
+        let v = [3.0f32, -1.0, 7.5, 2.0, 2.0, 10.0, f32::NAN];
+        let mut s = FloatSketch::default();
+        s.push(v.iter().copied());
+        assert_eq!(s.count(), 6);
+        // numpy.quantile([3, -1, 7.5, 2, 2, 10], [.01, .1, .5, .9, .99]) = [-0.85, 0.5, 2.5, 8.75, 9.875]
+        let got: Vec<f64> = QUANTILES.iter().map(|q| s.quantile(q.0).unwrap()).collect();
+        let want = [-0.85, 0.5, 2.5, 8.75, 9.875];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-12, "{got:?} vs {want:?}");
+        }
+        assert_eq!(FloatSketch::default().quantile(0.5), None);
+    }
+
+    #[test]
+    fn many_distinct_values_coarsen_within_a_relative_bound() {
+        // 100,000 distinct values in [1, 2): one binade, so the level is set by bits alone.
+        let values: Vec<f32> = (0..100_000).map(|i| 1.0 + i as f32 / 100_000.0).collect();
+        let mut s = FloatSketch::default();
+        for chunk in values.chunks(1000) {
+            s.push(chunk.iter().copied());
+        }
+        assert!(s.buckets.len() <= MAX_BUCKETS);
+        assert!(s.level > 0);
+        for (q, _) in QUANTILES {
+            let (got, want) = (s.quantile(q).unwrap(), exact(&values, q));
+            // A bucket spans 2^(level - 23) of the binade [1, 2).
+            let width = f64::from(1u32 << s.level) / f64::from(1u32 << 23);
+            assert!((got - want).abs() <= width, "q{q}: {got} vs {want}");
+        }
+        assert_eq!(s.quantile(0.0), Some(1.0));
+        assert_eq!(s.quantile(1.0), Some(f64::from(values[99_999])));
+    }
+
+    #[test]
+    fn image_histogram_quantiles() {
+        let mut hist = vec![0u64; 256];
+        hist[0] = 1;
+        hist[255] = 3;
+        // values [0, 255, 255, 255] / 255: q50 at rank 1.5 → 1.0; q01 at rank 0.03 → 0.03.
+        assert_eq!(histogram_quantile(&hist, 0.5, 255.0), Some(1.0));
+        let q01 = histogram_quantile(&hist, 0.01, 255.0).unwrap();
+        assert!((q01 - 0.03).abs() < 1e-12);
+        assert_eq!(histogram_quantile(&[0; 256], 0.5, 1.0), None);
+    }
+
+    fn sketch_of(chunks: &[Vec<f32>]) -> FloatSketch {
+        let mut s = FloatSketch::default();
+        for c in chunks {
+            let mut part = FloatSketch::default();
+            part.push(c.iter().copied());
+            s.merge(&part);
+        }
+        s
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn the_summary_depends_only_on_the_multiset(
+            values in proptest::collection::vec(
+                prop_oneof![
+                    (-1e3f32..1e3f32),
+                    (0u32..50).prop_map(|i| i as f32 * 0.25),
+                    proptest::num::f32::ANY,
+                ],
+                0..30_000,
+            ),
+            cuts in proptest::collection::vec(0usize..30_000, 0..6),
+            seed in 0u64..1000,
+        ) {
+            // One push of everything vs merges of chunks in a shuffled order.
+            let mut whole = FloatSketch::default();
+            whole.push(values.iter().copied());
+            let mut cuts: Vec<usize> = cuts.into_iter().map(|c| c.min(values.len())).collect();
+            cuts.sort_unstable();
+            let mut chunks: Vec<Vec<f32>> = Vec::new();
+            let mut start = 0;
+            for c in cuts.into_iter().chain([values.len()]) {
+                chunks.push(values[start..c].to_vec());
+                start = c;
+            }
+            let n = chunks.len();
+            chunks.rotate_left(seed as usize % n);
+            let merged = sketch_of(&chunks);
+            prop_assert_eq!(&merged, &whole);
+            prop_assert!(whole.buckets.len() <= MAX_BUCKETS);
+            let finite = values.iter().all(|v| v.is_finite() || v.is_nan());
+            if whole.level == 0 && finite {
+                for (q, _) in QUANTILES {
+                    let got = whole.quantile(q);
+                    let want = (whole.count() > 0).then(|| exact(&values, q));
+                    prop_assert!(
+                        got == want || matches!((got, want), (Some(g), Some(w)) if (g - w).abs() <= 1e-9 * w.abs().max(1.0)),
+                        "q{}: {:?} vs {:?}", q, got, want
+                    );
+                }
+            }
+        }
+    }
+}
