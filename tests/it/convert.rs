@@ -786,7 +786,7 @@ fn jobs_do_not_change_a_byte_on_many_files_and_on_one_large_file() {
     ] {
         let out = dir.path().join(format!("ds-{name}"));
         let mut trees = Vec::new();
-        for jobs in ["1", "3"] {
+        for jobs in ["1", "2", "3"] {
             let mut flags = extra.clone();
             flags.extend(["--jobs", jobs]);
             convert(&[&inputs], &out, &flags);
@@ -794,15 +794,19 @@ fn jobs_do_not_change_a_byte_on_many_files_and_on_one_large_file() {
             std::fs::remove_dir_all(&out).unwrap();
         }
         assert!(trees[0].len() > 5, "{name}: {:?}", trees[0].keys());
-        assert_eq!(
-            trees[0].keys().collect::<Vec<_>>(),
-            trees[1].keys().collect::<Vec<_>>()
-        );
-        for (k, v) in &trees[0] {
-            assert!(
-                *v == trees[1][k],
-                "{name}: {k} differs between --jobs 1 and --jobs 3"
+        // stats.json (moments and quantiles) is among the files compared.
+        assert!(trees[0].contains_key("meta/stats.json"), "{name}");
+        for (jobs, tree) in [("2", &trees[1]), ("3", &trees[2])] {
+            assert_eq!(
+                trees[0].keys().collect::<Vec<_>>(),
+                tree.keys().collect::<Vec<_>>()
             );
+            for (k, v) in &trees[0] {
+                assert!(
+                    *v == tree[k],
+                    "{name}: {k} differs between --jobs 1 and --jobs {jobs}"
+                );
+            }
         }
     }
 }
