@@ -70,13 +70,18 @@ pub struct TrainArgs {
     pub coord_channels: bool,
     /// The bottleneck between encoder and decoder. `dense`: the paper's — a fully connected layer from the
     /// last grid's features to the code; the network of the PyTorch peer. `keypoints`: the frame minus the
-    /// empty arena goes through one stride-2 convolution (no normalisation, so the floor gives zero features),
+    /// empty arena goes through one stride-2 convolution of 64 maps (no normalisation, so the floor gives zero features),
     /// a spatial softmax turns each of `--keypoints` feature maps into the expected image position of what it
     /// responds to, a linear layer maps those positions to the code, and the decoder paints from Gaussian
     /// blobs at positions decoded from the code, over a learned image of the empty arena. Its code is linear in
     /// image positions, which is what a linear probe of the robot's pose asks for.
     #[arg(long, value_enum, default_value = "dense")]
     pub bottleneck: BottleneckArg,
+    /// Encoder widths, one 4×4 stride-2 convolution each, comma-separated (the decoder mirrors them). Default:
+    /// the PyTorch peer's 16,32,32,64,64,128,128 at 128² (16,32,32,64,64,128 at 64²) for `dense`, 64 for
+    /// `keypoints`.
+    #[arg(long, value_delimiter = ',')]
+    pub widths: Option<Vec<usize>>,
     /// Keypoints of the `keypoints` bottleneck (each gives 2 coordinates; keep 2·N ≤ --latent).
     #[arg(long, default_value_t = KEYPOINTS)]
     pub keypoints: usize,
@@ -116,6 +121,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
     };
     ModelConfig {
         coord_channels: args.coord_channels,
+        widths: args.widths.clone().unwrap_or(base.widths.clone()),
         ..base
     }
 }

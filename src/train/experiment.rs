@@ -235,6 +235,12 @@ pub fn run(
             horizon_s: k as f64 / config.fps,
             samples: iv.len(),
             model_cm: err(&pred),
+            predictor: if model.uses_mlp() {
+                "linear + mlp"
+            } else {
+                "linear"
+            }
+            .to_string(),
             room_centre_cm: err(&b.room_centre),
             current_position_cm: err(&b.current_position),
             constant_velocity_cm: err(&b.constant_velocity),

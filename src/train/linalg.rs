@@ -61,8 +61,10 @@ pub fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<f64>> {
     Some(x)
 }
 
-/// Least squares `y ≈ x W + b` with a ridge penalty `lambda · ‖W‖²` (relative to the mean diagonal of xᵀx, so
-/// it does not depend on the scale of the inputs); the bias is not penalised.
+/// Least squares `y ≈ x W + b` with a ridge penalty of `lambda` times each column's variance on its coefficient
+/// (ridge on standardised columns: the result does not depend on the scale of any input, and a column that
+/// varies little but matters — a keypoint code moves by thousandths — is not shrunk away); the bias is not
+/// penalised.
 #[must_use]
 pub fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> LinearFit {
     let n = x.nrows() as f64;
@@ -73,9 +75,9 @@ pub fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> L
     let xc = x - &xm;
     let yc = y - &ym;
     let mut gram = xc.t().dot(&xc) / n;
-    let scale = gram.diag().mean().unwrap_or(1.0).max(1e-12);
+    let floor = 1e-12 * gram.diag().mean().unwrap_or(1.0).max(1e-300);
     for i in 0..gram.nrows() {
-        gram[[i, i]] += lambda * scale + 1e-12;
+        gram[[i, i]] += lambda * gram[[i, i]] + floor;
     }
     let rhs = xc.t().dot(&yc) / n;
     let weight = cholesky_solve(&gram, &rhs)

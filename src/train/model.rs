@@ -24,8 +24,8 @@ mod config;
 mod state;
 
 pub use config::{
-    IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH, KEYPOINT_SIGMA,
-    KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig, ModelConfig, ModelConfigError,
+    IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH, KEYPOINT_FEATURES,
+    KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig, ModelConfig, ModelConfigError,
 };
 
 /// One resolution level's activations: `z` (pre-activation, then x̂ after BatchNorm), `a` (activation) and `g`

@@ -67,14 +67,21 @@ impl Scaler {
 /// Ridge penalty of the predictor's linear part (relative to the mean variance of its inputs).
 pub const LINEAR_RIDGE: f64 = 1e-4;
 
-/// A window of codes to the head x, y (metres) k frames ahead: a ridge-regression map plus an MLP fitted to
-/// what the linear map leaves. The linear part alone already reads position and velocity off a code that is
-/// linear in them; the MLP adds what is not linear (turns, the walls).
+/// Share of the training samples (the last ones, i.e. the last episodes) held out to decide whether the MLP
+/// helps.
+pub const HELD_OUT_FRACTION: f64 = 0.2;
+
+/// A window of codes to the head x, y (metres) k frames ahead: a ridge-regression map, plus an MLP fitted to
+/// what the linear map leaves when that predicts held-out training episodes better than the linear map
+/// alone. The linear part reads position and velocity off a code that is linear in them; the MLP can add
+/// what is not linear (turns, the walls) but with a dozen training episodes it can also just overfit.
 #[derive(Debug, Clone)]
 pub struct Predictor {
     pub config: PredictorConfig,
     /// Standardised window → standardised target.
     linear: LinearFit,
+    /// Whether the MLP is part of the prediction.
+    mlp: bool,
     layers: Vec<Linear>,
     codes: Scaler,
     target: Scaler,
@@ -100,7 +107,9 @@ fn window_input(
 }
 
 impl Predictor {
-    /// Trains on `idx` (sample frames, see [`samples`]) with targets `head_xy[t + k]`.
+    /// Trains on `idx` (sample frames, see [`samples`]) with targets `head_xy[t + k]`. Whether the MLP is
+    /// used is decided on the last [`HELD_OUT_FRACTION`] of `idx` (fitted on the rest, both ways), then the
+    /// chosen predictor is fitted on all of `idx`.
     #[must_use]
     pub fn fit(
         config: &PredictorConfig,
@@ -108,6 +117,35 @@ impl Predictor {
         head_xy: &ArrayView2<'_, f32>,
         idx: &[usize],
         k: usize,
+    ) -> Self {
+        let cut = ((1.0 - HELD_OUT_FRACTION) * idx.len() as f64) as usize;
+        let mlp = if cut >= config.batch_size && idx.len() - cut >= config.batch_size {
+            let (inner, held) = idx.split_at(cut);
+            let truth = head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
+            let error = |with_mlp: bool| {
+                let p = Self::fit_on(config, codes, head_xy, inner, k, with_mlp);
+                mean_error_cm(&p.predict(codes, held).view(), &truth.view())
+            };
+            error(true) < error(false)
+        } else {
+            true
+        };
+        Self::fit_on(config, codes, head_xy, idx, k, mlp)
+    }
+
+    /// Whether the MLP is part of the prediction (see [`Self::fit`]).
+    #[must_use]
+    pub fn uses_mlp(&self) -> bool {
+        self.mlp
+    }
+
+    fn fit_on(
+        config: &PredictorConfig,
+        codes: &ArrayView2<'_, f32>,
+        head_xy: &ArrayView2<'_, f32>,
+        idx: &[usize],
+        k: usize,
+        mlp: bool,
     ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ ((k as u64) << 32));
         let latent = codes.ncols();
@@ -128,6 +166,7 @@ impl Predictor {
         let mut p = Predictor {
             config: config.clone(),
             linear,
+            mlp,
             layers,
             codes: code_scaler,
             target,
@@ -138,7 +177,8 @@ impl Predictor {
         });
         let mut order: Vec<usize> = idx.to_vec();
         let mut pos = order.len();
-        for _ in 0..config.steps {
+        let steps = if mlp { config.steps } else { 0 };
+        for _ in 0..steps {
             if pos + config.batch_size > order.len() {
                 order.shuffle(&mut rng);
                 pos = 0;
@@ -213,7 +253,10 @@ impl Predictor {
             .zip(out.axis_chunks_iter_mut(Axis(0), 1024))
         {
             let x = window_input(codes, &self.codes, chunk, self.config.window);
-            let y = self.forward(&x).pop().expect("invariant: layers") + self.linear_part(&x);
+            let mut y = self.linear_part(&x);
+            if self.mlp {
+                y += &self.forward(&x).pop().expect("invariant: layers");
+            }
             for (b, mut row) in rows.outer_iter_mut().enumerate() {
                 for c in 0..2 {
                     row[c] = y[[c, b]] * self.target.std[c] + self.target.mean[c];

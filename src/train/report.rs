@@ -25,6 +25,10 @@ pub struct PredictionRow {
     pub room_centre_cm: f64,
     pub current_position_cm: f64,
     pub constant_velocity_cm: f64,
+    /// `linear` (ridge map from the window of codes) or `linear + mlp` (with an MLP on its residual), chosen on
+    /// held-out training episodes.
+    #[serde(default)]
+    pub predictor: String,
     /// The paper's figures (only reported for its horizon, 3 frames).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paper_model_cm: Option<f64>,
@@ -98,11 +102,15 @@ impl Report {
         let _ = writeln!(s, "# snakefarm train report\n");
         let _ = writeln!(
             s,
-            "Model: {}² input, widths {:?}, code {}, {} parameters, {:.1} M multiply-adds per sample. \
+            "Model: {}² input, widths {:?}, {}, code {}, {} parameters, {:.1} M multiply-adds per sample. \
              Trained {} epochs on {} frames ({} episodes); evaluated on {} validation frames ({} episodes). \
              Throughput {:.0} samples/s on {} threads.\n",
             self.fit.model.image_size,
             self.fit.model.widths,
+            self.fit.model.keypoints.as_ref().map_or_else(
+                || "dense bottleneck".to_string(),
+                |k| format!("keypoint bottleneck ({} keypoints, σ {})", k.count, k.sigma)
+            ),
             self.fit.model.latent,
             self.throughput.params,
             self.throughput.macs_per_sample as f64 / 1e6,
@@ -152,11 +160,17 @@ impl Report {
         }
         let _ = writeln!(
             s,
-            "\nThe predictor is an MLP over a window of {} codes of the frozen encoder; it never sees the pose. \
+            "\nThe predictor reads a window of {} codes of the frozen encoder and never sees the pose: a ridge map, \
+             plus an MLP on its residual where that predicted held-out training episodes better (here: {}). \
              The baselines use the true pose. The paper's ≈ 90 cm for the current position at 0.15 s implies a \
              head speed of ≈ 6 m/s; this snake moves at tens of cm/s, so at k = 3 the current position is a hard \
              baseline (a few cm, below one pixel at 128²) and is reported as it is.\n",
-            self.predictor.window
+            self.predictor.window,
+            self.prediction
+                .iter()
+                .map(|p| format!("k = {}: {}", p.horizon_frames, p.predictor))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
         let p = &self.probe;
         let _ = writeln!(

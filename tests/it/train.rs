@@ -395,9 +395,9 @@ fn keypoint_bottleneck_finds_the_moving_disc() {
     let bytes = fs_err::read(out.join("model.safetensors")).expect("weights");
     let tensors = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
     for (name, shape) in [
-        ("encoder.conv.0.weight", vec![16, 3, 4, 4]),
+        ("encoder.conv.0.weight", vec![64, 3, 4, 4]),
         ("encoder.input_background", vec![3, 64, 64]),
-        ("encoder.keypoints.weight", vec![12, 16, 1, 1]),
+        ("encoder.keypoints.weight", vec![12, 64, 1, 1]),
         ("encoder.keypoints.log_temperature", vec![1]),
         ("encoder.fc.weight", vec![25, 24]),
         ("decoder.fc.weight", vec![24, 25]),

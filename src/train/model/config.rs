@@ -8,6 +8,11 @@ pub const IMAGE_CHANNELS: usize = 3;
 
 /// Keypoints of [`ModelConfig::keypoint`]: 12 positions (24 coordinates) under a code of 25.
 pub const KEYPOINTS: usize = 12;
+/// Feature maps of the keypoint encoder's one convolution. On the quick preset (64², 8 epochs) 64 gave a
+/// head-position probe R² of 0.972 and 0.975 (two seeds), against 0.79–0.93 with 16, 0.81 with 32 and 0.945
+/// with 128: the keypoint maps are linear combinations of these features, and more of them give each
+/// keypoint a feature that singles out one part of the robot (the head's own colour).
+pub const KEYPOINT_FEATURES: usize = 64;
 /// Blob width of [`ModelConfig::keypoint`]: 0.05 of the half side, 1.6 px at 64².
 pub const KEYPOINT_SIGMA: f32 = 0.05;
 /// Initial logit scale of [`ModelConfig::keypoint`].
@@ -98,13 +103,14 @@ impl ModelConfig {
         }
     }
 
-    /// The keypoint network: one stride-2 layer of 16 feature maps (the softmax runs on a grid of half the
-    /// input side), [`KEYPOINTS`] keypoints, a decoder of [`KEYPOINT_DECODER_LAYERS`] transposed convolutions.
+    /// The keypoint network: one stride-2 layer of [`KEYPOINT_FEATURES`] feature maps (the softmax runs on a
+    /// grid of half the input side), [`KEYPOINTS`] keypoints, a decoder of [`KEYPOINT_DECODER_LAYERS`]
+    /// transposed convolutions.
     #[must_use]
     pub fn keypoint(image_size: usize, latent: usize) -> Self {
         ModelConfig {
             image_size,
-            widths: vec![16],
+            widths: vec![KEYPOINT_FEATURES],
             latent,
             coord_channels: false,
             keypoints: Some(KeypointConfig {
