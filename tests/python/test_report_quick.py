@@ -3,8 +3,9 @@
 One run (the quick preset's dataset: 16 episodes × 600 frames; 2 training epochs instead of 8 to keep the test
 short) feeds every test. The report's probe, dynamics and baselines are recomputed with numpy from codes.parquet
 and the dataset's own Parquet shards (read with pyarrow), never from the trainer's code. The quality targets of
-the issue (probe R² ≥ 0.9, beating the current position at 1 s and 2 s) are not asserted: the trainer does not
-reach them yet, and the report says so in its numbers.
+the issue (probe R² ≥ 0.9, beating the current position at 1 s and 2 s) are not asserted: the 8-epoch default
+meets them (README, "what the code is worth"), but after 2 epochs the probe is at ≈ 0.7. The keypoint network's
+ability to localise is asserted on a synthetic scene in `tests/it/train.rs` instead.
 """
 import json
 import os
