@@ -20,6 +20,7 @@ pub mod protojson;
 pub mod recover;
 pub mod render;
 pub mod report;
+mod verify;
 
 use std::path::PathBuf;
 

@@ -16,7 +16,7 @@ use crate::recording::rewriter::{RewriteOptions, Rewriter};
 use crate::schema::topics::RECOVER_METADATA_NAME;
 
 use super::InspectError;
-use super::census::Census;
+use super::verify::verify;
 
 /// How `recover` runs (written into the output as the `snakefarm.recover` metadata record).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -89,8 +89,18 @@ pub struct RecoverReport {
 /// Recovers `config.input` into `config.output`.
 ///
 /// Intact chunks are copied as they are (no recompression); only the records salvaged from damaged chunks
-/// and records outside chunks are chunked anew.
+/// and records outside chunks are chunked anew. The output is read back before it takes its name: chunks
+/// built here are decompressed again, copied ones are compared with the input's bytes (see [`verify`]).
 pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectError> {
+    recover_with(config, |_| Ok(()))
+}
+
+/// [`recover_file`], calling `before_read_back` on the finished temporary output before it is read back (the
+/// tests damage it there).
+fn recover_with(
+    config: &RecoverConfig,
+    before_read_back: impl FnOnce(&Path) -> std::io::Result<()>,
+) -> Result<RecoverReport, InspectError> {
     let mut input = McapFile::open(&config.input)?;
     let summary = input.read_summary().ok().and_then(|s| s.summary);
     let header = input.read_header().ok();
@@ -144,15 +154,13 @@ pub fn recover_file(config: &RecoverConfig) -> Result<RecoverReport, InspectErro
                 metadata: meta,
             })
             .map_err(write_err)?;
-        salvage
-            .writer
-            .finish()
-            .map_err(write_err)?
-            .into_inner()
+        let (out, written) = salvage.writer.finish().map_err(write_err)?;
+        out.into_inner()
             .map_err(|e| write_err(e.into_error()))?
             .sync_all()
             .map_err(write_err)?;
-        let verified = verify(&tmp, &salvage.report_counts)?;
+        before_read_back(&tmp).map_err(write_err)?;
+        let verified = verify(&tmp, &written, &salvage.report_counts)?;
         Ok(RecoverReport {
             config: config.clone(),
             kept: salvage.report_counts,
@@ -187,49 +195,6 @@ fn temp_path(output: &Path) -> PathBuf {
         .file_name()
         .map_or_else(|| "out.mcap".into(), |n| n.to_string_lossy().into_owned());
     output.with_file_name(format!(".{name}.recover-{}.tmp", std::process::id()))
-}
-
-/// Reads the output back: its summary must be readable and agree, a strict scan must find no damage, and the
-/// counts must be what was written (plus the recover metadata record).
-fn verify(path: &Path, written: &RecordCounts) -> Result<RecordCounts, InspectError> {
-    let mut file = McapFile::open(path)?;
-    let summary = file.read_summary()?;
-    let stats = summary
-        .summary
-        .as_ref()
-        .and_then(|s| s.stats.clone())
-        .ok_or_else(|| InspectError::Verify {
-            path: path.to_owned(),
-            what: "the output has no statistics in its summary".into(),
-        })?;
-    let mut census = Census::default();
-    let end = file.scan(ScanOptions::STRICT, &mut census)?;
-    if !end.clean || !census.damage.is_empty() {
-        return Err(InspectError::Verify {
-            path: path.to_owned(),
-            what: format!("reading it back met damage: {:?}", census.damage),
-        });
-    }
-    let got = RecordCounts {
-        schemas: census.schemas.len() as u64,
-        channels: census.channels.len() as u64,
-        messages: census.message_count,
-        attachments: census.attachments.len() as u64,
-        // Without the recover metadata record the counts cannot match: `u64::MAX` makes sure they do not.
-        metadata: (census.metadata.len() as u64)
-            .checked_sub(1)
-            .unwrap_or(u64::MAX),
-    };
-    if got != *written || stats.message_count != written.messages {
-        return Err(InspectError::Verify {
-            path: path.to_owned(),
-            what: format!(
-                "wrote {written:?}, read back {got:?} (statistics: {} messages)",
-                stats.message_count
-            ),
-        });
-    }
-    Ok(got)
 }
 
 struct Salvage<W: std::io::Write + std::io::Seek> {
@@ -485,5 +450,203 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
             _ => {}
         }
         self.damage.push(damage.clone());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mcap::records::MessageHeader;
+
+    /// Two channels, 2,000 messages, in 8 KiB zstd chunks (`chunked`) or all outside chunks.
+    fn sample(path: &Path, chunked: bool) {
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .use_chunks(chunked)
+            .chunk_size(Some(8 * 1024))
+            .create(std::io::BufWriter::new(
+                std::fs::File::create(path).unwrap(),
+            ))
+            .unwrap();
+        let schema = w.add_schema("Blob", "jsonschema", b"{}").unwrap();
+        let none = BTreeMap::new();
+        let channels = [
+            w.add_channel(schema, "/a", "json", &none).unwrap(),
+            w.add_channel(schema, "/b", "json", &none).unwrap(),
+        ];
+        for i in 0..2000u32 {
+            let t = u64::from(i) * 1_000;
+            w.write_to_known_channel(
+                &MessageHeader {
+                    channel_id: channels[(i % 2) as usize],
+                    sequence: i,
+                    log_time: t,
+                    publish_time: t,
+                },
+                format!(r#"{{"i":{i},"pad":"{}"}}"#, "x".repeat((i % 50) as usize)).as_bytes(),
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    fn config(dir: &Path, input: &Path) -> RecoverConfig {
+        RecoverConfig {
+            input: input.to_owned(),
+            output: dir.join("out.mcap"),
+            zstd_level: 1,
+            chunk_size_bytes: 16 * 1024,
+        }
+    }
+
+    /// The output's summary, and the offset of its data end record.
+    fn layout(path: &Path) -> (mcap::Summary, u64) {
+        let bytes = std::fs::read(path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let footer_at = bytes.len() - 8 - 29;
+        let summary_start =
+            u64::from_le_bytes(bytes[footer_at + 9..footer_at + 17].try_into().unwrap());
+        (summary, summary_start - 13)
+    }
+
+    fn flip(path: &Path, offset: u64) {
+        let mut bytes = std::fs::read(path).unwrap();
+        bytes[usize::try_from(offset).unwrap()] ^= 0x5a;
+        std::fs::write(path, bytes).unwrap();
+    }
+
+    /// Rewrites the data end record's CRC so that it matches the (damaged) data section again: only the
+    /// read-back's own checks can then tell.
+    fn fix_data_crc(path: &Path) {
+        let (_, data_end) = layout(path);
+        let mut bytes = std::fs::read(path).unwrap();
+        let at = usize::try_from(data_end).unwrap();
+        assert_eq!(bytes[at], mcap::records::op::DATA_END);
+        let crc = crc32fast::hash(&bytes[..at]);
+        bytes[at + 9..at + 13].copy_from_slice(&crc.to_le_bytes());
+        std::fs::write(path, bytes).unwrap();
+    }
+
+    fn verify_error(r: Result<RecoverReport, InspectError>) -> String {
+        match r {
+            Err(InspectError::Verify { what, .. }) => what,
+            other => panic!("expected a verification failure, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn copied_chunks_are_verified_without_decompressing_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("in.mcap");
+        sample(&input, true);
+        let config = config(dir.path(), &input);
+        let mut chunks = 0;
+        let r = recover_with(&config, |tmp| {
+            chunks = layout(tmp).0.chunk_indexes.len();
+            Ok(())
+        })
+        .unwrap();
+        assert!(chunks > 5, "the sample has many chunks, got {chunks}");
+        assert_eq!(r.kept, r.verified);
+        assert_eq!(r.verified.messages, 2000);
+        assert_eq!((r.verified.schemas, r.verified.channels), (1, 2));
+        assert!(!r.dropped.any());
+        // Every chunk of the output is the input's, byte for byte.
+        let input_bytes = std::fs::read(&input).unwrap();
+        let output_bytes = std::fs::read(&config.output).unwrap();
+        let (summary, _) = layout(&config.output);
+        for ci in &summary.chunk_indexes {
+            let at = usize::try_from(ci.chunk_start_offset).unwrap();
+            let record = &output_bytes[at..at + usize::try_from(ci.chunk_length).unwrap()];
+            assert!(
+                input_bytes.windows(record.len()).any(|w| w == record),
+                "chunk at {at} was copied"
+            );
+        }
+    }
+
+    #[test]
+    fn a_flipped_byte_in_a_copied_chunk_fails_the_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("in.mcap");
+        sample(&input, true);
+        let config = config(dir.path(), &input);
+        let damage = |fix_crc: bool| {
+            move |tmp: &Path| {
+                let (summary, _) = layout(tmp);
+                let ci = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+                // Inside the compressed bytes, past the header.
+                flip(tmp, ci.chunk_start_offset + ci.chunk_length - 20);
+                if fix_crc {
+                    fix_data_crc(tmp);
+                }
+                Ok(())
+            }
+        };
+        // The comparison with the input's bytes comes before the data section CRC (checked at its end) ...
+        let what = verify_error(recover_with(&config, damage(false)));
+        assert!(
+            what.contains("is not the bytes copied from the input"),
+            "{what}"
+        );
+        // ... and does not lean on it: with that CRC made to match, the flip is still found.
+        let what = verify_error(recover_with(&config, damage(true)));
+        assert!(
+            what.contains("is not the bytes copied from the input"),
+            "{what}"
+        );
+        assert!(
+            !config.output.exists(),
+            "a failed read-back leaves no output"
+        );
+    }
+
+    #[test]
+    fn a_changed_chunk_header_or_message_index_fails_the_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("in.mcap");
+        sample(&input, true);
+        let config = config(dir.path(), &input);
+        // The chunk's message end time (bytes 9 + 8 .. 9 + 16 of the record).
+        let what = verify_error(recover_with(&config, |tmp| {
+            let (summary, _) = layout(tmp);
+            flip(tmp, summary.chunk_indexes[1].chunk_start_offset + 9 + 8);
+            fix_data_crc(tmp);
+            Ok(())
+        }));
+        assert!(what.contains("is not the chunk written there"), "{what}");
+        // A log time in the first message index after a chunk.
+        let what = verify_error(recover_with(&config, |tmp| {
+            let (summary, _) = layout(tmp);
+            let ci = &summary.chunk_indexes[2];
+            let index_at = ci.message_index_offsets.values().min().unwrap();
+            flip(tmp, index_at + 9 + 2 + 4);
+            fix_data_crc(tmp);
+            Ok(())
+        }));
+        assert!(what.contains("message indexes after the chunk"), "{what}");
+    }
+
+    #[test]
+    fn chunks_built_from_loose_messages_are_read_back_in_full() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("loose.mcap");
+        sample(&input, false);
+        let config = config(dir.path(), &input);
+        let r = recover_file(&config).unwrap();
+        assert_eq!(r.verified.messages, 2000);
+        assert!(layout(&config.output).0.chunk_indexes.len() > 1);
+        let what = verify_error(recover_with(&config, |tmp| {
+            let (summary, _) = layout(tmp);
+            let ci = &summary.chunk_indexes[0];
+            flip(tmp, ci.chunk_start_offset + ci.chunk_length / 2);
+            fix_data_crc(tmp);
+            Ok(())
+        }));
+        assert!(
+            what.contains("BadChunkCrc") || what.contains("BadChunkData"),
+            "{what}"
+        );
     }
 }

@@ -32,6 +32,47 @@ struct Declared<T> {
     written: bool,
 }
 
+/// A chunk as the rewriter wrote it: what reading the output back checks it against.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WrittenChunk {
+    /// Offset of the chunk record in the output.
+    pub offset: u64,
+    /// Length of the whole record, prefix included.
+    pub record_len: u64,
+    pub header: ChunkHeader,
+    /// For a chunk copied as it was read (decompressed and CRC checked on the way in): what it holds and the
+    /// CRC-32 of its whole record. `None` for a chunk built here from loose records.
+    pub copied: Option<CopiedChunk>,
+    /// CRC-32 of the bodies of the message index records written after the chunk, in order.
+    pub message_indexes_crc: u32,
+}
+
+/// What a copied chunk holds (known from reading it in the input).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CopiedChunk {
+    /// CRC-32 of the whole chunk record (opcode, length, body).
+    pub record_crc: u32,
+    /// Ids of the schema and channel records inside it, in order.
+    pub schema_ids: Vec<u16>,
+    pub channel_ids: Vec<u16>,
+    /// Its messages per channel id.
+    pub message_counts: BTreeMap<u16, u64>,
+}
+
+/// What [`Rewriter::finish`] wrote, besides the bytes.
+#[derive(Debug, Clone, Default)]
+pub struct Written {
+    /// Every chunk, in file order.
+    pub chunks: Vec<WrittenChunk>,
+    /// The summary's statistics, chunk, attachment and metadata indexes, as written.
+    pub statistics: mcap::records::Statistics,
+    pub chunk_indexes: Vec<mcap::records::ChunkIndex>,
+    pub attachment_indexes: Vec<mcap::records::AttachmentIndex>,
+    pub metadata_indexes: Vec<mcap::records::MetadataIndex>,
+    /// Offset of the data end record.
+    pub data_end_offset: u64,
+}
+
 /// A chunk being filled with loose records.
 #[derive(Default)]
 struct OpenChunk {
@@ -52,6 +93,7 @@ pub struct Rewriter<W: Write + Seek> {
     open: OpenChunk,
     compressor: zstd::bulk::Compressor<'static>,
     chunk_indexes: Vec<mcap::records::ChunkIndex>,
+    chunks: Vec<WrittenChunk>,
     attachment_indexes: Vec<mcap::records::AttachmentIndex>,
     metadata_indexes: Vec<mcap::records::MetadataIndex>,
     channel_message_counts: BTreeMap<u16, u64>,
@@ -126,6 +168,17 @@ fn message_indexes_body(body: &mut Vec<u8>, channel_id: u16, entries: &[(u64, u6
     }
 }
 
+/// The body of a message index record as this writer writes it (what [`WrittenChunk::message_indexes_crc`]
+/// covers), for a record read back.
+pub fn message_index_body(body: &mut Vec<u8>, index: &mcap::records::MessageIndex) {
+    body.u16(index.channel_id);
+    body.u32(len32(index.records.len() * 16));
+    for entry in &index.records {
+        body.u64(entry.log_time);
+        body.u64(entry.offset);
+    }
+}
+
 impl<W: Write + Seek> Rewriter<W> {
     /// Starts a file: magic and header.
     pub fn new(out: W, options: RewriteOptions) -> std::io::Result<Self> {
@@ -140,6 +193,7 @@ impl<W: Write + Seek> Rewriter<W> {
             open: OpenChunk::default(),
             compressor,
             chunk_indexes: Vec::new(),
+            chunks: Vec::new(),
             attachment_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
             channel_message_counts: BTreeMap::new(),
@@ -299,7 +353,7 @@ impl<W: Write + Seek> Rewriter<W> {
         self.put(&prefix)?;
         self.put(&compressed)?;
         let chunk_length = self.pos - chunk_start;
-        self.finish_chunk(&header, chunk_start, chunk_length, &open.indexes)
+        self.finish_chunk(&header, chunk_start, chunk_length, &open.indexes, None)
     }
 
     /// Writes the message indexes of the chunk just written and remembers its chunk index.
@@ -309,15 +363,25 @@ impl<W: Write + Seek> Rewriter<W> {
         chunk_start: u64,
         chunk_length: u64,
         indexes: &BTreeMap<u16, Vec<(u64, u64)>>,
+        copied: Option<CopiedChunk>,
     ) -> std::io::Result<()> {
         let indexes_start = self.pos;
         let mut message_index_offsets = BTreeMap::new();
+        let mut indexes_crc = crc32fast::Hasher::new();
         for (&channel_id, entries) in indexes {
             message_index_offsets.insert(channel_id, self.pos);
             self.write_with(op::MESSAGE_INDEX, |b| {
                 message_indexes_body(b, channel_id, entries);
+                indexes_crc.update(b);
             })?;
         }
+        self.chunks.push(WrittenChunk {
+            offset: chunk_start,
+            record_len: chunk_length,
+            header: header.clone(),
+            copied,
+            message_indexes_crc: indexes_crc.finalize(),
+        });
         self.chunk_indexes.push(mcap::records::ChunkIndex {
             message_start_time: header.message_start_time,
             message_end_time: header.message_end_time,
@@ -346,6 +410,7 @@ impl<W: Write + Seek> Rewriter<W> {
         // What the chunk defines before it uses it needs nothing; anything else goes before the chunk.
         let mut defined_schemas = Vec::new();
         let mut defined_channels = Vec::new();
+        let mut message_counts: BTreeMap<u16, u64> = BTreeMap::new();
         let mut indexes: BTreeMap<u16, Vec<(u64, u64)>> = BTreeMap::new();
         for item in items {
             match &item.record {
@@ -360,6 +425,7 @@ impl<W: Write + Seek> Rewriter<W> {
                     if !defined_channels.contains(&header.channel_id) {
                         self.ensure_channel_written(header.channel_id)?;
                     }
+                    *message_counts.entry(header.channel_id).or_default() += 1;
                     let offset = item.at.chunk_offset.unwrap_or(0);
                     indexes
                         .entry(header.channel_id)
@@ -374,19 +440,31 @@ impl<W: Write + Seek> Rewriter<W> {
                 _ => {}
             }
         }
-        for id in defined_schemas {
-            if let Some(d) = self.schemas.get_mut(&id) {
+        for id in &defined_schemas {
+            if let Some(d) = self.schemas.get_mut(id) {
                 d.written = true;
             }
         }
-        for id in defined_channels {
-            if let Some(d) = self.channels.get_mut(&id) {
+        for id in &defined_channels {
+            if let Some(d) = self.channels.get_mut(id) {
                 d.written = true;
             }
         }
         let chunk_start = self.pos;
         self.put(record)?;
-        self.finish_chunk(header, chunk_start, record.len() as u64, &indexes)
+        let copied = CopiedChunk {
+            record_crc: crc32fast::hash(record),
+            schema_ids: defined_schemas,
+            channel_ids: defined_channels,
+            message_counts,
+        };
+        self.finish_chunk(
+            header,
+            chunk_start,
+            record.len() as u64,
+            &indexes,
+            Some(copied),
+        )
     }
 
     /// Writes an attachment (outside any chunk) and its index.
@@ -435,8 +513,9 @@ impl<W: Write + Seek> Rewriter<W> {
     }
 
     /// Writes what is left, the data end, the summary (schemas, channels, statistics, chunk, attachment and
-    /// metadata indexes, summary offsets), the footer and the end magic; returns the output.
-    pub fn finish(mut self) -> std::io::Result<W> {
+    /// metadata indexes, summary offsets), the footer and the end magic; returns the output and what was
+    /// written.
+    pub fn finish(mut self) -> std::io::Result<(W, Written)> {
         self.flush_chunk()?;
         let schema_ids: Vec<u16> = self.schemas.keys().copied().collect();
         for id in schema_ids {
@@ -447,6 +526,7 @@ impl<W: Write + Seek> Rewriter<W> {
             self.ensure_channel_written(id)?;
         }
         let data_crc = std::mem::take(&mut self.data_crc).finalize();
+        let data_end_offset = self.pos;
         self.write_with(op::DATA_END, |b| b.u32(data_crc))?;
 
         let summary_start = self.pos;
@@ -559,6 +639,27 @@ impl<W: Write + Seek> Rewriter<W> {
         summary.extend_from_slice(mcap::MAGIC);
         debug_assert_eq!(mcap::MAGIC.len() as u64, MAGIC_LEN);
         self.out.write_all(&summary)?;
-        Ok(self.out)
+        let statistics = mcap::records::Statistics {
+            message_count: self.channel_message_counts.values().sum(),
+            schema_count: u16::try_from(self.schemas.len()).expect("invariant: schema ids are u16"),
+            channel_count: len32(self.channels.len()),
+            attachment_count: len32(self.attachment_indexes.len()),
+            metadata_count: len32(self.metadata_indexes.len()),
+            chunk_count: len32(self.chunk_indexes.len()),
+            message_start_time: start,
+            message_end_time: end,
+            channel_message_counts: self.channel_message_counts,
+        };
+        Ok((
+            self.out,
+            Written {
+                chunks: self.chunks,
+                statistics,
+                chunk_indexes: self.chunk_indexes,
+                attachment_indexes: self.attachment_indexes,
+                metadata_indexes: self.metadata_indexes,
+                data_end_offset,
+            },
+        ))
     }
 }

@@ -333,6 +333,8 @@ struct PendingChunk {
     info: ChunkInfo,
     /// Opcode, length and body.
     bytes: Vec<u8>,
+    /// Whether the visitor wants its records (see [`ScanVisitor::expand`]).
+    expand: bool,
     prepared: Option<Prepared>,
 }
 
@@ -375,16 +377,19 @@ impl Batch {
         buf
     }
 
-    /// Adds a chunk record (`bytes` = opcode, length, body); expands the batch when it is full.
+    /// Adds a chunk record (`bytes` = opcode, length, body), to be expanded or (`expand = false`) handed on
+    /// as it is; expands the batch when it is full.
     pub(super) fn push_chunk(
         &mut self,
         info: ChunkInfo,
         bytes: Vec<u8>,
+        expand: bool,
         visitor: &mut impl ScanVisitor,
     ) {
         self.queue.push(Queued::Chunk(PendingChunk {
             info,
             bytes,
+            expand,
             prepared: None,
         }));
         self.chunks += 1;
@@ -418,7 +423,9 @@ impl Batch {
             return;
         }
         self.queue.par_iter_mut().for_each(|q| {
-            if let Queued::Chunk(c) = q {
+            if let Queued::Chunk(c) = q
+                && c.expand
+            {
                 c.prepared = Some(prepare(c.info.offset, &c.bytes));
             }
         });
@@ -445,6 +452,7 @@ impl Batch {
                     len,
                     record,
                 } => visitor.record(*offset, *len, record),
+                Queued::Chunk(c) if !c.expand => visitor.unexpanded_chunk(&c.info, &c.bytes),
                 Queued::Chunk(c) => {
                     let (items, status) = match (parsed, &c.prepared) {
                         (Some((items, status)), _)

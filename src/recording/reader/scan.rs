@@ -150,6 +150,19 @@ pub trait ScanVisitor {
     }
     /// Damage outside a chunk's contents.
     fn damage(&mut self, damage: &Damage);
+    /// Whether the chunk `info` (whose header parsed, when `info.header` is set) is to be decompressed, CRC
+    /// checked and read. A visitor that already knows what a chunk holds (recover's read-back of the chunks it
+    /// copied) declines and gets the record's bytes in [`ScanVisitor::unexpanded_chunk`] instead. `true`
+    /// unless overridden.
+    fn expand(&mut self, info: &ChunkInfo) -> bool {
+        let _ = info;
+        true
+    }
+    /// A chunk [`ScanVisitor::expand`] declined, with its whole record as it is in the file (opcode, length
+    /// and body), in file order like everything else. Nothing was checked but its framing and header.
+    fn unexpanded_chunk(&mut self, info: &ChunkInfo, record: &[u8]) {
+        let _ = (info, record);
+    }
 }
 
 /// How a scan ended.
@@ -343,7 +356,8 @@ impl<R: Read + Seek> Scanner<'_, R> {
                             record_len: RECORD_PREFIX_LEN + len,
                             header,
                         };
-                        batch.push_chunk(info, bytes, visitor);
+                        let expand = visitor.expand(&info);
+                        batch.push_chunk(info, bytes, expand, visitor);
                         continue;
                     }
                     match mcap::parse_record(opcode, data) {
