@@ -138,6 +138,7 @@ fn cat_with(
         summary: CatSummary::default(),
         error: None,
         line: Vec::with_capacity(64 * 1024),
+        buffers: Vec::new(),
     };
     file.scan(
         ScanOptions {
@@ -164,6 +165,8 @@ struct Cat<'c, W> {
     summary: CatSummary,
     error: Option<std::io::Error>,
     line: Vec<u8>,
+    /// Output buffers of the parallel tasks, kept from one run to the next (memory already mapped).
+    buffers: Vec<(Vec<u8>, Scratch)>,
 }
 
 /// Appends one NDJSON line for a message; returns whether it could not be decoded.
@@ -359,30 +362,37 @@ impl<W: Write> Cat<'_, W> {
             return;
         }
         let views = &self.views;
-        let render = |indexes: &[usize]| {
-            let mut buf = Vec::with_capacity(indexes.len() * 256);
-            let mut scratch = Scratch::default();
+        let render = |indexes: &[usize], (buf, scratch): &mut (Vec<u8>, Scratch)| {
+            buf.clear();
             let mut failed = 0u64;
             for &i in indexes {
                 if let Record::Message { header, data } = &items[i].record {
                     let view = &views[&header.channel_id];
-                    failed += u64::from(render_line(&mut buf, &mut scratch, view, header, data));
+                    failed += u64::from(render_line(buf, scratch, view, header, data));
                 }
             }
-            (buf, failed)
+            failed
         };
-        let parts: Vec<(Vec<u8>, u64)> = if run.len() <= MESSAGES_PER_TASK {
-            vec![render(run)]
+        let tasks = run.len().div_ceil(MESSAGES_PER_TASK);
+        if self.buffers.len() < tasks {
+            self.buffers.resize_with(tasks, Default::default);
+        }
+        let buffers = &mut self.buffers[..tasks];
+        let failed: Vec<u64> = if tasks == 1 {
+            vec![render(run, &mut buffers[0])]
         } else {
-            run.par_chunks(MESSAGES_PER_TASK).map(render).collect()
+            run.par_chunks(MESSAGES_PER_TASK)
+                .zip(buffers.par_iter_mut())
+                .map(|(indexes, buffer)| render(indexes, buffer))
+                .collect()
         };
-        for (part, (buf, failed)) in run.chunks(MESSAGES_PER_TASK).zip(parts) {
+        for (i, (part, failed)) in run.chunks(MESSAGES_PER_TASK).zip(failed).enumerate() {
             self.summary.decode_errors += failed;
-            self.line = buf;
-            self.write_line_buffer(part.len() as u64);
-            if self.error.is_some() {
+            if let Err(e) = self.out.write_all(&self.buffers[i].0) {
+                self.error = Some(e);
                 return;
             }
+            self.summary.messages_written += part.len() as u64;
         }
     }
 }
@@ -534,5 +544,157 @@ mod tests {
                 String::from_utf8(reference).unwrap()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod profile {
+    //! Scratch: where `cat`'s time goes on the benchmark file (`SNAKEFARM_CAT_PROFILE_FILE`, e.g. the kept
+    //! `bench-10MB.mcap`). `cargo test --release --lib inspect::cat::profile -- --ignored --nocapture`.
+    use super::*;
+    use std::time::Instant;
+
+    #[test]
+    #[ignore = "a profile, not a test: needs SNAKEFARM_CAT_PROFILE_FILE"]
+    fn where_cat_time_goes() {
+        let Some(path) = std::env::var_os("SNAKEFARM_CAT_PROFILE_FILE") else {
+            return;
+        };
+        let path = std::path::PathBuf::from(path);
+        let best = |f: &mut dyn FnMut()| {
+            (0..7)
+                .map(|_| {
+                    let t = Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let scan_ms = best(&mut || {
+            let mut census = crate::inspect::census::Census::default();
+            McapFile::open(&path)
+                .unwrap()
+                .scan(
+                    ScanOptions {
+                        validate_crcs: true,
+                        resync: false,
+                        stop_at_data_end: true,
+                    },
+                    &mut census,
+                )
+                .unwrap();
+        });
+        let mut bytes_out = 0;
+        let cat_ms = best(&mut || {
+            let mut out = Vec::new();
+            cat_file(&path, &CatConfig::default(), &mut out).unwrap();
+            bytes_out = out.len();
+        });
+        let cat_sink_ms = best(&mut || {
+            cat_file(&path, &CatConfig::default(), &mut std::io::sink()).unwrap();
+        });
+        // Every message in memory, then rendered on one thread.
+        let config = CatConfig::default();
+        let mut sink = std::io::sink();
+        let mut cat = Cat {
+            fast: true,
+            config: &config,
+            out: &mut sink,
+            channels: ChannelAccumulator::default(),
+            views: HashMap::new(),
+            codecs: HashMap::new(),
+            summary: CatSummary::default(),
+            error: None,
+            line: Vec::new(),
+            buffers: Vec::new(),
+        };
+        let mut messages = Vec::new();
+        for m in crate::recording::reader::messages(&path).unwrap() {
+            let m = m.unwrap();
+            let c = &m.channel;
+            if let Some(s) = &c.schema {
+                cat.take(&Record::Schema {
+                    header: mcap::records::SchemaHeader {
+                        id: s.id,
+                        name: s.name.clone(),
+                        encoding: s.encoding.clone(),
+                    },
+                    data: s.data.clone(),
+                });
+            }
+            if !cat.views.contains_key(&c.id) {
+                cat.take(&Record::Channel(mcap::records::Channel {
+                    id: c.id,
+                    schema_id: c.schema.as_ref().map_or(0, |s| s.id),
+                    topic: c.topic.clone(),
+                    message_encoding: c.message_encoding.clone(),
+                    metadata: c.metadata.clone(),
+                }));
+            }
+            let header = mcap::records::MessageHeader {
+                channel_id: c.id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            };
+            messages.push((header, m.data.into_owned()));
+        }
+        let mut buf = Vec::with_capacity(bytes_out + 1024);
+        let mut scratch = Scratch::default();
+        let render_ms = best(&mut || {
+            buf.clear();
+            for (h, d) in &messages {
+                render_line(&mut buf, &mut scratch, &cat.views[&h.channel_id], h, d);
+            }
+        });
+        let mut b64 = vec![0u8; 8192];
+        let mut payload = 0usize;
+        let base64_ms = best(&mut || {
+            payload = 0;
+            for (_, d) in &messages {
+                if d.len() > 1000 {
+                    payload += d.len();
+                    black_box(
+                        base64::engine::general_purpose::STANDARD
+                            .encode_slice(d, &mut b64)
+                            .unwrap(),
+                    );
+                }
+            }
+        });
+        let mut head = Vec::with_capacity(bytes_out);
+        let head_ms = best(&mut || {
+            head.clear();
+            for (h, _) in &messages {
+                let view = &cat.views[&h.channel_id];
+                head.extend_from_slice(&view.head);
+                push_u64(&mut head, h.log_time);
+                head.extend_from_slice(b",\"publish_time_ns\":");
+                push_u64(&mut head, h.publish_time);
+                head.extend_from_slice(b",\"sequence\":");
+                push_u64(&mut head, u64::from(h.sequence));
+                head.extend_from_slice(b",\"channel_id\":");
+                push_u64(&mut head, u64::from(h.channel_id));
+                head.extend_from_slice(&view.schema_json);
+            }
+        });
+        let copy_ms = best(&mut || {
+            let mut v = Vec::with_capacity(bytes_out);
+            v.extend_from_slice(&buf);
+            black_box(v);
+        });
+        println!(
+            "{} messages, {bytes_out} bytes of NDJSON, {payload} bytes base64-encoded\n\
+             scan (read + decompress + parse, parallel): {scan_ms:.1} ms\n\
+             cat into a Vec: {cat_ms:.1} ms; into io::sink: {cat_sink_ms:.1} ms\n\
+             render on one thread, messages in memory: {render_ms:.1} ms\n\
+             of which base64 of the image payloads: {base64_ms:.1} ms; line heads: {head_ms:.1} ms\n\
+             copying the output once: {copy_ms:.1} ms",
+            messages.len()
+        );
+    }
+
+    fn black_box<T>(x: T) -> T {
+        std::hint::black_box(x)
     }
 }

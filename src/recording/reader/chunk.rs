@@ -41,7 +41,7 @@ pub fn expand_chunk(
         }
         return expand_compressed(offset, bytes, true);
     }
-    match prepare(offset, bytes) {
+    match prepare(offset, bytes, Vec::new()) {
         Prepared::Plain { start, end } => {
             let (items, status) = parse_records(offset, &bytes[start..end], false);
             (owned(items), status)
@@ -88,8 +88,9 @@ fn damage_at(offset: u64, kind: DamageKind, detail: String, inner: Option<u64>) 
     })
 }
 
-/// Checks and decompresses the whole chunk record `bytes` (not cut short).
-fn prepare(offset: u64, bytes: &[u8]) -> Prepared {
+/// Checks and decompresses the whole chunk record `bytes` (not cut short); a zstd chunk is decompressed into
+/// `buf` (reused from an earlier chunk).
+fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
     let failed = |kind, detail: String| {
         Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None))
     };
@@ -138,8 +139,8 @@ fn prepare(offset: u64, bytes: &[u8]) -> Prepared {
                     format!("zstd frame holds {frame} bytes, the chunk header says {declared}"),
                 );
             }
-            let mut buf =
-                Vec::with_capacity(usize::try_from(declared).expect("invariant: at most 1 GiB"));
+            buf.clear();
+            buf.reserve(usize::try_from(declared).expect("invariant: at most 1 GiB"));
             let result = zstd::bulk::Decompressor::new()
                 .and_then(|mut d| d.decompress_to_buffer(&data[..], &mut buf));
             match result {
@@ -335,6 +336,8 @@ struct PendingChunk {
     bytes: Vec<u8>,
     /// Whether the visitor wants its records (see [`ScanVisitor::expand`]).
     expand: bool,
+    /// Where it is decompressed to, until it is.
+    records_buf: Vec<u8>,
     prepared: Option<Prepared>,
 }
 
@@ -356,6 +359,9 @@ pub(super) struct Batch {
     capacity: usize,
     /// Byte buffers of chunks already handed on, reused for the next ones.
     spare: Vec<Vec<u8>>,
+    /// Decompression buffers of chunks already handed on (memory that is already mapped: decompressing into
+    /// fresh allocations costs a page fault every 4 KiB).
+    spare_records: Vec<Vec<u8>>,
 }
 
 impl Batch {
@@ -367,6 +373,7 @@ impl Batch {
             chunks: 0,
             capacity,
             spare: Vec::new(),
+            spare_records: Vec::new(),
         }
     }
 
@@ -390,6 +397,7 @@ impl Batch {
             info,
             bytes,
             expand,
+            records_buf: Vec::new(),
             prepared: None,
         }));
         self.chunks += 1;
@@ -422,11 +430,19 @@ impl Batch {
         if self.queue.is_empty() {
             return;
         }
+        for q in &mut self.queue {
+            if let Queued::Chunk(c) = q
+                && c.expand
+            {
+                c.records_buf = self.spare_records.pop().unwrap_or_default();
+            }
+        }
         self.queue.par_iter_mut().for_each(|q| {
             if let Queued::Chunk(c) = q
                 && c.expand
             {
-                c.prepared = Some(prepare(c.info.offset, &c.bytes));
+                let buf = std::mem::take(&mut c.records_buf);
+                c.prepared = Some(prepare(c.info.offset, &c.bytes, buf));
             }
         });
         let parsed: Vec<Option<(Vec<ChunkItem<'_>>, ChunkStatus)>> = self
@@ -465,10 +481,15 @@ impl Batch {
         }
         drop(parsed);
         for q in self.queue.drain(..) {
-            if let Queued::Chunk(c) = q
-                && self.spare.len() < self.capacity
-            {
-                self.spare.push(c.bytes);
+            if let Queued::Chunk(c) = q {
+                if self.spare.len() < self.capacity {
+                    self.spare.push(c.bytes);
+                }
+                if let Some(Prepared::Decompressed(buf)) = c.prepared
+                    && self.spare_records.len() < self.capacity
+                {
+                    self.spare_records.push(buf);
+                }
             }
         }
         self.chunks = 0;
