@@ -87,6 +87,29 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_unknown_syntax_is_refused_before_prost_reflect_sees_it() {
+        // prost-reflect 0.16 panics on this set (the fuzzer turned "proto3" into "proto4").
+        let set = prost_types::FileDescriptorSet {
+            file: vec![prost_types::FileDescriptorProto {
+                name: Some("x.proto".into()),
+                syntax: Some("proto4".into()),
+                ..Default::default()
+            }],
+        };
+        let bytes = prost::Message::encode_to_vec(&set);
+        match decode_descriptor_set(&bytes) {
+            Err(DescriptorSetError::UnknownSyntax { file, syntax }) => {
+                assert_eq!((file.as_str(), syntax.as_str()), ("x.proto", "proto4"));
+            }
+            other => panic!("expected UnknownSyntax, got {other:?}"),
+        }
+        // The same file as proto3 decodes.
+        let mut good = set;
+        good.file[0].syntax = Some("proto3".into());
+        assert!(decode_descriptor_set(&prost::Message::encode_to_vec(&good)).is_ok());
+    }
+
+    #[test]
     fn yaw_round_trips_through_quaternion() {
         for yaw in [-3.0, -1.0, 0.0, 0.5, 3.1] {
             let q = quaternion_from_yaw(yaw);
@@ -116,14 +139,30 @@ pub enum DescriptorSetError {
     Invalid(#[from] prost_reflect::DescriptorError),
     #[error("the descriptor set is malformed (prost-reflect panicked while decoding it)")]
     Malformed,
+    #[error("file {file:?} of the descriptor set has the unknown syntax {syntax:?}")]
+    UnknownSyntax { file: String, syntax: String },
 }
 
 /// Decodes a FileDescriptorSet found in a file. prost-reflect 0.16 panics on some malformed sets (an index out
-/// of bounds while it builds its error, found by fuzzing `cat`): the panic is caught and reported as a bad
-/// schema, so no input makes a verb panic.
+/// of bounds while it builds its error, found by fuzzing `cat`): a file whose `syntax` is neither `proto2` nor
+/// `proto3` makes it label the error with a file it has not added yet. Such sets are refused before
+/// prost-reflect sees them; any other panic is caught and reported as a bad schema, so no input makes a verb
+/// panic (the fuzzer's panic hook aborts even on a caught panic, which is how the second case was found).
 pub fn decode_descriptor_set(
     bytes: &[u8],
 ) -> Result<prost_reflect::DescriptorPool, DescriptorSetError> {
+    if let Ok(set) = <prost_types::FileDescriptorSet as prost::Message>::decode(bytes)
+        && let Some(file) = set.file.iter().find(|f| {
+            f.syntax
+                .as_deref()
+                .is_some_and(|s| s != "proto2" && s != "proto3")
+        })
+    {
+        return Err(DescriptorSetError::UnknownSyntax {
+            file: file.name().to_owned(),
+            syntax: file.syntax().to_owned(),
+        });
+    }
     std::panic::catch_unwind(|| prost_reflect::DescriptorPool::decode(bytes))
         .map_err(|_| DescriptorSetError::Malformed)?
         .map_err(DescriptorSetError::from)
