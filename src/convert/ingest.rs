@@ -114,10 +114,12 @@ pub fn wanted_topics<'a>(
     w
 }
 
-/// Reads `path`, joins its frames and hands [`Msg`]s to `emit`; errors of `emit` stop reading.
+/// Reads `path`, joins its frames and hands [`Msg`]s to `emit`; errors of `emit` stop reading. With `pool`,
+/// chunks are decompressed on it ahead of the join (see [`read_mcap`]).
 pub fn read_rows(
     cfg: &ConvertConfig,
     path: &Path,
+    pool: Option<&rayon::Scope<'_>>,
     streams: &Streams,
     wanted: &[(&str, Role, &'static str)],
     emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
@@ -135,7 +137,7 @@ pub fn read_rows(
         |s| s.to_string_lossy().into_owned(),
     );
 
-    let end = read_mcap(path, |rec| {
+    let end = read_mcap(path, pool, |rec| {
         match rec {
             SourceRecord::Schema {
                 id,

@@ -121,22 +121,25 @@ pub fn convert_file(
     };
     let wanted = wanted_topics(cfg, &streams);
     let read = if pipelined {
-        std::thread::scope(|scope| {
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Msg>(ROW_BATCHES_IN_FLIGHT);
-            let reader = scope.spawn(|| {
-                let tx = tx;
-                read_rows(cfg, path, &streams, &wanted, &mut |m| {
-                    tx.send(m).map_err(|_| ConvertError::Empty(0))
-                })
-            });
-            let written = rx.iter().try_for_each(|m| sink.take(&mut ctx, m, on_rows));
-            drop(rx);
-            let read = reader.join().expect("invariant: the reader does not panic");
-            // A writing error stops the reader (its channel closes): report the writing error.
-            written.and(read)
+        // The reading thread decompresses chunks on the pool (`pool`), ahead of its join; this thread writes.
+        rayon::scope(|pool| {
+            std::thread::scope(|scope| {
+                let (tx, rx) = std::sync::mpsc::sync_channel::<Msg>(ROW_BATCHES_IN_FLIGHT);
+                let reader = scope.spawn(|| {
+                    let tx = tx;
+                    read_rows(cfg, path, Some(pool), &streams, &wanted, &mut |m| {
+                        tx.send(m).map_err(|_| ConvertError::Empty(0))
+                    })
+                });
+                let written = rx.iter().try_for_each(|m| sink.take(&mut ctx, m, on_rows));
+                drop(rx);
+                let read = reader.join().expect("invariant: the reader does not panic");
+                // A writing error stops the reader (its channel closes): report the writing error.
+                written.and(read)
+            })
         })?
     } else {
-        read_rows(cfg, path, &streams, &wanted, &mut |m| {
+        read_rows(cfg, path, None, &streams, &wanted, &mut |m| {
             sink.take(&mut ctx, m, on_rows)
         })?
     };
@@ -717,7 +720,7 @@ mod tests {
         let streams = Streams::new(&cfg);
         let wanted = wanted_topics(&cfg, &streams);
         let mut frames: Vec<(u32, u32, Vec<u8>)> = Vec::new();
-        read_rows(&cfg, &path, &streams, &wanted, &mut |m| {
+        read_rows(&cfg, &path, None, &streams, &wanted, &mut |m| {
             if let Msg::Rows(rows) = m {
                 for r in rows {
                     if let ImageData::Rgb8 {
