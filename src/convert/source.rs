@@ -269,7 +269,7 @@ fn deliver(
     offset: u64,
     on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<(), ConvertError>,
 ) -> Result<Option<SourceEnd>, ConvertError> {
-    let record = match mcap::parse_record(opcode, body) {
+    let record = match crate::recording::parse_record(opcode, body) {
         Ok(record) => record,
         Err(error) => return Ok(Some(SourceEnd::Damaged { offset, error })),
     };
@@ -303,7 +303,7 @@ fn deliver(
 /// A chunk record's body → its records field, decompressed and CRC checked. zstd and uncompressed chunks are
 /// read here; other compressions through the `mcap` crate's reader.
 fn chunk_records(body: &[u8]) -> ChunkRecords {
-    let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
+    let Record::Chunk { header, data } = crate::recording::parse_record(op::CHUNK, body)? else {
         unreachable!("invariant: a chunk opcode parses as a chunk")
     };
     let records = match header.compression.as_str() {

@@ -267,7 +267,7 @@ impl McapFile {
         }
         let mut body = vec![0u8; usize::try_from(len).expect("invariant: shorter than the file")];
         self.file.read_exact(&mut body).map_err(|e| self.io(e))?;
-        mcap::parse_record(prefix[0], &body)
+        crate::recording::parse_record(prefix[0], &body)
             .map(mcap::records::Record::into_owned)
             .map_err(|e| self.mcap(offset, e))
     }
@@ -285,7 +285,7 @@ impl McapFile {
         if tail[0] != op::FOOTER || tail[29..] != *mcap::MAGIC {
             return Ok(None);
         }
-        match mcap::parse_record(op::FOOTER, &tail[9..29]) {
+        match crate::recording::parse_record(op::FOOTER, &tail[9..29]) {
             Ok(mcap::records::Record::Footer(footer)) => Ok(Some(footer)),
             Ok(_) => Ok(None),
             Err(e) => Err(self.mcap(offset, e)),

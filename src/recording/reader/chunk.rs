@@ -95,7 +95,7 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
         Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None))
     };
     let body = &bytes[RECORD_PREFIX_LEN as usize..];
-    let (header, data) = match mcap::parse_record(op::CHUNK, body) {
+    let (header, data) = match crate::recording::parse_record(op::CHUNK, body) {
         Ok(Record::Chunk { header, data }) => (header, data),
         Ok(_) => unreachable!("invariant: a chunk opcode parses as a chunk"),
         Err(e) => return failed(DamageKind::BadChunkData, e.to_string()),
@@ -194,7 +194,7 @@ fn parse_records(
         let opcode = rest[0];
         let len = u64::from_le_bytes(rest[1..9].try_into().expect("invariant: 8 bytes"));
         let body_end = RECORD_PREFIX_LEN as usize + usize::try_from(len).expect("invariant: fits");
-        match mcap::parse_record(opcode, &rest[RECORD_PREFIX_LEN as usize..body_end]) {
+        match crate::recording::parse_record(opcode, &rest[RECORD_PREFIX_LEN as usize..body_end]) {
             Ok(record) => items.push(ChunkItem {
                 at: Location {
                     offset,
@@ -282,7 +282,7 @@ fn expand_compressed(
                     chunk_offset: Some(inner_offset),
                 };
                 inner_offset += RECORD_PREFIX_LEN + len;
-                match mcap::parse_record(opcode, data) {
+                match crate::recording::parse_record(opcode, data) {
                     Ok(record) => items.push(ChunkItem {
                         at,
                         len,

@@ -347,7 +347,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                         bytes.push(op::CHUNK);
                         bytes.extend_from_slice(&len.to_le_bytes());
                         bytes.extend_from_slice(data);
-                        let header = match mcap::parse_record(op::CHUNK, data) {
+                        let header = match crate::recording::parse_record(op::CHUNK, data) {
                             Ok(Record::Chunk { header, .. }) => Some(header),
                             _ => None,
                         };
@@ -360,7 +360,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                         batch.push_chunk(info, bytes, expand, visitor);
                         continue;
                     }
-                    match mcap::parse_record(opcode, data) {
+                    match crate::recording::parse_record(opcode, data) {
                         Ok(record) => {
                             batch.push_record(offset, len, record, visitor);
                             if opcode == op::DATA_END && self.options.stop_at_data_end {
@@ -581,7 +581,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
         let parses = if opcode == op::CHUNK {
             matches!(expand_chunk(at, &record, false).1, ChunkStatus::Ok)
         } else {
-            mcap::parse_record(opcode, body).is_ok()
+            crate::recording::parse_record(opcode, body).is_ok()
         };
         if !parses {
             return Ok(false);
