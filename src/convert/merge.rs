@@ -358,14 +358,7 @@ fn merge_into(
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
     }
-    let train_quantiles = super::quantile::sketch_files(
-        &super::assemble::split_paths(root, &files, Split::Train),
-        &layout
-            .float_columns()
-            .into_iter()
-            .map(|c| c.0)
-            .collect::<Vec<_>>(),
-    )?;
+    let train_quantiles = super::quantile::sketch_train_split(root, &files, &layout)?;
     let mut counts = JoinCounts::default();
     let mut damaged_inputs: Vec<(String, Damage)> = Vec::new();
     for ds in inputs {

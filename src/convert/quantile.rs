@@ -280,6 +280,20 @@ impl FloatSketches {
     }
 }
 
+/// [`sketch_files`] over the train split's data files of a dataset at `root`, for every float column of
+/// `layout`: the quantiles `stats.json` records (train only), as `convert` and `merge` write them.
+pub fn sketch_train_split(
+    root: &Path,
+    files: &[super::assemble::DataFile],
+    layout: &crate::schema::dataset::FrameLayout,
+) -> Result<FloatSketches, ConvertError> {
+    let columns: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
+    sketch_files(
+        &super::assemble::split_paths(root, files, super::split::Split::Train),
+        &columns,
+    )
+}
+
 /// The float summaries of `columns` over every row of `paths` (data files, Parquet or Arrow IPC), reading only
 /// those columns; one rayon task per Parquet row group (per file for Arrow IPC). The result does not depend on
 /// the pool's size.
