@@ -241,6 +241,7 @@ pub fn run(
                 "linear"
             }
             .to_string(),
+            ridge: model.ridge(),
             room_centre_cm: err(&b.room_centre),
             current_position_cm: err(&b.current_position),
             constant_velocity_cm: err(&b.constant_velocity),

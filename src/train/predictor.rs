@@ -20,6 +20,9 @@ use super::linear::Linear;
 pub struct PredictorConfig {
     /// Codes per input window (the current frame and the ones before it).
     pub window: usize,
+    /// Ridge penalties tried for the linear part (each relative to its column's variance); the one that
+    /// predicts held-out training episodes best is used.
+    pub ridge: Vec<f64>,
     pub hidden: Vec<usize>,
     pub steps: usize,
     pub batch_size: usize,
@@ -30,7 +33,8 @@ pub struct PredictorConfig {
 impl Default for PredictorConfig {
     fn default() -> Self {
         PredictorConfig {
-            window: 5,
+            window: 10,
+            ridge: LINEAR_RIDGE.to_vec(),
             hidden: vec![256, 128],
             steps: 3000,
             batch_size: 128,
@@ -64,12 +68,18 @@ impl Scaler {
     }
 }
 
-/// Ridge penalty of the predictor's linear part (relative to the mean variance of its inputs).
-pub const LINEAR_RIDGE: f64 = 1e-4;
+/// Ridge penalties tried for the predictor's linear part, relative to each input column's variance. Codes of
+/// neighbouring frames are nearly collinear, so the best penalty depends on the representation: measured on
+/// the quick preset's codes, a window of 10 with 1e-6 predicts 1–5 cm better than 1e-4, and 1e-2 is what a
+/// noisy code needs.
+pub const LINEAR_RIDGE: [f64; 3] = [1e-6, 1e-4, 1e-2];
 
-/// Share of the training samples (the last ones, i.e. the last episodes) held out to decide whether the MLP
-/// helps.
+/// Share of the training samples (the last ones, i.e. the last episodes) held out to choose the ridge penalty
+/// and whether the MLP helps.
 pub const HELD_OUT_FRACTION: f64 = 0.2;
+
+/// Folds of the cross-validation that chooses the ridge penalty.
+pub const RIDGE_FOLDS: usize = 5;
 
 /// A window of codes to the head x, y (metres) k frames ahead: a ridge-regression map, plus an MLP fitted to
 /// what the linear map leaves when that predicts held-out training episodes better than the linear map
@@ -80,6 +90,8 @@ pub struct Predictor {
     pub config: PredictorConfig,
     /// Standardised window → standardised target.
     linear: LinearFit,
+    /// The ridge penalty of `linear` (one of `config.ridge`).
+    ridge: f64,
     /// Whether the MLP is part of the prediction.
     mlp: bool,
     layers: Vec<Linear>,
@@ -107,9 +119,10 @@ fn window_input(
 }
 
 impl Predictor {
-    /// Trains on `idx` (sample frames, see [`samples`]) with targets `head_xy[t + k]`. Whether the MLP is
-    /// used is decided on the last [`HELD_OUT_FRACTION`] of `idx` (fitted on the rest, both ways), then the
-    /// chosen predictor is fitted on all of `idx`.
+    /// Trains on `idx` (sample frames, see [`samples`]) with targets `head_xy[t + k]`. The ridge penalty is
+    /// chosen by [`RIDGE_FOLDS`]-fold cross-validation over `idx`, then whether the MLP is used on the last
+    /// [`HELD_OUT_FRACTION`] of `idx` (fitted on the rest), then the chosen predictor is fitted on all of
+    /// `idx`.
     #[must_use]
     pub fn fit(
         config: &PredictorConfig,
@@ -118,19 +131,57 @@ impl Predictor {
         idx: &[usize],
         k: usize,
     ) -> Self {
+        let middle_ridge = config
+            .ridge
+            .get(config.ridge.len() / 2)
+            .copied()
+            .unwrap_or(LINEAR_RIDGE[1]);
         let cut = ((1.0 - HELD_OUT_FRACTION) * idx.len() as f64) as usize;
-        let mlp = if cut >= config.batch_size && idx.len() - cut >= config.batch_size {
-            let (inner, held) = idx.split_at(cut);
-            let truth = head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
-            let error = |with_mlp: bool| {
-                let p = Self::fit_on(config, codes, head_xy, inner, k, with_mlp);
-                mean_error_cm(&p.predict(codes, held).view(), &truth.view())
-            };
-            error(true) < error(false)
-        } else {
-            true
+        if cut < config.batch_size || idx.len() - cut < config.batch_size {
+            return Self::fit_on(config, codes, head_xy, idx, k, middle_ridge, true);
+        }
+        let (inner, held) = idx.split_at(cut);
+        let truth = head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
+        let error = |ridge: f64, with_mlp: bool| {
+            let p = Self::fit_on(config, codes, head_xy, inner, k, ridge, with_mlp);
+            mean_error_cm(&p.predict(codes, held).view(), &truth.view())
         };
-        Self::fit_on(config, codes, head_xy, idx, k, mlp)
+        // The penalty by cross-validation over the training samples in contiguous folds (whole episodes,
+        // mostly): one held-out block alone is two or three episodes, too few to choose by.
+        let fold_len = idx.len() / RIDGE_FOLDS;
+        let cv_error = |ridge: f64| {
+            (0..RIDGE_FOLDS)
+                .map(|f| {
+                    let held = &idx[f * fold_len..(f + 1) * fold_len];
+                    let inner: Vec<usize> = idx[..f * fold_len]
+                        .iter()
+                        .chain(&idx[(f + 1) * fold_len..])
+                        .copied()
+                        .collect();
+                    let truth =
+                        head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
+                    let p = Self::fit_on(config, codes, head_xy, &inner, k, ridge, false);
+                    mean_error_cm(&p.predict(codes, held).view(), &truth.view())
+                })
+                .sum::<f64>()
+        };
+        let mut ridge = middle_ridge;
+        let mut best = f64::INFINITY;
+        for &candidate in &config.ridge {
+            let e = cv_error(candidate);
+            if e < best {
+                (ridge, best) = (candidate, e);
+            }
+        }
+        let linear_error = error(ridge, false);
+        let mlp = error(ridge, true) < linear_error;
+        Self::fit_on(config, codes, head_xy, idx, k, ridge, mlp)
+    }
+
+    /// The ridge penalty chosen for the linear part (see [`Self::fit`]).
+    #[must_use]
+    pub fn ridge(&self) -> f64 {
+        self.ridge
     }
 
     /// Whether the MLP is part of the prediction (see [`Self::fit`]).
@@ -145,6 +196,7 @@ impl Predictor {
         head_xy: &ArrayView2<'_, f32>,
         idx: &[usize],
         k: usize,
+        ridge_penalty: f64,
         mlp: bool,
     ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ ((k as u64) << 32));
@@ -162,10 +214,11 @@ impl Predictor {
         let targets = Array2::from_shape_fn((idx.len(), 2), |(b, c)| {
             f64::from((target_rows[[b, c]] - target.mean[c]) / target.std[c])
         });
-        let linear = ridge(&inputs.t(), &targets.view(), LINEAR_RIDGE);
+        let linear = ridge(&inputs.t(), &targets.view(), ridge_penalty);
         let mut p = Predictor {
             config: config.clone(),
             linear,
+            ridge: ridge_penalty,
             mlp,
             layers,
             codes: code_scaler,
@@ -401,5 +454,34 @@ mod tests {
             model < 3.0,
             "model error {model} cm (current position: 10 cm)"
         );
+    }
+
+    #[test]
+    fn cross_validation_picks_a_small_penalty_for_clean_codes_and_a_large_one_for_noise() {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // A head on a smooth closed curve, 400 frames in one episode.
+        let head = Array2::from_shape_fn((400, 2), |(t, c)| {
+            let a = t as f32 * 0.05;
+            if c == 0 { a.cos() } else { (0.7 * a).sin() }
+        });
+        let config = PredictorConfig {
+            window: 3,
+            hidden: vec![8],
+            steps: 50,
+            batch_size: 16,
+            ..PredictorConfig::default()
+        };
+        let idx = samples(&[0..400], 3, 5);
+        // Clean: the code is the position itself; any penalty only biases the map.
+        let clean = Array2::from_shape_fn((400, 2), |(t, c)| head[[t, c]]);
+        let p = Predictor::fit(&config, &clean.view(), &head.view(), &idx, 5);
+        assert_eq!(p.ridge().to_bits(), LINEAR_RIDGE[0].to_bits());
+        // Noisy: 60 columns of mostly noise on 370 samples; without a penalty the map fits the noise.
+        let noisy = Array2::from_shape_fn((400, 60), |(t, c)| {
+            0.1 * head[[t, c % 2]] + rng.random_range(-1.0..1.0)
+        });
+        let p = Predictor::fit(&config, &noisy.view(), &head.view(), &idx, 5);
+        assert_eq!(p.ridge().to_bits(), LINEAR_RIDGE[2].to_bits());
     }
 }

@@ -29,6 +29,10 @@ pub struct PredictionRow {
     /// held-out training episodes.
     #[serde(default)]
     pub predictor: String,
+    /// The ridge penalty of the linear part, relative to each input's variance, chosen on held-out training
+    /// episodes.
+    #[serde(default)]
+    pub ridge: f64,
     /// The paper's figures (only reported for its horizon, 3 frames).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paper_model_cm: Option<f64>,
@@ -160,15 +164,18 @@ impl Report {
         }
         let _ = writeln!(
             s,
-            "\nThe predictor reads a window of {} codes of the frozen encoder and never sees the pose: a ridge map, \
-             plus an MLP on its residual where that predicted held-out training episodes better (here: {}). \
+            "\nThe predictor reads a window of {} codes of the frozen encoder and never sees the pose: a ridge map \
+             (its penalty chosen on held-out training episodes), plus an MLP on its residual where that predicted held-out training episodes better (here: {}). \
              The baselines use the true pose. The paper's ≈ 90 cm for the current position at 0.15 s implies a \
              head speed of ≈ 6 m/s; this snake moves at tens of cm/s, so at k = 3 the current position is a hard \
              baseline (a few cm, below one pixel at 128²) and is reported as it is.\n",
             self.predictor.window,
             self.prediction
                 .iter()
-                .map(|p| format!("k = {}: {}", p.horizon_frames, p.predictor))
+                .map(|p| format!(
+                    "k = {}: {}, ridge {:e}",
+                    p.horizon_frames, p.predictor, p.ridge
+                ))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
