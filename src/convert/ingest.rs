@@ -10,7 +10,7 @@ use super::error::ConvertError;
 use super::join::{JoinCounts, JoinedFrame, Joiner};
 use super::numeric::NumericDecoder;
 use super::profile::{Stage, Timer};
-use super::source::{SourceEnd, SourceRecord, read_mcap};
+use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use super::worker::{Damage, join_config};
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
@@ -124,20 +124,137 @@ pub fn read_rows(
     wanted: &[(&str, Role, &'static str)],
     emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
 ) -> Result<ReadEnd, ConvertError> {
-    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
-    // A channel may feed several roles (a pose topic that is also a numeric topic).
-    let mut roles: HashMap<u16, Vec<(Role, Decoder)>> = HashMap::new();
-    let mut topics_present: BTreeSet<String> = BTreeSet::new();
-    let mut metadata: BTreeMap<String, String> = BTreeMap::new();
-    let mut joiner: Option<Joiner<ImageData>> = None;
-    let mut fps = cfg.fps.unwrap_or(DEFAULT_FPS);
-    let mut batch: Vec<JoinedFrame<ImageData>> = Vec::with_capacity(ROWS_PER_MESSAGE);
-    let stem = path.file_stem().map_or_else(
-        || "episode".to_owned(),
-        |s| s.to_string_lossy().into_owned(),
-    );
-
+    let mut reader = RowReader::new(cfg, path, streams, wanted, None);
     let end = read_mcap(path, pool, |rec| {
+        reader.record(rec, emit)?;
+        Ok(Flow::Continue)
+    })?;
+    reader.finish(end, emit)
+}
+
+/// What a join of part of a recording takes from the start of the file: the [`Msg::Start`] values and the
+/// log time of the first camera frame (the grid's origin).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prime {
+    pub fps: u32,
+    pub uid_base: String,
+    pub seed: Option<i64>,
+    pub t0_ns: u64,
+}
+
+/// The reading side of one file as a state machine: records in, [`Msg`]s out (stages 2 and 3).
+pub struct RowReader<'a> {
+    cfg: &'a ConvertConfig,
+    path: &'a Path,
+    streams: &'a Streams,
+    wanted: &'a [(&'a str, Role, &'static str)],
+    /// `Some`: a part of a recording, started with what the start of the file says.
+    prime: Option<Prime>,
+    schemas: HashMap<u16, (String, String, Vec<u8>)>,
+    // A channel may feed several roles (a pose topic that is also a numeric topic).
+    roles: HashMap<u16, Vec<(Role, Decoder)>>,
+    topics_present: BTreeSet<String>,
+    metadata: BTreeMap<String, String>,
+    joiner: Option<Joiner<ImageData>>,
+    fps: u32,
+    batch: Vec<JoinedFrame<ImageData>>,
+    stem: String,
+}
+
+impl<'a> RowReader<'a> {
+    #[must_use]
+    pub fn new(
+        cfg: &'a ConvertConfig,
+        path: &'a Path,
+        streams: &'a Streams,
+        wanted: &'a [(&'a str, Role, &'static str)],
+        prime: Option<Prime>,
+    ) -> RowReader<'a> {
+        RowReader {
+            cfg,
+            path,
+            streams,
+            wanted,
+            prime,
+            schemas: HashMap::new(),
+            roles: HashMap::new(),
+            topics_present: BTreeSet::new(),
+            metadata: BTreeMap::new(),
+            joiner: None,
+            fps: cfg.fps.unwrap_or(DEFAULT_FPS),
+            batch: Vec::with_capacity(ROWS_PER_MESSAGE),
+            stem: path.file_stem().map_or_else(
+                || "episode".to_owned(),
+                |s| s.to_string_lossy().into_owned(),
+            ),
+        }
+    }
+
+    /// The join, once the first message of a wanted channel created it.
+    #[must_use]
+    pub fn joiner(&self) -> Option<&Joiner<ImageData>> {
+        self.joiner.as_ref()
+    }
+
+    /// The join, once created.
+    pub fn joiner_mut(&mut self) -> Option<&mut Joiner<ImageData>> {
+        self.joiner.as_mut()
+    }
+
+    /// What this reader would prime a join of a later part of the file with, once it has seen the first
+    /// camera frame.
+    #[must_use]
+    pub fn prime(&self) -> Option<Prime> {
+        let t0_ns = self.joiner.as_ref()?.origin()?;
+        let (uid_base, seed) = self.start_values();
+        Some(Prime {
+            fps: self.fps,
+            uid_base,
+            seed,
+            t0_ns,
+        })
+    }
+
+    fn start_values(&self) -> (String, Option<i64>) {
+        if let Some(p) = &self.prime {
+            return (p.uid_base.clone(), p.seed);
+        }
+        let uid_base = self
+            .metadata
+            .get(metadata_keys::EPISODE_UID)
+            .or_else(|| self.metadata.get("episode_id"))
+            .cloned()
+            .unwrap_or_else(|| self.stem.clone());
+        let seed = self
+            .metadata
+            .get(metadata_keys::EPISODE_SEED)
+            .or_else(|| self.metadata.get("seed"))
+            .and_then(|v| v.parse().ok());
+        (uid_base, seed)
+    }
+
+    /// Hands on the joined rows not yet handed on.
+    pub fn flush(
+        &mut self,
+        emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
+    ) -> Result<(), ConvertError> {
+        if self.batch.is_empty() {
+            return Ok(());
+        }
+        emit(Msg::Rows(std::mem::replace(
+            &mut self.batch,
+            Vec::with_capacity(ROWS_PER_MESSAGE),
+        )))
+    }
+
+    /// One record of the file, in file order.
+    #[allow(clippy::too_many_lines)]
+    pub fn record(
+        &mut self,
+        rec: SourceRecord<'_>,
+        emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
+    ) -> Result<(), ConvertError> {
+        let (cfg, path, streams) = (self.cfg, self.path, self.streams);
         match rec {
             SourceRecord::Schema {
                 id,
@@ -145,7 +262,8 @@ pub fn read_rows(
                 encoding,
                 data,
             } => {
-                schemas.insert(id, (name.to_owned(), encoding.to_owned(), data.to_vec()));
+                self.schemas
+                    .insert(id, (name.to_owned(), encoding.to_owned(), data.to_vec()));
             }
             SourceRecord::Channel {
                 id,
@@ -153,10 +271,14 @@ pub fn read_rows(
                 topic,
                 message_encoding,
             } => {
-                topics_present.insert(topic.to_owned());
-                for &(_, role, role_name) in wanted.iter().filter(|(t, _, _)| *t == topic) {
+                self.topics_present.insert(topic.to_owned());
+                // A channel record may be repeated (in every chunk that uses it): its first one counts.
+                if self.roles.contains_key(&id) {
+                    return Ok(());
+                }
+                for &(_, role, role_name) in self.wanted.iter().filter(|(t, _, _)| *t == topic) {
                     let (sname, sencoding, sdata) =
-                        schemas.get(&schema_id).cloned().unwrap_or_default();
+                        self.schemas.get(&schema_id).cloned().unwrap_or_default();
                     if let Role::State(i) = role
                         && streams.numeric.contains(&i)
                     {
@@ -168,7 +290,7 @@ pub fn read_rows(
                             message_encoding,
                             &sdata,
                         )?;
-                        roles
+                        self.roles
                             .entry(id)
                             .or_default()
                             .push((role, Decoder::Numeric(decoder)));
@@ -198,7 +320,7 @@ pub fn read_rows(
                         None
                     };
                     let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
-                    roles
+                    self.roles
                         .entry(id)
                         .or_default()
                         .push((role, Decoder::Typed(decoder)));
@@ -206,7 +328,8 @@ pub fn read_rows(
             }
             SourceRecord::Metadata { name, entries } => {
                 if name == EPISODE_METADATA_NAME || name == "episode" {
-                    metadata.extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
+                    self.metadata
+                        .extend(entries.iter().map(|(k, v)| (k.clone(), v.clone())));
                 }
             }
             SourceRecord::Message {
@@ -214,36 +337,40 @@ pub fn read_rows(
                 log_time_ns,
                 data,
             } => {
-                let Some(decoders) = roles.get_mut(&channel_id) else {
+                if !self.roles.contains_key(&channel_id) {
                     return Ok(());
-                };
-                if joiner.is_none() {
-                    if cfg.fps.is_none()
-                        && let Some(f) = metadata
+                }
+                if self.joiner.is_none() {
+                    if let Some(p) = &self.prime {
+                        self.fps = p.fps;
+                    } else if cfg.fps.is_none()
+                        && let Some(f) = self
+                            .metadata
                             .get(metadata_keys::FPS)
                             .and_then(|v| v.parse::<u32>().ok())
                     {
-                        fps = f;
+                        self.fps = f;
                     }
-                    let uid_base = metadata
-                        .get(metadata_keys::EPISODE_UID)
-                        .or_else(|| metadata.get("episode_id"))
-                        .cloned()
-                        .unwrap_or_else(|| stem.clone());
-                    let seed = metadata
-                        .get(metadata_keys::EPISODE_SEED)
-                        .or_else(|| metadata.get("seed"))
-                        .and_then(|v| v.parse().ok());
+                    let (uid_base, seed) = self.start_values();
                     emit(Msg::Start {
-                        fps,
+                        fps: self.fps,
                         uid_base,
                         seed,
                     })?;
-                    joiner = Some(Joiner::new(join_config(cfg, fps), streams.count));
+                    let join = join_config(cfg, self.fps);
+                    self.joiner = Some(match &self.prime {
+                        Some(p) => Joiner::with_origin(join, streams.count, p.t0_ns),
+                        None => Joiner::new(join, streams.count),
+                    });
                 }
-                let j = joiner
+                let j = self
+                    .joiner
                     .as_mut()
                     .expect("invariant: created at the first message");
+                let decoders = self
+                    .roles
+                    .get_mut(&channel_id)
+                    .expect("invariant: checked above");
                 for (role, decoder) in decoders.iter_mut() {
                     let decode_timer = Timer::start(Stage::Decode);
                     let value = match decoder {
@@ -267,63 +394,83 @@ pub fn read_rows(
                     drop(decode_timer);
                     let join_timer = Timer::start(Stage::Join);
                     push(j, *role, log_time_ns, value);
-                    batch.extend(j.drain());
+                    self.batch.extend(j.drain());
                     drop(join_timer);
                 }
-                if batch.len() >= ROWS_PER_MESSAGE {
-                    emit(Msg::Rows(std::mem::replace(
-                        &mut batch,
-                        Vec::with_capacity(ROWS_PER_MESSAGE),
-                    )))?;
+                if self.batch.len() >= ROWS_PER_MESSAGE {
+                    self.flush(emit)?;
                 }
             }
         }
         Ok(())
-    })?;
+    }
 
-    let damage = match end {
-        SourceEnd::Complete { .. } => None,
-        SourceEnd::Damaged { offset, error } => {
-            if joiner.is_none() {
-                return Err(ConvertError::Unreadable {
-                    path: path.to_owned(),
+    /// The end of the file (or of the part read): the rows still held are resolved and handed on.
+    pub fn finish(
+        mut self,
+        end: SourceEnd,
+        emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
+    ) -> Result<ReadEnd, ConvertError> {
+        let path = self.path;
+        let damage = match end {
+            SourceEnd::Complete { .. } | SourceEnd::Stopped => None,
+            SourceEnd::Damaged { offset, error } => {
+                if self.joiner.is_none() {
+                    return Err(ConvertError::Unreadable {
+                        path: path.to_owned(),
+                        offset,
+                        source: error,
+                    });
+                }
+                tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
+                Some(Damage {
                     offset,
-                    source: error,
-                });
+                    error: error.to_string(),
+                })
             }
-            tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
-            Some(Damage {
-                offset,
-                error: error.to_string(),
-            })
+        };
+        // Channels may be announced late (after other topics' first messages): check once the file is read.
+        check_topics(path, self.wanted, &self.roles, &self.topics_present)?;
+        if let Some(j) = &mut self.joiner {
+            j.finish();
+            self.batch.extend(j.drain());
         }
-    };
-    // Channels may be announced late (after other topics' first messages): check once the file is read.
-    check_topics(path, wanted, &roles, &topics_present)?;
-    let mut counts = JoinCounts::default();
-    let mut no_state_by_topic = BTreeMap::new();
-    if let Some(mut j) = joiner {
-        j.finish();
-        batch.extend(j.drain());
-        counts = j.counts;
-        for &(topic, role, _) in wanted {
-            if let Role::State(i) = role
-                && let Some(&n) = j.no_state_by_stream().get(i)
-                && n > 0
-            {
-                no_state_by_topic.insert(topic.to_owned(), n);
+        self.flush(emit)?;
+        Ok(self.end(damage))
+    }
+
+    /// Stops at a seam with a later part of the file: the rows handed on so far are this part's; the join is
+    /// not finished (the later part's join goes on from the same state).
+    pub fn stop_at_seam(
+        mut self,
+        emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
+    ) -> Result<ReadEnd, ConvertError> {
+        check_topics(self.path, self.wanted, &self.roles, &self.topics_present)?;
+        self.flush(emit)?;
+        Ok(self.end(None))
+    }
+
+    fn end(&self, damage: Option<Damage>) -> ReadEnd {
+        let mut counts = JoinCounts::default();
+        let mut no_state_by_topic = BTreeMap::new();
+        if let Some(j) = &self.joiner {
+            counts = j.counts;
+            for &(topic, role, _) in self.wanted {
+                if let Role::State(i) = role
+                    && let Some(&n) = j.no_state_by_stream().get(i)
+                    && n > 0
+                {
+                    no_state_by_topic.insert(topic.to_owned(), n);
+                }
             }
+        }
+        ReadEnd {
+            fps: self.fps,
+            counts,
+            no_state_by_topic,
+            damage,
         }
     }
-    if !batch.is_empty() {
-        emit(Msg::Rows(batch))?;
-    }
-    Ok(ReadEnd {
-        fps,
-        counts,
-        no_state_by_topic,
-        damage,
-    })
 }
 
 /// How one channel is decoded for one role.

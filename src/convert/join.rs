@@ -81,7 +81,7 @@ pub struct JoinedFrame<P> {
     pub image: P,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 struct AsOf {
     cur: Option<(u64, Vec<f32>)>,
     prev: Option<(u64, Vec<f32>)>,
@@ -111,11 +111,26 @@ impl AsOf {
     }
 }
 
+#[derive(Debug, Clone, PartialEq)]
 struct Aligned<P> {
     slot: u64,
     time_ns: u64,
     states: Vec<Vec<f32>>,
     image: P,
+}
+
+/// Everything of a [`Joiner`] that decides its future rows, except the per-piece row counters: two joiners
+/// with equal states that are fed the same messages from then on emit the same rows and counts. Used to prove
+/// that a join started partway into a recording (after a warm-up) has caught up with the serial join.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JoinState<P> {
+    streams: Vec<AsOf>,
+    pending: VecDeque<(u64, P)>,
+    t0: Option<u64>,
+    last_slot: Option<u64>,
+    back_is_latest: bool,
+    horizon: VecDeque<Aligned<P>>,
+    ready: usize,
 }
 
 /// The streaming join of one recording.
@@ -155,6 +170,44 @@ impl<P: Clone> Joiner<P> {
         }
     }
 
+    /// A join whose grid starts at `t0_ns` (the log time of the recording's first camera frame) instead of at
+    /// the first frame it is given: the join of a part of a recording.
+    #[must_use]
+    pub fn with_origin(cfg: JoinConfig, stream_count: usize, t0_ns: u64) -> Self {
+        let mut j = Self::new(cfg, stream_count);
+        j.t0 = Some(t0_ns);
+        j
+    }
+
+    /// The log time of the grid's slot 0 (the first camera frame), once known.
+    #[must_use]
+    pub fn origin(&self) -> Option<u64> {
+        self.t0
+    }
+
+    /// The state that decides the rows to come (see [`JoinState`]).
+    #[must_use]
+    pub fn state(&self) -> JoinState<P> {
+        JoinState {
+            streams: self.streams.clone(),
+            pending: self.pending.clone(),
+            t0: self.t0,
+            last_slot: self.last_slot,
+            back_is_latest: self.back_is_latest,
+            horizon: self.horizon.clone(),
+            ready: self.ready.len(),
+        }
+    }
+
+    /// Forgets what was counted and emitted so far (counts, per-stream misses, per-piece row numbers): from
+    /// here on the join counts and numbers rows as if it had started now, its state kept.
+    pub fn restart_counting(&mut self) {
+        self.counts = JoinCounts::default();
+        self.missing.iter_mut().for_each(|m| *m = 0);
+        self.next_row.clear();
+        self.ready.clear();
+    }
+
     /// Per state stream: how many of the `no_state` frames lacked a value of that stream (a frame may lack
     /// several).
     #[must_use]
@@ -171,6 +224,8 @@ impl<P: Clone> Joiner<P> {
     /// A camera frame at log time `t`.
     pub fn push_frame(&mut self, t: u64, image: P) {
         self.advance(t);
+        // The first frame pushed is the first resolved (first in, first out): slot 0 is its time.
+        self.t0.get_or_insert(t);
         self.counts.frames_in += 1;
         self.pending.push_back((t, image));
     }

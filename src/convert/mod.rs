@@ -4,6 +4,7 @@
 //! | file | stage |
 //! |---|---|
 //! | [`source`] | stream one MCAP file's records (sans-io `LinearReader`), damage → byte offset |
+//! | [`chunks`] | an indexed MCAP file's chunk list; any run of its chunks read by offset |
 //! | [`decode`] | protobuf → image / poses / joints / command, typed when the file's descriptor matches |
 //! | [`numeric`] | any protobuf or JSON message of a `--numeric-topic` → its numeric fields, flattened |
 //! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
@@ -11,6 +12,8 @@
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
 //! | [`worker`] | one input file → a temporary Parquet file, one row group per episode (reading on its own thread
 //! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
+//! | [`ranges`] | one large indexed file (`--episode-seconds`) as time ranges on several threads, joined and
+//! written like separate files, checked at every seam to equal the serial pass |
 //! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
@@ -23,6 +26,7 @@
 
 pub mod assemble;
 pub mod check;
+pub mod chunks;
 pub mod config;
 pub mod decode;
 pub mod error;
@@ -34,6 +38,7 @@ pub mod numeric;
 pub mod ondisk;
 pub mod profile;
 pub mod quantile;
+pub mod ranges;
 pub mod run;
 pub mod source;
 pub mod split;

@@ -101,6 +101,18 @@ fn convert_into(
         .enumerate()
         .map(|(i, path)| {
             let _span = tracing::info_span!("input", path = %path.display()).entered();
+            // Threads idle with files alone: a large file is first cut into time ranges, one task each (no
+            // thread waits on another); a file that cannot be cut is pipelined.
+            if pipelined
+                && let Some(out) = super::ranges::convert_in_ranges(
+                    cfg,
+                    path,
+                    &work.join(format!("input-{i:06}")),
+                    on_rows,
+                )
+            {
+                return Ok(out);
+            }
             convert_file(
                 cfg,
                 path,
@@ -173,7 +185,7 @@ fn convert_into(
                 source: e.source.clone(),
                 split: Split::Train,
                 rows: e.rows,
-                file: o.temp.clone(),
+                file: e.file.clone(),
                 row_group: e.row_group,
                 stats: e.stats.clone(),
             });

@@ -41,11 +41,21 @@ pub enum SourceRecord<'a> {
     },
 }
 
+/// Whether the stream goes on after a record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// The consumer has what it wants: stop reading (ends the stream with [`SourceEnd::Stopped`]).
+    Stop,
+}
+
 /// How reading a file ended.
 #[derive(Debug)]
 pub enum SourceEnd {
     /// The data section was read to its end.
     Complete { bytes: u64 },
+    /// The consumer asked to stop.
+    Stopped,
     /// Damage (truncation, bad CRC, bad record) at or before `offset`; everything before was delivered.
     Damaged { offset: u64, error: mcap::McapError },
 }
@@ -57,7 +67,7 @@ const CHUNKS_AHEAD_PER_THREAD: usize = 2;
 const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
 
 /// A chunk's records field, uncompressed and CRC checked.
-type ChunkRecords = Result<Vec<u8>, McapError>;
+pub(crate) type ChunkRecords = Result<Vec<u8>, McapError>;
 
 /// What waits to be handed on, in file order.
 enum Pending {
@@ -86,7 +96,7 @@ enum Pending {
 pub fn read_mcap(
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
-    mut on_record: impl FnMut(SourceRecord<'_>) -> Result<(), ConvertError>,
+    mut on_record: impl FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<SourceEnd, ConvertError> {
     let mut delivered = 0u64;
     if pool.is_some() {
@@ -102,7 +112,7 @@ pub fn read_mcap(
     let mut skipping = |r: SourceRecord<'_>| {
         if skip > 0 {
             skip -= 1;
-            return Ok(());
+            return Ok(Flow::Continue);
         }
         on_record(r)
     };
@@ -114,7 +124,7 @@ pub fn read_mcap(
 fn read_linear(
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
-    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<(), ConvertError>,
+    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<Option<SourceEnd>, ConvertError> {
     let mut file = std::io::BufReader::with_capacity(
         256 * 1024,
@@ -213,7 +223,7 @@ fn read_linear(
 fn drain(
     queue: &mut VecDeque<Pending>,
     keep: usize,
-    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<(), ConvertError>,
+    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<Option<SourceEnd>, ConvertError> {
     while queue.len() > keep {
         match queue.pop_front().expect("invariant: not empty") {
@@ -254,7 +264,7 @@ fn drain(
 }
 
 /// The first record of `bytes` (opcode, body) and what follows it; `None` when it does not fit.
-fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
+pub(crate) fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
     let opcode = *bytes.first()?;
     let len = u64::from_le_bytes(bytes.get(1..9)?.try_into().ok()?);
     let end = 9usize.checked_add(usize::try_from(len).ok()?)?;
@@ -263,17 +273,17 @@ fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
 }
 
 /// Parses one record and hands it on; `Some` when it does not parse (damage at `offset`).
-fn deliver(
+pub(crate) fn deliver(
     opcode: u8,
     body: &[u8],
     offset: u64,
-    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<(), ConvertError>,
+    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<Option<SourceEnd>, ConvertError> {
     let record = match crate::recording::parse_record(opcode, body) {
         Ok(record) => record,
         Err(error) => return Ok(Some(SourceEnd::Damaged { offset, error })),
     };
-    match &record {
+    let flow = match &record {
         Record::Schema { header, data } => on_record(SourceRecord::Schema {
             id: header.id,
             name: &header.name,
@@ -295,14 +305,14 @@ fn deliver(
             log_time_ns: header.log_time,
             data,
         })?,
-        _ => {}
-    }
-    Ok(None)
+        _ => Flow::Continue,
+    };
+    Ok((flow == Flow::Stop).then_some(SourceEnd::Stopped))
 }
 
 /// A chunk record's body → its records field, decompressed and CRC checked. zstd and uncompressed chunks are
 /// read here; other compressions through the `mcap` crate's reader.
-fn chunk_records(body: &[u8]) -> ChunkRecords {
+pub(crate) fn chunk_records(body: &[u8]) -> ChunkRecords {
     let Record::Chunk { header, data } = crate::recording::parse_record(op::CHUNK, body)? else {
         unreachable!("invariant: a chunk opcode parses as a chunk")
     };

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::ingest::{Msg, Streams, read_rows, wanted_topics};
+use super::ingest::{Msg, ReadEnd, Streams, read_rows, wanted_topics};
 use super::join::{JoinConfig, JoinCounts, JoinedFrame};
 use super::profile::{Stage, Timer};
 use super::stats::{FeatureStats, Rgb8Histogram, rgb8_histogram};
@@ -35,6 +35,10 @@ pub const IMAGE_STATS_EVERY: u64 = 50;
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodePart {
     pub uid: String,
+    /// The piece of the recording (0 without `--episode-seconds`).
+    pub piece: u64,
+    /// The temporary Parquet file that holds it.
+    pub file: PathBuf,
     pub seed: Option<i64>,
     pub source: String,
     pub rows: u64,
@@ -54,7 +58,6 @@ pub struct Damage {
 #[derive(Debug)]
 pub struct FileOutput {
     pub path: PathBuf,
-    pub temp: PathBuf,
     pub fps: u32,
     pub layout: Option<FrameLayout>,
     pub episodes: Vec<EpisodePart>,
@@ -95,30 +98,7 @@ pub fn convert_file(
 ) -> Result<FileOutput, ConvertError> {
     let bytes_in = fs_err::metadata(path).map_err(io_err(path))?.len();
     let streams = Streams::new(cfg);
-    let source_name = path
-        .file_name()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-    let mut ctx = Ctx {
-        cfg,
-        path,
-        streams: &streams,
-        uid_base: String::new(),
-        seed: None,
-        source: source_name,
-        numeric_names: vec![None; streams.numeric.len()],
-    };
-    let mut sink = Sink {
-        fps: cfg.fps.unwrap_or(DEFAULT_FPS),
-        episode: None,
-        episodes: Vec::new(),
-        out: Output {
-            temp: temp.to_owned(),
-            writer: None,
-            layout: None,
-            schema: None,
-            row_groups: 0,
-        },
-    };
+    let mut writer = FileWriter::new(cfg, path, &streams, temp);
     let wanted = wanted_topics(cfg, &streams);
     let read = if pipelined {
         // The reading thread decompresses chunks on the pool (`pool`), ahead of its join; this thread writes.
@@ -131,7 +111,7 @@ pub fn convert_file(
                         tx.send(m).map_err(|_| ConvertError::Empty(0))
                     })
                 });
-                let written = rx.iter().try_for_each(|m| sink.take(&mut ctx, m, on_rows));
+                let written = rx.iter().try_for_each(|m| writer.take(m, on_rows));
                 drop(rx);
                 let read = reader.join().expect("invariant: the reader does not panic");
                 // A writing error stops the reader (its channel closes): report the writing error.
@@ -140,27 +120,82 @@ pub fn convert_file(
         })?
     } else {
         read_rows(cfg, path, None, &streams, &wanted, &mut |m| {
-            sink.take(&mut ctx, m, on_rows)
+            writer.take(m, on_rows)
         })?
     };
-    if let Some(ep) = sink.episode.take() {
-        ctx.finish_episode(ep, &mut sink.episodes, &mut sink.out, sink.fps)?;
+    writer.finish(read, bytes_in)
+}
+
+/// The writing side of one input file, or of one part of it, into one temporary Parquet file: [`Msg`]s in,
+/// one row group per episode out.
+pub struct FileWriter<'a> {
+    ctx: Ctx<'a>,
+    sink: Sink,
+}
+
+impl<'a> FileWriter<'a> {
+    #[must_use]
+    pub fn new(
+        cfg: &'a ConvertConfig,
+        path: &'a Path,
+        streams: &'a Streams,
+        temp: &Path,
+    ) -> FileWriter<'a> {
+        let source_name = path
+            .file_name()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+        FileWriter {
+            ctx: Ctx {
+                cfg,
+                path,
+                streams,
+                uid_base: String::new(),
+                seed: None,
+                source: source_name,
+                numeric_names: vec![None; streams.numeric.len()],
+            },
+            sink: Sink {
+                fps: cfg.fps.unwrap_or(DEFAULT_FPS),
+                episode: None,
+                episodes: Vec::new(),
+                out: Output {
+                    temp: temp.to_owned(),
+                    writer: None,
+                    layout: None,
+                    schema: None,
+                    row_groups: 0,
+                },
+            },
+        }
     }
-    if let Some(mut w) = sink.out.writer.take() {
-        let _t = Timer::start(Stage::Parquet);
-        w.finish().map_err(pq_err(temp))?;
+
+    /// One message of the reading side.
+    pub fn take(&mut self, m: Msg, on_rows: &(dyn Fn(u64) + Sync)) -> Result<(), ConvertError> {
+        self.sink.take(&mut self.ctx, m, on_rows)
     }
-    Ok(FileOutput {
-        path: path.to_owned(),
-        temp: temp.to_owned(),
-        fps: read.fps,
-        layout: sink.out.layout,
-        episodes: sink.episodes,
-        counts: read.counts,
-        no_state_by_topic: read.no_state_by_topic,
-        damage: read.damage,
-        bytes_in,
-    })
+
+    /// Writes the last episode and closes the file. `bytes_in`: the input's size, for the report.
+    pub fn finish(mut self, read: ReadEnd, bytes_in: u64) -> Result<FileOutput, ConvertError> {
+        let sink = &mut self.sink;
+        if let Some(ep) = sink.episode.take() {
+            self.ctx
+                .finish_episode(ep, &mut sink.episodes, &mut sink.out, sink.fps)?;
+        }
+        if let Some(mut w) = sink.out.writer.take() {
+            let _t = Timer::start(Stage::Parquet);
+            w.finish().map_err(pq_err(&sink.out.temp))?;
+        }
+        Ok(FileOutput {
+            path: self.ctx.path.to_owned(),
+            fps: read.fps,
+            layout: sink.out.layout.take(),
+            episodes: std::mem::take(&mut sink.episodes),
+            counts: read.counts,
+            no_state_by_topic: read.no_state_by_topic,
+            damage: read.damage,
+            bytes_in,
+        })
+    }
 }
 
 /// Row batches the reading side may be ahead of the writing side.
@@ -296,6 +331,8 @@ impl Ctx<'_> {
         drop(parquet_timer);
         episodes.push(EpisodePart {
             uid: self.uid(ep.piece),
+            piece: ep.piece,
+            file: out.temp.clone(),
             seed: self.seed,
             source: self.source.clone(),
             rows: ep.written,

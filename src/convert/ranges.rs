@@ -1,0 +1,330 @@
+//! Convert, one large input file on several threads: an indexed MCAP file cut by `--episode-seconds` → time
+//! ranges of whole pieces, each a run of its chunks joined and written like a file of its own (a temporary
+//! Parquet file, one row group per episode); together they are what the serial pass writes, row for row.
+//!
+//! How a range's join equals the serial join. A range starts reading a few chunks before its seam (a warm-up
+//! of at least the tolerance and the largest horizon), its join primed with what the start of the file says
+//! (fps, episode uid, seed, the grid's origin: [`Prime`]). The seam is one message, the first at or after a
+//! time in the gap before a piece, in chunks from the range's first: the range before processes it and stops,
+//! this range processes it, drops what it joined so far and starts counting. After all ranges ran, every seam
+//! is checked: both joins must have the same [`JoinState`] at the same message (a join is a function of its
+//! state and its input, so the rows after the seam are the serial join's), and no piece may have rows on both
+//! sides. A check that fails, damage, or any error gives `None`, and the caller converts the file serially:
+//! errors and damage are reported exactly as there.
+
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use super::chunks::{FileIndex, read_chunks, read_index};
+use super::config::ConvertConfig;
+use super::decode::ImageData;
+use super::error::ConvertError;
+use super::ingest::{Msg, Prime, ReadEnd, Role, RowReader, Streams, wanted_topics};
+use super::join::JoinState;
+use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
+use super::worker::{FileOutput, FileWriter, join_config};
+
+/// Ranges per thread of the pool: more than one so that a slow range does not leave a thread idle.
+const RANGES_PER_THREAD: usize = 2;
+/// Grid periods of warm-up beyond the tolerance and the largest horizon.
+const WARM_UP_PERIODS: u64 = 3;
+
+/// Where one range ends and the next begins: the first message with log time ≥ `t_ns` in the chunks from
+/// `first_chunk` on (the next range's first chunk).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Seam {
+    t_ns: u64,
+    first_chunk: usize,
+}
+
+/// A message's place in the file: chunk number, and messages before it in that chunk.
+type Position = (usize, u64);
+
+/// What a join looked like just after the seam message.
+type SeamState = (Position, Option<JoinState<ImageData>>);
+
+struct RangeOutput {
+    output: FileOutput,
+    start: Option<SeamState>,
+    end: Option<SeamState>,
+}
+
+/// Converts `path` as time ranges on the current pool into temporary files named after `temp_stem`; `None`
+/// when the file cannot be cut (no `--episode-seconds`, numeric topics, not indexed, one piece) or a range
+/// failed its checks: then nothing of it is left behind and the caller converts the file serially.
+pub fn convert_in_ranges(
+    cfg: &ConvertConfig,
+    path: &Path,
+    temp_stem: &Path,
+    on_rows: &(dyn Fn(u64) + Sync),
+) -> Option<FileOutput> {
+    // Numeric topics take their element names from the file's first message of the topic: not cut.
+    if cfg.episode_seconds.is_none() || !cfg.topics.numeric.is_empty() {
+        return None;
+    }
+    let index = read_index(path).ok()??;
+    let streams = Streams::new(cfg);
+    let wanted = wanted_topics(cfg, &streams);
+    let prime = first_frame(cfg, path, &streams, &wanted)?;
+    let seams = plan(cfg, &index, &prime, rayon::current_num_threads());
+    if seams.is_empty() {
+        return None;
+    }
+    let bytes_in = fs_err::metadata(path).ok()?.len();
+    let temps: Vec<PathBuf> = (0..=seams.len())
+        .map(|r| {
+            let mut name = temp_stem.as_os_str().to_owned();
+            name.push(format!("-range{r:03}.parquet"));
+            PathBuf::from(name)
+        })
+        .collect();
+    let ranges: Vec<Option<RangeOutput>> = (0..=seams.len())
+        .into_par_iter()
+        .map(|r| {
+            let range = Range {
+                cfg,
+                path,
+                index: &index,
+                prime: &prime,
+                streams: &streams,
+                wanted: &wanted,
+                start: r.checked_sub(1).map(|i| seams[i]),
+                end: seams.get(r).copied(),
+            };
+            match range.run(&temps[r], on_rows) {
+                Ok(out) => out,
+                Err(error) => {
+                    tracing::debug!(range = r, %error, "range failed: converting serially");
+                    None
+                }
+            }
+        })
+        .collect();
+    let merged = ranges
+        .into_iter()
+        .collect::<Option<Vec<_>>>()
+        .and_then(|ranges| merge(path, ranges, bytes_in));
+    if let Some(out) = &merged {
+        tracing::debug!(path = %path.display(), ranges = temps.len(), episodes = out.episodes.len(), "converted as time ranges");
+    } else {
+        for t in &temps {
+            let _ = std::fs::remove_file(t);
+        }
+    }
+    merged
+}
+
+/// The start values and grid origin of the serial join: the file read from its start up to its first camera
+/// frame.
+fn first_frame(
+    cfg: &ConvertConfig,
+    path: &Path,
+    streams: &Streams,
+    wanted: &[(&str, Role, &'static str)],
+) -> Option<Prime> {
+    let mut reader = RowReader::new(cfg, path, streams, wanted, None);
+    let mut start = None;
+    let end = read_mcap(path, None, |rec| {
+        reader.record(rec, &mut |m| {
+            if let Msg::Start {
+                fps,
+                uid_base,
+                seed,
+            } = m
+            {
+                start = Some((fps, uid_base, seed));
+            }
+            Ok(())
+        })?;
+        let origin = reader.joiner().and_then(super::join::Joiner::origin);
+        Ok(if origin.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    })
+    .ok()?;
+    if !matches!(end, SourceEnd::Stopped) {
+        return None;
+    }
+    let t0_ns = reader.joiner()?.origin()?;
+    let (fps, uid_base, seed) = start?;
+    Some(Prime {
+        fps,
+        uid_base,
+        seed,
+        t0_ns,
+    })
+}
+
+/// Seams in the gaps before evenly spaced pieces, `RANGES_PER_THREAD` ranges per thread at most.
+fn plan(cfg: &ConvertConfig, index: &FileIndex, prime: &Prime, threads: usize) -> Vec<Seam> {
+    let join = join_config(cfg, prime.fps);
+    let Some(len) = join.piece_frames.filter(|&l| l > 0) else {
+        return Vec::new();
+    };
+    let period = join.period_ns.max(1);
+    let max_h = join.gap_frames;
+    let cycle = len + max_h;
+    let last_ns = index.chunks.iter().map(|c| c.end_ns).max().unwrap_or(0);
+    let slots = (last_ns.saturating_sub(prime.t0_ns) + period / 2) / period + 1;
+    let pieces = slots.div_ceil(cycle);
+    let ranges = (threads * RANGES_PER_THREAD) as u64;
+    let ranges = ranges.min(pieces);
+    if threads < 2 || ranges < 2 {
+        return Vec::new();
+    }
+    let warm_up_ns = join.tolerance_ns + (max_h + WARM_UP_PERIODS) * period;
+    let mut seams: Vec<Seam> = Vec::new();
+    for r in 1..ranges {
+        // Just after the seam the serial join has resolved the frames up to slot `b + max_h / 2`: the last
+        // row of the piece before (slot b − max_h − 1, its targets up to b − 1) is out, the first row of
+        // piece p (slot b, its targets up to b + max_h) is not.
+        let b = r * pieces / ranges * cycle;
+        let t_ns = prime.t0_ns + (b + max_h / 2) * period + period / 2;
+        let from = t_ns.saturating_sub(warm_up_ns);
+        let first_chunk = index
+            .chunks
+            .iter()
+            .rposition(|c| c.start_ns <= from)
+            .unwrap_or(0);
+        if seams.last().is_some_and(|s| s.first_chunk > first_chunk) {
+            continue;
+        }
+        seams.push(Seam { t_ns, first_chunk });
+    }
+    seams
+}
+
+struct Range<'a> {
+    cfg: &'a ConvertConfig,
+    path: &'a Path,
+    index: &'a FileIndex,
+    prime: &'a Prime,
+    streams: &'a Streams,
+    wanted: &'a [(&'a str, Role, &'static str)],
+    start: Option<Seam>,
+    end: Option<Seam>,
+}
+
+impl Range<'_> {
+    /// Reads and writes the range into `temp`; `None` when it met damage or did not reach its seams.
+    fn run(
+        &self,
+        temp: &Path,
+        on_rows: &(dyn Fn(u64) + Sync),
+    ) -> Result<Option<RangeOutput>, ConvertError> {
+        let mut reader = RowReader::new(
+            self.cfg,
+            self.path,
+            self.streams,
+            self.wanted,
+            Some(self.prime.clone()),
+        );
+        let mut writer = FileWriter::new(self.cfg, self.path, self.streams, temp);
+        // Rows joined before the start seam are the range before's.
+        let warm = Cell::new(self.start.is_some());
+        let mut emit = |m: Msg| match m {
+            Msg::Rows(_) if warm.get() => Ok(()),
+            m => writer.take(m, on_rows),
+        };
+        let chunk = Cell::new(0usize);
+        let in_chunk = Cell::new(0u64);
+        let mut start_state: Option<SeamState> = None;
+        let mut end_state: Option<SeamState> = None;
+        let first = self.start.map_or(0, |s| s.first_chunk);
+        let at_seam = |seam: Option<Seam>, t: u64| {
+            seam.is_some_and(|s| chunk.get() >= s.first_chunk && t >= s.t_ns)
+        };
+        let end = read_chunks(
+            self.path,
+            self.index,
+            first..self.index.chunks.len(),
+            &mut |n| {
+                chunk.set(n);
+                in_chunk.set(0);
+            },
+            &mut |rec: SourceRecord<'_>| {
+                let time = match rec {
+                    SourceRecord::Message { log_time_ns, .. } => Some(log_time_ns),
+                    _ => None,
+                };
+                reader.record(rec, &mut emit)?;
+                let Some(t) = time else {
+                    return Ok(Flow::Continue);
+                };
+                let position = (chunk.get(), in_chunk.get());
+                in_chunk.set(position.1 + 1);
+                if start_state.is_none() && warm.get() && at_seam(self.start, t) {
+                    reader.flush(&mut emit)?;
+                    start_state = Some((position, reader.joiner().map(|j| j.state())));
+                    if let Some(j) = reader.joiner_mut() {
+                        j.restart_counting();
+                    }
+                    warm.set(false);
+                } else if !warm.get() && at_seam(self.end, t) {
+                    reader.flush(&mut emit)?;
+                    end_state = Some((position, reader.joiner().map(|j| j.state())));
+                    return Ok(Flow::Stop);
+                }
+                Ok(Flow::Continue)
+            },
+        )?;
+        let read: ReadEnd = match end {
+            SourceEnd::Damaged { .. } => return Ok(None),
+            SourceEnd::Stopped => reader.stop_at_seam(&mut emit)?,
+            SourceEnd::Complete { .. } if self.end.is_none() => reader.finish(end, &mut emit)?,
+            SourceEnd::Complete { .. } => return Ok(None),
+        };
+        if self.start.is_some() && start_state.is_none() {
+            return Ok(None);
+        }
+        Ok(Some(RangeOutput {
+            output: writer.finish(read, 0)?,
+            start: start_state,
+            end: end_state,
+        }))
+    }
+}
+
+/// The ranges as one file's output, when every seam holds (see the module doc).
+fn merge(path: &Path, ranges: Vec<RangeOutput>, bytes_in: u64) -> Option<FileOutput> {
+    for pair in ranges.windows(2) {
+        let (Some(end), Some(start)) = (&pair[0].end, &pair[1].start) else {
+            return None;
+        };
+        if end != start || end.1.is_none() {
+            tracing::debug!(path = %path.display(), "a seam did not hold: converting serially");
+            return None;
+        }
+    }
+    let pieces: Vec<u64> = ranges
+        .iter()
+        .flat_map(|r| r.output.episodes.iter().map(|e| e.piece))
+        .collect();
+    if pieces.windows(2).any(|w| w[0] >= w[1]) {
+        tracing::debug!(path = %path.display(), "a piece lies across a seam: converting serially");
+        return None;
+    }
+    let mut outputs = ranges.into_iter().map(|r| r.output);
+    let mut out = outputs.next()?;
+    out.bytes_in = bytes_in;
+    for o in outputs {
+        if o.fps != out.fps
+            || o.layout.is_some() && out.layout.is_some() && o.layout != out.layout
+        {
+            return None;
+        }
+        if out.layout.is_none() {
+            out.layout = o.layout;
+        }
+        out.episodes.extend(o.episodes);
+        out.counts.add(&o.counts);
+        for (topic, n) in o.no_state_by_topic {
+            *out.no_state_by_topic.entry(topic).or_default() += n;
+        }
+    }
+    Some(out)
+}
