@@ -258,6 +258,7 @@ fn write_parquet(
     );
     let mut writer =
         SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
+    let mut buf = Vec::new();
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
@@ -274,6 +275,8 @@ fn write_parquet(
                 )),
             });
         }
+        // The row group's bytes in one read (the column chunks are copied from memory, not 8 KiB at a time).
+        let window = Window::read(&src.file, &ep.file, rg_meta, &mut buf)?;
         let mut rg = writer.next_row_group().map_err(pq_err(path))?;
         for column in rg_meta.columns() {
             let name = column.column_path().string();
@@ -302,13 +305,76 @@ fn write_parquet(
                     column_index: None,
                     offset_index: None,
                 };
-                rg.append_column(&src.file, close).map_err(pq_err(path))?;
+                rg.append_column(&window, close).map_err(pq_err(path))?;
             }
         }
         rg.close().map_err(pq_err(path))?;
     }
     writer.close().map_err(pq_err(path))?;
     Ok(())
+}
+
+/// The bytes of one row group's column chunks, read at once into a buffer reused from row group to row
+/// group, addressed by file offset.
+struct Window<'a> {
+    start: u64,
+    bytes: &'a [u8],
+}
+
+impl<'a> Window<'a> {
+    fn read(
+        file: &std::fs::File,
+        path: &Path,
+        rg: &parquet::file::metadata::RowGroupMetaData,
+        buf: &'a mut Vec<u8>,
+    ) -> Result<Window<'a>, ConvertError> {
+        use std::os::unix::fs::FileExt as _;
+        let ranges = rg
+            .columns()
+            .iter()
+            .map(parquet::file::metadata::ColumnChunkMetaData::byte_range);
+        let start = ranges.clone().map(|(s, _)| s).min().unwrap_or(0);
+        let end = ranges.map(|(s, l)| s + l).max().unwrap_or(0);
+        let len = usize::try_from(end - start).map_err(|_| ConvertError::BadDataset {
+            path: path.to_owned(),
+            detail: super::error::DatasetProblem("a row group larger than memory".into()),
+        })?;
+        buf.resize(len, 0);
+        file.read_exact_at(buf, start).map_err(io_err(path))?;
+        Ok(Window { start, bytes: buf })
+    }
+
+    fn slice(&self, start: u64, len: usize) -> parquet::errors::Result<&'a [u8]> {
+        start
+            .checked_sub(self.start)
+            .and_then(|o| usize::try_from(o).ok())
+            .and_then(|o| self.bytes.get(o..o.checked_add(len)?))
+            .ok_or_else(|| {
+                parquet::errors::ParquetError::General(format!(
+                    "bytes {start}+{len} outside the row group read"
+                ))
+            })
+    }
+}
+
+impl parquet::file::reader::Length for Window<'_> {
+    fn len(&self) -> u64 {
+        self.start + self.bytes.len() as u64
+    }
+}
+
+impl<'a> parquet::file::reader::ChunkReader for Window<'a> {
+    type T = &'a [u8];
+
+    fn get_read(&self, start: u64) -> parquet::errors::Result<&'a [u8]> {
+        let end = self.start + self.bytes.len() as u64;
+        let len = usize::try_from(end.saturating_sub(start)).unwrap_or(0);
+        self.slice(start, len)
+    }
+
+    fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
+        self.slice(start, length).map(bytes::Bytes::copy_from_slice)
+    }
 }
 
 /// Reads one episode's row group as record batches.

@@ -45,7 +45,12 @@ pub struct FileIndex {
     pub chunks: Vec<ChunkSpan>,
 }
 
-fn read_at(file: &std::fs::File, path: &Path, offset: u64, len: u64) -> Result<Vec<u8>, ConvertError> {
+fn read_at(
+    file: &std::fs::File,
+    path: &Path,
+    offset: u64,
+    len: u64,
+) -> Result<Vec<u8>, ConvertError> {
     let mut buf = vec![0u8; usize::try_from(len).expect("invariant: bounded by the caller")];
     file.read_exact_at(&mut buf, offset).map_err(io_err(path))?;
     Ok(buf)
@@ -64,19 +69,31 @@ fn header_at(file: &std::fs::File, offset: u64) -> Option<(u8, u64)> {
 /// module doc). I/O errors opening the file are errors; anything unexpected in its bytes is `None`.
 pub fn read_index(path: &Path) -> Result<Option<FileIndex>, ConvertError> {
     let _t = Timer::start(Stage::Read);
-    let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+    let file = fs_err::File::open(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
     let size = file.metadata().map_err(io_err(path))?.len();
     if size < 8 + FOOTER_AND_MAGIC_BYTES {
         return Ok(None);
     }
-    let tail = read_at(&file, path, size - FOOTER_AND_MAGIC_BYTES, FOOTER_AND_MAGIC_BYTES)?;
+    let tail = read_at(
+        &file,
+        path,
+        size - FOOTER_AND_MAGIC_BYTES,
+        FOOTER_AND_MAGIC_BYTES,
+    )?;
     if tail[0] != op::FOOTER || tail[tail.len() - 8..] != *mcap::MAGIC {
         return Ok(None);
     }
-    let field = |at: usize| u64::from_le_bytes(tail[at..at + 8].try_into().expect("invariant: 8 bytes"));
+    let field =
+        |at: usize| u64::from_le_bytes(tail[at..at + 8].try_into().expect("invariant: 8 bytes"));
     let summary_start = field(9);
     let footer_at = size - FOOTER_AND_MAGIC_BYTES;
-    if summary_start == 0 || summary_start >= footer_at || footer_at - summary_start > MAX_SUMMARY_BYTES {
+    if summary_start == 0
+        || summary_start >= footer_at
+        || footer_at - summary_start > MAX_SUMMARY_BYTES
+    {
         return Ok(None);
     }
     let summary = read_at(&file, path, summary_start, footer_at - summary_start)?;
@@ -158,7 +175,10 @@ pub fn read_chunks(
     chunk_number: &mut dyn FnMut(usize),
     on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<SourceEnd, ConvertError> {
-    let file = fs_err::File::open(path).map_err(io_err(path))?.into_parts().0;
+    let file = fs_err::File::open(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
     for (opcode, body) in &index.definitions {
         if let Some(end) = deliver(*opcode, body, 0, on_record)? {
             return Ok(end);

@@ -259,24 +259,24 @@ impl Range<'_> {
                 in_chunk.set(position.1 + 1);
                 if start_state.is_none() && warm.get() && at_seam(self.start, t) {
                     reader.flush(&mut emit)?;
-                    start_state = Some((position, reader.joiner().map(|j| j.state())));
+                    start_state = Some((position, reader.joiner().map(super::join::Joiner::state)));
                     if let Some(j) = reader.joiner_mut() {
                         j.restart_counting();
                     }
                     warm.set(false);
                 } else if !warm.get() && at_seam(self.end, t) {
                     reader.flush(&mut emit)?;
-                    end_state = Some((position, reader.joiner().map(|j| j.state())));
+                    end_state = Some((position, reader.joiner().map(super::join::Joiner::state)));
                     return Ok(Flow::Stop);
                 }
                 Ok(Flow::Continue)
             },
         )?;
         let read: ReadEnd = match end {
-            SourceEnd::Damaged { .. } => return Ok(None),
             SourceEnd::Stopped => reader.stop_at_seam(&mut emit)?,
             SourceEnd::Complete { .. } if self.end.is_none() => reader.finish(end, &mut emit)?,
-            SourceEnd::Complete { .. } => return Ok(None),
+            // Damage, or the end of the file before the seam.
+            SourceEnd::Damaged { .. } | SourceEnd::Complete { .. } => return Ok(None),
         };
         if self.start.is_some() && start_state.is_none() {
             return Ok(None);
@@ -312,8 +312,7 @@ fn merge(path: &Path, ranges: Vec<RangeOutput>, bytes_in: u64) -> Option<FileOut
     let mut out = outputs.next()?;
     out.bytes_in = bytes_in;
     for o in outputs {
-        if o.fps != out.fps
-            || o.layout.is_some() && out.layout.is_some() && o.layout != out.layout
+        if o.fps != out.fps || o.layout.is_some() && out.layout.is_some() && o.layout != out.layout
         {
             return None;
         }
@@ -327,4 +326,179 @@ fn merge(path: &Path, ranges: Vec<RangeOutput>, bytes_in: u64) -> Option<FileOut
         }
     }
     Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::AtomicBool;
+
+    use arrow::record_batch::RecordBatch;
+
+    use super::*;
+    use crate::convert::config::{Profile, TopicMap};
+    use crate::convert::worker::convert_file;
+    use crate::sim::farm::{GenerateConfig, Shard, episode_file_name, generate};
+
+    /// One of our episodes, 16×16 px, in chunks of `chunk_bytes` (uncompressed).
+    fn episode(dir: &Path, frames: u64, chunk_bytes: u64) -> PathBuf {
+        let mut g = GenerateConfig {
+            episodes: 1,
+            frames_per_episode: frames,
+            ..GenerateConfig::default()
+        };
+        g.sim.camera.width_px = 16;
+        g.sim.camera.height_px = 16;
+        g.mcap.chunk_size_bytes = chunk_bytes;
+        generate(&g, Shard::default(), dir, &|_| {}, &AtomicBool::new(false)).unwrap();
+        dir.join(episode_file_name(0))
+    }
+
+    fn config(input: &Path, episode_seconds: Option<f64>, horizons: Vec<u32>) -> ConvertConfig {
+        ConvertConfig {
+            inputs: vec![input.to_owned()],
+            out: PathBuf::from("unused"),
+            profile: Profile::Lerobot,
+            topics: TopicMap::snakefarm(),
+            fps: None,
+            tolerance_ms: None,
+            horizons,
+            episode_seconds,
+            validation_fraction: 0.1,
+            max_file_bytes: 1 << 30,
+            task: String::new(),
+            zstd_level: 1,
+            image_zstd_level: None,
+        }
+    }
+
+    /// Every episode's rows, read back from its temporary file.
+    fn rows(out: &FileOutput) -> Vec<(String, u64, Vec<RecordBatch>)> {
+        out.episodes
+            .iter()
+            .map(|e| {
+                let file = std::fs::File::open(&e.file).unwrap();
+                let batches =
+                    crate::convert::assemble::read_row_group(&e.file, &file, e.row_group).unwrap();
+                (e.uid.clone(), e.piece, batches)
+            })
+            .collect()
+    }
+
+    fn pool(threads: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+    }
+
+    #[test]
+    fn ranges_give_the_rows_and_counts_of_the_serial_pass() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = episode(dir.path(), 900, 16 * 1024);
+        assert!(read_index(&input).unwrap().unwrap().chunks.len() > 8);
+        for (seconds, horizons) in [(3.0, vec![]), (2.0, vec![2, 7]), (4.5, vec![1])] {
+            let cfg = config(&input, Some(seconds), horizons.clone());
+            let serial = convert_file(
+                &cfg,
+                &input,
+                &dir.path().join("serial.parquet"),
+                false,
+                &|_| {},
+            )
+            .unwrap();
+            for threads in [2, 3] {
+                let ranged = pool(threads)
+                    .install(|| convert_in_ranges(&cfg, &input, &dir.path().join("r"), &|_| {}))
+                    .unwrap_or_else(|| {
+                        panic!("{seconds} s {horizons:?} on {threads} threads: not cut")
+                    });
+                let files: std::collections::BTreeSet<_> =
+                    ranged.episodes.iter().map(|e| e.file.clone()).collect();
+                assert!(files.len() > 2, "{files:?}");
+                assert_eq!(ranged.counts, serial.counts, "{seconds} s {horizons:?}");
+                assert_eq!(ranged.no_state_by_topic, serial.no_state_by_topic);
+                assert_eq!((ranged.fps, &ranged.layout), (serial.fps, &serial.layout));
+                assert_eq!(ranged.bytes_in, std::fs::metadata(&input).unwrap().len());
+                assert_eq!(rows(&ranged), rows(&serial), "{seconds} s {horizons:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_file_that_cannot_be_cut_is_left_to_the_serial_pass() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = episode(dir.path(), 300, 16 * 1024);
+        let two = pool(2);
+        // One piece (no --episode-seconds), or a single thread: nothing to cut.
+        let whole = config(&input, None, vec![]);
+        assert!(
+            two.install(|| convert_in_ranges(&whole, &input, &dir.path().join("a"), &|_| {}))
+                .is_none()
+        );
+        let cut = config(&input, Some(2.0), vec![]);
+        assert!(
+            pool(1)
+                .install(|| convert_in_ranges(&cut, &input, &dir.path().join("b"), &|_| {}))
+                .is_none()
+        );
+        // Not indexed: the file cut before its summary.
+        let bytes = std::fs::read(&input).unwrap();
+        let truncated = dir.path().join("cut.mcap");
+        std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        assert!(read_index(&truncated).unwrap().is_none());
+        let cfg = config(&truncated, Some(2.0), vec![]);
+        assert!(
+            two.install(|| convert_in_ranges(&cfg, &truncated, &dir.path().join("c"), &|_| {}))
+                .is_none()
+        );
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            3,
+            "temporary files left"
+        );
+    }
+
+    #[test]
+    fn a_seam_without_warm_up_does_not_hold() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = episode(dir.path(), 600, 16 * 1024);
+        let cfg = config(&input, Some(3.0), vec![3]);
+        let streams = Streams::new(&cfg);
+        let wanted = wanted_topics(&cfg, &streams);
+        let index = read_index(&input).unwrap().unwrap();
+        let prime = first_frame(&cfg, &input, &streams, &wanted).unwrap();
+        let planned = plan(&cfg, &index, &prime, 2);
+        assert_eq!(planned.len(), 3, "{planned:?}");
+        // A seam at the first message of a chunk that the second range starts reading at: its join has seen
+        // nothing before the seam.
+        let seam = planned[1];
+        let k = index
+            .chunks
+            .iter()
+            .position(|c| c.end_ns >= seam.t_ns)
+            .unwrap();
+        let late = Seam {
+            t_ns: index.chunks[k].start_ns,
+            first_chunk: k,
+        };
+        let run = |start: Option<Seam>, end: Option<Seam>, name: &str| {
+            Range {
+                cfg: &cfg,
+                path: &input,
+                index: &index,
+                prime: &prime,
+                streams: &streams,
+                wanted: &wanted,
+                start,
+                end,
+            }
+            .run(&dir.path().join(name), &|_| {})
+            .unwrap()
+            .unwrap()
+        };
+        let good = vec![run(None, Some(seam), "a"), run(Some(seam), None, "b")];
+        assert!(merge(&input, good, 0).is_some());
+        let bad = vec![run(None, Some(late), "c"), run(Some(late), None, "d")];
+        assert!(merge(&input, bad, 0).is_none());
+    }
 }

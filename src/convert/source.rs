@@ -17,6 +17,7 @@ use super::error::{ConvertError, io_err};
 use super::profile::{Stage, Timer};
 
 /// One record the converter cares about.
+#[derive(Clone, Copy)]
 pub enum SourceRecord<'a> {
     Schema {
         id: u16,
