@@ -5,7 +5,7 @@
 use std::collections::{BTreeSet, HashMap};
 use std::io::Write;
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use base64::Engine as _;
 use mcap::read::ChannelAccumulator;
@@ -15,7 +15,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::recording::reader::{
-    ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
+    ChunkInfo, ChunkItem, ChunkStatus, ChunkWork, ChunkWorker, Damage, McapFile, ScanOptions,
+    ScanVisitor,
 };
 
 use super::InspectError;
@@ -103,6 +104,99 @@ struct ChannelView {
     schema_json: Vec<u8>,
     /// For protobuf channels with a protobuf schema.
     codec: Option<Arc<Codec>>,
+    /// Whether the topic filter lets its messages through.
+    selected: bool,
+}
+
+/// What rendering needs, shared with the pool: the filters, the channels seen so far, spare output buffers.
+/// As the scan's [`ChunkWorker`], it renders whole chunks on the pool, in the task that decompressed them.
+struct Renderer<'c> {
+    config: &'c CatConfig,
+    /// By channel id.
+    views: Vec<Option<ChannelView>>,
+    /// Buffers of chunks already written, for the next ones (memory already mapped).
+    spare: Mutex<Vec<Rendered>>,
+}
+
+/// One chunk's lines, rendered on the pool.
+#[derive(Default)]
+struct Rendered {
+    text: Vec<u8>,
+    scratch: Scratch,
+    messages: u64,
+    decode_errors: u64,
+}
+
+/// Spare chunk buffers kept (about the chunks in flight).
+const SPARE_RENDERED: usize = 16;
+
+impl Renderer<'_> {
+    fn view(&self, id: u16) -> Option<&ChannelView> {
+        self.views.get(usize::from(id)).and_then(Option::as_ref)
+    }
+
+    /// Whether a message with `log_time` is inside the time filter.
+    fn in_time(&self, log_time: u64) -> bool {
+        !(self.config.start_ns.is_some_and(|s| log_time < s)
+            || self.config.end_ns.is_some_and(|e| log_time >= e))
+    }
+
+    fn give_back(&self, rendered: Rendered) {
+        let mut spare = self.spare.lock().unwrap_or_else(PoisonError::into_inner);
+        if spare.len() < SPARE_RENDERED {
+            spare.push(rendered);
+        }
+    }
+}
+
+impl ChunkWorker for Renderer<'_> {
+    /// Renders a chunk of messages on known channels; anything else (a schema or channel record, a message
+    /// on a channel not seen yet, damage) goes the ordinary way, on the calling thread.
+    fn work(
+        &self,
+        _info: &ChunkInfo,
+        items: &[ChunkItem<'_>],
+        status: &ChunkStatus,
+    ) -> Option<ChunkWork> {
+        if *status != ChunkStatus::Ok {
+            return None;
+        }
+        let mut r = self
+            .spare
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .pop()
+            .unwrap_or_default();
+        if self.render_chunk(items, &mut r) {
+            Some(Box::new(r))
+        } else {
+            self.give_back(r);
+            None
+        }
+    }
+}
+
+impl Renderer<'_> {
+    /// Renders `items` into `r`; `false` at the first record that is not a message on a known channel.
+    fn render_chunk(&self, items: &[ChunkItem<'_>], r: &mut Rendered) -> bool {
+        r.text.clear();
+        r.messages = 0;
+        r.decode_errors = 0;
+        for item in items {
+            let Record::Message { header, data } = &item.record else {
+                return false;
+            };
+            let Some(view) = self.view(header.channel_id) else {
+                return false;
+            };
+            if view.selected && self.in_time(header.log_time) {
+                let failed = render_line(&mut r.text, &mut r.scratch, view, header, data);
+                r.decode_errors += u64::from(failed);
+                r.messages += 1;
+            }
+        }
+        true
+    }
 }
 
 /// Messages rendered per parallel task.
@@ -117,23 +211,29 @@ pub fn cat_file(
     config: &CatConfig,
     out: &mut impl Write,
 ) -> Result<CatSummary, InspectError> {
-    cat_with(path, config, out, true)
+    cat_with(path, config, out, true, true)
 }
 
-/// [`cat_file`], with the direct protobuf → JSON path or (`fast = false`) prost-reflect's only.
+/// [`cat_file`], with the direct protobuf → JSON path or (`fast = false`) prost-reflect's only, and with
+/// whole chunks rendered on the pool (`pooled`) or every chunk handed to the calling thread.
 fn cat_with(
     path: &Path,
     config: &CatConfig,
     out: &mut impl Write,
     fast: bool,
+    pooled: bool,
 ) -> Result<CatSummary, InspectError> {
     let mut file = McapFile::open(path)?;
     let mut cat = Cat {
         fast,
-        config,
+        pooled,
+        renderer: Renderer {
+            config,
+            views: Vec::new(),
+            spare: Mutex::new(Vec::new()),
+        },
         out,
         channels: ChannelAccumulator::default(),
-        views: HashMap::new(),
         codecs: HashMap::new(),
         summary: CatSummary::default(),
         error: None,
@@ -157,10 +257,11 @@ fn cat_with(
 
 struct Cat<'c, W> {
     fast: bool,
-    config: &'c CatConfig,
+    /// Whether whole chunks are rendered by the scan's pool tasks ([`Renderer`] as its worker).
+    pooled: bool,
+    renderer: Renderer<'c>,
     out: &'c mut W,
     channels: ChannelAccumulator<'static>,
-    views: HashMap<u16, ChannelView>,
     codecs: HashMap<u16, Arc<Codec>>,
     summary: CatSummary,
     error: Option<std::io::Error>,
@@ -269,14 +370,17 @@ impl<W: Write> Cat<'_, W> {
             }
             Record::Channel(c)
                 if self.channels.add_channel(c.clone()).is_ok()
-                    && !self.views.contains_key(&c.id) =>
+                    && self.renderer.view(c.id).is_none() =>
             {
                 self.add_view(c.id);
             }
             Record::Message { header, data } => {
-                if let Some(id) = self.select(header) {
+                if self.select(header) {
                     self.line.clear();
-                    let view = &self.views[&id];
+                    let view = self
+                        .renderer
+                        .view(header.channel_id)
+                        .expect("invariant: a selected message has a view");
                     let failed =
                         render_line(&mut self.line, &mut Scratch::default(), view, header, data);
                     self.summary.decode_errors += u64::from(failed);
@@ -315,37 +419,36 @@ impl<W: Write> Cat<'_, W> {
         let mut schema_json = b",\"schema\":".to_vec();
         serde_json::to_writer(&mut schema_json, &schema.map(|s| s.name.as_str()))
             .expect("invariant: a str serializes");
-        self.views.insert(
-            id,
-            ChannelView {
-                channel,
-                head,
-                schema_json,
-                codec,
-            },
-        );
-    }
-
-    /// The channel of a message `cat` prints, after the time, channel and topic filters.
-    fn select(&mut self, header: &mcap::records::MessageHeader) -> Option<u16> {
-        let t = header.log_time;
-        if self.config.start_ns.is_some_and(|s| t < s) || self.config.end_ns.is_some_and(|e| t >= e)
-        {
-            return None;
-        }
-        let Some(view) = self.views.get(&header.channel_id) else {
-            self.summary.messages_without_channel += 1;
-            return None;
-        };
-        if self
+        let selected = self
+            .renderer
             .config
             .topics
             .as_ref()
-            .is_some_and(|topics| !topics.contains(&view.channel.topic))
-        {
-            return None;
+            .is_none_or(|topics| topics.contains(&channel.topic));
+        let views = &mut self.renderer.views;
+        let slot = usize::from(id);
+        if views.len() <= slot {
+            views.resize_with(slot + 1, || None);
         }
-        Some(header.channel_id)
+        views[slot] = Some(ChannelView {
+            channel,
+            head,
+            schema_json,
+            codec,
+            selected,
+        });
+    }
+
+    /// The channel of a message `cat` prints, after the time, channel and topic filters.
+    fn select(&mut self, header: &mcap::records::MessageHeader) -> bool {
+        if !self.renderer.in_time(header.log_time) {
+            return false;
+        }
+        let Some(view) = self.renderer.view(header.channel_id) else {
+            self.summary.messages_without_channel += 1;
+            return false;
+        };
+        view.selected
     }
 
     fn write_line_buffer(&mut self, lines: u64) {
@@ -361,13 +464,15 @@ impl<W: Write> Cat<'_, W> {
         if run.is_empty() || self.error.is_some() {
             return;
         }
-        let views = &self.views;
+        let renderer = &self.renderer;
         let render = |indexes: &[usize], (buf, scratch): &mut (Vec<u8>, Scratch)| {
             buf.clear();
             let mut failed = 0u64;
             for &i in indexes {
                 if let Record::Message { header, data } = &items[i].record {
-                    let view = &views[&header.channel_id];
+                    let view = renderer
+                        .view(header.channel_id)
+                        .expect("invariant: a selected message has a view");
                     failed += u64::from(render_line(buf, scratch, view, header, data));
                 }
             }
@@ -409,7 +514,7 @@ impl<W: Write> ScanVisitor for Cat<'_, W> {
                 for (i, item) in items.iter().enumerate() {
                     match &item.record {
                         Record::Message { header, .. } => {
-                            if let Some(_id) = self.select(header) {
+                            if self.select(header) {
                                 run.push(i);
                             }
                         }
@@ -432,6 +537,24 @@ impl<W: Write> ScanVisitor for Cat<'_, W> {
     fn damage(&mut self, damage: &Damage) {
         self.summary.damage.push(damage.clone());
     }
+
+    fn chunk_worker(&self) -> Option<&dyn ChunkWorker> {
+        (self.pooled && self.error.is_none()).then_some(&self.renderer as &dyn ChunkWorker)
+    }
+
+    fn worked_chunk(&mut self, _info: &ChunkInfo, work: ChunkWork) {
+        let rendered = *work
+            .downcast::<Rendered>()
+            .expect("invariant: cat's worker renders chunks into `Rendered`");
+        if self.error.is_none() {
+            self.summary.decode_errors += rendered.decode_errors;
+            match self.out.write_all(&rendered.text) {
+                Ok(()) => self.summary.messages_written += rendered.messages,
+                Err(e) => self.error = Some(e),
+            }
+        }
+        self.renderer.give_back(rendered);
+    }
 }
 
 #[cfg(test)]
@@ -447,7 +570,7 @@ mod tests {
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_threads(0)
-            .chunk_size(Some(64 * 1024))
+            .chunk_size(Some(16 * 1024))
             .create(std::io::BufWriter::new(
                 std::fs::File::create(path).unwrap(),
             ))
@@ -459,7 +582,7 @@ mod tests {
             .unwrap();
         let rs = w.add_schema(&raw.name, &raw.encoding, &raw.data).unwrap();
         let none = BTreeMap::new();
-        let channels = [
+        let mut channels = [
             w.add_channel(ps, "/pose", "protobuf", &none).unwrap(),
             w.add_channel(rs, "/camera", "protobuf", &none).unwrap(),
             w.add_channel(0, "/json", "json", &none).unwrap(),
@@ -467,6 +590,11 @@ mod tests {
         ];
         for i in 0..3000u32 {
             let t = u64::from(i) * 1_000_000;
+            if i == 1700 {
+                // A channel first seen deep in the file: the chunk that defines it takes the calling
+                // thread's path, the chunks after it the pool's.
+                channels[3] = w.add_channel(0, "/cdr-late", "cdr", &none).unwrap();
+            }
             let (channel, data) = match i % 7 {
                 0 => (
                     channels[1],
@@ -519,6 +647,72 @@ mod tests {
         w.finish().unwrap();
     }
 
+    /// The sample's chunks: how many, and how many of them a pooled `cat` rendered on the pool.
+    #[test]
+    fn most_chunks_are_rendered_on_the_pool() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.mcap");
+        sample_file(&path);
+        let config = CatConfig::default();
+        let mut sink = std::io::sink();
+        let mut cat = Cat {
+            fast: true,
+            pooled: true,
+            renderer: Renderer {
+                config: &config,
+                views: Vec::new(),
+                spare: Mutex::new(Vec::new()),
+            },
+            out: &mut sink,
+            channels: ChannelAccumulator::default(),
+            codecs: HashMap::new(),
+            summary: CatSummary::default(),
+            error: None,
+            line: Vec::new(),
+            buffers: Vec::new(),
+        };
+        struct Counting<'a, 'c, W> {
+            cat: &'a mut Cat<'c, W>,
+            worked: usize,
+            ordinary: usize,
+        }
+        impl<W: Write> ScanVisitor for Counting<'_, '_, W> {
+            fn record(&mut self, offset: u64, len: u64, record: &Record<'_>) {
+                self.cat.record(offset, len, record);
+            }
+            fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
+                self.ordinary += 1;
+                self.cat.chunk(info, items, status);
+            }
+            fn damage(&mut self, damage: &Damage) {
+                self.cat.damage(damage);
+            }
+            fn chunk_worker(&self) -> Option<&dyn ChunkWorker> {
+                self.cat.chunk_worker()
+            }
+            fn worked_chunk(&mut self, info: &ChunkInfo, work: ChunkWork) {
+                self.worked += 1;
+                self.cat.worked_chunk(info, work);
+            }
+        }
+        let mut counting = Counting {
+            cat: &mut cat,
+            worked: 0,
+            ordinary: 0,
+        };
+        McapFile::open(&path)
+            .unwrap()
+            .scan(ScanOptions::STRICT, &mut counting)
+            .unwrap();
+        let (worked, ordinary) = (counting.worked, counting.ordinary);
+        // The first chunk defines the channels and the one at message 1700 the late one: those two go the
+        // ordinary way, and so do the chunks after the second one in its batch (of at most 16) that use the
+        // late channel; every other chunk is rendered on the pool.
+        assert!(ordinary >= 2 && ordinary <= 2 + 15, "{ordinary} ordinary");
+        assert!(worked >= 5 && worked > ordinary, "{worked} worked, {ordinary} ordinary");
+        assert_eq!(cat.summary.messages_written, 3000);
+    }
+
     #[test]
     fn output_is_the_reference_rendering_byte_for_byte() {
         let dir = tempfile::tempdir().unwrap();
@@ -533,15 +727,20 @@ mod tests {
                 ..CatConfig::default()
             },
         ] {
-            let (mut fast, mut reference) = (Vec::new(), Vec::new());
-            let a = cat_with(&path, &config, &mut fast, true).unwrap();
-            let b = cat_with(&path, &config, &mut reference, false).unwrap();
+            let (mut fast, mut reference, mut sequential) = (Vec::new(), Vec::new(), Vec::new());
+            let a = cat_with(&path, &config, &mut fast, true, true).unwrap();
+            let b = cat_with(&path, &config, &mut reference, false, true).unwrap();
+            let c = cat_with(&path, &config, &mut sequential, true, false).unwrap();
             assert_eq!(a, b);
+            assert_eq!(a, c);
             assert!(a.messages_written > 100);
             assert!(a.decode_errors > 0, "the sample has undecodable messages");
-            assert_eq!(
-                String::from_utf8(fast).unwrap(),
-                String::from_utf8(reference).unwrap()
+            let fast = String::from_utf8(fast).unwrap();
+            assert_eq!(fast, String::from_utf8(reference).unwrap());
+            assert_eq!(fast, String::from_utf8(sequential).unwrap());
+            assert!(
+                config.topics.is_some() || fast.contains(r#"{"topic":"/cdr-late","#),
+                "the late channel is printed"
             );
         }
     }
@@ -598,10 +797,14 @@ mod profile {
         let mut sink = std::io::sink();
         let mut cat = Cat {
             fast: true,
-            config: &config,
+            pooled: true,
+            renderer: Renderer {
+                config: &config,
+                views: Vec::new(),
+                spare: Mutex::new(Vec::new()),
+            },
             out: &mut sink,
             channels: ChannelAccumulator::default(),
-            views: HashMap::new(),
             codecs: HashMap::new(),
             summary: CatSummary::default(),
             error: None,
@@ -622,7 +825,7 @@ mod profile {
                     data: s.data.clone(),
                 });
             }
-            if !cat.views.contains_key(&c.id) {
+            if cat.renderer.view(c.id).is_none() {
                 cat.take(&Record::Channel(mcap::records::Channel {
                     id: c.id,
                     schema_id: c.schema.as_ref().map_or(0, |s| s.id),
@@ -644,7 +847,7 @@ mod profile {
         let render_ms = best(&mut || {
             buf.clear();
             for (h, d) in &messages {
-                render_line(&mut buf, &mut scratch, &cat.views[&h.channel_id], h, d);
+                render_line(&mut buf, &mut scratch, cat.renderer.view(h.channel_id).unwrap(), h, d);
             }
         });
         let mut b64 = vec![0u8; 8192];
@@ -666,7 +869,7 @@ mod profile {
         let head_ms = best(&mut || {
             head.clear();
             for (h, _) in &messages {
-                let view = &cat.views[&h.channel_id];
+                let view = cat.renderer.view(h.channel_id).unwrap();
                 head.extend_from_slice(&view.head);
                 push_u64(&mut head, h.log_time);
                 head.extend_from_slice(b",\"publish_time_ns\":");

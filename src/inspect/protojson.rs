@@ -12,7 +12,6 @@
 use std::collections::HashMap;
 use std::io::Write as _;
 
-use base64::Engine as _;
 use prost_reflect::{EnumDescriptor, Kind as ReflectKind, MessageDescriptor};
 
 /// Deepest nesting handled here (prost-reflect's own limit is 100; deeper messages take its path).
@@ -437,13 +436,10 @@ impl Plan {
                 s.is_empty()
             }
             Kind::Bytes => {
+                // Reserved here with the usual growth, so that the encoder's exact reservation is a no-op.
+                out.reserve(span.len().div_ceil(3) * 4 + 2);
                 out.push(b'"');
-                let at = out.len();
-                out.resize(at + span.len().div_ceil(3) * 4, 0);
-                let n = base64::engine::general_purpose::STANDARD
-                    .encode_slice(span, &mut out[at..])
-                    .expect("invariant: the buffer fits the encoding");
-                out.truncate(at + n);
+                base64_simd::STANDARD.encode_append(span, out);
                 out.push(b'"');
                 span.is_empty()
             }

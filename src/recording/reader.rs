@@ -24,8 +24,8 @@ use mcap::sans_io::{
 use serde::Serialize;
 
 pub use scan::{
-    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, ScanEnd, ScanOptions, ScanVisitor,
-    opcode_name,
+    ChunkInfo, ChunkItem, ChunkStatus, ChunkWork, ChunkWorker, Damage, DamageKind, ScanEnd,
+    ScanOptions, ScanVisitor, opcode_name,
 };
 
 /// Where something is in a file: the byte offset of a record, and for a record inside a chunk, the offset of

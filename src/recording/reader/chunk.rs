@@ -13,8 +13,8 @@ use rayon::prelude::*;
 
 use super::Location;
 use super::scan::{
-    ChunkInfo, ChunkItem, ChunkStatus, Damage, DamageKind, RECORD_PREFIX_LEN, ScanVisitor,
-    opcode_name,
+    ChunkInfo, ChunkItem, ChunkStatus, ChunkWork, ChunkWorker, Damage, DamageKind,
+    RECORD_PREFIX_LEN, ScanVisitor, opcode_name,
 };
 
 /// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
@@ -353,10 +353,15 @@ enum Queued {
 
 /// Chunks (and the records between them) waiting to be expanded together on the rayon pool. Visitors see
 /// everything in file order, on the calling thread; memory is bounded by `capacity` chunks.
+///
+/// The first batches are small (1, 2, 4, … chunks): a file's schemas and channels are mostly in its first
+/// chunk, and a [`ChunkWorker`] only knows what the visitor saw before the batch.
 pub(super) struct Batch {
     queue: Vec<Queued>,
     chunks: usize,
     capacity: usize,
+    /// Batches handed on so far (while the first ones are small).
+    flushed: u32,
     /// Byte buffers of chunks already handed on, reused for the next ones.
     spare: Vec<Vec<u8>>,
     /// Decompression buffers of chunks already handed on (memory that is already mapped: decompressing into
@@ -372,6 +377,7 @@ impl Batch {
             queue: Vec::with_capacity(4 * capacity),
             chunks: 0,
             capacity,
+            flushed: 0,
             spare: Vec::new(),
             spare_records: Vec::new(),
         }
@@ -401,7 +407,8 @@ impl Batch {
             prepared: None,
         }));
         self.chunks += 1;
-        if self.chunks >= self.capacity {
+        let ramp = 1usize << self.flushed.min(16);
+        if self.chunks >= self.capacity.min(ramp) {
             self.flush(visitor);
         }
     }
@@ -437,18 +444,29 @@ impl Batch {
                 c.records_buf = self.spare_records.pop().unwrap_or_default();
             }
         }
-        self.queue.par_iter_mut().for_each(|q| {
-            if let Queued::Chunk(c) = q
-                && c.expand
-            {
-                let buf = std::mem::take(&mut c.records_buf);
-                c.prepared = Some(prepare(c.info.offset, &c.bytes, buf));
-            }
-        });
+        // Decompressed, CRC checked and (for a visitor with a worker) worked on in one task per chunk.
+        let worker = visitor.chunk_worker();
+        let mut works: Vec<Option<ChunkWork>> = self
+            .queue
+            .par_iter_mut()
+            .map(|q| match q {
+                Queued::Chunk(c) if c.expand => {
+                    let buf = std::mem::take(&mut c.records_buf);
+                    let prepared = prepare(c.info.offset, &c.bytes, buf);
+                    let work = worker.and_then(|w| work_on(w, c, &prepared));
+                    c.prepared = Some(prepared);
+                    work
+                }
+                _ => None,
+            })
+            .collect();
+        let worked: Vec<bool> = works.iter().map(Option::is_some).collect();
         let parsed: Vec<Option<(Vec<ChunkItem<'_>>, ChunkStatus)>> = self
             .queue
             .par_iter()
-            .map(|q| match q {
+            .zip(&worked)
+            .map(|(q, &worked)| match q {
+                Queued::Chunk(_) if worked => None,
                 Queued::Chunk(c) => match c.prepared.as_ref() {
                     Some(Prepared::Plain { start, end }) => {
                         Some(parse_records(c.info.offset, &c.bytes[*start..*end], false))
@@ -461,7 +479,7 @@ impl Batch {
                 Queued::Record { .. } => None,
             })
             .collect();
-        for (q, parsed) in self.queue.iter().zip(&parsed) {
+        for ((q, parsed), work) in self.queue.iter().zip(&parsed).zip(&mut works) {
             match q {
                 Queued::Record {
                     offset,
@@ -469,6 +487,10 @@ impl Batch {
                     record,
                 } => visitor.record(*offset, *len, record),
                 Queued::Chunk(c) if !c.expand => visitor.unexpanded_chunk(&c.info, &c.bytes),
+                Queued::Chunk(c) if work.is_some() => visitor.worked_chunk(
+                    &c.info,
+                    work.take().expect("invariant: checked just above"),
+                ),
                 Queued::Chunk(c) => {
                     let (items, status) = match (parsed, &c.prepared) {
                         (Some((items, status)), _)
@@ -493,5 +515,21 @@ impl Batch {
             }
         }
         self.chunks = 0;
+        self.flushed = self.flushed.saturating_add(1);
+    }
+}
+
+/// Parses a prepared chunk and hands it to `worker`, in the pool task that prepared it.
+fn work_on(worker: &dyn ChunkWorker, c: &PendingChunk, prepared: &Prepared) -> Option<ChunkWork> {
+    match prepared {
+        Prepared::Plain { start, end } => {
+            let (items, status) = parse_records(c.info.offset, &c.bytes[*start..*end], false);
+            worker.work(&c.info, &items, &status)
+        }
+        Prepared::Decompressed(buf) => {
+            let (items, status) = parse_records(c.info.offset, buf, false);
+            worker.work(&c.info, &items, &status)
+        }
+        Prepared::Expanded(items, status) => worker.work(&c.info, items, status),
     }
 }

@@ -130,6 +130,22 @@ pub enum ChunkStatus {
     Bad(Damage),
 }
 
+/// What a [`ChunkWorker`] made of one chunk, handed back to its visitor in file order
+/// ([`ScanVisitor::worked_chunk`]); the visitor downcasts it to the type its worker returns.
+pub type ChunkWork = Box<dyn std::any::Any + Send>;
+
+/// The part of a visitor's work on a chunk that runs on the rayon pool, in the same task that decompressed
+/// and parsed the chunk, several chunks at once (a visitor offers one through [`ScanVisitor::chunk_worker`]).
+/// It sees the visitor as it was when the chunks of the current batch were read: everything before them has
+/// been handed on, nothing of them.
+pub trait ChunkWorker: Sync {
+    /// Works on one expanded chunk. `None` (with no effect) when the chunk has to go the ordinary way, through
+    /// [`ScanVisitor::chunk_record`] on the calling thread, in file order: for records the worker cannot
+    /// handle without what the chunks before it in the batch hold (a channel defined there), or damage.
+    fn work(&self, info: &ChunkInfo, items: &[ChunkItem<'_>], status: &ChunkStatus)
+    -> Option<ChunkWork>;
+}
+
 /// Receives what a scan reads, in file order.
 pub trait ScanVisitor {
     /// A record outside any chunk (never a chunk itself). `len` is the body length.
@@ -162,6 +178,16 @@ pub trait ScanVisitor {
     /// and body), in file order like everything else. Nothing was checked but its framing and header.
     fn unexpanded_chunk(&mut self, info: &ChunkInfo, record: &[u8]) {
         let _ = (info, record);
+    }
+    /// The worker that does part of this visitor's work on each chunk on the pool (see [`ChunkWorker`]).
+    /// `None` unless overridden: every chunk goes to [`ScanVisitor::chunk_record`].
+    fn chunk_worker(&self) -> Option<&dyn ChunkWorker> {
+        None
+    }
+    /// A chunk [`ChunkWorker::work`] took, with what it made of it, in file order instead of
+    /// [`ScanVisitor::chunk_record`]. Only called for visitors that have a worker.
+    fn worked_chunk(&mut self, info: &ChunkInfo, work: ChunkWork) {
+        let _ = (info, work);
     }
 }
 
