@@ -182,6 +182,16 @@ impl Renderer<'_> {
         r.text.clear();
         r.messages = 0;
         r.decode_errors = 0;
+        // About what the lines take (payload bytes as base64, a head per line): one allocation, not a
+        // doubling series, for a buffer that is new.
+        let payload: usize = items
+            .iter()
+            .map(|i| match &i.record {
+                Record::Message { data, .. } => data.len(),
+                _ => 0,
+            })
+            .sum();
+        r.text.reserve(payload / 3 * 4 + items.len() * 192);
         for item in items {
             let Record::Message { header, data } = &item.record else {
                 return false;
@@ -224,22 +234,7 @@ fn cat_with(
     pooled: bool,
 ) -> Result<CatSummary, InspectError> {
     let mut file = McapFile::open(path)?;
-    let mut cat = Cat {
-        fast,
-        pooled,
-        renderer: Renderer {
-            config,
-            views: Vec::new(),
-            spare: Mutex::new(Vec::new()),
-        },
-        out,
-        channels: ChannelAccumulator::default(),
-        codecs: HashMap::new(),
-        summary: CatSummary::default(),
-        error: None,
-        line: Vec::with_capacity(64 * 1024),
-        buffers: Vec::new(),
-    };
+    let mut cat = Cat::new(config, out, fast, pooled);
     file.scan(
         ScanOptions {
             validate_crcs: true,
@@ -358,7 +353,26 @@ fn render_reference(
     line.decode_error.is_some()
 }
 
-impl<W: Write> Cat<'_, W> {
+impl<'c, W: Write> Cat<'c, W> {
+    fn new(config: &'c CatConfig, out: &'c mut W, fast: bool, pooled: bool) -> Self {
+        Self {
+            fast,
+            pooled,
+            renderer: Renderer {
+                config,
+                views: Vec::new(),
+                spare: Mutex::new(Vec::new()),
+            },
+            out,
+            channels: ChannelAccumulator::default(),
+            codecs: HashMap::new(),
+            summary: CatSummary::default(),
+            error: None,
+            line: Vec::with_capacity(64 * 1024),
+            buffers: Vec::new(),
+        }
+    }
+
     fn take(&mut self, record: &Record<'_>) {
         if self.error.is_some() {
             return;
@@ -374,18 +388,16 @@ impl<W: Write> Cat<'_, W> {
             {
                 self.add_view(c.id);
             }
-            Record::Message { header, data } => {
-                if self.select(header) {
-                    self.line.clear();
-                    let view = self
-                        .renderer
-                        .view(header.channel_id)
-                        .expect("invariant: a selected message has a view");
-                    let failed =
-                        render_line(&mut self.line, &mut Scratch::default(), view, header, data);
-                    self.summary.decode_errors += u64::from(failed);
-                    self.write_line_buffer(1);
-                }
+            Record::Message { header, data } if self.select(header) => {
+                self.line.clear();
+                let view = self
+                    .renderer
+                    .view(header.channel_id)
+                    .expect("invariant: a selected message has a view");
+                let failed =
+                    render_line(&mut self.line, &mut Scratch::default(), view, header, data);
+                self.summary.decode_errors += u64::from(failed);
+                self.write_line_buffer(1);
             }
             _ => {}
         }
@@ -655,46 +667,7 @@ mod tests {
         sample_file(&path);
         let config = CatConfig::default();
         let mut sink = std::io::sink();
-        let mut cat = Cat {
-            fast: true,
-            pooled: true,
-            renderer: Renderer {
-                config: &config,
-                views: Vec::new(),
-                spare: Mutex::new(Vec::new()),
-            },
-            out: &mut sink,
-            channels: ChannelAccumulator::default(),
-            codecs: HashMap::new(),
-            summary: CatSummary::default(),
-            error: None,
-            line: Vec::new(),
-            buffers: Vec::new(),
-        };
-        struct Counting<'a, 'c, W> {
-            cat: &'a mut Cat<'c, W>,
-            worked: usize,
-            ordinary: usize,
-        }
-        impl<W: Write> ScanVisitor for Counting<'_, '_, W> {
-            fn record(&mut self, offset: u64, len: u64, record: &Record<'_>) {
-                self.cat.record(offset, len, record);
-            }
-            fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
-                self.ordinary += 1;
-                self.cat.chunk(info, items, status);
-            }
-            fn damage(&mut self, damage: &Damage) {
-                self.cat.damage(damage);
-            }
-            fn chunk_worker(&self) -> Option<&dyn ChunkWorker> {
-                self.cat.chunk_worker()
-            }
-            fn worked_chunk(&mut self, info: &ChunkInfo, work: ChunkWork) {
-                self.worked += 1;
-                self.cat.worked_chunk(info, work);
-            }
-        }
+        let mut cat = Cat::new(&config, &mut sink, true, true);
         let mut counting = Counting {
             cat: &mut cat,
             worked: 0,
@@ -708,9 +681,39 @@ mod tests {
         // The first chunk defines the channels and the one at message 1700 the late one: those two go the
         // ordinary way, and so do the chunks after the second one in its batch (of at most 16) that use the
         // late channel; every other chunk is rendered on the pool.
-        assert!(ordinary >= 2 && ordinary <= 2 + 15, "{ordinary} ordinary");
-        assert!(worked >= 5 && worked > ordinary, "{worked} worked, {ordinary} ordinary");
+        assert!((2..=2 + 15).contains(&ordinary), "{ordinary} ordinary");
+        assert!(
+            worked >= 5 && worked > ordinary,
+            "{worked} worked, {ordinary} ordinary"
+        );
         assert_eq!(cat.summary.messages_written, 3000);
+    }
+
+    /// Cat, counting the chunks that went each way.
+    struct Counting<'a, 'c, W> {
+        cat: &'a mut Cat<'c, W>,
+        worked: usize,
+        ordinary: usize,
+    }
+
+    impl<W: Write> ScanVisitor for Counting<'_, '_, W> {
+        fn record(&mut self, offset: u64, len: u64, record: &Record<'_>) {
+            self.cat.record(offset, len, record);
+        }
+        fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
+            self.ordinary += 1;
+            self.cat.chunk(info, items, status);
+        }
+        fn damage(&mut self, damage: &Damage) {
+            self.cat.damage(damage);
+        }
+        fn chunk_worker(&self) -> Option<&dyn ChunkWorker> {
+            self.cat.chunk_worker()
+        }
+        fn worked_chunk(&mut self, info: &ChunkInfo, work: ChunkWork) {
+            self.worked += 1;
+            self.cat.worked_chunk(info, work);
+        }
     }
 
     #[test]
@@ -795,22 +798,7 @@ mod profile {
         // Every message in memory, then rendered on one thread.
         let config = CatConfig::default();
         let mut sink = std::io::sink();
-        let mut cat = Cat {
-            fast: true,
-            pooled: true,
-            renderer: Renderer {
-                config: &config,
-                views: Vec::new(),
-                spare: Mutex::new(Vec::new()),
-            },
-            out: &mut sink,
-            channels: ChannelAccumulator::default(),
-            codecs: HashMap::new(),
-            summary: CatSummary::default(),
-            error: None,
-            line: Vec::new(),
-            buffers: Vec::new(),
-        };
+        let mut cat = Cat::new(&config, &mut sink, true, true);
         let mut messages = Vec::new();
         for m in crate::recording::reader::messages(&path).unwrap() {
             let m = m.unwrap();
@@ -847,7 +835,13 @@ mod profile {
         let render_ms = best(&mut || {
             buf.clear();
             for (h, d) in &messages {
-                render_line(&mut buf, &mut scratch, cat.renderer.view(h.channel_id).unwrap(), h, d);
+                render_line(
+                    &mut buf,
+                    &mut scratch,
+                    cat.renderer.view(h.channel_id).unwrap(),
+                    h,
+                    d,
+                );
             }
         });
         let mut b64 = vec![0u8; 8192];

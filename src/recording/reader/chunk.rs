@@ -487,10 +487,8 @@ impl Batch {
                     record,
                 } => visitor.record(*offset, *len, record),
                 Queued::Chunk(c) if !c.expand => visitor.unexpanded_chunk(&c.info, &c.bytes),
-                Queued::Chunk(c) if work.is_some() => visitor.worked_chunk(
-                    &c.info,
-                    work.take().expect("invariant: checked just above"),
-                ),
+                Queued::Chunk(c) if work.is_some() => visitor
+                    .worked_chunk(&c.info, work.take().expect("invariant: checked just above")),
                 Queued::Chunk(c) => {
                     let (items, status) = match (parsed, &c.prepared) {
                         (Some((items, status)), _)

@@ -142,8 +142,12 @@ pub trait ChunkWorker: Sync {
     /// Works on one expanded chunk. `None` (with no effect) when the chunk has to go the ordinary way, through
     /// [`ScanVisitor::chunk_record`] on the calling thread, in file order: for records the worker cannot
     /// handle without what the chunks before it in the batch hold (a channel defined there), or damage.
-    fn work(&self, info: &ChunkInfo, items: &[ChunkItem<'_>], status: &ChunkStatus)
-    -> Option<ChunkWork>;
+    fn work(
+        &self,
+        info: &ChunkInfo,
+        items: &[ChunkItem<'_>],
+        status: &ChunkStatus,
+    ) -> Option<ChunkWork>;
 }
 
 /// Receives what a scan reads, in file order.
