@@ -88,6 +88,13 @@ fn damage_at(offset: u64, kind: DamageKind, detail: String, inner: Option<u64>) 
     })
 }
 
+thread_local! {
+    /// One zstd context per thread, kept from one chunk to the next (a context is a few hundred KiB of
+    /// tables: made anew per chunk, it costs an allocation and its page faults every time).
+    static DECOMPRESSOR: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
 /// Checks and decompresses the whole chunk record `bytes` (not cut short); a zstd chunk is decompressed into
 /// `buf` (reused from an earlier chunk).
 fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
@@ -141,8 +148,14 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
             }
             buf.clear();
             buf.reserve(usize::try_from(declared).expect("invariant: at most 1 GiB"));
-            let result = zstd::bulk::Decompressor::new()
-                .and_then(|mut d| d.decompress_to_buffer(&data[..], &mut buf));
+            let result = DECOMPRESSOR.with_borrow_mut(|d| {
+                if d.is_none() {
+                    *d = Some(zstd::bulk::Decompressor::new()?);
+                }
+                d.as_mut()
+                    .expect("invariant: set just above")
+                    .decompress_to_buffer(&data[..], &mut buf)
+            });
             match result {
                 Err(e) => failed(DamageKind::BadChunkData, format!("zstd: {e}")),
                 Ok(n) if n as u64 != declared => failed(
