@@ -15,6 +15,7 @@ use parquet::column::writer::ColumnCloseResult;
 use parquet::data_type::Int64Type;
 use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
 use parquet::file::writer::SerializedFileWriter;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::config::Profile;
@@ -121,7 +122,18 @@ pub fn split_paths(root: &Path, files: &[DataFile], split: Split) -> Vec<PathBuf
         .collect()
 }
 
-/// Writes `episodes` (already in dataset order: train first) under `root/data/`.
+/// One data file to write: where, and its episodes as (index into the episodes, episode index, first row
+/// index).
+struct PlannedFile {
+    rel: String,
+    path: PathBuf,
+    split: Split,
+    rows: u64,
+    placements: Vec<(usize, i64, i64)>,
+}
+
+/// Writes `episodes` (already in dataset order: train first) under `root/data/`, the files in parallel on
+/// the current rayon pool.
 pub fn write_data(
     root: &Path,
     profile: Profile,
@@ -153,8 +165,10 @@ pub fn write_data(
         groups.last_mut().expect("invariant: pushed above").push(i);
     }
     let per_split = |s: Split| groups.iter().filter(|g| episodes[g[0]].split == s).count();
+    // Placement is a serial pass (indices run on from file to file); the files are then independent and are
+    // written on the pool, each reading its episodes' row groups by offset from the shared open files.
     let mut placed = Vec::with_capacity(episodes.len());
-    let mut files = Vec::with_capacity(groups.len());
+    let mut planned: Vec<PlannedFile> = Vec::with_capacity(groups.len());
     let mut index = 0i64;
     let mut split_file_no: HashMap<Split, usize> = HashMap::new();
     for (file_no, group) in groups.iter().enumerate() {
@@ -203,27 +217,40 @@ pub fn write_data(
             index += ep.rows as i64;
             rows += ep.rows;
         }
-        match profile {
-            Profile::Arrow => write_ipc(&path, episodes, &placements, &mut cache, schema)?,
-            Profile::Lerobot | Profile::Hf => write_parquet(
-                &path,
-                episodes,
-                &placements,
-                &mut cache,
-                codecs,
-                config_json,
-                schema,
-            )?,
-        }
-        let bytes = fs_err::metadata(&path).map_err(io_err(&path))?.len();
-        files.push(DataFile {
-            path: rel,
+        planned.push(PlannedFile {
+            rel,
+            path,
             split,
             rows,
-            episodes: group.len() as u64,
-            bytes,
+            placements,
         });
     }
+    let cache = &cache;
+    let files = planned
+        .into_par_iter()
+        .map(|f| {
+            match profile {
+                Profile::Arrow => write_ipc(&f.path, episodes, &f.placements, cache, schema)?,
+                Profile::Lerobot | Profile::Hf => write_parquet(
+                    &f.path,
+                    episodes,
+                    &f.placements,
+                    cache,
+                    codecs,
+                    config_json,
+                    schema,
+                )?,
+            }
+            let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
+            Ok(DataFile {
+                path: f.rel,
+                split: f.split,
+                rows: f.rows,
+                episodes: f.placements.len() as u64,
+                bytes,
+            })
+        })
+        .collect::<Result<Vec<_>, ConvertError>>()?;
     Ok((placed, files))
 }
 
@@ -231,7 +258,7 @@ fn write_parquet(
     path: &Path,
     episodes: &[EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &mut HashMap<PathBuf, Opened>,
+    cache: &HashMap<PathBuf, Opened>,
     codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
@@ -424,7 +451,7 @@ fn write_ipc(
     path: &Path,
     episodes: &[EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &mut HashMap<PathBuf, Opened>,
+    cache: &HashMap<PathBuf, Opened>,
     schema: &Arc<Schema>,
 ) -> Result<(), ConvertError> {
     let out = std::io::BufWriter::with_capacity(
