@@ -140,9 +140,9 @@ impl Predictor {
         if cut < config.batch_size || idx.len() - cut < config.batch_size {
             return Self::fit_on(config, codes, head_xy, idx, k, middle_ridge, true);
         }
-        let (inner, held) = idx.split_at(cut);
-        let truth = head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
-        let error = |ridge: f64, with_mlp: bool| {
+        // Fitted on `inner`, the error on `held`.
+        let held_out_error = |inner: &[usize], held: &[usize], ridge: f64, with_mlp: bool| {
+            let truth = head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
             let p = Self::fit_on(config, codes, head_xy, inner, k, ridge, with_mlp);
             mean_error_cm(&p.predict(codes, held).view(), &truth.view())
         };
@@ -158,10 +158,7 @@ impl Predictor {
                         .chain(&idx[(f + 1) * fold_len..])
                         .copied()
                         .collect();
-                    let truth =
-                        head_xy.select(Axis(0), &held.iter().map(|t| t + k).collect::<Vec<_>>());
-                    let p = Self::fit_on(config, codes, head_xy, &inner, k, ridge, false);
-                    mean_error_cm(&p.predict(codes, held).view(), &truth.view())
+                    held_out_error(&inner, held, ridge, false)
                 })
                 .sum::<f64>()
         };
@@ -173,8 +170,9 @@ impl Predictor {
                 (ridge, best) = (candidate, e);
             }
         }
-        let linear_error = error(ridge, false);
-        let mlp = error(ridge, true) < linear_error;
+        let (inner, held) = idx.split_at(cut);
+        let mlp =
+            held_out_error(inner, held, ridge, true) < held_out_error(inner, held, ridge, false);
         Self::fit_on(config, codes, head_xy, idx, k, ridge, mlp)
     }
 
