@@ -71,8 +71,8 @@ pub struct TrainArgs {
     /// The bottleneck between encoder and decoder. `dense`: the paper's — a fully connected layer from the
     /// last grid's features to the code; the network of the PyTorch peer. `keypoints`: the frame minus the
     /// empty arena goes through one stride-2 convolution of 64 maps (no normalisation, so the floor gives zero features),
-    /// a spatial softmax turns each of `--keypoints` feature maps into the expected image position of what it
-    /// responds to, a linear layer maps those positions to the code, and the decoder paints from Gaussian
+    /// a spatial softmax over the cells that see the robot turns each of `--keypoints` feature maps into the
+    /// expected image position of what it responds to, a linear layer maps those positions to the code, and the decoder paints from Gaussian
     /// blobs at positions decoded from the code, over a learned image of the empty arena. Its code is linear in
     /// image positions, which is what a linear probe of the robot's pose asks for.
     #[arg(long, value_enum, default_value = "dense")]
@@ -89,10 +89,15 @@ pub struct TrainArgs {
     /// image spans −1 … 1, so 0.05 is 1.6 px at 64²).
     #[arg(long, default_value_t = KEYPOINT_SIGMA)]
     pub keypoint_sigma: f32,
-    /// Initial scale of the keypoint logits for the `keypoints` bottleneck (learned from there): large
-    /// enough that each softmax starts concentrated on the robot rather than spread over the floor.
+    /// Initial scale of the keypoint logits for the `keypoints` bottleneck (learned from there). 50 instead
+    /// of 10 made the earlier whole-grid softmax worse (probe R² 0.86 against 0.97 on the quick preset).
     #[arg(long, default_value_t = KEYPOINT_TEMPERATURE)]
     pub keypoint_temperature: f32,
+    /// Run each keypoint's softmax over the cells that see the robot only (whose receptive field holds a
+    /// pixel that differs from the empty arena), not over the whole grid, where the floor keeps part of
+    /// every keypoint's mass and pulls it towards the image centre. `false` gives the earlier network.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub foreground_softmax: bool,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
     #[arg(long, default_value_t = 8192)]
@@ -115,6 +120,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.count = args.keypoints;
                 kp.sigma = args.keypoint_sigma;
                 kp.temperature = args.keypoint_temperature;
+                kp.foreground_softmax = args.foreground_softmax;
             }
             config
         }

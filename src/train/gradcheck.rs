@@ -233,6 +233,7 @@ fn keypoint_network_gradient_matches_finite_differences() {
             sigma: 0.3,
             temperature: 2.0,
             decoder_layers: 2,
+            foreground_softmax: false,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -242,6 +243,44 @@ fn keypoint_network_gradient_matches_finite_differences() {
     // The Gaussian blobs curve faster than the convolutions: a smaller step keeps the central difference in
     // its quadratic regime.
     model_gradient_check(model, 1e-3);
+}
+
+#[test]
+fn keypoint_network_with_foreground_softmax_gradient_matches_finite_differences() {
+    let config = ModelConfig {
+        image_size: 16,
+        widths: vec![3, 4],
+        latent: 3,
+        coord_channels: false,
+        keypoints: Some(KeypointConfig {
+            count: 2,
+            sigma: 0.3,
+            temperature: 2.0,
+            decoder_layers: 2,
+            foreground_softmax: true,
+        }),
+    };
+    let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let background = Array3::from_shape_fn((3, 16, 16), |_| rng.random_range(0.2..0.8f32));
+    model.init_background(&background);
+    // The background with a small "robot" of random pixels somewhere different in each frame, so that each
+    // softmax runs over part of the grid only; the last frame is the empty scene (the whole grid).
+    let mut images = Array4::zeros((4, 3, 16, 16));
+    for (b, mut frame) in images.outer_iter_mut().enumerate() {
+        frame.assign(&background);
+        if b < 3 {
+            let (r0, c0) = (rng.random_range(0..12), rng.random_range(0..12));
+            for r in r0..r0 + 4 {
+                for c in c0..c0 + 3 {
+                    for ch in 0..3 {
+                        frame[[ch, r, c]] = rng.random_range(0.0..1.0f32);
+                    }
+                }
+            }
+        }
+    }
+    model_gradient_check_on(model, 1e-3, &images);
 }
 
 fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool) {
@@ -259,10 +298,14 @@ fn network_gradient_check(weighting: Option<LossWeighting>, coord_channels: bool
     model_gradient_check(model, 1e-2);
 }
 
-fn model_gradient_check(mut model: Autoencoder, eps: f32) {
+fn model_gradient_check(model: Autoencoder, eps: f32) {
     let size = model.config.image_size;
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let images = Array4::from_shape_fn((4, 3, size, size), |_| rng.random_range(0.0..1.0f32));
+    model_gradient_check_on(model, eps, &images);
+}
+
+fn model_gradient_check_on(mut model: Autoencoder, eps: f32, images: &Array4<f32>) {
     let objective = |model: &mut Autoencoder| {
         model.train_step(&images.view());
         model.last_objective()

@@ -36,14 +36,32 @@ impl SpatialSoftmax {
         }
     }
 
-    /// `logits` is `K × [B·s·s]`; writes the expected positions into `out` (`2K × B`).
-    pub fn forward(&mut self, logits: ArrayView2<'_, f32>, mut out: ArrayViewMut2<'_, f32>) {
+    /// `logits` is `K × [B·s·s]`; writes the expected positions into `out` (`2K × B`). With `support`
+    /// (`[B·s·s]`, see [`foreground_cells`]) each sample's softmax runs over its supported cells only (the others
+    /// get probability 0), or over every cell of a sample that has none.
+    pub fn forward(
+        &mut self,
+        logits: ArrayView2<'_, f32>,
+        support: Option<&[bool]>,
+        mut out: ArrayViewMut2<'_, f32>,
+    ) {
         let (k, side) = (self.keypoints, self.side);
         let hw = side * side;
         if self.probs.dim() != logits.dim() {
             self.probs = Array2::zeros(logits.dim());
         }
         let batch = logits.ncols() / hw;
+        if let Some(support) = support {
+            assert_eq!(support.len(), batch * hw, "support shape");
+        }
+        // Per sample: its cells' support, or `None` for all of them.
+        let masks: Vec<Option<&[bool]>> = (0..batch)
+            .map(|b| {
+                support
+                    .map(|s| &s[b * hw..(b + 1) * hw])
+                    .filter(|m| m.iter().any(|&v| v))
+            })
+            .collect();
         let mut xy = vec![(0.0f32, 0.0f32); k * batch];
         self.probs
             .axis_iter_mut(Axis(0))
@@ -53,12 +71,29 @@ impl SpatialSoftmax {
             .for_each(|((mut p, z), xy)| {
                 let p = p.as_slice_mut().expect("invariant: rows are contiguous");
                 let z = z.to_slice().expect("invariant: rows are contiguous");
-                for ((pm, zm), xy) in p.chunks_mut(hw).zip(z.chunks(hw)).zip(xy) {
-                    let max = zm.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                for (((pm, zm), xy), mask) in p.chunks_mut(hw).zip(z.chunks(hw)).zip(xy).zip(&masks)
+                {
                     let mut total = 0.0f32;
-                    for (pv, &zv) in pm.iter_mut().zip(zm) {
-                        *pv = (zv - max).exp();
-                        total += *pv;
+                    match mask {
+                        None => {
+                            let max = zm.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                            for (pv, &zv) in pm.iter_mut().zip(zm) {
+                                *pv = (zv - max).exp();
+                                total += *pv;
+                            }
+                        }
+                        Some(mask) => {
+                            let max = zm
+                                .iter()
+                                .zip(*mask)
+                                .filter(|(_, m)| **m)
+                                .map(|(&z, _)| z)
+                                .fold(f32::NEG_INFINITY, f32::max);
+                            for ((pv, &zv), &m) in pm.iter_mut().zip(zm).zip(*mask) {
+                                *pv = if m { (zv - max).exp() } else { 0.0 };
+                                total += *pv;
+                            }
+                        }
                     }
                     let inv = 1.0 / total;
                     let (mut ex, mut ey) = (0.0f32, 0.0f32);
@@ -114,6 +149,49 @@ impl SpatialSoftmax {
                 }
             });
     }
+}
+
+/// The cells of the encoder's last grid that see the robot: a cell is in when any input pixel of its receptive
+/// field differs from the static background by more than `threshold` in some colour channel. `diff` is the
+/// channel-major input minus the background, `C × [B·size·size]` (only the first `colour` rows are read, so
+/// constant coordinate planes do not count); `levels` 4×4 stride-2 padding-1 layers lie between the input and
+/// the grid (cell `i` of a layer covers cells `2i − 1 ..= 2i + 2` of the one below). Returns `[B·s·s]` with
+/// `s = size / 2^levels`.
+#[must_use]
+pub fn foreground_cells(
+    diff: ArrayView2<'_, f32>,
+    colour: usize,
+    size: usize,
+    levels: usize,
+    threshold: f32,
+) -> Vec<bool> {
+    let hw = size * size;
+    let batch = diff.ncols() / hw;
+    let side = size >> levels;
+    let mut out = vec![false; batch * side * side];
+    out.par_chunks_mut(side * side)
+        .enumerate()
+        .for_each(|(b, cells)| {
+            let mut mask: Vec<bool> = (0..hw)
+                .map(|p| (0..colour).any(|c| diff[[c, b * hw + p]].abs() > threshold))
+                .collect();
+            let mut s = size;
+            for _ in 0..levels {
+                let half = s / 2;
+                let mut next = vec![false; half * half];
+                for (i, row) in next.chunks_mut(half).enumerate() {
+                    let rows = (2 * i).saturating_sub(1)..(2 * i + 3).min(s);
+                    for (j, v) in row.iter_mut().enumerate() {
+                        let cols = (2 * j).saturating_sub(1)..(2 * j + 3).min(s);
+                        *v = rows.clone().any(|r| cols.clone().any(|c| mask[r * s + c]));
+                    }
+                }
+                mask = next;
+                s = half;
+            }
+            cells.copy_from_slice(&mask);
+        });
+    out
 }
 
 /// K isotropic Gaussian blobs of standard deviation `sigma` (in the same [−1, 1] units), peak 1.
@@ -238,7 +316,7 @@ mod tests {
         logits[[1, 2 * side * side + 7 * side]] = 30.0;
         let mut sm = SpatialSoftmax::new(k, side);
         let mut out = Array2::zeros((2 * k, batch));
-        sm.forward(logits.view(), out.view_mut());
+        sm.forward(logits.view(), None, out.view_mut());
         assert!((out[[0, 1]] - cell_centre(5, side)).abs() < 1e-5);
         assert!((out[[k, 1]] - cell_centre(2, side)).abs() < 1e-5);
         assert!((out[[1, 2]] - cell_centre(0, side)).abs() < 1e-5);
@@ -298,21 +376,81 @@ mod tests {
         let (k, side, batch) = (2, 4, 2);
         let logits = random(k, batch * side * side, 2.0, 1);
         let weights = random(2 * k, batch, 1.0, 2);
-        let mut forward = |z: &Array2<f32>| {
-            let mut sm = SpatialSoftmax::new(k, side);
-            let mut out = Array2::zeros((2 * k, batch));
-            sm.forward(z.view(), out.view_mut());
-            out
-        };
-        let mut backward = |z: &Array2<f32>, w: &Array2<f32>| {
-            let mut sm = SpatialSoftmax::new(k, side);
-            let mut out = Array2::zeros((2 * k, batch));
-            sm.forward(z.view(), out.view_mut());
-            let mut dz = Array2::zeros(z.dim());
-            sm.backward(out.view(), w.view(), dz.view_mut());
-            dz
-        };
-        check(&mut forward, &mut backward, &logits, &weights);
+        // Sample 0 restricted to five cells, sample 1 to none (so: all of them).
+        let mut support = vec![false; batch * side * side];
+        for cell in [1, 2, 6, 9, 15] {
+            support[cell] = true;
+        }
+        for support in [None, Some(support.as_slice())] {
+            let mut forward = |z: &Array2<f32>| {
+                let mut sm = SpatialSoftmax::new(k, side);
+                let mut out = Array2::zeros((2 * k, batch));
+                sm.forward(z.view(), support, out.view_mut());
+                out
+            };
+            let mut backward = |z: &Array2<f32>, w: &Array2<f32>| {
+                let mut sm = SpatialSoftmax::new(k, side);
+                let mut out = Array2::zeros((2 * k, batch));
+                sm.forward(z.view(), support, out.view_mut());
+                let mut dz = Array2::zeros(z.dim());
+                sm.backward(out.view(), w.view(), dz.view_mut());
+                dz
+            };
+            check(&mut forward, &mut backward, &logits, &weights);
+        }
+    }
+
+    #[test]
+    fn spatial_softmax_with_support_ignores_the_other_cells() {
+        let (side, hw) = (8, 64);
+        // The largest logit lies outside the support; inside it two cells share the mass equally.
+        let mut logits = Array2::zeros((1, hw));
+        logits[[0, 0]] = 50.0;
+        logits[[0, 3 * side + 4]] = 1.0;
+        logits[[0, 5 * side + 6]] = 1.0;
+        let mut support = vec![false; hw];
+        support[3 * side + 4] = true;
+        support[5 * side + 6] = true;
+        support[7 * side + 7] = true;
+        let mut sm = SpatialSoftmax::new(1, side);
+        let mut out = Array2::zeros((2, 1));
+        sm.forward(logits.view(), Some(&support), out.view_mut());
+        let (e1, e2) = (1.0f32.exp(), 1.0f32);
+        let total = 2.0 * e1 + e2;
+        let ex =
+            (e1 * cell_centre(4, side) + e1 * cell_centre(6, side) + e2 * cell_centre(7, side))
+                / total;
+        let ey =
+            (e1 * cell_centre(3, side) + e1 * cell_centre(5, side) + e2 * cell_centre(7, side))
+                / total;
+        assert!((out[[0, 0]] - ex).abs() < 1e-5, "{} vs {ex}", out[[0, 0]]);
+        assert!((out[[1, 0]] - ey).abs() < 1e-5, "{} vs {ey}", out[[1, 0]]);
+    }
+
+    #[test]
+    fn foreground_cells_are_the_receptive_fields_of_changed_pixels() {
+        let size = 16;
+        let hw = size * size;
+        // Two samples, three colour planes and a coordinate plane that is never read.
+        let mut diff = Array2::from_elem((4, 2 * hw), 0.0f32);
+        diff.row_mut(3).fill(1.0);
+        // Sample 0: one changed pixel at row 5, column 9, in the green plane; sample 1: a change under the
+        // threshold only.
+        diff[[1, 5 * size + 9]] = -0.5;
+        diff[[0, hw + 3]] = 0.01;
+        let one = foreground_cells(diff.view(), 3, size, 1, 0.02);
+        assert_eq!(one.len(), 2 * 64);
+        // Cell i covers pixels 2i−1 ..= 2i+2: pixel 5 is in cells 2 and 3, pixel 9 in cells 4 and 5.
+        let on: Vec<usize> = (0..64).filter(|&c| one[c]).collect();
+        assert_eq!(on, vec![2 * 8 + 4, 2 * 8 + 5, 3 * 8 + 4, 3 * 8 + 5]);
+        assert!(one[64..].iter().all(|&v| !v));
+        // Two levels: rows 2, 3 of level one are in rows 0 ..= 2 of level two; columns 4, 5 in 1 ..= 3.
+        let two = foreground_cells(diff.view(), 3, size, 2, 0.02);
+        let on: Vec<usize> = (0..16).filter(|&c| two[c]).collect();
+        let expected: Vec<usize> = (0..3)
+            .flat_map(|r| (1..4).map(move |c| r * 4 + c))
+            .collect();
+        assert_eq!(on, expected);
     }
 
     #[test]

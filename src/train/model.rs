@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::conv::{Conv2d, ConvTranspose2d};
-use super::keypoints::{GaussianMaps, SpatialSoftmax};
+use super::keypoints::{GaussianMaps, SpatialSoftmax, foreground_cells};
 use super::linear::Linear;
 use super::norm::{BnLeaky, leaky_backward, leaky_forward};
 use super::param::Param;
@@ -25,7 +25,8 @@ mod state;
 
 pub use config::{
     IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH, KEYPOINT_FEATURES,
-    KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig, ModelConfig, ModelConfigError,
+    KEYPOINT_FOREGROUND_THRESHOLD, KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig,
+    ModelConfig, ModelConfigError,
 };
 
 /// One resolution level's activations: `z` (pre-activation, then x̂ after BatchNorm), `a` (activation) and `g`
@@ -54,6 +55,9 @@ struct Buffers {
     x: Array2<f32>,
     /// Keypoints only: the encoder's input, `x` minus the static background.
     xin: Array2<f32>,
+    /// Keypoints with [`KeypointConfig::foreground_softmax`] only: the softmax grid's cells that see the robot,
+    /// `[B·s·s]`.
+    support: Vec<bool>,
     enc: Vec<Level>,
     feat: Array2<f32>,
     dfeat: Array2<f32>,
@@ -338,6 +342,7 @@ impl Autoencoder {
                 batch,
                 x,
                 xin: Array2::zeros((xin_channels, pixels)),
+                support: Vec::new(),
                 enc,
                 feat: Array2::zeros((self.enc_fc.inputs, batch)),
                 dfeat: Array2::zeros((self.enc_fc.inputs, batch)),
@@ -395,6 +400,20 @@ impl Autoencoder {
                             *d = s - b;
                         }
                     });
+            }
+            if self
+                .config
+                .keypoints
+                .as_ref()
+                .is_some_and(|k| k.foreground_softmax)
+            {
+                buf.support = foreground_cells(
+                    buf.xin.view(),
+                    IMAGE_CHANNELS,
+                    h,
+                    self.config.widths.len(),
+                    KEYPOINT_FOREGROUND_THRESHOLD,
+                );
             }
         }
         if let Some(lw) = &self.weighting {
@@ -559,7 +578,14 @@ impl Autoencoder {
             kp.conv.forward(top.a.view(), buf.logits.z.view_mut());
             let t = kp.log_temperature.value[[0, 0]].exp();
             buf.logits.z.par_mapv_inplace(|v| v * t);
-            kp.softmax.forward(buf.logits.z.view(), buf.feat.view_mut());
+            let support = self
+                .config
+                .keypoints
+                .as_ref()
+                .is_some_and(|k| k.foreground_softmax)
+                .then_some(buf.support.as_slice());
+            kp.softmax
+                .forward(buf.logits.z.view(), support, buf.feat.view_mut());
         } else {
             to_features(&top.a.view(), bottom_hw, buf.feat.view_mut());
         }

@@ -388,6 +388,11 @@ fn keypoint_bottleneck_finds_the_moving_disc() {
         serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json"))
             .expect("json");
     assert!(report["fit"]["model"]["keypoints"]["count"].as_u64() == Some(12));
+    assert_eq!(
+        report["fit"]["model"]["keypoints"]["foreground_softmax"].as_bool(),
+        Some(true),
+        "the default keypoint softmax runs over the robot's cells"
+    );
     // The code is linear in image positions: a linear probe reads the disc's position off it on the
     // validation episodes (the dense network gets nowhere near this in a few epochs).
     let r2 = report["probe"]["head_position_r2"].as_f64().expect("r2");

@@ -3,9 +3,8 @@
 One run (the quick preset's dataset: 16 episodes × 600 frames; 2 training epochs instead of 8 to keep the test
 short) feeds every test. The report's probe, dynamics and baselines are recomputed with numpy from codes.parquet
 and the dataset's own Parquet shards (read with pyarrow), never from the trainer's code. The quality targets of
-the issue (probe R² ≥ 0.9, beating the current position at 1 s and 2 s) are not asserted: the 8-epoch default
-meets them (README, "what the code is worth"), but after 2 epochs the probe is at ≈ 0.7. The keypoint network's
-ability to localise is asserted on a synthetic scene in `tests/it/train.rs` instead.
+the issue are asserted on this run too: after 2 epochs the keypoint network's probe is already ≈ 0.97 (the
+8-epoch default's figures and other seeds are in the README, "what the code is worth").
 """
 import json
 import os
@@ -41,9 +40,18 @@ def split_arrays(codes, split):
     return part, z, xy
 
 
-def ols(x, y):
-    a = np.hstack([x, np.ones((len(x), 1))])
-    return np.linalg.lstsq(a, y, rcond=None)[0], a
+def ridge(x, y, lam=1e-6):
+    """The report's fit (src/train/linalg.rs `ridge`, penalty `eval::RIDGE`): centred least squares with
+    `lam` times each column's variance added to the Gram matrix's diagonal, the intercept unpenalised. The keypoint
+    code is an affine map of 24 coordinates into 25 dimensions, so its columns are collinear up to f32 rounding:
+    plain lstsq then fits that rounding, and its predictions differ from the report's by a few parts in 1000."""
+    xm, ym = x.mean(0), y.mean(0)
+    xc, yc = x - xm, y - ym
+    gram = xc.T @ xc / len(x)
+    d = np.diag(gram).copy()
+    gram[np.diag_indices_from(gram)] += lam * d + 1e-12 * max(d.mean(), 1e-300)
+    w = np.linalg.solve(gram, xc.T @ yc / len(x))
+    return w, ym - xm @ w
 
 
 def pooled_r2(y, pred):
@@ -80,8 +88,8 @@ def test_linear_probe_matches_recomputation(quick):
     _, _, report, codes, *_ = quick
     _, zt, yt = split_arrays(codes, "train")
     _, zv, yv = split_arrays(codes, "validation")
-    w, _ = ols(zt, yt)
-    pred = np.hstack([zv, np.ones((len(zv), 1))]) @ w
+    w, b = ridge(zt, yt)
+    pred = zv @ w + b
     assert report["probe"]["head_position_r2"] == pytest.approx(pooled_r2(yv, pred), abs=2e-3)
     cm = 100 * np.linalg.norm(pred - yv, axis=1).mean()
     assert report["probe"]["head_position_cm"] == pytest.approx(cm, rel=2e-3)
@@ -127,8 +135,8 @@ def test_one_step_dynamics_matches_recomputation(quick):
 
     xt, yt = pairs("train")
     xv, yv = pairs("validation")
-    w, _ = ols(xt, yt)
-    pred = np.hstack([xv, np.ones((len(xv), 1))]) @ w
+    w, b = ridge(xt, yt)
+    pred = xv @ w + b
     assert report["dynamics"]["one_step_r2"] == pytest.approx(pooled_r2(yv, pred), abs=2e-3)
     assert report["dynamics"]["one_step_persistence_r2"] == pytest.approx(pooled_r2(yv, xv[:, : yv.shape[1]]), abs=1e-6)
 
@@ -139,3 +147,19 @@ def test_report_md_shows_the_json_numbers(quick):
     assert f"{report['probe']['head_position_r2']:.4f}" in md
     for row in report["prediction"]:
         assert f"{row['model_cm']:.1f}" in md and f"{row['current_position_cm']:.1f}" in md
+
+
+def test_the_issues_targets_hold_after_two_epochs(quick):
+    """Probe R² ≥ 0.9 (recomputed here), the model beats the room centre at every horizon and the current
+    position at 1 s and 2 s (both baselines recomputed in test_baselines_match_recomputation)."""
+    _, _, report, codes, *_ = quick
+    _, zt, yt = split_arrays(codes, "train")
+    _, zv, yv = split_arrays(codes, "validation")
+    w, b = ridge(zt, yt)
+    assert pooled_r2(yv, zv @ w + b) >= 0.9
+    by_k = {row["horizon_frames"]: row for row in report["prediction"]}
+    assert set(by_k) == {3, 20, 40}
+    for row in by_k.values():
+        assert row["model_cm"] < row["room_centre_cm"]
+    for k in (20, 40):
+        assert by_k[k]["model_cm"] < by_k[k]["current_position_cm"], by_k[k]

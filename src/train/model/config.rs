@@ -17,6 +17,10 @@ pub const KEYPOINT_FEATURES: usize = 64;
 pub const KEYPOINT_SIGMA: f32 = 0.05;
 /// Initial logit scale of [`ModelConfig::keypoint`].
 pub const KEYPOINT_TEMPERATURE: f32 = 10.0;
+/// The colour difference from the background above which a pixel counts as the robot's, for
+/// [`KeypointConfig::foreground_softmax`]: 4 levels of 255, above PNG's none and mild JPEG noise, far below the
+/// robot's contrast with the floor.
+pub const KEYPOINT_FOREGROUND_THRESHOLD: f32 = 4.0 / 255.0;
 /// Decoder depth of [`ModelConfig::keypoint`].
 pub const KEYPOINT_DECODER_LAYERS: usize = 2;
 /// Width of the keypoint decoder's hidden layers.
@@ -33,7 +37,9 @@ pub const KEYPOINT_DECODER_WIDTH: usize = 32;
 /// The encoder sees the frame minus the static background (the per-pixel median of training frames; the
 /// camera is fixed) through bias-free convolutions without normalisation, so the empty floor gives exactly zero
 /// features everywhere — the spatial softmax can only be drawn to the robot, not to the walls or to the border
-/// effects of zero padding — and the softmax's logits are scaled by a learned temperature.
+/// effects of zero padding — and the softmax's logits are scaled by a learned temperature. Zero features still
+/// weigh: over the whole grid the floor's cells keep a share of each keypoint's mass, so with
+/// [`KeypointConfig::foreground_softmax`] (the default) the softmax runs over the robot's cells only.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KeypointConfig {
     pub count: usize,
@@ -43,6 +49,14 @@ pub struct KeypointConfig {
     pub temperature: f32,
     /// Transposed convolutions of the decoder; its blobs are drawn on a grid of `image_size / 2^layers`.
     pub decoder_layers: usize,
+    /// Each frame's softmax runs over the cells whose receptive field holds a pixel that differs from the
+    /// background (by more than [`KEYPOINT_FOREGROUND_THRESHOLD`]), instead of over the whole grid. The floor's
+    /// features are zero, so over the whole grid its hundreds of cells keep a share of every keypoint's mass
+    /// that varies with how much of the robot a map responds to, and pulls every position towards the
+    /// centre; over the robot's cells only, a keypoint is a weighted mean of robot positions and moves with
+    /// it. Absent (older checkpoints): whole grid.
+    #[serde(default)]
+    pub foreground_softmax: bool,
 }
 
 /// The network's shape.
@@ -118,6 +132,7 @@ impl ModelConfig {
                 sigma: KEYPOINT_SIGMA,
                 temperature: KEYPOINT_TEMPERATURE,
                 decoder_layers: KEYPOINT_DECODER_LAYERS,
+                foreground_softmax: true,
             }),
         }
     }
