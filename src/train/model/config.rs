@@ -9,7 +9,7 @@ pub const IMAGE_CHANNELS: usize = 3;
 /// Keypoints of [`ModelConfig::keypoint`]: 12 positions (24 coordinates) under a code of 25.
 pub const KEYPOINTS: usize = 12;
 /// Feature maps of the keypoint encoder's one convolution. On the quick preset (64², 8 epochs) 64 gave a
-/// head-position probe R² of 0.972 and 0.975 (two seeds), against 0.79–0.93 with 16, 0.81 with 32 and 0.945
+/// head-position probe R² of 0.972 and 0.975 (two seeds, with the whole-grid softmax), against 0.79–0.93 with 16, 0.81 with 32 and 0.945
 /// with 128: the keypoint maps are linear combinations of these features, and more of them give each
 /// keypoint a feature that singles out one part of the robot (the head's own colour).
 pub const KEYPOINT_FEATURES: usize = 64;
