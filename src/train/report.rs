@@ -113,7 +113,18 @@ impl Report {
             self.fit.model.widths,
             self.fit.model.keypoints.as_ref().map_or_else(
                 || "dense bottleneck".to_string(),
-                |k| format!("keypoint bottleneck ({} keypoints, σ {})", k.count, k.sigma)
+                |k| {
+                    format!(
+                        "keypoint bottleneck ({} keypoints, σ {}, softmax over {})",
+                        k.count,
+                        k.sigma,
+                        if k.foreground_softmax {
+                            "the robot's cells"
+                        } else {
+                            "the whole grid"
+                        }
+                    )
+                }
             ),
             self.fit.model.latent,
             self.throughput.params,
