@@ -403,7 +403,7 @@ mod tests {
     #[test]
     fn spatial_softmax_with_support_ignores_the_other_cells() {
         let (side, hw) = (8, 64);
-        // The largest logit lies outside the support; inside it two cells share the mass equally.
+        // The largest logit lies outside the support; inside it, two cells of logit 1 and one of logit 0.
         let mut logits = Array2::zeros((1, hw));
         logits[[0, 0]] = 50.0;
         logits[[0, 3 * side + 4]] = 1.0;
