@@ -221,8 +221,8 @@ fn foreground_weighted_gradient_matches_finite_differences() {
     );
 }
 
-#[test]
-fn keypoint_network_gradient_matches_finite_differences() {
+/// The small keypoint network of the gradient checks, its background set, and the generator that drew it.
+fn small_keypoint_model(foreground_softmax: bool) -> (Autoencoder, Array3<f32>, ChaCha8Rng) {
     let config = ModelConfig {
         image_size: 16,
         widths: vec![3, 4],
@@ -233,13 +233,19 @@ fn keypoint_network_gradient_matches_finite_differences() {
             sigma: 0.3,
             temperature: 2.0,
             decoder_layers: 2,
-            foreground_softmax: false,
+            foreground_softmax,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let background = Array3::from_shape_fn((3, 16, 16), |_| rng.random_range(0.2..0.8f32));
     model.init_background(&background);
+    (model, background, rng)
+}
+
+#[test]
+fn keypoint_network_gradient_matches_finite_differences() {
+    let (model, _, _) = small_keypoint_model(false);
     // The Gaussian blobs curve faster than the convolutions: a smaller step keeps the central difference in
     // its quadratic regime.
     model_gradient_check(model, 1e-3);
@@ -247,23 +253,7 @@ fn keypoint_network_gradient_matches_finite_differences() {
 
 #[test]
 fn keypoint_network_with_foreground_softmax_gradient_matches_finite_differences() {
-    let config = ModelConfig {
-        image_size: 16,
-        widths: vec![3, 4],
-        latent: 3,
-        coord_channels: false,
-        keypoints: Some(KeypointConfig {
-            count: 2,
-            sigma: 0.3,
-            temperature: 2.0,
-            decoder_layers: 2,
-            foreground_softmax: true,
-        }),
-    };
-    let mut model = Autoencoder::new(&config, 3).expect("valid config");
-    let mut rng = ChaCha8Rng::seed_from_u64(6);
-    let background = Array3::from_shape_fn((3, 16, 16), |_| rng.random_range(0.2..0.8f32));
-    model.init_background(&background);
+    let (model, background, mut rng) = small_keypoint_model(true);
     // The background with a small "robot" of random pixels somewhere different in each frame, so that each
     // softmax runs over part of the grid only; the last frame is the empty scene (the whole grid).
     let mut images = Array4::zeros((4, 3, 16, 16));

@@ -73,27 +73,15 @@ impl SpatialSoftmax {
                 let z = z.to_slice().expect("invariant: rows are contiguous");
                 for (((pm, zm), xy), mask) in p.chunks_mut(hw).zip(z.chunks(hw)).zip(xy).zip(&masks)
                 {
+                    let on = |i: usize| mask.is_none_or(|m| m[i]);
+                    let max = (0..hw)
+                        .filter(|&i| on(i))
+                        .map(|i| zm[i])
+                        .fold(f32::NEG_INFINITY, f32::max);
                     let mut total = 0.0f32;
-                    match mask {
-                        None => {
-                            let max = zm.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                            for (pv, &zv) in pm.iter_mut().zip(zm) {
-                                *pv = (zv - max).exp();
-                                total += *pv;
-                            }
-                        }
-                        Some(mask) => {
-                            let max = zm
-                                .iter()
-                                .zip(*mask)
-                                .filter(|(_, m)| **m)
-                                .map(|(&z, _)| z)
-                                .fold(f32::NEG_INFINITY, f32::max);
-                            for ((pv, &zv), &m) in pm.iter_mut().zip(zm).zip(*mask) {
-                                *pv = if m { (zv - max).exp() } else { 0.0 };
-                                total += *pv;
-                            }
-                        }
+                    for (i, (pv, &zv)) in pm.iter_mut().zip(zm).enumerate() {
+                        *pv = if on(i) { (zv - max).exp() } else { 0.0 };
+                        total += *pv;
                     }
                     let inv = 1.0 / total;
                     let (mut ex, mut ey) = (0.0f32, 0.0f32);

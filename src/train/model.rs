@@ -401,12 +401,7 @@ impl Autoencoder {
                         }
                     });
             }
-            if self
-                .config
-                .keypoints
-                .as_ref()
-                .is_some_and(|k| k.foreground_softmax)
-            {
+            if self.config.foreground_softmax() {
                 buf.support = foreground_cells(
                     buf.xin.view(),
                     IMAGE_CHANNELS,
@@ -580,9 +575,7 @@ impl Autoencoder {
             buf.logits.z.par_mapv_inplace(|v| v * t);
             let support = self
                 .config
-                .keypoints
-                .as_ref()
-                .is_some_and(|k| k.foreground_softmax)
+                .foreground_softmax()
                 .then_some(buf.support.as_slice());
             kp.softmax
                 .forward(buf.logits.z.view(), support, buf.feat.view_mut());

@@ -150,6 +150,14 @@ impl ModelConfig {
         }
     }
 
+    /// Whether the keypoint softmax runs over the robot's cells only ([`KeypointConfig::foreground_softmax`]).
+    #[must_use]
+    pub fn foreground_softmax(&self) -> bool {
+        self.keypoints
+            .as_ref()
+            .is_some_and(|k| k.foreground_softmax)
+    }
+
     pub fn validate(&self) -> Result<(), ModelConfigError> {
         if self.widths.is_empty()
             || self.widths.contains(&0)
