@@ -36,6 +36,9 @@ pub struct EpisodeSource {
     pub file: PathBuf,
     pub row_group: usize,
     pub stats: FeatureStats,
+    /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
+    /// pages are dropped instead of written back (a large conversion then has half as much data in flight).
+    pub scratch: bool,
 }
 
 /// An episode as placed in the dataset.
@@ -69,9 +72,16 @@ struct Opened {
     meta: Arc<ParquetMetaData>,
 }
 
-fn open(cache: &mut HashMap<PathBuf, Opened>, path: &Path) -> Result<(), ConvertError> {
+fn open(
+    cache: &mut HashMap<PathBuf, Opened>,
+    path: &Path,
+    writable: bool,
+) -> Result<(), ConvertError> {
     if !cache.contains_key(path) {
-        let file = fs_err::File::open(path)
+        let file = fs_err::OpenOptions::new()
+            .read(true)
+            .write(writable)
+            .open(path)
             .map_err(io_err(path))?
             .into_parts()
             .0;
@@ -148,7 +158,7 @@ pub fn write_data(
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
     for (i, ep) in episodes.iter().enumerate() {
-        open(&mut cache, &ep.file)?;
+        open(&mut cache, &ep.file, ep.scratch)?;
         let bytes = cache[&ep.file]
             .meta
             .row_group(ep.row_group)
@@ -336,9 +346,39 @@ fn write_parquet(
             }
         }
         rg.close().map_err(pq_err(path))?;
+        if ep.scratch {
+            punch_out(&src.file, &ep.file, rg_meta);
+        }
     }
     writer.close().map_err(pq_err(path))?;
     Ok(())
+}
+
+/// The byte range of a row group's column chunks: (start, length).
+fn row_group_bytes(rg: &parquet::file::metadata::RowGroupMetaData) -> (u64, u64) {
+    let ranges = rg
+        .columns()
+        .iter()
+        .map(parquet::file::metadata::ColumnChunkMetaData::byte_range);
+    let start = ranges.clone().map(|(s, _)| s).min().unwrap_or(0);
+    let end = ranges.map(|(s, l)| s + l).max().unwrap_or(0);
+    (start, end - start)
+}
+
+/// Frees a copied row group's bytes in a temporary file (a hole: the pages are dropped, dirty or not, and
+/// nothing is written back). Best effort: where the file system cannot punch holes the bytes stay until the
+/// temporary directory is removed.
+fn punch_out(file: &std::fs::File, path: &Path, rg: &parquet::file::metadata::RowGroupMetaData) {
+    use rustix::fs::FallocateFlags;
+    let (start, len) = row_group_bytes(rg);
+    if let Err(error) = rustix::fs::fallocate(
+        file,
+        FallocateFlags::PUNCH_HOLE | FallocateFlags::KEEP_SIZE,
+        start,
+        len,
+    ) {
+        tracing::debug!(path = %path.display(), %error, "cannot punch a hole: the temporary file stays whole");
+    }
 }
 
 /// The bytes of one row group's column chunks, read at once into a buffer reused from row group to row
@@ -356,13 +396,8 @@ impl<'a> Window<'a> {
         buf: &'a mut Vec<u8>,
     ) -> Result<Window<'a>, ConvertError> {
         use std::os::unix::fs::FileExt as _;
-        let ranges = rg
-            .columns()
-            .iter()
-            .map(parquet::file::metadata::ColumnChunkMetaData::byte_range);
-        let start = ranges.clone().map(|(s, _)| s).min().unwrap_or(0);
-        let end = ranges.map(|(s, l)| s + l).max().unwrap_or(0);
-        let len = usize::try_from(end - start).map_err(|_| ConvertError::BadDataset {
+        let (start, len) = row_group_bytes(rg);
+        let len = usize::try_from(len).map_err(|_| ConvertError::BadDataset {
             path: path.to_owned(),
             detail: super::error::DatasetProblem("a row group larger than memory".into()),
         })?;
@@ -462,14 +497,92 @@ fn write_ipc(
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let mut at = from;
-        for batch in read_row_group(&ep.file, &cache[&ep.file].file, ep.row_group)? {
+        let src = &cache[&ep.file];
+        for batch in read_row_group(&ep.file, &src.file, ep.row_group)? {
             let b = renumber(path, &batch, episode_index, at)?;
             at += b.num_rows() as i64;
             let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
                 .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
+        if ep.scratch {
+            punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
+        }
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::MetadataExt as _;
+
+    use arrow::array::BinaryArray;
+    use parquet::arrow::ArrowWriter;
+    use parquet::file::properties::WriterProperties;
+
+    use super::*;
+
+    #[test]
+    fn punching_a_row_group_out_frees_its_bytes_and_keeps_the_rest() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("temp.parquet");
+        let schema = Arc::new(Schema::new(vec![arrow::datatypes::Field::new(
+            "b",
+            arrow::datatypes::DataType::Binary,
+            false,
+        )]));
+        // Two row groups of 1 MiB of bytes that do not compress.
+        let group = |seed: u64| -> RecordBatch {
+            let mut x = seed;
+            let values: Vec<Vec<u8>> = (0..16)
+                .map(|_| {
+                    (0..65_536)
+                        .map(|_| {
+                            x = x
+                                .wrapping_mul(6_364_136_223_846_793_005)
+                                .wrapping_add(1_442_695_040_888_963_407);
+                            (x >> 56) as u8
+                        })
+                        .collect()
+                })
+                .collect();
+            let array = BinaryArray::from_iter_values(values.iter());
+            RecordBatch::try_new(schema.clone(), vec![Arc::new(array)]).unwrap()
+        };
+        let props = WriterProperties::builder()
+            .set_compression(parquet::basic::Compression::UNCOMPRESSED)
+            .build();
+        let mut w = ArrowWriter::try_new(
+            std::fs::File::create(&path).unwrap(),
+            schema.clone(),
+            Some(props),
+        )
+        .unwrap();
+        let (first, second) = (group(1), group(2));
+        w.write(&first).unwrap();
+        w.flush().unwrap();
+        w.write(&second).unwrap();
+        w.close().unwrap();
+        std::fs::File::open(&path).unwrap().sync_all().unwrap();
+
+        let mut cache = HashMap::new();
+        open(&mut cache, &path, true).unwrap();
+        let opened = &cache[&path];
+        let (size, blocks) = {
+            let m = std::fs::metadata(&path).unwrap();
+            (m.len(), m.blocks())
+        };
+        punch_out(&opened.file, &path, opened.meta.row_group(0));
+        let m = std::fs::metadata(&path).unwrap();
+        assert_eq!(m.len(), size, "the file keeps its size (and its footer)");
+        // 512-byte blocks: at least 0.9 MiB of the first row group's 1 MiB is freed.
+        assert!(
+            (blocks - m.blocks()) * 512 > 900 * 1024,
+            "{blocks} -> {} blocks",
+            m.blocks()
+        );
+        let rest = read_row_group(&path, &opened.file, 1).unwrap();
+        assert_eq!(rest, vec![second]);
+    }
 }

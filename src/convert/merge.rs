@@ -273,6 +273,7 @@ fn input_episodes(
                     file: file.clone(),
                     row_group: rg,
                     stats: FeatureStats::default(),
+                    scratch: false,
                 });
             }
             let ep = out.last_mut().expect("invariant: pushed above");

@@ -69,81 +69,155 @@ fn linear_quantile(n: u64, q: f64, at: impl Fn(u64) -> f64) -> f64 {
 }
 
 /// A bounded, mergeable summary of the `f32` values of one element of a feature.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default)]
 pub struct FloatSketch {
     /// Low key bits dropped from every bucket.
     level: u32,
     /// (key >> level, count), sorted by key, counts > 0.
     buckets: Vec<(u32, u64)>,
-    /// Exact keys of the smallest and largest value seen.
+    /// Exact keys of the smallest and largest value in `buckets`.
     min_key: u32,
     max_key: u32,
+    /// Keys pushed and not yet in `buckets` (exact, unsorted, no NaN), merged in once there are about
+    /// [`MAX_BUCKETS`] of them: a merge costs a pass over the whole summary, so merging every small batch
+    /// (a row group's thousand frames) would cost several passes per value.
+    pending: Vec<u32>,
 }
+
+/// Equal when they summarise to the same buckets, whatever is still pending.
+impl PartialEq for FloatSketch {
+    fn eq(&self, other: &FloatSketch) -> bool {
+        let (a, b) = (self.settled(), other.settled());
+        (a.level, &a.buckets, a.min_key, a.max_key) == (b.level, &b.buckets, b.min_key, b.max_key)
+    }
+}
+
+impl Eq for FloatSketch {}
 
 impl FloatSketch {
     /// Values summarised (NaN excluded).
     #[must_use]
     pub fn count(&self) -> u64 {
-        self.buckets.iter().map(|b| b.1).sum()
+        self.buckets.iter().map(|b| b.1).sum::<u64>() + self.pending.len() as u64
     }
 
     /// Adds values (NaN values are skipped).
     pub fn push(&mut self, values: impl Iterator<Item = f32>) {
-        let mut keys: Vec<u32> = values.filter(|v| !v.is_nan()).map(key).collect();
-        if keys.is_empty() {
+        self.pending.extend(values.filter(|v| !v.is_nan()).map(key));
+        if self.pending.len() >= MAX_BUCKETS {
+            self.flush();
+        }
+    }
+
+    /// Merges the pending keys into the buckets.
+    fn flush(&mut self) {
+        let mut keys = std::mem::take(&mut self.pending);
+        let (Some(&min_key), Some(&max_key)) = (keys.iter().min(), keys.iter().max()) else {
             return;
+        };
+        // Brought to the summary's level first: the merge then has nothing to coarsen.
+        let level = self.level;
+        if level > 0 {
+            for k in &mut keys {
+                *k = k.checked_shr(level).unwrap_or(0);
+            }
         }
         keys.sort_unstable();
         let batch = FloatSketch {
-            level: 0,
-            min_key: keys[0],
-            max_key: keys[keys.len() - 1],
-            buckets: run_lengths(keys.into_iter().map(|k| (k, 1))),
+            level,
+            min_key,
+            max_key,
+            buckets: run_lengths(keys.iter().map(|&k| (k, 1))),
+            pending: Vec::new(),
         };
-        self.merge(&batch);
+        self.merge_buckets(&batch);
+        keys.clear();
+        self.pending = keys;
+    }
+
+    /// This summary with nothing pending.
+    fn settled(&self) -> std::borrow::Cow<'_, FloatSketch> {
+        if self.pending.is_empty() {
+            std::borrow::Cow::Borrowed(self)
+        } else {
+            let mut settled = self.clone();
+            settled.flush();
+            std::borrow::Cow::Owned(settled)
+        }
     }
 
     /// Adds another summary: the result is the summary of both multisets.
     pub fn merge(&mut self, other: &FloatSketch) {
+        self.merge_buckets(other);
+        self.pending.extend_from_slice(&other.pending);
+        if self.pending.len() >= MAX_BUCKETS {
+            self.flush();
+        }
+    }
+
+    /// Merges `other`'s buckets (not its pending keys) into ours.
+    fn merge_buckets(&mut self, other: &FloatSketch) {
         if other.buckets.is_empty() {
             return;
         }
         if self.buckets.is_empty() {
-            self.clone_from(other);
+            self.level = other.level;
+            self.buckets.clone_from(&other.buckets);
+            self.min_key = other.min_key;
+            self.max_key = other.max_key;
             self.fit();
             return;
         }
-        let level = self.level.max(other.level);
-        let ours = coarsen(&self.buckets, level - self.level);
-        let theirs = coarsen(&other.buckets, level - other.level);
-        let mut merged = Vec::with_capacity(ours.len() + theirs.len());
-        let (mut next_ours, mut next_theirs) = (ours.iter().peekable(), theirs.iter().peekable());
-        loop {
-            let next = match (next_ours.peek(), next_theirs.peek()) {
-                (Some(x), Some(y)) if x.0 <= y.0 => next_ours.next(),
-                (Some(_) | None, Some(_)) => next_theirs.next(),
-                (Some(_), None) => next_ours.next(),
-                (None, None) => break,
-            };
-            let &(k, c) = next.expect("invariant: peeked");
-            match merged.last_mut() {
-                Some((last, n)) if *last == k => *n += c,
-                _ => merged.push((k, c)),
-            }
+        if other.level > self.level {
+            coarsen_in_place(&mut self.buckets, other.level - self.level);
+            self.level = other.level;
+        }
+        // One pass and one allocation, the next bucket chosen without a branch (the two sides interleave
+        // at random: a branch there mispredicts half the time).
+        let coarsened;
+        let theirs: &[(u32, u64)] = if self.level > other.level {
+            coarsened = coarsened_copy(&other.buckets, self.level - other.level);
+            &coarsened
+        } else {
+            &other.buckets
+        };
+        let ours = &self.buckets;
+        let mut merged: Vec<(u32, u64)> = Vec::with_capacity(ours.len() + theirs.len());
+        let (mut next_ours, mut next_theirs) = (0, 0);
+        while next_ours < ours.len() && next_theirs < theirs.len() {
+            let (x, y) = (ours[next_ours], theirs[next_theirs]);
+            let take_ours = x.0 <= y.0;
+            let (bucket, count) = if take_ours { x } else { y };
+            next_ours += usize::from(take_ours);
+            next_theirs += usize::from(!take_ours);
+            push_bucket(&mut merged, bucket, count);
+        }
+        for &(bucket, count) in ours[next_ours..].iter().chain(&theirs[next_theirs..]) {
+            push_bucket(&mut merged, bucket, count);
         }
         self.buckets = merged;
-        self.level = level;
         self.min_key = self.min_key.min(other.min_key);
         self.max_key = self.max_key.max(other.max_key);
         self.fit();
     }
 
-    /// Coarsens one bit at a time until the buckets fit.
+    /// Coarsens to the finest level at which the buckets fit, in one pass: two neighbouring buckets become
+    /// one once the bits dropped reach the length of their keys' XOR.
     fn fit(&mut self) {
-        while self.buckets.len() > MAX_BUCKETS {
-            self.buckets = coarsen(&self.buckets, 1);
-            self.level += 1;
+        if self.buckets.len() <= MAX_BUCKETS {
+            return;
         }
+        let mut joined_at = [0usize; 33];
+        for pair in self.buckets.windows(2) {
+            joined_at[(u32::BITS - (pair[0].0 ^ pair[1].0).leading_zeros()) as usize] += 1;
+        }
+        let (mut len, mut bits) = (self.buckets.len(), 0);
+        while len > MAX_BUCKETS {
+            bits += 1;
+            len -= joined_at[bits];
+        }
+        coarsen_in_place(&mut self.buckets, bits as u32);
+        self.level += bits as u32;
     }
 
     /// The value a bucket stands for: exact at level 0, else its range's midpoint clamped to [min, max].
@@ -179,8 +253,9 @@ impl FloatSketch {
     /// The quantile `q` in [0, 1]; `None` without values.
     #[must_use]
     pub fn quantile(&self, q: f64) -> Option<f64> {
-        let n = self.count();
-        (n > 0).then(|| linear_quantile(n, q, |r| self.at_rank(r, n)))
+        let settled = self.settled();
+        let n = settled.count();
+        (n > 0).then(|| linear_quantile(n, q, |r| settled.at_rank(r, n)))
     }
 }
 
@@ -188,24 +263,40 @@ impl FloatSketch {
 fn run_lengths(sorted: impl Iterator<Item = (u32, u64)>) -> Vec<(u32, u64)> {
     let mut out: Vec<(u32, u64)> = Vec::new();
     for (k, c) in sorted {
-        match out.last_mut() {
-            Some((last, n)) if *last == k => *n += c,
-            _ => out.push((k, c)),
-        }
+        push_bucket(&mut out, k, c);
     }
     out
 }
 
-/// Drops `bits` low bits from every key (order is kept, so equal neighbours merge).
-fn coarsen(buckets: &[(u32, u64)], bits: u32) -> Vec<(u32, u64)> {
-    if bits == 0 {
-        return buckets.to_vec();
+/// Appends a bucket to sorted buckets, adding to the last one when the key is the same.
+fn push_bucket(buckets: &mut Vec<(u32, u64)>, bucket: u32, count: u64) {
+    match buckets.last_mut() {
+        Some((last, n)) if *last == bucket => *n += count,
+        _ => buckets.push((bucket, count)),
     }
-    run_lengths(
-        buckets
-            .iter()
-            .map(|&(k, c)| (k.checked_shr(bits).unwrap_or(0), c)),
-    )
+}
+
+/// A copy of `buckets` with `bits` low bits dropped from every key.
+fn coarsened_copy(buckets: &[(u32, u64)], bits: u32) -> Vec<(u32, u64)> {
+    let mut out = buckets.to_vec();
+    coarsen_in_place(&mut out, bits);
+    out
+}
+
+/// Drops `bits` low bits from every key, in place (order is kept, so equal neighbours merge).
+fn coarsen_in_place(buckets: &mut Vec<(u32, u64)>, bits: u32) {
+    let mut out = 0;
+    for i in 0..buckets.len() {
+        let (k, c) = buckets[i];
+        let k = k.checked_shr(bits).unwrap_or(0);
+        if out > 0 && buckets[out - 1].0 == k {
+            buckets[out - 1].1 += c;
+        } else {
+            buckets[out] = (k, c);
+            out += 1;
+        }
+    }
+    buckets.truncate(out);
 }
 
 /// The quantile `q` of u8 values from their 256-bin histogram, each value divided by `divisor`; `None` when
@@ -266,7 +357,7 @@ impl FloatSketches {
     /// The quantiles of a feature, `[(key, one value per element)]`; `None` when it has no values.
     #[must_use]
     pub fn quantiles(&self, name: &str) -> Option<Vec<(&'static str, Vec<f64>)>> {
-        let sketches = self.0.get(name)?;
+        let sketches: Vec<_> = self.0.get(name)?.iter().map(FloatSketch::settled).collect();
         QUANTILES
             .iter()
             .map(|&(q, k)| {
@@ -321,10 +412,11 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
             .filter_map(|c| schema.index_of(c).ok())
             .collect()
     };
+    // Each worker folds its units into one summary (the pending keys then fill up across units); the few
+    // workers' summaries are merged at the end.
     units
         .par_iter()
-        .map(|&(path, group)| -> Result<FloatSketches, ConvertError> {
-            let mut out = FloatSketches::default();
+        .try_fold(FloatSketches::default, |mut out, &(path, group)| {
             if let Some(g) = group {
                 let builder =
                     ParquetRecordBatchReaderBuilder::try_new(open(path)?).map_err(pq_err(path))?;
@@ -350,7 +442,7 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
                     out.push_batch(&batch.map_err(arrow_err(path))?, columns);
                 }
             }
-            Ok(out)
+            Ok::<_, ConvertError>(out)
         })
         .try_reduce(FloatSketches::default, |mut a, b| {
             a.merge(&b);
@@ -420,6 +512,10 @@ mod tests {
             s.push(chunk.iter().copied());
         }
         assert!(s.buckets.len() <= MAX_BUCKETS);
+        assert!(
+            s.pending.len() < MAX_BUCKETS,
+            "the pending keys stay bounded"
+        );
         assert!(s.level > 0);
         for (q, _) in QUANTILES {
             let (got, want) = (s.quantile(q).unwrap(), exact(&values, q));
@@ -483,6 +579,13 @@ mod tests {
             chunks.rotate_left(seed as usize % n);
             let merged = sketch_of(&chunks);
             prop_assert_eq!(&merged, &whole);
+            // The chunks pushed one after another into one summary (as a worker folds its row groups).
+            let mut pushed = FloatSketch::default();
+            for c in &chunks {
+                pushed.push(c.iter().copied());
+            }
+            prop_assert!(pushed.pending.len() < MAX_BUCKETS);
+            prop_assert_eq!(&pushed, &whole);
             prop_assert!(whole.buckets.len() <= MAX_BUCKETS);
             let finite = values.iter().all(|v| v.is_finite() || v.is_nan());
             if whole.level == 0 && finite {

@@ -188,6 +188,7 @@ fn convert_into(
                 file: e.file.clone(),
                 row_group: e.row_group,
                 stats: e.stats.clone(),
+                scratch: true,
             });
         }
     }

@@ -509,6 +509,23 @@ fn merge_of_converted_shards_equals_one_conversion() {
         convert(&[&raw], &ds, SHARD_FLAGS);
         shard_dirs.push((raw, ds));
     }
+    // Every data file of the shards, to see that merging leaves its inputs as they were (the converter frees
+    // its own temporary files as it copies them; a merge must never do that to its inputs).
+    let data_files = |shards: &[(PathBuf, PathBuf)]| -> Vec<(PathBuf, Vec<u8>)> {
+        let mut files = Vec::new();
+        for (_, ds) in shards {
+            for chunk in std::fs::read_dir(ds.join("data")).unwrap() {
+                for f in std::fs::read_dir(chunk.unwrap().path()).unwrap() {
+                    let path = f.unwrap().path();
+                    let bytes = std::fs::read(&path).unwrap();
+                    files.push((path, bytes));
+                }
+            }
+        }
+        files.sort();
+        files
+    };
+    let before = data_files(&shard_dirs);
     let merged = dir.path().join("merged");
     let out = run_ok([
         "merge",
@@ -520,6 +537,11 @@ fn merge_of_converted_shards_equals_one_conversion() {
     ]);
     let report: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["episodes"], EPISODES as u64);
+    assert!(!before.is_empty());
+    assert!(
+        data_files(&shard_dirs) == before,
+        "merge changed an input's data files"
+    );
     let once = dir.path().join("once");
     convert(&[&shard_dirs[0].0, &shard_dirs[1].0], &once, SHARD_FLAGS);
     let (code, _, text) = check(&merged);
