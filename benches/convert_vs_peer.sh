@@ -68,7 +68,7 @@ declare -A PEER_RPS PEER_RPC
 for name in ${ONLY:-peer-default-1x peer-default-10x peer-noise6-1x peer-noise6-10x ours-1x ours-10x ourspng-1x ourspng-10x}; do
   # shellcheck disable=SC2206
   files=(${INPUT[$name]})
-  bytes=$(du -cb "${files[@]}" | tail -1 | cut -f1)
+  bytes=$(du -cbL "${files[@]}" | tail -1 | cut -f1)
   peer_topics=()
   if [[ $name == peer-* ]]; then
     topics=(--image-topic /camera --pose-topic /snake/head --episode-seconds 50)

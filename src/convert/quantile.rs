@@ -354,6 +354,17 @@ impl FloatSketches {
         }
     }
 
+    /// Merges every summary's pending keys into its buckets, the elements in parallel on the pool (the
+    /// quantiles then read the buckets as they are).
+    pub fn settle(&mut self) {
+        self.0
+            .values_mut()
+            .flat_map(|sketches| sketches.iter_mut())
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .for_each(FloatSketch::flush);
+    }
+
     /// The quantiles of a feature, `[(key, one value per element)]`; `None` when it has no values.
     #[must_use]
     pub fn quantiles(&self, name: &str) -> Option<Vec<(&'static str, Vec<f64>)>> {
@@ -447,6 +458,10 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
         .try_reduce(FloatSketches::default, |mut a, b| {
             a.merge(&b);
             Ok(a)
+        })
+        .map(|mut sketches| {
+            sketches.settle();
+            sketches
         })
 }
 
