@@ -72,31 +72,22 @@ struct Opened {
     meta: Arc<ParquetMetaData>,
 }
 
-fn open(
-    cache: &mut HashMap<PathBuf, Opened>,
-    path: &Path,
-    writable: bool,
-) -> Result<(), ConvertError> {
-    if !cache.contains_key(path) {
-        let file = fs_err::OpenOptions::new()
-            .read(true)
-            .write(writable)
-            .open(path)
-            .map_err(io_err(path))?
-            .into_parts()
-            .0;
-        let meta = ParquetMetaDataReader::new()
-            .parse_and_finish(&file)
-            .map_err(pq_err(path))?;
-        cache.insert(
-            path.to_owned(),
-            Opened {
-                file,
-                meta: Arc::new(meta),
-            },
-        );
-    }
-    Ok(())
+/// Opens a source file (for writing too when its row groups may be punched out) and reads its footer.
+fn open(path: &Path, writable: bool) -> Result<Opened, ConvertError> {
+    let file = fs_err::OpenOptions::new()
+        .read(true)
+        .write(writable)
+        .open(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
+    let meta = ParquetMetaDataReader::new()
+        .parse_and_finish(&file)
+        .map_err(pq_err(path))?;
+    Ok(Opened {
+        file,
+        meta: Arc::new(meta),
+    })
 }
 
 /// Frames per split, episodes per split (keyed by split name) and total frames of placed episodes.
@@ -153,12 +144,21 @@ pub fn write_data(
     config_json: &str,
     schema: &Arc<Schema>,
 ) -> Result<(Vec<PlacedEpisode>, Vec<DataFile>), ConvertError> {
-    let mut cache: HashMap<PathBuf, Opened> = HashMap::new();
+    // Every source file opened and its footer read, on the pool.
+    let mut sources: Vec<(&Path, bool)> = episodes
+        .iter()
+        .map(|e| (e.file.as_path(), e.scratch))
+        .collect();
+    sources.sort_unstable();
+    sources.dedup();
+    let cache: HashMap<PathBuf, Opened> = sources
+        .into_par_iter()
+        .map(|(path, writable)| Ok((path.to_owned(), open(path, writable)?)))
+        .collect::<Result<_, ConvertError>>()?;
     // Plan: files are split-aligned and closed before they pass the cap.
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
     for (i, ep) in episodes.iter().enumerate() {
-        open(&mut cache, &ep.file, ep.scratch)?;
         let bytes = cache[&ep.file]
             .meta
             .row_group(ep.row_group)
@@ -295,11 +295,13 @@ fn write_parquet(
     );
     let mut writer =
         SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
-    let mut buf = Vec::new();
-    for &(i, episode_index, from) in placements {
-        let ep = &episodes[i];
+    let source = |k: usize| {
+        let ep = &episodes[placements[k].0];
         let src = &cache[&ep.file];
-        let rg_meta = src.meta.row_group(ep.row_group);
+        (ep, src, src.meta.row_group(ep.row_group))
+    };
+    for k in 0..placements.len() {
+        let (ep, _, rg_meta) = source(k);
         if rg_meta.num_rows() as u64 != ep.rows {
             return Err(ConvertError::BadDataset {
                 path: ep.file.clone(),
@@ -312,45 +314,107 @@ fn write_parquet(
                 )),
             });
         }
-        // The row group's bytes in one read (the column chunks are copied from memory, not 8 KiB at a time).
-        let window = Window::read(&src.file, &ep.file, rg_meta, &mut buf)?;
-        let mut rg = writer.next_row_group().map_err(pq_err(path))?;
-        for column in rg_meta.columns() {
-            let name = column.column_path().string();
-            let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
-                Some(vec![episode_index; ep.rows as usize])
-            } else if name == cols::INDEX {
-                Some((from..from + ep.rows as i64).collect())
-            } else {
-                None
-            };
-            if let Some(values) = fresh {
-                let mut col = rg
-                    .next_column()
-                    .map_err(pq_err(path))?
-                    .expect("invariant: the schemas have the same columns");
-                col.typed::<Int64Type>()
-                    .write_batch(&values, None, None)
-                    .map_err(pq_err(path))?;
-                col.close().map_err(pq_err(path))?;
-            } else {
-                let close = ColumnCloseResult {
-                    bytes_written: column.compressed_size() as u64,
-                    rows_written: rg_meta.num_rows() as u64,
-                    metadata: column.clone(),
-                    bloom_filter: None,
-                    column_index: None,
-                    offset_index: None,
-                };
-                rg.append_column(&window, close).map_err(pq_err(path))?;
-            }
-        }
-        rg.close().map_err(pq_err(path))?;
-        if ep.scratch {
-            punch_out(&src.file, &ep.file, rg_meta);
+    }
+    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time).
+    // While one row group is copied, the next one is read and the one before punched out, on the pool: a
+    // data file is written by one thread, and this takes the reads and punches off its path when another
+    // thread is free (a large share of a short conversion's serial tail is its one train file).
+    let (mut current, mut next) = (Vec::new(), Vec::new());
+    let mut current_start = if placements.is_empty() {
+        0
+    } else {
+        let (ep, src, rg_meta) = source(0);
+        Window::fill(&src.file, &ep.file, rg_meta, &mut current)?
+    };
+    for (k, &(_, episode_index, from)) in placements.iter().enumerate() {
+        let (ep, _, rg_meta) = source(k);
+        let window = Window {
+            start: current_start,
+            bytes: &current,
+        };
+        let (copied, read) = rayon::join(
+            || copy_row_group(&mut writer, path, &window, ep, rg_meta, episode_index, from),
+            || {
+                if let Some(before) = k.checked_sub(1) {
+                    punch_out_scratch(source(before));
+                }
+                (k + 1 < placements.len())
+                    .then(|| {
+                        let (ep, src, rg_meta) = source(k + 1);
+                        Window::fill(&src.file, &ep.file, rg_meta, &mut next)
+                    })
+                    .transpose()
+            },
+        );
+        copied?;
+        if let Some(start) = read? {
+            current_start = start;
+            std::mem::swap(&mut current, &mut next);
         }
     }
+    if let Some(last) = placements.len().checked_sub(1) {
+        punch_out_scratch(source(last));
+    }
     writer.close().map_err(pq_err(path))?;
+    Ok(())
+}
+
+/// [`punch_out`] of an episode's row group when its file is the converter's scratch.
+fn punch_out_scratch(
+    (ep, src, rg_meta): (
+        &EpisodeSource,
+        &Opened,
+        &parquet::file::metadata::RowGroupMetaData,
+    ),
+) {
+    if ep.scratch {
+        punch_out(&src.file, &ep.file, rg_meta);
+    }
+}
+
+/// Appends one episode's row group to `writer`: its column chunks copied from `window` as they are, but
+/// `episode_index` and `index`, which are encoded afresh.
+fn copy_row_group(
+    writer: &mut SerializedFileWriter<std::io::BufWriter<fs_err::File>>,
+    path: &Path,
+    window: &Window<'_>,
+    ep: &EpisodeSource,
+    rg_meta: &parquet::file::metadata::RowGroupMetaData,
+    episode_index: i64,
+    from: i64,
+) -> Result<(), ConvertError> {
+    let mut rg = writer.next_row_group().map_err(pq_err(path))?;
+    for column in rg_meta.columns() {
+        let name = column.column_path().string();
+        let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
+            Some(vec![episode_index; ep.rows as usize])
+        } else if name == cols::INDEX {
+            Some((from..from + ep.rows as i64).collect())
+        } else {
+            None
+        };
+        if let Some(values) = fresh {
+            let mut col = rg
+                .next_column()
+                .map_err(pq_err(path))?
+                .expect("invariant: the schemas have the same columns");
+            col.typed::<Int64Type>()
+                .write_batch(&values, None, None)
+                .map_err(pq_err(path))?;
+            col.close().map_err(pq_err(path))?;
+        } else {
+            let close = ColumnCloseResult {
+                bytes_written: column.compressed_size() as u64,
+                rows_written: rg_meta.num_rows() as u64,
+                metadata: column.clone(),
+                bloom_filter: None,
+                column_index: None,
+                offset_index: None,
+            };
+            rg.append_column(window, close).map_err(pq_err(path))?;
+        }
+    }
+    rg.close().map_err(pq_err(path))?;
     Ok(())
 }
 
@@ -389,12 +453,13 @@ struct Window<'a> {
 }
 
 impl<'a> Window<'a> {
-    fn read(
+    /// Reads a row group's bytes into `buf`; returns their offset in the file.
+    fn fill(
         file: &std::fs::File,
         path: &Path,
         rg: &parquet::file::metadata::RowGroupMetaData,
-        buf: &'a mut Vec<u8>,
-    ) -> Result<Window<'a>, ConvertError> {
+        buf: &mut Vec<u8>,
+    ) -> Result<u64, ConvertError> {
         use std::os::unix::fs::FileExt as _;
         let (start, len) = row_group_bytes(rg);
         let len = usize::try_from(len).map_err(|_| ConvertError::BadDataset {
@@ -403,7 +468,7 @@ impl<'a> Window<'a> {
         })?;
         buf.resize(len, 0);
         file.read_exact_at(buf, start).map_err(io_err(path))?;
-        Ok(Window { start, bytes: buf })
+        Ok(start)
     }
 
     fn slice(&self, start: u64, len: usize) -> parquet::errors::Result<&'a [u8]> {
@@ -566,9 +631,7 @@ mod tests {
         w.close().unwrap();
         std::fs::File::open(&path).unwrap().sync_all().unwrap();
 
-        let mut cache = HashMap::new();
-        open(&mut cache, &path, true).unwrap();
-        let opened = &cache[&path];
+        let opened = &open(&path, true).unwrap();
         let (size, blocks) = {
             let m = std::fs::metadata(&path).unwrap();
             (m.len(), m.blocks())

@@ -95,7 +95,21 @@ pub fn totals() -> Vec<(&'static str, f64)> {
         .collect()
 }
 
-/// Prints the stage totals to stderr when profiling is enabled.
+/// The moments [`mark`] recorded, in order.
+static MARKS: std::sync::Mutex<Vec<(&'static str, Instant)>> = std::sync::Mutex::new(Vec::new());
+
+/// Records that the conversion reached a phase (when profiling is enabled): the report gives the wall time
+/// between phases, which shows what is serial.
+pub fn mark(phase: &'static str) {
+    if enabled() {
+        MARKS
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .push((phase, Instant::now()));
+    }
+}
+
+/// Prints the stage totals and the phases' wall times to stderr when profiling is enabled.
 pub fn report(wall_s: f64) {
     if !enabled() {
         return;
@@ -103,5 +117,17 @@ pub fn report(wall_s: f64) {
     eprintln!("convert profile (thread-seconds; wall {wall_s:.3} s):");
     for (name, s) in totals() {
         eprintln!("  {name:<22} {s:>8.3}");
+    }
+    let marks = MARKS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(&(_, first)) = marks.first() {
+        eprintln!("phases (wall seconds since the start of convert):");
+        for &(phase, at) in marks.iter() {
+            eprintln!(
+                "  {phase:<22} {:>8.3}",
+                at.duration_since(first).as_secs_f64()
+            );
+        }
     }
 }

@@ -382,6 +382,45 @@ impl FloatSketches {
     }
 }
 
+/// Float summaries folded together by the workers as they finish, each worker merging into a summary no other
+/// worker holds at the time: there are never more summaries than workers at once, whatever the number of
+/// inputs, and the result (a function of the multiset of values) does not depend on which worker took which.
+#[derive(Debug, Default)]
+pub struct SketchPool(std::sync::Mutex<Vec<FloatSketches>>);
+
+impl SketchPool {
+    /// Merges `sketches` into one of the pool's summaries.
+    pub fn add(&self, sketches: &FloatSketches) {
+        if sketches.0.is_empty() {
+            return;
+        }
+        let lock = || {
+            self.0
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        };
+        let mut acc = lock().pop().unwrap_or_default();
+        acc.merge(sketches);
+        lock().push(acc);
+    }
+
+    /// The summary of everything added, settled (its quantiles read the buckets as they are).
+    #[must_use]
+    pub fn finish(self) -> FloatSketches {
+        let mut all = self
+            .0
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .into_iter();
+        let mut out = all.next().unwrap_or_default();
+        for s in all {
+            out.merge(&s);
+        }
+        out.settle();
+        out
+    }
+}
+
 /// [`sketch_files`] over the train split's data files of a dataset at `root`, for every float column of
 /// `layout`: the quantiles `stats.json` records (train only), as `convert` and `merge` write them.
 pub fn sketch_train_split(
@@ -562,6 +601,55 @@ mod tests {
             s.merge(&part);
         }
         s
+    }
+
+    #[test]
+    fn a_pool_filled_from_several_threads_is_the_summary_of_everything() {
+        // 40 "files" of 57 elements, 1,000 rows each, from 4 threads in whatever order they run.
+        let files: Vec<FloatSketches> = (0..40u32)
+            .map(|f| {
+                let mut s = FloatSketches::default();
+                let v: Vec<f32> = (0..57_000u32)
+                    .map(|i| ((i * 7919 + f * 104_729) % 65_521) as f32 * 0.001 - 30.0)
+                    .collect();
+                let batch = RecordBatch::try_from_iter([(
+                    "x",
+                    std::sync::Arc::new(
+                        arrow::array::FixedSizeListArray::try_new(
+                            std::sync::Arc::new(arrow::datatypes::Field::new_list_field(
+                                arrow::datatypes::DataType::Float32,
+                                false,
+                            )),
+                            57,
+                            std::sync::Arc::new(arrow::array::Float32Array::from(v)),
+                            None,
+                        )
+                        .unwrap(),
+                    ) as arrow::array::ArrayRef,
+                )])
+                .unwrap();
+                s.push_batch(&batch, &["x".to_owned()]);
+                s
+            })
+            .collect();
+        let pool = SketchPool::default();
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap()
+            .install(|| files.par_iter().for_each(|f| pool.add(f)));
+        let summaries = pool.0.lock().unwrap().len();
+        assert!((1..=4).contains(&summaries), "{summaries} summaries");
+        let mut serial = FloatSketches::default();
+        for f in &files {
+            serial.merge(f);
+        }
+        let pooled = pool.finish();
+        assert_eq!(pooled.0["x"].len(), 57);
+        assert!(pooled.0["x"].iter().all(|s| s.pending.is_empty()));
+        assert_eq!(pooled.0["x"][0].count(), 40_000);
+        assert_eq!(pooled, serial);
+        assert_eq!(pooled.quantiles("x"), serial.quantiles("x"));
     }
 
     proptest! {

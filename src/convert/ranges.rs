@@ -321,6 +321,7 @@ fn merge(path: &Path, ranges: Vec<RangeOutput>, bytes_in: u64) -> Option<FileOut
         }
         out.episodes.extend(o.episodes);
         out.counts.add(&o.counts);
+        out.train_sketches.merge(&o.train_sketches);
         for (topic, n) in o.no_state_by_topic {
             *out.no_state_by_topic.entry(topic).or_default() += n;
         }

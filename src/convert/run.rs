@@ -14,7 +14,8 @@ use super::error::{ConvertError, DatasetProblem, io_err};
 use super::join::JoinCounts;
 use super::meta::{Manifest, write_meta};
 use super::profile::{Stage, Timer};
-use super::split::{Split, assign_splits};
+use super::quantile::SketchPool;
+use super::split::{Split, assign_splits, provisional_split};
 use super::stats::FeatureStats;
 use super::worker::{Damage, FileOutput, convert_file};
 
@@ -64,6 +65,7 @@ pub fn convert(
         });
     }
     let started = std::time::Instant::now();
+    super::profile::mark("start");
     let tmp = temp_dir_for(&cfg.out);
     if tmp.exists() {
         fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
@@ -76,7 +78,9 @@ pub fn convert(
         return result;
     }
     fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
+    super::profile::mark("temporary files removed");
     fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    super::profile::mark("renamed");
     super::profile::report(started.elapsed().as_secs_f64());
     result.map(|mut r| {
         r.out.clone_from(&cfg.out);
@@ -95,6 +99,15 @@ fn convert_into(
     // gains nothing (measured on our RawImage episodes: --jobs 2 at 8.4k rows/s pipelined vs 16k inline).
     let pipelined =
         rayon::current_num_threads() > 1 && cfg.inputs.len() < rayon::current_num_threads();
+    // The workers summarise the floats of the episodes that hash into train as they write them, so that the
+    // quantiles need no second read of the train files (unless the split assignment moves an episode).
+    let train_sketches = SketchPool::default();
+    let fold_sketches = |out: Result<FileOutput, ConvertError>| {
+        out.map(|mut o| {
+            train_sketches.add(&std::mem::take(&mut o.train_sketches));
+            o
+        })
+    };
     let results: Vec<Result<FileOutput, ConvertError>> = cfg
         .inputs
         .par_iter()
@@ -111,17 +124,18 @@ fn convert_into(
                     on_rows,
                 )
             {
-                return Ok(out);
+                return fold_sketches(Ok(out));
             }
-            convert_file(
+            fold_sketches(convert_file(
                 cfg,
                 path,
                 &work.join(format!("input-{i:06}.parquet")),
                 pipelined,
                 on_rows,
-            )
+            ))
         })
         .collect();
+    super::profile::mark("inputs converted");
     let total = results.len();
     let (outputs, failures): (Vec<_>, Vec<_>) = results.into_iter().partition(Result::is_ok);
     let mut failures: Vec<ConvertError> = failures
@@ -211,12 +225,23 @@ fn convert_into(
         &schema,
     )?;
     drop(assemble_timer);
+    super::profile::mark("data files written");
     let _meta_timer = Timer::start(Stage::Meta);
     let mut train_stats = FeatureStats::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
     }
-    let train_quantiles = super::quantile::sketch_train_split(root, &files, &layout)?;
+    let moved = episodes
+        .iter()
+        .any(|e| e.split != provisional_split(&e.uid, cfg.validation_fraction));
+    let train_quantiles = if moved {
+        // Rare (a handful of episodes, all hashing into one split): read the train files back.
+        drop(train_sketches);
+        super::quantile::sketch_train_split(root, &files, &layout)?
+    } else {
+        train_sketches.finish()
+    };
+    super::profile::mark("quantiles");
     let mut counts = JoinCounts::default();
     let mut no_state_by_topic: BTreeMap<String, u64> = BTreeMap::new();
     for o in &outputs {
@@ -256,6 +281,7 @@ fn convert_into(
         &train_quantiles,
         &manifest,
     )?;
+    super::profile::mark("meta written");
     Ok(ConvertReport {
         out: root.to_owned(),
         inputs: total,

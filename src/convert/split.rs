@@ -43,6 +43,21 @@ pub fn split_hash(uid: &str) -> f64 {
     (v >> 11) as f64 / (1u64 << 53) as f64
 }
 
+/// The split of a uid by its hash alone: validation when [`split_hash`] is below `validation_fraction`.
+/// [`assign_splits`] keeps it unless a split would be left empty.
+#[must_use]
+pub fn provisional_split(uid: &str, validation_fraction: f64) -> Split {
+    split_of_hash(split_hash(uid), validation_fraction)
+}
+
+fn split_of_hash(hash: f64, validation_fraction: f64) -> Split {
+    if hash < validation_fraction {
+        Split::Validation
+    } else {
+        Split::Train
+    }
+}
+
 /// Assigns each uid a split: validation when its hash is below `validation_fraction`. When that leaves a split
 /// empty and there are at least two episodes (and the fraction is in (0, 1)), the episode whose hash is closest
 /// to the threshold moves over. The result is in the order of `uids`.
@@ -51,13 +66,7 @@ pub fn assign_splits(uids: &[&str], validation_fraction: f64) -> Vec<Split> {
     let hashes: Vec<f64> = uids.iter().map(|u| split_hash(u)).collect();
     let mut out: Vec<Split> = hashes
         .iter()
-        .map(|&h| {
-            if h < validation_fraction {
-                Split::Validation
-            } else {
-                Split::Train
-            }
-        })
+        .map(|&h| split_of_hash(h, validation_fraction))
         .collect();
     if uids.len() >= 2 && validation_fraction > 0.0 && validation_fraction < 1.0 {
         for (want, from) in [

@@ -23,6 +23,7 @@ use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::ingest::{Msg, ReadEnd, Streams, read_rows, wanted_topics};
 use super::join::{JoinConfig, JoinCounts, JoinedFrame};
 use super::profile::{Stage, Timer};
+use super::quantile::FloatSketches;
 use super::stats::{FeatureStats, Rgb8Histogram, rgb8_histogram};
 use crate::schema::dataset::{self as cols, FrameLayout};
 
@@ -66,6 +67,10 @@ pub struct FileOutput {
     pub no_state_by_topic: std::collections::BTreeMap<String, u64>,
     pub damage: Option<Damage>,
     pub bytes_in: u64,
+    /// The float summaries (for the quantiles of `stats.json`) of the episodes whose uid hashes into train
+    /// ([`super::split::provisional_split`]): the train split's own unless the split assignment had to move
+    /// an episode over.
+    pub train_sketches: FloatSketches,
 }
 
 struct Episode {
@@ -73,6 +78,8 @@ struct Episode {
     rows: Vec<JoinedFrame<ImageData>>,
     written: u64,
     stats: FeatureStats,
+    /// Whether its uid hashes into train: its floats then go into [`Output::train_sketches`].
+    train: bool,
 }
 
 struct Output {
@@ -81,6 +88,7 @@ struct Output {
     layout: Option<FrameLayout>,
     schema: Option<Arc<Schema>>,
     row_groups: usize,
+    train_sketches: FloatSketches,
 }
 
 /// Converts one input file into `temp` (a Parquet file with one row group per episode).
@@ -164,6 +172,7 @@ impl<'a> FileWriter<'a> {
                     layout: None,
                     schema: None,
                     row_groups: 0,
+                    train_sketches: FloatSketches::default(),
                 },
             },
         }
@@ -194,6 +203,7 @@ impl<'a> FileWriter<'a> {
             no_state_by_topic: read.no_state_by_topic,
             damage: read.damage,
             bytes_in,
+            train_sketches: std::mem::take(&mut sink.out.train_sketches),
         })
     }
 }
@@ -294,6 +304,10 @@ impl Ctx<'_> {
             rows: Vec::new(),
             written: 0,
             stats: FeatureStats::default(),
+            train: super::split::provisional_split(
+                &self.uid(row.piece),
+                self.cfg.validation_fraction,
+            ) == super::split::Split::Train,
         });
         ep.rows.push(row);
         if ep.rows.len() >= BATCH_ROWS {
@@ -485,6 +499,9 @@ impl Ctx<'_> {
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(path))?;
         let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
         ep.stats.push_batch(&batch, &float_names);
+        if ep.train {
+            out.train_sketches.push_batch(&batch, &float_names);
+        }
         for e in &encoded {
             if let Some(hist) = &e.2 {
                 ep.stats.push_rgb8_histogram(cols::IMAGE, hist);

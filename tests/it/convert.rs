@@ -206,6 +206,53 @@ fn converted_datasets_pass_check_in_every_profile() {
     }
 }
 
+/// The quantiles of `stats.json` are summarised by the workers as they write the episodes that hash into train;
+/// when the split assignment moves an episode (every uid hashed into one split), they come from the train files
+/// read back. Either way they must be exactly the train files' quantiles (`check` only asks them to be close).
+#[test]
+fn stats_quantiles_are_the_train_files_whether_or_not_an_episode_moved() {
+    use snakefarm::convert::meta::Manifest;
+    use snakefarm::convert::split::provisional_split;
+    let dir = scratch();
+    // 0.5: the six uids hash into both splits; 0.001: all into train, and one is moved to validation.
+    for (fraction, moves) in [("0.5", false), ("0.001", true)] {
+        let out = dir.path().join(format!("ds-{fraction}"));
+        convert(&[raw()], &out, &["--validation-fraction", fraction]);
+        let read = |f: &str| std::fs::read_to_string(out.join(f)).unwrap();
+        let manifest: Manifest = serde_json::from_str(&read("manifest.json")).unwrap();
+        let stats: Value = serde_json::from_str(&read("meta/stats.json")).unwrap();
+        let (_, g) = read_groups(&out.join("meta/episodes/chunk-000/file-000.parquet"));
+        let uid = g[0]
+            .column_by_name("episode_uid")
+            .unwrap()
+            .as_string::<i32>();
+        let split = g[0].column_by_name("split").unwrap().as_string::<i32>();
+        let moved = (0..g[0].num_rows()).any(|r| {
+            provisional_split(uid.value(r), fraction.parse().unwrap()).as_str() != split.value(r)
+        });
+        assert_eq!(moved, moves, "--validation-fraction {fraction}");
+        let read_back = snakefarm::convert::quantile::sketch_train_split(
+            &out,
+            &manifest.files,
+            &manifest.layout,
+        )
+        .unwrap();
+        let columns = manifest.layout.float_columns();
+        assert!(columns.len() >= 3, "{columns:?}");
+        for (name, _, _) in columns {
+            let quantiles = read_back.quantiles(&name).unwrap();
+            assert_eq!(quantiles.len(), 5);
+            for (key, values) in quantiles {
+                assert_eq!(
+                    stats[&name][key],
+                    serde_json::json!(values),
+                    "--validation-fraction {fraction}: {name}.{key}"
+                );
+            }
+        }
+    }
+}
+
 /// A broken copy of the base dataset, the rule it breaks and the file `check` must name.
 struct Breakage {
     rule: &'static str,
