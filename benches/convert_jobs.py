@@ -6,7 +6,9 @@
 
 Wall time by `time.perf_counter` around each process (`/usr/bin/time`'s 10 ms steps are too coarse for runs of
 a tenth of a second). Prints the two medians, the ratio of the medians and the median (and range) of the
-per-round ratios: on a shared box the rounds drift together, so the per-round ratio is the steadier figure.
+per-round ratios: on a shared box the rounds drift together, so the per-round ratio is the steadier figure. Also
+the fastest run of each (interference from other tenants only adds time, so the minimum is the run least
+disturbed) and their ratio.
 Env: SNAKEFARM_BIN (default target/release/snakefarm), WORK (scratch for the outputs, default a temp dir).
 """
 import os
@@ -38,7 +40,9 @@ def main() -> None:
     m1, m2 = st.median(times[1]), st.median(times[2])
     ratios = [a / b for a, b in zip(times[1], times[2])]
     print(f"{name}: --jobs 1 {m1 * 1000:.0f} ms, --jobs 2 {m2 * 1000:.0f} ms, ratio of medians {m1 / m2:.2f}, "
-          f"median per-round ratio {st.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}], n={rounds}")
+          f"median per-round ratio {st.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}], "
+          f"fastest {min(times[1]) * 1000:.0f} / {min(times[2]) * 1000:.0f} ms (ratio {min(times[1]) / min(times[2]):.2f}), "
+          f"n={rounds}")
 
 
 if __name__ == "__main__":

@@ -315,45 +315,17 @@ fn write_parquet(
             });
         }
     }
-    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time).
-    // While one row group is copied, the next one is read and the one before punched out, on the pool: a
-    // data file is written by one thread, and this takes the reads and punches off its path when another
-    // thread is free (a large share of a short conversion's serial tail is its one train file).
-    let (mut current, mut next) = (Vec::new(), Vec::new());
-    let mut current_start = if placements.is_empty() {
-        0
-    } else {
-        let (ep, src, rg_meta) = source(0);
-        Window::fill(&src.file, &ep.file, rg_meta, &mut current)?
-    };
+    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time),
+    // into one buffer reused from row group to row group. (Reading the next row group and punching the last
+    // one out on another thread while one is copied was measured slower: 21 vs 15 ms with `--jobs 1` and no
+    // faster with `--jobs 2` on the 17 MB train file of 20 of our PNG episodes.)
+    let mut buf = Vec::new();
     for (k, &(_, episode_index, from)) in placements.iter().enumerate() {
-        let (ep, _, rg_meta) = source(k);
-        let window = Window {
-            start: current_start,
-            bytes: &current,
-        };
-        let (copied, read) = rayon::join(
-            || copy_row_group(&mut writer, path, &window, ep, rg_meta, episode_index, from),
-            || {
-                if let Some(before) = k.checked_sub(1) {
-                    punch_out_scratch(source(before));
-                }
-                (k + 1 < placements.len())
-                    .then(|| {
-                        let (ep, src, rg_meta) = source(k + 1);
-                        Window::fill(&src.file, &ep.file, rg_meta, &mut next)
-                    })
-                    .transpose()
-            },
-        );
-        copied?;
-        if let Some(start) = read? {
-            current_start = start;
-            std::mem::swap(&mut current, &mut next);
-        }
-    }
-    if let Some(last) = placements.len().checked_sub(1) {
-        punch_out_scratch(source(last));
+        let (ep, src, rg_meta) = source(k);
+        let start = Window::fill(&src.file, &ep.file, rg_meta, &mut buf)?;
+        let window = Window { start, bytes: &buf };
+        copy_row_group(&mut writer, path, &window, ep, rg_meta, episode_index, from)?;
+        punch_out_scratch(source(k));
     }
     writer.close().map_err(pq_err(path))?;
     Ok(())
