@@ -16,6 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use arrow::array::AsArray as _;
 use arrow::record_batch::RecordBatch;
@@ -382,40 +383,61 @@ impl FloatSketches {
     }
 }
 
-/// Float summaries folded together by the workers as they finish, each worker merging into a summary no other
-/// worker holds at the time: there are never more summaries than workers at once, whatever the number of
-/// inputs, and the result (a function of the multiset of values) does not depend on which worker took which.
+/// Float summaries folded together by the workers as they finish their files: one summary per element,
+/// each behind its own lock, so two workers adding at once only wait for each other on the element both are
+/// merging, and the merges (with their flushes) are done by the workers, not after them. Memory is one
+/// summary whatever the number of inputs, and the result (a function of the multiset of values) does not
+/// depend on the order of the adds.
 #[derive(Debug, Default)]
-pub struct SketchPool(std::sync::Mutex<Vec<FloatSketches>>);
+pub struct SketchPool(Mutex<BTreeMap<String, Vec<Arc<Mutex<FloatSketch>>>>>);
+
+/// A lock, also when a panicking thread held it (the summaries stay consistent: a merge has no partial state
+/// that a later merge or flush would misread).
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 impl SketchPool {
-    /// Merges `sketches` into one of the pool's summaries.
+    /// Merges `sketches` into the pool's summaries.
     pub fn add(&self, sketches: &FloatSketches) {
-        if sketches.0.is_empty() {
-            return;
+        for (name, theirs) in &sketches.0 {
+            let ours: Vec<Arc<Mutex<FloatSketch>>> = {
+                let mut map = lock(&self.0);
+                let ours = map.entry(name.clone()).or_default();
+                if ours.len() < theirs.len() {
+                    ours.resize_with(theirs.len(), Arc::default);
+                }
+                ours.clone()
+            };
+            for (ours, theirs) in ours.iter().zip(theirs) {
+                lock(ours).merge(theirs);
+            }
         }
-        let lock = || {
-            self.0
-                .lock()
-                .unwrap_or_else(std::sync::PoisonError::into_inner)
-        };
-        let mut acc = lock().pop().unwrap_or_default();
-        acc.merge(sketches);
-        lock().push(acc);
     }
 
     /// The summary of everything added, settled (its quantiles read the buckets as they are).
     #[must_use]
     pub fn finish(self) -> FloatSketches {
-        let mut all = self
+        let map = self
             .0
             .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .into_iter();
-        let mut out = all.next().unwrap_or_default();
-        for s in all {
-            out.merge(&s);
-        }
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut out = FloatSketches(
+            map.into_iter()
+                .map(|(name, sketches)| {
+                    let sketches = sketches
+                        .into_iter()
+                        .map(|s| match Arc::try_unwrap(s) {
+                            Ok(s) => s
+                                .into_inner()
+                                .unwrap_or_else(std::sync::PoisonError::into_inner),
+                            Err(shared) => lock(&shared).clone(),
+                        })
+                        .collect();
+                    (name, sketches)
+                })
+                .collect(),
+        );
         out.settle();
         out
     }
@@ -638,8 +660,7 @@ mod tests {
             .build()
             .unwrap()
             .install(|| files.par_iter().for_each(|f| pool.add(f)));
-        let summaries = pool.0.lock().unwrap().len();
-        assert!((1..=4).contains(&summaries), "{summaries} summaries");
+        assert_eq!(pool.0.lock().unwrap()["x"].len(), 57);
         let mut serial = FloatSketches::default();
         for f in &files {
             serial.merge(f);
