@@ -295,13 +295,15 @@ fn write_parquet(
     );
     let mut writer =
         SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
-    let source = |k: usize| {
-        let ep = &episodes[placements[k].0];
+    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time),
+    // into one buffer reused from row group to row group. (Reading the next row group and punching the last
+    // one out on another thread while one is copied was measured slower: 21 vs 15 ms with `--jobs 1` and no
+    // faster with `--jobs 2` on the 17 MB train file of 20 of our PNG episodes.)
+    let mut buf = Vec::new();
+    for &(i, episode_index, from) in placements {
+        let ep = &episodes[i];
         let src = &cache[&ep.file];
-        (ep, src, src.meta.row_group(ep.row_group))
-    };
-    for k in 0..placements.len() {
-        let (ep, _, rg_meta) = source(k);
+        let rg_meta = src.meta.row_group(ep.row_group);
         if rg_meta.num_rows() as u64 != ep.rows {
             return Err(ConvertError::BadDataset {
                 path: ep.file.clone(),
@@ -314,33 +316,18 @@ fn write_parquet(
                 )),
             });
         }
-    }
-    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time),
-    // into one buffer reused from row group to row group. (Reading the next row group and punching the last
-    // one out on another thread while one is copied was measured slower: 21 vs 15 ms with `--jobs 1` and no
-    // faster with `--jobs 2` on the 17 MB train file of 20 of our PNG episodes.)
-    let mut buf = Vec::new();
-    for (k, &(_, episode_index, from)) in placements.iter().enumerate() {
-        let (ep, src, rg_meta) = source(k);
-        let start = Window::fill(&src.file, &ep.file, rg_meta, &mut buf)?;
-        let window = Window { start, bytes: &buf };
+        let window = Window::read(&src.file, &ep.file, rg_meta, &mut buf)?;
         copy_row_group(&mut writer, path, &window, ep, rg_meta, episode_index, from)?;
-        punch_out_scratch(source(k));
+        punch_out_copied(ep, src);
     }
     writer.close().map_err(pq_err(path))?;
     Ok(())
 }
 
-/// [`punch_out`] of an episode's row group when its file is the converter's scratch.
-fn punch_out_scratch(
-    (ep, src, rg_meta): (
-        &EpisodeSource,
-        &Opened,
-        &parquet::file::metadata::RowGroupMetaData,
-    ),
-) {
+/// [`punch_out`] of an episode's row group once it is copied, when its file is the converter's scratch.
+fn punch_out_copied(ep: &EpisodeSource, src: &Opened) {
     if ep.scratch {
-        punch_out(&src.file, &ep.file, rg_meta);
+        punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
     }
 }
 
@@ -425,13 +412,12 @@ struct Window<'a> {
 }
 
 impl<'a> Window<'a> {
-    /// Reads a row group's bytes into `buf`; returns their offset in the file.
-    fn fill(
+    fn read(
         file: &std::fs::File,
         path: &Path,
         rg: &parquet::file::metadata::RowGroupMetaData,
-        buf: &mut Vec<u8>,
-    ) -> Result<u64, ConvertError> {
+        buf: &'a mut Vec<u8>,
+    ) -> Result<Window<'a>, ConvertError> {
         use std::os::unix::fs::FileExt as _;
         let (start, len) = row_group_bytes(rg);
         let len = usize::try_from(len).map_err(|_| ConvertError::BadDataset {
@@ -440,7 +426,7 @@ impl<'a> Window<'a> {
         })?;
         buf.resize(len, 0);
         file.read_exact_at(buf, start).map_err(io_err(path))?;
-        Ok(start)
+        Ok(Window { start, bytes: buf })
     }
 
     fn slice(&self, start: u64, len: usize) -> parquet::errors::Result<&'a [u8]> {
@@ -542,9 +528,7 @@ fn write_ipc(
                 .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
-        if ep.scratch {
-            punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
-        }
+        punch_out_copied(ep, src);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())

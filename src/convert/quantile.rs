@@ -425,16 +425,8 @@ impl SketchPool {
         let mut out = FloatSketches(
             map.into_iter()
                 .map(|(name, sketches)| {
-                    let sketches = sketches
-                        .into_iter()
-                        .map(|s| match Arc::try_unwrap(s) {
-                            Ok(s) => s
-                                .into_inner()
-                                .unwrap_or_else(std::sync::PoisonError::into_inner),
-                            Err(shared) => lock(&shared).clone(),
-                        })
-                        .collect();
-                    (name, sketches)
+                    let sketches = sketches.iter().map(|s| std::mem::take(&mut *lock(s)));
+                    (name, sketches.collect())
                 })
                 .collect(),
         );
@@ -636,14 +628,14 @@ mod tests {
                     .collect();
                 let batch = RecordBatch::try_from_iter([(
                     "x",
-                    std::sync::Arc::new(
+                    Arc::new(
                         arrow::array::FixedSizeListArray::try_new(
-                            std::sync::Arc::new(arrow::datatypes::Field::new_list_field(
+                            Arc::new(arrow::datatypes::Field::new_list_field(
                                 arrow::datatypes::DataType::Float32,
                                 false,
                             )),
                             57,
-                            std::sync::Arc::new(arrow::array::Float32Array::from(v)),
+                            Arc::new(arrow::array::Float32Array::from(v)),
                             None,
                         )
                         .unwrap(),
