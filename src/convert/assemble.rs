@@ -289,17 +289,13 @@ fn write_parquet(
         extra.push(kv);
     }
     let props = Arc::new(writer_properties(codecs, schema, extra));
-    let out = std::io::BufWriter::with_capacity(
-        1 << 20,
-        fs_err::File::create(path).map_err(io_err(path))?,
-    );
+    let out = fs_err::File::create(path)
+        .map_err(io_err(path))?
+        .into_parts()
+        .0;
     let mut writer =
-        SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
-    // Each row group's bytes are read at once (the column chunks are copied from memory, not 8 KiB at a time),
-    // into one buffer reused from row group to row group. (Reading the next row group and punching the last
-    // one out on another thread while one is copied was measured slower: 21 vs 15 ms with `--jobs 1` and no
-    // faster with `--jobs 2` on the 17 MB train file of 20 of our PNG episodes.)
-    let mut buf = Vec::new();
+        SerializedFileWriter::new(SpliceSink::new(out), descr.root_schema_ptr(), props)
+            .map_err(pq_err(path))?;
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
@@ -316,11 +312,21 @@ fn write_parquet(
                 )),
             });
         }
-        let window = Window::read(&src.file, &ep.file, rg_meta, &mut buf)?;
-        copy_row_group(&mut writer, path, &window, ep, rg_meta, episode_index, from)?;
+        copy_row_group(&mut writer, path, src, ep, rg_meta, episode_index, from)?;
         punch_out_copied(ep, src);
     }
-    writer.close().map_err(pq_err(path))?;
+    writer.finish().map_err(pq_err(path))?;
+    let sink = writer.inner();
+    if !sink.copied.is_empty() || sink.pos != writer.bytes_written() as u64 {
+        return Err(pq_err(path)(parquet::errors::ParquetError::General(
+            format!(
+                "internal: the writer counted {} bytes, the file got {} and {} copied ranges are left",
+                writer.bytes_written(),
+                sink.pos,
+                sink.copied.len()
+            ),
+        )));
+    }
     Ok(())
 }
 
@@ -331,18 +337,29 @@ fn punch_out_copied(ep: &EpisodeSource, src: &Opened) {
     }
 }
 
-/// Appends one episode's row group to `writer`: its column chunks copied from `window` as they are, but
-/// `episode_index` and `index`, which are encoded afresh.
+/// One column chunk of a row group being written: encoded afresh in memory, or copied from its source.
+enum Part {
+    Fresh(bytes::Bytes, ColumnCloseResult),
+    Copied(ColumnCloseResult),
+}
+
+/// Appends one episode's row group to `writer`: its column chunks copied from the source file as they are
+/// (by the kernel, at the offsets they will have: the writer only counts their bytes), but `episode_index`
+/// and `index`, which are encoded afresh. Every column's size is known before the row group starts, so where
+/// each chunk lands is planned, and checked against the offsets the writer records.
 fn copy_row_group(
-    writer: &mut SerializedFileWriter<std::io::BufWriter<fs_err::File>>,
+    writer: &mut SerializedFileWriter<SpliceSink>,
     path: &Path,
-    window: &Window<'_>,
+    src: &Opened,
     ep: &EpisodeSource,
     rg_meta: &parquet::file::metadata::RowGroupMetaData,
     episode_index: i64,
     from: i64,
 ) -> Result<(), ConvertError> {
-    let mut rg = writer.next_row_group().map_err(pq_err(path))?;
+    let props = writer.properties().clone();
+    let mut at = writer.bytes_written() as u64;
+    let mut parts = Vec::with_capacity(rg_meta.num_columns());
+    let mut planned = Vec::with_capacity(rg_meta.num_columns());
     for column in rg_meta.columns() {
         let name = column.column_path().string();
         let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
@@ -352,29 +369,94 @@ fn copy_row_group(
         } else {
             None
         };
+        planned.push(at);
         if let Some(values) = fresh {
-            let mut col = rg
-                .next_column()
-                .map_err(pq_err(path))?
-                .expect("invariant: the schemas have the same columns");
-            col.typed::<Int64Type>()
-                .write_batch(&values, None, None)
-                .map_err(pq_err(path))?;
-            col.close().map_err(pq_err(path))?;
+            let (bytes, close) =
+                encode_int64(column.column_descr_ptr(), &props, &values).map_err(pq_err(path))?;
+            at += bytes.len() as u64;
+            parts.push(Part::Fresh(bytes, close));
         } else {
-            let close = ColumnCloseResult {
-                bytes_written: column.compressed_size() as u64,
+            let (start, len) = chunk_range(column, &ep.file)?;
+            writer
+                .inner_mut()
+                .copy_in(&src.file, start, at, len)
+                .map_err(io_err(&ep.file))?;
+            at += len;
+            parts.push(Part::Copied(ColumnCloseResult {
+                bytes_written: len,
                 rows_written: rg_meta.num_rows() as u64,
                 metadata: column.clone(),
                 bloom_filter: None,
                 column_index: None,
                 offset_index: None,
-            };
-            rg.append_column(window, close).map_err(pq_err(path))?;
+            }));
         }
     }
-    rg.close().map_err(pq_err(path))?;
+    let mut rg = writer.next_row_group().map_err(pq_err(path))?;
+    for part in parts {
+        match part {
+            Part::Fresh(bytes, close) => rg.append_column(&bytes, close),
+            Part::Copied(close) => rg.append_column(&Placeholder, close),
+        }
+        .map_err(pq_err(path))?;
+    }
+    let written = rg.close().map_err(pq_err(path))?;
+    for (column, planned) in written.columns().iter().zip(planned) {
+        let start = column
+            .dictionary_page_offset()
+            .unwrap_or_else(|| column.data_page_offset());
+        if u64::try_from(start).ok() != Some(planned) {
+            return Err(pq_err(path)(parquet::errors::ParquetError::General(
+                format!(
+                    "internal: column {} was planned at byte {planned} and written at {start}",
+                    column.column_path()
+                ),
+            )));
+        }
+    }
     Ok(())
+}
+
+/// Encodes one INT64 column chunk in memory, as the file's own writer would: its bytes (offsets from 0) and
+/// what [`parquet::file::writer::SerializedRowGroupWriter::append_column`] needs to place them.
+fn encode_int64(
+    descr: parquet::schema::types::ColumnDescPtr,
+    props: &parquet::file::properties::WriterPropertiesPtr,
+    values: &[i64],
+) -> parquet::errors::Result<(bytes::Bytes, ColumnCloseResult)> {
+    let mut buf = parquet::file::writer::TrackedWrite::new(Vec::new());
+    let close = {
+        let pages = Box::new(parquet::file::writer::SerializedPageWriter::new(&mut buf));
+        let mut column = parquet::column::writer::get_column_writer(descr, props.clone(), pages);
+        parquet::column::writer::get_typed_column_writer_mut::<Int64Type>(&mut column)
+            .write_batch(values, None, None)?;
+        column.close()?
+    };
+    Ok((bytes::Bytes::from(buf.into_inner()?), close))
+}
+
+/// A column chunk's byte range in its file: (start, length), refused if the footer says something impossible.
+fn chunk_range(
+    column: &parquet::file::metadata::ColumnChunkMetaData,
+    path: &Path,
+) -> Result<(u64, u64), ConvertError> {
+    let start = column
+        .dictionary_page_offset()
+        .unwrap_or_else(|| column.data_page_offset());
+    match (
+        u64::try_from(start),
+        u64::try_from(column.compressed_size()),
+    ) {
+        (Ok(start), Ok(len)) => Ok((start, len)),
+        _ => Err(ConvertError::BadDataset {
+            path: path.to_owned(),
+            detail: super::error::DatasetProblem(format!(
+                "column {} has a negative offset ({start}) or size ({})",
+                column.column_path(),
+                column.compressed_size()
+            )),
+        }),
+    }
 }
 
 /// The byte range of a row group's column chunks: (start, length).
@@ -404,61 +486,155 @@ fn punch_out(file: &std::fs::File, path: &Path, rg: &parquet::file::metadata::Ro
     }
 }
 
-/// The bytes of one row group's column chunks, read at once into a buffer reused from row group to row
-/// group, addressed by file offset.
-struct Window<'a> {
-    start: u64,
-    bytes: &'a [u8],
+/// The sink of a data file's writer. Bytes written through it land in the file at the position the writer
+/// counts, except in the ranges that [`SpliceSink::copy_in`] filled already (a copied column chunk): there
+/// the writer's bytes are placeholders ([`Placeholder`]), counted and skipped.
+struct SpliceSink {
+    file: std::fs::File,
+    /// The position of the next byte written through the sink.
+    pos: u64,
+    /// Bytes not yet in the file, and where they go.
+    staged: Vec<u8>,
+    staged_at: u64,
+    /// Copied ranges (start, length) that `pos` has not passed yet, in order.
+    copied: std::collections::VecDeque<(u64, u64)>,
+    /// The buffer copied chunks go through.
+    bounce: Vec<u8>,
 }
 
-impl<'a> Window<'a> {
-    fn read(
-        file: &std::fs::File,
-        path: &Path,
-        rg: &parquet::file::metadata::RowGroupMetaData,
-        buf: &'a mut Vec<u8>,
-    ) -> Result<Window<'a>, ConvertError> {
+impl SpliceSink {
+    /// Writes go to the file in pieces of about this size.
+    const STAGE: usize = 1 << 20;
+
+    fn new(file: std::fs::File) -> SpliceSink {
+        SpliceSink {
+            file,
+            pos: 0,
+            staged: Vec::new(),
+            staged_at: 0,
+            copied: std::collections::VecDeque::new(),
+            bounce: Vec::new(),
+        }
+    }
+
+    /// Copies `len` bytes of `src` from `src_at` into the file at `at`, which the writer has not reached yet
+    /// (nor any range copied before), and skips them when the writer gets there. The bytes go through one
+    /// reused buffer (`copy_file_range` was measured slower on ext4, where it copies through a pipe: 10.3 vs
+    /// 8.8 ms for the 21 MB train file of 20 of our PNG episodes).
+    fn copy_in(
+        &mut self,
+        src: &std::fs::File,
+        src_at: u64,
+        at: u64,
+        len: u64,
+    ) -> std::io::Result<()> {
         use std::os::unix::fs::FileExt as _;
-        let (start, len) = row_group_bytes(rg);
-        let len = usize::try_from(len).map_err(|_| ConvertError::BadDataset {
-            path: path.to_owned(),
-            detail: super::error::DatasetProblem("a row group larger than memory".into()),
-        })?;
-        buf.resize(len, 0);
-        file.read_exact_at(buf, start).map_err(io_err(path))?;
-        Ok(Window { start, bytes: buf })
+        if at < self.copied.back().map_or(self.pos, |&(s, l)| s + l) {
+            return Err(std::io::Error::other(format!(
+                "internal: a copy to byte {at}, which the writer has passed"
+            )));
+        }
+        if len == 0 {
+            return Ok(());
+        }
+        let (mut from, mut to, mut left) = (src_at, at, len);
+        while left > 0 {
+            let n = usize::try_from(left).unwrap_or(usize::MAX).min(Self::STAGE);
+            self.bounce.resize(n, 0);
+            src.read_exact_at(&mut self.bounce, from)?;
+            self.file.write_all_at(&self.bounce, to)?;
+            (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
+        }
+        self.copied.push_back((at, len));
+        Ok(())
     }
 
-    fn slice(&self, start: u64, len: usize) -> parquet::errors::Result<&'a [u8]> {
-        start
-            .checked_sub(self.start)
-            .and_then(|o| usize::try_from(o).ok())
-            .and_then(|o| self.bytes.get(o..o.checked_add(len)?))
-            .ok_or_else(|| {
-                parquet::errors::ParquetError::General(format!(
-                    "bytes {start}+{len} outside the row group read"
-                ))
-            })
+    /// Adds bytes that go to the file at `self.pos`.
+    fn stage(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        if self.staged_at + self.staged.len() as u64 != self.pos
+            || self.staged.len() + bytes.len() > Self::STAGE
+        {
+            self.write_staged()?;
+            self.staged_at = self.pos;
+        }
+        self.staged.extend_from_slice(bytes);
+        Ok(())
+    }
+
+    fn write_staged(&mut self) -> std::io::Result<()> {
+        use std::os::unix::fs::FileExt as _;
+        self.file.write_all_at(&self.staged, self.staged_at)?;
+        self.staged_at += self.staged.len() as u64;
+        self.staged.clear();
+        Ok(())
     }
 }
 
-impl parquet::file::reader::Length for Window<'_> {
+impl std::io::Write for SpliceSink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let mut rest = buf;
+        while !rest.is_empty() {
+            let next = self.copied.front().copied();
+            let n = match next {
+                Some((start, len)) if start <= self.pos => {
+                    let n = rest
+                        .len()
+                        .min(usize::try_from(start + len - self.pos).unwrap_or(usize::MAX));
+                    if self.pos + n as u64 == start + len {
+                        self.copied.pop_front();
+                    }
+                    n
+                }
+                _ => {
+                    let n = next.map_or(rest.len(), |(start, _)| {
+                        rest.len()
+                            .min(usize::try_from(start - self.pos).unwrap_or(usize::MAX))
+                    });
+                    self.stage(&rest[..n])?;
+                    n
+                }
+            };
+            self.pos += n as u64;
+            rest = &rest[n..];
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.write_staged()
+    }
+}
+
+/// The bytes of a column chunk that [`SpliceSink::copy_in`] copied into place: the writer reads them from
+/// here to count them, and the sink skips them.
+struct Placeholder;
+
+impl parquet::file::reader::Length for Placeholder {
     fn len(&self) -> u64 {
-        self.start + self.bytes.len() as u64
+        u64::MAX
     }
 }
 
-impl<'a> parquet::file::reader::ChunkReader for Window<'a> {
-    type T = &'a [u8];
+impl parquet::file::reader::ChunkReader for Placeholder {
+    type T = Unwritten;
 
-    fn get_read(&self, start: u64) -> parquet::errors::Result<&'a [u8]> {
-        let end = self.start + self.bytes.len() as u64;
-        let len = usize::try_from(end.saturating_sub(start)).unwrap_or(0);
-        self.slice(start, len)
+    fn get_read(&self, _start: u64) -> parquet::errors::Result<Unwritten> {
+        Ok(Unwritten)
     }
 
     fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
-        self.slice(start, length).map(bytes::Bytes::copy_from_slice)
+        Err(parquet::errors::ParquetError::General(format!(
+            "internal: bytes {start}+{length} of a chunk copied by the kernel were asked for"
+        )))
+    }
+}
+
+/// An endless reader that leaves the buffer as it is: the bytes it "reads" are never looked at.
+struct Unwritten;
+
+impl std::io::Read for Unwritten {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        Ok(buf.len())
     }
 }
 
@@ -543,6 +719,63 @@ mod tests {
     use parquet::file::properties::WriterProperties;
 
     use super::*;
+
+    #[test]
+    fn the_splice_sink_puts_every_byte_where_the_writer_counts_it() {
+        use std::io::Write as _;
+        let dir = tempfile::tempdir().unwrap();
+        let mut x = 7u64;
+        let mut next = move |m: u64| {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (x >> 33) % m
+        };
+        let source: Vec<u8> = (0..3_000_000).map(|_| next(256) as u8).collect();
+        std::fs::write(dir.path().join("src"), &source).unwrap();
+        let src = std::fs::File::open(dir.path().join("src")).unwrap();
+        let out = dir.path().join("out");
+        let mut sink = SpliceSink::new(std::fs::File::create(&out).unwrap());
+        // Row groups of written and copied parts (some copied ones larger than the stage, some empty), the
+        // copies made before the writer gets there; the writer's stream (placeholders for the copied parts:
+        // 0xEE) is then fed through in pieces of any size, across part boundaries.
+        let mut expected = Vec::new();
+        for _ in 0..12 {
+            let mut stream = Vec::new();
+            for part in 0..6 {
+                let len = match part % 3 {
+                    0 => next(3000) as usize,
+                    1 => next(300_000) as usize + if part == 4 { 1 << 20 } else { 0 },
+                    _ => 0,
+                };
+                if part % 3 == 0 {
+                    let written: Vec<u8> = (0..len).map(|_| next(256) as u8).collect();
+                    stream.extend_from_slice(&written);
+                    expected.extend_from_slice(&written);
+                } else {
+                    let from = next((source.len() - len) as u64) as usize;
+                    sink.copy_in(&src, from as u64, expected.len() as u64, len as u64)
+                        .unwrap();
+                    stream.resize(stream.len() + len, 0xEE);
+                    expected.extend_from_slice(&source[from..from + len]);
+                }
+            }
+            let mut rest = &stream[..];
+            while !rest.is_empty() {
+                let n = (next(200_000) as usize + 1).min(rest.len());
+                assert_eq!(sink.write(&rest[..n]).unwrap(), n);
+                rest = &rest[n..];
+            }
+        }
+        sink.flush().unwrap();
+        assert!(sink.copied.is_empty());
+        assert_eq!(sink.pos, expected.len() as u64);
+        assert!(
+            sink.copy_in(&src, 0, sink.pos - 1, 10).is_err(),
+            "a copy behind the writer is refused"
+        );
+        assert!(std::fs::read(&out).unwrap() == expected, "the file differs");
+    }
 
     #[test]
     fn punching_a_row_group_out_frees_its_bytes_and_keeps_the_rest() {
