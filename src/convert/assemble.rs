@@ -236,42 +236,54 @@ pub fn write_data(
         });
     }
     let cache = &cache;
-    let files = planned
-        .into_par_iter()
-        .map(|f| {
-            match profile {
-                Profile::Arrow => write_ipc(&f.path, episodes, &f.placements, cache, schema)?,
-                Profile::Lerobot | Profile::Hf => write_parquet(
-                    &f.path,
-                    episodes,
-                    &f.placements,
-                    cache,
-                    codecs,
-                    config_json,
-                    schema,
-                )?,
-            }
-            let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
-            Ok(DataFile {
-                path: f.rel,
-                split: f.split,
-                rows: f.rows,
-                episodes: f.placements.len() as u64,
-                bytes,
+    // The copied row groups are punched out of the temporary files by tasks of their own, which a thread that
+    // has no file left to write takes on (with one thread, they wait for the end of the files).
+    let files = rayon::scope(|punches| {
+        planned
+            .into_par_iter()
+            .map(|f| {
+                match profile {
+                    Profile::Arrow => {
+                        write_ipc(&f.path, episodes, &f.placements, cache, schema, punches)?;
+                    }
+                    Profile::Lerobot | Profile::Hf => write_parquet(
+                        &f.path,
+                        episodes,
+                        &f.placements,
+                        cache,
+                        codecs,
+                        config_json,
+                        schema,
+                        punches,
+                    )?,
+                }
+                let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
+                Ok(DataFile {
+                    path: f.rel,
+                    split: f.split,
+                    rows: f.rows,
+                    episodes: f.placements.len() as u64,
+                    bytes,
+                })
             })
-        })
-        .collect::<Result<Vec<_>, ConvertError>>()?;
+            .collect::<Result<Vec<_>, ConvertError>>()
+    })?;
     Ok((placed, files))
 }
 
-fn write_parquet(
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one call site; the arguments are the plan of one file"
+)]
+fn write_parquet<'s>(
     path: &Path,
-    episodes: &[EpisodeSource],
+    episodes: &'s [EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &HashMap<PathBuf, Opened>,
+    cache: &'s HashMap<PathBuf, Opened>,
     codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
+    punches: &rayon::Scope<'s>,
 ) -> Result<(), ConvertError> {
     let first = &cache[&episodes[placements[0].0].file];
     let descr = first.meta.file_metadata().schema_descr_ptr();
@@ -313,7 +325,7 @@ fn write_parquet(
             });
         }
         copy_row_group(&mut writer, path, src, ep, rg_meta, episode_index, from)?;
-        punch_out_copied(ep, src);
+        punch_out_copied(ep, src, punches);
     }
     writer.finish().map_err(pq_err(path))?;
     let sink = writer.inner();
@@ -330,10 +342,11 @@ fn write_parquet(
     Ok(())
 }
 
-/// [`punch_out`] of an episode's row group once it is copied, when its file is the converter's scratch.
-fn punch_out_copied(ep: &EpisodeSource, src: &Opened) {
+/// [`punch_out`] of an episode's row group once it is copied, when its file is the converter's scratch: a task
+/// of `punches`.
+fn punch_out_copied<'s>(ep: &'s EpisodeSource, src: &'s Opened, punches: &rayon::Scope<'s>) {
     if ep.scratch {
-        punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
+        punches.spawn(move |_| punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group)));
     }
 }
 
@@ -681,12 +694,13 @@ pub fn renumber(
     RecordBatch::try_new(schema, columns).map_err(arrow_err(path))
 }
 
-fn write_ipc(
+fn write_ipc<'s>(
     path: &Path,
-    episodes: &[EpisodeSource],
+    episodes: &'s [EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &HashMap<PathBuf, Opened>,
+    cache: &'s HashMap<PathBuf, Opened>,
     schema: &Arc<Schema>,
+    punches: &rayon::Scope<'s>,
 ) -> Result<(), ConvertError> {
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
@@ -704,7 +718,7 @@ fn write_ipc(
                 .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
-        punch_out_copied(ep, src);
+        punch_out_copied(ep, src, punches);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())
