@@ -81,15 +81,15 @@ pub fn sub(stage: Stage, nanos: u64) {
     NANOS[stage as usize].fetch_sub(nanos, Ordering::Relaxed);
 }
 
-/// The stage totals in seconds, in stage order.
-#[must_use]
-pub fn totals() -> Vec<(&'static str, f64)> {
+/// The stage totals in seconds, in stage order, set back to zero (what [`report`] prints is the time since the
+/// last report: one conversion's).
+fn take_totals() -> Vec<(&'static str, f64)> {
     STAGES
         .iter()
         .map(|&(s, name)| {
             (
                 name,
-                NANOS[s as usize].load(Ordering::Relaxed) as f64 * 1e-9,
+                NANOS[s as usize].swap(0, Ordering::Relaxed) as f64 * 1e-9,
             )
         })
         .collect()
@@ -97,6 +97,18 @@ pub fn totals() -> Vec<(&'static str, f64)> {
 
 /// The moments [`mark`] recorded, in order.
 static MARKS: std::sync::Mutex<Vec<(&'static str, Instant)>> = std::sync::Mutex::new(Vec::new());
+
+/// Starts the profile of a conversion: what an earlier one left (one that failed before its report) is cleared.
+pub fn begin() {
+    if enabled() {
+        take_totals();
+        MARKS
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clear();
+        mark("start");
+    }
+}
 
 /// Records that the conversion reached a phase (when profiling is enabled): the report gives the wall time
 /// between phases, which shows what is serial.
@@ -109,21 +121,24 @@ pub fn mark(phase: &'static str) {
     }
 }
 
-/// Prints the stage totals and the phases' wall times to stderr when profiling is enabled.
+/// Prints the stage totals and the phases' wall times to stderr when profiling is enabled, and clears them, so
+/// that a later conversion in the same process reports only its own.
 pub fn report(wall_s: f64) {
     if !enabled() {
         return;
     }
     eprintln!("convert profile (thread-seconds; wall {wall_s:.3} s):");
-    for (name, s) in totals() {
+    for (name, s) in take_totals() {
         eprintln!("  {name:<22} {s:>8.3}");
     }
-    let marks = MARKS
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let marks = std::mem::take(
+        &mut *MARKS
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    );
     if let Some(&(_, first)) = marks.first() {
         eprintln!("phases (wall seconds since the start of convert):");
-        for &(phase, at) in marks.iter() {
+        for &(phase, at) in &marks {
             eprintln!(
                 "  {phase:<22} {:>8.3}",
                 at.duration_since(first).as_secs_f64()

@@ -65,7 +65,7 @@ pub fn convert(
         });
     }
     let started = std::time::Instant::now();
-    super::profile::mark("start");
+    super::profile::begin();
     let tmp = temp_dir_for(&cfg.out);
     if tmp.exists() {
         fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
