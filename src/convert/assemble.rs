@@ -357,8 +357,8 @@ enum Part {
 }
 
 /// Appends one episode's row group to `writer`: its column chunks copied from the source file as they are
-/// (by the kernel, at the offsets they will have: the writer only counts their bytes), but `episode_index`
-/// and `index`, which are encoded afresh. Every column's size is known before the row group starts, so where
+/// (straight to the offsets they will have: the writer only counts their bytes), but `episode_index` and
+/// `index`, which are encoded afresh. Every column's size is known before the row group starts, so where
 /// each chunk lands is planned, and checked against the offsets the writer records.
 fn copy_row_group(
     writer: &mut SerializedFileWriter<SpliceSink>,
@@ -392,8 +392,7 @@ fn copy_row_group(
             let (start, len) = chunk_range(column, &ep.file)?;
             writer
                 .inner_mut()
-                .copy_in(&src.file, start, at, len)
-                .map_err(io_err(&ep.file))?;
+                .copy_in((&src.file, &ep.file), start, (at, path), len)?;
             at += len;
             parts.push(Part::Copied(ColumnCloseResult {
                 bytes_written: len,
@@ -534,17 +533,18 @@ impl SpliceSink {
     /// (nor any range copied before), and skips them when the writer gets there. The bytes go through one
     /// reused buffer (`copy_file_range` was measured slower on ext4, where it copies through a pipe: 10.3 vs
     /// 8.8 ms for the 21 MB train file of 20 of our PNG episodes).
+    /// `src_path` and `dst_path` name the two files in errors.
     fn copy_in(
         &mut self,
-        src: &std::fs::File,
+        (src, src_path): (&std::fs::File, &Path),
         src_at: u64,
-        at: u64,
+        (at, dst_path): (u64, &Path),
         len: u64,
-    ) -> std::io::Result<()> {
+    ) -> Result<(), ConvertError> {
         use std::os::unix::fs::FileExt as _;
         if at < self.copied.back().map_or(self.pos, |&(s, l)| s + l) {
-            return Err(std::io::Error::other(format!(
-                "internal: a copy to byte {at}, which the writer has passed"
+            return Err(pq_err(dst_path)(parquet::errors::ParquetError::General(
+                format!("internal: a copy to byte {at}, which the writer has passed"),
             )));
         }
         if len == 0 {
@@ -554,8 +554,11 @@ impl SpliceSink {
         while left > 0 {
             let n = usize::try_from(left).unwrap_or(usize::MAX).min(Self::STAGE);
             self.bounce.resize(n, 0);
-            src.read_exact_at(&mut self.bounce, from)?;
-            self.file.write_all_at(&self.bounce, to)?;
+            src.read_exact_at(&mut self.bounce, from)
+                .map_err(io_err(src_path))?;
+            self.file
+                .write_all_at(&self.bounce, to)
+                .map_err(io_err(dst_path))?;
             (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
         }
         self.copied.push_back((at, len));
@@ -637,7 +640,7 @@ impl parquet::file::reader::ChunkReader for Placeholder {
 
     fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
         Err(parquet::errors::ParquetError::General(format!(
-            "internal: bytes {start}+{length} of a chunk copied by the kernel were asked for"
+            "internal: bytes {start}+{length} of a chunk copied into place were asked for"
         )))
     }
 }
@@ -768,8 +771,13 @@ mod tests {
                     expected.extend_from_slice(&written);
                 } else {
                     let from = next((source.len() - len) as u64) as usize;
-                    sink.copy_in(&src, from as u64, expected.len() as u64, len as u64)
-                        .unwrap();
+                    sink.copy_in(
+                        (&src, Path::new("src")),
+                        from as u64,
+                        (expected.len() as u64, &out),
+                        len as u64,
+                    )
+                    .unwrap();
                     stream.resize(stream.len() + len, 0xEE);
                     expected.extend_from_slice(&source[from..from + len]);
                 }
@@ -785,7 +793,8 @@ mod tests {
         assert!(sink.copied.is_empty());
         assert_eq!(sink.pos, expected.len() as u64);
         assert!(
-            sink.copy_in(&src, 0, sink.pos - 1, 10).is_err(),
+            sink.copy_in((&src, Path::new("src")), 0, (sink.pos - 1, &out), 10)
+                .is_err(),
             "a copy behind the writer is refused"
         );
         assert!(std::fs::read(&out).unwrap() == expected, "the file differs");
