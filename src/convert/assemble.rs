@@ -414,10 +414,8 @@ fn copy_row_group(
     }
     let written = rg.close().map_err(pq_err(path))?;
     for (column, planned) in written.columns().iter().zip(planned) {
-        let start = column
-            .dictionary_page_offset()
-            .unwrap_or_else(|| column.data_page_offset());
-        if u64::try_from(start).ok() != Some(planned) {
+        let (start, _) = chunk_range(column, path)?;
+        if start != planned {
             return Err(pq_err(path)(parquet::errors::ParquetError::General(
                 format!(
                     "internal: column {} was planned at byte {planned} and written at {start}",

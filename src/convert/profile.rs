@@ -98,14 +98,18 @@ fn take_totals() -> Vec<(&'static str, f64)> {
 /// The moments [`mark`] recorded, in order.
 static MARKS: std::sync::Mutex<Vec<(&'static str, Instant)>> = std::sync::Mutex::new(Vec::new());
 
+/// [`MARKS`], also after a panic elsewhere (a list of instants has no state to break).
+fn marks() -> std::sync::MutexGuard<'static, Vec<(&'static str, Instant)>> {
+    MARKS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Starts the profile of a conversion: what an earlier one left (one that failed before its report) is cleared.
 pub fn begin() {
     if enabled() {
         take_totals();
-        MARKS
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .clear();
+        marks().clear();
         mark("start");
     }
 }
@@ -114,10 +118,7 @@ pub fn begin() {
 /// between phases, which shows what is serial.
 pub fn mark(phase: &'static str) {
     if enabled() {
-        MARKS
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .push((phase, Instant::now()));
+        marks().push((phase, Instant::now()));
     }
 }
 
@@ -131,11 +132,7 @@ pub fn report(wall_s: f64) {
     for (name, s) in take_totals() {
         eprintln!("  {name:<22} {s:>8.3}");
     }
-    let marks = std::mem::take(
-        &mut *MARKS
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner),
-    );
+    let marks = std::mem::take(&mut *marks());
     if let Some(&(_, first)) = marks.first() {
         eprintln!("phases (wall seconds since the start of convert):");
         for &(phase, at) in &marks {
