@@ -7,9 +7,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Int64Array};
-use arrow::datatypes::Schema;
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
+use arrow_array::{ArrayRef, Int64Array};
+use arrow_schema::Schema;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::column::writer::ColumnCloseResult;
 use parquet::data_type::Int64Type;
@@ -707,7 +707,7 @@ fn write_ipc<'s>(
         1 << 20,
         fs_err::File::create(path).map_err(io_err(path))?,
     );
-    let mut w = arrow::ipc::writer::FileWriter::try_new(out, schema).map_err(arrow_err(path))?;
+    let mut w = arrow_ipc::writer::FileWriter::try_new(out, schema).map_err(arrow_err(path))?;
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let mut at = from;
@@ -729,7 +729,7 @@ fn write_ipc<'s>(
 mod tests {
     use std::os::unix::fs::MetadataExt as _;
 
-    use arrow::array::BinaryArray;
+    use arrow_array::BinaryArray;
     use parquet::arrow::ArrowWriter;
     use parquet::file::properties::WriterProperties;
 
@@ -802,9 +802,9 @@ mod tests {
     fn punching_a_row_group_out_frees_its_bytes_and_keeps_the_rest() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("temp.parquet");
-        let schema = Arc::new(Schema::new(vec![arrow::datatypes::Field::new(
+        let schema = Arc::new(Schema::new(vec![arrow_schema::Field::new(
             "b",
-            arrow::datatypes::DataType::Binary,
+            arrow_schema::DataType::Binary,
             false,
         )]));
         // Two row groups of 1 MiB of bytes that do not compress.

@@ -5,9 +5,11 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use arrow::array::{Array as _, AsArray as _};
-use arrow::datatypes::{Float32Type, Int64Type, Schema};
-use arrow::record_batch::RecordBatch;
+use arrow_array::Array as _;
+use arrow_array::RecordBatch;
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::{Float32Type, Int64Type};
+use arrow_schema::Schema;
 use parquet::file::metadata::ParquetMetaDataReader;
 use serde::Serialize;
 

@@ -108,7 +108,7 @@ pub enum ConvertError {
     Arrow {
         path: PathBuf,
         #[source]
-        source: arrow::error::ArrowError,
+        source: arrow_schema::ArrowError,
     },
     #[error("cannot parse {path}")]
     Json {
@@ -158,7 +158,7 @@ pub(crate) fn pq_err(
 
 pub(crate) fn arrow_err(
     path: &std::path::Path,
-) -> impl FnOnce(arrow::error::ArrowError) -> ConvertError + '_ {
+) -> impl FnOnce(arrow_schema::ArrowError) -> ConvertError + '_ {
     move |source| ConvertError::Arrow {
         path: path.to_owned(),
         source,

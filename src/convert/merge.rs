@@ -7,8 +7,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{Array as _, AsArray as _};
-use arrow::record_batch::RecordBatch;
+use arrow_array::Array as _;
+use arrow_array::RecordBatch;
+use arrow_array::cast::AsArray as _;
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 

@@ -7,9 +7,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Int64Array, ListArray, StringArray};
-use arrow::datatypes::{DataType, Field, Schema};
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
+use arrow_array::{ArrayRef, Int64Array, ListArray, StringArray};
+use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 
@@ -93,7 +93,7 @@ pub fn write_meta(
 pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError> {
     let file = fs_err::File::create(path).map_err(io_err(path))?;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let mut w = arrow::ipc::writer::FileWriter::try_new(file, &batch.schema())
+        let mut w = arrow_ipc::writer::FileWriter::try_new(file, &batch.schema())
             .map_err(arrow_err(path))?;
         w.write(batch).map_err(arrow_err(path))?;
         w.finish().map_err(arrow_err(path))?;
@@ -149,12 +149,12 @@ pub fn episodes_batch(episodes: &[PlacedEpisode], task: &str) -> Result<RecordBa
         Arc::new(StringArray::from_iter_values(episodes.iter().map(f)))
     };
     let tasks =
-        ListArray::from_iter_primitive::<arrow::datatypes::Int32Type, _, _>(std::iter::empty::<
+        ListArray::from_iter_primitive::<arrow_array::types::Int32Type, _, _>(std::iter::empty::<
             Option<Vec<Option<i32>>>,
         >());
     drop(tasks);
     let task_values = StringArray::from_iter_values(std::iter::repeat_n(task, episodes.len()));
-    let offsets = arrow::buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(1, episodes.len()));
+    let offsets = arrow_buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(1, episodes.len()));
     let item = Arc::new(Field::new("item", DataType::Utf8, true));
     let tasks: ArrayRef = Arc::new(ListArray::new(
         item.clone(),

@@ -4,9 +4,11 @@
 
 use std::path::{Path, PathBuf};
 
-use arrow::array::{Array as _, AsArray as _};
-use arrow::datatypes::{Int64Type, SchemaRef};
-use arrow::record_batch::RecordBatch;
+use arrow_array::Array as _;
+use arrow_array::RecordBatch;
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::Int64Type;
+use arrow_schema::SchemaRef;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use super::assemble::PlacedEpisode;
@@ -90,8 +92,7 @@ pub fn read_table(path: &Path) -> Result<(SchemaRef, Vec<RecordBatch>), ConvertE
         .into_parts()
         .0;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let reader =
-            arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
+        let reader = arrow_ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
         let schema = reader.schema();
         let batches = reader
             .collect::<Result<Vec<_>, _>>()
@@ -119,8 +120,7 @@ pub fn for_each_unit(
         .into_parts()
         .0;
     if path.extension().is_some_and(|e| e == "arrow") {
-        let reader =
-            arrow::ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
+        let reader = arrow_ipc::reader::FileReader::try_new(file, None).map_err(arrow_err(path))?;
         let schema = reader.schema();
         for (i, batch) in reader.enumerate() {
             f(i, batch.map_err(arrow_err(path))?)?;
@@ -153,7 +153,7 @@ pub fn i64_column<'a>(
     path: &Path,
     batch: &'a RecordBatch,
     name: &str,
-) -> Result<&'a arrow::array::PrimitiveArray<Int64Type>, ConvertError> {
+) -> Result<&'a arrow_array::PrimitiveArray<Int64Type>, ConvertError> {
     batch
         .column_by_name(name)
         .and_then(|c| c.as_primitive_opt::<Int64Type>())
@@ -164,7 +164,7 @@ fn str_column<'a>(
     path: &Path,
     batch: &'a RecordBatch,
     name: &str,
-) -> Result<&'a arrow::array::StringArray, ConvertError> {
+) -> Result<&'a arrow_array::StringArray, ConvertError> {
     batch
         .column_by_name(name)
         .and_then(|c| c.as_string_opt::<i32>())

@@ -18,8 +18,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use arrow::array::AsArray as _;
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
+use arrow_array::cast::AsArray as _;
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
@@ -470,7 +470,7 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
             units.extend((0..groups).map(|g| (path.as_path(), Some(g))));
         }
     }
-    let wanted = |schema: &arrow::datatypes::Schema| -> Vec<usize> {
+    let wanted = |schema: &arrow_schema::Schema| -> Vec<usize> {
         columns
             .iter()
             .filter_map(|c| schema.index_of(c).ok())
@@ -496,11 +496,11 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
                     out.push_batch(&batch.map_err(arrow_err(path))?, columns);
                 }
             } else {
-                let schema = arrow::ipc::reader::FileReader::try_new(open(path)?, None)
+                let schema = arrow_ipc::reader::FileReader::try_new(open(path)?, None)
                     .map_err(arrow_err(path))?
                     .schema();
                 let reader =
-                    arrow::ipc::reader::FileReader::try_new(open(path)?, Some(wanted(&schema)))
+                    arrow_ipc::reader::FileReader::try_new(open(path)?, Some(wanted(&schema)))
                         .map_err(arrow_err(path))?;
                 for batch in reader {
                     out.push_batch(&batch.map_err(arrow_err(path))?, columns);
@@ -629,17 +629,17 @@ mod tests {
                 let batch = RecordBatch::try_from_iter([(
                     "x",
                     Arc::new(
-                        arrow::array::FixedSizeListArray::try_new(
-                            Arc::new(arrow::datatypes::Field::new_list_field(
-                                arrow::datatypes::DataType::Float32,
+                        arrow_array::FixedSizeListArray::try_new(
+                            Arc::new(arrow_schema::Field::new_list_field(
+                                arrow_schema::DataType::Float32,
                                 false,
                             )),
                             57,
-                            Arc::new(arrow::array::Float32Array::from(v)),
+                            Arc::new(arrow_array::Float32Array::from(v)),
                             None,
                         )
                         .unwrap(),
-                    ) as arrow::array::ArrayRef,
+                    ) as arrow_array::ArrayRef,
                 )])
                 .unwrap();
                 s.push_batch(&batch, &["x".to_owned()]);

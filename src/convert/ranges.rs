@@ -333,7 +333,7 @@ fn merge(path: &Path, ranges: Vec<RangeOutput>, bytes_in: u64) -> Option<FileOut
 mod tests {
     use std::sync::atomic::AtomicBool;
 
-    use arrow::record_batch::RecordBatch;
+    use arrow_array::RecordBatch;
 
     use super::*;
     use crate::convert::config::{Profile, TopicMap};

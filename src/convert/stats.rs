@@ -4,8 +4,9 @@
 
 use std::collections::BTreeMap;
 
-use arrow::array::{Array as _, AsArray as _, FixedSizeListArray};
-use arrow::datatypes::Float32Type;
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::Float32Type;
+use arrow_array::{Array as _, FixedSizeListArray};
 use serde::{Deserialize, Serialize};
 
 use super::quantile::{QUANTILES, histogram_quantile};
@@ -144,7 +145,7 @@ pub struct FeatureStats(pub BTreeMap<String, VecStats>);
 
 impl FeatureStats {
     /// Adds every float vector column of `batch` named in `columns`.
-    pub fn push_batch(&mut self, batch: &arrow::record_batch::RecordBatch, columns: &[String]) {
+    pub fn push_batch(&mut self, batch: &arrow_array::RecordBatch, columns: &[String]) {
         for name in columns {
             if let Some(col) = batch.column_by_name(name)
                 && let Some(list) = col.as_fixed_size_list_opt()
@@ -258,7 +259,7 @@ impl Rgb8Moments {
 /// stats from the data with this). Returns the first row whose image is not a decodable PNG.
 pub fn push_frames(
     stats: &mut FeatureStats,
-    batch: &arrow::record_batch::RecordBatch,
+    batch: &arrow_array::RecordBatch,
     float_columns: &[String],
     image_every: u64,
 ) -> Result<(), (usize, String)> {
@@ -266,7 +267,7 @@ pub fn push_frames(
     stats.push_batch(batch, float_columns);
     let frames = batch
         .column_by_name(crate::schema::dataset::FRAME_INDEX)
-        .and_then(|c| c.as_primitive_opt::<arrow::datatypes::Int64Type>())
+        .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
         .ok_or((0, "no int64 frame_index column".to_owned()))?;
     let images = batch
         .column_by_name(crate::schema::dataset::IMAGE)

@@ -4,11 +4,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{
+use arrow_array::RecordBatch;
+use arrow_array::{
     ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, StringArray, StructArray,
 };
-use arrow::datatypes::{Field, Schema};
-use arrow::record_batch::RecordBatch;
+use arrow_schema::{Field, Schema};
 use image::ImageEncoder as _;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -438,7 +438,7 @@ impl Ctx<'_> {
         let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e.0.as_slice()));
         let paths = StringArray::new_null(n);
         let cols::FrameLayout { .. } = layout;
-        let arrow::datatypes::DataType::Struct(image_fields) = cols::image_type() else {
+        let arrow_schema::DataType::Struct(image_fields) = cols::image_type() else {
             unreachable!("invariant: the image type is a struct")
         };
         columns.push(Arc::new(StructArray::new(
@@ -537,11 +537,7 @@ pub fn timestamp_s(frame_index: i64, fps: u32) -> f32 {
 }
 
 fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
-    let item = Arc::new(Field::new(
-        "item",
-        arrow::datatypes::DataType::Float32,
-        true,
-    ));
+    let item = Arc::new(Field::new("item", arrow_schema::DataType::Float32, true));
     Arc::new(FixedSizeListArray::new(
         item,
         len as i32,

@@ -30,7 +30,7 @@ pub enum DatasetError {
         path: PathBuf,
         batch: Option<usize>,
         #[source]
-        source: arrow::error::ArrowError,
+        source: arrow_schema::ArrowError,
     },
     #[error(
         "{root} is not a snakefarm dataset: neither meta/info.json (lerobot, arrow) nor data/*.parquet (hf) found"
@@ -137,7 +137,7 @@ pub(crate) fn pq_err(
 pub(crate) fn arrow_err(
     path: &std::path::Path,
     batch: Option<usize>,
-) -> impl FnOnce(arrow::error::ArrowError) -> DatasetError + '_ {
+) -> impl FnOnce(arrow_schema::ArrowError) -> DatasetError + '_ {
     move |source| DatasetError::Arrow {
         path: path.to_owned(),
         batch,

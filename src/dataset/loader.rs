@@ -6,7 +6,7 @@
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 
-use arrow::array::RecordBatch;
+use arrow_array::RecordBatch;
 use rand::seq::SliceRandom as _;
 use rand::{Rng as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -184,7 +184,7 @@ impl Iterator for ShuffleIter {
                     .0
             })
             .collect();
-        let out = arrow::compute::interleave_record_batch(&batches, &indices)
+        let out = arrow_select::interleave::interleave_record_batch(&batches, &indices)
             .map_err(arrow_err(self.ds.root(), None));
         for &(slot, _) in &picked {
             let s = self.slots[slot].as_mut().expect("invariant: live slot");
@@ -232,7 +232,7 @@ impl OrderedIter {
 
     fn take(&mut self, n: usize) -> Result<RecordBatch, DatasetError> {
         let schema = self.pending[0].schema();
-        let all = arrow::compute::concat_batches(&schema, &self.pending)
+        let all = arrow_select::concat::concat_batches(&schema, &self.pending)
             .map_err(arrow_err(std::path::Path::new("(batch)"), None))?;
         self.pending.clear();
         let rest = all.num_rows() - n;

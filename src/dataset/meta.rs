@@ -4,8 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use arrow::array::{Array as _, AsArray as _, RecordBatch};
-use arrow::datatypes::{DataType, Int64Type};
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::Int64Type;
+use arrow_array::{Array as _, RecordBatch};
+use arrow_schema::DataType;
 use serde::{Deserialize, Serialize};
 
 use super::error::{DatasetError, io_err};
@@ -59,7 +61,7 @@ pub fn read_info(path: &Path) -> Result<Info, DatasetError> {
 
 /// Info of an `hf` dataset: fps and features from `manifest.json` when present, else the features from the
 /// Arrow schema of the first data file (vector lengths only).
-pub fn hf_info(root: &Path, schema: &arrow::datatypes::Schema) -> Result<Info, DatasetError> {
+pub fn hf_info(root: &Path, schema: &arrow_schema::Schema) -> Result<Info, DatasetError> {
     let manifest = root.join("manifest.json");
     if manifest.exists() {
         let m: crate::convert::meta::Manifest = read_json(&manifest)?;

@@ -5,10 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::RecordBatch;
-use arrow::buffer::Buffer;
-use arrow::datatypes::SchemaRef;
-use arrow::ipc::reader::FileDecoder;
+use arrow_array::RecordBatch;
+use arrow_buffer::Buffer;
+use arrow_ipc::reader::FileDecoder;
+use arrow_schema::SchemaRef;
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
@@ -42,9 +42,9 @@ enum Body {
     },
     Ipc {
         buffer: Buffer,
-        version: arrow::ipc::MetadataVersion,
-        dictionaries: Vec<arrow::ipc::Block>,
-        blocks: Vec<arrow::ipc::Block>,
+        version: arrow_ipc::MetadataVersion,
+        dictionaries: Vec<arrow_ipc::Block>,
+        blocks: Vec<arrow_ipc::Block>,
     },
 }
 
@@ -207,7 +207,7 @@ impl Shard {
                             .project(&sorted)
                             .map_err(arrow_err(path, Some(unit)))?,
                     );
-                    arrow::compute::concat_batches(&schema, &batches)
+                    arrow_select::concat::concat_batches(&schema, &batches)
                         .map_err(arrow_err(path, Some(unit)))?
                 }
             }
@@ -231,7 +231,7 @@ impl Shard {
                     .ok_or_else(|| DatasetError::Arrow {
                         path: path.clone(),
                         batch: Some(unit),
-                        source: arrow::error::ArrowError::IpcError(
+                        source: arrow_schema::ArrowError::IpcError(
                             "empty record batch block".into(),
                         ),
                     })?
@@ -276,35 +276,35 @@ impl Shard {
                 Ok(RecordBatch::new_empty(Arc::new(schema)))
             }
             1 => Ok(parts.pop().expect("invariant: one part")),
-            _ => arrow::compute::concat_batches(&parts[0].schema(), &parts)
+            _ => arrow_select::concat::concat_batches(&parts[0].schema(), &parts)
                 .map_err(arrow_err(&self.path, None)),
         }
     }
 }
 
-fn block_data(buffer: &Buffer, block: &arrow::ipc::Block) -> Buffer {
+fn block_data(buffer: &Buffer, block: &arrow_ipc::Block) -> Buffer {
     let len = block.bodyLength() as usize + block.metaDataLength() as usize;
     buffer.slice_with_length(block.offset() as usize, len)
 }
 
 type Footer = (
     SchemaRef,
-    arrow::ipc::MetadataVersion,
-    Vec<arrow::ipc::Block>,
-    Vec<arrow::ipc::Block>,
+    arrow_ipc::MetadataVersion,
+    Vec<arrow_ipc::Block>,
+    Vec<arrow_ipc::Block>,
 );
 
 fn ipc_footer(path: &Path, buffer: &Buffer) -> Result<Footer, DatasetError> {
     let bad = |what: &str| DatasetError::Arrow {
         path: path.to_owned(),
         batch: None,
-        source: arrow::error::ArrowError::IpcError(what.to_owned()),
+        source: arrow_schema::ArrowError::IpcError(what.to_owned()),
     };
     if buffer.len() < 10 {
         return Err(bad("file too short for an Arrow IPC footer"));
     }
     let trailer_start = buffer.len() - 10;
-    let footer_len = arrow::ipc::reader::read_footer_length(
+    let footer_len = arrow_ipc::reader::read_footer_length(
         buffer[trailer_start..]
             .try_into()
             .expect("invariant: 10 bytes"),
@@ -313,9 +313,9 @@ fn ipc_footer(path: &Path, buffer: &Buffer) -> Result<Footer, DatasetError> {
     if footer_len > trailer_start {
         return Err(bad("footer length past the start of the file"));
     }
-    let footer = arrow::ipc::root_as_footer(&buffer[trailer_start - footer_len..trailer_start])
+    let footer = arrow_ipc::root_as_footer(&buffer[trailer_start - footer_len..trailer_start])
         .map_err(|e| bad(&format!("invalid footer: {e}")))?;
-    let schema = arrow::ipc::convert::try_fb_to_schema(
+    let schema = arrow_ipc::convert::try_fb_to_schema(
         footer
             .schema()
             .ok_or_else(|| bad("footer without schema"))?,
@@ -325,7 +325,7 @@ fn ipc_footer(path: &Path, buffer: &Buffer) -> Result<Footer, DatasetError> {
         .dictionaries()
         .map(|d| d.iter().copied().collect())
         .unwrap_or_default();
-    let blocks: Vec<arrow::ipc::Block> = footer
+    let blocks: Vec<arrow_ipc::Block> = footer
         .recordBatches()
         .map(|d| d.iter().copied().collect())
         .unwrap_or_default();

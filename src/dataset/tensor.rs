@@ -6,8 +6,10 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
-use arrow::array::{Array, AsArray as _, RecordBatch};
-use arrow::datatypes::{DataType, Float32Type, Int64Type};
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::{Array, RecordBatch};
+use arrow_schema::DataType;
 use image::ImageDecoder as _;
 use ndarray::{Array2, Array4, Axis};
 use rayon::prelude::*;
@@ -268,8 +270,8 @@ pub fn images_nchw(
 mod tests {
     use std::sync::Arc;
 
-    use arrow::array::{BinaryArray, FixedSizeListArray, Float32Array, StringArray, StructArray};
-    use arrow::datatypes::Field;
+    use arrow_array::{BinaryArray, FixedSizeListArray, Float32Array, StringArray, StructArray};
+    use arrow_schema::Field;
     use image::ImageEncoder as _;
 
     use super::*;
@@ -291,7 +293,7 @@ mod tests {
     fn image_column(pngs: &[Vec<u8>]) -> StructArray {
         let bytes = BinaryArray::from_iter_values(pngs.iter().map(Vec::as_slice));
         let paths = StringArray::new_null(pngs.len());
-        let arrow::datatypes::DataType::Struct(fields) = cols::image_type() else {
+        let arrow_schema::DataType::Struct(fields) = cols::image_type() else {
             unreachable!()
         };
         StructArray::new(fields, vec![Arc::new(bytes), Arc::new(paths)], None)

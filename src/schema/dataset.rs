@@ -171,8 +171,8 @@ impl FrameLayout {
 
     /// The Arrow schema of the frame table, with the `huggingface` metadata naming only the image column.
     #[must_use]
-    pub fn arrow_schema(&self) -> arrow::datatypes::Schema {
-        use arrow::datatypes::{DataType, Field, Schema};
+    pub fn arrow_schema(&self) -> arrow_schema::Schema {
+        use arrow_schema::{DataType, Field, Schema};
         // Nullable, as `datasets` compares the whole field (nullability included) with its `Image` field.
         let mut fields = vec![Field::new(IMAGE, image_type(), true)];
         for (name, len, _) in self.float_columns() {
@@ -217,8 +217,8 @@ pub fn huggingface_metadata() -> String {
 
 /// `struct<bytes: binary, path: string>`, the Hugging Face `Image` storage type.
 #[must_use]
-pub fn image_type() -> arrow::datatypes::DataType {
-    use arrow::datatypes::{DataType, Field};
+pub fn image_type() -> arrow_schema::DataType {
+    use arrow_schema::{DataType, Field};
     DataType::Struct(
         vec![
             Field::new("bytes", DataType::Binary, true),
@@ -230,8 +230,8 @@ pub fn image_type() -> arrow::datatypes::DataType {
 
 /// `fixed_size_list<float32>[len]` with a nullable `item` (what pyarrow writes).
 #[must_use]
-pub fn float_list_type(len: usize) -> arrow::datatypes::DataType {
-    use arrow::datatypes::{DataType, Field};
+pub fn float_list_type(len: usize) -> arrow_schema::DataType {
+    use arrow_schema::{DataType, Field};
     DataType::FixedSizeList(
         std::sync::Arc::new(Field::new("item", DataType::Float32, true)),
         i32::try_from(len).expect("invariant: vector columns are short"),

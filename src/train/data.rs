@@ -187,7 +187,7 @@ impl DatasetImages<'_> {
     /// Turns record batches into image tensors, decoded on the pool, one batch ahead of the consumer.
     fn images<I>(&self, batches: I) -> Batches<'_>
     where
-        I: Iterator<Item = Result<arrow::array::RecordBatch, DatasetError>> + Send + 'static,
+        I: Iterator<Item = Result<arrow_array::RecordBatch, DatasetError>> + Send + 'static,
     {
         let spec = self.spec.clone();
         let tensors = batches.map(move |b| {

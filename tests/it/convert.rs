@@ -6,8 +6,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
-use arrow::array::{ArrayRef, AsArray as _, Int64Array, RecordBatch, StringArray};
-use arrow::datatypes::{Int64Type, Schema};
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::Int64Type;
+use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
+use arrow_schema::Schema;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::file::properties::WriterProperties;
@@ -117,7 +119,7 @@ fn read_groups(path: &Path) -> (Arc<Schema>, Vec<RecordBatch>) {
                 .unwrap()
                 .map(Result::unwrap)
                 .collect();
-            arrow::compute::concat_batches(&parts[0].schema(), &parts).unwrap()
+            arrow_select::concat::concat_batches(&parts[0].schema(), &parts).unwrap()
         })
         .collect();
     (schema, batches)
@@ -320,7 +322,7 @@ const BREAKAGES: &[Breakage] = &[
                     with_column(
                         b,
                         "timestamp",
-                        Arc::new(arrow::array::Float32Array::from(ts)),
+                        Arc::new(arrow_array::Float32Array::from(ts)),
                     )
                 },
                 false,
@@ -370,10 +372,10 @@ const BREAKAGES: &[Breakage] = &[
                 |_, b| {
                     let img = b.column_by_name("observation.image").unwrap().as_struct();
                     let n = b.num_rows();
-                    let bytes = arrow::array::BinaryArray::from_iter_values(
+                    let bytes = arrow_array::BinaryArray::from_iter_values(
                         (0..n).map(|_| b"\xff\xd8\xff\xe0 a JPEG, not a PNG".as_slice()),
                     );
-                    let s = arrow::array::StructArray::new(
+                    let s = arrow_array::StructArray::new(
                         img.fields().clone(),
                         vec![Arc::new(bytes), img.column(1).clone()],
                         None,
