@@ -19,4 +19,4 @@ cargo test --no-fail-fast
 
 echo "== python interop tests"
 export SNAKEFARM_BIN="$PWD/target/debug/snakefarm"
-"$venv/bin/python" -m pytest -q tests/python
+"$venv/bin/python" -m pytest -q --durations=5 tests/python

@@ -637,7 +637,7 @@ impl<W: Write + Seek> Rewriter<W> {
         let crc = crc32fast::hash(&summary);
         summary.u32(crc);
         summary.extend_from_slice(mcap::MAGIC);
-        debug_assert_eq!(mcap::MAGIC.len() as u64, MAGIC_LEN);
+        assert_eq!(mcap::MAGIC.len() as u64, MAGIC_LEN);
         self.out.write_all(&summary)?;
         let statistics = mcap::records::Statistics {
             message_count: self.channel_message_counts.values().sum(),

@@ -88,8 +88,8 @@ pub fn im2col(
 ) {
     let (hs, ws) = (h / 2, w / 2);
     let channels = x.nrows();
-    debug_assert_eq!(x.ncols(), nb * h * w);
-    debug_assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
+    assert_eq!(x.ncols(), nb * h * w);
+    assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
     let n = nb * hs * ws;
     let mut planes = vec![0.0f32; 4 * n];
     for c in 0..channels {
@@ -135,8 +135,8 @@ pub fn col2im(
 ) {
     let (hs, ws) = (h / 2, w / 2);
     let channels = x.nrows();
-    debug_assert_eq!(x.ncols(), nb * h * w);
-    debug_assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
+    assert_eq!(x.ncols(), nb * h * w);
+    assert_eq!(cols.dim(), (channels * TAPS, nb * hs * ws));
     let n = nb * hs * ws;
     let mut planes = vec![0.0f32; 4 * n];
     for c in 0..channels {

@@ -27,7 +27,7 @@ impl Param {
         cols: usize,
         fill: f32,
     ) -> Self {
-        debug_assert_eq!(shape.iter().product::<usize>(), rows * cols);
+        assert_eq!(shape.iter().product::<usize>(), rows * cols);
         Param {
             name,
             shape,

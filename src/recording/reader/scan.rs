@@ -286,7 +286,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
         let mut passes = 0u64;
         loop {
             passes += 1;
-            debug_assert!(passes < 10_000_000, "invariant: every pass moves forward");
+            assert!(passes < 10_000_000, "invariant: every pass moves forward");
             match self.pass(pass, visitor)? {
                 PassEnd::Clean => {
                     return Ok(self.end(true, false));
