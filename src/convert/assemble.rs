@@ -241,6 +241,7 @@ pub fn write_data(
     let files = rayon::scope(|punches| {
         planned
             .into_par_iter()
+            .with_max_len(1)
             .map(|f| {
                 match profile {
                     Profile::Arrow => {

@@ -80,8 +80,9 @@ pub fn convert_in_ranges(
             PathBuf::from(name)
         })
         .collect();
-    let ranges: Vec<Option<RangeOutput>> = (0..=seams.len())
+    let ranges: Vec<Option<RangeOutput>> = (0..seams.len() + 1)
         .into_par_iter()
+        .with_max_len(1)
         .map(|r| {
             let range = Range {
                 cfg,

@@ -108,9 +108,13 @@ fn convert_into(
             o
         })
     };
+    // One task per input. Rayon's adaptive split leaves runs of up to a quarter of the inputs (with two threads)
+    // that one thread works through alone: the other, done with its share, had nothing to steal (a 26 ms tail
+    // of a 125 ms run on 20 of our PNG episodes, three inputs converted after the other thread had finished).
     let results: Vec<Result<FileOutput, ConvertError>> = cfg
         .inputs
         .par_iter()
+        .with_max_len(1)
         .enumerate()
         .map(|(i, path)| {
             let _span = tracing::info_span!("input", path = %path.display()).entered();

@@ -295,6 +295,8 @@ pub fn generate(
 
     let results: Vec<Result<(), FarmError>> = pending
         .par_iter()
+        // One task per episode, so that a thread that is done steals single episodes, not a whole leaf.
+        .with_max_len(1)
         .map(|&episode_index| {
             let span = tracing::info_span!("episode", episode_index);
             let _enter = span.enter();
