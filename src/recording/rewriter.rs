@@ -16,6 +16,9 @@ use mcap::records::{
 use super::reader::ChunkItem;
 use super::reader::scan::MAGIC_LEN;
 
+// The reader's scan and this writer agree on the length of the magic that closes a file.
+const _: () = assert!(mcap::MAGIC.len() as u64 == MAGIC_LEN);
+
 /// Options of the output file.
 #[derive(Debug, Clone)]
 pub struct RewriteOptions {
@@ -637,7 +640,6 @@ impl<W: Write + Seek> Rewriter<W> {
         let crc = crc32fast::hash(&summary);
         summary.u32(crc);
         summary.extend_from_slice(mcap::MAGIC);
-        assert_eq!(mcap::MAGIC.len() as u64, MAGIC_LEN);
         self.out.write_all(&summary)?;
         let statistics = mcap::records::Statistics {
             message_count: self.channel_message_counts.values().sum(),
