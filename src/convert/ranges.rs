@@ -80,6 +80,7 @@ pub fn convert_in_ranges(
             PathBuf::from(name)
         })
         .collect();
+    // One task per range (`with_max_len` needs an indexed iterator, which rayon's inclusive ranges are not).
     let ranges: Vec<Option<RangeOutput>> = (0..seams.len() + 1)
         .into_par_iter()
         .with_max_len(1)
