@@ -80,11 +80,11 @@ pub fn convert_in_ranges(
             PathBuf::from(name)
         })
         .collect();
-    // One task per range (`with_max_len` needs an indexed iterator, which rayon's inclusive ranges are not).
-    let ranges: Vec<Option<RangeOutput>> = (0..seams.len() + 1)
-        .into_par_iter()
+    let ranges: Vec<Option<RangeOutput>> = temps
+        .par_iter()
         .with_max_len(1)
-        .map(|r| {
+        .enumerate()
+        .map(|(r, temp)| {
             let range = Range {
                 cfg,
                 path,
@@ -95,7 +95,7 @@ pub fn convert_in_ranges(
                 start: r.checked_sub(1).map(|i| seams[i]),
                 end: seams.get(r).copied(),
             };
-            match range.run(&temps[r], on_rows) {
+            match range.run(temp, on_rows) {
                 Ok(out) => out,
                 Err(error) => {
                     tracing::debug!(range = r, %error, "range failed: converting serially");
