@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use arrow_array::{ArrayRef, Int64Array, RecordBatch};
 use arrow_schema::Schema;
@@ -154,6 +154,7 @@ pub fn write_data(
         .into_par_iter()
         .map(|(path, writable)| Ok((path.to_owned(), open(path, writable)?)))
         .collect::<Result<_, ConvertError>>()?;
+    super::profile::mark("data sources opened");
     // Plan: files are split-aligned and closed before they pass the cap.
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
@@ -234,17 +235,22 @@ pub fn write_data(
             placements,
         });
     }
+    super::profile::mark("data files planned");
     let cache = &cache;
-    // The copied row groups are punched out of the temporary files by tasks of their own, which a thread that
-    // has no file left to write takes on (with one thread, they wait for the end of the files).
-    let files = rayon::scope(|punches| {
-        planned
+    let failed = &Mutex::new(None);
+    // Column chunks are copied into place, and copied row groups punched out of the temporary files, by tasks
+    // of their own, which a thread that has no file left to write takes on: the writers only plan and count
+    // (one file's writes are serialised by the file system, but its reads and the other files' writes are
+    // not).
+    let files = rayon::scope(|scope| {
+        let side = Side { scope, failed };
+        let files = planned
             .into_par_iter()
             .with_max_len(1)
             .map(|f| {
                 match profile {
                     Profile::Arrow => {
-                        write_ipc(&f.path, episodes, &f.placements, cache, schema, punches)?;
+                        write_ipc(&f.path, episodes, &f.placements, cache, schema, &side)?;
                     }
                     Profile::Lerobot | Profile::Hf => write_parquet(
                         &f.path,
@@ -254,7 +260,7 @@ pub fn write_data(
                         codecs,
                         config_json,
                         schema,
-                        punches,
+                        &side,
                     )?,
                 }
                 let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
@@ -266,9 +272,60 @@ pub fn write_data(
                     bytes,
                 })
             })
-            .collect::<Result<Vec<_>, ConvertError>>()
+            .collect::<Result<Vec<_>, ConvertError>>();
+        super::profile::mark("data files' writers done");
+        files
     })?;
+    if let Some(error) = failed.lock().unwrap_or_else(PoisonError::into_inner).take() {
+        return Err(error);
+    }
     Ok((placed, files))
+}
+
+/// The tasks beside the writers of the data files, and the first error any of them met.
+struct Side<'a, 's> {
+    scope: &'a rayon::Scope<'s>,
+    failed: &'s Mutex<Option<ConvertError>>,
+}
+
+impl<'s> Side<'_, 's> {
+    /// Spawns the copy of an episode's column chunks from its source file into `dst` (`(from, to, len)`
+    /// ranges), then, when its file is the converter's scratch, the punching out of its row group. The data
+    /// file is complete when the scope ends.
+    fn copy(
+        &self,
+        ep: &'s EpisodeSource,
+        src: &'s Opened,
+        (dst, dst_path): (Arc<std::fs::File>, PathBuf),
+        ranges: Vec<(u64, u64, u64)>,
+    ) {
+        let failed = self.failed;
+        self.scope.spawn(move |_| {
+            for (from, to, len) in ranges {
+                if let Err(error) =
+                    copy_range((&src.file, &ep.file), from, (&dst, &dst_path), to, len)
+                {
+                    failed
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .get_or_insert(error);
+                    return;
+                }
+            }
+            if ep.scratch {
+                punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
+            }
+        });
+    }
+
+    /// Spawns the punching out of an episode's row group once it is copied, when its file is the converter's
+    /// scratch.
+    fn punch_out_copied(&self, ep: &'s EpisodeSource, src: &'s Opened) {
+        if ep.scratch {
+            self.scope
+                .spawn(move |_| punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group)));
+        }
+    }
 }
 
 #[expect(
@@ -283,7 +340,7 @@ fn write_parquet<'s>(
     codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
-    punches: &rayon::Scope<'s>,
+    side: &Side<'_, 's>,
 ) -> Result<(), ConvertError> {
     let first = &cache[&episodes[placements[0].0].file];
     let descr = first.meta.file_metadata().schema_descr_ptr();
@@ -324,8 +381,13 @@ fn write_parquet<'s>(
                 )),
             });
         }
-        copy_row_group(&mut writer, path, src, ep, rg_meta, episode_index, from)?;
-        punch_out_copied(ep, src, punches);
+        let ranges = copy_row_group(&mut writer, path, ep, rg_meta, episode_index, from)?;
+        side.copy(
+            ep,
+            src,
+            (writer.inner().file.clone(), path.to_owned()),
+            ranges,
+        );
     }
     writer.finish().map_err(pq_err(path))?;
     let sink = writer.inner();
@@ -342,37 +404,30 @@ fn write_parquet<'s>(
     Ok(())
 }
 
-/// [`punch_out`] of an episode's row group once it is copied, when its file is the converter's scratch: a task
-/// of `punches`.
-fn punch_out_copied<'s>(ep: &'s EpisodeSource, src: &'s Opened, punches: &rayon::Scope<'s>) {
-    if ep.scratch {
-        punches.spawn(move |_| punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group)));
-    }
-}
-
 /// One column chunk of a row group being written: encoded afresh in memory, or copied from its source.
 enum Part {
     Fresh(bytes::Bytes, ColumnCloseResult),
     Copied(ColumnCloseResult),
 }
 
-/// Appends one episode's row group to `writer`: its column chunks copied from the source file as they are
-/// (straight to the offsets they will have: the writer only counts their bytes), but `episode_index` and
-/// `index`, which are encoded afresh. Every column's size is known before the row group starts, so where
-/// each chunk lands is planned, and checked against the offsets the writer records.
+/// Appends one episode's row group to `writer`: its column chunks as they are in the source file, but
+/// `episode_index` and `index`, which are encoded afresh. The copied chunks are not written by the writer, which
+/// only counts their bytes: the returned (source offset, offset in the file, length) ranges are to be copied
+/// into place. Every column's size is known before the row group starts, so where each chunk lands is
+/// planned, and checked against the offsets the writer records.
 fn copy_row_group(
     writer: &mut SerializedFileWriter<SpliceSink>,
     path: &Path,
-    src: &Opened,
     ep: &EpisodeSource,
     rg_meta: &parquet::file::metadata::RowGroupMetaData,
     episode_index: i64,
     from: i64,
-) -> Result<(), ConvertError> {
+) -> Result<Vec<(u64, u64, u64)>, ConvertError> {
     let props = writer.properties().clone();
     let mut at = writer.bytes_written() as u64;
     let mut parts = Vec::with_capacity(rg_meta.num_columns());
     let mut planned = Vec::with_capacity(rg_meta.num_columns());
+    let mut ranges = Vec::new();
     for column in rg_meta.columns() {
         let name = column.column_path().string();
         let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
@@ -390,9 +445,8 @@ fn copy_row_group(
             parts.push(Part::Fresh(bytes, close));
         } else {
             let (start, len) = chunk_range(column, &ep.file)?;
-            writer
-                .inner_mut()
-                .copy_in((&src.file, &ep.file), start, (at, path), len)?;
+            writer.inner_mut().reserve(at, len, path)?;
+            ranges.push((start, at, len));
             at += len;
             parts.push(Part::Copied(ColumnCloseResult {
                 bytes_written: len,
@@ -424,7 +478,7 @@ fn copy_row_group(
             )));
         }
     }
-    Ok(())
+    Ok(ranges)
 }
 
 /// Encodes one INT64 column chunk in memory, as the file's own writer would: its bytes (offsets from 0) and
@@ -497,19 +551,18 @@ fn punch_out(file: &std::fs::File, path: &Path, rg: &parquet::file::metadata::Ro
 }
 
 /// The sink of a data file's writer. Bytes written through it land in the file at the position the writer
-/// counts, except in the ranges that [`SpliceSink::copy_in`] filled already (a copied column chunk): there
-/// the writer's bytes are placeholders ([`Placeholder`]), counted and skipped.
+/// counts, except in the ranges [`SpliceSink::reserve`]d for column chunks copied into place by [`copy_range`]
+/// (before or after the writer passes them): there the writer's bytes are placeholders ([`Placeholder`]),
+/// counted and skipped.
 struct SpliceSink {
-    file: std::fs::File,
+    file: Arc<std::fs::File>,
     /// The position of the next byte written through the sink.
     pos: u64,
     /// Bytes not yet in the file, and where they go.
     staged: Vec<u8>,
     staged_at: u64,
-    /// Copied ranges (start, length) that `pos` has not passed yet, in order.
+    /// Reserved ranges (start, length) that `pos` has not passed yet, in order.
     copied: std::collections::VecDeque<(u64, u64)>,
-    /// The buffer copied chunks go through.
-    bounce: Vec<u8>,
 }
 
 impl SpliceSink {
@@ -518,48 +571,25 @@ impl SpliceSink {
 
     fn new(file: std::fs::File) -> SpliceSink {
         SpliceSink {
-            file,
+            file: Arc::new(file),
             pos: 0,
             staged: Vec::new(),
             staged_at: 0,
             copied: std::collections::VecDeque::new(),
-            bounce: Vec::new(),
         }
     }
 
-    /// Copies `len` bytes of `src` from `src_at` into the file at `at`, which the writer has not reached yet
-    /// (nor any range copied before), and skips them when the writer gets there. The bytes go through one
-    /// reused buffer (`copy_file_range` was measured slower on ext4, where it copies through a pipe: 10.3 vs
-    /// 8.8 ms for the 21 MB train file of 20 of our PNG episodes).
-    /// `src_path` and `dst_path` name the two files in errors.
-    fn copy_in(
-        &mut self,
-        (src, src_path): (&std::fs::File, &Path),
-        src_at: u64,
-        (at, dst_path): (u64, &Path),
-        len: u64,
-    ) -> Result<(), ConvertError> {
-        use std::os::unix::fs::FileExt as _;
+    /// Leaves `len` bytes at `at`, which the writer has not reached yet (nor any range reserved before), to
+    /// be copied in by someone else: the writer's bytes there are skipped. `path` names the file in errors.
+    fn reserve(&mut self, at: u64, len: u64, path: &Path) -> Result<(), ConvertError> {
         if at < self.copied.back().map_or(self.pos, |&(s, l)| s + l) {
-            return Err(pq_err(dst_path)(parquet::errors::ParquetError::General(
+            return Err(pq_err(path)(parquet::errors::ParquetError::General(
                 format!("internal: a copy to byte {at}, which the writer has passed"),
             )));
         }
-        if len == 0 {
-            return Ok(());
+        if len > 0 {
+            self.copied.push_back((at, len));
         }
-        let (mut from, mut to, mut left) = (src_at, at, len);
-        while left > 0 {
-            let n = usize::try_from(left).unwrap_or(usize::MAX).min(Self::STAGE);
-            self.bounce.resize(n, 0);
-            src.read_exact_at(&mut self.bounce, from)
-                .map_err(io_err(src_path))?;
-            self.file
-                .write_all_at(&self.bounce, to)
-                .map_err(io_err(dst_path))?;
-            (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
-        }
-        self.copied.push_back((at, len));
         Ok(())
     }
 
@@ -619,7 +649,36 @@ impl std::io::Write for SpliceSink {
     }
 }
 
-/// The bytes of a column chunk that [`SpliceSink::copy_in`] copied into place: the writer reads them from
+/// Copies `len` bytes of `src` from `src_at` into `dst` at `at`, through a buffer kept per thread
+/// (`copy_file_range` was measured slower on ext4, where it copies through a pipe: 10.3 vs 8.8 ms for the
+/// 21 MB train file of 20 of our PNG episodes). The paths name the two files in errors.
+fn copy_range(
+    (src, src_path): (&std::fs::File, &Path),
+    src_at: u64,
+    (dst, dst_path): (&std::fs::File, &Path),
+    at: u64,
+    len: u64,
+) -> Result<(), ConvertError> {
+    use std::os::unix::fs::FileExt as _;
+    thread_local! {
+        static BOUNCE: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    BOUNCE.with_borrow_mut(|bounce| {
+        let (mut from, mut to, mut left) = (src_at, at, len);
+        while left > 0 {
+            let n = usize::try_from(left)
+                .unwrap_or(usize::MAX)
+                .min(SpliceSink::STAGE);
+            bounce.resize(n, 0);
+            src.read_exact_at(bounce, from).map_err(io_err(src_path))?;
+            dst.write_all_at(bounce, to).map_err(io_err(dst_path))?;
+            (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
+        }
+        Ok(())
+    })
+}
+
+/// The bytes of a column chunk that [`copy_range`] copies into place: the writer reads them from
 /// here to count them, and the sink skips them.
 struct Placeholder;
 
@@ -701,7 +760,7 @@ fn write_ipc<'s>(
     placements: &[(usize, i64, i64)],
     cache: &'s HashMap<PathBuf, Opened>,
     schema: &Arc<Schema>,
-    punches: &rayon::Scope<'s>,
+    side: &Side<'_, 's>,
 ) -> Result<(), ConvertError> {
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
@@ -719,7 +778,7 @@ fn write_ipc<'s>(
                 .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
-        punch_out_copied(ep, src, punches);
+        side.punch_out_copied(ep, src);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())
@@ -751,10 +810,12 @@ mod tests {
         let src = std::fs::File::open(dir.path().join("src")).unwrap();
         let out = dir.path().join("out");
         let mut sink = SpliceSink::new(std::fs::File::create(&out).unwrap());
-        // Row groups of written and copied parts (some copied ones larger than the stage, some empty), the
-        // copies made before the writer gets there; the writer's stream (placeholders for the copied parts:
-        // 0xEE) is then fed through in pieces of any size, across part boundaries.
+        // Row groups of written and copied parts (some copied ones larger than the stage, some empty). The
+        // copied parts are reserved before the writer gets there and copied in either at once or after the
+        // writer has passed them (at the end, in reverse); the writer's stream (placeholders for the copied
+        // parts: 0xEE) is fed through in pieces of any size, across part boundaries.
         let mut expected = Vec::new();
+        let mut later = Vec::new();
         for _ in 0..12 {
             let mut stream = Vec::new();
             for part in 0..6 {
@@ -769,13 +830,20 @@ mod tests {
                     expected.extend_from_slice(&written);
                 } else {
                     let from = next((source.len() - len) as u64) as usize;
-                    sink.copy_in(
-                        (&src, Path::new("src")),
-                        from as u64,
-                        (expected.len() as u64, &out),
-                        len as u64,
-                    )
-                    .unwrap();
+                    let at = expected.len() as u64;
+                    sink.reserve(at, len as u64, &out).unwrap();
+                    if next(2) == 0 {
+                        copy_range(
+                            (&src, Path::new("src")),
+                            from as u64,
+                            (&sink.file, &out),
+                            at,
+                            len as u64,
+                        )
+                        .unwrap();
+                    } else {
+                        later.push((from as u64, at, len as u64));
+                    }
                     stream.resize(stream.len() + len, 0xEE);
                     expected.extend_from_slice(&source[from..from + len]);
                 }
@@ -791,11 +859,75 @@ mod tests {
         assert!(sink.copied.is_empty());
         assert_eq!(sink.pos, expected.len() as u64);
         assert!(
-            sink.copy_in((&src, Path::new("src")), 0, (sink.pos - 1, &out), 10)
-                .is_err(),
-            "a copy behind the writer is refused"
+            sink.reserve(sink.pos - 1, 10, &out).is_err(),
+            "a range behind the writer is refused"
         );
+        assert!(later.len() > 5, "{} copies left for the end", later.len());
+        for (from, at, len) in later.into_iter().rev() {
+            copy_range((&src, Path::new("src")), from, (&sink.file, &out), at, len).unwrap();
+        }
         assert!(std::fs::read(&out).unwrap() == expected, "the file differs");
+    }
+
+    #[test]
+    fn a_copy_that_fails_beside_the_writers_is_reported_with_its_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("temp.parquet");
+        let schema = Arc::new(Schema::new(vec![arrow_schema::Field::new(
+            "x",
+            arrow_schema::DataType::Int64,
+            false,
+        )]));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![Arc::new(Int64Array::from_iter_values(0..1000))],
+        )
+        .unwrap();
+        let mut w =
+            ArrowWriter::try_new(std::fs::File::create(&path).unwrap(), schema, None).unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
+        let src = &open(&path, false).unwrap();
+        let size = std::fs::metadata(&path).unwrap().len();
+        let ep = &EpisodeSource {
+            uid: "e".into(),
+            seed: None,
+            source: "s".into(),
+            split: Split::Train,
+            rows: 1000,
+            file: path.clone(),
+            row_group: 0,
+            stats: FeatureStats::default(),
+            scratch: false,
+        };
+        let out = dir.path().join("out");
+        let dst = Arc::new(std::fs::File::create(&out).unwrap());
+        let failed = &Mutex::new(None);
+        rayon::scope(|scope| {
+            let side = Side { scope, failed };
+            side.copy(ep, src, (dst.clone(), out.clone()), vec![(0, 0, 10)]);
+            // Past the end of the source.
+            side.copy(
+                ep,
+                src,
+                (dst.clone(), out.clone()),
+                vec![(size - 4, 10, 100)],
+            );
+        });
+        let error = failed
+            .lock()
+            .unwrap()
+            .take()
+            .expect("the failed copy is reported");
+        assert!(
+            error.to_string().contains("temp.parquet"),
+            "the error names the source: {error}"
+        );
+        assert_eq!(
+            std::fs::read(&out).unwrap()[..4],
+            *b"PAR1",
+            "the good copy is done"
+        );
     }
 
     #[test]

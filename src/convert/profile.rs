@@ -137,7 +137,7 @@ pub fn report(wall_s: f64) {
         eprintln!("phases (wall seconds since the start of convert):");
         for &(phase, at) in &marks {
             eprintln!(
-                "  {phase:<22} {:>8.3}",
+                "  {phase:<26} {:>8.4}",
                 at.duration_since(first).as_secs_f64()
             );
         }
