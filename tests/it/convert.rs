@@ -16,7 +16,7 @@ use parquet::file::properties::WriterProperties;
 use proptest::prelude::*;
 use serde_json::Value;
 
-use crate::common::{run, run_ok, scratch};
+use crate::common::{copy_dir, run, run_ok, scratch};
 
 const EPISODES: usize = 6;
 const FRAMES: usize = 60;
@@ -88,19 +88,6 @@ fn check(root: &Path) -> (Option<i32>, Value, String) {
     let report: Value = serde_json::from_slice(&out.stdout).expect("check --json prints JSON");
     let text = String::from_utf8(run(["check", s(root), "-q"]).stdout).expect("utf-8");
     (out.status.code(), report, text)
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let p = entry.unwrap().path();
-        let dst = to.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_dir(&p, &dst);
-        } else {
-            std::fs::copy(&p, &dst).unwrap();
-        }
-    }
 }
 
 /// Row groups of a Parquet file, each as one batch, and the file's Arrow schema (with its metadata).

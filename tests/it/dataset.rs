@@ -15,7 +15,7 @@ use snakefarm::schema::dataset as cols;
 use snakefarm::schema::messages::RawImage;
 use snakefarm::schema::topics::{EPISODE_METADATA_NAME, Topic, metadata_keys};
 
-use crate::common::{run_ok, scratch};
+use crate::common::{copy_dir, run_ok, scratch};
 
 const EPISODES: usize = 6;
 const FRAMES: usize = 40;
@@ -424,19 +424,6 @@ fn ordered_batches_cover_the_split_in_order_and_prefetch_changes_nothing() {
         .unwrap();
     assert_eq!(fetched, direct);
     assert_eq!(direct[0].images.as_ref().unwrap().shape(), &[25, 3, 32, 32]);
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let p = entry.unwrap().path();
-        let dst = to.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_dir(&p, &dst);
-        } else {
-            std::fs::copy(&p, &dst).unwrap();
-        }
-    }
 }
 
 #[test]

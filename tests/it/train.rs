@@ -219,41 +219,11 @@ fn train_writes_a_report_that_matches_recomputation() {
     let (mut train_xy, mut val_rows) = (Vec::new(), Vec::new());
     let mut total = 0;
     for b in &batches {
-        let ep = b
-            .column_by_name(col::EPISODE_INDEX)
-            .expect("ep")
-            .as_any()
-            .downcast_ref::<Int64Array>()
-            .expect("i64")
-            .clone();
-        let split = b
-            .column_by_name("split")
-            .expect("split")
-            .as_any()
-            .downcast_ref::<StringArray>()
-            .expect("str")
-            .clone();
-        let x = b
-            .column_by_name("head_x_m")
-            .expect("x")
-            .as_any()
-            .downcast_ref::<Float32Array>()
-            .expect("f32")
-            .clone();
-        let y = b
-            .column_by_name("head_y_m")
-            .expect("y")
-            .as_any()
-            .downcast_ref::<Float32Array>()
-            .expect("f32")
-            .clone();
-        let code = b
-            .column_by_name("code")
-            .expect("code")
-            .as_any()
-            .downcast_ref::<FixedSizeListArray>()
-            .expect("fsl")
-            .clone();
+        let ep: Int64Array = column(b, col::EPISODE_INDEX);
+        let split: StringArray = column(b, "split");
+        let x: Float32Array = column(b, "head_x_m");
+        let y: Float32Array = column(b, "head_y_m");
+        let code: FixedSizeListArray = column(b, "code");
         assert_eq!(code.value_length(), 8);
         total += b.num_rows();
         for r in 0..b.num_rows() {
@@ -415,4 +385,14 @@ fn keypoint_bottleneck_finds_the_moving_disc() {
             "{name}"
         );
     }
+}
+
+/// Column `name` of `b` as an array of type `A`.
+fn column<A: Array + Clone + 'static>(b: &RecordBatch, name: &str) -> A {
+    b.column_by_name(name)
+        .unwrap_or_else(|| panic!("no column {name}"))
+        .as_any()
+        .downcast_ref::<A>()
+        .unwrap_or_else(|| panic!("column {name} is not a {}", std::any::type_name::<A>()))
+        .clone()
 }
