@@ -10,7 +10,7 @@ a tenth of a second). Prints the two medians, the ratio of the medians and the m
 per-round ratios: on a shared box the rounds drift together, so the per-round ratio is the steadier figure. Also
 the fastest run of each (interference from other tenants only adds time, so the minimum is the run least
 disturbed) and their ratio.
-With PAIR=1, each round also runs the machine's own ceiling for two threads: two `--jobs 1` processes at once,
+With PAIR=1, each round also runs a share-nothing reference for two threads: two `--jobs 1` processes at once,
 one on each half of the input files (nothing shared between them but the machine). `--jobs 1` over that pair's
 wall time is what two cores give this work here and now; the pair over `--jobs 2` is how much of it `--jobs 2`
 gets (1.00 = all of it).
@@ -86,7 +86,7 @@ def main() -> None:
         if pair:
             tp = times[(label, "pair")]
             mp = st.median(tp)
-            print(f"{tag}: two --jobs 1 processes on the halves at once {mp * 1000:.0f} ms: the machine's ceiling "
+            print(f"{tag}: two --jobs 1 processes on the halves at once {mp * 1000:.0f} ms: what the machine gives, "
                   f"--jobs 1 / pair {m1 / mp:.2f} (per round {st.median(a / b for a, b in zip(t1, tp)):.2f}), "
                   f"--jobs 2 gets pair / --jobs 2 {mp / m2:.2f} of it "
                   f"(per round {st.median(a / b for a, b in zip(tp, t2)):.2f})")
