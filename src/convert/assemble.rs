@@ -312,9 +312,7 @@ impl<'s> Side<'_, 's> {
                     return;
                 }
             }
-            if ep.scratch {
-                punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
-            }
+            punch_out_scratch(ep, src);
         });
     }
 
@@ -322,9 +320,15 @@ impl<'s> Side<'_, 's> {
     /// scratch.
     fn punch_out_copied(&self, ep: &'s EpisodeSource, src: &'s Opened) {
         if ep.scratch {
-            self.scope
-                .spawn(move |_| punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group)));
+            self.scope.spawn(move |_| punch_out_scratch(ep, src));
         }
+    }
+}
+
+/// [`punch_out`] of an episode's row group, when its file is the converter's scratch.
+fn punch_out_scratch(ep: &EpisodeSource, src: &Opened) {
+    if ep.scratch {
+        punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
     }
 }
 
@@ -391,13 +395,13 @@ fn write_parquet<'s>(
     }
     writer.finish().map_err(pq_err(path))?;
     let sink = writer.inner();
-    if !sink.copied.is_empty() || sink.pos != writer.bytes_written() as u64 {
+    if !sink.reserved.is_empty() || sink.pos != writer.bytes_written() as u64 {
         return Err(pq_err(path)(parquet::errors::ParquetError::General(
             format!(
-                "internal: the writer counted {} bytes, the file got {} and {} copied ranges are left",
+                "internal: the writer counted {} bytes, the file got {} and {} reserved ranges are left",
                 writer.bytes_written(),
                 sink.pos,
-                sink.copied.len()
+                sink.reserved.len()
             ),
         )));
     }
@@ -562,7 +566,7 @@ struct SpliceSink {
     staged: Vec<u8>,
     staged_at: u64,
     /// Reserved ranges (start, length) that `pos` has not passed yet, in order.
-    copied: std::collections::VecDeque<(u64, u64)>,
+    reserved: std::collections::VecDeque<(u64, u64)>,
 }
 
 impl SpliceSink {
@@ -575,20 +579,20 @@ impl SpliceSink {
             pos: 0,
             staged: Vec::new(),
             staged_at: 0,
-            copied: std::collections::VecDeque::new(),
+            reserved: std::collections::VecDeque::new(),
         }
     }
 
     /// Leaves `len` bytes at `at`, which the writer has not reached yet (nor any range reserved before), to
     /// be copied in by someone else: the writer's bytes there are skipped. `path` names the file in errors.
     fn reserve(&mut self, at: u64, len: u64, path: &Path) -> Result<(), ConvertError> {
-        if at < self.copied.back().map_or(self.pos, |&(s, l)| s + l) {
+        if at < self.reserved.back().map_or(self.pos, |&(s, l)| s + l) {
             return Err(pq_err(path)(parquet::errors::ParquetError::General(
                 format!("internal: a copy to byte {at}, which the writer has passed"),
             )));
         }
         if len > 0 {
-            self.copied.push_back((at, len));
+            self.reserved.push_back((at, len));
         }
         Ok(())
     }
@@ -618,14 +622,14 @@ impl std::io::Write for SpliceSink {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
         let mut rest = buf;
         while !rest.is_empty() {
-            let next = self.copied.front().copied();
+            let next = self.reserved.front().copied();
             let n = match next {
                 Some((start, len)) if start <= self.pos => {
                     let n = rest
                         .len()
                         .min(usize::try_from(start + len - self.pos).unwrap_or(usize::MAX));
                     if self.pos + n as u64 == start + len {
-                        self.copied.pop_front();
+                        self.reserved.pop_front();
                     }
                     n
                 }
@@ -856,7 +860,7 @@ mod tests {
             }
         }
         sink.flush().unwrap();
-        assert!(sink.copied.is_empty());
+        assert!(sink.reserved.is_empty());
         assert_eq!(sink.pos, expected.len() as u64);
         assert!(
             sink.reserve(sink.pos - 1, 10, &out).is_err(),
