@@ -74,7 +74,7 @@ fn peer(dir: &Path) -> Option<PathBuf> {
         .is_ok_and(|o| o.status.success());
     if !ok {
         eprintln!(
-            "convert/peer skipped: {} {} failed (set SNAKEFARM_PYTHON and SNAKEFARM_PEERS_DIR)",
+            "convert/peer skipped: {} {} failed (set SNAKEFARM_PEERS_DIR to the project's shared/peers folder and SNAKEFARM_PYTHON to a Python with its requirements, e.g. the venv tests/run.sh makes)",
             python.display(),
             peers.join("write_mcap.py").display()
         );

@@ -10,14 +10,18 @@
 #   SNAKEFARM_BIN=target/release/snakefarm bash benches/convert_vs_peer.sh          # what the lead runs
 #   SNAKEFARM_BIN=target/debug/snakefarm FRAMES=400 OUR_EPISODES=2 REPS=1 bash benches/convert_vs_peer.sh   # smoke
 #
-# Env: PEERS_DIR (default ../shared/peers from the repo root), PEERS_VENV (the peer's venv), WORK (scratch,
+# Env: SNAKEFARM_PEERS_DIR (the peers' folder: mcap_to_parquet.py, write_mcap.py, setup.sh; default ../shared/peers
+# beside the repository), PEERS_VENV (the peer's venv), WORK (scratch,
 # default /tmp/snakefarm-convert-bench), FRAMES (peer frames at 1x, default 20000), OUR_EPISODES (at 1x,
 # default 20, 1000 frames each), REPS (default 3), ONLY (a space-separated subset of the input names).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 BIN="${SNAKEFARM_BIN:-$ROOT/target/release/snakefarm}"
-PEERS_DIR="${PEERS_DIR:-$ROOT/../shared/peers}"
-[ -f "$PEERS_DIR/mcap_to_parquet.py" ] || PEERS_DIR=/work/shared/peers
+PEERS_DIR="${SNAKEFARM_PEERS_DIR:-$ROOT/../shared/peers}"
+[ -f "$PEERS_DIR/mcap_to_parquet.py" ] || {
+  echo "no Python peer at $PEERS_DIR: set SNAKEFARM_PEERS_DIR to the folder holding mcap_to_parquet.py and write_mcap.py (the project's shared/peers)" >&2
+  exit 2
+}
 PY="${PEERS_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/snakefarm-peers/venv}/bin/python"
 WORK="${WORK:-/tmp/snakefarm-convert-bench}"
 FRAMES="${FRAMES:-20000}"; OUR_EPISODES="${OUR_EPISODES:-20}"; REPS="${REPS:-3}"

@@ -16,7 +16,7 @@
 #
 # Environment: REPS (3), TIMED (30 timed batches per run, after 5 warm-up ones), THREADS (2), MODELS
 # ("default small"), TORCH_PY (~/.cache/snakefarm-peers/torch-venv/bin/python), TORCH_AE (torch_ae.py of the
-# peer, default ../shared/peers/torch_ae.py next to the repo, else /work/shared/peers/torch_ae.py), LOGS
+# peer, default $SNAKEFARM_PEERS_DIR/torch_ae.py, SNAKEFARM_PEERS_DIR defaulting to ../shared/peers beside the repo), LOGS
 # (/tmp/train_vs_torch: one log per run).
 set -euo pipefail
 
@@ -28,14 +28,13 @@ MODELS=${MODELS:-default small}
 PRELOAD=1024
 TORCH_PY=${TORCH_PY:-$HOME/.cache/snakefarm-peers/torch-venv/bin/python}
 if [[ -z ${TORCH_AE:-} ]]; then
-    TORCH_AE=$ROOT/../shared/peers/torch_ae.py
-    [[ -f $TORCH_AE ]] || TORCH_AE=/work/shared/peers/torch_ae.py
+    TORCH_AE=${SNAKEFARM_PEERS_DIR:-$ROOT/../shared/peers}/torch_ae.py
 fi
 LOGS=${LOGS:-/tmp/train_vs_torch}
 mkdir -p "$LOGS"
 
 [[ -x $TORCH_PY ]] || { echo "no torch venv at $TORCH_PY (see TRAINER.md, 'How to run')" >&2; exit 2; }
-[[ -f $TORCH_AE ]] || { echo "no torch_ae.py at $TORCH_AE (set TORCH_AE)" >&2; exit 2; }
+[[ -f $TORCH_AE ]] || { echo "no torch_ae.py at $TORCH_AE: set SNAKEFARM_PEERS_DIR to the project's shared/peers folder (or TORCH_AE to the script)" >&2; exit 2; }
 
 ours_cmd() { # model
     local env=(BENCH_PEER_ONLY=1 "BENCH_MODEL=$1" "BENCH_THREADS=$THREADS" "BENCH_TIMED=$TIMED")

@@ -727,8 +727,6 @@ pub fn encode_png(
 
 #[cfg(test)]
 mod tests {
-    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-
     use super::*;
 
     #[test]
@@ -740,105 +738,5 @@ mod tests {
             png_dimensions(b"\xff\xd8\xff not a png at all, just bytes"),
             None
         );
-    }
-
-    /// Scratch measurement of the PNG encoder settings on the RawImage frames of a real episode:
-    /// `SNAKEFARM_PNG_BENCH_MCAP=episode.mcap cargo test --release --lib png_encoder_settings -- --ignored
-    /// --nocapture` prints ms per frame and bytes per frame for each (compression, filter).
-    #[test]
-    #[ignore = "a measurement, run by hand with SNAKEFARM_PNG_BENCH_MCAP"]
-    fn png_encoder_settings() {
-        let Ok(path) = std::env::var("SNAKEFARM_PNG_BENCH_MCAP") else {
-            return;
-        };
-        let path = PathBuf::from(path);
-        let cfg = ConvertConfig {
-            inputs: vec![path.clone()],
-            out: PathBuf::from("unused"),
-            profile: super::super::config::Profile::Lerobot,
-            topics: super::super::config::TopicMap::snakefarm(),
-            fps: None,
-            tolerance_ms: None,
-            horizons: vec![],
-            episode_seconds: None,
-            validation_fraction: 0.1,
-            max_file_bytes: 1 << 30,
-            task: String::new(),
-            zstd_level: 1,
-            image_zstd_level: None,
-        };
-        let streams = Streams::new(&cfg);
-        let wanted = wanted_topics(&cfg, &streams);
-        let mut frames: Vec<(u32, u32, Vec<u8>)> = Vec::new();
-        read_rows(&cfg, &path, None, &streams, &wanted, &mut |m| {
-            if let Msg::Rows(rows) = m {
-                for r in rows {
-                    if let ImageData::Rgb8 {
-                        width_px,
-                        height_px,
-                        pixels,
-                    } = r.image
-                    {
-                        frames.push((width_px, height_px, pixels));
-                    }
-                }
-            }
-            Ok(())
-        })
-        .unwrap();
-        assert!(
-            !frames.is_empty(),
-            "no RawImage frames in {}",
-            path.display()
-        );
-        for (name, c, f) in [
-            (
-                "fast+adaptive (PngEncoder::new, used)",
-                CompressionType::Fast,
-                FilterType::Adaptive,
-            ),
-            (
-                "balanced+adaptive",
-                CompressionType::Default,
-                FilterType::Adaptive,
-            ),
-            ("fast+none", CompressionType::Fast, FilterType::NoFilter),
-            ("fast+sub", CompressionType::Fast, FilterType::Sub),
-            ("fast+up", CompressionType::Fast, FilterType::Up),
-            ("fast+paeth", CompressionType::Fast, FilterType::Paeth),
-            (
-                "level1+adaptive",
-                CompressionType::Level(1),
-                FilterType::Adaptive,
-            ),
-        ] {
-            let start = std::time::Instant::now();
-            let encoded: Vec<Vec<u8>> = frames
-                .iter()
-                .map(|(w, h, px)| {
-                    let mut out = Vec::new();
-                    PngEncoder::new_with_quality(&mut out, c, f)
-                        .write_image(px, *w, *h, image::ExtendedColorType::Rgb8)
-                        .unwrap();
-                    out
-                })
-                .collect();
-            let secs = start.elapsed().as_secs_f64();
-            let mut bytes = 0usize;
-            for ((_, _, px), out) in frames.iter().zip(&encoded) {
-                // Lossless: decodes to the same pixels.
-                assert_eq!(image::load_from_memory(out).unwrap().to_rgb8().as_raw(), px);
-                bytes += out.len();
-            }
-            let n = frames.len() as f64;
-            println!(
-                "{name:<38} {:>7.3} ms/frame encode {:>7.0} B/frame ({} frames {}x{})",
-                secs * 1e3 / n,
-                bytes as f64 / n,
-                frames.len(),
-                frames[0].0,
-                frames[0].1
-            );
-        }
     }
 }

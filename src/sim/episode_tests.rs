@@ -283,65 +283,6 @@ fn invalid_config_is_refused() {
     ));
 }
 
-/// Per-frame cost of the default config; run with
-/// `cargo test --lib sim::episode::tests::timing -- --ignored --nocapture`.
-#[test]
-#[ignore = "timing, not a test"]
-fn timing() {
-    use std::time::Instant;
-    let config = SimConfig::default();
-    let mut episode = Episode::new(&config, 1).unwrap();
-    let mut camera = crate::sim::camera::Camera::new(&config).unwrap();
-    let mut state = FrameState::default();
-    let frames = 4000;
-    let mut physics = std::time::Duration::ZERO;
-    let mut render = std::time::Duration::ZERO;
-    let mut checksum = 0u64;
-    let start = centre(&episode.state());
-    for _ in 0..frames {
-        let t = Instant::now();
-        episode.advance_frame();
-        episode.state_into(&mut state);
-        physics += t.elapsed();
-        let t = Instant::now();
-        checksum += u64::from(camera.render(&state)[0]);
-        render += t.elapsed();
-    }
-    for seed in [1, 2, 3] {
-        let mut open = Episode::new(&open_floor(), seed).unwrap();
-        open.set_fixed_offset(0.0);
-        let (x0, y0) = centre(&open.state());
-        let (x1, y1) = centre(&run(&mut open, 400));
-        println!(
-            "open floor, seed {seed}: {:.3} m/s straight ahead",
-            (x1 - x0).hypot(y1 - y0) / 20.0
-        );
-    }
-    let empty = FrameState::default();
-    let t = Instant::now();
-    for _ in 0..frames {
-        checksum += u64::from(camera.render(&empty)[0]);
-    }
-    println!(
-        "render without snake (background copy + RGB packing) {:.1} µs/frame",
-        t.elapsed().as_secs_f64() * 1e6 / f64::from(frames)
-    );
-    let end = centre(&state);
-    println!(
-        "{} waypoints drawn in {} s, centre moved {:.2} m net",
-        state.command.waypoint_index,
-        frames / config.fps,
-        (end.0 - start.0).hypot(end.1 - start.1)
-    );
-    println!(
-        "physics {:.1} µs/frame, render {:.1} µs/frame ({}×{}), checksum {checksum}",
-        physics.as_secs_f64() * 1e6 / f64::from(frames),
-        render.as_secs_f64() * 1e6 / f64::from(frames),
-        camera.width_px(),
-        camera.height_px()
-    );
-}
-
 #[test]
 fn episodes_and_cameras_can_move_to_worker_threads() {
     fn assert_send<T: Send>() {}

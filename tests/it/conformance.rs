@@ -1,4 +1,4 @@
-//! Conformance: our reader against the upstream MCAP conformance suite (`../shared/mcap-conformance`, or
+//! Conformance: our reader against the upstream MCAP conformance suite (`tests/fixtures/mcap-conformance`, or
 //! `SNAKEFARM_CONFORMANCE_DIR`): every file in streamed mode, every indexed file in indexed mode, compared with
 //! the expected JSON as the suite's README describes.
 
@@ -15,12 +15,12 @@ use snakefarm::recording::reader::{
 
 fn suite_dir() -> PathBuf {
     let dir = std::env::var_os("SNAKEFARM_CONFORMANCE_DIR").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mcap-conformance"),
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mcap-conformance"),
         PathBuf::from,
     );
     assert!(
         dir.join("data").is_dir(),
-        "the MCAP conformance suite is missing at {} (clone shared/ next to the crate or set SNAKEFARM_CONFORMANCE_DIR)",
+        "the MCAP conformance suite is missing at {} (it ships in tests/fixtures/mcap-conformance; SNAKEFARM_CONFORMANCE_DIR overrides it)",
         dir.display()
     );
     dir

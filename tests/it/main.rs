@@ -5,6 +5,7 @@ mod conformance;
 mod convert;
 mod convert_numeric;
 mod dataset;
+mod dataset_snapshots;
 mod fuzz_regressions;
 mod generate;
 mod inspect;

@@ -1,12 +1,9 @@
 """Converted datasets read by the real loaders: Hugging Face `datasets.load_dataset(root)` gives train and
 validation with the right row counts and PIL images of the right size; pyarrow, DuckDB and Polars read every file
-and agree on the counts; no episode is in both splits. Once for our episodes, once for the Python peer's MCAP
-(one long recording, other topic names) cut with --episode-seconds, which must also pass `snakefarm check`."""
+and agree on the counts; no episode is in both splits. Once for our episodes, once for a foreign MCAP
+(`foreign_mcap.py`: one long recording written by the Python tools, other topic names) cut with
+--episode-seconds, which must also pass `snakefarm check`."""
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import datasets
 import duckdb
@@ -14,17 +11,7 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def peers_dir():
-    candidates = [os.environ.get("SNAKEFARM_PEERS_DIR"), ROOT.parent / "shared" / "peers",
-                  ROOT.parents[1] / "shared" / "peers"]
-    for c in candidates:
-        if c and (Path(c) / "write_mcap.py").exists():
-            return Path(c)
-    pytest.fail(f"write_mcap.py not found in {candidates}; set SNAKEFARM_PEERS_DIR")
-
+import foreign_mcap
 
 @pytest.fixture(scope="module")
 def ours(snakefarm, tmp_path_factory):
@@ -40,8 +27,7 @@ def ours(snakefarm, tmp_path_factory):
 def peer(snakefarm, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("peer")
     mcap = tmp / "peer.mcap"
-    subprocess.run([sys.executable, str(peers_dir() / "write_mcap.py"), str(mcap), "--frames", "900"],
-                   check=True, capture_output=True)
+    foreign_mcap.write(mcap, frames=900)
     report = json.loads(snakefarm("convert", mcap, "--out", tmp / "ds", "--image-topic", "/camera",
                                   "--pose-topic", "/snake/head", "--episode-seconds", "8", "--horizons", "3,20",
                                   "--validation-fraction", "0.3", "-q").stdout)
