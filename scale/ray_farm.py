@@ -123,12 +123,13 @@ class LocalStore:
                 raise
             shutil.rmtree(local)
 
-    def fetch_dir(self, key: str, _local: Path) -> Path:
-        """The directory `key` as a local path: here it is one already."""
+    def stage(self, key: str, local: Path) -> None:
+        """Makes the directory `key` appear at `local` (inside a scratch directory): here, a symlink."""
         path = Path(self.root, key)
         if not path.is_dir():
             raise StoreError(f"{path} does not exist")
-        return path
+        local.parent.mkdir(parents=True, exist_ok=True)
+        local.symlink_to(path, target_is_directory=True)
 
     def list_keys(self, prefix: str) -> list[str]:
         base = Path(self.root)
@@ -224,8 +225,8 @@ class S3Store:
             self.client.upload_file(str(path), self.bucket, self._key(f"{key}/{rel}"))
         shutil.rmtree(local)
 
-    def fetch_dir(self, key: str, local: Path) -> Path:
-        """Downloads every object under `key/` into `local` and returns it."""
+    def stage(self, key: str, local: Path) -> None:
+        """Makes the directory `key` appear at `local` (inside a scratch directory): downloads its objects."""
         prefix = self._key(key) + "/"
         n = 0
         for page in self.client.get_paginator("list_objects_v2").paginate(Bucket=self.bucket, Prefix=prefix):
@@ -236,7 +237,6 @@ class S3Store:
                 n += 1
         if n == 0:
             raise StoreError(f"{self.url(key)} holds no objects")
-        return local
 
     def list_keys(self, prefix: str) -> list[str]:
         full = self._key(prefix)
@@ -373,7 +373,13 @@ def sha256_tree(root: Path) -> dict[str, str]:
 
 
 def run_step(spec: Spec, store, step: str, publish_key: str, command) -> dict:
-    """Runs one attempt of `step` unless its marker exists; `command(scratch)` returns (argv, output dir)."""
+    """Runs one attempt of `step` unless its marker exists.
+
+    `command(scratch)` stages the inputs under `scratch` and returns the argv. The binary runs in `scratch` with
+    paths relative to it that mirror the store's layout (`shards/mcap/shard-…` in, `shards/dataset/shard-…` out),
+    so the paths a dataset records are the same on every node and attempt, and the same as those of one machine
+    running `cd OUT && snakefarm convert shards/mcap/shard-… --out shards/dataset/shard-…`.
+    """
     marker_key = f"_markers/{step}.json"
     done = store.read_text(marker_key)
     if done is not None:
@@ -398,7 +404,8 @@ def run_step(spec: Spec, store, step: str, publish_key: str, command) -> dict:
                 pid_file.parent.mkdir(parents=True, exist_ok=True)
                 pid_file.write_text(f"{raylet_pid()}\n")
                 time.sleep(spec.test_hold[2])
-        argv, out_dir = command(scratch)
+        argv = command(scratch)
+        out_dir = scratch / publish_key
         report = scratch / "report.json"
         with open(log_path, "a") as log, open(report, "wb") as stdout:
             log.write("$ " + " ".join(argv) + "\n")
@@ -438,14 +445,14 @@ def run_step(spec: Spec, store, step: str, publish_key: str, command) -> dict:
 
 def generate_task(spec: Spec, store, index: int) -> dict:
     name = shard_name(index, spec.shards)
+    key = f"shards/mcap/{name}"
 
-    def command(scratch: Path):
-        out = scratch / "out"
-        argv = [binary(spec), "-q", "generate", "--out", str(out)]
+    def command(scratch: Path) -> list[str]:
+        argv = [binary(spec), "-q", "generate", "--out", key]
         if spec.config_toml is not None:
             (scratch / "config.toml").write_text(spec.config_toml)
-            argv += ["--config", str(scratch / "config.toml")]
-        argv += [
+            argv += ["--config", "config.toml"]
+        return argv + [
             "--episodes", str(spec.episodes),
             "--frames-per-episode", str(spec.frames_per_episode),
             "--seed", str(spec.seed),
@@ -454,29 +461,29 @@ def generate_task(spec: Spec, store, index: int) -> dict:
             "--jobs", str(spec.jobs_per_task),
             *spec.generate_flags,
         ]  # fmt: skip
-        return argv, out
 
-    return run_step(spec, store, f"generate-{name}", f"shards/mcap/{name}", command)
+    return run_step(spec, store, f"generate-{name}", key, command)
 
 
 def convert_task(spec: Spec, store, index: int, _generated: dict) -> dict:
     name = shard_name(index, spec.shards)
+    key = f"shards/dataset/{name}"
 
-    def command(scratch: Path):
-        src = store.fetch_dir(f"shards/mcap/{name}", scratch / "in")
-        out = scratch / "out"
-        argv = [binary(spec), "-q", "convert", str(src), "--out", str(out), "--jobs", str(spec.jobs_per_task)]
-        return argv + list(spec.convert_flags), out
+    def command(scratch: Path) -> list[str]:
+        store.stage(f"shards/mcap/{name}", scratch / "shards/mcap" / name)
+        (scratch / key).parent.mkdir(parents=True, exist_ok=True)
+        argv = [binary(spec), "-q", "convert", f"shards/mcap/{name}", "--out", key, "--jobs", str(spec.jobs_per_task)]
+        return argv + list(spec.convert_flags)
 
-    return run_step(spec, store, f"convert-{name}", f"shards/dataset/{name}", command)
+    return run_step(spec, store, f"convert-{name}", key, command)
 
 
 def merge_task(spec: Spec, store, *_converted: dict) -> dict:
-    def command(scratch: Path):
-        names = [shard_name(i, spec.shards) for i in range(spec.shards)]
-        srcs = [store.fetch_dir(f"shards/dataset/{n}", scratch / "in" / n) for n in names]
-        out = scratch / "out"
-        return [binary(spec), "-q", "merge", *map(str, srcs), "--out", str(out)], out
+    def command(scratch: Path) -> list[str]:
+        inputs = [f"shards/dataset/{shard_name(i, spec.shards)}" for i in range(spec.shards)]
+        for key in inputs:
+            store.stage(key, scratch / key)
+        return [binary(spec), "-q", "merge", *inputs, "--out", "dataset"]
 
     return run_step(spec, store, "merge", "dataset", command)
 
