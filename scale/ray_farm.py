@@ -155,12 +155,20 @@ def _s3_client(endpoint_url: str | None):
     )
 
 
-@dataclass(frozen=True)
+@dataclass
 class S3Store:
     bucket: str
     prefix: str
     endpoint_url: str | None
     scratch_root: str | None
+    _client: object = field(default=None, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        # boto3 clients are not picklable: Ray ships the store to each task, which makes its own client.
+        return {k: v for k, v in self.__dict__.items() if k != "_client"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _client=None)
 
     def _key(self, key: str) -> str:
         return f"{self.prefix}/{key}" if self.prefix else key
@@ -170,11 +178,9 @@ class S3Store:
 
     @property
     def client(self):
-        # One client per process: boto3 clients are not picklable, and Ray ships the store to each task.
-        cached = _CLIENTS.get(self.endpoint_url)
-        if cached is None:
-            cached = _CLIENTS[self.endpoint_url] = _s3_client(self.endpoint_url)
-        return cached
+        if self._client is None:
+            self._client = _s3_client(self.endpoint_url)
+        return self._client
 
     def prepare(self) -> None:
         from botocore.exceptions import ClientError
@@ -247,7 +253,6 @@ class S3Store:
         return sorted(out)
 
 
-_CLIENTS: dict = {}
 
 
 def open_store(out: str, endpoint_url: str | None, scratch_root: str | None):
@@ -392,7 +397,7 @@ def run_step(spec: Spec, store, step: str, publish_key: str, command) -> dict:
     log_key = f"_logs/{step}.attempt-{attempt_id}.log"
     header = f"{step}: attempt {attempt} on {node_description()}"
     if earlier:
-        header += f"; retry after {len(earlier)} unfinished attempt(s): " + ", ".join(store.url(k) for k in earlier)
+        header += f"; a retry: {len(earlier)} earlier attempt(s) left no marker: " + ", ".join(map(store.url, earlier))
     print(header, file=sys.stderr, flush=True)  # Ray forwards a task's stderr to the driver
     store.put_text(log_key, header + "\n")
     scratch = store.scratch(step)
@@ -634,6 +639,11 @@ def main(argv: list[str]) -> int:
         ship_dir = tempfile.mkdtemp(prefix="ray_farm-bin.")
         shutil.copy2(args.ship_bin, Path(ship_dir, "snakefarm"))
         runtime_env["working_dir"] = ship_dir
+    # stdout carries the dataset's URL only: Ray prints the tasks' output and its own notes (a retry, a lost
+    # node) on the driver's stdout, so fd 1 goes to stderr while the run lasts and the URL to the saved stdout.
+    sys.stdout.flush()
+    stdout = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
     try:
         ray.init(address=args.address, runtime_env=runtime_env or None, log_to_driver=True)
     finally:
@@ -687,7 +697,7 @@ def main(argv: list[str]) -> int:
         return 1
     url = store.url("dataset")
     say(f"{done}/{total} done in {seconds:.1f} s; the dataset is at {url}")
-    print(url, flush=True)
+    print(url, file=stdout, flush=True)
     return 3 if dropped else 0
 
 

@@ -53,7 +53,7 @@ shopt -u nullglob
 attempt=$((${#earlier[@]} + 1))
 log="$out/_logs/$step.attempt-$(date -u +%Y%m%dT%H%M%SZ)-${SLURM_JOB_ID:-local}-$$.log"
 header="$step: attempt $attempt on $(hostname) (job ${SLURM_JOB_ID:-none}, restart ${SLURM_RESTART_COUNT:-0})"
-if [ "$attempt" -gt 1 ]; then header+="; retry after $((attempt - 1)) unfinished attempt(s): ${earlier[*]}"; fi
+if [ "$attempt" -gt 1 ]; then header+="; a retry: $((attempt - 1)) earlier attempt(s) left no marker: ${earlier[*]}"; fi
 echo "$header" | tee "$log" >&2
 
 scratch=$(mktemp -d "$out/_scratch/$step.XXXXXX")
