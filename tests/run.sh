@@ -20,3 +20,7 @@ cargo test --no-fail-fast
 echo "== python interop tests"
 export SNAKEFARM_BIN="$PWD/target/debug/snakefarm"
 "$venv/bin/python" -m pytest -q --durations=5 tests/python
+
+# --- scale tests (issue 21, owned by scale/): Ray, SeaweedFS and Slurm on this machine; see docs/scale.md ------
+echo "== scale tests (Ray cluster, S3 bucket, Slurm)"
+bash tests/scale/run.sh
