@@ -133,6 +133,13 @@ def test_ray_rerun_skips_done_shards_and_finishes_missing_ones(ray_cluster, refe
     assert last_line(stdout) == str(out / "dataset")
     assert stderr.count("skipped (marker from an earlier run)") == STEPS
 
+    # Other settings into the same output are refused before anything runs.
+    other = [a if a != str(SEED) else str(SEED + 1) for a in farm_args(str(out), bin_path=snakefarm_bin)]
+    proc = ray_cluster.farm(*other)
+    stdout, stderr = finish(proc, 60)
+    assert proc.returncode == 2 and stdout == ""
+    assert f"{out / '_run.json'} is a different run" in stderr
+
     # Lose one shard's dataset and the merge: the rerun does those two and nothing else.
     step = f"convert-{shard_name(3)}"
     for path in (out / "_markers" / f"{step}.json", out / "_markers" / "merge.json"):
