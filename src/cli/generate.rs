@@ -6,7 +6,9 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use snakefarm::recording::writer::ImageEncoding;
+use snakefarm::sim::contact;
 use snakefarm::sim::farm::{self, FarmError, GenerateConfig, Preset, Shard};
+use snakefarm::sim::rig::{CameraKind, CameraSpec};
 
 use super::{GlobalArgs, Outcome, progress_bar, usage};
 
@@ -16,14 +18,21 @@ use super::{GlobalArgs, Outcome, progress_bar, usage};
 /// shows under "config"), then the flags below. The same settings and seed give byte-identical files whatever
 /// `--jobs` is and however the run is sharded. Files are written under a temporary name and renamed when
 /// complete; rerunning an interrupted command finishes only what is missing.
+///
+/// Domain randomisation (the `[randomisation]` section: appearance, camera, scene, physics) is off unless
+/// asked for; each group's values are drawn per episode from the episode's seed and recorded in the episode's
+/// metadata under `rand.*`. `--print-config` shows every range. More cameras (`[[cameras]]` or `--cameras`)
+/// write their own topics, `/camera/<name>/image`.
 #[derive(Debug, clap::Args)]
 #[command(args_override_self = true)]
 pub struct GenerateArgs {
     /// Output directory. Created if missing; if it holds a run already, it must be the same config and shard.
-    #[arg(long, short)]
-    pub out: PathBuf,
-    /// Starting point of the settings: `quick` (16 episodes × 600 frames) or `paper` (48 × 3000 = 144,000
-    /// frames at 20 fps, 128×128, as in the paper).
+    /// Needed unless only `--print-config` or `--contact-sheet` is asked for.
+    #[arg(long, short, required_unless_present_any = ["print_config", "contact_sheet"])]
+    pub out: Option<PathBuf>,
+    /// Starting point of the settings: `quick` (16 episodes × 600 frames), `paper` (48 × 3000 = 144,000
+    /// frames at 20 fps, 128×128, as in the paper) or `randomised` (256 × 300 frames with every randomisation
+    /// group on: a sim-to-real set).
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: PresetArg,
     /// A TOML file with any subset of the settings (unknown keys are an error).
@@ -51,6 +60,26 @@ pub struct GenerateArgs {
     /// Number of links of the snake.
     #[arg(long)]
     pub links: Option<u32>,
+    /// Turn randomisation groups on, comma-separated: `appearance` (floor and wall colours and textures, robot
+    /// colours, light, sensor noise and blur), `camera` (pose and field of view), `scene` (distractor objects),
+    /// `physics` (friction, link mass, joint gains), or `all`. Their ranges come from the preset and `--config`.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub randomise: Vec<RandomiseArg>,
+    /// The cameras, comma-separated kinds, each named after its kind: `overhead` (always needed; today's
+    /// camera on /camera/image), `oblique` (across the arena), `head` (carried by the head).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub cameras: Vec<CameraArg>,
+    /// Number of distractor objects per episode (turns the scene group on), e.g. `3` or a range `1..4`.
+    #[arg(long, value_parser = parse_count_range)]
+    pub distractors: Option<[u32; 2]>,
+    /// Standard deviation of the per-frame camera shift in pixels (0: none); needs the camera group.
+    #[arg(long)]
+    pub camera_jitter_px: Option<f64>,
+    /// Write a contact sheet to this PNG file: the first frame of each of the first 16 episodes in a 4-column
+    /// grid, every camera side by side, to see what the randomisation ranges do. Without `--out` nothing else is
+    /// generated.
+    #[arg(long, value_name = "FILE")]
+    pub contact_sheet: Option<PathBuf>,
     /// Worker threads (the rayon pool). Defaults to the number of CPUs. Does not change the output.
     #[arg(long, short)]
     pub jobs: Option<usize>,
@@ -69,6 +98,36 @@ pub struct GenerateArgs {
 pub enum PresetArg {
     Quick,
     Paper,
+    Randomised,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RandomiseArg {
+    Appearance,
+    Camera,
+    Scene,
+    Physics,
+    All,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CameraArg {
+    Overhead,
+    Oblique,
+    Head,
+}
+
+/// `N` or `MIN..MAX` (inclusive).
+fn parse_count_range(text: &str) -> Result<[u32; 2], String> {
+    let parse = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .map_err(|e| format!("{t:?} is not a count: {e}"))
+    };
+    match text.split_once("..") {
+        Some((lo, hi)) => Ok([parse(lo)?, parse(hi.trim_start_matches('='))?]),
+        None => parse(text).map(|n| [n, n]),
+    }
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -82,6 +141,7 @@ pub fn resolve_config(args: &GenerateArgs) -> anyhow::Result<GenerateConfig> {
     let preset = match args.preset {
         PresetArg::Quick => Preset::Quick,
         PresetArg::Paper => Preset::Paper,
+        PresetArg::Randomised => Preset::Randomised,
     };
     let mut config = GenerateConfig::preset(preset);
     if let Some(path) = &args.config {
@@ -111,6 +171,32 @@ pub fn resolve_config(args: &GenerateArgs) -> anyhow::Result<GenerateConfig> {
     if let Some(v) = args.links {
         config.sim.snake.links = v;
     }
+    let r = &mut config.randomisation;
+    for group in &args.randomise {
+        let all = *group == RandomiseArg::All;
+        r.appearance.enabled |= all || *group == RandomiseArg::Appearance;
+        r.camera.enabled |= all || *group == RandomiseArg::Camera;
+        r.scene.enabled |= all || *group == RandomiseArg::Scene;
+        r.physics.enabled |= all || *group == RandomiseArg::Physics;
+    }
+    if let Some(count) = args.distractors {
+        r.scene.enabled = true;
+        r.scene.count = count;
+    }
+    if let Some(v) = args.camera_jitter_px {
+        r.camera.jitter_px = v;
+    }
+    if !args.cameras.is_empty() {
+        config.cameras = args
+            .cameras
+            .iter()
+            .map(|kind| match kind {
+                CameraArg::Overhead => CameraSpec::of_kind("overhead", CameraKind::Overhead),
+                CameraArg::Oblique => CameraSpec::of_kind("oblique", CameraKind::Oblique),
+                CameraArg::Head => CameraSpec::of_kind("head", CameraKind::Head),
+            })
+            .collect();
+    }
     config.validate().map_err(usage)?;
     Ok(config)
 }
@@ -138,21 +224,31 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The config as TOML with every section shown, also those left at their defaults (which the config's own
+/// serialization leaves out so that old runs keep their bytes).
+fn full_toml(config: &GenerateConfig) -> anyhow::Result<String> {
+    let mut table = toml::Table::try_from(config).context("cannot render the config")?;
+    if !table.contains_key("randomisation") {
+        table.insert(
+            "randomisation".to_owned(),
+            toml::Value::try_from(&config.randomisation).context("cannot render the config")?,
+        );
+    }
+    if !table.contains_key("cameras") {
+        table.insert(
+            "cameras".to_owned(),
+            toml::Value::try_from(&config.cameras).context("cannot render the config")?,
+        );
+    }
+    toml::to_string(&table).context("cannot render the config")
+}
+
 pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let config = resolve_config(&args)?;
     if args.print_config {
-        print!(
-            "{}",
-            toml::to_string(&config).context("cannot render the config")?
-        );
+        print!("{}", full_toml(&config)?);
         return Ok(Outcome::Ok);
     }
-    let shard = Shard {
-        index: args.shard_index,
-        count: args.shard_count,
-    };
-    shard.validate().map_err(usage)?;
-    check_writable(&args.out).map_err(usage)?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from));
@@ -164,6 +260,27 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .thread_name(|i| format!("farm-{i}"))
         .build()
         .context("cannot start the worker pool")?;
+    if let Some(path) = &args.contact_sheet {
+        let size = pool
+            .install(|| contact::write_contact_sheet(&config, path))
+            .with_context(|| format!("cannot write the contact sheet {}", path.display()))?;
+        tracing::info!(
+            path = %path.display(),
+            episodes = size.episodes,
+            width_px = size.width_px,
+            height_px = size.height_px,
+            "contact sheet written"
+        );
+    }
+    let Some(out) = args.out.clone() else {
+        return Ok(Outcome::Ok);
+    };
+    let shard = Shard {
+        index: args.shard_index,
+        count: args.shard_count,
+    };
+    shard.validate().map_err(usage)?;
+    check_writable(&out).map_err(usage)?;
 
     let shard_frames = shard.episodes(config.episodes).count() as u64 * config.frames_per_episode;
     let bar = progress_bar(global, shard_frames, "frames");
@@ -174,13 +291,13 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         seed = config.seed,
         jobs,
         shard = %format!("{}/{}", shard.index, shard.count),
-        out = %args.out.display(),
+        out = %out.display(),
         "generate"
     );
     let cancel = AtomicBool::new(false);
     let started = Instant::now();
     let on_frames = |n: u64| bar.inc(n);
-    let result = pool.install(|| farm::generate(&config, shard, &args.out, &on_frames, &cancel));
+    let result = pool.install(|| farm::generate(&config, shard, &out, &on_frames, &cancel));
     bar.finish_and_clear();
     let summary = match result {
         Ok(summary) => summary,

@@ -108,6 +108,12 @@ pub fn inspect_text(r: &InspectReport) -> String {
             opt(e.fps),
             opt(e.snakefarm_version.as_deref())
         );
+        if !e.drawn.is_empty() {
+            let _ = writeln!(w, "drawn:       {} values", e.drawn.len());
+            for (key, value) in &e.drawn {
+                let _ = writeln!(w, "  {key} = {value}");
+            }
+        }
     }
     for d in &r.damage {
         let _ = writeln!(w, "damage:      {:?} at {}: {}", d.kind, d.at, d.detail);

@@ -100,6 +100,9 @@ pub struct EpisodeInfo {
     pub snakefarm_version: Option<String>,
     /// The generation config, parsed from JSON (the raw string when it is not JSON).
     pub config: Option<serde_json::Value>,
+    /// The values drawn for this episode by domain randomisation (`rand.*` keys), by key.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub drawn: BTreeMap<String, String>,
 }
 
 /// What is in one MCAP file.
@@ -474,6 +477,11 @@ fn episode_info(metadata: &BTreeMap<String, String>) -> EpisodeInfo {
         config: metadata.get(metadata_keys::CONFIG).map(|c| {
             serde_json::from_str(c).unwrap_or_else(|_| serde_json::Value::String(c.clone()))
         }),
+        drawn: metadata
+            .iter()
+            .filter(|(k, _)| k.starts_with(crate::schema::drawn::PREFIX))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect(),
     }
 }
 

@@ -113,6 +113,8 @@ pub struct EpisodeWriter<W: Write + Seek> {
     sequence: u32,
     buf: Vec<u8>,
     png: Vec<u8>,
+    /// Channels of the cameras added by [`EpisodeWriter::add_camera`]: (channel id, frame id).
+    extra_cameras: Vec<(u16, String)>,
 }
 
 impl<W: Write + Seek> EpisodeWriter<W> {
@@ -186,60 +188,64 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             sequence: 0,
             buf: Vec::with_capacity(64 * 1024),
             png: Vec::with_capacity(16 * 1024),
+            extra_cameras: Vec::new(),
         })
+    }
+
+    /// Adds one more camera on `topic` with the same message type and image size as `/camera/image`;
+    /// returns its index for [`EpisodeWriter::write_camera_image`].
+    pub fn add_camera(&mut self, topic: &str, frame_id: &str) -> Result<usize, WriteError> {
+        let schema = match self.encoding {
+            ImageEncoding::Raw => messages::foxglove_schema::<RawImage>(),
+            ImageEncoding::Png => messages::foxglove_schema::<CompressedImage>(),
+        };
+        let err = |source| WriteError::Mcap {
+            path: self.path.clone(),
+            source,
+        };
+        let schema_id = self
+            .mcap
+            .add_schema(&schema.name, &schema.encoding, &schema.data)
+            .map_err(err)?;
+        let channel = self
+            .mcap
+            .add_channel(
+                schema_id,
+                topic,
+                messages::PROTOBUF_ENCODING,
+                &BTreeMap::new(),
+            )
+            .map_err(|source| WriteError::Mcap {
+                path: self.path.clone(),
+                source,
+            })?;
+        self.extra_cameras.push((channel, frame_id.to_owned()));
+        Ok(self.extra_cameras.len() - 1)
+    }
+
+    /// Writes one image of camera `camera` (an index from [`EpisodeWriter::add_camera`]) at `time_ns`.
+    pub fn write_camera_image(
+        &mut self,
+        camera: usize,
+        frame_index: u64,
+        time_ns: u64,
+        rgb: &[u8],
+    ) -> Result<(), WriteError> {
+        let (channel, frame_id) = self.extra_cameras[camera].clone();
+        self.put_image(channel, &frame_id, frame_index, time_ns, rgb)
     }
 
     /// Writes one frame: the camera image (tightly packed rgb8 rows) and the state, all at `sim_time_ns`.
     pub fn write_frame(&mut self, state: &FrameState, rgb: &[u8]) -> Result<(), WriteError> {
-        let expected = self.width_px as usize * self.height_px as usize * 3;
-        if rgb.len() != expected {
-            return Err(WriteError::ImageSize {
-                path: self.path.clone(),
-                frame_index: state.frame_index,
-                got: rgb.len(),
-                expected,
-                width_px: self.width_px,
-                height_px: self.height_px,
-            });
-        }
         let time_ns = state.sim_time_ns;
         let timestamp = Some(messages::timestamp_from_ns(time_ns));
-        match self.encoding {
-            ImageEncoding::Raw => {
-                let msg = RawImage {
-                    timestamp,
-                    frame_id: CAMERA_FRAME_ID.to_owned(),
-                    width: self.width_px,
-                    height: self.height_px,
-                    encoding: "rgb8".to_owned(),
-                    step: self.width_px * 3,
-                    data: prost::bytes::Bytes::copy_from_slice(rgb),
-                };
-                self.put(self.channels.camera, time_ns, &msg)?;
-            }
-            ImageEncoding::Png => {
-                self.png.clear();
-                image::codecs::png::PngEncoder::new(&mut self.png)
-                    .write_image(
-                        rgb,
-                        self.width_px,
-                        self.height_px,
-                        image::ExtendedColorType::Rgb8,
-                    )
-                    .map_err(|source| WriteError::Png {
-                        path: self.path.clone(),
-                        frame_index: state.frame_index,
-                        source,
-                    })?;
-                let msg = CompressedImage {
-                    timestamp,
-                    frame_id: CAMERA_FRAME_ID.to_owned(),
-                    data: prost::bytes::Bytes::copy_from_slice(&self.png),
-                    format: "png".to_owned(),
-                };
-                self.put(self.channels.camera, time_ns, &msg)?;
-            }
-        }
+        self.put_image(
+            self.channels.camera,
+            CAMERA_FRAME_ID,
+            state.frame_index,
+            time_ns,
+            rgb,
+        )?;
         let pose = |p: &crate::schema::frame::Pose2| Pose {
             position: Some(Vector3 {
                 x: p.x_m,
@@ -290,6 +296,65 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             heading_error_rad: c.heading_error_rad,
         };
         self.put(self.channels.command, time_ns, &command)
+    }
+
+    /// Encodes one camera image (tightly packed rgb8 rows) as the file's image message type.
+    fn put_image(
+        &mut self,
+        channel: u16,
+        frame_id: &str,
+        frame_index: u64,
+        time_ns: u64,
+        rgb: &[u8],
+    ) -> Result<(), WriteError> {
+        let expected = self.width_px as usize * self.height_px as usize * 3;
+        if rgb.len() != expected {
+            return Err(WriteError::ImageSize {
+                path: self.path.clone(),
+                frame_index,
+                got: rgb.len(),
+                expected,
+                width_px: self.width_px,
+                height_px: self.height_px,
+            });
+        }
+        let timestamp = Some(messages::timestamp_from_ns(time_ns));
+        match self.encoding {
+            ImageEncoding::Raw => {
+                let msg = RawImage {
+                    timestamp,
+                    frame_id: frame_id.to_owned(),
+                    width: self.width_px,
+                    height: self.height_px,
+                    encoding: "rgb8".to_owned(),
+                    step: self.width_px * 3,
+                    data: prost::bytes::Bytes::copy_from_slice(rgb),
+                };
+                self.put(channel, time_ns, &msg)
+            }
+            ImageEncoding::Png => {
+                self.png.clear();
+                image::codecs::png::PngEncoder::new(&mut self.png)
+                    .write_image(
+                        rgb,
+                        self.width_px,
+                        self.height_px,
+                        image::ExtendedColorType::Rgb8,
+                    )
+                    .map_err(|source| WriteError::Png {
+                        path: self.path.clone(),
+                        frame_index,
+                        source,
+                    })?;
+                let msg = CompressedImage {
+                    timestamp,
+                    frame_id: frame_id.to_owned(),
+                    data: prost::bytes::Bytes::copy_from_slice(&self.png),
+                    format: "png".to_owned(),
+                };
+                self.put(channel, time_ns, &msg)
+            }
+        }
     }
 
     fn put(

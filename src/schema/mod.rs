@@ -4,6 +4,7 @@
 //! Writers and readers both use these constants; no topic or column name is spelled anywhere else.
 
 pub mod dataset;
+pub mod drawn;
 pub mod frame;
 pub mod messages;
 pub mod topics;

@@ -354,3 +354,92 @@ fn episodes_and_cameras_can_move_to_worker_threads() {
     let state = handle.join().unwrap();
     assert_eq!(state.links[0].x_m.to_bits(), expected[0]);
 }
+
+/// Waypoints reached and timed out in `frames` frames of the episode with `seed`, with `distractors`.
+fn waypoint_record(
+    config: &SimConfig,
+    seed: u64,
+    frames: u32,
+    distractors: &[crate::sim::scene::Distractor],
+) -> (u32, u32) {
+    let mut episode = Episode::in_scene(config, seed, distractors).unwrap();
+    let mut state = episode.state();
+    let (mut reached, mut timed_out) = (0, 0);
+    for _ in 0..frames {
+        let before = state.command;
+        episode.advance_frame();
+        episode.state_into(&mut state);
+        if state.command.waypoint_index != before.waypoint_index {
+            let head = state.head();
+            let distance_m = (head.x_m - before.target_x_m).hypot(head.y_m - before.target_y_m);
+            if distance_m <= config.gait.waypoint_reached_m + 0.05 {
+                reached += 1;
+            } else {
+                timed_out += 1;
+            }
+        }
+    }
+    (reached, timed_out)
+}
+
+#[test]
+fn the_gait_works_at_the_extremes_of_the_physics_ranges() {
+    use crate::sim::domain::PhysicsRanges;
+    let ranges = PhysicsRanges::default();
+    // (tangential, normal, mass, stiffness, damping): 0 = the range's low end, 1 = its high end.
+    let corners: [[usize; 5]; 6] = [
+        [0, 0, 0, 0, 0],
+        [1, 1, 1, 1, 1],
+        // Weakest anisotropy (slides most) with the heaviest, softest joints.
+        [1, 0, 1, 0, 0],
+        // Strongest anisotropy with the lightest, stiffest joints.
+        [0, 1, 0, 1, 1],
+        [0, 0, 1, 0, 1],
+        [1, 1, 0, 1, 0],
+    ];
+    let base = SimConfig::default();
+    for corner in corners {
+        let mut config = base.clone();
+        let s = &mut config.snake;
+        let pick = |range: [f64; 2], end: usize| range[end];
+        s.friction_tangential_n_s_per_m *= pick(ranges.friction_tangential_scale, corner[0]);
+        s.friction_normal_n_s_per_m *= pick(ranges.friction_normal_scale, corner[1]);
+        s.link_mass_kg *= pick(ranges.link_mass_scale, corner[2]);
+        s.joint_stiffness_per_s2 *= pick(ranges.joint_stiffness_scale, corner[3]);
+        s.joint_damping_per_s *= pick(ranges.joint_damping_scale, corner[4]);
+        let (mut reached, mut timed_out) = (0, 0);
+        for seed in [31, 32] {
+            let (r, t) = waypoint_record(&config, seed, 1200, &[]);
+            reached += r;
+            timed_out += t;
+        }
+        // 2 × 60 s; the default physics reaches a waypoint every 10–30 s.
+        assert!(
+            reached >= 4 && timed_out * 2 <= reached,
+            "corner {corner:?}: reached {reached}, timed out {timed_out}"
+        );
+    }
+}
+
+#[test]
+fn the_gait_reaches_waypoints_among_distractors() {
+    use crate::sim::domain::RandomisationConfig;
+    use crate::sim::draws::EpisodeDraws;
+    let base = SimConfig::default();
+    let ranges = RandomisationConfig::randomised();
+    let cameras = crate::sim::rig::default_cameras();
+    let (mut reached, mut timed_out, mut objects) = (0, 0, 0);
+    for seed in 40..44 {
+        let draws = EpisodeDraws::draw(&base, &ranges, &cameras, seed);
+        let config = draws.apply_physics(&base);
+        objects += draws.distractor_list().len();
+        let (r, t) = waypoint_record(&config, seed, 1200, draws.distractor_list());
+        reached += r;
+        timed_out += t;
+    }
+    assert!(objects >= 4, "{objects} objects");
+    assert!(
+        reached >= 8 && timed_out * 2 <= reached,
+        "reached {reached}, timed out {timed_out}"
+    );
+}

@@ -17,10 +17,12 @@ use sha2::Digest as _;
 use crate::recording::writer::{EpisodeWriter, McapOptions, WriteError};
 use crate::schema::frame::FrameState;
 use crate::schema::topics::metadata_keys;
-use crate::sim::camera::Camera;
 use crate::sim::config::SimConfig;
-use crate::sim::episode::Episode;
+use crate::sim::domain::RandomisationConfig;
+use crate::sim::draws::EpisodeDraws;
 use crate::sim::error::SimError;
+use crate::sim::rig::{self, CameraSpec, default_cameras, is_default_cameras};
+use crate::sim::views::EpisodeViews;
 
 /// Name of the manifest in the output directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -43,6 +45,18 @@ pub struct GenerateConfig {
     pub sim: SimConfig,
     /// The MCAP container: image encoding, zstd level, chunk size.
     pub mcap: McapOptions,
+    /// Domain randomisation, drawn per episode (every group off by default; not serialized then).
+    #[serde(skip_serializing_if = "RandomisationConfig::is_default")]
+    pub randomisation: RandomisationConfig,
+    /// The cameras, each on its own topic (default: today's overhead camera only; not serialized then).
+    #[serde(skip_serializing_if = "is_default_cameras_vec")]
+    pub cameras: Vec<CameraSpec>,
+}
+
+// serde's skip_serializing_if hands over `&Vec<_>`.
+#[allow(clippy::ptr_arg)]
+fn is_default_cameras_vec(cameras: &Vec<CameraSpec>) -> bool {
+    is_default_cameras(cameras)
 }
 
 impl Default for GenerateConfig {
@@ -59,6 +73,10 @@ pub enum Preset {
     Quick,
     /// The paper's 2 hours at 20 fps, 128×128: 48 episodes × 3000 frames = 144,000 frames.
     Paper,
+    /// A sim-to-real set: 256 episodes × 300 frames (15 s) with every randomisation group on
+    /// ([`RandomisationConfig::randomised`]): textures, colours, light, sensor noise and blur, camera pose and
+    /// jitter, distractor objects, physics.
+    Randomised,
 }
 
 impl GenerateConfig {
@@ -68,6 +86,11 @@ impl GenerateConfig {
         let (episodes, frames_per_episode) = match preset {
             Preset::Quick => (16, 600),
             Preset::Paper => (48, 3000),
+            Preset::Randomised => (256, 300),
+        };
+        let randomisation = match preset {
+            Preset::Quick | Preset::Paper => RandomisationConfig::default(),
+            Preset::Randomised => RandomisationConfig::randomised(),
         };
         Self {
             episodes,
@@ -75,6 +98,8 @@ impl GenerateConfig {
             seed: 0,
             sim: SimConfig::default(),
             mcap: McapOptions::default(),
+            randomisation,
+            cameras: default_cameras(),
         }
     }
 
@@ -106,6 +131,10 @@ impl GenerateConfig {
             }
             Err(other) => problems.push(other.to_string()),
         }
+        let mut more = Vec::new();
+        self.randomisation.check(&mut more);
+        rig::check(&self.cameras, &mut more);
+        problems.extend(more.iter().map(ToString::to_string));
         if problems.is_empty() {
             Ok(())
         } else {
@@ -217,6 +246,12 @@ pub enum FarmError {
     },
     #[error("interrupted")]
     Interrupted,
+    #[error("cannot encode the contact sheet {path} as PNG")]
+    ContactSheet {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
 }
 
 /// One episode file as listed in the manifest.
@@ -398,10 +433,14 @@ fn prepare_dir(config: &GenerateConfig, shard: Shard, out_dir: &Path) -> Result<
     Ok(())
 }
 
-/// The metadata record of an episode: everything needed to reproduce it.
-fn episode_metadata(config: &GenerateConfig, episode_index: u64) -> BTreeMap<String, String> {
+/// The metadata record of an episode: everything needed to reproduce it, and every value drawn for it.
+fn episode_metadata(
+    config: &GenerateConfig,
+    episode_index: u64,
+    draws: &EpisodeDraws,
+) -> BTreeMap<String, String> {
     let config_json = serde_json::to_string(config).expect("invariant: the config serializes");
-    BTreeMap::from([
+    let mut metadata = BTreeMap::from([
         (metadata_keys::CONFIG.to_owned(), config_json),
         (metadata_keys::RUN_SEED.to_owned(), config.seed.to_string()),
         (
@@ -421,7 +460,9 @@ fn episode_metadata(config: &GenerateConfig, episode_index: u64) -> BTreeMap<Str
             metadata_keys::CRATE_VERSION.to_owned(),
             env!("CARGO_PKG_VERSION").to_owned(),
         ),
-    ])
+    ]);
+    metadata.extend(draws.metadata());
+    metadata
 }
 
 /// Simulates, renders and writes one episode to `<file>.partial`, syncs it, then renames it.
@@ -437,65 +478,75 @@ fn write_episode(
         "{}{PARTIAL_SUFFIX}",
         episode_file_name(episode_index)
     ));
-    let result =
-        (|| {
-            let file = fs_err::File::create(&partial_path)?;
-            let mut episode = Episode::new(&config.sim, config.episode_seed(episode_index))
-                .map_err(|source| FarmError::Sim {
-                    episode_index,
-                    source,
-                })?;
-            let mut camera = Camera::new(&config.sim).map_err(|source| FarmError::Sim {
-                episode_index,
-                source,
-            })?;
-            let mut writer = EpisodeWriter::new(
-                BufWriter::with_capacity(256 * 1024, file),
-                &partial_path,
-                &config.mcap,
-                episode_metadata(config, episode_index),
-                camera.width_px(),
-                camera.height_px(),
-                config.sim.snake.links.saturating_sub(1) as usize,
-            )
-            .map_err(|source| FarmError::Write {
-                episode_index,
-                source,
-            })?;
-            let mut state = FrameState::default();
-            for frame in 0..config.frames_per_episode {
-                if frame > 0 {
-                    episode.advance_frame();
-                }
-                episode.state_into(&mut state);
-                let rgb = camera.render(&state);
+    let result = (|| {
+        let file = fs_err::File::create(&partial_path)?;
+        let sim_err = |source| FarmError::Sim {
+            episode_index,
+            source,
+        };
+        let write_err = |source| FarmError::Write {
+            episode_index,
+            source,
+        };
+        let seed = config.episode_seed(episode_index);
+        let draws = EpisodeDraws::draw(&config.sim, &config.randomisation, &config.cameras, seed);
+        let mut views = EpisodeViews::new(config, &draws, seed).map_err(sim_err)?;
+        let mut writer = EpisodeWriter::new(
+            BufWriter::with_capacity(256 * 1024, file),
+            &partial_path,
+            &config.mcap,
+            episode_metadata(config, episode_index, &draws),
+            config.sim.camera.width_px,
+            config.sim.camera.height_px,
+            config.sim.snake.links.saturating_sub(1) as usize,
+        )
+        .map_err(write_err)?;
+        let extra: Vec<usize> = views
+            .extra_cameras()
+            .iter()
+            .map(|spec| writer.add_camera(&spec.topic(), &spec.frame_id()))
+            .collect::<Result<_, _>>()
+            .map_err(write_err)?;
+        let mut state = FrameState::default();
+        for frame in 0..config.frames_per_episode {
+            if frame > 0 {
+                views.episode.advance_frame();
+            }
+            views.episode.state_into(&mut state);
+            writer
+                .write_frame(&state, views.render_overhead(&state))
+                .map_err(write_err)?;
+            for (view, &camera) in extra.iter().enumerate() {
                 writer
-                    .write_frame(&state, rgb)
-                    .map_err(|source| FarmError::Write {
-                        episode_index,
-                        source,
-                    })?;
-                if (frame + 1) % PROGRESS_EVERY == 0 {
-                    on_frames(PROGRESS_EVERY);
-                    if cancel.load(Ordering::Relaxed) {
-                        return Err(FarmError::Interrupted);
-                    }
+                    .write_camera_image(
+                        camera,
+                        state.frame_index,
+                        state.sim_time_ns,
+                        views.render_extra(view, &state),
+                    )
+                    .map_err(write_err)?;
+            }
+            if (frame + 1) % PROGRESS_EVERY == 0 {
+                on_frames(PROGRESS_EVERY);
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(FarmError::Interrupted);
                 }
             }
-            on_frames(config.frames_per_episode % PROGRESS_EVERY);
-            let buffered = writer.finish().map_err(|source| FarmError::Write {
-                episode_index,
-                source,
-            })?;
-            let file = buffered
-                .into_inner()
-                .map_err(std::io::IntoInnerError::into_error)?;
-            file.sync_all()?;
-            drop(file);
-            fs_err::rename(&partial_path, &final_path)?;
-            sync_dir(out_dir)?;
-            Ok(())
-        })();
+        }
+        on_frames(config.frames_per_episode % PROGRESS_EVERY);
+        let buffered = writer.finish().map_err(|source| FarmError::Write {
+            episode_index,
+            source,
+        })?;
+        let file = buffered
+            .into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?;
+        file.sync_all()?;
+        drop(file);
+        fs_err::rename(&partial_path, &final_path)?;
+        sync_dir(out_dir)?;
+        Ok(())
+    })();
     if result.is_err() {
         // Nothing half-written stays behind; a failure to remove it is not worth hiding the real error.
         let _ = std::fs::remove_file(&partial_path);

@@ -55,6 +55,8 @@ pub struct Commander {
     config: GaitConfig,
     /// Where waypoints are drawn: the arena floor minus the wall margin.
     area: Rect,
+    /// Discs (x, y, radius) a waypoint keeps `waypoint_reached_m` away from: the distractor objects.
+    keep_out: Vec<(f64, f64, f64)>,
     command: GaitCommand,
     /// When the current waypoint was drawn.
     waypoint_start_s: f64,
@@ -65,6 +67,7 @@ impl Commander {
     pub fn new(
         config: &GaitConfig,
         floor: Rect,
+        keep_out: Vec<(f64, f64, f64)>,
         head_xy_m: (f64, f64),
         body_heading_rad: f64,
         rng: &mut impl Rng,
@@ -72,6 +75,7 @@ impl Commander {
         let mut commander = Self {
             config: config.clone(),
             area: floor.shrunk(config.waypoint_wall_margin_m),
+            keep_out,
             command: GaitCommand {
                 amplitude_rad: config.amplitude_rad,
                 angular_frequency_rad_per_s: config.angular_frequency_rad_per_s,
@@ -142,8 +146,8 @@ impl Commander {
         }
     }
 
-    /// A uniform point of the waypoint area at least `waypoint_min_distance_m` from the head (the farthest of
-    /// the tries if none is).
+    /// A uniform point of the waypoint area at least `waypoint_min_distance_m` from the head and clear of the
+    /// keep-out discs (the farthest clear point of the tries if none is far enough).
     fn draw_waypoint(&self, head_xy_m: (f64, f64), rng: &mut impl Rng) -> (f64, f64) {
         let mut best = (0.0, 0.0);
         let mut best_distance_m = f64::NEG_INFINITY;
@@ -152,6 +156,12 @@ impl Commander {
                 self.area.min_x_m + rng.random::<f64>() * (self.area.max_x_m - self.area.min_x_m);
             let y =
                 self.area.min_y_m + rng.random::<f64>() * (self.area.max_y_m - self.area.min_y_m);
+            let blocked = self.keep_out.iter().any(|&(ox, oy, radius_m)| {
+                (x - ox).hypot(y - oy) < radius_m + self.config.waypoint_reached_m
+            });
+            if blocked {
+                continue;
+            }
             let distance_m = (x - head_xy_m.0).hypot(y - head_xy_m.1);
             if distance_m >= self.config.waypoint_min_distance_m {
                 return (x, y);
@@ -219,7 +229,14 @@ mod tests {
     fn commander(seed: u64) -> (Commander, ChaCha8Rng) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let floor = Arena::new(&ArenaConfig::default()).inner();
-        let commander = Commander::new(&GaitConfig::default(), floor, (0.0, 0.0), 0.0, &mut rng);
+        let commander = Commander::new(
+            &GaitConfig::default(),
+            floor,
+            Vec::new(),
+            (0.0, 0.0),
+            0.0,
+            &mut rng,
+        );
         (commander, rng)
     }
 

@@ -9,18 +9,34 @@
 //! | [`snake`] | links, motorised joints, anisotropic ground friction, state read-back |
 //! | [`gait`] | serpenoid joint targets, steering offset, random waypoints |
 //! | [`episode`] | one world per seed, stepped frame by frame |
-//! | [`camera`] | the fixed overhead camera (tiny-skia, anti-aliased) |
+//! | [`camera`] | today's fixed overhead camera (tiny-skia, anti-aliased) |
+//! | [`domain`] | the `[randomisation]` ranges: appearance, camera, scene, physics |
+//! | [`draws`] | the values drawn per episode from the seed, one stream per group, and their metadata |
+//! | [`rig`] | the `[[cameras]]` list: overhead, oblique, head; topics and nominal poses |
+//! | [`scene`] | distractor objects placed clear of the start pose, as fixed colliders |
+//! | [`look`] | floor textures, the light's colour table, sensor blur and noise |
+//! | [`projector`] | any camera seeing the planar world in 3-D: ray-cast background, projected snake |
+//! | [`views`] | an episode's world with its draws and a renderer per camera |
+//! | [`contact`] | a PNG of the first frames of 16 episodes |
 //! | [`error`] | [`SimError`] |
 //! | [`farm`] | many episodes in parallel → MCAP files + manifest, crash-safe and resumable |
 
 pub mod arena;
 pub mod camera;
 pub mod config;
+pub mod contact;
+pub mod domain;
+pub mod draws;
 pub mod episode;
 pub mod error;
 pub mod farm;
 pub mod gait;
+pub mod look;
+pub mod projector;
+pub mod rig;
+pub mod scene;
 pub mod snake;
+pub mod views;
 
 pub use camera::Camera;
 pub use config::SimConfig;

@@ -1,0 +1,285 @@
+//! Look: reads an episode's drawn [`Appearance`], writes floor texture colours, the light's per-channel lookup
+//! table (colour temperature, brightness, contrast) and the sensor's per-frame blur and noise.
+//!
+//! The light is applied to colours before they are drawn (the background once per episode, the robot's two
+//! colours once), so it costs nothing per frame; blur and noise run on every frame. The noise is a table of
+//! 65,536 Gaussian values per episode, read from an offset drawn per frame: deterministic and cheap.
+
+use rand::{Rng as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+use super::domain::Texture;
+use super::draws::{Appearance, NEUTRAL_K};
+
+/// Size of the sensor-noise table (a power of two, larger than any frame of the default size).
+const NOISE_TABLE_LEN: usize = 1 << 16;
+
+/// The drawn appearance made ready for rendering.
+#[derive(Debug, Clone)]
+pub struct Look {
+    appearance: Appearance,
+    /// Output value per input value, per channel.
+    lut: [[u8; 256]; 3],
+    /// Blur weight of each of the 4 neighbours' rows/columns in 1/256 (0: no blur).
+    blur_q8: u32,
+    noise: Vec<i8>,
+}
+
+/// splitmix64: a well-mixed hash of one word.
+#[must_use]
+pub fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The colour of a black body at `kelvin` as RGB in 0–255 (T. Helland's fit of the CIE data).
+fn kelvin_rgb(kelvin: f64) -> [f64; 3] {
+    let t = kelvin / 100.0;
+    let r = if t <= 66.0 {
+        255.0
+    } else {
+        329.698_727_446 * (t - 60.0).powf(-0.133_204_759_2)
+    };
+    let g = if t <= 66.0 {
+        99.470_802_586_1 * t.ln() - 161.119_568_166_1
+    } else {
+        288.122_169_528_3 * (t - 60.0).powf(-0.075_514_849_2)
+    };
+    let b = if t >= 66.0 {
+        255.0
+    } else if t <= 19.0 {
+        0.0
+    } else {
+        138.517_731_223_1 * (t - 10.0).ln() - 305.044_792_730_7
+    };
+    [r, g, b].map(|c| c.clamp(1.0, 255.0))
+}
+
+impl Look {
+    #[must_use]
+    pub fn new(appearance: &Appearance) -> Self {
+        let light = kelvin_rgb(appearance.colour_temperature_k);
+        let neutral = kelvin_rgb(NEUTRAL_K);
+        let mut lut = [[0u8; 256]; 3];
+        for (channel, table) in lut.iter_mut().enumerate() {
+            let gain = light[channel] / neutral[channel];
+            for (v, out) in table.iter_mut().enumerate() {
+                let lit =
+                    (v as f64 * gain - 128.0) * appearance.contrast + 128.0 + appearance.brightness;
+                *out = lit.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let noise = if appearance.noise_std > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(appearance.noise_seed);
+            (0..NOISE_TABLE_LEN)
+                .map(|_| {
+                    // Box–Muller: one normal value per pair of uniforms.
+                    let u1 = 1.0 - rng.random::<f64>();
+                    let u2 = rng.random::<f64>();
+                    let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                    (normal * appearance.noise_std).round().clamp(-127.0, 127.0) as i8
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self {
+            appearance: appearance.clone(),
+            lut,
+            blur_q8: (appearance.blur * 256.0).round() as u32,
+            noise,
+        }
+    }
+
+    #[must_use]
+    pub fn appearance(&self) -> &Appearance {
+        &self.appearance
+    }
+
+    /// A colour under this episode's light.
+    #[must_use]
+    pub fn lit(&self, rgb: [u8; 3]) -> [u8; 3] {
+        [
+            self.lut[0][rgb[0] as usize],
+            self.lut[1][rgb[1] as usize],
+            self.lut[2][rgb[2] as usize],
+        ]
+    }
+
+    /// A colour given as floats in 0–255 under this episode's light.
+    #[must_use]
+    pub fn lit_f64(&self, rgb: [f64; 3]) -> [u8; 3] {
+        self.lit(rgb.map(|c| c.round().clamp(0.0, 255.0) as u8))
+    }
+
+    /// The floor's colour (before the light) at a world point.
+    #[must_use]
+    pub fn floor_at(&self, x_m: f64, y_m: f64) -> [f64; 3] {
+        let a = &self.appearance;
+        let shade = match a.texture {
+            Texture::Plain => 0.0,
+            Texture::Checker => {
+                let (i, j) = (
+                    (x_m / a.texture_scale_m).floor() as i64,
+                    (y_m / a.texture_scale_m).floor() as i64,
+                );
+                ((i + j) & 1) as f64
+            }
+            Texture::Stripes => {
+                let (sin, cos) = a.texture_angle_rad.sin_cos();
+                (((x_m * cos + y_m * sin) / a.texture_scale_m).floor() as i64 & 1) as f64
+            }
+            Texture::Noise => {
+                let s = a.texture_scale_m;
+                (2.0 * value_noise(x_m / s, y_m / s, a.texture_seed)
+                    + value_noise(2.0 * x_m / s, 2.0 * y_m / s, a.texture_seed ^ 1))
+                    / 3.0
+            }
+        };
+        let factor = 1.0 - a.texture_contrast * shade;
+        a.floor_rgb.map(|c| f64::from(c) * factor)
+    }
+
+    /// Blur and sensor noise of frame `frame_index`, in place on packed RGB8 rows; `scratch` is reused.
+    pub fn post(&self, rgb: &mut [u8], width_px: usize, frame_index: u64, scratch: &mut Vec<u8>) {
+        if self.blur_q8 > 0 {
+            blur3(rgb, width_px, self.blur_q8, scratch);
+        }
+        if !self.noise.is_empty() {
+            let offset = mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize;
+            for (i, v) in rgb.iter_mut().enumerate() {
+                let n = self.noise[(offset + i) & (NOISE_TABLE_LEN - 1)];
+                *v = (i16::from(*v) + i16::from(n)).clamp(0, 255) as u8;
+            }
+        }
+    }
+}
+
+/// Smooth value noise in [0, 1]: a random value per lattice point, interpolated with a smoothstep.
+fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let (ix, iy) = (x0 as i64, y0 as i64);
+    let lattice = |i: i64, j: i64| {
+        let h = mix64(seed ^ mix64((i as u64).wrapping_mul(0x9e37_79b9) ^ ((j as u64) << 32)));
+        (h >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+    let (sx, sy) = (smooth(fx), smooth(fy));
+    let top = lattice(ix, iy) * (1.0 - sx) + lattice(ix + 1, iy) * sx;
+    let bottom = lattice(ix, iy + 1) * (1.0 - sx) + lattice(ix + 1, iy + 1) * sx;
+    top * (1.0 - sy) + bottom * sy
+}
+
+/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped.
+fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
+    let height_px = rgb.len() / (3 * width_px);
+    let centre_q8 = 256 - 2 * w_q8;
+    scratch.resize(rgb.len(), 0);
+    let row_bytes = 3 * width_px;
+    for row in 0..height_px {
+        let line = &rgb[row * row_bytes..(row + 1) * row_bytes];
+        let out = &mut scratch[row * row_bytes..(row + 1) * row_bytes];
+        for col in 0..width_px {
+            let left = col.saturating_sub(1);
+            let right = (col + 1).min(width_px - 1);
+            for c in 0..3 {
+                let v = w_q8 * u32::from(line[left * 3 + c])
+                    + centre_q8 * u32::from(line[col * 3 + c])
+                    + w_q8 * u32::from(line[right * 3 + c]);
+                out[col * 3 + c] = ((v + 128) >> 8) as u8;
+            }
+        }
+    }
+    for row in 0..height_px {
+        let up = row.saturating_sub(1) * row_bytes;
+        let down = (row + 1).min(height_px - 1) * row_bytes;
+        let here = row * row_bytes;
+        for i in 0..row_bytes {
+            let v = w_q8 * u32::from(scratch[up + i])
+                + centre_q8 * u32::from(scratch[here + i])
+                + w_q8 * u32::from(scratch[down + i]);
+            rgb[here + i] = ((v + 128) >> 8) as u8;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::config::SimConfig;
+
+    #[test]
+    fn the_fixed_look_is_the_identity() {
+        let look = Look::new(&Appearance::fixed(&SimConfig::default()));
+        for v in [0u8, 1, 77, 128, 254, 255] {
+            assert_eq!(look.lit([v, v, v]), [v, v, v]);
+        }
+        let mut rgb = vec![10, 200, 30, 40, 50, 60];
+        look.post(&mut rgb, 2, 3, &mut Vec::new());
+        assert_eq!(rgb, [10, 200, 30, 40, 50, 60]);
+    }
+
+    #[test]
+    fn warm_light_is_red_and_cold_light_is_blue() {
+        let mut appearance = Appearance::fixed(&SimConfig::default());
+        appearance.colour_temperature_k = 3500.0;
+        let warm = Look::new(&appearance).lit([128, 128, 128]);
+        assert!(warm[0] > warm[2] + 20, "{warm:?}");
+        appearance.colour_temperature_k = 10000.0;
+        let cold = Look::new(&appearance).lit([128, 128, 128]);
+        assert!(cold[2] > cold[0] + 10, "{cold:?}");
+    }
+
+    #[test]
+    fn textures_alternate_and_noise_varies_smoothly() {
+        let mut appearance = Appearance::fixed(&SimConfig::default());
+        appearance.texture = Texture::Checker;
+        appearance.texture_scale_m = 0.5;
+        appearance.texture_contrast = 0.5;
+        let look = Look::new(&appearance);
+        let (a, b) = (look.floor_at(0.25, 0.25), look.floor_at(0.75, 0.25));
+        assert!((a[0] - 2.0 * b[0]).abs() < 1e-9 || (b[0] - 2.0 * a[0]).abs() < 1e-9);
+        assert_eq!(
+            look.floor_at(0.25, 0.25).map(f64::to_bits),
+            look.floor_at(1.25, 1.25).map(f64::to_bits)
+        );
+        for x in 0..50 {
+            let v = value_noise(f64::from(x) * 0.1, 0.3, 9);
+            let w = value_noise(f64::from(x) * 0.1 + 0.01, 0.3, 9);
+            assert!((0.0..=1.0).contains(&v) && (v - w).abs() < 0.05);
+        }
+    }
+
+    #[test]
+    fn noise_has_its_standard_deviation_and_changes_per_frame() {
+        let mut appearance = Appearance::fixed(&SimConfig::default());
+        appearance.noise_std = 5.0;
+        appearance.noise_seed = 42;
+        let look = Look::new(&appearance);
+        let mut a = vec![128u8; 3 * 64 * 64];
+        let mut b = a.clone();
+        look.post(&mut a, 64, 0, &mut Vec::new());
+        look.post(&mut b, 64, 1, &mut Vec::new());
+        assert_ne!(a, b);
+        let var = a
+            .iter()
+            .map(|&v| (f64::from(v) - 128.0).powi(2))
+            .sum::<f64>()
+            / a.len() as f64;
+        assert!((var.sqrt() - 5.0).abs() < 0.3, "std {}", var.sqrt());
+    }
+
+    #[test]
+    fn blur_spreads_a_point_and_keeps_flat_areas() {
+        let mut rgb = vec![100u8; 3 * 5 * 5];
+        let centre = (2 * 5 + 2) * 3;
+        rgb[centre] = 250;
+        blur3(&mut rgb, 5, 64, &mut Vec::new());
+        assert!(rgb[centre] < 250 && rgb[centre + 3] > 100, "{rgb:?}");
+        assert_eq!(rgb[1], 100);
+        assert_eq!(rgb[0], 100);
+    }
+}
