@@ -148,10 +148,18 @@ impl Look {
             blur3(rgb, width_px, self.blur_q8, scratch);
         }
         if !self.noise.is_empty() {
-            let offset = mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize;
-            for (i, v) in rgb.iter_mut().enumerate() {
-                let n = self.noise[(offset + i) & (NOISE_TABLE_LEN - 1)];
-                *v = (i16::from(*v) + i16::from(n)).clamp(0, 255) as u8;
+            let mut offset = mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize
+                & (NOISE_TABLE_LEN - 1);
+            // The table read from `offset` on, wrapping around, in runs the compiler vectorises.
+            let mut rest = &mut rgb[..];
+            while !rest.is_empty() {
+                let run = rest.len().min(NOISE_TABLE_LEN - offset);
+                let (head, tail) = rest.split_at_mut(run);
+                for (v, n) in head.iter_mut().zip(&self.noise[offset..offset + run]) {
+                    *v = (i16::from(*v) + i16::from(*n)).clamp(0, 255) as u8;
+                }
+                rest = tail;
+                offset = 0;
             }
         }
     }
@@ -173,35 +181,52 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     top * (1.0 - sy) + bottom * sy
 }
 
-/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped.
+/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped. Written as
+/// zipped slices so that the compiler vectorises it.
 fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
-    let height_px = rgb.len() / (3 * width_px);
-    let centre_q8 = 256 - 2 * w_q8;
-    scratch.resize(rgb.len(), 0);
     let row_bytes = 3 * width_px;
-    for row in 0..height_px {
-        let line = &rgb[row * row_bytes..(row + 1) * row_bytes];
-        let out = &mut scratch[row * row_bytes..(row + 1) * row_bytes];
-        for col in 0..width_px {
-            let left = col.saturating_sub(1);
-            let right = (col + 1).min(width_px - 1);
-            for c in 0..3 {
-                let v = w_q8 * u32::from(line[left * 3 + c])
-                    + centre_q8 * u32::from(line[col * 3 + c])
-                    + w_q8 * u32::from(line[right * 3 + c]);
-                out[col * 3 + c] = ((v + 128) >> 8) as u8;
-            }
+    let height_px = rgb.len() / row_bytes;
+    let centre_q8 = 256 - 2 * w_q8;
+    let mix = |a: u8, c: u8, b: u8| {
+        ((w_q8 * (u32::from(a) + u32::from(b)) + centre_q8 * u32::from(c) + 128) >> 8) as u8
+    };
+    scratch.resize(rgb.len(), 0);
+    for (line, out) in rgb
+        .chunks_exact(row_bytes)
+        .zip(scratch.chunks_exact_mut(row_bytes))
+    {
+        if width_px == 1 {
+            out.copy_from_slice(line);
+            continue;
+        }
+        // Edge pixels: the missing neighbour is the pixel itself.
+        for k in 0..3 {
+            out[k] = mix(line[k], line[k], line[3 + k]);
+            let last = row_bytes - 3 + k;
+            out[last] = mix(line[last - 3], line[last], line[last]);
+        }
+        let n = row_bytes - 6;
+        for (o, ((a, c), b)) in out[3..3 + n]
+            .iter_mut()
+            .zip(line[..n].iter().zip(&line[3..3 + n]).zip(&line[6..]))
+        {
+            *o = mix(*a, *c, *b);
         }
     }
     for row in 0..height_px {
         let up = row.saturating_sub(1) * row_bytes;
         let down = (row + 1).min(height_px - 1) * row_bytes;
         let here = row * row_bytes;
-        for i in 0..row_bytes {
-            let v = w_q8 * u32::from(scratch[up + i])
-                + centre_q8 * u32::from(scratch[here + i])
-                + w_q8 * u32::from(scratch[down + i]);
-            rgb[here + i] = ((v + 128) >> 8) as u8;
+        let (u, c, d) = (
+            &scratch[up..up + row_bytes],
+            &scratch[here..here + row_bytes],
+            &scratch[down..down + row_bytes],
+        );
+        for (o, ((a, c), b)) in rgb[here..here + row_bytes]
+            .iter_mut()
+            .zip(u.iter().zip(c).zip(d))
+        {
+            *o = mix(*a, *c, *b);
         }
     }
 }
