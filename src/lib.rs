@@ -14,6 +14,7 @@
 //! | [`sim`] | simulate + render + farm | config, seed | frames → [`recording`] |
 //! | [`recording`] | MCAP I/O over the `mcap` crate | MCAP | MCAP |
 //! | [`inspect`] | inspect, doctor, recover, cat | any MCAP | reports, recovered MCAP, NDJSON |
+//! | [`ros`] | ROS message decoding (CDR, ROS 1) | schema + message bytes | JSON text, values |
 //! | [`convert`] | MCAP → dataset, check, merge | MCAP | Parquet / Arrow IPC + metadata |
 //! | [`dataset`] | dataset reader | Parquet / Arrow IPC shards | `RecordBatch`, ndarray batches |
 //! | [`train`] | autoencoder, predictor, report | dataset | weights, codes, report, plots |
@@ -22,6 +23,7 @@ pub mod convert;
 pub mod dataset;
 pub mod inspect;
 pub mod recording;
+pub mod ros;
 pub mod schema;
 pub mod sim;
 pub mod train;
