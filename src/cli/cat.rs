@@ -70,10 +70,13 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
             d.detail
         );
     }
-    if summary.decode_errors > 0 {
+    for f in summary.decode_failures.values() {
         tracing::warn!(
-            "{} messages could not be decoded (printed as base64)",
-            summary.decode_errors
+            "{}: {} messages on {} could not be decoded (printed as base64); the first: {}",
+            args.path.display(),
+            f.messages,
+            f.topic,
+            f.first_error
         );
     }
     if summary.messages_without_channel > 0 {
@@ -83,7 +86,10 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         );
     }
     Ok(
-        if summary.damage.is_empty() && summary.messages_without_channel == 0 {
+        if summary.damage.is_empty()
+            && summary.messages_without_channel == 0
+            && summary.decode_errors == 0
+        {
             Outcome::Ok
         } else {
             Outcome::DataDropped

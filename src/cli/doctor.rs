@@ -19,6 +19,11 @@ pub struct DoctorArgs {
     /// they are warnings).
     #[arg(long)]
     pub strict_order: bool,
+    /// Also decode every message with its channel's schema (ROS 2 CDR and ROS 1 messages, protobuf, JSON) and
+    /// report, per channel, the first message that does not decode and the byte offset in it where decoding
+    /// stopped.
+    #[arg(long)]
+    pub decode: bool,
 }
 
 pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
@@ -26,8 +31,12 @@ pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         path,
         json,
         strict_order,
+        decode,
     } = args;
-    let config = DoctorConfig { strict_order };
+    let config = DoctorConfig {
+        strict_order,
+        decode,
+    };
     let report =
         doctor_file(&path, &config).with_context(|| format!("cannot check {}", path.display()))?;
     let text = if json {

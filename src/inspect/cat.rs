@@ -1,8 +1,8 @@
 //! Inspect, cat: one MCAP file → its messages as NDJSON, one line per message in file order, decoded through
-//! the schema (protobuf via the embedded descriptor, JSON as is, anything else as base64). Streams: memory is
-//! bounded by the largest chunk.
+//! the schema (protobuf via the embedded descriptor, ROS 2 CDR and ROS 1 through [`crate::ros`], JSON as is,
+//! anything else as base64). Streams: memory is bounded by the largest chunk.
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::io::Write;
 use std::path::Path;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -22,6 +22,7 @@ use crate::recording::reader::{
 use super::InspectError;
 use super::decode::{DecodeError, Decoded, JSON, PROTOBUF, descriptor_of};
 use super::protojson::{Plan, Scratch, push_u64};
+use crate::ros;
 
 /// Output formats of `cat`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,10 +52,45 @@ pub struct CatSummary {
     pub messages_written: u64,
     /// Messages that could not be decoded and were written as base64 with a `decode_error`.
     pub decode_errors: u64,
+    /// The channels of those messages, by channel id: how many, and the first one's error.
+    pub decode_failures: BTreeMap<u16, ChannelFailure>,
     /// Messages skipped because their channel was unknown.
     pub messages_without_channel: u64,
     /// Damage met; reading stops at the first damage outside a chunk.
     pub damage: Vec<Damage>,
+}
+
+/// Messages of one channel that did not decode.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ChannelFailure {
+    pub topic: String,
+    pub messages: u64,
+    /// Why the first of them (in file order) did not decode.
+    pub first_error: String,
+}
+
+/// Notes a message of `view`'s channel that did not decode.
+fn note_failure(failures: &mut BTreeMap<u16, ChannelFailure>, view: &ChannelView, error: String) {
+    failures
+        .entry(view.channel.id)
+        .or_insert_with(|| ChannelFailure {
+            topic: view.channel.topic.clone(),
+            messages: 0,
+            first_error: error,
+        })
+        .messages += 1;
+}
+
+/// Adds `part`'s failures (later in the file) to `all`'s.
+fn merge_failures(
+    all: &mut BTreeMap<u16, ChannelFailure>,
+    part: &mut BTreeMap<u16, ChannelFailure>,
+) {
+    for (id, f) in std::mem::take(part) {
+        all.entry(id)
+            .and_modify(|a| a.messages += f.messages)
+            .or_insert(f);
+    }
 }
 
 /// One output line (the reference rendering; [`protojson`] writes the same bytes directly).
@@ -104,6 +140,8 @@ struct ChannelView {
     schema_json: Vec<u8>,
     /// For protobuf channels with a protobuf schema.
     codec: Option<Arc<Codec>>,
+    /// For channels with a ROS schema: its codec, or why there is none (a wrong message encoding).
+    ros: Option<Arc<Result<ros::Codec, String>>>,
     /// Whether the topic filter lets its messages through.
     selected: bool,
 }
@@ -125,6 +163,7 @@ struct Rendered {
     scratch: Scratch,
     messages: u64,
     decode_errors: u64,
+    failures: BTreeMap<u16, ChannelFailure>,
 }
 
 /// Spare chunk buffers kept (about the chunks in flight).
@@ -182,6 +221,7 @@ impl Renderer<'_> {
         r.text.clear();
         r.messages = 0;
         r.decode_errors = 0;
+        r.failures.clear();
         // About what the lines take (payload bytes as base64, a head per line): one allocation, not a
         // doubling series, for a buffer that is new.
         let payload: usize = items
@@ -200,8 +240,10 @@ impl Renderer<'_> {
                 return false;
             };
             if view.selected && self.in_time(header.log_time) {
-                let failed = render_line(&mut r.text, &mut r.scratch, view, header, data);
-                r.decode_errors += u64::from(failed);
+                if let Some(e) = render_line(&mut r.text, &mut r.scratch, view, header, data) {
+                    r.decode_errors += 1;
+                    note_failure(&mut r.failures, view, e);
+                }
                 r.messages += 1;
             }
         }
@@ -258,6 +300,8 @@ struct Cat<'c, W> {
     out: &'c mut W,
     channels: ChannelAccumulator<'static>,
     codecs: HashMap<u16, Arc<Codec>>,
+    /// ROS codecs by schema id and message encoding.
+    ros_codecs: HashMap<(u16, String), Arc<Result<ros::Codec, String>>>,
     summary: CatSummary,
     error: Option<std::io::Error>,
     line: Vec<u8>,
@@ -265,46 +309,81 @@ struct Cat<'c, W> {
     buffers: Vec<(Vec<u8>, Scratch)>,
 }
 
-/// Appends one NDJSON line for a message; returns whether it could not be decoded.
+/// Appends a line's fields up to `"message":`.
+fn line_head(out: &mut Vec<u8>, view: &ChannelView, header: &mcap::records::MessageHeader) {
+    out.extend_from_slice(&view.head);
+    push_u64(out, header.log_time);
+    out.extend_from_slice(b",\"publish_time_ns\":");
+    push_u64(out, header.publish_time);
+    out.extend_from_slice(b",\"sequence\":");
+    push_u64(out, u64::from(header.sequence));
+    out.extend_from_slice(b",\"channel_id\":");
+    push_u64(out, u64::from(header.channel_id));
+    out.extend_from_slice(&view.schema_json);
+    out.extend_from_slice(b",\"message\":");
+}
+
+/// Appends one NDJSON line for a message; returns why it could not be decoded, if it could not.
 fn render_line(
     out: &mut Vec<u8>,
     scratch: &mut Scratch,
     view: &ChannelView,
     header: &mcap::records::MessageHeader,
     data: &[u8],
-) -> bool {
+) -> Option<String> {
+    if let Some(ros) = &view.ros {
+        let error = match &**ros {
+            Ok(codec) => {
+                let start = out.len();
+                line_head(out, view, header);
+                match codec.write_json(data, out) {
+                    Ok(()) => {
+                        out.extend_from_slice(b"}\n");
+                        return None;
+                    }
+                    Err(e) => {
+                        out.truncate(start);
+                        format!("message does not decode as {}: {e}", schema_name(view))
+                    }
+                }
+            }
+            Err(e) => e.clone(),
+        };
+        return render_reference(out, view, header, data, Some(error));
+    }
     if let Some(plan) = view.codec.as_ref().and_then(|c| c.plan.as_ref()) {
         let start = out.len();
-        out.extend_from_slice(&view.head);
-        push_u64(out, header.log_time);
-        out.extend_from_slice(b",\"publish_time_ns\":");
-        push_u64(out, header.publish_time);
-        out.extend_from_slice(b",\"sequence\":");
-        push_u64(out, u64::from(header.sequence));
-        out.extend_from_slice(b",\"channel_id\":");
-        push_u64(out, u64::from(header.channel_id));
-        out.extend_from_slice(&view.schema_json);
-        out.extend_from_slice(b",\"message\":");
+        line_head(out, view, header);
         if plan.write_json_with(data, out, scratch) {
             out.extend_from_slice(b"}\n");
-            return false;
+            return None;
         }
         out.truncate(start);
     }
-    render_reference(out, view, header, data)
+    render_reference(out, view, header, data, None)
 }
 
-/// The reference rendering: prost-reflect's `DynamicMessage` (or `serde_json::Value`) through serde.
+fn schema_name(view: &ChannelView) -> &str {
+    view.channel
+        .schema
+        .as_deref()
+        .map_or("", |s| s.name.as_str())
+}
+
+/// The reference rendering: prost-reflect's `DynamicMessage` (or `serde_json::Value`) through serde; with
+/// `failure` (a ROS message that did not decode), the raw bytes and why.
 fn render_reference(
     out: &mut Vec<u8>,
     view: &ChannelView,
     header: &mcap::records::MessageHeader,
     data: &[u8],
-) -> bool {
+    failure: Option<String>,
+) -> Option<String> {
     let channel = &view.channel;
     let schema = channel.schema.as_deref();
-    let decoded: Result<Option<Decoded>, String> =
-        match (&view.codec, channel.message_encoding.as_str()) {
+    let decoded: Result<Option<Decoded>, String> = match failure {
+        Some(e) => Err(e),
+        None => match (&view.codec, channel.message_encoding.as_str()) {
             (Some(codec), _) => match &codec.descriptor {
                 Err(e) => Err(e.clone()),
                 Ok(d) => DynamicMessage::decode(d.clone(), data)
@@ -321,7 +400,8 @@ fn render_reference(
                 .map(|v| Some(Decoded::Json(v)))
                 .map_err(|e| DecodeError::Json(e).to_string()),
             (None, _) => Ok(None),
-        };
+        },
+    };
     let (message, decode_error) = match decoded {
         Ok(m) => (m, None),
         Err(e) => (None, Some(e)),
@@ -350,7 +430,7 @@ fn render_reference(
             .expect("invariant: a line without a message serializes");
     }
     out.push(b'\n');
-    line.decode_error.is_some()
+    line.decode_error
 }
 
 impl<'c, W: Write> Cat<'c, W> {
@@ -366,6 +446,7 @@ impl<'c, W: Write> Cat<'c, W> {
             out,
             channels: ChannelAccumulator::default(),
             codecs: HashMap::new(),
+            ros_codecs: HashMap::new(),
             summary: CatSummary::default(),
             error: None,
             line: Vec::with_capacity(64 * 1024),
@@ -394,9 +475,12 @@ impl<'c, W: Write> Cat<'c, W> {
                     .renderer
                     .view(header.channel_id)
                     .expect("invariant: a selected message has a view");
-                let failed =
-                    render_line(&mut self.line, &mut Scratch::default(), view, header, data);
-                self.summary.decode_errors += u64::from(failed);
+                if let Some(e) =
+                    render_line(&mut self.line, &mut Scratch::default(), view, header, data)
+                {
+                    self.summary.decode_errors += 1;
+                    note_failure(&mut self.summary.decode_failures, view, e);
+                }
                 self.write_line_buffer(1);
             }
             _ => {}
@@ -419,6 +503,25 @@ impl<'c, W: Write> Cat<'c, W> {
                             codec.plan = None;
                         }
                         Arc::new(codec)
+                    })
+                    .clone(),
+            ),
+            _ => None,
+        };
+        let ros = match schema {
+            Some(s) if ros::is_ros_schema(&s.encoding) => Some(
+                self.ros_codecs
+                    .entry((s.id, channel.message_encoding.clone()))
+                    .or_insert_with(|| {
+                        Arc::new(
+                            ros::Codec::new(
+                                &s.name,
+                                &s.encoding,
+                                &s.data,
+                                &channel.message_encoding,
+                            )
+                            .map_err(|e| format!("schema {} ({}): {e}", s.id, s.name)),
+                        )
                     })
                     .clone(),
             ),
@@ -447,6 +550,7 @@ impl<'c, W: Write> Cat<'c, W> {
             head,
             schema_json,
             codec,
+            ros,
             selected,
         });
     }
@@ -479,23 +583,25 @@ impl<'c, W: Write> Cat<'c, W> {
         let renderer = &self.renderer;
         let render = |indexes: &[usize], (buf, scratch): &mut (Vec<u8>, Scratch)| {
             buf.clear();
-            let mut failed = 0u64;
+            let mut failures = BTreeMap::new();
             for &i in indexes {
                 if let Record::Message { header, data } = &items[i].record {
                     let view = renderer
                         .view(header.channel_id)
                         .expect("invariant: a selected message has a view");
-                    failed += u64::from(render_line(buf, scratch, view, header, data));
+                    if let Some(e) = render_line(buf, scratch, view, header, data) {
+                        note_failure(&mut failures, view, e);
+                    }
                 }
             }
-            failed
+            failures
         };
         let tasks = run.len().div_ceil(MESSAGES_PER_TASK);
         if self.buffers.len() < tasks {
             self.buffers.resize_with(tasks, Default::default);
         }
         let buffers = &mut self.buffers[..tasks];
-        let failed: Vec<u64> = if tasks == 1 {
+        let failed: Vec<BTreeMap<u16, ChannelFailure>> = if tasks == 1 {
             vec![render(run, &mut buffers[0])]
         } else {
             run.par_chunks(MESSAGES_PER_TASK)
@@ -503,8 +609,9 @@ impl<'c, W: Write> Cat<'c, W> {
                 .map(|(indexes, buffer)| render(indexes, buffer))
                 .collect()
         };
-        for (i, (part, failed)) in run.chunks(MESSAGES_PER_TASK).zip(failed).enumerate() {
-            self.summary.decode_errors += failed;
+        for (i, (part, mut failed)) in run.chunks(MESSAGES_PER_TASK).zip(failed).enumerate() {
+            self.summary.decode_errors += failed.values().map(|f| f.messages).sum::<u64>();
+            merge_failures(&mut self.summary.decode_failures, &mut failed);
             if let Err(e) = self.out.write_all(&self.buffers[i].0) {
                 self.error = Some(e);
                 return;
@@ -555,11 +662,12 @@ impl<W: Write> ScanVisitor for Cat<'_, W> {
     }
 
     fn worked_chunk(&mut self, _info: &ChunkInfo, work: ChunkWork) {
-        let rendered = *work
+        let mut rendered = *work
             .downcast::<Rendered>()
             .expect("invariant: cat's worker renders chunks into `Rendered`");
         if self.error.is_none() {
             self.summary.decode_errors += rendered.decode_errors;
+            merge_failures(&mut self.summary.decode_failures, &mut rendered.failures);
             match self.out.write_all(&rendered.text) {
                 Ok(()) => self.summary.messages_written += rendered.messages,
                 Err(e) => self.error = Some(e),

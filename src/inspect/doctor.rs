@@ -21,6 +21,9 @@ use super::census::Census;
 pub struct DoctorConfig {
     /// Count decreasing log times within a channel as errors, not warnings (the spec allows them).
     pub strict_order: bool,
+    /// Also decode every message with its channel's schema (ROS, protobuf, JSON).
+    #[serde(default)]
+    pub decode: bool,
 }
 
 /// Which check found a problem.
@@ -59,6 +62,8 @@ pub enum Check {
     Statistics,
     /// Footer and summary offset records against the summary section.
     SummaryOffset,
+    /// Messages that do not decode with their channel's schema (`--decode`).
+    Decode,
 }
 
 /// How bad a problem is.
@@ -116,6 +121,11 @@ pub fn doctor_file(path: &Path, config: &DoctorConfig) -> Result<DoctorReport, I
         );
     }
     doctor.finish();
+    if config.decode {
+        doctor
+            .problems
+            .extend(super::decode_check::decode_problems(path)?);
+    }
     let mut problems = doctor.problems;
     problems.sort_by_key(|p| (p.severity, p.at));
     let error_count = problems

@@ -7,19 +7,23 @@
 //! | [`doctor`] | is it well-formed? every problem with its byte offset | [`doctor_file`] |
 //! | [`recover`] | salvage what is intact into a valid indexed file, verified | [`recover_file`] |
 //! | [`cat`] | its messages, decoded, as NDJSON | [`cat_file`] |
+//! | [`rosbag`] | a rosbag2 directory (`metadata.yaml` + its files) as a whole | [`rosbag::BagReport`] |
 //! | [`census`] | counts of one scan (shared by the above) | [`census::Census`] |
 //! | [`decode`] | protobuf/JSON decoding and image frame sizes | [`decode::Decoder`] |
+//! | `decode_check` | does every message decode with its schema? (`doctor --decode`) | `decode_check::decode_problems` |
 //! | [`protojson`] | protobuf bytes → prost-reflect's JSON text, directly | [`protojson::Plan`] |
 //! | [`render`] | the text form of the reports | [`render::inspect_text`] |
 
 pub mod cat;
 pub mod census;
 pub mod decode;
+mod decode_check;
 pub mod doctor;
 pub mod protojson;
 pub mod recover;
 pub mod render;
 pub mod report;
+pub mod rosbag;
 mod verify;
 
 use std::path::PathBuf;

@@ -126,6 +126,9 @@ pub fn inspect_set_text(set: &InspectSet) -> String {
     for f in &set.failures {
         let _ = writeln!(s, "failed:      {}: {}", f.path.display(), f.error);
     }
+    for b in &set.bags {
+        bag_text(&mut s, b);
+    }
     let t = &set.total;
     let _ = writeln!(
         s,
@@ -142,6 +145,42 @@ pub fn inspect_set_text(set: &InspectSet) -> String {
         let _ = writeln!(s, "  {topic}: {n} msgs");
     }
     s
+}
+
+/// A rosbag2 bag as a whole.
+fn bag_text(s: &mut String, b: &super::rosbag::BagReport) {
+    let _ = writeln!(s, "rosbag2:     {}", b.path.display());
+    let _ = writeln!(
+        s,
+        "  version {}, storage {}, distro {}, compression {}",
+        opt(b.version),
+        opt(b.storage_identifier.as_deref()),
+        opt(b.ros_distro.as_deref()),
+        opt(b.compression_format.as_deref())
+    );
+    let _ = writeln!(
+        s,
+        "  messages:  {} (metadata.yaml: {}), duration {} s (metadata.yaml: {} s)",
+        b.messages_in_files,
+        opt(b.message_count),
+        b.files_duration_ns.map_or_else(|| "-".to_owned(), time_s),
+        b.duration_ns.map_or_else(|| "-".to_owned(), time_s)
+    );
+    let _ = writeln!(s, "  files:     {}", b.files.len());
+    for f in &b.files {
+        let _ = writeln!(s, "    {}  {} msgs", f.path, opt(f.messages_in_file));
+    }
+    let _ = writeln!(s, "  topics:    {}", b.topics.len());
+    for t in &b.topics {
+        let _ = writeln!(
+            s,
+            "    {}  {} msgs  : {} ({})",
+            t.name, t.message_count, t.type_name, t.serialization_format
+        );
+    }
+    for p in &b.problems {
+        let _ = writeln!(s, "  problem:   {p}");
+    }
 }
 
 /// `doctor`, as text.

@@ -504,6 +504,9 @@ pub struct InspectSet {
     pub files: Vec<InspectReport>,
     pub failures: Vec<InspectFailure>,
     pub total: InspectTotal,
+    /// The rosbag2 bags among the files (directories with a `metadata.yaml`), each as a whole.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bags: Vec<super::rosbag::BagReport>,
 }
 
 /// Inspects every file (in the order given), collecting failures instead of stopping at the first.
@@ -516,6 +519,7 @@ pub fn inspect_files(
         files: Vec::new(),
         failures: Vec::new(),
         total: InspectTotal::default(),
+        bags: Vec::new(),
     };
     for path in paths {
         match inspect_file(path, config) {
@@ -548,6 +552,7 @@ pub fn inspect_files(
         }
         on_done();
     }
+    set.bags = super::rosbag::bag_reports(&set.files);
     set
 }
 

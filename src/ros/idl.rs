@@ -233,7 +233,9 @@ impl<'a> Parser<'a> {
                     self.typedefs.insert(name.to_owned(), (base, array));
                 }
                 other => {
-                    return Err(self.err(format!("`{other}` is not part of the IDL rosbag2 writes")));
+                    return Err(
+                        self.err(format!("`{other}` is not part of the IDL rosbag2 writes"))
+                    );
                 }
             }
         }

@@ -406,7 +406,14 @@ mod tests {
         assert!(e.to_string().contains("q/Nope"), "{e}");
         let mut text = String::from("T0 x\n");
         for i in 0..70 {
-            text += &["===\nMSG: p/T", &i.to_string(), "\nT", &(i + 1).to_string(), " x\n"].concat();
+            text += &[
+                "===\nMSG: p/T",
+                &i.to_string(),
+                "\nT",
+                &(i + 1).to_string(),
+                " x\n",
+            ]
+            .concat();
         }
         text.push_str("===\nMSG: p/T70\nint8 x\n");
         let e = schema("p/A", &text, Dialect::Ros2).unwrap_err();
