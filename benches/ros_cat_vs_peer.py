@@ -12,13 +12,16 @@ each, CDR little-endian, `--seconds` long (30 s ≈ 210 MB). Then, in each round
 - `mcap-ros2-support`: `iter_decoded_messages` over the same file in file order (decoding only, no output);
 - `rosbags`: `AnyReader.messages()` + `deserialize` of every message (decoding only, no output).
 
-The table gives the median over the rounds and messages/s; the peers do less work than we do (no JSON).
+The table gives the median over the rounds and messages/s, and the median CPU time (user + system, all
+threads): on a loaded machine wall time mostly measures the wait for a core, CPU time what each one costs.
+The peers do less work than we do (no JSON).
 Run it with a venv that has `mcap-ros2-support` and `rosbags` (`tests/python/requirements.txt`).
 """
 import argparse
 import json
 import math
 import os
+import resource
 import statistics
 import subprocess
 import tempfile
@@ -130,20 +133,30 @@ def main():
         "rosbags AnyReader + deserialize": lambda: rosbags_deserialize(bag),
     }
     times = {name: [] for name in contenders}
+    cpu = {name: [] for name in contenders}
+
+    def cpu_s():
+        # This process (the Python peers) and its waited-for children (snakefarm), user + system.
+        own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
     for _ in range(args.reps):
         for name, run in contenders.items():
-            t = time.perf_counter()
+            c, t = cpu_s(), time.perf_counter()
             assert run() == messages, name
             times[name].append(time.perf_counter() - t)
+            cpu[name].append(cpu_s() - c)
 
     ours_med = statistics.median(times["snakefarm cat (NDJSON to /dev/null)"])
+    ours_cpu = statistics.median(cpu["snakefarm cat (NDJSON to /dev/null)"])
     print(f"bag {mcap.name}: {size / 1e6:.1f} MB, {messages} messages, {args.reps} rounds, "
           f"loadavg {os.getloadavg()[0]:.2f}")
-    print("| what | median s | min s | messages/s | snakefarm cat is |")
-    print("|---|---|---|---|---|")
+    print("| what | median s | min s | messages/s | snakefarm cat is | median CPU s | by CPU time |")
+    print("|---|---|---|---|---|---|---|")
     for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"| {name} | {med:.3f} | {min(ts):.3f} | {messages / med:,.0f} | {med / ours_med:.1f}× faster |")
+        med, c = statistics.median(ts), statistics.median(cpu[name])
+        print(f"| {name} | {med:.3f} | {min(ts):.3f} | {messages / med:,.0f} | {med / ours_med:.1f}× faster "
+              f"| {c:.3f} | {c / ours_cpu:.1f}× |")
 
 
 if __name__ == "__main__":
