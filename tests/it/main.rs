@@ -9,4 +9,5 @@ mod fuzz_regressions;
 mod generate;
 mod inspect;
 mod inspect_snapshots;
+mod ros;
 mod train;
