@@ -11,4 +11,5 @@ mod generate;
 mod inspect;
 mod inspect_snapshots;
 mod randomise;
+mod ros;
 mod train;
