@@ -106,19 +106,54 @@ struct KeypointLayers {
     input_background: Array2<f32>,
 }
 
+/// What lies between the encoder's last grid and the decoder's first, beside the two linear layers.
+#[derive(Debug, Clone)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "one per model, built once and never moved in the training loop"
+)]
+enum Bottleneck {
+    /// The paper's: the grid's features are flattened into `enc_fc`, and `dec_fc`'s output is unflattened onto
+    /// the bottom grid and goes through this BatchNorm + LeakyReLU (`decoder.bn0`).
+    Dense { bn0: BnLeaky },
+    /// Spatial softmax to positions, Gaussian maps back ([`KeypointConfig`]).
+    Keypoints(KeypointLayers),
+}
+
+impl Bottleneck {
+    fn keypoints(&self) -> Option<&KeypointLayers> {
+        match self {
+            Bottleneck::Keypoints(kp) => Some(kp),
+            Bottleneck::Dense { .. } => None,
+        }
+    }
+
+    fn keypoints_mut(&mut self) -> Option<&mut KeypointLayers> {
+        match self {
+            Bottleneck::Keypoints(kp) => Some(kp),
+            Bottleneck::Dense { .. } => None,
+        }
+    }
+
+    fn dense_bn_mut(&mut self) -> Option<&mut BnLeaky> {
+        match self {
+            Bottleneck::Dense { bn0 } => Some(bn0),
+            Bottleneck::Keypoints(_) => None,
+        }
+    }
+}
+
 /// The autoencoder: parameters, BatchNorm statistics and reusable buffers.
 #[derive(Debug, Clone)]
 pub struct Autoencoder {
     pub config: ModelConfig,
     enc_conv: Vec<Conv2d>,
     enc_bn: Vec<BnLeaky>,
-    keypoints: Option<KeypointLayers>,
+    bottleneck: Bottleneck,
     /// Dense: grid features → code. Keypoints: `2K` coordinates → code.
     enc_fc: Linear,
     /// Dense: code → grid features (no bias, BatchNorm follows). Keypoints: code → `2K` coordinates.
     dec_fc: Linear,
-    /// Dense only.
-    dec_bn0: Option<BnLeaky>,
     dec_conv: Vec<ConvTranspose2d>,
     dec_bn: Vec<BnLeaky>,
     weighting: Option<LossWeighting>,
@@ -166,12 +201,18 @@ impl Autoencoder {
             cin = c;
             side /= 2;
         }
-        let (keypoints, enc_fc, dec_fc, dec_bn0) = match &config.keypoints {
+        let (bottleneck, enc_fc, dec_fc) = match &config.keypoints {
             None => {
                 let bottom = cin * side * side;
                 let enc_fc = Linear::new(bottom, config.latent, true, &mut rng);
                 let dec_fc = Linear::new(config.latent, bottom, false, &mut rng);
-                (None, enc_fc, dec_fc, Some(BnLeaky::new(cin)))
+                (
+                    Bottleneck::Dense {
+                        bn0: BnLeaky::new(cin),
+                    },
+                    enc_fc,
+                    dec_fc,
+                )
             }
             Some(kp) => {
                 let k = kp.count;
@@ -203,7 +244,7 @@ impl Autoencoder {
                 let dec_fc = Linear::new(config.latent, 2 * k, true, &mut rng);
                 cin = k;
                 side = decoder_side;
-                (Some(layers), enc_fc, dec_fc, None)
+                (Bottleneck::Keypoints(layers), enc_fc, dec_fc)
             }
         };
         // Dense: the encoder's widths mirrored. Keypoints: from the K maps through hidden layers of one width.
@@ -226,10 +267,9 @@ impl Autoencoder {
             config: config.clone(),
             enc_conv,
             enc_bn,
-            keypoints,
+            bottleneck,
             enc_fc,
             dec_fc,
-            dec_bn0,
             dec_conv,
             dec_bn,
             weighting: None,
@@ -248,13 +288,14 @@ impl Autoencoder {
                 out.push(&mut bn.beta);
             }
         }
-        let (kp_conv, kp_temperature, kp_background) = match self.keypoints.as_mut() {
-            Some(kp) => (
+        let (kp_conv, kp_temperature, kp_background, bn0) = match &mut self.bottleneck {
+            Bottleneck::Keypoints(kp) => (
                 Some(&mut kp.conv),
                 Some(&mut kp.log_temperature),
                 Some(&mut kp.background),
+                None,
             ),
-            None => (None, None, None),
+            Bottleneck::Dense { bn0 } => (None, None, None, Some(bn0)),
         };
         if let Some(conv) = kp_conv {
             out.push(&mut conv.weight);
@@ -265,7 +306,7 @@ impl Autoencoder {
         out.extend(self.enc_fc.bias.as_mut());
         out.push(&mut self.dec_fc.weight);
         out.extend(self.dec_fc.bias.as_mut());
-        if let Some(bn) = self.dec_bn0.as_mut() {
+        if let Some(bn) = bn0 {
             out.push(&mut bn.gamma);
             out.push(&mut bn.beta);
         }
@@ -300,7 +341,7 @@ impl Autoencoder {
             .iter()
             .map(|c| c.cin * c.h * c.w * c.cout * 16)
             .sum();
-        let keypoints = self.keypoints.as_ref().map_or(0, |kp| {
+        let keypoints = self.bottleneck.keypoints().map_or(0, |kp| {
             kp.conv.inputs * kp.conv.outputs * kp.softmax.side * kp.softmax.side
         });
         enc + dec + keypoints + 2 * self.enc_fc.inputs * self.enc_fc.outputs
@@ -317,9 +358,9 @@ impl Autoencoder {
             let bottom_hw = self.config.bottom_size().pow(2);
             let first = &self.dec_conv[0];
             let mut dec = vec![Level::new(first.cin, batch * first.h * first.w)];
-            let k = self.keypoints.as_ref().map_or(0, |kp| kp.conv.outputs);
+            let k = self.bottleneck.keypoints().map_or(0, |kp| kp.conv.outputs);
             let logits = Level::new(k, batch * bottom_hw);
-            let xin_channels = if self.keypoints.is_some() {
+            let xin_channels = if self.has_keypoints() {
                 IMAGE_CHANNELS
             } else {
                 0
@@ -384,7 +425,7 @@ impl Autoencoder {
                 }
             }
         }
-        if let Some(kp) = &self.keypoints {
+        if let Some(kp) = self.bottleneck.keypoints() {
             let hw = h * w;
             for ch in 0..c {
                 let x = buf.x.row(ch);
@@ -436,7 +477,7 @@ impl Autoencoder {
     /// Every BatchNorm layer, encoder first.
     fn batch_norms_mut(&mut self) -> Vec<&mut BnLeaky> {
         let mut out: Vec<&mut BnLeaky> = self.enc_bn.iter_mut().collect();
-        out.extend(self.dec_bn0.as_mut());
+        out.extend(self.bottleneck.dense_bn_mut());
         out.extend(self.dec_bn.iter_mut());
         out
     }
@@ -486,7 +527,7 @@ impl Autoencoder {
     /// Whether the network has the keypoint bottleneck.
     #[must_use]
     pub fn has_keypoints(&self) -> bool {
-        self.keypoints.is_some()
+        matches!(self.bottleneck, Bottleneck::Keypoints(_))
     }
 
     /// Gives the keypoint network the empty scene `background` (`[3, size, size]` in [0, 1], e.g. the
@@ -499,7 +540,7 @@ impl Autoencoder {
     pub fn init_background(&mut self, background: &ndarray::Array3<f32>) {
         let s = self.config.image_size;
         assert_eq!(background.dim(), (IMAGE_CHANNELS, s, s), "background shape");
-        if let Some(kp) = self.keypoints.as_mut() {
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
             for ((dst, input), &v) in kp
                 .background
                 .value
@@ -518,7 +559,7 @@ impl Autoencoder {
     /// over the keypoint grid), or `None` for the dense network.
     #[must_use]
     pub fn last_keypoints(&self) -> Option<ArrayView2<'_, f32>> {
-        self.keypoints.as_ref()?;
+        self.bottleneck.keypoints()?;
         Some(self.buffers.as_ref()?.feat.view())
     }
 
@@ -552,7 +593,7 @@ impl Autoencoder {
             .batch;
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: input loaded");
-        let x_enc = if self.keypoints.is_some() {
+        let x_enc = if matches!(self.bottleneck, Bottleneck::Keypoints(_)) {
             buf.xin.view()
         } else {
             buf.x.view()
@@ -569,7 +610,7 @@ impl Autoencoder {
             }
         }
         let top = buf.enc.last().expect("invariant: at least one layer");
-        if let Some(kp) = self.keypoints.as_mut() {
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
             kp.conv.forward(top.a.view(), buf.logits.z.view_mut());
             let t = kp.log_temperature.value[[0, 0]].exp();
             buf.logits.z.par_mapv_inplace(|v| v * t);
@@ -585,9 +626,9 @@ impl Autoencoder {
         self.enc_fc.forward(buf.feat.view(), buf.code.view_mut());
         self.dec_fc.forward(buf.code.view(), buf.h.view_mut());
         let level = &mut buf.dec[0];
-        match (self.keypoints.as_ref(), self.dec_bn0.as_mut()) {
-            (Some(kp), _) => kp.maps.forward(buf.h.view(), level.a.view_mut()),
-            (None, Some(bn0)) => {
+        match &mut self.bottleneck {
+            Bottleneck::Keypoints(kp) => kp.maps.forward(buf.h.view(), level.a.view_mut()),
+            Bottleneck::Dense { bn0 } => {
                 from_features(&buf.h.view(), bottom_hw, level.z.view_mut());
                 if train {
                     bn0.forward_train(level.z.view_mut(), level.a.view_mut());
@@ -595,7 +636,6 @@ impl Autoencoder {
                     bn0.forward_eval(level.z.view(), level.a.view_mut());
                 }
             }
-            (None, None) => unreachable!("invariant: the dense bottleneck has its BatchNorm"),
         }
         let last = self.dec_conv.len() - 1;
         for j in 0..last {
@@ -609,7 +649,7 @@ impl Autoencoder {
             }
         }
         self.dec_conv[last].forward(buf.dec[last].a.view(), batch, buf.y.view_mut());
-        if let Some(kp) = &self.keypoints {
+        if let Some(kp) = self.bottleneck.keypoints() {
             let hw = self.config.image_size.pow(2);
             for (mut row, bg) in buf.y.outer_iter_mut().zip(kp.background.value.outer_iter()) {
                 let row = row.as_slice_mut().expect("invariant: contiguous");
@@ -676,7 +716,7 @@ impl Autoencoder {
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
         let last = self.dec_conv.len() - 1;
-        if let Some(kp) = self.keypoints.as_mut() {
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
             let hw = self.config.image_size.pow(2);
             for (dy, mut grad) in buf.dy.outer_iter().zip(kp.background.grad.outer_iter_mut()) {
                 let dy = dy.to_slice().expect("invariant: contiguous");
@@ -703,18 +743,17 @@ impl Autoencoder {
             );
         }
         let level = &mut buf.dec[0];
-        match (self.keypoints.as_ref(), self.dec_bn0.as_mut()) {
-            (Some(kp), _) => kp.maps.backward(
+        match &mut self.bottleneck {
+            Bottleneck::Keypoints(kp) => kp.maps.backward(
                 buf.h.view(),
                 level.a.view(),
                 level.g.view(),
                 buf.dh.view_mut(),
             ),
-            (None, Some(bn0)) => {
+            Bottleneck::Dense { bn0 } => {
                 bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
                 to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
             }
-            (None, None) => unreachable!("invariant: the dense bottleneck has its BatchNorm"),
         }
         self.dec_fc
             .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
@@ -724,7 +763,7 @@ impl Autoencoder {
             Some(buf.dfeat.view_mut()),
         );
         let top = buf.enc.last_mut().expect("invariant: at least one layer");
-        if let Some(kp) = self.keypoints.as_mut() {
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
             kp.softmax
                 .backward(buf.feat.view(), buf.dfeat.view(), buf.logits.g.view_mut());
             // The logits are t·(W a + b) with t = e^τ: ∂L/∂τ = t·Σ g·(W a + b) = Σ g·logit, and the layer
@@ -757,7 +796,7 @@ impl Autoencoder {
         } else {
             from_features(&buf.dfeat.view(), bottom_hw, top.g.view_mut());
         }
-        let x_enc = if self.keypoints.is_some() {
+        let x_enc = if matches!(self.bottleneck, Bottleneck::Keypoints(_)) {
             buf.xin.view()
         } else {
             buf.x.view()

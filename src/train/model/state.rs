@@ -1,7 +1,7 @@
 //! train: the autoencoder's state dict — PyTorch names, shapes and values of every parameter and BatchNorm
 //! buffer, read for `model.safetensors` and checkpoints and written back when they are loaded.
 
-use super::{Autoencoder, BnLeaky, IMAGE_CHANNELS, Param};
+use super::{Autoencoder, BnLeaky, Bottleneck, IMAGE_CHANNELS, Param};
 
 type StateEntry<'a> = (String, Vec<usize>, &'a [f32]);
 
@@ -41,7 +41,7 @@ impl Autoencoder {
                 push_bn(&mut out, &format!("encoder.conv.{}", 3 * i + 1), bn);
             }
         }
-        if let Some(kp) = &self.keypoints {
+        if let Some(kp) = self.bottleneck.keypoints() {
             out.push((
                 "encoder.input_background".into(),
                 vec![
@@ -67,7 +67,7 @@ impl Autoencoder {
         if let Some(b) = &self.dec_fc.bias {
             push_param(&mut out, "decoder.fc", b);
         }
-        if let Some(bn) = &self.dec_bn0 {
+        if let Bottleneck::Dense { bn0: bn } = &self.bottleneck {
             push_bn(&mut out, "decoder.bn0", bn);
         }
         for (j, conv) in self.dec_conv.iter().enumerate() {
@@ -79,7 +79,7 @@ impl Autoencoder {
                 push_bn(&mut out, &format!("decoder.deconv.{}", 3 * j + 1), bn);
             }
         }
-        if let Some(kp) = &self.keypoints {
+        if let Some(kp) = self.bottleneck.keypoints() {
             push_param(&mut out, "decoder", &kp.background);
         }
         out
@@ -94,7 +94,7 @@ impl Autoencoder {
             .enumerate()
             .map(|(i, bn)| (format!("encoder.conv.{}", 3 * i + 1), bn.batches_tracked))
             .collect();
-        if let Some(bn) = &self.dec_bn0 {
+        if let Bottleneck::Dense { bn0: bn } = &self.bottleneck {
             out.push(("decoder.bn0".into(), bn.batches_tracked));
         }
         out.extend(
@@ -138,12 +138,12 @@ impl Autoencoder {
                 }
             }
             ["encoder", "input_background"] => {
-                if let Some(kp) = self.keypoints.as_mut() {
+                if let Some(kp) = self.bottleneck.keypoints_mut() {
                     set(kp.input_background.as_slice_mut().expect("contiguous"));
                 }
             }
             ["encoder", "keypoints", field] => {
-                if let Some(kp) = self.keypoints.as_mut() {
+                if let Some(kp) = self.bottleneck.keypoints_mut() {
                     match *field {
                         "weight" => set(kp.conv.weight.value.as_slice_mut().expect("contiguous")),
                         "log_temperature" => {
@@ -159,7 +159,7 @@ impl Autoencoder {
                 }
             }
             ["decoder", "background"] => {
-                if let Some(kp) = self.keypoints.as_mut() {
+                if let Some(kp) = self.bottleneck.keypoints_mut() {
                     set(kp.background.value.as_slice_mut().expect("contiguous"));
                 }
             }
@@ -180,7 +180,7 @@ impl Autoencoder {
                 set(self.dec_fc.weight.value.as_slice_mut().expect("contiguous"));
             }
             ["decoder", "bn0", field] => {
-                if let Some(bn) = self.dec_bn0.as_mut() {
+                if let Some(bn) = self.bottleneck.dense_bn_mut() {
                     bn_set(bn, field, &mut set);
                 }
             }
@@ -222,8 +222,8 @@ impl Autoencoder {
             .enumerate()
             .map(|(j, bn)| (format!("decoder.deconv.{}", 3 * j + 1), bn));
         let bn0 = self
-            .dec_bn0
-            .as_mut()
+            .bottleneck
+            .dense_bn_mut()
             .map(|bn| ("decoder.bn0".to_string(), bn));
         for (name, bn) in bns.chain(bn0).chain(dec) {
             if name == prefix {
