@@ -13,6 +13,7 @@ use snakefarm::train::data::open_split;
 use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
 use snakefarm::train::fit::{FitConfig, FitEvent};
+use snakefarm::train::lstm::LstmConfig;
 use snakefarm::train::model::{KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, ModelConfig};
 use snakefarm::train::predictor::PredictorConfig;
 
@@ -158,6 +159,10 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         predictor: PredictorConfig {
             seed: args.seed,
             ..PredictorConfig::default()
+        },
+        lstm: LstmConfig {
+            seed: args.seed,
+            ..LstmConfig::default()
         },
         horizons: args.horizons.clone(),
         fps: f64::from(dataset.fps().unwrap_or(20)),

@@ -15,8 +15,10 @@ use super::codes::{self, CodeRows, CodesError};
 use super::data::{DataError, Truth};
 use super::eval::{self, SplitView};
 use super::fit::{
-    FitConfig, FitError, FitEvent, ImageSource, Trainer, checkpoint_path, pick_frames,
+    self, FitConfig, FitError, FitEvent, ImageSource, Trainer, checkpoint_path, pick_frames,
 };
+use super::foreground::{ForegroundStats, ROBOT_THRESHOLD};
+use super::lstm::{LstmConfig, LstmPredictor, Sequence};
 use super::model::{Autoencoder, IMAGE_CHANNELS};
 use super::plots::{self, PlotError};
 use super::predictor::{self, Predictor, PredictorConfig};
@@ -31,6 +33,10 @@ use super::report::{
 pub struct TrainConfig {
     pub fit: FitConfig,
     pub predictor: PredictorConfig,
+    /// The paper's LSTM predictor, reported beside [`Self::predictor`] at every horizon (absent in older
+    /// configs: the default).
+    #[serde(default)]
+    pub lstm: LstmConfig,
     /// Prediction horizons in frames (the paper's 3, plus 1 s and 2 s at 20 fps).
     pub horizons: Vec<usize>,
     /// Frames per second of the dataset (for horizons in seconds).
@@ -70,11 +76,13 @@ pub enum TrainError {
     },
 }
 
-/// Codes and reconstruction MSE of every frame of `source`, in eval mode.
+/// Codes and reconstruction MSE of every frame of `source`, in eval mode; every batch and its
+/// reconstructions also go into `foreground` when given.
 fn encode_all(
     model: &mut Autoencoder,
     source: &dyn ImageSource,
     batch: usize,
+    mut foreground: Option<&mut ForegroundStats>,
 ) -> Result<(Array2<f32>, f64), DataError> {
     let n = source.len();
     let mut codes = Array2::zeros((n, model.config.latent));
@@ -83,6 +91,9 @@ fn encode_all(
         let images = images?;
         let b = images.dim().0;
         sum += model.evaluate(&images.view()) * b as f64;
+        if let Some(stats) = foreground.as_deref_mut() {
+            stats.add(&images.view(), &model.reconstructions().view());
+        }
         codes
             .slice_mut(ndarray::s![row..row + b, ..])
             .assign(&model.last_codes().t());
@@ -92,12 +103,8 @@ fn encode_all(
     Ok((codes, sum / n.max(1) as f64))
 }
 
-/// MSE of the mean of `train`'s first frames against every frame of `validation`.
-fn mean_image_mse(
-    train: &dyn ImageSource,
-    validation: &dyn ImageSource,
-    s: usize,
-) -> Result<f64, DataError> {
+/// The mean of `train`'s first 2048 frames, `[3, s, s]`.
+fn mean_image(train: &dyn ImageSource, s: usize) -> Result<ndarray::Array3<f64>, DataError> {
     let mut mean = ndarray::Array3::<f64>::zeros((IMAGE_CHANNELS, s, s));
     let mut taken = 0usize;
     for images in train.ordered(256, 2048) {
@@ -108,6 +115,15 @@ fn mean_image_mse(
         taken += images.dim().0;
     }
     mean /= taken.max(1) as f64;
+    Ok(mean)
+}
+
+/// MSE of `mean` (see [`mean_image`]) against every frame of `validation`.
+fn mean_image_mse(
+    mean: &ndarray::Array3<f64>,
+    validation: &dyn ImageSource,
+    s: usize,
+) -> Result<f64, DataError> {
     let (mut sum, mut n) = (0.0, 0usize);
     for images in validation.ordered(256, usize::MAX) {
         let images = images?;
@@ -165,8 +181,14 @@ pub fn run(
     )?;
 
     let bs = config.fit.batch_size;
-    let (train_codes, train_mse) = encode_all(&mut trainer.model, train_src, bs)?;
-    let (val_codes, val_mse) = encode_all(&mut trainer.model, val_src, bs)?;
+    let mean = mean_image(train_src, size)?;
+    let mut foreground = ForegroundStats::new(
+        fit::background(train_src, size)?,
+        mean.mapv(|v| v as f32),
+        ROBOT_THRESHOLD,
+    );
+    let (train_codes, train_mse) = encode_all(&mut trainer.model, train_src, bs, None)?;
+    let (val_codes, val_mse) = encode_all(&mut trainer.model, val_src, bs, Some(&mut foreground))?;
     codes::write(
         &out_dir.join("codes.parquet"),
         &[
@@ -227,6 +249,30 @@ pub fn run(
         }
         let model = Predictor::fit(&config.predictor, &train_codes.view(), &head_t, &it, k);
         let pred = model.predict(&val_codes.view(), &iv);
+        let lstm_started = Instant::now();
+        let lstm = LstmPredictor::fit(
+            &config.lstm,
+            Sequence {
+                codes: train_codes.view(),
+                commands: train.action.view(),
+            },
+            &head_t,
+            &it,
+            window,
+            k,
+        );
+        let lstm_pred = lstm.predict(
+            Sequence {
+                codes: val_codes.view(),
+                commands: validation.action.view(),
+            },
+            &iv,
+        );
+        tracing::debug!(
+            horizon = k,
+            seconds = lstm_started.elapsed().as_secs_f64(),
+            "lstm fitted"
+        );
         let b = predictor::baselines(&head_v, &iv, k, window, centre);
         let err = |p: &Array2<f32>| predictor::mean_error_cm(&p.view(), &b.truth.view());
         let paper = k == 3;
@@ -235,6 +281,7 @@ pub fn run(
             horizon_s: k as f64 / config.fps,
             samples: iv.len(),
             model_cm: err(&pred),
+            lstm_cm: err(&lstm_pred),
             predictor: if model.uses_mlp() {
                 "linear + mlp"
             } else {
@@ -336,8 +383,9 @@ pub fn run(
         reconstruction_mse: ReconstructionMse {
             train: train_mse,
             validation: val_mse,
-            mean_image_validation: mean_image_mse(train_src, val_src, size)?,
+            mean_image_validation: mean_image_mse(&mean, val_src, size)?,
         },
+        reconstruction: foreground.finish(),
         throughput: Throughput {
             train_samples_per_s: total_samples as f64 / total_s.max(1e-9),
             threads: config.threads,

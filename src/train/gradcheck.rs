@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::linear::Linear;
+use super::lstm::LstmNet;
 use super::model::{Autoencoder, KeypointConfig, LossWeighting, ModelConfig};
 use super::norm::BnLeaky;
 
@@ -356,4 +357,56 @@ fn paper_and_small_networks_have_the_peers_parameter_counts() {
     assert_eq!(paper.macs_per_sample(), 39_321_600 + 2 * 128 * 25);
     let mut small = Autoencoder::new(&ModelConfig::small(25), 0).expect("valid");
     assert_eq!(small.param_count(), 517_212);
+}
+
+#[test]
+fn lstm_backpropagation_through_time_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let (inputs, hidden, outputs, steps, batch) = (3, 4, 2, 5, 3);
+    let mut net = LstmNet::new(inputs, hidden, outputs, &mut rng);
+    let xs: Vec<Array2<f32>> = (0..steps)
+        .map(|_| random((inputs, batch), &mut rng))
+        .collect();
+    let r = random((outputs, batch), &mut rng);
+    let loss = |net: &LstmNet, xs: &[Array2<f32>]| dot(&net.forward(xs).0, &r);
+    let (_, tape) = net.forward(&xs);
+    let dxs = net.backward(&tape, r.view());
+    let eps = 1e-2;
+    // Each step's input, the first one through every later step's recurrence.
+    for t in [0, steps - 1] {
+        let dir = random((inputs, batch), &mut rng);
+        let shifted = |sign: f32| {
+            let mut xs = xs.clone();
+            xs[t] = &xs[t] + &(&dir * (sign * eps as f32));
+            loss(&net, &xs)
+        };
+        assert_close(
+            &format!("lstm dx[{t}]"),
+            dot(&dxs[t], &dir),
+            shifted(1.0),
+            shifted(-1.0),
+            eps,
+        );
+    }
+    // Every parameter tensor along a random direction.
+    let grads: Vec<Array2<f32>> = net.params_mut().iter().map(|p| p.grad.clone()).collect();
+    for (k, g) in grads.iter().enumerate() {
+        let dir = random(g.dim(), &mut rng);
+        let v0 = net.params_mut()[k].value.clone();
+        let mut at = |sign: f32| {
+            net.params_mut()[k].value = &v0 + &(&dir * (sign * eps as f32));
+            loss(&net, &xs)
+        };
+        let (lp, lm) = (at(1.0), at(-1.0));
+        net.params_mut()[k].value = v0;
+        assert_close(&format!("lstm parameter {k}"), dot(g, &dir), lp, lm, eps);
+    }
+    // The forget gate starts open.
+    assert!(
+        net.bias
+            .value
+            .slice(ndarray::s![hidden..2 * hidden, ..])
+            .iter()
+            .all(|&b| (b - 1.0).abs() < f32::EPSILON)
+    );
 }

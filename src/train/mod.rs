@@ -12,6 +12,8 @@
 //! | [`adam`] | the optimiser |
 //! | [`data`] | a split's frames and poses, and the scaled image source the fit loop draws from |
 //! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
+//! | [`lstm`] | the paper's predictor: an LSTM over codes and commands |
+//! | [`foreground`] | whether the reconstructions show the robot (error and IoU over the robot's pixels) |
 //! | [`fit`], [`checkpoint`] | the fit loop; weights and resumable checkpoints as safetensors |
 
 #![allow(
@@ -38,11 +40,13 @@ pub mod data;
 pub mod eval;
 pub mod experiment;
 pub mod fit;
+pub mod foreground;
 pub mod gemm;
 pub mod im2col;
 pub mod keypoints;
 pub mod linalg;
 pub mod linear;
+pub mod lstm;
 pub mod model;
 pub mod norm;
 pub mod param;

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::eval::{Dynamics, Neighbourhood, Probe};
 use super::fit::FitConfig;
+use super::foreground::ReconstructionQuality;
 use super::predictor::PredictorConfig;
 
 /// The paper's reported errors (Greer, CS 331B) at 3 frames ahead: LSTM, room centre, current position.
@@ -22,6 +23,9 @@ pub struct PredictionRow {
     pub horizon_s: f64,
     pub samples: usize,
     pub model_cm: f64,
+    /// The paper's predictor: an LSTM over the same window of codes and the gait commands (see
+    /// [`super::lstm`]).
+    pub lstm_cm: f64,
     pub room_centre_cm: f64,
     pub current_position_cm: f64,
     pub constant_velocity_cm: f64,
@@ -67,6 +71,8 @@ pub struct Report {
     pub dynamics: Dynamics,
     pub neighbourhood: Neighbourhood,
     pub reconstruction_mse: ReconstructionMse,
+    /// Whether the reconstructions show the robot (validation split).
+    pub reconstruction: ReconstructionQuality,
     pub throughput: Throughput,
     pub frames: SplitSizes,
     pub fit: FitConfig,
@@ -143,15 +149,27 @@ impl Report {
             "## Reconstruction\n\nEval-mode MSE: train {:.6}, validation {:.6} (mean training image: {:.6}).\n",
             r.train, r.validation, r.mean_image_validation
         );
+        let q = &self.reconstruction;
+        let _ = writeln!(
+            s,
+            "Over the robot's pixels (those where the input or the reconstruction differs from the empty arena by \
+             more than {} in some colour): MSE {:.5}, against {:.5} for the mean training image (ratio {:.3}); \
+             the robot as drawn overlaps the robot as seen with an IoU of {:.3}.\n",
+            q.threshold,
+            q.foreground_mse,
+            q.foreground_mse_mean_image,
+            q.foreground_mse / q.foreground_mse_mean_image,
+            q.robot_iou
+        );
         let _ = writeln!(
             s,
             "## Head position k frames ahead (validation, mean error in cm)\n"
         );
         let _ = writeln!(
             s,
-            "| k | seconds | samples | model (codes only) | room centre | current position | constant velocity | paper: model / centre / current |"
+            "| k | seconds | samples | model (codes only) | LSTM (codes + commands) | room centre | current position | constant velocity | paper: model / centre / current |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
         for p in &self.prediction {
             let paper = match (
                 p.paper_model_cm,
@@ -163,11 +181,12 @@ impl Report {
             };
             let _ = writeln!(
                 s,
-                "| {} | {:.2} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {paper} |",
+                "| {} | {:.2} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {paper} |",
                 p.horizon_frames,
                 p.horizon_s,
                 p.samples,
                 p.model_cm,
+                p.lstm_cm,
                 p.room_centre_cm,
                 p.current_position_cm,
                 p.constant_velocity_cm
