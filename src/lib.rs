@@ -17,11 +17,13 @@
 //! | [`convert`] | MCAP → dataset, check, merge | MCAP | Parquet / Arrow IPC + metadata |
 //! | [`dataset`] | dataset reader | Parquet / Arrow IPC shards | `RecordBatch`, ndarray batches |
 //! | [`train`] | autoencoder, predictor, report | dataset | weights, codes, report, plots |
+//! | [`scratch`] | temporary siblings of outputs | — | removes those of dead processes |
 
 pub mod convert;
 pub mod dataset;
 pub mod inspect;
 pub mod recording;
 pub mod schema;
+pub mod scratch;
 pub mod sim;
 pub mod train;

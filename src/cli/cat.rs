@@ -36,6 +36,7 @@ pub struct CatArgs {
 }
 
 pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    super::require_input(&args.path)?;
     if let (Some(s), Some(e)) = (args.start, args.end)
         && e < s
     {

@@ -19,6 +19,7 @@ pub struct CheckArgs {
 }
 
 pub fn run(args: CheckArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    super::require_input(&args.dataset)?;
     let report = check::check(&args.dataset)
         .with_context(|| format!("checking {}", args.dataset.display()))?;
     if args.json {

@@ -21,7 +21,7 @@ pub struct ConvertArgs {
     #[arg(long, value_enum, default_value = "lerobot")]
     pub profile: ProfileArg,
     /// Fraction of episodes that go to the validation split (by a hash of the episode uid).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::values::fraction)]
     pub validation_fraction: f64,
     /// Camera topic (RawImage or CompressedImage png/jpeg). Giving this or --pose-topic switches from our
     /// episode topics to a foreign log: then only the topics you name are used.
@@ -52,10 +52,10 @@ pub struct ConvertArgs {
     #[arg(long, conflicts_with_all = ["image_topic", "pose_topic"])]
     pub topics: Option<PathBuf>,
     /// Frames per second of the output grid. Default: the fps in our episode metadata, else 20.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::at_least_one_u32)]
     pub fps: Option<u32>,
     /// How old (in milliseconds) a pose may be at a frame and still be joined. Default: one frame period.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::non_negative_f64)]
     pub tolerance_ms: Option<f64>,
     /// Horizons in frames, comma separated: each adds a `target.head_position.h{k}` column (head x, y k frames
     /// ahead). Frames without such a future are not written (counted as `no_future`).
@@ -63,23 +63,23 @@ pub struct ConvertArgs {
     pub horizons: Vec<u32>,
     /// Cut each recording into episodes of this many seconds, dropping a gap of the largest horizon between
     /// consecutive episodes so that no target crosses into the next one.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::positive_f64)]
     pub episode_seconds: Option<f64>,
     /// Data files are closed before they pass this many megabytes (MiB).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = super::values::at_least_one_u64)]
     pub max_file_mb: u64,
     /// The task text written to meta/tasks.parquet.
     #[arg(long, default_value = config::DEFAULT_TASK)]
     pub task: String,
     /// zstd level of the Parquet pages (1 is pyarrow's default).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::values::zstd_level)]
     pub zstd_level: i32,
     /// Also compress the PNG bytes with zstd at this level. Default: store them as they are (PNG is compressed
     /// already; zstd over it costs most of the Parquet encode time and saves ≈ 27 % on the peer's scene).
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::zstd_level)]
     pub image_zstd_level: Option<i32>,
     /// Worker threads (input files are converted in parallel). Default: the number of CPUs.
-    #[arg(long, short = 'j')]
+    #[arg(long, short = 'j', value_parser = super::values::at_least_one)]
     pub jobs: Option<usize>,
 }
 
@@ -90,30 +90,14 @@ pub enum ProfileArg {
     Arrow,
 }
 
+/// The inputs: files as given, directories searched recursively for `*.mcap` files as `inspect` does.
 fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
     for p in inputs {
-        if p.is_dir() {
-            for entry in fs_err::read_dir(p)? {
-                let path = entry?.path();
-                if path.extension().is_some_and(|e| e == "mcap") {
-                    out.push(path);
-                }
-            }
-        } else if p.exists() {
-            out.push(p.clone());
-        } else {
-            return Err(usage(anyhow::anyhow!(
-                "input {} does not exist",
-                p.display()
-            )));
-        }
+        super::require_input(p)?;
     }
+    let mut out = super::inspect::mcap_files(inputs).map_err(usage)?;
     out.sort();
     out.dedup();
-    if out.is_empty() {
-        return Err(usage(anyhow::anyhow!("no MCAP files among the inputs")));
-    }
     Ok(out)
 }
 
@@ -215,9 +199,11 @@ pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if report.data_dropped() {
         for (path, d) in &report.damaged_inputs {
             tracing::warn!(
-                "{path}: damaged at byte offset {}: {}; converted up to the damage",
+                "{path}: damaged at byte offset {}: {}; read past it ({} damaged spans, {} messages lost)",
                 d.offset,
-                d.error
+                d.error,
+                d.spans.len(),
+                d.messages_dropped + d.messages_unaccounted
             );
         }
         if c.no_state > 0 {

@@ -27,6 +27,7 @@ pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         json,
         strict_order,
     } = args;
+    super::require_input(&path)?;
     let config = DoctorConfig { strict_order };
     let report =
         doctor_file(&path, &config).with_context(|| format!("cannot check {}", path.display()))?;

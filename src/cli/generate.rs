@@ -30,10 +30,10 @@ pub struct GenerateArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Episodes in the whole run (all shards together).
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::episodes)]
     pub episodes: Option<u64>,
     /// Camera frames per episode.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::frames_per_episode)]
     pub frames_per_episode: Option<u64>,
     /// The run seed (an unsigned integer); each episode's seed is derived from it and the episode index.
     #[arg(long)]
@@ -43,22 +43,22 @@ pub struct GenerateArgs {
     #[arg(long, value_enum)]
     pub image_encoding: Option<ImageEncodingArg>,
     /// Camera image width in pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::at_least_one_u32)]
     pub width: Option<u32>,
     /// Camera image height in pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::at_least_one_u32)]
     pub height: Option<u32>,
     /// Number of links of the snake.
     #[arg(long)]
     pub links: Option<u32>,
     /// Worker threads (the rayon pool). Defaults to the number of CPUs. Does not change the output.
-    #[arg(long, short)]
+    #[arg(long, short, value_parser = super::values::at_least_one)]
     pub jobs: Option<usize>,
     /// This machine's shard: generate only the episodes i with i % shard-count == shard-index.
     #[arg(long, default_value_t = 0, requires = "shard_count")]
     pub shard_index: u64,
     /// Number of shards the run is split into (one per machine or job).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::values::at_least_one_u64)]
     pub shard_count: u64,
     /// Print the resolved config as TOML to stdout and exit without generating.
     #[arg(long)]
@@ -152,7 +152,8 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         count: args.shard_count,
     };
     shard.validate().map_err(usage)?;
-    check_writable(&args.out).map_err(usage)?;
+    // A directory that cannot be written is a failure (exit 1) as in every verb, not a usage error.
+    check_writable(&args.out)?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from));
@@ -218,9 +219,9 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
 /// Creates the output directory and checks a file can be created in it, so that a bad `--out` is reported as
 /// such before any work.
 fn check_writable(dir: &Path) -> anyhow::Result<()> {
-    fs_err::create_dir_all(dir).context("cannot create the output directory")?;
+    fs_err::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let probe = dir.join(".snakefarm-write-test");
-    fs_err::write(&probe, b"").context("the output directory is not writable")?;
+    fs_err::write(&probe, b"").with_context(|| format!("cannot write {}", dir.display()))?;
     fs_err::remove_file(&probe)?;
     Ok(())
 }

@@ -23,6 +23,9 @@ pub struct InspectArgs {
 
 pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let InspectArgs { paths, json, scan } = args;
+    for p in &paths {
+        super::require_input(p)?;
+    }
     let files = mcap_files(&paths).map_err(super::usage)?;
     let config = InspectConfig { force_scan: scan };
     let bar = super::progress_bar(global, files.len() as u64, "files");
@@ -36,8 +39,30 @@ pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         (false, _) => render::inspect_set_text(&set),
     };
     print_stdout(&text).context("cannot write the report")?;
-    if set.failures.is_empty() {
+    // A file that is not MCAP at all (or is empty) fails here as in `doctor`; a damaged one is reported.
+    let not_mcap: Vec<_> = set
+        .files
+        .iter()
+        .filter(|r| {
+            r.file_size_bytes == 0
+                || r.damage.iter().any(|d| {
+                    use snakefarm::recording::reader::DamageKind as K;
+                    d.kind == K::BadStartMagic || (d.kind == K::Truncated && d.at.offset < 16)
+                })
+        })
+        .collect();
+    for r in &not_mcap {
+        let what = if r.file_size_bytes == 0 {
+            "the file is empty (0 bytes)"
+        } else {
+            "it does not start with the MCAP magic"
+        };
+        tracing::error!("{} is not an MCAP file: {what}", r.path.display());
+    }
+    if set.failures.is_empty() && not_mcap.is_empty() {
         Ok(Outcome::Ok)
+    } else if set.failures.is_empty() {
+        Ok(Outcome::Failure)
     } else {
         for f in &set.failures {
             tracing::error!("{}: {}", f.path.display(), f.error);
@@ -48,8 +73,8 @@ pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
 }
 
 /// The MCAP files named by `paths`: files as given, directories searched recursively for `*.mcap`, each
-/// directory's files sorted.
-fn mcap_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+/// directory's files sorted (`convert` finds its inputs the same way).
+pub(super) fn mcap_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     fn walk(dir: &std::path::Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
         let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
             .map(|e| e.map(|e| e.path()))
@@ -71,7 +96,10 @@ fn mcap_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
         } else if p.is_file() {
             files.push(p.clone());
         } else {
-            anyhow::bail!("{} is neither a file nor a directory", p.display());
+            anyhow::bail!(
+                "cannot read {}: neither a file nor a directory",
+                p.display()
+            );
         }
     }
     if files.is_empty() {

@@ -17,12 +17,13 @@ pub struct MergeArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Data files are closed before they pass this many megabytes (MiB). Default: the first input's cap.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::at_least_one_u64)]
     pub max_file_mb: Option<u64>,
 }
 
 pub fn run(args: MergeArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
     for p in &args.inputs {
+        super::require_input(p)?;
         if !p.is_dir() {
             return Err(usage(anyhow::anyhow!(
                 "{} is not a dataset directory",

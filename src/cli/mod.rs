@@ -1,5 +1,19 @@
 //! Command line: one file per verb, each with its clap `Args` and a `run` that turns them into a validated
 //! library config and calls the library. Only the binary sees this module.
+//!
+//! # Exit codes
+//!
+//! The same in every verb (`docs/exit-codes.md` holds this table too; `tests/it` checks it for every verb):
+//!
+//! | code | meaning | for example |
+//! |---|---|---|
+//! | 0 | done | |
+//! | 1 | failure: an input is not what the verb needs, or the work could not be done | a file that is not MCAP or is empty (`inspect`, `doctor`, `cat`, `recover`, one `convert` input), `doctor` found errors, `check` found a broken rule, a read-only or full `--out` |
+//! | 2 | usage: the command line is wrong | an unknown flag, a number out of its range, an input path that does not exist, an `--out` that may not be written into |
+//! | 3 | finished, but some data was dropped or skipped | a damaged input read past (`recover`, `convert`, `cat`), frames without a state in tolerance |
+//!
+//! Messages about files use one wording per failure: "cannot read PATH", "cannot write PATH", "cannot create
+//! PATH", "cannot rename PATH", each followed by its cause.
 
 // Each verb's `run` consumes its parsed arguments once; taking them by value is the natural signature.
 #![allow(clippy::needless_pass_by_value)]
@@ -19,6 +33,7 @@ mod progress;
 mod recover;
 mod run;
 mod train;
+mod values;
 
 pub use progress::progress_bar;
 
@@ -125,6 +140,18 @@ pub struct UsageError(pub anyhow::Error);
 /// Wraps an error as a usage error (exit code 2).
 pub fn usage(err: impl Into<anyhow::Error>) -> anyhow::Error {
     anyhow::Error::new(UsageError(err.into()))
+}
+
+/// An input path named on the command line must exist: a missing one is a usage error (exit 2) in every verb.
+pub(crate) fn require_input(path: &std::path::Path) -> anyhow::Result<()> {
+    match fs_err::metadata(path) {
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(usage(anyhow::anyhow!(
+            "cannot read {}: no such file or directory",
+            path.display()
+        ))),
+        Err(e) => Err(anyhow::Error::new(e)),
+    }
 }
 
 /// Runs the verb.

@@ -24,7 +24,7 @@ pub struct RecoverArgs {
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=19))]
     pub zstd_level: u32,
     /// Target uncompressed chunk size of the output, in bytes.
-    #[arg(long, default_value_t = 1024 * 1024)]
+    #[arg(long, default_value_t = 1024 * 1024, value_parser = super::values::at_least_one_u64)]
     pub chunk_size_bytes: u64,
     /// Replace the output file if it exists.
     #[arg(long)]
@@ -32,10 +32,17 @@ pub struct RecoverArgs {
 }
 
 pub fn run(args: RecoverArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
+    super::require_input(&args.input)?;
     if !args.input.is_file() {
         return Err(super::usage(anyhow::anyhow!(
-            "{} is not a file",
+            "cannot read {}: it is a directory, not a file",
             args.input.display()
+        )));
+    }
+    if args.output.is_dir() {
+        return Err(super::usage(anyhow::anyhow!(
+            "cannot write {}: it is a directory (name the recovered file)",
+            args.output.display()
         )));
     }
     if args.output.exists() {

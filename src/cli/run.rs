@@ -30,7 +30,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Worker threads for every stage. Defaults to the number of CPUs.
-    #[arg(long, short)]
+    #[arg(long, short, value_parser = super::values::at_least_one)]
     pub jobs: Option<usize>,
     /// The autoencoder's bottleneck (see `snakefarm train --help`): `keypoints` by default, whose code a
     /// linear probe reads the robot's pose from; `dense` is the paper's network as it was.

@@ -31,20 +31,20 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 10)]
     pub epochs: usize,
     /// Size of the code (the paper's N = 25).
-    #[arg(long, default_value_t = 25)]
+    #[arg(long, default_value_t = 25, value_parser = super::values::at_least_one)]
     pub latent: usize,
     /// Input side in pixels: 128 is the paper's network (7 layers), 64 the small one (6 layers, frames
     /// area-averaged 2×2).
     #[arg(long, default_value_t = 128, value_parser = clap::builder::PossibleValuesParser::new(["64", "128"]).map(|s| s.parse::<usize>().expect("invariant: listed values are numbers")))]
     pub image_size: usize,
     /// Worker threads (one rayon pool for decoding and training). The results do not depend on it.
-    #[arg(long, short = 'j', default_value_t = 2)]
+    #[arg(long, short = 'j', default_value_t = 2, value_parser = super::values::at_least_one)]
     pub jobs: usize,
     /// Frames per optimiser step.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = super::values::at_least_one)]
     pub batch_size: usize,
     /// Adam's learning rate.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = super::values::positive_f32)]
     pub lr: f32,
     /// Seeds the initial weights, the shuffles and the predictor.
     #[arg(long, default_value_t = 0)]
@@ -60,7 +60,7 @@ pub struct TrainArgs {
     /// The robot covers under 1 % of the frame: with plain MSE (0, the default) the reconstructions show mostly
     /// floor; 50 makes them show the snake, but in our 8-epoch runs it did not raise the linear probe or the
     /// predictor, so it is not the default.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
     /// the robot is into code values that vary linearly with its position. Off by default: the network is
@@ -83,15 +83,15 @@ pub struct TrainArgs {
     #[arg(long, value_delimiter = ',')]
     pub widths: Option<Vec<usize>>,
     /// Keypoints of the `keypoints` bottleneck (each gives 2 coordinates; keep 2·N ≤ --latent).
-    #[arg(long, default_value_t = KEYPOINTS)]
+    #[arg(long, default_value_t = KEYPOINTS, value_parser = super::values::at_least_one)]
     pub keypoints: usize,
     /// Standard deviation of the decoder's blobs for the `keypoints` bottleneck, in image units (the
     /// image spans −1 … 1, so 0.05 is 1.6 px at 64²).
-    #[arg(long, default_value_t = KEYPOINT_SIGMA)]
+    #[arg(long, default_value_t = KEYPOINT_SIGMA, value_parser = super::values::positive_f32)]
     pub keypoint_sigma: f32,
     /// Initial scale of the keypoint logits for the `keypoints` bottleneck (learned from there). 50 instead
     /// of 10 made the earlier whole-grid softmax worse (probe R² 0.86 against 0.97 on the quick preset).
-    #[arg(long, default_value_t = KEYPOINT_TEMPERATURE)]
+    #[arg(long, default_value_t = KEYPOINT_TEMPERATURE, value_parser = super::values::positive_f32)]
     pub keypoint_temperature: f32,
     /// Run each keypoint's softmax over the cells that see the robot only (whose receptive field holds a
     /// pixel that differs from the empty arena), not over the whole grid, where the floor keeps part of
@@ -100,7 +100,7 @@ pub struct TrainArgs {
     pub foreground_softmax: bool,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
-    #[arg(long, default_value_t = 8192)]
+    #[arg(long, default_value_t = 8192, value_parser = super::values::at_least_one)]
     pub shuffle_buffer: usize,
 }
 
@@ -132,6 +132,46 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
     }
 }
 
+/// Files `train` writes into `--out`: a directory holding one of them is an earlier run's (resumed or
+/// replaced); a non-empty one holding none is someone else's.
+const OUT_FILES: [&str; 4] = [
+    "checkpoint.safetensors",
+    "model.safetensors",
+    "report.json",
+    "codes.parquet",
+];
+
+/// `--out` must not be (or be inside, or hold) the dataset, nor an unrelated non-empty directory.
+fn check_out(out: &std::path::Path, dataset: &std::path::Path) -> anyhow::Result<()> {
+    let Ok(out_abs) = fs_err::canonicalize(out) else {
+        return Ok(()); // Does not exist yet: created by the run.
+    };
+    let dataset_abs = fs_err::canonicalize(dataset)?;
+    if out_abs.starts_with(&dataset_abs) || dataset_abs.starts_with(&out_abs) {
+        return Err(super::usage(anyhow::anyhow!(
+            "cannot write {}: it is the dataset {} or overlaps it; choose another --out",
+            out.display(),
+            dataset.display()
+        )));
+    }
+    if !out_abs.is_dir() {
+        return Err(super::usage(anyhow::anyhow!(
+            "cannot write {}: it is not a directory",
+            out.display()
+        )));
+    }
+    let mut entries = fs_err::read_dir(&out_abs)?.peekable();
+    let ours = OUT_FILES.iter().any(|f| out_abs.join(f).exists());
+    if entries.peek().is_some() && !ours {
+        return Err(super::usage(anyhow::anyhow!(
+            "cannot write {}: it is not empty and holds no earlier training run (none of {}); choose another --out",
+            out.display(),
+            OUT_FILES.join(", ")
+        )));
+    }
+    Ok(())
+}
+
 #[allow(
     clippy::needless_pass_by_value,
     reason = "every verb's run takes its Args by value"
@@ -140,6 +180,8 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     if args.jobs == 0 {
         return Err(super::usage(anyhow::anyhow!("--jobs must be at least 1")));
     }
+    super::require_input(&args.dataset)?;
+    check_out(&args.out, &args.dataset)?;
     let dataset = Dataset::open(&args.dataset)
         .with_context(|| format!("cannot open the dataset {}", args.dataset.display()))?;
     let config = TrainConfig {

@@ -193,10 +193,7 @@ pub fn read_chunks(
         let records = match chunk_records(body) {
             Ok(records) => records,
             Err(error) => {
-                return Ok(SourceEnd::Damaged {
-                    offset: span.offset,
-                    error,
-                });
+                return Ok(SourceEnd::damaged_at(span.offset, &error));
             }
         };
         drop(read_timer);
@@ -205,10 +202,10 @@ pub fn read_chunks(
         let mut rest = &records[..];
         while !rest.is_empty() {
             let Some((opcode, body, next)) = split_record(rest) else {
-                return Ok(SourceEnd::Damaged {
-                    offset: span.offset,
-                    error: mcap::McapError::UnexpectedEoc,
-                });
+                return Ok(SourceEnd::damaged_at(
+                    span.offset,
+                    &mcap::McapError::UnexpectedEoc,
+                ));
             };
             if let Some(end) = deliver(opcode, body, span.offset, on_record)? {
                 return Ok(end);

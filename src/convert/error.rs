@@ -12,13 +12,12 @@ pub enum ConvertError {
         source: std::io::Error,
     },
     #[error(
-        "{path} is not a readable MCAP file (damaged at or before byte offset {offset}, before any frame)"
+        "{path} is not a readable MCAP file: no frame could be read from it (damaged from byte offset {offset}: {detail})"
     )]
     Unreadable {
         path: PathBuf,
         offset: u64,
-        #[source]
-        source: mcap::McapError,
+        detail: String,
     },
     #[error("{path} has no {role} topic {wanted:?}; topics present: {present}")]
     MissingTopic {

@@ -414,19 +414,36 @@ impl<'a> RowReader<'a> {
         let path = self.path;
         let damage = match end {
             SourceEnd::Complete { .. } | SourceEnd::Stopped => None,
-            SourceEnd::Damaged { offset, error } => {
+            SourceEnd::Damaged { salvage } => {
+                let first = salvage.spans.first();
+                let damage = Damage {
+                    offset: first.map_or(0, |s| s.start),
+                    error: first.map_or_else(
+                        || {
+                            format!(
+                                "the statistics list {} messages more than the file holds",
+                                salvage.messages_unaccounted
+                            )
+                        },
+                        |s| s.detail.clone(),
+                    ),
+                    spans: salvage.spans,
+                    messages_dropped: salvage.messages_dropped,
+                    messages_unaccounted: salvage.messages_unaccounted,
+                };
+                tracing::warn!(
+                    path = %path.display(),
+                    offset = damage.offset,
+                    spans = damage.spans.len(),
+                    messages_dropped = damage.messages_dropped + damage.messages_unaccounted,
+                    "damaged input: read past the damage, {}", damage.error
+                );
                 if self.joiner.is_none() {
-                    return Err(ConvertError::Unreadable {
-                        path: path.to_owned(),
-                        offset,
-                        source: error,
-                    });
+                    // Nothing of it could be converted: reported and skipped, not the end of the run.
+                    self.flush(emit)?;
+                    return Ok(self.end(Some(damage)));
                 }
-                tracing::warn!(path = %path.display(), offset, %error, "damaged input: converted up to the damage");
-                Some(Damage {
-                    offset,
-                    error: error.to_string(),
-                })
+                Some(damage)
             }
         };
         // Channels may be announced late (after other topics' first messages): check once the file is read.

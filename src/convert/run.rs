@@ -41,16 +41,16 @@ impl ConvertReport {
     /// Whether input data was lost (damage, or frames without a state in tolerance): exit code 3.
     #[must_use]
     pub fn data_dropped(&self) -> bool {
-        !self.damaged_inputs.is_empty() || self.counts.no_state > 0
+        self.damaged_inputs
+            .iter()
+            .any(|(_, d)| d.dropped_anything())
+            || self.counts.no_state > 0
     }
 }
 
 /// A temporary sibling of `out`, renamed to `out` when the dataset is complete.
 pub(crate) fn temp_dir_for(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map_or_else(|| "dataset".into(), |n| n.to_string_lossy().into_owned());
-    out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
+    crate::scratch::sibling(out, "partial", "")
 }
 
 /// Runs a conversion. `on_rows` is called with the number of rows written as work progresses.
@@ -67,6 +67,7 @@ pub fn convert(
     let started = std::time::Instant::now();
     super::profile::begin();
     let tmp = temp_dir_for(&cfg.out);
+    crate::scratch::remove_dead(&cfg.out, "partial", "");
     if tmp.exists() {
         fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
@@ -79,7 +80,11 @@ pub fn convert(
     }
     fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
     super::profile::mark("temporary files removed");
-    fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    if let Err(e) = fs_err::rename(&tmp, &cfg.out) {
+        // Another conversion into the same --out finished first: this one's work goes.
+        let _ = fs_err::remove_dir_all(&tmp);
+        return Err(io_err(&cfg.out)(e));
+    }
     super::profile::mark("renamed");
     super::profile::report(started.elapsed().as_secs_f64());
     result.map(|mut r| {
@@ -165,6 +170,16 @@ fn convert_into(
         .collect();
     let with_rows: Vec<&FileOutput> = outputs.iter().filter(|o| o.layout.is_some()).collect();
     let Some(first) = with_rows.first() else {
+        if let Some((o, d)) = outputs
+            .iter()
+            .find_map(|o| o.damage.as_ref().map(|d| (o, d)))
+        {
+            return Err(ConvertError::Unreadable {
+                path: o.path.clone(),
+                offset: d.offset,
+                detail: d.error.clone(),
+            });
+        }
         return Err(ConvertError::Empty(total));
     };
     let layout = first.layout.clone().expect("invariant: filtered");

@@ -1,8 +1,14 @@
 //! Convert, stage 1: one MCAP file → its schemas, channels, metadata and messages in file order, streamed with
 //! the `mcap` crate's sans-io `LinearReader` (memory bounded by a few chunks). Given a rayon scope, chunks are
 //! decompressed (and CRC checked) on the pool a bounded number ahead of the records being handed on, still in
-//! file order. Damage ends the stream with the byte offset where it was noticed; everything before it has been
-//! delivered.
+//! file order.
+//!
+//! Damage (a record that does not parse, a chunk that does not decompress or fails its CRC, a record of an
+//! unknown opcode, fewer messages than the summary's statistics list) switches to the salvage path that
+//! `recover` reads by ([`crate::recording::salvage`]): the file is scanned again from the start, the records
+//! already handed on are skipped, and every record the salvage rules keep is handed on after them. The frames
+//! a conversion keeps are therefore exactly the messages `recover` keeps, and the damaged spans (byte ranges,
+//! messages lost) come back in [`SourceEnd::Damaged`].
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Read as _;
@@ -15,6 +21,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::error::{ConvertError, io_err};
 use super::profile::{Stage, Timer};
+use crate::recording::salvage::{DamagedSpan, SalvageEnd, Salvaged, salvage_records};
 
 /// One record the converter cares about.
 #[derive(Clone, Copy)]
@@ -57,15 +64,38 @@ pub enum SourceEnd {
     Complete { bytes: u64 },
     /// The consumer asked to stop.
     Stopped,
-    /// Damage (truncation, bad CRC, bad record) at or before `offset`; everything before was delivered.
-    Damaged { offset: u64, error: mcap::McapError },
+    /// The file is damaged: it was read past the damage by the salvage rules, every record they keep was
+    /// delivered, and `salvage` says what was lost where.
+    Damaged { salvage: SalvageEnd },
+}
+
+impl SourceEnd {
+    /// Damage at `offset` that was not read past (an indexed read of a time range: the caller then reads the
+    /// file from its start).
+    #[must_use]
+    pub fn damaged_at(offset: u64, error: &McapError) -> Self {
+        SourceEnd::Damaged {
+            salvage: SalvageEnd {
+                spans: vec![DamagedSpan {
+                    start: offset,
+                    end: offset,
+                    kind: crate::recording::reader::DamageKind::BadRecord,
+                    detail: error.to_string(),
+                    messages_dropped: 0,
+                    messages_kept: 0,
+                }],
+                ..SalvageEnd::default()
+            },
+        }
+    }
 }
 
 /// Chunks decompressed ahead of the records being handed on, per thread of the pool.
 const CHUNKS_AHEAD_PER_THREAD: usize = 2;
 
 /// The largest uncompressed chunk accepted (a corrupt header must not make us allocate more).
-const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 1 << 30;
+const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 =
+    crate::recording::reader::scan::MAX_CHUNK_UNCOMPRESSED_BYTES;
 
 /// A chunk's records field, uncompressed and CRC checked.
 pub(crate) type ChunkRecords = Result<Vec<u8>, McapError>;
@@ -85,55 +115,123 @@ enum Pending {
     },
 }
 
-/// Streams the records of `path` into `on_record` until the data end record, EOF or damage.
+/// Streams the records of `path` into `on_record` until the data end record, EOF or the consumer's stop.
 /// Errors of `on_record` stop the stream and are returned as they are.
 ///
 /// With `pool` (a scope of the rayon pool; the caller must not be one of its threads, and the pool needs a
 /// thread free of blocking waits), chunks are decompressed on the pool ahead of the records handed on;
 /// without, inline. The records and the damage reported are the same either way.
 ///
-/// Damage met by the reader itself (a file cut off in a chunk) is read again inline from the start, the records
-/// handed on already skipped: the inline reader hands on the records of a chunk up to the cut.
+/// Damage switches to the salvage path (see the module docs): the records handed on already are skipped
+/// there, so the consumer sees each trusted record once, in file order.
 pub fn read_mcap(
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
     mut on_record: impl FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<SourceEnd, ConvertError> {
+    let statistics_messages = crate::recording::reader::McapFile::open(path)
+        .ok()
+        .and_then(|mut f| f.read_summary().ok())
+        .and_then(|s| s.summary)
+        .and_then(|s| s.stats.map(|st| st.message_count));
     let mut delivered = 0u64;
-    if pool.is_some() {
-        let mut counting = |r: SourceRecord<'_>| {
-            delivered += 1;
-            on_record(r)
-        };
-        if let Some(end) = read_linear(path, pool, &mut counting)? {
-            return Ok(end);
-        }
-    }
-    let mut skip = delivered;
-    let mut skipping = |r: SourceRecord<'_>| {
-        if skip > 0 {
-            skip -= 1;
-            return Ok(Flow::Continue);
+    let mut messages = 0u64;
+    let mut counting = |r: SourceRecord<'_>| {
+        delivered += 1;
+        if matches!(r, SourceRecord::Message { .. }) {
+            messages += 1;
         }
         on_record(r)
     };
-    Ok(read_linear(path, None, &mut skipping)?
-        .expect("invariant: the inline reader reports its own damage"))
+    let fast = read_linear(path, pool, &mut counting)?;
+    match fast {
+        Some(SourceEnd::Complete { .. }) if statistics_messages.is_some_and(|n| n > messages) => {}
+        Some(end) => return Ok(end),
+        None => {}
+    }
+    salvage(path, delivered, &mut on_record)
 }
 
-/// [`read_mcap`]; `None` when, with `pool`, the reader met damage (everything before it handed on).
+/// The salvage path: `path` scanned from the start by the salvage rules, the first `skip` schema, channel,
+/// metadata and message records (handed on by the fast path already) skipped.
+fn salvage(
+    path: &Path,
+    mut skip: u64,
+    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
+) -> Result<SourceEnd, ConvertError> {
+    let _timer = Timer::start(Stage::Read);
+    let mut failed: Option<ConvertError> = None;
+    let mut stopped = false;
+    let mut hand_on = |record: &Record<'_>| -> bool {
+        match deliver_record(record, on_record) {
+            Ok(Flow::Continue) => true,
+            Ok(Flow::Stop) => {
+                stopped = true;
+                false
+            }
+            Err(e) => {
+                failed = Some(e);
+                false
+            }
+        }
+    };
+    let end = salvage_records(path, |salvaged| match salvaged {
+        Salvaged::Seed(record) => hand_on(record),
+        Salvaged::File { record, kept } => {
+            if !matches!(
+                record,
+                Record::Schema { .. }
+                    | Record::Channel(_)
+                    | Record::Metadata(_)
+                    | Record::Message { .. }
+            ) {
+                return true;
+            }
+            if skip > 0 {
+                skip -= 1;
+                return true;
+            }
+            !kept || hand_on(record)
+        }
+    })
+    .map_err(|e| match e {
+        crate::recording::reader::ReadError::Io { path, source } => {
+            ConvertError::Io { path, source }
+        }
+        other => ConvertError::Io {
+            path: path.to_owned(),
+            source: std::io::Error::other(other),
+        },
+    })?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    if stopped {
+        return Ok(SourceEnd::Stopped);
+    }
+    if end.spans.is_empty() && end.messages_unaccounted == 0 && end.messages_dropped == 0 {
+        // A record of a private opcode (not a damaged chunk): nothing was wrong.
+        return Ok(SourceEnd::Complete {
+            bytes: fs_err::metadata(path).map_err(io_err(path))?.len(),
+        });
+    }
+    Ok(SourceEnd::Damaged { salvage: end })
+}
+
+/// The fast path of [`read_mcap`]; `None` when it met damage (everything before it handed on).
 fn read_linear(
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
     on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
 ) -> Result<Option<SourceEnd>, ConvertError> {
-    let mut file = std::io::BufReader::with_capacity(
-        256 * 1024,
-        fs_err::File::open(path).map_err(io_err(path))?,
-    );
+    let file = fs_err::File::open(path).map_err(io_err(path))?;
+    let file_len = file.metadata().map_err(io_err(path))?.len();
+    let mut file = std::io::BufReader::with_capacity(256 * 1024, file);
+    // No record is longer than the file: a damaged length must not make the reader allocate more.
     let options = LinearReaderOptions::default()
         .with_validate_chunk_crcs(true)
-        .with_emit_chunks(pool.is_some());
+        .with_emit_chunks(true)
+        .with_record_length_limit(usize::try_from(file_len.max(1)).unwrap_or(usize::MAX));
     let mut reader = LinearReader::new_with_options(options);
     let ahead = pool.map_or(0, |_| {
         CHUNKS_AHEAD_PER_THREAD * rayon::current_num_threads().max(1)
@@ -145,17 +243,9 @@ fn read_linear(
         let Some(event) = reader.next_event() else {
             break;
         };
-        let event = match event {
-            Ok(event) => event,
-            Err(error) => {
-                drop(read_timer);
-                let earlier = drain(&mut queue, 0, on_record)?;
-                return Ok(match (earlier, pool) {
-                    (Some(end), _) => Some(end),
-                    (None, Some(_)) => None,
-                    (None, None) => Some(SourceEnd::Damaged { offset, error }),
-                });
-            }
+        let Ok(event) = event else {
+            drop(read_timer);
+            return drain(&mut queue, 0, on_record).map(|end| end.filter(is_stopped));
         };
         match event {
             LinearReadEvent::ReadRequest(need) => {
@@ -173,10 +263,15 @@ fn read_linear(
             LinearReadEvent::Record { opcode, data } => {
                 if opcode == op::DATA_END {
                     drop(read_timer);
-                    return Ok(Some(
-                        drain(&mut queue, 0, on_record)?
-                            .unwrap_or(SourceEnd::Complete { bytes: offset }),
-                    ));
+                    return Ok(match drain(&mut queue, 0, on_record)? {
+                        Some(end) => Some(end).filter(is_stopped),
+                        None => Some(SourceEnd::Complete { bytes: offset }),
+                    });
+                }
+                if !is_known_opcode(opcode) {
+                    // A private record, or a chunk whose opcode byte is damaged: the salvage rules tell.
+                    drop(read_timer);
+                    return drain(&mut queue, 0, on_record).map(|end| end.filter(is_stopped));
                 }
                 if opcode == op::CHUNK {
                     let (tx, rx) = mpsc::sync_channel(1);
@@ -198,7 +293,7 @@ fn read_linear(
                 } else if queue.is_empty() {
                     drop(read_timer);
                     if let Some(end) = deliver(opcode, data, offset, on_record)? {
-                        return Ok(Some(end));
+                        return Ok(Some(end).filter(is_stopped));
                     }
                 } else {
                     drop(read_timer);
@@ -209,15 +304,27 @@ fn read_linear(
                     });
                 }
                 if let Some(end) = drain(&mut queue, ahead, on_record)? {
-                    return Ok(Some(end));
+                    return Ok(Some(end).filter(is_stopped));
                 }
             }
         }
     }
     // The reader ends without a data end record only on a clean EOF where none was required.
-    Ok(Some(
-        drain(&mut queue, 0, on_record)?.unwrap_or(SourceEnd::Complete { bytes: offset }),
-    ))
+    Ok(match drain(&mut queue, 0, on_record)? {
+        Some(end) => Some(end).filter(is_stopped),
+        None => Some(SourceEnd::Complete { bytes: offset }),
+    })
+}
+
+/// Whether the fast path ended because the consumer stopped (kept), not because of damage (then the salvage
+/// path takes over).
+fn is_stopped(end: &SourceEnd) -> bool {
+    matches!(end, SourceEnd::Stopped)
+}
+
+/// An opcode of the MCAP specification (a record of any other is private to its writer, or damage).
+fn is_known_opcode(opcode: u8) -> bool {
+    matches!(opcode, op::HEADER..=op::DATA_END)
 }
 
 /// Hands on what waits until at most `keep` entries are left; `Some` when damage ended the stream.
@@ -243,15 +350,23 @@ fn drain(
                     .expect("invariant: the decompression task sends its result");
                 let records = match records {
                     Ok(records) => records,
-                    Err(error) => return Ok(Some(SourceEnd::Damaged { offset, error })),
+                    Err(error) => return Ok(Some(SourceEnd::damaged_at(offset, &error))),
                 };
+                // Nothing of a chunk is handed on unless all of its records fit it (the salvage path drops
+                // such a chunk whole).
+                if !records_fit(&records) {
+                    return Ok(Some(SourceEnd::damaged_at(
+                        offset,
+                        &McapError::UnexpectedEoc,
+                    )));
+                }
                 let mut rest = &records[..];
                 while !rest.is_empty() {
                     let Some((opcode, body, next)) = split_record(rest) else {
-                        return Ok(Some(SourceEnd::Damaged {
+                        return Ok(Some(SourceEnd::damaged_at(
                             offset,
-                            error: McapError::UnexpectedEoc,
-                        }));
+                            &McapError::UnexpectedEoc,
+                        )));
                     };
                     if let Some(end) = deliver(opcode, body, offset, on_record)? {
                         return Ok(Some(end));
@@ -262,6 +377,17 @@ fn drain(
         }
     }
     Ok(None)
+}
+
+/// Whether `records` is a run of whole records.
+fn records_fit(mut records: &[u8]) -> bool {
+    while !records.is_empty() {
+        match split_record(records) {
+            Some((_, _, next)) => records = next,
+            None => return false,
+        }
+    }
+    true
 }
 
 /// The first record of `bytes` (opcode, body) and what follows it; `None` when it does not fit.
@@ -282,9 +408,18 @@ pub(crate) fn deliver(
 ) -> Result<Option<SourceEnd>, ConvertError> {
     let record = match crate::recording::parse_record(opcode, body) {
         Ok(record) => record,
-        Err(error) => return Ok(Some(SourceEnd::Damaged { offset, error })),
+        Err(error) => return Ok(Some(SourceEnd::damaged_at(offset, &error))),
     };
-    let flow = match &record {
+    let flow = deliver_record(&record, on_record)?;
+    Ok((flow == Flow::Stop).then_some(SourceEnd::Stopped))
+}
+
+/// Hands on one parsed record (those the converter cares about).
+fn deliver_record(
+    record: &Record<'_>,
+    on_record: &mut dyn FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
+) -> Result<Flow, ConvertError> {
+    Ok(match record {
         Record::Schema { header, data } => on_record(SourceRecord::Schema {
             id: header.id,
             name: &header.name,
@@ -307,8 +442,7 @@ pub(crate) fn deliver(
             data,
         })?,
         _ => Flow::Continue,
-    };
-    Ok((flow == Flow::Stop).then_some(SourceEnd::Stopped))
+    })
 }
 
 /// A chunk record's body → its records field, decompressed and CRC checked. zstd and uncompressed chunks are
@@ -323,6 +457,14 @@ pub(crate) fn chunk_records(body: &[u8]) -> ChunkRecords {
             let declared = header.uncompressed_size;
             if declared > MAX_CHUNK_UNCOMPRESSED_BYTES {
                 return Err(McapError::ChunkTooLarge(declared));
+            }
+            // A frame that says how big it is must agree with the header before anything is allocated.
+            if let Ok(Some(frame)) = zstd::zstd_safe::get_frame_content_size(&data)
+                && frame != declared
+            {
+                return Err(McapError::DecompressionError(format!(
+                    "zstd frame holds {frame} bytes, the chunk header says {declared}"
+                )));
             }
             let mut buf =
                 Vec::with_capacity(usize::try_from(declared).expect("invariant: at most 1 GiB"));
@@ -360,7 +502,10 @@ fn expanded_records(body: &[u8]) -> ChunkRecords {
             .with_skip_start_magic(true)
             .with_skip_end_magic(true)
             .with_emit_chunks(false)
-            .with_validate_chunk_crcs(true),
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(
+                usize::try_from(MAX_CHUNK_UNCOMPRESSED_BYTES).unwrap_or(usize::MAX),
+            ),
     );
     let mut rest = &bytes[..];
     let mut records = Vec::new();

@@ -48,11 +48,35 @@ pub struct EpisodePart {
     pub stats: FeatureStats,
 }
 
-/// Damage found in an input file.
+/// Damage found in an input file (read past by the salvage rules `recover` uses).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Damage {
+    /// Where the first damaged span starts.
     pub offset: u64,
+    /// The first damage, in the reader's words.
     pub error: String,
+    /// Every damaged byte range and what it cost.
+    #[serde(default)]
+    pub spans: Vec<crate::recording::salvage::DamagedSpan>,
+    /// Messages lost (in the spans, or without a channel), of every topic.
+    #[serde(default)]
+    pub messages_dropped: u64,
+    /// Messages the input's statistics list beyond those read and those known to be lost.
+    #[serde(default)]
+    pub messages_unaccounted: u64,
+}
+
+impl Damage {
+    /// Whether data was lost (not only an integrity check that failed, everything kept).
+    #[must_use]
+    pub fn dropped_anything(&self) -> bool {
+        self.messages_dropped > 0
+            || self.messages_unaccounted > 0
+            || self
+                .spans
+                .iter()
+                .any(crate::recording::salvage::DamagedSpan::dropped_anything)
+    }
 }
 
 /// What one input file became.

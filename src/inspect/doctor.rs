@@ -675,14 +675,39 @@ impl Doctor {
     }
 
     fn check_summary_repeats(&mut self) {
+        // The spec asks a schema to be in the data section before any channel that uses it, and a channel
+        // before any message on it; one that nothing in the data section uses may be in the summary only
+        // (rosbag2 lists every type it knows). Absent and used is an error, absent and unused a warning,
+        // present but different an error.
         let mut problems = Vec::new();
+        let mut summary_only = Vec::new();
         for (id, (name, encoding, data)) in &self.summary_schemas {
             match self.census.schemas.get(id) {
                 Some(s) if s.name == *name && s.encoding == *encoding && s.data == *data => {}
-                _ => problems.push((
+                Some(_) => problems.push((
                     Check::SchemaIds,
                     format!("schema {id} of the summary differs from the data section's"),
                 )),
+                None => {
+                    let users: Vec<u16> = self
+                        .census
+                        .channels
+                        .iter()
+                        .filter(|(_, c)| c.schema_id == *id)
+                        .map(|(cid, _)| *cid)
+                        .collect();
+                    if users.is_empty() {
+                        summary_only.push((
+                            Check::SchemaIds,
+                            format!("schema {id} ({name:?}) is in the summary only: no channel of the data section uses it, which the spec allows"),
+                        ));
+                    } else {
+                        problems.push((
+                            Check::SchemaIds,
+                            format!("schema {id} ({name:?}) of the summary is absent from the data section, where channels {users:?} use it"),
+                        ));
+                    }
+                }
             }
         }
         for (id, c) in &self.summary_channels {
@@ -692,15 +717,28 @@ impl Doctor {
                         && s.schema_id == c.schema_id
                         && s.message_encoding == c.message_encoding
                         && s.metadata == c.metadata => {}
-                _ => problems.push((
+                Some(_) => problems.push((
                     Check::ChannelIds,
                     format!("channel {id} of the summary differs from the data section's"),
+                )),
+                None if self.census.per_channel.get(id).is_none_or(|n| n.message_count == 0) => {
+                    summary_only.push((
+                        Check::ChannelIds,
+                        format!("channel {id} ({:?}) is in the summary only: no message of the data section is on it, which the spec allows", c.topic),
+                    ));
+                }
+                None => problems.push((
+                    Check::ChannelIds,
+                    format!("channel {id} ({:?}) of the summary is absent from the data section, which has messages on it", c.topic),
                 )),
             }
         }
         let at = self.summary_start.map(Location::file);
         for (check, m) in problems {
             self.error(check, at, m);
+        }
+        for (check, m) in summary_only {
+            self.warn(check, at, m);
         }
     }
 }

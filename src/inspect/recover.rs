@@ -13,6 +13,7 @@ use crate::recording::reader::{
     ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
 };
 use crate::recording::rewriter::{RewriteOptions, Rewriter};
+use crate::recording::salvage::{ChunkTrust, DamagedSpan, Ledger, Verdict};
 use crate::schema::topics::RECOVER_METADATA_NAME;
 
 use super::InspectError;
@@ -57,6 +58,9 @@ pub struct Dropped {
     pub records: u64,
     /// Bytes that were skipped while looking for the next valid record.
     pub bytes_skipped: u64,
+    /// Messages the input's statistics list beyond those kept and those known to be lost (a chunk that was
+    /// read past without any trace of its messages).
+    pub messages_unaccounted: u64,
     /// The file was cut off: whatever followed the cut is unknown.
     pub truncated: bool,
 }
@@ -82,6 +86,9 @@ pub struct RecoverReport {
     pub input_statistics_messages: Option<u64>,
     /// Damage met in the input, in file order.
     pub damage: Vec<Damage>,
+    /// The damaged byte ranges of the input and what each cost (the salvage rules' account, shared with
+    /// `convert`).
+    pub damaged_spans: Vec<DamagedSpan>,
     /// What reading the output back found (equal to `kept`, or recover fails).
     pub verified: RecordCounts,
 }
@@ -123,18 +130,23 @@ fn recover_with(
         .map_err(write_err)?;
         let mut salvage = Salvage {
             writer,
+            ledger: Ledger::new(input.len()),
             report_counts: RecordCounts::default(),
             from_truncated: 0,
             dropped: Dropped::default(),
             damage: Vec::new(),
-            pending_dropped_chunk: None,
             error: None,
         };
         if let Some(summary) = &summary {
             salvage.seed(summary);
         }
         input.scan(ScanOptions::SALVAGE, &mut salvage)?;
-        salvage.flush_dropped_chunk();
+        salvage.ledger.finish();
+        let statistics_messages = summary
+            .as_ref()
+            .and_then(|s| s.stats.as_ref())
+            .map(|s| s.message_count);
+        salvage.settle_dropped(statistics_messages);
         if let Some(source) = salvage.error.take() {
             return Err(write_err(source));
         }
@@ -166,20 +178,21 @@ fn recover_with(
             kept: salvage.report_counts,
             messages_from_truncated_chunks: salvage.from_truncated,
             dropped: salvage.dropped,
-            input_statistics_messages: summary
-                .as_ref()
-                .and_then(|s| s.stats.as_ref())
-                .map(|s| s.message_count),
+            input_statistics_messages: statistics_messages,
             damage: salvage.damage,
+            damaged_spans: salvage.ledger.spans,
             verified,
         })
     })();
     match result {
         Ok(report) => {
-            fs_err::rename(&tmp, &config.output).map_err(|source| InspectError::Write {
-                path: config.output.clone(),
-                source: source.into(),
-            })?;
+            if let Err(source) = fs_err::rename(&tmp, &config.output) {
+                let _ = fs_err::remove_file(&tmp);
+                return Err(InspectError::Write {
+                    path: config.output.clone(),
+                    source: source.into(),
+                });
+            }
             Ok(report)
         }
         Err(e) => {
@@ -189,22 +202,21 @@ fn recover_with(
     }
 }
 
-/// The temporary file next to `output` that becomes `output` once verified.
+/// The temporary file next to `output` that becomes `output` once verified (those of dead runs are removed
+/// first).
 fn temp_path(output: &Path) -> PathBuf {
-    let name = output
-        .file_name()
-        .map_or_else(|| "out.mcap".into(), |n| n.to_string_lossy().into_owned());
-    output.with_file_name(format!(".{name}.recover-{}.tmp", std::process::id()))
+    crate::scratch::remove_dead(output, "recover", ".tmp");
+    crate::scratch::sibling(output, "recover", ".tmp")
 }
 
 struct Salvage<W: std::io::Write + std::io::Seek> {
     writer: Rewriter<W>,
+    /// What is kept and what is lost (the rules `convert` reads damaged files by, too).
+    ledger: Ledger,
     report_counts: RecordCounts,
     from_truncated: u64,
     dropped: Dropped,
     damage: Vec<Damage>,
-    /// A damaged chunk: messages read from it, and entries of the message indexes after it so far.
-    pending_dropped_chunk: Option<(u64, u64)>,
     error: Option<std::io::Error>,
 }
 
@@ -238,28 +250,29 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
 
     /// Keeps the first schema with each id (id 0 is invalid).
     fn add_schema(&mut self, header: &SchemaHeader, data: &[u8]) {
-        if self.writer.has_schema(header.id) {
-            return;
+        if self.ledger.schema(header.id) == Verdict::New {
+            self.writer.declare_schema(header, data);
+            self.report_counts.schemas += 1;
         }
-        if header.id == 0 {
-            self.dropped.schemas += 1;
-            return;
-        }
-        self.writer.declare_schema(header, data);
-        self.report_counts.schemas += 1;
     }
 
     /// Keeps the first channel with each id, when its schema is known (or 0).
     fn add_channel(&mut self, c: &mcap::records::Channel) {
-        if self.writer.channel(c.id).is_some() {
-            return;
+        if self.ledger.channel(c.id, c.schema_id) == Verdict::New {
+            self.writer.declare_channel(c);
+            self.report_counts.channels += 1;
         }
-        if c.schema_id != 0 && !self.writer.has_schema(c.schema_id) {
-            self.dropped.channels += 1;
-            return;
-        }
-        self.writer.declare_channel(c);
-        self.report_counts.channels += 1;
+    }
+
+    /// The ledger's account of what was lost, in the report's terms.
+    fn settle_dropped(&mut self, statistics_messages: Option<u64>) {
+        let l = &self.ledger;
+        self.dropped.chunks = l.chunks_dropped;
+        self.dropped.messages_unaccounted = l.unaccounted(statistics_messages);
+        self.dropped.messages = l.messages_dropped() + self.dropped.messages_unaccounted;
+        self.dropped.messages_without_channel = l.messages_without_channel;
+        self.dropped.schemas = l.schemas_dropped;
+        self.dropped.channels = l.channels_dropped;
     }
 
     fn keep(&mut self, record: &Record<'_>) -> bool {
@@ -276,9 +289,7 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
                 Ok(())
             }
             Record::Message { header, data } => {
-                if self.writer.channel(header.channel_id).is_none() {
-                    self.dropped.messages += 1;
-                    self.dropped.messages_without_channel += 1;
+                if self.ledger.message(header.channel_id) != Verdict::New {
                     return false;
                 }
                 self.report_counts.messages += 1;
@@ -365,7 +376,11 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
             match &item.record {
                 Record::Schema { header, data } => self.add_schema(header, data),
                 Record::Channel(c) => self.add_channel(c),
-                Record::Message { .. } => self.report_counts.messages += 1,
+                Record::Message { header, .. } => {
+                    let verdict = self.ledger.message(header.channel_id);
+                    debug_assert_eq!(verdict, Verdict::New, "invariant: copyable");
+                    self.report_counts.messages += 1;
+                }
                 _ => {}
             }
         }
@@ -373,24 +388,13 @@ impl<W: std::io::Write + std::io::Seek> Salvage<W> {
             self.error = Some(e);
         }
     }
-
-    fn flush_dropped_chunk(&mut self) {
-        if let Some((read, indexed)) = self.pending_dropped_chunk.take() {
-            self.dropped.messages += read.max(indexed);
-        }
-    }
 }
 
 impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
-    fn record(&mut self, _offset: u64, _len: u64, record: &Record<'_>) {
-        if let Record::MessageIndex(index) = record {
-            if let Some((_, indexed)) = self.pending_dropped_chunk.as_mut() {
-                *indexed += index.records.len() as u64;
-            }
-            return;
+    fn record(&mut self, offset: u64, len: u64, record: &Record<'_>) {
+        if self.ledger.record(offset, len, record) {
+            self.keep(record);
         }
-        self.flush_dropped_chunk();
-        self.keep(record);
     }
 
     fn chunk_record(
@@ -404,7 +408,8 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
             && self.error.is_none()
             && self.copyable(info.header.as_ref(), items)
         {
-            self.flush_dropped_chunk();
+            let trust = self.ledger.chunk(info, items, status);
+            debug_assert_eq!(trust, ChunkTrust::Keep, "invariant: the status is Ok");
             let header = info
                 .header
                 .as_ref()
@@ -415,34 +420,28 @@ impl<W: std::io::Write + std::io::Seek> ScanVisitor for Salvage<W> {
         self.chunk(info, items, status);
     }
 
-    fn chunk(&mut self, _info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
-        self.flush_dropped_chunk();
-        match status {
-            ChunkStatus::Ok | ChunkStatus::Truncated(_) => {
-                let truncated = matches!(status, ChunkStatus::Truncated(_));
-                for item in items {
-                    if self.keep(&item.record) && truncated {
-                        self.from_truncated += 1;
-                    }
-                }
-                if let ChunkStatus::Truncated(d) = status {
-                    self.dropped.truncated = true;
-                    self.damage.push(d.clone());
+    fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
+        let trust = self.ledger.chunk(info, items, status);
+        if trust != ChunkTrust::Drop {
+            let truncated = matches!(status, ChunkStatus::Truncated(_));
+            for item in items {
+                if self.keep(&item.record) && truncated {
+                    self.from_truncated += 1;
                 }
             }
-            ChunkStatus::Bad(d) => {
-                self.dropped.chunks += 1;
-                let read = items
-                    .iter()
-                    .filter(|i| matches!(i.record, Record::Message { .. }))
-                    .count() as u64;
-                self.pending_dropped_chunk = Some((read, 0));
+        }
+        match status {
+            ChunkStatus::Ok => {}
+            ChunkStatus::Truncated(d) => {
+                self.dropped.truncated = true;
                 self.damage.push(d.clone());
             }
+            ChunkStatus::Bad(d) => self.damage.push(d.clone()),
         }
     }
     fn damage(&mut self, damage: &Damage) {
         use crate::recording::reader::DamageKind as K;
+        self.ledger.damage(damage);
         self.dropped.bytes_skipped += damage.skipped_bytes;
         match damage.kind {
             K::Truncated | K::RecordPastEnd => self.dropped.truncated = true,

@@ -197,14 +197,22 @@ pub fn recover_text(r: &RecoverReport) -> String {
         k.metadata,
         r.config.output.display()
     );
+    for span in &r.damaged_spans {
+        let _ = writeln!(
+            s,
+            "damaged bytes {}..{} ({:?}): {} messages dropped, {} kept",
+            span.start, span.end, span.kind, span.messages_dropped, span.messages_kept
+        );
+    }
     let d = &r.dropped;
     if d.any() {
         let _ = writeln!(
             s,
-            "dropped: {} chunks, {} messages ({} without channel), {} schemas, {} channels, {} records, {} bytes skipped{}",
+            "dropped: {} chunks, {} messages ({} without channel, {} listed by the statistics but never seen), {} schemas, {} channels, {} records, {} bytes skipped{}",
             d.chunks,
             d.messages,
             d.messages_without_channel,
+            d.messages_unaccounted,
             d.schemas,
             d.channels,
             d.records,

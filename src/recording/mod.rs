@@ -3,6 +3,7 @@
 
 pub mod reader;
 pub mod rewriter;
+pub mod salvage;
 pub mod writer;
 
 /// `mcap::parse_record` for bytes from anywhere: mcap 0.26 slices an Attachment body without checking that its

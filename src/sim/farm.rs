@@ -26,6 +26,12 @@ use crate::sim::error::SimError;
 pub const MANIFEST_FILE: &str = "manifest.json";
 /// Suffix of files being written; they get their final name only when complete.
 const PARTIAL_SUFFIX: &str = ".partial";
+
+/// The most episodes one run may have (a million 30-second episodes is 8,000 hours; the run's index list is
+/// allocated up front).
+pub const MAX_EPISODES: u64 = 1_000_000;
+/// The most frames one episode may have (14 hours at 20 fps).
+pub const MAX_FRAMES_PER_EPISODE: u64 = 1_000_000;
 /// Frames between progress reports (and checks of the cancel flag).
 const PROGRESS_EVERY: u64 = 50;
 
@@ -78,14 +84,20 @@ impl GenerateConfig {
         }
     }
 
-    /// Every problem with the config at once.
+    /// Every problem with the config at once (checked before anything is allocated or written).
     pub fn validate(&self) -> Result<(), FarmError> {
         let mut problems = Vec::new();
-        if self.episodes == 0 {
-            problems.push("episodes: must be at least 1".to_owned());
+        if !(1..=MAX_EPISODES).contains(&self.episodes) {
+            problems.push(format!(
+                "episodes: must be in 1..={MAX_EPISODES}, got {}",
+                self.episodes
+            ));
         }
-        if self.frames_per_episode == 0 {
-            problems.push("frames_per_episode: must be at least 1".to_owned());
+        if !(1..=MAX_FRAMES_PER_EPISODE).contains(&self.frames_per_episode) {
+            problems.push(format!(
+                "frames_per_episode: must be in 1..={MAX_FRAMES_PER_EPISODE}, got {}",
+                self.frames_per_episode
+            ));
         }
         if !(1..=19).contains(&self.mcap.zstd_level) {
             problems.push(format!(
@@ -340,6 +352,17 @@ pub fn generate(
     })
 }
 
+/// Whether `name` is a partial file `generate` itself writes (the manifest or an episode, before its rename).
+fn is_own_partial(name: &str) -> bool {
+    name.strip_suffix(PARTIAL_SUFFIX).is_some_and(|stem| {
+        stem == MANIFEST_FILE
+            || (stem.starts_with("episode-")
+                && std::path::Path::new(stem)
+                    .extension()
+                    .is_some_and(|e| e.eq_ignore_ascii_case("mcap")))
+    })
+}
+
 /// Creates the directory or checks that it holds the same run; removes leftovers of an interrupted run and
 /// writes an incomplete manifest so that a later run with another config is refused.
 fn prepare_dir(config: &GenerateConfig, shard: Shard, out_dir: &Path) -> Result<(), FarmError> {
@@ -365,10 +388,17 @@ fn prepare_dir(config: &GenerateConfig, shard: Shard, out_dir: &Path) -> Result<
                 field,
             });
         }
-    } else if fs_err::read_dir(out_dir)?.next().is_some() {
-        return Err(FarmError::ForeignDirectory {
-            dir: out_dir.to_owned(),
-        });
+    } else {
+        // Our own leftovers (a manifest or episode cut off by a full disk or a kill before the first manifest
+        // was renamed into place) do not make the directory foreign: they are removed below.
+        for entry in fs_err::read_dir(out_dir)? {
+            let name = entry?.file_name();
+            if !name.to_str().is_some_and(is_own_partial) {
+                return Err(FarmError::ForeignDirectory {
+                    dir: out_dir.to_owned(),
+                });
+            }
+        }
     }
     for entry in fs_err::read_dir(out_dir)? {
         let path = entry?.path();

@@ -114,7 +114,7 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
                 saved: header.uncompressed_crc,
                 calculated,
             };
-            return Err(failed(DamageKind::BadChunkCrc, e.to_string()));
+            return Err(crc_mismatch(offset, records, &e.to_string()));
         }
         Ok(())
     };
@@ -173,6 +173,22 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
             Prepared::Expanded(items, status)
         }
     }
+}
+
+/// A chunk whose records field decompressed to its declared size but fails its CRC: its records are parsed
+/// anyway and given with [`DamageKind::BadChunkCrc`] when every one of them parses (the stored CRC may be the
+/// only damaged bytes: salvage keeps them and says the CRC was wrong); when they do not all parse, the chunk
+/// is [`DamageKind::BadChunkData`] and none is given.
+fn crc_mismatch(offset: u64, records: &[u8], crc_detail: &str) -> Prepared {
+    let (items, status) = parse_records(offset, records, false);
+    let (items, kind, detail) = if status == ChunkStatus::Ok {
+        let detail = format!("{crc_detail}; its {} records parse", items.len());
+        (owned(items), DamageKind::BadChunkCrc, detail)
+    } else {
+        let detail = format!("{crc_detail}, and its records do not parse");
+        (Vec::new(), DamageKind::BadChunkData, detail)
+    };
+    Prepared::Expanded(items, damage_at(offset, kind, detail, None))
 }
 
 /// Parses the run of records `records` (a chunk's uncompressed records field). With `truncated`, a record cut
@@ -268,12 +284,22 @@ fn expand_compressed(
     bytes: &[u8],
     truncated: bool,
 ) -> (Vec<ChunkItem<'static>>, ChunkStatus) {
+    expand_compressed_with(offset, bytes, truncated, true)
+}
+
+/// [`expand_compressed`], the CRC checked or (`validate_crc = false`) not.
+fn expand_compressed_with(
+    offset: u64,
+    bytes: &[u8],
+    truncated: bool,
+    validate_crc: bool,
+) -> (Vec<ChunkItem<'static>>, ChunkStatus) {
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_start_magic(true)
             .with_skip_end_magic(true)
             .with_emit_chunks(false)
-            .with_validate_chunk_crcs(true)
+            .with_validate_chunk_crcs(validate_crc)
             .with_record_length_limit(chunk_record_limit(bytes)),
     );
     let mut rest = bytes;
@@ -320,6 +346,19 @@ fn expand_compressed(
                     McapError::UnsupportedCompression(_) => DamageKind::UnsupportedCompression,
                     _ => DamageKind::BadChunkData,
                 };
+                if kind == DamageKind::BadChunkCrc && validate_crc {
+                    // As for zstd chunks: the records may be whole and only the stored CRC wrong.
+                    let (again, status) = expand_compressed_with(offset, bytes, truncated, false);
+                    if status == ChunkStatus::Ok {
+                        let detail = format!("{error}; its {} records parse", again.len());
+                        return (again, damage_at(offset, kind, detail, None));
+                    }
+                    let detail = format!("{error}, and its records do not parse");
+                    return (
+                        Vec::new(),
+                        damage_at(offset, DamageKind::BadChunkData, detail, None),
+                    );
+                }
                 let inner = (kind != DamageKind::BadChunkCrc).then_some(inner_offset);
                 return (items, damage_at(offset, kind, error.to_string(), inner));
             }

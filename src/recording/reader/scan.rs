@@ -12,7 +12,7 @@ use std::io::{Read, Seek, SeekFrom};
 use mcap::McapError;
 use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::Location;
 use super::chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
@@ -54,7 +54,7 @@ impl ScanOptions {
 }
 
 /// The kind of damage a scan met.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DamageKind {
     /// The file does not start with the MCAP magic.
@@ -126,7 +126,9 @@ pub enum ChunkStatus {
     /// The chunk is cut off by the end of the file; the records given were decoded from the bytes that are
     /// there (a prefix of the chunk's records, exact, but its CRC could not be checked).
     Truncated(Damage),
-    /// The chunk is damaged; the records given (if any) are not to be trusted.
+    /// The chunk is damaged; the records given (if any) are not to be trusted. For
+    /// [`DamageKind::BadChunkCrc`], the records given are every record of the chunk, each of which parsed:
+    /// only the stored CRC may be wrong (salvage keeps them, see [`crate::recording::salvage`]).
     Bad(Damage),
 }
 
@@ -170,6 +172,11 @@ pub trait ScanVisitor {
     }
     /// Damage outside a chunk's contents.
     fn damage(&mut self, damage: &Damage);
+    /// Whether the visitor has what it wants: the scan then ends early (not clean). `false` unless
+    /// overridden.
+    fn stopped(&self) -> bool {
+        false
+    }
     /// Whether the chunk `info` (whose header parsed, when `info.header` is set) is to be decompressed, CRC
     /// checked and read. A visitor that already knows what a chunk holds (recover's read-back of the chunks it
     /// copied) declines and gets the record's bytes in [`ScanVisitor::unexpanded_chunk`] instead. `true`
@@ -252,6 +259,8 @@ struct Pass {
 /// How one pass of the top-level reader ended.
 enum PassEnd {
     Clean,
+    /// The visitor asked to stop.
+    Stopped,
     DataEnd,
     Failed {
         offset: u64,
@@ -277,6 +286,16 @@ impl Pass {
 
 impl<R: Read + Seek> Scanner<'_, R> {
     fn run(&mut self, visitor: &mut impl ScanVisitor) -> Result<ScanEnd, std::io::Error> {
+        if self.file_len == 0 {
+            visitor.damage(&Damage {
+                kind: DamageKind::Truncated,
+                at: Location::file(0),
+                detail: "the file is empty (0 bytes)".to_owned(),
+                resumed_at: None,
+                skipped_bytes: 0,
+            });
+            return Ok(self.end(false, false));
+        }
         let mut pass = Pass {
             offset: 0,
             start_magic: true,
@@ -287,11 +306,15 @@ impl<R: Read + Seek> Scanner<'_, R> {
         loop {
             passes += 1;
             assert!(passes < 10_000_000, "invariant: every pass moves forward");
+            if visitor.stopped() {
+                return Ok(self.end(false, false));
+            }
             match self.pass(pass, visitor)? {
                 PassEnd::Clean => {
                     return Ok(self.end(true, false));
                 }
                 PassEnd::DataEnd => return Ok(self.end(false, true)),
+                PassEnd::Stopped => return Ok(self.end(false, false)),
                 PassEnd::SkipRecord { next } => {
                     pass = Pass {
                         offset: next,
@@ -360,6 +383,9 @@ impl<R: Read + Seek> Scanner<'_, R> {
                 }
                 Some(Ok(event)) => event,
             };
+            if visitor.stopped() {
+                return Ok(PassEnd::Stopped);
+            }
             match event {
                 LinearReadEvent::ReadRequest(need) => {
                     let buf = reader.insert(need.max(READ_SIZE));

@@ -1,0 +1,57 @@
+//! Fuzz target: arbitrary bytes → `convert`'s whole read path (the fast linear reader, the salvage path it
+//! switches to on damage, decoding, the join and the Parquet writer), as `snakefarm convert` runs it. It may
+//! fail with an error, never panic; a conversion that succeeds must name every damaged span it read past, and
+//! its frames must be the image messages `recover` keeps from the same bytes.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use snakefarm::convert::{ConvertConfig, Profile, TopicMap, convert};
+use snakefarm::inspect::{RecoverConfig, recover_file};
+
+fuzz_target!(|data: &[u8]| {
+    let dir = std::env::temp_dir().join(format!("snakefarm-fuzz-convert-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let input = dir.join("in.mcap");
+    std::fs::write(&input, data).expect("write input");
+    let cfg = ConvertConfig {
+        inputs: vec![input.clone()],
+        out: dir.join("ds"),
+        profile: Profile::Lerobot,
+        topics: TopicMap::snakefarm(),
+        fps: None,
+        tolerance_ms: None,
+        horizons: vec![],
+        episode_seconds: None,
+        validation_fraction: 0.1,
+        max_file_bytes: 1 << 30,
+        task: String::new(),
+        zstd_level: 1,
+        image_zstd_level: None,
+    };
+    let Ok(report) = convert(&cfg, &|_| {}) else {
+        return;
+    };
+    for (path, damage) in &report.damaged_inputs {
+        assert!(
+            !damage.spans.is_empty() || damage.messages_unaccounted > 0,
+            "{path}: damage without a span: {damage:?}"
+        );
+    }
+    let recovered = dir.join("r.mcap");
+    let recover = RecoverConfig {
+        input,
+        output: recovered.clone(),
+        zstd_level: 1,
+        chunk_size_bytes: 64 * 1024,
+    };
+    if let Ok(r) = recover_file(&recover) {
+        let images = snakefarm::recording::salvage::count_messages_on(&recovered, "/camera/image")
+            .expect("recover's output reads back");
+        assert_eq!(
+            images, report.counts.frames_in,
+            "recover kept {images} images, convert {} frames ({:?})",
+            report.counts.frames_in, r.dropped
+        );
+    }
+});
