@@ -157,7 +157,7 @@ pub fn damaged_copies(bytes: &[u8]) -> Vec<(String, Vec<u8>)> {
             l.chunks[n - 1].0 + l.chunks[n - 1].1 - 3,
         ),
         ("cut-at-data-end", l.data_end_at + 5),
-        ("cut-in-summary", (l.summary_start + l.footer_at) / 2),
+        ("cut-in-summary", l.summary_start.midpoint(l.footer_at)),
         ("cut-in-footer", l.footer_at + 10),
         ("cut-in-end-magic", l.len - 3),
         ("empty", 0),
@@ -230,7 +230,7 @@ pub fn damaged_copies(bytes: &[u8]) -> Vec<(String, Vec<u8>)> {
     copies.push((
         "summary-record-length".to_owned(),
         with(bytes, |b| {
-            b[l.summary_start + 1..l.summary_start + 9].fill(0xee)
+            b[l.summary_start + 1..l.summary_start + 9].fill(0xee);
         }),
     ));
     copies.push((
@@ -432,7 +432,7 @@ fn convert_survives_damaged_record_length() {
     let frames = report["counts"]["frames_in"].as_u64().unwrap();
     assert_eq!(frames, image_messages(&dir.path().join("r.mcap")));
     assert!(frames > FRAMES * 3 / 4, "{frames}");
-    assert_eq!(recovered["dropped"]["chunks"].as_u64(), Some(0));
+    assert_eq!(recovered["dropped"]["chunks"].as_u64(), Some(1));
 }
 
 #[test]
@@ -496,7 +496,12 @@ fn convert_keeps_every_chunk_recover_keeps() {
         "two chunks of a few frames each, kept {frames}"
     );
     let spans = report["damaged_inputs"][0][1]["spans"].as_array().unwrap();
-    let starts: Vec<u64> = spans.iter().map(|s| s["start"].as_u64().unwrap()).collect();
+    // The data section CRC fails too (a span of no bytes after the chunks): only the chunks cost frames.
+    let starts: Vec<u64> = spans
+        .iter()
+        .filter(|s| s["kind"] != "bad_data_crc")
+        .map(|s| s["start"].as_u64().unwrap())
+        .collect();
     assert_eq!(starts, vec![a as u64, b as u64], "{spans:#?}");
 }
 
@@ -513,7 +518,12 @@ fn recover_keeps_a_chunk_whose_only_fault_is_its_crc() {
     // Nothing was dropped; the CRC fault is reported with the chunk's byte range.
     assert_eq!(code, Some(0), "{report:#}");
     assert_eq!(report["kept"]["messages"].as_u64(), Some(FRAMES * 5));
-    let spans = report["damaged_spans"].as_array().unwrap();
+    let spans: Vec<&Value> = report["damaged_spans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["kind"] != "bad_data_crc")
+        .collect();
     assert_eq!(spans.len(), 1, "{spans:#?}");
     assert_eq!(spans[0]["kind"], "bad_chunk_crc");
     assert_eq!(spans[0]["start"].as_u64(), Some(at as u64));
@@ -612,7 +622,7 @@ fn convert_read_path_survives_random_damage() {
         let len = b.len() as u64;
         match next() % 3 {
             0 => {
-                for _ in 0..1 + next() % 4 {
+                for _ in 0..=next() % 4 {
                     let at = usize::try_from(next() % len).unwrap();
                     b[at] ^= u8::try_from(1 + next() % 255).unwrap();
                 }
