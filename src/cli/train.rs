@@ -143,10 +143,20 @@ const OUT_FILES: [&str; 4] = [
 
 /// `--out` must not be (or be inside, or hold) the dataset, nor an unrelated non-empty directory.
 fn check_out(out: &std::path::Path, dataset: &std::path::Path) -> anyhow::Result<()> {
-    let Ok(out_abs) = fs_err::canonicalize(out) else {
-        return Ok(()); // Does not exist yet: created by the run.
-    };
     let dataset_abs = fs_err::canonicalize(dataset)?;
+    let Ok(out_abs) = fs_err::canonicalize(out) else {
+        // Does not exist yet (created by the run): it must not be inside the dataset either.
+        let parent = out.parent().filter(|p| !p.as_os_str().is_empty());
+        let parent_abs = fs_err::canonicalize(parent.unwrap_or(std::path::Path::new(".")));
+        if parent_abs.is_ok_and(|p| p.starts_with(&dataset_abs)) {
+            return Err(super::usage(anyhow::anyhow!(
+                "cannot write {}: it is inside the dataset {}; choose another --out",
+                out.display(),
+                dataset.display()
+            )));
+        }
+        return Ok(());
+    };
     if out_abs.starts_with(&dataset_abs) || dataset_abs.starts_with(&out_abs) {
         return Err(super::usage(anyhow::anyhow!(
             "cannot write {}: it is the dataset {} or overlaps it; choose another --out",
