@@ -33,6 +33,7 @@ pub fn run(args: DoctorArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         strict_order,
         decode,
     } = args;
+    super::require_input(&path)?;
     let config = DoctorConfig {
         strict_order,
         decode,
