@@ -12,7 +12,7 @@ use snakefarm::convert::{ConvertConfig, Profile, Split, TopicMap};
 use snakefarm::dataset::{
     Dataset, ImageScale, LoaderConfig, ShuffleLoader, TensorSpec, Tensors, images_nchw, prefetch,
 };
-use snakefarm::schema::dataset as cols;
+use snakefarm::layout::columns as cols;
 use snakefarm::sim::farm::{self, GenerateConfig, Shard};
 
 const EPISODES: usize = 4;

@@ -6,21 +6,26 @@
 //! joins frames with poses, cuts episodes, assigns leakage-free train/validation splits by episode and writes
 //! sharded Parquet or Arrow IPC datasets in the LeRobot v3.0 layout. [`dataset`] reads those shards back as
 //! Arrow `RecordBatch`es and ndarray batches, and [`train`] fits the paper's autoencoder and predictor on them.
-//! [`schema`] holds every topic, message type and column name that crosses a file boundary.
+//! [`schema`] holds every topic and message type that crosses an MCAP file boundary, [`layout`] every file,
+//! column and metadata field of a dataset directory.
 //!
 //! | module | stage | reads | writes |
 //! |---|---|---|---|
-//! | [`schema`] | shared definitions | — | — |
+//! | [`schema`] | shared MCAP definitions | — | — |
+//! | [`layout`] | the dataset format | — | — |
 //! | [`sim`] | simulate + render + farm | config, seed | frames → [`recording`] |
 //! | [`recording`] | MCAP I/O over the `mcap` crate | MCAP | MCAP |
 //! | [`inspect`] | inspect, doctor, recover, cat | any MCAP | reports, recovered MCAP, NDJSON |
-//! | [`convert`] | MCAP → dataset, check, merge | MCAP | Parquet / Arrow IPC + metadata |
+//! | [`convert`] | MCAP → dataset, merge | MCAP | Parquet / Arrow IPC + metadata |
+//! | [`check`] | is a dataset what loaders assume? | dataset | problems (rule, file, detail) |
 //! | [`dataset`] | dataset reader | Parquet / Arrow IPC shards | `RecordBatch`, ndarray batches |
 //! | [`train`] | autoencoder, predictor, report | dataset | weights, codes, report, plots |
 
+pub mod check;
 pub mod convert;
 pub mod dataset;
 pub mod inspect;
+pub mod layout;
 pub mod recording;
 pub mod schema;
 pub mod sim;

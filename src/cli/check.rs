@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use snakefarm::convert::check;
+use snakefarm::check;
 
 use super::{GlobalArgs, Outcome};
 

@@ -15,14 +15,13 @@ use parquet::data_type::Int64Type;
 use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
 use parquet::file::writer::SerializedFileWriter;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 
-use super::config::Profile;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::split::Split;
-use super::stats::FeatureStats;
-use super::worker::{PageCodecs, writer_properties};
-use crate::schema::dataset as cols;
+use super::stats::Moments;
+use crate::layout::columns as cols;
+use crate::layout::parquet::{PageCodecs, writer_properties};
+use crate::layout::profile::chunk_and_file;
+use crate::layout::{DataFile, EpisodeRow, Profile, Split};
 
 /// An episode to place: where its rows are and what is known about it.
 #[derive(Debug, Clone)]
@@ -34,36 +33,10 @@ pub struct EpisodeSource {
     pub rows: u64,
     pub file: PathBuf,
     pub row_group: usize,
-    pub stats: FeatureStats,
+    pub stats: Moments,
     /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
     /// pages are dropped instead of written back (a large conversion then has half as much data in flight).
     pub scratch: bool,
-}
-
-/// An episode as placed in the dataset.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlacedEpisode {
-    pub episode_index: i64,
-    pub uid: String,
-    pub seed: Option<i64>,
-    pub source: String,
-    pub split: Split,
-    pub length: i64,
-    pub dataset_from_index: i64,
-    pub dataset_to_index: i64,
-    pub chunk_index: i64,
-    pub file_index: i64,
-}
-
-/// A data file as written.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct DataFile {
-    /// Relative to the dataset root, with `/`.
-    pub path: String,
-    pub split: Split,
-    pub rows: u64,
-    pub episodes: u64,
-    pub bytes: u64,
 }
 
 struct Opened {
@@ -89,39 +62,6 @@ fn open(path: &Path, writable: bool) -> Result<Opened, ConvertError> {
     })
 }
 
-/// Frames per split, episodes per split (keyed by split name) and total frames of placed episodes.
-#[must_use]
-pub fn split_totals(
-    placed: &[PlacedEpisode],
-) -> (
-    std::collections::BTreeMap<String, u64>,
-    std::collections::BTreeMap<String, u64>,
-    u64,
-) {
-    let mut frames_per_split = std::collections::BTreeMap::new();
-    let mut episodes_per_split = std::collections::BTreeMap::new();
-    for e in placed {
-        *frames_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += e.length as u64;
-        *episodes_per_split
-            .entry(e.split.as_str().to_owned())
-            .or_insert(0) += 1;
-    }
-    let frames = placed.iter().map(|e| e.length as u64).sum();
-    (frames_per_split, episodes_per_split, frames)
-}
-
-/// The paths of the data files of one split.
-#[must_use]
-pub fn split_paths(root: &Path, files: &[DataFile], split: Split) -> Vec<PathBuf> {
-    files
-        .iter()
-        .filter(|f| f.split == split)
-        .map(|f| root.join(&f.path))
-        .collect()
-}
-
 /// One data file to write: where, and its episodes as (index into the episodes, episode index, first row
 /// index).
 struct PlannedFile {
@@ -142,7 +82,7 @@ pub fn write_data(
     codecs: PageCodecs,
     config_json: &str,
     schema: &Arc<Schema>,
-) -> Result<(Vec<PlacedEpisode>, Vec<DataFile>), ConvertError> {
+) -> Result<(Vec<EpisodeRow>, Vec<DataFile>), ConvertError> {
     // Every source file opened and its footer read, on the pool.
     let mut sources: Vec<(&Path, bool)> = episodes
         .iter()
@@ -184,35 +124,19 @@ pub fn write_data(
     for (file_no, group) in groups.iter().enumerate() {
         let split = episodes[group[0]].split;
         let no = split_file_no.entry(split).or_insert(0);
-        let rel = match profile {
-            Profile::Hf => format!(
-                "data/{}-{:05}-of-{:05}.parquet",
-                split.as_str(),
-                *no,
-                per_split(split)
-            ),
-            Profile::Lerobot => format!(
-                "data/chunk-{:03}/file-{:03}.parquet",
-                file_no / cols::CHUNKS_SIZE,
-                file_no % cols::CHUNKS_SIZE
-            ),
-            Profile::Arrow => format!(
-                "data/chunk-{:03}/file-{:03}.arrow",
-                file_no / cols::CHUNKS_SIZE,
-                file_no % cols::CHUNKS_SIZE
-            ),
-        };
+        let rel = profile.data_file(file_no, split, *no, per_split(split));
         *no += 1;
         let path = root.join(&rel);
         fs_err::create_dir_all(path.parent().expect("invariant: data files are in data/"))
             .map_err(io_err(&path))?;
+        let (chunk, file) = chunk_and_file(file_no);
         let mut rows = 0u64;
         let mut placements = Vec::new();
         for &i in group {
             let ep = &episodes[i];
             let episode_index = i as i64;
             placements.push((i, episode_index, index));
-            placed.push(PlacedEpisode {
+            placed.push(EpisodeRow {
                 episode_index,
                 uid: ep.uid.clone(),
                 seed: ep.seed,
@@ -221,8 +145,8 @@ pub fn write_data(
                 length: ep.rows as i64,
                 dataset_from_index: index,
                 dataset_to_index: index + ep.rows as i64,
-                chunk_index: (file_no / cols::CHUNKS_SIZE) as i64,
-                file_index: (file_no % cols::CHUNKS_SIZE) as i64,
+                chunk_index: chunk as i64,
+                file_index: file as i64,
             });
             index += ep.rows as i64;
             rows += ep.rows;
@@ -259,7 +183,6 @@ pub fn write_data(
                         cache,
                         codecs,
                         config_json,
-                        schema,
                         &side,
                     )?,
                 }
@@ -332,10 +255,6 @@ fn punch_out_scratch(ep: &EpisodeSource, src: &Opened) {
     }
 }
 
-#[expect(
-    clippy::too_many_arguments,
-    reason = "one call site; the arguments are the plan of one file"
-)]
 fn write_parquet<'s>(
     path: &Path,
     episodes: &'s [EpisodeSource],
@@ -343,7 +262,6 @@ fn write_parquet<'s>(
     cache: &'s HashMap<PathBuf, Opened>,
     codecs: PageCodecs,
     config_json: &str,
-    schema: &Arc<Schema>,
     side: &Side<'_, 's>,
 ) -> Result<(), ConvertError> {
     let first = &cache[&episodes[placements[0].0].file];
@@ -361,7 +279,7 @@ fn write_parquet<'s>(
     if let Some(kv) = arrow_schema_kv.and_then(|k| k.value.map(|v| (k.key, v))) {
         extra.push(kv);
     }
-    let props = Arc::new(writer_properties(codecs, schema, extra));
+    let props = Arc::new(writer_properties(codecs, extra));
     let out = fs_err::File::create(path)
         .map_err(io_err(path))?
         .into_parts()
@@ -901,7 +819,7 @@ mod tests {
             rows: 1000,
             file: path.clone(),
             row_group: 0,
-            stats: FeatureStats::default(),
+            stats: Moments::default(),
             scratch: false,
         };
         let out = dir.path().join("out");

@@ -5,32 +5,10 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::layout::Profile;
+use crate::layout::columns as cols;
+use crate::layout::parquet::PageCodecs;
 use crate::schema::Topic;
-use crate::schema::dataset as cols;
-
-/// Which layout the dataset is written in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Profile {
-    /// LeRobot v3.0: `data/chunk-000/file-000.parquet`, `meta/…`, `README.md` with `configs:`.
-    #[default]
-    Lerobot,
-    /// Hugging Face only: `data/{split}-NNNNN-of-NNNNN.parquet`.
-    Hf,
-    /// The LeRobot layout with every table as an Arrow IPC file (`.arrow`), for memory-mapped reading.
-    Arrow,
-}
-
-impl Profile {
-    #[must_use]
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Profile::Lerobot => "lerobot",
-            Profile::Hf => "hf",
-            Profile::Arrow => "arrow",
-        }
-    }
-}
 
 /// Which topics feed which columns.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -152,6 +130,17 @@ pub struct ConvertConfig {
     /// zstd level of the PNG bytes' pages; `None`: uncompressed.
     #[serde(default)]
     pub image_zstd_level: Option<i32>,
+}
+
+impl ConvertConfig {
+    /// The page codecs the config asks for.
+    #[must_use]
+    pub fn page_codecs(&self) -> PageCodecs {
+        PageCodecs {
+            zstd_level: self.zstd_level,
+            image_zstd_level: self.image_zstd_level,
+        }
+    }
 }
 
 /// The default task text of our episodes.

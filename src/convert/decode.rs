@@ -346,7 +346,7 @@ impl ChannelDecoder {
                 Some(Decoded::Joints(joints))
             }
             Kind::GaitCommand => Some(Decoded::Command(
-                crate::schema::dataset::ACTION_NAMES
+                crate::layout::columns::ACTION_NAMES
                     .iter()
                     .map(|name| {
                         let name = if *name == "waypoint_index" {

@@ -121,6 +121,8 @@ pub enum ConvertError {
         path: PathBuf,
         detail: DatasetProblem,
     },
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
     #[error("the inputs of the merge differ: {0}")]
     MergeMismatch(DatasetProblem),
     #[error("no input produced a single frame ({0} inputs)")]

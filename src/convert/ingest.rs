@@ -7,11 +7,11 @@ use std::path::Path;
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::{ChannelDecoder, Decoded, ImageData, Kind};
 use super::error::ConvertError;
-use super::join::{JoinCounts, JoinedFrame, Joiner};
+use super::join::{JoinedFrame, Joiner, join_config};
 use super::numeric::NumericDecoder;
 use super::profile::{Stage, Timer};
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
-use super::worker::{Damage, join_config};
+use crate::layout::manifest::{Damage, JoinCounts};
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
 /// Joined rows per message of the reading side.

@@ -17,6 +17,9 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
+use super::config::ConvertConfig;
+use crate::layout::manifest::JoinCounts;
+
 /// How frames are aligned (part of the converter's config).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct JoinConfig {
@@ -32,35 +35,20 @@ pub struct JoinConfig {
     pub gap_frames: u64,
 }
 
-/// Where each input frame went.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct JoinCounts {
-    pub frames_in: u64,
-    pub emitted: u64,
-    /// A second frame in the same grid slot (camera faster than `--fps`): intended, not damage.
-    pub resampled: u64,
-    /// No value of some state stream at or before the frame within the tolerance: dropped (damage).
-    pub no_state: u64,
-    /// No frame at slot + horizon: not written (the end of a recording, or after a dropped frame).
-    pub no_future: u64,
-    /// In the gap between two pieces: intended.
-    pub in_gap: u64,
-    /// Rows that repeat the previous frame in an empty grid slot (upsampling); each also lands in one of the
-    /// buckets above.
-    #[serde(default)]
-    pub held: u64,
-}
-
-impl JoinCounts {
-    /// Adds another file's counts.
-    pub fn add(&mut self, o: &JoinCounts) {
-        self.frames_in += o.frames_in;
-        self.emitted += o.emitted;
-        self.resampled += o.resampled;
-        self.no_state += o.no_state;
-        self.no_future += o.no_future;
-        self.in_gap += o.in_gap;
-        self.held += o.held;
+/// The join settings of a conversion at `fps`.
+#[must_use]
+pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
+    let period_ns = 1_000_000_000 / u64::from(fps.max(1));
+    let tolerance_ns = cfg.tolerance_ms.map_or(period_ns, |ms| (ms * 1e6) as u64);
+    let max_h = u64::from(cfg.horizons.last().copied().unwrap_or(0));
+    JoinConfig {
+        period_ns,
+        tolerance_ns,
+        horizons: cfg.horizons.clone(),
+        piece_frames: cfg
+            .episode_seconds
+            .map(|s| ((s * f64::from(fps)).round() as u64).max(1)),
+        gap_frames: max_h,
     }
 }
 

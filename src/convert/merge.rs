@@ -13,17 +13,21 @@ use arrow_array::cast::AsArray as _;
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 
-use super::assemble::{DataFile, EpisodeSource, write_data};
-use super::config::{DEFAULT_TASK, Profile};
+use super::assemble::{EpisodeSource, write_data};
+use super::config::{DEFAULT_MAX_FILE_BYTES, DEFAULT_TASK};
 use super::error::{ConvertError, DatasetProblem, io_err, pq_err};
-use super::join::JoinCounts;
-use super::meta::{Manifest, write_meta};
-use super::ondisk::{self, DatasetDir};
+use super::meta::write_meta;
+use super::readback::sketch_train_split;
 use super::run::temp_dir_for;
-use super::split::{Split, assign_splits};
-use super::stats::{FeatureStats, push_frames};
-use super::worker::{Damage, IMAGE_STATS_EVERY, PageCodecs, writer_properties};
-use crate::schema::dataset as cols;
+use super::split::assign_splits;
+use super::stats::{Moments, push_frames};
+use crate::dataset::dir::{self, DatasetDir};
+use crate::layout::columns as cols;
+use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
+use crate::layout::parquet::{PageCodecs, writer_properties};
+use crate::layout::profile::hf_file_split;
+use crate::layout::stats::IMAGE_STATS_EVERY;
+use crate::layout::{DataFile, Manifest, Profile, Split};
 
 /// Everything that decides what `merge` writes (recorded in `manifest.json` and the Parquet metadata).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,8 +68,16 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
     let inputs = cfg
         .inputs
         .iter()
-        .map(|p| DatasetDir::open(p))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|p| {
+            if !p.is_dir() {
+                return Err(ConvertError::BadDataset {
+                    path: p.clone(),
+                    detail: DatasetProblem("not a directory".into()),
+                });
+            }
+            Ok(DatasetDir::open(p)?)
+        })
+        .collect::<Result<Vec<_>, ConvertError>>()?;
     let first = &inputs[0];
     for ds in &inputs[1..] {
         let (a, b) = (&first.manifest, &ds.manifest);
@@ -124,7 +136,7 @@ fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
     if ds.manifest.profile == Profile::Hf {
         return Ok(BTreeMap::new());
     }
-    Ok(ondisk::read_episodes(&ds.episodes_table())?
+    Ok(dir::read_episodes(&ds.episodes_table())?
         .into_iter()
         .map(|e| (e.uid, (e.seed, e.source, e.split)))
         .collect())
@@ -134,15 +146,15 @@ fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
 fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), ConvertError> {
     let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
     let mut current: Option<i64> = None;
-    ondisk::for_each_unit(src, |_, batch| {
+    dir::for_each_unit(src, |_, batch| {
         if writer.is_none() {
             let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
-            let props = writer_properties(codecs, &batch.schema(), Vec::new());
+            let props = writer_properties(codecs, Vec::new());
             writer =
                 Some(ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?);
         }
         let w = writer.as_mut().expect("invariant: opened above");
-        let episodes = ondisk::i64_column(src, &batch, cols::EPISODE_INDEX)?;
+        let episodes = dir::i64_column(src, &batch, cols::EPISODE_INDEX)?;
         let n = batch.num_rows();
         let mut start = 0;
         for r in 0..n {
@@ -163,7 +175,7 @@ fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), Conv
             w.write(&batch.slice(start, n - start))
                 .map_err(pq_err(dst))?;
         }
-        Ok(())
+        Ok::<(), ConvertError>(())
     })?;
     if let Some(w) = writer {
         w.close().map_err(pq_err(dst))?;
@@ -174,12 +186,9 @@ fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), Conv
 /// The `validation_fraction` every input was converted (or merged) with; `None` when an input does not
 /// record one (its splits are then kept as they are). Different fractions are refused.
 fn common_validation_fraction(inputs: &[DatasetDir]) -> Result<Option<f64>, ConvertError> {
-    let mut fractions = inputs.iter().map(|d| {
-        d.manifest
-            .config
-            .get("validation_fraction")
-            .and_then(serde_json::Value::as_f64)
-    });
+    let mut fractions = inputs
+        .iter()
+        .map(|d| d.manifest.config.settings().validation_fraction);
     let first = fractions.next().flatten();
     for (d, f) in inputs.iter().zip(std::iter::once(first).chain(fractions)) {
         if f.is_none() {
@@ -240,9 +249,9 @@ fn input_episodes(
             ipc_to_parquet(&file, &dst, codecs)?;
             file = dst;
         }
-        let hf_split = ondisk::hf_file_split(rel);
+        let hf_split = hf_file_split(rel);
         let mut last_group: Option<usize> = None;
-        ondisk::for_each_unit(&file, |rg, batch: RecordBatch| {
+        dir::for_each_unit(&file, |rg, batch: RecordBatch| {
             if last_group != Some(rg) {
                 last_group = Some(rg);
                 let uid = batch
@@ -273,7 +282,7 @@ fn input_episodes(
                     rows: 0,
                     file: file.clone(),
                     row_group: rg,
-                    stats: FeatureStats::default(),
+                    stats: Moments::default(),
                     scratch: false,
                 });
             }
@@ -299,20 +308,12 @@ fn merge_into(
     work: &Path,
 ) -> Result<MergeReport, ConvertError> {
     let first = &inputs[0].manifest;
-    let codecs = PageCodecs::from_config_json(&first.config);
-    let max_file_bytes = cfg.max_file_bytes.unwrap_or_else(|| {
-        first
-            .config
-            .get("max_file_bytes")
-            .and_then(serde_json::Value::as_u64)
-            .unwrap_or(super::config::DEFAULT_MAX_FILE_BYTES)
-    });
-    let task = first
-        .config
-        .get("task")
-        .and_then(serde_json::Value::as_str)
-        .unwrap_or(DEFAULT_TASK)
-        .to_owned();
+    let settings = first.config.settings();
+    let codecs = PageCodecs::recorded(settings);
+    let max_file_bytes = cfg
+        .max_file_bytes
+        .unwrap_or_else(|| settings.max_file_bytes.unwrap_or(DEFAULT_MAX_FILE_BYTES));
+    let task = settings.task.as_deref().unwrap_or(DEFAULT_TASK).to_owned();
     let mut episodes = Vec::new();
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     for (i, ds) in inputs.iter().enumerate() {
@@ -342,7 +343,7 @@ fn merge_into(
         "zstd_level": codecs.zstd_level,
         "image_zstd_level": codecs.image_zstd_level,
         "task": task,
-        "sources": inputs.iter().map(|d| d.manifest.config.clone()).collect::<Vec<_>>(),
+        "sources": inputs.iter().map(|d| d.manifest.config.to_value()).collect::<Vec<_>>(),
     });
     let config_json = config.to_string();
     let layout = first.layout.clone();
@@ -356,24 +357,25 @@ fn merge_into(
         &config_json,
         &schema,
     )?;
-    let mut train_stats = FeatureStats::default();
+    let mut train_stats = Moments::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
     }
-    let train_quantiles = super::quantile::sketch_train_split(root, &files, &layout)?;
+    let train_quantiles = sketch_train_split(root, &files, &layout)?;
     let mut counts = JoinCounts::default();
     let mut damaged_inputs: Vec<(String, Damage)> = Vec::new();
     for ds in inputs {
         counts.add(&ds.manifest.counts);
         damaged_inputs.extend(ds.manifest.damaged_inputs.iter().cloned());
     }
-    let (frames_per_split, episodes_per_split, frames) = super::assemble::split_totals(&placed);
+    let (frames_per_split, episodes_per_split, frames) = split_totals(&placed);
     let manifest = Manifest {
         snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
         profile: first.profile,
         fps: first.fps,
         layout: layout.clone(),
-        config,
+        config: RecordedConfig::from_value(config)
+            .expect("invariant: the merge config is a JSON object"),
         total_frames: frames,
         total_episodes: placed.len() as u64,
         frames_per_split: frames_per_split.clone(),

@@ -1,5 +1,5 @@
 //! Convert: MCAP logs → sharded Parquet / Arrow IPC datasets in the LeRobot v3.0 layout with a Hugging Face
-//! card, plus `check` (is a dataset what loaders assume?) and `merge`.
+//! card, plus `merge`. Every file it writes is laid out as [`crate::layout`] says (`docs/dataset-format.md`).
 //!
 //! | file | stage |
 //! |---|---|
@@ -17,15 +17,15 @@
 //! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
+//! | [`readback`] | those summaries of data files already written (a moved episode, `merge`) |
 //! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
-//! | [`check`] | every rule of DATASET.md |
+//! | [`merge`] | datasets of separate workers → one |
 //!
 //! Rows without a future: a frame whose target `max(horizons)` frames ahead does not exist (the end of a
 //! recording, or a dropped frame at the target slot) is not written; it is counted as `no_future`.
 
 pub mod assemble;
-pub mod check;
 pub mod chunks;
 pub mod config;
 pub mod decode;
@@ -35,17 +35,18 @@ pub mod join;
 pub mod merge;
 pub mod meta;
 pub mod numeric;
-pub mod ondisk;
 pub mod profile;
 pub mod quantile;
 pub mod ranges;
+pub mod readback;
 pub mod run;
 pub mod source;
 pub mod split;
 pub mod stats;
 pub mod worker;
 
-pub use config::{ConvertConfig, Profile, TopicMap};
+pub use config::{ConvertConfig, TopicMap};
 pub use error::ConvertError;
 pub use run::{ConvertReport, convert};
-pub use split::Split;
+
+pub use crate::layout::{Profile, Split};

@@ -620,7 +620,7 @@ mod tests {
         assert!(fresh);
         let mut names = vec!["timestamp.seconds".to_owned(), "timestamp.nanos".to_owned()];
         names.extend(
-            crate::schema::dataset::ACTION_NAMES
+            crate::layout::columns::ACTION_NAMES
                 .iter()
                 .map(|s| (*s).to_owned()),
         );

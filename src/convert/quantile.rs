@@ -15,25 +15,13 @@
 //! the element's exact min and max (which ranks 0 and n − 1 give as they are). NaN values are left out (as `numpy.nanquantile` does).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use arrow_array::RecordBatch;
 use arrow_array::cast::AsArray as _;
-use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
-use super::error::{ConvertError, arrow_err, io_err, pq_err};
-
-/// The quantiles LeRobot writes, with their `stats.json` keys.
-pub const QUANTILES: [(f64, &str); 5] = [
-    (0.01, "q01"),
-    (0.10, "q10"),
-    (0.50, "q50"),
-    (0.90, "q90"),
-    (0.99, "q99"),
-];
+pub use crate::layout::stats::QUANTILES;
 
 /// Buckets a float summary may hold before it coarsens (≈ 128 KiB per element).
 pub const MAX_BUCKETS: usize = 1 << 13;
@@ -331,7 +319,7 @@ impl FloatSketches {
                 .column_by_name(name)
                 .and_then(|c| c.as_fixed_size_list_opt())
             {
-                let (values, dim) = super::stats::flat_f32(list);
+                let (values, dim) = crate::layout::columns::float_list_values(list);
                 let sketches = self.0.entry(name.clone()).or_default();
                 if sketches.len() < dim {
                     sketches.resize_with(dim, FloatSketch::default);
@@ -433,89 +421,6 @@ impl SketchPool {
         out.settle();
         out
     }
-}
-
-/// [`sketch_files`] over the train split's data files of a dataset at `root`, for every float column of
-/// `layout`: the quantiles `stats.json` records (train only), as `convert` and `merge` write them.
-pub fn sketch_train_split(
-    root: &Path,
-    files: &[super::assemble::DataFile],
-    layout: &crate::schema::dataset::FrameLayout,
-) -> Result<FloatSketches, ConvertError> {
-    let columns: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
-    sketch_files(
-        &super::assemble::split_paths(root, files, super::split::Split::Train),
-        &columns,
-    )
-}
-
-/// The float summaries of `columns` over every row of `paths` (data files, Parquet or Arrow IPC), reading only
-/// those columns; one rayon task per Parquet row group (per file for Arrow IPC). The result does not depend on
-/// the pool's size.
-pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketches, ConvertError> {
-    let open = |path: &Path| {
-        fs_err::File::open(path)
-            .map(|f| f.into_parts().0)
-            .map_err(io_err(path))
-    };
-    let mut units: Vec<(&Path, Option<usize>)> = Vec::new();
-    for path in paths {
-        if path.extension().is_some_and(|e| e == "arrow") {
-            units.push((path, None));
-        } else {
-            let groups = ParquetRecordBatchReaderBuilder::try_new(open(path)?)
-                .map_err(pq_err(path))?
-                .metadata()
-                .num_row_groups();
-            units.extend((0..groups).map(|g| (path.as_path(), Some(g))));
-        }
-    }
-    let wanted = |schema: &arrow_schema::Schema| -> Vec<usize> {
-        columns
-            .iter()
-            .filter_map(|c| schema.index_of(c).ok())
-            .collect()
-    };
-    // Each worker folds its units into one summary (the pending keys then fill up across units); the few
-    // workers' summaries are merged at the end.
-    units
-        .par_iter()
-        .try_fold(FloatSketches::default, |mut out, &(path, group)| {
-            if let Some(g) = group {
-                let builder =
-                    ParquetRecordBatchReaderBuilder::try_new(open(path)?).map_err(pq_err(path))?;
-                let mask =
-                    ProjectionMask::roots(builder.parquet_schema(), wanted(builder.schema()));
-                let reader = builder
-                    .with_projection(mask)
-                    .with_row_groups(vec![g])
-                    .with_batch_size(8192)
-                    .build()
-                    .map_err(pq_err(path))?;
-                for batch in reader {
-                    out.push_batch(&batch.map_err(arrow_err(path))?, columns);
-                }
-            } else {
-                let schema = arrow_ipc::reader::FileReader::try_new(open(path)?, None)
-                    .map_err(arrow_err(path))?
-                    .schema();
-                let reader =
-                    arrow_ipc::reader::FileReader::try_new(open(path)?, Some(wanted(&schema)))
-                        .map_err(arrow_err(path))?;
-                for batch in reader {
-                    out.push_batch(&batch.map_err(arrow_err(path))?, columns);
-                }
-            }
-            Ok::<_, ConvertError>(out)
-        })
-        .try_reduce(FloatSketches::default, |mut a, b| {
-            a.merge(&b);
-            Ok(a)
-        })
-        .map(|mut sketches| {
-            sketches.settle();
-            sketches
-        })
 }
 
 #[cfg(test)]

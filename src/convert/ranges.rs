@@ -22,9 +22,9 @@ use super::config::ConvertConfig;
 use super::decode::ImageData;
 use super::error::ConvertError;
 use super::ingest::{Msg, Prime, ReadEnd, Role, RowReader, Streams, wanted_topics};
-use super::join::JoinState;
+use super::join::{JoinState, join_config};
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
-use super::worker::{FileOutput, FileWriter, join_config};
+use super::worker::{FileOutput, FileWriter};
 
 /// Ranges per thread of the pool: more than one so that a slow range does not leave a thread idle.
 const RANGES_PER_THREAD: usize = 2;
@@ -338,8 +338,9 @@ mod tests {
     use arrow_array::RecordBatch;
 
     use super::*;
-    use crate::convert::config::{Profile, TopicMap};
+    use crate::convert::config::TopicMap;
     use crate::convert::worker::convert_file;
+    use crate::layout::Profile;
     use crate::sim::farm::{GenerateConfig, Shard, episode_file_name, generate};
 
     /// One of our episodes, 16×16 px, in chunks of `chunk_bytes` (uncompressed).

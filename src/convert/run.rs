@@ -8,16 +8,18 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::assemble::{DataFile, EpisodeSource, write_data};
+use super::assemble::{EpisodeSource, write_data};
 use super::config::ConvertConfig;
 use super::error::{ConvertError, DatasetProblem, io_err};
-use super::join::JoinCounts;
-use super::meta::{Manifest, write_meta};
+use super::meta::write_meta;
 use super::profile::{Stage, Timer};
 use super::quantile::SketchPool;
-use super::split::{Split, assign_splits, provisional_split};
-use super::stats::FeatureStats;
-use super::worker::{Damage, FileOutput, convert_file};
+use super::readback::sketch_train_split;
+use super::split::{assign_splits, provisional_split};
+use super::stats::Moments;
+use super::worker::{FileOutput, convert_file};
+use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
+use crate::layout::{DataFile, Manifest, Split};
 
 /// What a conversion did.
 #[derive(Debug, Clone, Serialize)]
@@ -224,14 +226,14 @@ fn convert_into(
         cfg.profile,
         &episodes,
         cfg.max_file_bytes,
-        super::worker::PageCodecs::of(cfg),
+        cfg.page_codecs(),
         &config_json,
         &schema,
     )?;
     drop(assemble_timer);
     super::profile::mark("data files written");
     let _meta_timer = Timer::start(Stage::Meta);
-    let mut train_stats = FeatureStats::default();
+    let mut train_stats = Moments::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
     }
@@ -241,7 +243,7 @@ fn convert_into(
     let train_quantiles = if moved {
         // Rare (a handful of episodes, all hashing into one split): read the train files back.
         drop(train_sketches);
-        super::quantile::sketch_train_split(root, &files, &layout)?
+        sketch_train_split(root, &files, &layout)?
     } else {
         train_sketches.finish()
     };
@@ -254,7 +256,7 @@ fn convert_into(
             *no_state_by_topic.entry(topic.clone()).or_default() += n;
         }
     }
-    let (frames_per_split, episodes_per_split, frames) = super::assemble::split_totals(&placed);
+    let (frames_per_split, episodes_per_split, frames) = split_totals(&placed);
     let damaged_inputs: Vec<(String, Damage)> = outputs
         .iter()
         .filter_map(|o| o.damage.clone().map(|d| (o.path.display().to_string(), d)))
@@ -264,7 +266,7 @@ fn convert_into(
         profile: cfg.profile,
         fps,
         layout: layout.clone(),
-        config: serde_json::to_value(cfg).expect("invariant: the config serializes"),
+        config: RecordedConfig::of(cfg),
         total_frames: frames,
         total_episodes: placed.len() as u64,
         frames_per_split: frames_per_split.clone(),

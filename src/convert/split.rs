@@ -1,35 +1,9 @@
 //! Convert, split assignment: episode uid → train or validation, from a SHA-256 of the uid alone, so the split
 //! never depends on input order, `--jobs` or sharding. With two or more episodes each split gets at least one.
 
-use serde::{Deserialize, Serialize};
 use sha2::{Digest as _, Sha256};
 
-/// A dataset split.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Split {
-    Train,
-    Validation,
-}
-
-impl Split {
-    pub const ALL: [Split; 2] = [Split::Train, Split::Validation];
-
-    /// The name used in file names, the card and `meta/episodes`.
-    #[must_use]
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Validation => "validation",
-        }
-    }
-
-    /// Parses [`Split::as_str`].
-    #[must_use]
-    pub fn from_name(name: &str) -> Option<Split> {
-        Split::ALL.into_iter().find(|s| s.as_str() == name)
-    }
-}
+use crate::layout::Split;
 
 /// The uid's position in [0, 1): the first 8 bytes of SHA-256(uid) as a fraction.
 #[must_use]

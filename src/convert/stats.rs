@@ -4,12 +4,13 @@
 
 use std::collections::BTreeMap;
 
+use arrow_array::Array as _;
 use arrow_array::cast::AsArray as _;
-use arrow_array::types::Float32Type;
-use arrow_array::{Array as _, FixedSizeListArray};
 use serde::{Deserialize, Serialize};
 
-use super::quantile::{QUANTILES, histogram_quantile};
+use super::quantile::histogram_quantile;
+use crate::layout::columns::{self as cols, float_list_values};
+use crate::layout::stats::{self as stats_json, QUANTILES, StatValues};
 
 /// Frames of an episode whose image goes into the image statistics: every `k`-th, at most this many.
 pub const IMAGE_SAMPLES_PER_EPISODE: usize = 64;
@@ -110,47 +111,46 @@ impl VecStats {
             .collect()
     }
 
-    /// The LeRobot `stats.json` entry with `quantiles` (key, one value per element); images nest each value
-    /// as `[[v]]` (shape (3, 1, 1)).
+    /// The LeRobot `stats.json` entry with `quantiles` (key, one value per element); images have their values
+    /// per channel (shape (3, 1, 1)).
     #[must_use]
-    pub fn to_json(
+    pub fn to_feature_stats(
         &self,
         image: bool,
         quantiles: Option<Vec<(&'static str, Vec<f64>)>>,
-    ) -> serde_json::Value {
-        let wrap = |v: Vec<f64>| -> serde_json::Value {
-            if image {
-                serde_json::json!(v.iter().map(|x| vec![vec![*x]]).collect::<Vec<_>>())
-            } else {
-                serde_json::json!(v)
-            }
+    ) -> stats_json::FeatureStats {
+        let wrap = |v: Vec<f64>| StatValues::new(v, image);
+        let mut out = stats_json::FeatureStats {
+            count: [self.count],
+            max: wrap(self.max.clone()),
+            mean: wrap(self.mean()),
+            min: wrap(self.min.clone()),
+            q01: None,
+            q10: None,
+            q50: None,
+            q90: None,
+            q99: None,
+            std: wrap(self.std()),
         };
-        let mut out = serde_json::json!({
-            "min": wrap(self.min.clone()),
-            "max": wrap(self.max.clone()),
-            "mean": wrap(self.mean()),
-            "std": wrap(self.std()),
-            "count": [self.count],
-        });
         for (k, v) in quantiles.unwrap_or_default() {
-            out[k] = wrap(v);
+            out.set_quantile(k, wrap(v));
         }
         out
     }
 }
 
-/// Statistics of several features, by column name.
+/// Running moments of several features, by column name (what `stats.json` is computed from).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct FeatureStats(pub BTreeMap<String, VecStats>);
+pub struct Moments(pub BTreeMap<String, VecStats>);
 
-impl FeatureStats {
+impl Moments {
     /// Adds every float vector column of `batch` named in `columns`.
     pub fn push_batch(&mut self, batch: &arrow_array::RecordBatch, columns: &[String]) {
         for name in columns {
             if let Some(col) = batch.column_by_name(name)
                 && let Some(list) = col.as_fixed_size_list_opt()
             {
-                let (values, dim) = flat_f32(list);
+                let (values, dim) = float_list_values(list);
                 self.0
                     .entry(name.clone())
                     .or_default()
@@ -184,7 +184,7 @@ impl FeatureStats {
         s.count += hist[..256].iter().map(|&c| u64::from(c)).sum::<u64>();
     }
 
-    pub fn merge(&mut self, o: &FeatureStats) {
+    pub fn merge(&mut self, o: &Moments) {
         for (k, v) in &o.0 {
             self.0.entry(k.clone()).or_default().merge(v);
         }
@@ -258,7 +258,7 @@ impl Rgb8Moments {
 /// decoded PNG of each row whose `frame_index` is a multiple of `image_every` (`check` and `merge` recompute
 /// stats from the data with this). Returns the first row whose image is not a decodable PNG.
 pub fn push_frames(
-    stats: &mut FeatureStats,
+    stats: &mut Moments,
     batch: &arrow_array::RecordBatch,
     float_columns: &[String],
     image_every: u64,
@@ -266,11 +266,11 @@ pub fn push_frames(
     use rayon::prelude::*;
     stats.push_batch(batch, float_columns);
     let frames = batch
-        .column_by_name(crate::schema::dataset::FRAME_INDEX)
+        .column_by_name(cols::FRAME_INDEX)
         .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
         .ok_or((0, "no int64 frame_index column".to_owned()))?;
     let images = batch
-        .column_by_name(crate::schema::dataset::IMAGE)
+        .column_by_name(cols::IMAGE)
         .and_then(|c| c.as_struct_opt())
         .and_then(|s| s.column_by_name("bytes"))
         .and_then(|b| b.as_binary_opt::<i32>())
@@ -290,18 +290,9 @@ pub fn push_frames(
         })
         .collect();
     for px in decoded {
-        stats.push_rgb8(crate::schema::dataset::IMAGE, &px?);
+        stats.push_rgb8(cols::IMAGE, &px?);
     }
     Ok(())
-}
-
-/// The flat `f32` values and the list size of a `fixed_size_list<float32>` column.
-#[must_use]
-pub fn flat_f32(list: &FixedSizeListArray) -> (&[f32], usize) {
-    let dim = list.value_length() as usize;
-    let values = list.values().as_primitive::<Float32Type>();
-    let start = list.offset() * dim;
-    (&values.values()[start..start + list.len() * dim], dim)
 }
 
 /// Which rows of an episode of `len` frames are sampled for image statistics.
@@ -352,11 +343,11 @@ mod tests {
 
     #[test]
     fn image_stats_are_per_channel_in_unit_range() {
-        let mut f = FeatureStats::default();
+        let mut f = Moments::default();
         f.push_rgb8("img", &[0, 255, 51, 255, 255, 51]);
         let s = &f.0["img"];
         assert_eq!(s.mean(), vec![0.5, 1.0, 0.2]);
-        let j = s.to_json(true, s.hist_quantiles());
+        let j = serde_json::to_value(s.to_feature_stats(true, s.hist_quantiles())).unwrap();
         assert_eq!(j["mean"][2][0][0], 0.2);
         assert_eq!(j["count"][0], 2);
         // Channel 0 holds [0, 255]: q50 at rank 0.5 → 0.5; q99 at rank 0.99.

@@ -11,9 +11,6 @@ use arrow_array::{
 use arrow_schema::{Field, Schema};
 use image::ImageEncoder as _;
 use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::{EnabledStatistics, WriterProperties};
-use parquet::schema::types::ColumnPath;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -21,17 +18,20 @@ use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::ingest::{Msg, ReadEnd, Streams, read_rows, wanted_topics};
-use super::join::{JoinConfig, JoinCounts, JoinedFrame};
+use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
 use super::quantile::FloatSketches;
-use super::stats::{FeatureStats, Rgb8Histogram, rgb8_histogram};
-use crate::schema::dataset::{self as cols, FrameLayout};
+use super::split::provisional_split;
+use super::stats::{Moments, Rgb8Histogram, rgb8_histogram};
+use crate::layout::Split;
+use crate::layout::columns::{self as cols, FrameLayout, timestamp_s};
+use crate::layout::manifest::{Damage, JoinCounts};
+use crate::layout::parquet::writer_properties;
+use crate::layout::png::png_dimensions;
+use crate::layout::stats::IMAGE_STATS_EVERY;
 
 /// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
 const BATCH_ROWS: usize = 256;
-/// Every this many frames of an episode, the image goes into the image statistics.
-pub const IMAGE_STATS_EVERY: u64 = 50;
-
 /// One episode written to a temporary file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodePart {
@@ -45,14 +45,7 @@ pub struct EpisodePart {
     pub rows: u64,
     /// Row group in the temporary file.
     pub row_group: usize,
-    pub stats: FeatureStats,
-}
-
-/// Damage found in an input file.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Damage {
-    pub offset: u64,
-    pub error: String,
+    pub stats: Moments,
 }
 
 /// What one input file became.
@@ -77,7 +70,7 @@ struct Episode {
     piece: u64,
     rows: Vec<JoinedFrame<ImageData>>,
     written: u64,
-    stats: FeatureStats,
+    stats: Moments,
     /// Whether its uid hashes into train: its floats then go into [`Output::train_sketches`].
     train: bool,
 }
@@ -256,23 +249,6 @@ impl Sink {
     }
 }
 
-/// The join settings of a conversion at `fps`.
-#[must_use]
-pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
-    let period_ns = 1_000_000_000 / u64::from(fps.max(1));
-    let tolerance_ns = cfg.tolerance_ms.map_or(period_ns, |ms| (ms * 1e6) as u64);
-    let max_h = u64::from(cfg.horizons.last().copied().unwrap_or(0));
-    JoinConfig {
-        period_ns,
-        tolerance_ns,
-        horizons: cfg.horizons.clone(),
-        piece_frames: cfg
-            .episode_seconds
-            .map(|s| ((s * f64::from(fps)).round() as u64).max(1)),
-        gap_frames: max_h,
-    }
-}
-
 struct Ctx<'a> {
     cfg: &'a ConvertConfig,
     path: &'a Path,
@@ -303,11 +279,9 @@ impl Ctx<'_> {
             piece: row.piece,
             rows: Vec::new(),
             written: 0,
-            stats: FeatureStats::default(),
-            train: super::split::provisional_split(
-                &self.uid(row.piece),
-                self.cfg.validation_fraction,
-            ) == super::split::Split::Train,
+            stats: Moments::default(),
+            train: provisional_split(&self.uid(row.piece), self.cfg.validation_fraction)
+                == Split::Train,
         });
         ep.rows.push(row);
         if ep.rows.len() >= BATCH_ROWS {
@@ -514,7 +488,7 @@ impl Ctx<'_> {
                 1 << 20,
                 fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?,
             );
-            let props = writer_properties(PageCodecs::of(self.cfg), &schema, Vec::new());
+            let props = writer_properties(self.cfg.page_codecs(), Vec::new());
             out.writer = Some(
                 ArrowWriter::try_new(file, schema.clone(), Some(props))
                     .map_err(pq_err(&out.temp))?,
@@ -530,12 +504,6 @@ impl Ctx<'_> {
     }
 }
 
-/// `frame_index / fps` as LeRobot computes it (float64 division, then float32).
-#[must_use]
-pub fn timestamp_s(frame_index: i64, fps: u32) -> f32 {
-    (frame_index as f64 / f64::from(fps)) as f32
-}
-
 fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
     let item = Arc::new(Field::new("item", arrow_schema::DataType::Float32, true));
     Arc::new(FixedSizeListArray::new(
@@ -546,99 +514,8 @@ fn float_list(flat: Vec<f32>, len: usize) -> ArrayRef {
     ))
 }
 
-/// How the pages of frame files are compressed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct PageCodecs {
-    /// zstd level of every column but the PNG bytes.
-    pub zstd_level: i32,
-    /// zstd level of the PNG bytes; `None`: uncompressed (PNG is compressed already: zstd on it costs most of
-    /// the encode time and saves ≈ 27 % on the peer's scene, where consecutive frames share the background).
-    pub image_zstd_level: Option<i32>,
-}
-
-impl PageCodecs {
-    /// The codecs a conversion's config asks for.
-    #[must_use]
-    pub fn of(cfg: &ConvertConfig) -> PageCodecs {
-        PageCodecs {
-            zstd_level: cfg.zstd_level,
-            image_zstd_level: cfg.image_zstd_level,
-        }
-    }
-
-    /// The codecs recorded in a conversion's config (JSON, as in `manifest.json`); pre-existing datasets
-    /// without `image_zstd_level` compressed the PNG bytes at `zstd_level`.
-    #[must_use]
-    pub fn from_config_json(config: &serde_json::Value) -> PageCodecs {
-        let zstd_level = config
-            .get("zstd_level")
-            .and_then(serde_json::Value::as_i64)
-            .map_or(1, |l| l as i32);
-        let image_zstd_level = match config.get("image_zstd_level") {
-            Some(v) => v.as_i64().map(|l| l as i32),
-            None => Some(zstd_level),
-        };
-        PageCodecs {
-            zstd_level,
-            image_zstd_level,
-        }
-    }
-}
-
-/// Parquet writer properties of every frame file: zstd (the PNG bytes as `codecs` says), no dictionary or
-/// statistics on the image bytes, the `huggingface` key and any `extra` key-value pairs.
-#[must_use]
-pub fn writer_properties(
-    codecs: PageCodecs,
-    schema: &Schema,
-    extra: Vec<(String, String)>,
-) -> WriterProperties {
-    let mut kv = vec![parquet::file::metadata::KeyValue::new(
-        cols::HUGGINGFACE_METADATA_KEY.to_owned(),
-        cols::huggingface_metadata(),
-    )];
-    kv.extend(
-        extra
-            .into_iter()
-            .map(|(k, v)| parquet::file::metadata::KeyValue::new(k, v)),
-    );
-    let _ = schema;
-    let image_bytes = ColumnPath::new(vec![cols::IMAGE.to_owned(), "bytes".to_owned()]);
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(codecs.zstd_level).unwrap_or_default(),
-        ))
-        .set_dictionary_enabled(false)
-        .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
-        .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
-        .set_column_compression(
-            image_bytes,
-            codecs
-                .image_zstd_level
-                .map_or(Compression::UNCOMPRESSED, |l| {
-                    Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
-                }),
-        )
-        .set_max_row_group_row_count(None)
-        .set_key_value_metadata(Some(kv))
-        .build()
-}
-
 /// A frame's PNG bytes, (width, height) and, when sampled for the stats, the histogram of its rgb8 pixels.
 type Encoded = (Vec<u8>, (u32, u32), Option<Box<Rgb8Histogram>>);
-
-/// The (width, height) of a PNG from its IHDR chunk (signature, length 13, `IHDR`, width, height), without
-/// decoding; `None` when the bytes do not start that way.
-#[must_use]
-pub fn png_dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
-    const SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
-    let head = bytes.get(..24)?;
-    if head[..8] != SIGNATURE || head[8..12] != [0, 0, 0, 13] || &head[12..16] != b"IHDR" {
-        return None;
-    }
-    let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
-    Some((be(&head[16..20]), be(&head[20..24])))
-}
 
 /// PNG bytes of a frame (PNG input is passed through, moved out of `img`), its (width, height), and the
 /// histogram of its rgb8 pixels when `want_pixels`.

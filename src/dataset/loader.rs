@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::{DatasetError, arrow_err};
 use super::reader::Dataset;
-use crate::convert::Split;
+use crate::layout::Split;
 
 /// Settings of a [`ShuffleLoader`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

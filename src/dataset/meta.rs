@@ -2,7 +2,7 @@
 //! episode table (`meta/episodes/**`, or for the `hf` profile rebuilt from the data files' own columns).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use arrow_array::cast::AsArray as _;
 use arrow_array::types::Int64Type;
@@ -10,19 +10,14 @@ use arrow_array::{Array as _, RecordBatch};
 use arrow_schema::DataType;
 use serde::{Deserialize, Serialize};
 
-use super::error::{DatasetError, io_err};
+use super::dir::read_json;
+use super::error::DatasetError;
 use super::shard::Shard;
-use crate::convert::Split;
-use crate::schema::dataset::{self as cols, episodes as ep_cols};
-
-/// One entry of `info.json` `features`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Feature {
-    pub dtype: String,
-    pub shape: Vec<usize>,
-    #[serde(default)]
-    pub names: Option<Vec<String>>,
-}
+use crate::layout::columns::{self as cols, episodes as ep_cols};
+use crate::layout::info::{Feature, InfoJson};
+use crate::layout::profile::{self, fill_template};
+use crate::layout::stats::StatsJson;
+use crate::layout::{Manifest, Split};
 
 /// What `meta/info.json` says (or, for `hf`, what `manifest.json` and the schema say).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,21 +27,6 @@ pub struct Info {
     pub features: BTreeMap<String, Feature>,
     /// The data path template (`data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`); `None` for `hf`.
     pub data_path: Option<String>,
-}
-
-#[derive(Deserialize)]
-struct InfoJson {
-    fps: u32,
-    features: BTreeMap<String, Feature>,
-    data_path: String,
-}
-
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, DatasetError> {
-    let text = fs_err::read_to_string(path).map_err(io_err(path))?;
-    serde_json::from_str(&text).map_err(|source| DatasetError::Json {
-        path: path.to_owned(),
-        source,
-    })
 }
 
 /// Reads `meta/info.json`.
@@ -62,23 +42,12 @@ pub fn read_info(path: &Path) -> Result<Info, DatasetError> {
 /// Info of an `hf` dataset: fps and features from `manifest.json` when present, else the features from the
 /// Arrow schema of the first data file (vector lengths only).
 pub fn hf_info(root: &Path, schema: &arrow_schema::Schema) -> Result<Info, DatasetError> {
-    let manifest = root.join("manifest.json");
+    let manifest = root.join(profile::MANIFEST);
     if manifest.exists() {
-        let m: crate::convert::meta::Manifest = read_json(&manifest)?;
-        let features = crate::convert::meta::features_json(&m.layout)
-            .into_iter()
-            .map(|(k, v)| {
-                serde_json::from_value(v)
-                    .map(|f| (k, f))
-                    .map_err(|source| DatasetError::Json {
-                        path: manifest.clone(),
-                        source,
-                    })
-            })
-            .collect::<Result<_, _>>()?;
+        let m: Manifest = read_json(&manifest)?;
         return Ok(Info {
             fps: Some(m.fps),
-            features,
+            features: crate::layout::info::features(&m.layout),
             data_path: None,
         });
     }
@@ -112,61 +81,13 @@ pub fn hf_info(root: &Path, schema: &arrow_schema::Schema) -> Result<Info, Datas
     })
 }
 
-/// Statistics of one feature from `meta/stats.json` (images: per channel).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FeatureStats {
-    pub mean: Vec<f32>,
-    pub std: Vec<f32>,
-    pub min: Vec<f32>,
-    pub max: Vec<f32>,
-    pub count: u64,
-}
-
 /// `meta/stats.json`, computed by `convert` on the train split only.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Stats(pub BTreeMap<String, FeatureStats>);
-
-/// Flattens `[v, …]` or the image form `[[[v]], …]` to `[v, …]`.
-fn flat(v: &serde_json::Value, out: &mut Vec<f32>) -> bool {
-    match v {
-        serde_json::Value::Number(n) => {
-            out.push(n.as_f64().unwrap_or(f64::NAN) as f32);
-            true
-        }
-        serde_json::Value::Array(a) => a.iter().all(|x| flat(x, out)),
-        _ => false,
-    }
-}
+pub struct Stats(pub StatsJson);
 
 /// Reads `meta/stats.json`.
 pub fn read_stats(path: &Path) -> Result<Stats, DatasetError> {
-    let j: BTreeMap<String, serde_json::Value> = read_json(path)?;
-    let mut out = BTreeMap::new();
-    for (name, s) in j {
-        let get = |key: &str| -> Result<Vec<f32>, DatasetError> {
-            let mut v = Vec::new();
-            if s.get(key).is_some_and(|x| flat(x, &mut v)) {
-                Ok(v)
-            } else {
-                Err(DatasetError::MissingField {
-                    path: path.to_owned(),
-                    field: format!("{name}.{key}"),
-                })
-            }
-        };
-        let count = get("count")?.first().copied().unwrap_or(0.0) as u64;
-        out.insert(
-            name.clone(),
-            FeatureStats {
-                mean: get("mean")?,
-                std: get("std")?,
-                min: get("min")?,
-                max: get("max")?,
-                count,
-            },
-        );
-    }
-    Ok(Stats(out))
+    read_json(path).map(Stats)
 }
 
 /// One episode of the dataset.
@@ -185,21 +106,6 @@ pub struct Episode {
     pub file: String,
     /// Its first row within that file.
     pub row_in_file: u64,
-}
-
-/// Fills a data path template such as `data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`.
-#[must_use]
-pub fn fill_template(template: &str, chunk_index: i64, file_index: i64) -> String {
-    let mut s = template.to_owned();
-    for (key, v) in [("chunk_index", chunk_index), ("file_index", file_index)] {
-        for (pat, text) in [
-            (format!("{{{key}:03d}}"), format!("{v:03}")),
-            (format!("{{{key}}}"), v.to_string()),
-        ] {
-            s = s.replace(&pat, &text);
-        }
-    }
-    s
 }
 
 fn i64_col(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<i64>, DatasetError> {
@@ -235,37 +141,16 @@ fn str_col(batch: &RecordBatch, name: &str) -> Option<Vec<String>> {
     )
 }
 
-/// Every file under `dir` (recursively) with extension `ext`, sorted.
-pub fn files_with_ext(dir: &Path, ext: &str) -> Result<Vec<PathBuf>, DatasetError> {
-    let mut out = Vec::new();
-    if !dir.is_dir() {
-        return Ok(out);
-    }
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for entry in fs_err::read_dir(&d).map_err(io_err(&d))? {
-            let p = entry.map_err(io_err(&d))?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|e| e == ext) {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
-}
-
 /// Reads the episode table of a `lerobot` / `arrow` dataset (every `meta/episodes/**` file, in order).
 pub fn read_episode_table(
     root: &Path,
     ext: &str,
     data_path: &str,
 ) -> Result<Vec<Episode>, DatasetError> {
-    let files = files_with_ext(&root.join("meta/episodes"), ext)?;
+    let files = super::dir::files_with_ext(&root.join(profile::EPISODES_DIR), ext)?;
     if files.is_empty() {
         return Err(DatasetError::Io {
-            path: root.join("meta/episodes"),
+            path: root.join(profile::EPISODES_DIR),
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no episode table"),
         });
     }
@@ -332,13 +217,6 @@ fn place_in_files(episodes: &mut [Episode]) {
     episodes.sort_by_key(|e| e.episode_index);
 }
 
-/// The split of an `hf` data file, from its name (`{split}-NNNNN-of-NNNNN.parquet`).
-#[must_use]
-pub fn hf_split(rel: &str) -> Option<Split> {
-    let name = rel.rsplit('/').next()?;
-    Split::from_name(name.split('-').next()?)
-}
-
 /// Rebuilds the episode table of an `hf` dataset from `episode_index`, `index` and `episode_uid` of each file.
 pub fn hf_episodes(shards: &[(String, Split, &Shard)]) -> Result<Vec<Episode>, DatasetError> {
     let mut out: Vec<Episode> = Vec::new();
@@ -386,29 +264,14 @@ pub fn hf_episodes(shards: &[(String, Split, &Shard)]) -> Result<Vec<Episode>, D
 mod tests {
     use super::*;
 
-    #[test]
-    fn template_is_filled_like_python_format() {
-        assert_eq!(
-            fill_template(cols::DATA_PATH_TEMPLATE, 0, 12),
-            "data/chunk-000/file-012.parquet"
-        );
-        assert_eq!(
-            fill_template("d/{chunk_index}/{file_index}.arrow", 3, 4),
-            "d/3/4.arrow"
-        );
-    }
-
-    #[test]
-    fn hf_split_comes_from_the_file_name() {
-        assert_eq!(
-            hf_split("data/validation-00000-of-00002.parquet"),
-            Some(Split::Validation)
-        );
-        assert_eq!(
-            hf_split("data/train-00001-of-00002.parquet"),
-            Some(Split::Train)
-        );
-        assert_eq!(hf_split("data/other.parquet"), None);
+    fn anyhow_chain(e: &dyn std::error::Error) -> String {
+        let mut out = e.to_string();
+        let mut src = e.source();
+        while let Some(s) = src {
+            out += &format!(": {s}");
+            src = s.source();
+        }
+        out
     }
 
     #[test]
@@ -441,11 +304,14 @@ mod tests {
         )
         .unwrap();
         let s = read_stats(&p).unwrap();
-        assert_eq!(s.0["observation.image"].mean, vec![0.5, 0.25, 1.0]);
-        assert_eq!(s.0["observation.image"].count, 7);
-        assert_eq!(s.0["action"].std, vec![3.0, 4.0]);
+        assert_eq!(
+            s.0["observation.image"].mean.values_f32(),
+            vec![0.5, 0.25, 1.0]
+        );
+        assert_eq!(s.0["observation.image"].count, [7]);
+        assert_eq!(s.0["action"].std.values_f32(), vec![3.0, 4.0]);
         fs_err::write(&p, r#"{"action": {"mean": [1], "count": [2]}}"#).unwrap();
-        let err = read_stats(&p).unwrap_err().to_string();
-        assert!(err.contains("action.std"), "{err}");
+        let err = format!("{:#}", anyhow_chain(&read_stats(&p).unwrap_err()));
+        assert!(err.contains("stats.json") && err.contains("`max`"), "{err}");
     }
 }

@@ -1,11 +1,13 @@
 //! Dataset reader: a dataset written by `convert` (profiles `lerobot`, `hf`, `arrow`) → metadata, episodes,
 //! projected Arrow `RecordBatch`es of a split or an episode, shuffled / ordered batches and ndarray tensors.
+//! The format it reads is [`crate::layout`]'s (`docs/dataset-format.md`); it imports nothing else of the crate.
 //!
 //! | file | entry | what |
 //! |---|---|---|
 //! | [`reader`] | [`Dataset::open`] | detect the profile, read `meta/` (or rebuild the episode table for `hf`), map the data files |
 //! | [`shard`] | [`Shard`] | one memory-mapped Parquet / Arrow IPC file, projected row ranges |
 //! | [`meta`] | [`Info`], [`Stats`], [`Episode`] | `info.json`, `stats.json`, the episode table |
+//! | [`dir`] | [`DatasetDir`] | the directory as written: manifest, data files unit by unit, `meta/episodes` rows (`check`, `merge`) |
 //! | [`loader`] | [`ShuffleLoader`], [`OrderedIter`], [`prefetch`] | training / evaluation batches |
 //! | [`tensor`] | [`TensorSpec`], [`Tensors`] | PNG → `Array4<f32>` NCHW in parallel, lists → `Array2<f32>` |
 //! | [`normalize`] | [`Normalizer`] | `(x − mean) / std` from `stats.json` |
@@ -16,9 +18,9 @@
 //!
 //! # Example: a training loop
 //! ```no_run
-//! use snakefarm::convert::Split;
+//! use snakefarm::layout::Split;
 //! use snakefarm::dataset::{Dataset, ImageScale, LoaderConfig, ShuffleLoader, TensorSpec, prefetch};
-//! use snakefarm::schema::dataset as cols;
+//! use snakefarm::layout::columns as cols;
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let ds = Dataset::open("/data/snake")?;
@@ -60,6 +62,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod dir;
 pub mod error;
 pub mod loader;
 pub mod meta;
@@ -68,10 +71,11 @@ pub mod reader;
 pub mod shard;
 pub mod tensor;
 
+pub use dir::DatasetDir;
 pub use error::DatasetError;
 pub use loader::{LoaderConfig, OrderedIter, Prefetch, ShuffleIter, ShuffleLoader, prefetch};
-pub use meta::{Episode, Feature, FeatureStats, Info, Stats};
+pub use meta::{Episode, Info, Stats};
 pub use normalize::Normalizer;
-pub use reader::{DataFile, Dataset, SplitStream};
+pub use reader::{Dataset, ShardFile, SplitStream};
 pub use shard::{Format, Shard};
 pub use tensor::{ImageScale, TensorSpec, Tensors, float_matrix, images_nchw, int64_column};

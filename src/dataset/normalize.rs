@@ -24,18 +24,18 @@ impl Stats {
         let s = self.0.get(feature).ok_or_else(|| DatasetError::NoStats {
             feature: feature.to_owned(),
         })?;
-        if s.mean.len() != s.std.len() {
+        let (mean, std) = (s.mean.values_f32(), s.std.values_f32());
+        if mean.len() != std.len() {
             return Err(DatasetError::StatsShape {
                 feature: feature.to_owned(),
-                stats: s.mean.len(),
-                data: s.std.len(),
+                stats: mean.len(),
+                data: std.len(),
             });
         }
         Ok(Normalizer {
             feature: feature.to_owned(),
-            mean: s.mean.clone(),
-            std: s
-                .std
+            mean,
+            std: std
                 .iter()
                 .map(|&v| if v < MIN_STD { 1.0 } else { v })
                 .collect(),
@@ -93,16 +93,21 @@ impl Normalizer {
     reason = "small integers and powers of two are exact in f32"
 )]
 mod tests {
-    use super::super::meta::FeatureStats;
     use super::*;
+    use crate::layout::stats::{FeatureStats, StatValues};
 
     fn stats() -> Stats {
-        let f = |mean: Vec<f32>, std: Vec<f32>| FeatureStats {
-            min: vec![0.0; mean.len()],
-            max: vec![0.0; mean.len()],
-            mean,
-            std,
-            count: 1,
+        let f = |mean: Vec<f64>, std: Vec<f64>| FeatureStats {
+            min: StatValues::Flat(vec![0.0; mean.len()]),
+            max: StatValues::Flat(vec![0.0; mean.len()]),
+            mean: StatValues::Flat(mean),
+            std: StatValues::Flat(std),
+            count: [1],
+            q01: None,
+            q10: None,
+            q50: None,
+            q90: None,
+            q99: None,
         };
         Stats(
             [

@@ -11,11 +11,12 @@ use arrow_schema::SchemaRef;
 use super::error::DatasetError;
 use super::meta::{self, Episode, Info, Stats};
 use super::shard::{Format, Shard};
-use crate::convert::{Profile, Split};
+use crate::layout::profile::hf_file_split;
+use crate::layout::{Profile, Split};
 
 /// A data file of the dataset.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct DataFile {
+pub struct ShardFile {
     /// Relative to the root, `/`-separated.
     pub path: String,
     pub split: Split,
@@ -30,7 +31,7 @@ struct Inner {
     stats: Option<Stats>,
     /// Sorted by `episode_index`.
     episodes: Vec<Episode>,
-    files: Vec<DataFile>,
+    files: Vec<ShardFile>,
     shards: Vec<Shard>,
     /// Index into `files` / `shards` of each episode.
     episode_file: Vec<usize>,
@@ -56,7 +57,7 @@ impl Dataset {
     /// else `data/*.parquet` → `hf`. Reads the metadata and every data file's footer; no rows yet.
     pub fn open(root: impl AsRef<Path>) -> Result<Dataset, DatasetError> {
         let root = root.as_ref().to_owned();
-        let info_path = root.join("meta/info.json");
+        let info_path = root.join(crate::layout::profile::INFO);
         let (profile, info, stats, episodes, files) = if info_path.exists() {
             let info = meta::read_info(&info_path)?;
             let data_path = info
@@ -64,20 +65,21 @@ impl Dataset {
                 .clone()
                 .expect("invariant: info.json has a data path");
             let format = Format::of(Path::new(&data_path));
-            let (profile, ext) = match format {
-                Format::ArrowIpc => (Profile::Arrow, "arrow"),
-                Format::Parquet => (Profile::Lerobot, "parquet"),
+            let profile = match format {
+                Format::ArrowIpc => Profile::Arrow,
+                Format::Parquet => Profile::Lerobot,
             };
-            let stats_path = root.join("meta/stats.json");
+            let ext = profile.table_ext();
+            let stats_path = root.join(crate::layout::profile::STATS);
             let stats = if stats_path.exists() {
                 Some(meta::read_stats(&stats_path)?)
             } else {
                 None
             };
             let episodes = meta::read_episode_table(&root, ext, &data_path)?;
-            let mut files: BTreeMap<String, DataFile> = BTreeMap::new();
+            let mut files: BTreeMap<String, ShardFile> = BTreeMap::new();
             for e in &episodes {
-                let f = files.entry(e.file.clone()).or_insert_with(|| DataFile {
+                let f = files.entry(e.file.clone()).or_insert_with(|| ShardFile {
                     path: e.file.clone(),
                     split: e.split,
                     rows: 0,
@@ -93,20 +95,23 @@ impl Dataset {
                 files.into_values().collect(),
             )
         } else {
-            let data = meta::files_with_ext(&root.join("data"), "parquet")?;
+            let data = super::dir::files_with_ext(
+                &root.join(crate::layout::profile::DATA_DIR),
+                Profile::Hf.table_ext(),
+            )?;
             if data.is_empty() {
                 return Err(DatasetError::UnknownLayout { root });
             }
             let mut files = Vec::new();
             for p in &data {
                 let rel = relative(&root, p);
-                let split = meta::hf_split(&rel).ok_or_else(|| DatasetError::BadValue {
+                let split = hf_file_split(&rel).ok_or_else(|| DatasetError::BadValue {
                     path: p.clone(),
                     row: 0,
                     field: "file name (split prefix)",
                     value: rel.clone(),
                 })?;
-                files.push(DataFile {
+                files.push(ShardFile {
                     path: rel,
                     split,
                     rows: 0,
@@ -143,7 +148,7 @@ impl Dataset {
             let files = files
                 .into_iter()
                 .zip(&shards)
-                .map(|(f, s)| DataFile {
+                .map(|(f, s)| ShardFile {
                     rows: s.rows(),
                     ..f
                 })
@@ -231,7 +236,7 @@ impl Dataset {
 
     /// The data files, in path order.
     #[must_use]
-    pub fn files(&self) -> &[DataFile] {
+    pub fn files(&self) -> &[ShardFile] {
         &self.0.files
     }
 

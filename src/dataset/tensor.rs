@@ -15,7 +15,7 @@ use ndarray::{Array2, Array4, Axis};
 use rayon::prelude::*;
 
 use super::error::DatasetError;
-use crate::schema::dataset as cols;
+use crate::layout::columns as cols;
 
 /// How images are turned into tensors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

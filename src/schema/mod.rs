@@ -1,9 +1,8 @@
-//! Schema: the single source of truth for what crosses a file boundary — MCAP topic names, message types and
-//! their descriptors, the metadata record of an episode, and the dataset's column names and Arrow schema.
+//! Schema: the single source of truth for what crosses an MCAP file boundary — topic names, message types and
+//! their descriptors, the metadata record of an episode. The dataset's columns and files are [`crate::layout`]'s.
 //!
-//! Writers and readers both use these constants; no topic or column name is spelled anywhere else.
+//! Writers and readers both use these constants; no topic name is spelled anywhere else.
 
-pub mod dataset;
 pub mod frame;
 pub mod messages;
 pub mod topics;

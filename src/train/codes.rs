@@ -61,11 +61,11 @@ pub struct CodeRows<'a> {
 pub fn schema(latent: usize) -> Schema {
     Schema::new(vec![
         Field::new(
-            crate::schema::dataset::EPISODE_INDEX,
+            crate::layout::columns::EPISODE_INDEX,
             DataType::Int64,
             false,
         ),
-        Field::new(crate::schema::dataset::FRAME_INDEX, DataType::Int64, false),
+        Field::new(crate::layout::columns::FRAME_INDEX, DataType::Int64, false),
         Field::new(SPLIT, DataType::Utf8, false),
         Field::new(
             CODE,

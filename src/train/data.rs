@@ -12,12 +12,12 @@ use rayon::prelude::*;
 
 use super::fit::{Batches, ImageSource, epoch_order};
 use super::model::IMAGE_CHANNELS;
-use crate::convert::Split;
 use crate::dataset::{
     Dataset, DatasetError, ImageScale, LoaderConfig, OrderedIter, ShuffleLoader, TensorSpec,
     prefetch,
 };
-use crate::schema::dataset as col;
+use crate::layout::Split;
+use crate::layout::columns as col;
 
 /// Errors reading a dataset for training.
 #[derive(Debug, thiserror::Error)]

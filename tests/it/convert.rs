@@ -16,6 +16,8 @@ use parquet::file::properties::WriterProperties;
 use proptest::prelude::*;
 use serde_json::Value;
 
+use snakefarm::check::Rule;
+
 use crate::common::{copy_dir, run, run_ok, scratch};
 
 const EPISODES: usize = 6;
@@ -200,8 +202,8 @@ fn converted_datasets_pass_check_in_every_profile() {
 /// read back. Either way they must be exactly the train files' quantiles (`check` only asks them to be close).
 #[test]
 fn stats_quantiles_are_the_train_files_whether_or_not_an_episode_moved() {
-    use snakefarm::convert::meta::Manifest;
     use snakefarm::convert::split::provisional_split;
+    use snakefarm::layout::Manifest;
     let dir = scratch();
     // 0.5: the six uids hash into both splits; 0.001: all into train, and one is moved to validation.
     for (fraction, moves) in [("0.5", false), ("0.001", true)] {
@@ -220,7 +222,7 @@ fn stats_quantiles_are_the_train_files_whether_or_not_an_episode_moved() {
             provisional_split(uid.value(r), fraction.parse().unwrap()).as_str() != split.value(r)
         });
         assert_eq!(moved, moves, "--validation-fraction {fraction}");
-        let read_back = snakefarm::convert::quantile::sketch_train_split(
+        let read_back = snakefarm::convert::readback::sketch_train_split(
             &out,
             &manifest.files,
             &manifest.layout,
@@ -242,9 +244,8 @@ fn stats_quantiles_are_the_train_files_whether_or_not_an_episode_moved() {
     }
 }
 
-/// A broken copy of the base dataset, the rule it breaks and the file `check` must name.
+/// A broken copy of the base dataset and the file `check` must name.
 struct Breakage {
-    rule: &'static str,
     file: &'static str,
     breaks: fn(&Path),
 }
@@ -264,267 +265,312 @@ fn rewrite_first_data(
     write_groups(&path, &schema, &groups, one_group);
 }
 
-const BREAKAGES: &[Breakage] = &[
-    Breakage {
-        rule: "card",
-        file: "README.md",
-        breaks: |root| {
-            let text = std::fs::read_to_string(root.join("README.md")).unwrap();
-            let body = text.split("\n---\n").nth(1).unwrap();
-            std::fs::write(
-                root.join("README.md"),
-                format!("---\ntags:\n- LeRobot\n---\n{body}"),
-            )
-            .unwrap();
-        },
-    },
-    Breakage {
-        rule: "tasks",
-        file: "meta/tasks.parquet",
-        breaks: |root| {
-            let path = root.join("meta/tasks.parquet");
-            let (schema, groups) = read_groups(&path);
-            let plain = Arc::new(Schema::new(schema.fields().clone()));
-            write_groups(&path, &plain, &groups, false);
-        },
-    },
-    Breakage {
-        rule: "info",
-        file: "meta/info.json",
-        breaks: |root| {
-            edit_json(&root.join("meta/info.json"), |v| {
-                v["features"]["observation.state"]["dtype"] = "float16".into();
-            });
-        },
-    },
-    Breakage {
-        rule: "timestamp",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            rewrite_first_data(
-                root,
-                |_, b| {
-                    let n = b.num_rows();
-                    let ts: Vec<f32> = (0..n).map(|i| i as f32 * 0.05 + 1e-3).collect();
-                    with_column(
-                        b,
-                        "timestamp",
-                        Arc::new(arrow_array::Float32Array::from(ts)),
-                    )
+/// The breakages of each rule `check` knows. The match is exhaustive: a rule added to `check` does not compile
+/// here until it has its breakage.
+#[allow(clippy::too_many_lines)]
+fn breakages(rule: Rule) -> Vec<Breakage> {
+    match rule {
+        Rule::Card => vec![Breakage {
+            file: "README.md",
+            breaks: |root| {
+                let text = std::fs::read_to_string(root.join("README.md")).unwrap();
+                let body = text.split("\n---\n").nth(1).unwrap();
+                std::fs::write(
+                    root.join("README.md"),
+                    format!("---\ntags:\n- LeRobot\n---\n{body}"),
+                )
+                .unwrap();
+            },
+        }],
+        Rule::Tasks => vec![Breakage {
+            file: "meta/tasks.parquet",
+            breaks: |root| {
+                let path = root.join("meta/tasks.parquet");
+                let (schema, groups) = read_groups(&path);
+                let plain = Arc::new(Schema::new(schema.fields().clone()));
+                write_groups(&path, &plain, &groups, false);
+            },
+        }],
+        Rule::Info => vec![Breakage {
+            file: "meta/info.json",
+            breaks: |root| {
+                edit_json(&root.join("meta/info.json"), |v| {
+                    v["features"]["observation.state"]["dtype"] = "float16".into();
+                });
+            },
+        }],
+        Rule::Timestamp => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                rewrite_first_data(
+                    root,
+                    |_, b| {
+                        let n = b.num_rows();
+                        let ts: Vec<f32> = (0..n).map(|i| i as f32 * 0.05 + 1e-3).collect();
+                        with_column(
+                            b,
+                            "timestamp",
+                            Arc::new(arrow_array::Float32Array::from(ts)),
+                        )
+                    },
+                    false,
+                );
+            },
+        }],
+        Rule::Indices => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                rewrite_first_data(
+                    root,
+                    |i, b| {
+                        if i != 1 {
+                            return b.clone();
+                        }
+                        let idx: Vec<i64> = i64s(b, "index").iter().map(|x| x + 1).collect();
+                        with_column(b, "index", Arc::new(Int64Array::from(idx)))
+                    },
+                    false,
+                );
+            },
+        }],
+        Rule::RowGroups => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| rewrite_first_data(root, |_, b| b.clone(), true),
+        }],
+        Rule::Schema => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                let path = first_data(root);
+                let (schema, groups) = read_groups(&path);
+                let mut meta = schema.metadata().clone();
+                meta.remove("huggingface");
+                let schema = Arc::new(Schema::new_with_metadata(schema.fields().clone(), meta));
+                write_groups(&path, &schema, &groups, false);
+            },
+        }],
+        Rule::Image => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                rewrite_first_data(
+                    root,
+                    |_, b| {
+                        let img = b.column_by_name("observation.image").unwrap().as_struct();
+                        let n = b.num_rows();
+                        let bytes = arrow_array::BinaryArray::from_iter_values(
+                            (0..n).map(|_| b"\xff\xd8\xff\xe0 a JPEG, not a PNG".as_slice()),
+                        );
+                        let s = arrow_array::StructArray::new(
+                            img.fields().clone(),
+                            vec![Arc::new(bytes), img.column(1).clone()],
+                            None,
+                        );
+                        with_column(b, "observation.image", Arc::new(s))
+                    },
+                    false,
+                );
+            },
+        }],
+        Rule::FileSize => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                edit_json(&root.join("manifest.json"), |v| {
+                    v["config"]["max_file_bytes"] = 1000.into();
+                });
+            },
+        }],
+        Rule::SplitAlignment => vec![Breakage {
+            file: "data/chunk-000/file-000.parquet",
+            breaks: |root| {
+                let path = root.join("meta/episodes/chunk-000/file-000.parquet");
+                let (schema, groups) = read_groups(&path);
+                let b = &groups[0];
+                let split = b.column_by_name("split").unwrap().as_string::<i32>();
+                let mut v: Vec<String> = (0..b.num_rows())
+                    .map(|r| split.value(r).to_owned())
+                    .collect();
+                v[0] = "validation".into();
+                let b = with_column(b, "split", Arc::new(StringArray::from(v)));
+                write_groups(&path, &schema, &[b], false);
+            },
+        }],
+        Rule::SplitLeak => vec![Breakage {
+            file: "data/chunk-000/file-001.parquet",
+            breaks: |root| {
+                let train_uid = {
+                    let (_, g) = read_groups(&first_data(root));
+                    g[0].column_by_name("episode_uid")
+                        .unwrap()
+                        .as_string::<i32>()
+                        .value(0)
+                        .to_owned()
+                };
+                let path = root.join("data/chunk-000/file-001.parquet");
+                let (schema, groups) = read_groups(&path);
+                let groups: Vec<RecordBatch> = groups
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| {
+                        if i > 0 {
+                            return b.clone();
+                        }
+                        let uid = StringArray::from_iter_values(std::iter::repeat_n(
+                            train_uid.as_str(),
+                            b.num_rows(),
+                        ));
+                        with_column(b, "episode_uid", Arc::new(uid))
+                    })
+                    .collect();
+                write_groups(&path, &schema, &groups, false);
+            },
+        }],
+        Rule::EpisodesMeta => vec![Breakage {
+            file: "meta/episodes/chunk-000/file-000.parquet",
+            breaks: |root| {
+                let path = root.join("meta/episodes/chunk-000/file-000.parquet");
+                let (schema, groups) = read_groups(&path);
+                let len: Vec<i64> = i64s(&groups[0], "length").iter().map(|l| l + 1).collect();
+                let b = with_column(&groups[0], "length", Arc::new(Int64Array::from(len)));
+                write_groups(&path, &schema, &[b], false);
+            },
+        }],
+        Rule::Stats => vec![
+            Breakage {
+                file: "meta/stats.json",
+                breaks: |root| {
+                    edit_json(&root.join("meta/stats.json"), |v| {
+                        let m = &mut v["observation.state"]["mean"][0];
+                        *m = (m.as_f64().unwrap() + 0.5).into();
+                    });
                 },
-                false,
-            );
-        },
-    },
-    Breakage {
-        rule: "indices",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            rewrite_first_data(
-                root,
-                |i, b| {
-                    if i != 1 {
-                        return b.clone();
-                    }
-                    let idx: Vec<i64> = i64s(b, "index").iter().map(|x| x + 1).collect();
-                    with_column(b, "index", Arc::new(Int64Array::from(idx)))
+            },
+            Breakage {
+                file: "meta/stats.json",
+                breaks: |root| {
+                    edit_json(&root.join("meta/stats.json"), |v| {
+                        let q = &mut v["observation.state"]["q50"][1];
+                        *q = (q.as_f64().unwrap() + 1e-3).into();
+                    });
                 },
-                false,
-            );
-        },
-    },
-    Breakage {
-        rule: "row-groups",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| rewrite_first_data(root, |_, b| b.clone(), true),
-    },
-    Breakage {
-        rule: "schema",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            let path = first_data(root);
-            let (schema, groups) = read_groups(&path);
-            let mut meta = schema.metadata().clone();
-            meta.remove("huggingface");
-            let schema = Arc::new(Schema::new_with_metadata(schema.fields().clone(), meta));
-            write_groups(&path, &schema, &groups, false);
-        },
-    },
-    Breakage {
-        rule: "image",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            rewrite_first_data(
-                root,
-                |_, b| {
-                    let img = b.column_by_name("observation.image").unwrap().as_struct();
-                    let n = b.num_rows();
-                    let bytes = arrow_array::BinaryArray::from_iter_values(
-                        (0..n).map(|_| b"\xff\xd8\xff\xe0 a JPEG, not a PNG".as_slice()),
-                    );
-                    let s = arrow_array::StructArray::new(
-                        img.fields().clone(),
-                        vec![Arc::new(bytes), img.column(1).clone()],
-                        None,
-                    );
-                    with_column(b, "observation.image", Arc::new(s))
+            },
+            Breakage {
+                file: "meta/stats.json",
+                breaks: |root| {
+                    edit_json(&root.join("meta/stats.json"), |v| {
+                        let q = &mut v["observation.image"]["q90"][2][0][0];
+                        *q = (q.as_f64().unwrap() - 1.0 / 255.0).into();
+                    });
                 },
-                false,
-            );
-        },
-    },
-    Breakage {
-        rule: "file-size",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            edit_json(&root.join("manifest.json"), |v| {
-                v["config"]["max_file_bytes"] = 1000.into();
-            });
-        },
-    },
-    Breakage {
-        rule: "split-alignment",
-        file: "data/chunk-000/file-000.parquet",
-        breaks: |root| {
-            let path = root.join("meta/episodes/chunk-000/file-000.parquet");
-            let (schema, groups) = read_groups(&path);
-            let b = &groups[0];
-            let split = b.column_by_name("split").unwrap().as_string::<i32>();
-            let mut v: Vec<String> = (0..b.num_rows())
-                .map(|r| split.value(r).to_owned())
-                .collect();
-            v[0] = "validation".into();
-            let b = with_column(b, "split", Arc::new(StringArray::from(v)));
-            write_groups(&path, &schema, &[b], false);
-        },
-    },
-    Breakage {
-        rule: "split-leak",
-        file: "data/chunk-000/file-001.parquet",
-        breaks: |root| {
-            let train_uid = {
-                let (_, g) = read_groups(&first_data(root));
-                g[0].column_by_name("episode_uid")
-                    .unwrap()
-                    .as_string::<i32>()
-                    .value(0)
-                    .to_owned()
-            };
-            let path = root.join("data/chunk-000/file-001.parquet");
-            let (schema, groups) = read_groups(&path);
-            let groups: Vec<RecordBatch> = groups
-                .iter()
-                .enumerate()
-                .map(|(i, b)| {
-                    if i > 0 {
-                        return b.clone();
-                    }
-                    let uid = StringArray::from_iter_values(std::iter::repeat_n(
-                        train_uid.as_str(),
-                        b.num_rows(),
-                    ));
-                    with_column(b, "episode_uid", Arc::new(uid))
-                })
-                .collect();
-            write_groups(&path, &schema, &groups, false);
-        },
-    },
-    Breakage {
-        rule: "episodes-meta",
-        file: "meta/episodes/chunk-000/file-000.parquet",
-        breaks: |root| {
-            let path = root.join("meta/episodes/chunk-000/file-000.parquet");
-            let (schema, groups) = read_groups(&path);
-            let len: Vec<i64> = i64s(&groups[0], "length").iter().map(|l| l + 1).collect();
-            let b = with_column(&groups[0], "length", Arc::new(Int64Array::from(len)));
-            write_groups(&path, &schema, &[b], false);
-        },
-    },
-    Breakage {
-        rule: "stats",
-        file: "meta/stats.json",
-        breaks: |root| {
-            edit_json(&root.join("meta/stats.json"), |v| {
-                let m = &mut v["observation.state"]["mean"][0];
-                *m = (m.as_f64().unwrap() + 0.5).into();
-            });
-        },
-    },
-    Breakage {
-        rule: "stats",
-        file: "meta/stats.json",
-        breaks: |root| {
-            edit_json(&root.join("meta/stats.json"), |v| {
-                let q = &mut v["observation.state"]["q50"][1];
-                *q = (q.as_f64().unwrap() + 1e-3).into();
-            });
-        },
-    },
-    Breakage {
-        rule: "stats",
-        file: "meta/stats.json",
-        breaks: |root| {
-            edit_json(&root.join("meta/stats.json"), |v| {
-                let q = &mut v["observation.image"]["q90"][2][0][0];
-                *q = (q.as_f64().unwrap() - 1.0 / 255.0).into();
-            });
-        },
-    },
-    Breakage {
-        rule: "stats",
-        file: "meta/stats.json",
-        breaks: |root| {
-            edit_json(&root.join("meta/stats.json"), |v| {
-                v["observation.head_pose"]
-                    .as_object_mut()
-                    .unwrap()
-                    .remove("q01");
-            });
-        },
-    },
-    Breakage {
-        rule: "manifest",
-        file: "manifest.json",
-        breaks: |root| {
-            edit_json(&root.join("manifest.json"), |v| {
-                v["total_frames"] = (v["total_frames"].as_u64().unwrap() + 1).into();
-            });
-        },
-    },
-    Breakage {
-        rule: "layout",
-        file: "meta/stats.json",
-        breaks: |root| std::fs::remove_file(root.join("meta/stats.json")).unwrap(),
-    },
-];
+            },
+            Breakage {
+                file: "meta/stats.json",
+                breaks: |root| {
+                    edit_json(&root.join("meta/stats.json"), |v| {
+                        v["observation.head_pose"]
+                            .as_object_mut()
+                            .unwrap()
+                            .remove("q01");
+                    });
+                },
+            },
+        ],
+        Rule::Manifest => vec![Breakage {
+            file: "manifest.json",
+            breaks: |root| {
+                edit_json(&root.join("manifest.json"), |v| {
+                    v["total_frames"] = (v["total_frames"].as_u64().unwrap() + 1).into();
+                });
+            },
+        }],
+        Rule::Layout => vec![Breakage {
+            file: "meta/stats.json",
+            breaks: |root| std::fs::remove_file(root.join("meta/stats.json")).unwrap(),
+        }],
+    }
+}
 
 #[test]
 fn check_names_each_rule_broken_on_purpose_and_its_file() {
     let dir = scratch();
-    let mut rules = BTreeSet::new();
-    for (i, b) in BREAKAGES.iter().enumerate() {
-        let copy = dir.path().join(format!("{i:02}-{}", b.rule));
-        copy_dir(base(), &copy);
-        (b.breaks)(&copy);
-        let (code, report, text) = check(&copy);
-        assert_eq!(code, Some(1), "{}: check passed a broken copy", b.rule);
-        let problems = report["problems"].as_array().unwrap();
-        assert!(
-            problems
-                .iter()
-                .any(|p| p["rule"] == b.rule && p["file"] == b.file),
-            "{}: expected a problem in {}, got:\n{text}",
-            b.rule,
-            b.file
-        );
-        assert!(
-            text.contains(&format!("{}: [{}]", b.file, b.rule)),
-            "{text}"
-        );
-        rules.insert(b.rule);
+    for &rule in Rule::ALL {
+        let list = breakages(rule);
+        assert!(!list.is_empty(), "{rule:?} has no breakage");
+        for (i, b) in list.iter().enumerate() {
+            let copy = dir.path().join(format!("{}-{i}", rule.as_str()));
+            copy_dir(base(), &copy);
+            (b.breaks)(&copy);
+            let (code, report, text) = check(&copy);
+            assert_eq!(code, Some(1), "{rule:?}: check passed a broken copy");
+            let problems = report["problems"].as_array().unwrap();
+            assert!(
+                problems
+                    .iter()
+                    .any(|p| p["rule"] == rule.as_str() && p["file"] == b.file),
+                "{rule:?}: expected a problem in {}, got:\n{text}",
+                b.file
+            );
+            // Exactly that rule fires: each breakage tests its own rule, not a neighbour's.
+            assert!(
+                problems.iter().all(|p| p["rule"] == rule.as_str()),
+                "{rule:?}: other rules fired too:\n{text}"
+            );
+            assert!(
+                text.contains(&format!("{}: [{}]", b.file, rule.as_str())),
+                "{text}"
+            );
+        }
     }
-    // Every rule `check` knows is covered by a breakage.
-    assert_eq!(rules.len(), 15);
+}
+
+/// An image whose PNG header is fine but whose data do not decode, in a frame the statistics do not sample
+/// (`frame_index` 7; the stats decode every 50th): only decoding every image finds it, with its file and row.
+#[test]
+fn check_finds_undecodable_png_outside_stats_sample() {
+    let dir = scratch();
+    let copy = dir.path().join("undecodable");
+    copy_dir(base(), &copy);
+    rewrite_first_data(
+        &copy,
+        |g, b| {
+            if g != 0 {
+                return b.clone();
+            }
+            assert_eq!(i64s(b, "frame_index")[7], 7);
+            let img = b.column_by_name("observation.image").unwrap().as_struct();
+            let bytes = img.column(0).as_binary::<i32>();
+            let mut broken = bytes.value(7)[..33].to_vec(); // signature + IHDR (size and CRC intact)
+            broken.extend_from_slice(b"\0\0\0\x10IDATnot zlib data at all");
+            let values: Vec<&[u8]> = (0..b.num_rows())
+                .map(|r| {
+                    if r == 7 {
+                        broken.as_slice()
+                    } else {
+                        bytes.value(r)
+                    }
+                })
+                .collect();
+            let s = arrow_array::StructArray::new(
+                img.fields().clone(),
+                vec![
+                    Arc::new(arrow_array::BinaryArray::from(values)),
+                    img.column(1).clone(),
+                ],
+                None,
+            );
+            with_column(b, "observation.image", Arc::new(s))
+        },
+        false,
+    );
+    let (code, report, text) = check(&copy);
+    assert_eq!(code, Some(1), "{text}");
+    let problems = report["problems"].as_array().unwrap();
+    assert_eq!(problems.len(), 1, "{text}");
+    assert_eq!(problems[0]["rule"], "image");
+    assert_eq!(problems[0]["file"], "data/chunk-000/file-000.parquet");
+    let detail = problems[0]["detail"].as_str().unwrap();
+    assert!(
+        detail.starts_with("row 7 (index 7): the PNG does not decode"),
+        "{detail}"
+    );
 }
 
 /// At 0.5 each shard holds a validation episode by its hash alone (seed 5: e000000 and e000001 hash below 0.5),

@@ -316,7 +316,7 @@ fn our_gait_command_as_a_numeric_topic_equals_the_action_column() {
         serde_json::from_value(info["features"]["observation.snake.command"]["names"].clone())
             .unwrap();
     assert_eq!(names[..2], ["timestamp.seconds", "timestamp.nanos"]);
-    assert_eq!(names[2..], snakefarm::schema::dataset::ACTION_NAMES);
+    assert_eq!(names[2..], snakefarm::layout::columns::ACTION_NAMES);
     let command = vectors(&root, "observation.snake.command");
     let action = vectors(&root, "action");
     assert_eq!(command.len(), 20);

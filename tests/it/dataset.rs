@@ -11,7 +11,7 @@ use snakefarm::dataset::{
     Dataset, DatasetError, ImageScale, LoaderConfig, OrderedIter, ShuffleLoader, TensorSpec,
     int64_column, prefetch,
 };
-use snakefarm::schema::dataset as cols;
+use snakefarm::layout::columns as cols;
 use snakefarm::schema::messages::RawImage;
 use snakefarm::schema::topics::{EPISODE_METADATA_NAME, Topic, metadata_keys};
 

@@ -13,7 +13,7 @@ use arrow_array::{
 };
 use arrow_schema::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
-use snakefarm::schema::dataset as col;
+use snakefarm::layout::columns as col;
 
 const SIZE: u32 = 64;
 const EPISODES: usize = 6;

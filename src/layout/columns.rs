@@ -1,4 +1,7 @@
-//! Dataset column names, shared by the converter (writer), `check`, the dataset reader and the trainer.
+//! Layout, columns: the frame table's column names, Arrow types and the frame layout (which optional columns a
+//! dataset has), the `meta/episodes` and `meta/tasks` column names, and the rule `timestamp = frame_index / fps`.
+//! Shared by the converter (writer), `check`, `merge`, the dataset reader and the trainer; every column is listed
+//! with its Arrow type in `docs/dataset-format.md`.
 
 /// The camera frame: `struct<bytes: binary, path: string>` holding a PNG (Hugging Face `Image`).
 pub const IMAGE: &str = "observation.image";
@@ -33,19 +36,6 @@ pub const TARGET_HEAD_POSITION_PREFIX: &str = "target.head_position.h";
 pub const HUGGINGFACE_METADATA_KEY: &str = "huggingface";
 /// Parquet key-value metadata key (and `manifest.json` field) holding the converter's config as JSON.
 pub const CONFIG_METADATA_KEY: &str = "snakefarm.convert";
-/// LeRobot's codebase version of the layout we write.
-pub const CODEBASE_VERSION: &str = "v3.0";
-/// LeRobot's default data path template.
-pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
-/// Data path template of the `arrow` profile.
-pub const DATA_PATH_TEMPLATE_ARROW: &str =
-    "data/chunk-{chunk_index:03d}/file-{file_index:03d}.arrow";
-/// LeRobot's number of files per chunk directory.
-pub const CHUNKS_SIZE: usize = 1000;
-/// The dtypes LeRobot accepts in `meta/info.json` features.
-pub const LEROBOT_DTYPES: [&str; 7] = [
-    "float32", "float64", "int64", "bool", "string", "image", "video",
-];
 
 /// Columns of `meta/episodes/chunk-000/file-000.parquet`.
 pub mod episodes {
@@ -195,6 +185,26 @@ impl FrameLayout {
         )]);
         Schema::new_with_metadata(fields, metadata)
     }
+}
+
+/// `frame_index / fps` as LeRobot computes it (float64 division, then float32): the `timestamp` column.
+#[must_use]
+pub fn timestamp_s(frame_index: i64, fps: u32) -> f32 {
+    (frame_index as f64 / f64::from(fps)) as f32
+}
+
+/// The flat `f32` values and the list size of a `fixed_size_list<float32>` column (the slice the array's
+/// offset and length select).
+#[must_use]
+pub fn float_list_values(list: &arrow_array::FixedSizeListArray) -> (&[f32], usize) {
+    use arrow_array::Array as _;
+    use arrow_array::cast::AsArray as _;
+    let dim = list.value_length() as usize;
+    let values = list
+        .values()
+        .as_primitive::<arrow_array::types::Float32Type>();
+    let start = list.offset() * dim;
+    (&values.values()[start..start + list.len() * dim], dim)
 }
 
 /// Names of the `action` elements (the fields of `snakefarm.GaitCommand` after its timestamp).

@@ -1,0 +1,380 @@
+//! Check, the metadata files: `manifest.json`, `meta/info.json`, the card's `configs:`, `meta/tasks` and
+//! `meta/episodes` against what the data hold.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize as _;
+
+use arrow_array::Array as _;
+use arrow_array::cast::AsArray as _;
+use arrow_array::types::Int64Type;
+
+use super::splits::split_counts;
+use super::{Problems, Rule, Scan};
+use crate::dataset::dir::{self, DatasetDir};
+use crate::layout::columns as cols;
+use crate::layout::episodes::PANDAS_METADATA_KEY;
+use crate::layout::info::{self, InfoJson, LEROBOT_DTYPES};
+use crate::layout::profile::{self, chunk_file_of_path};
+use crate::layout::{EpisodeRow, Manifest, Split};
+
+pub(super) fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+    let m: &Manifest = &ds.manifest;
+    let f = profile::MANIFEST;
+    if m.total_frames != scan.frames {
+        p.add(
+            Rule::Manifest,
+            f,
+            format!(
+                "total_frames {} but the data has {}",
+                m.total_frames, scan.frames
+            ),
+        );
+    }
+    if m.total_episodes != scan.episodes.len() as u64 {
+        p.add(
+            Rule::Manifest,
+            f,
+            format!(
+                "total_episodes {} but the data has {}",
+                m.total_episodes,
+                scan.episodes.len()
+            ),
+        );
+    }
+    let (frames, episodes) = split_counts(scan);
+    if m.frames_per_split != frames {
+        p.add(
+            Rule::Manifest,
+            f,
+            format!(
+                "frames_per_split {:?} but the data has {frames:?}",
+                m.frames_per_split
+            ),
+        );
+    }
+    if m.episodes_per_split != episodes {
+        p.add(
+            Rule::Manifest,
+            f,
+            format!(
+                "episodes_per_split {:?} but the data has {episodes:?}",
+                m.episodes_per_split
+            ),
+        );
+    }
+    let listed: Vec<&str> = m.files.iter().map(|x| x.path.as_str()).collect();
+    let present: Vec<&str> = ds.data_files.iter().map(String::as_str).collect();
+    if listed != present {
+        p.add(
+            Rule::Manifest,
+            f,
+            format!("lists data files {listed:?} but data/ holds {present:?}"),
+        );
+        return;
+    }
+    for (df, (rows, bytes, _)) in m.files.iter().zip(&scan.files) {
+        if df.rows != *rows || df.bytes != *bytes {
+            p.add(
+                Rule::Manifest,
+                f,
+                format!(
+                    "{}: {} rows and {} bytes listed, {rows} rows and {bytes} bytes found",
+                    df.path, df.rows, df.bytes
+                ),
+            );
+        }
+    }
+}
+
+#[allow(clippy::many_single_char_names)] // d(s), s(can), p(roblems), f(ile), n
+pub(super) fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+    let f = profile::INFO;
+    let path = ds.root.join(f);
+    let value: serde_json::Value = match fs_err::read_to_string(&path)
+        .map_err(|e| e.to_string())
+        .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+    {
+        Ok(v) => v,
+        Err(e) => {
+            p.add(Rule::Layout, f, format!("cannot read: {e}"));
+            return;
+        }
+    };
+    let info = match InfoJson::deserialize(&value) {
+        Ok(i) => i,
+        Err(e) => {
+            p.add(Rule::Info, f, format!("not LeRobot's info.json: {e}"));
+            return;
+        }
+    };
+    let m = &ds.manifest;
+    let n_train = scan
+        .episodes
+        .iter()
+        .filter(|e| e.split == Some(Split::Train))
+        .count();
+    let n = scan.episodes.len();
+    let checks: [(&str, serde_json::Value, serde_json::Value); 6] = [
+        (
+            "codebase_version",
+            json(&info.codebase_version),
+            json(&profile::CODEBASE_VERSION),
+        ),
+        ("fps", json(&info.fps), json(&m.fps)),
+        (
+            "data_path",
+            json(&info.data_path),
+            json(&m.profile.data_path_template()),
+        ),
+        ("total_episodes", json(&info.total_episodes), json(&n)),
+        ("total_frames", json(&info.total_frames), json(&scan.frames)),
+        ("total_tasks", json(&info.total_tasks), json(&1)),
+    ];
+    for (key, got, want) in checks {
+        if got != want {
+            p.add(Rule::Info, f, format!("{key} is {got}, expected {want}"));
+        }
+    }
+    let splits = info::splits(n_train, n);
+    if info.splits != splits {
+        p.add(
+            Rule::Info,
+            f,
+            format!(
+                "splits is {}, the episodes say {}",
+                json(&info.splits),
+                json(&splits)
+            ),
+        );
+    }
+    let want = info::features(&m.layout);
+    for (name, feat) in &info.features {
+        if !LEROBOT_DTYPES.contains(&feat.dtype.as_str()) {
+            p.add(
+                Rule::Info,
+                f,
+                format!(
+                    "feature {name} has dtype {:?}, not one of LeRobot's {LEROBOT_DTYPES:?}",
+                    feat.dtype
+                ),
+            );
+        }
+        match want.get(name) {
+            None => p.add(
+                Rule::Info,
+                f,
+                format!("feature {name} is not a column of the data"),
+            ),
+            Some(w) if w != feat => p.add(
+                Rule::Info,
+                f,
+                format!("feature {name} is {}, the data has {}", json(feat), json(w)),
+            ),
+            Some(_) => {}
+        }
+    }
+    for name in want.keys() {
+        if !info.features.contains_key(name) {
+            p.add(Rule::Info, f, format!("column {name} has no feature"));
+        }
+    }
+}
+
+/// A value as JSON, for the messages (what the file says and what it should say, as they would be written).
+pub(super) fn json(v: &(impl serde::Serialize + ?Sized)) -> serde_json::Value {
+    serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+}
+
+/// The `configs:` data files of the card's front matter, by split, in order (our card's YAML subset).
+fn card_data_files(text: &str) -> Option<BTreeMap<String, Vec<String>>> {
+    let front = text.strip_prefix("---\n")?;
+    let front = &front[..front.find("\n---")?];
+    let mut in_configs = false;
+    let mut config_default = false;
+    let mut out: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut split: Option<String> = None;
+    for line in front.lines() {
+        if !line.starts_with(' ') && !line.starts_with('-') {
+            in_configs = line.trim_end() == "configs:";
+            continue;
+        }
+        if !in_configs {
+            continue;
+        }
+        let t = line.trim();
+        if let Some(name) = t.strip_prefix("- config_name:") {
+            config_default = name.trim() == "default";
+        } else if let Some(s) = t.strip_prefix("- split:") {
+            split = Some(s.trim().to_owned());
+            out.entry(s.trim().to_owned()).or_default();
+        } else if let Some(path) = t.strip_prefix("- ")
+            && config_default
+            && let Some(s) = &split
+        {
+            out.get_mut(s)
+                .expect("invariant: inserted with the split")
+                .push(path.trim().to_owned());
+        }
+    }
+    config_default.then_some(out)
+}
+
+pub(super) fn check_card(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+    let f = profile::CARD;
+    let text = match fs_err::read_to_string(ds.root.join(f)) {
+        Ok(t) => t,
+        Err(e) => {
+            p.add(Rule::Layout, f, format!("cannot read: {e}"));
+            return;
+        }
+    };
+    let Some(listed) = card_data_files(&text) else {
+        p.add(
+            Rule::Card,
+            f,
+            "no `configs:` block with a default config in the front matter: load_dataset(root) would also glob \
+             meta/*.parquet and fail",
+        );
+        return;
+    };
+    let mut want: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for (fi, (_, _, splits)) in scan.files.iter().enumerate() {
+        if let Some(s) = splits.first() {
+            want.entry(s.as_str().to_owned())
+                .or_default()
+                .push(ds.data_files[fi].clone());
+        }
+    }
+    if listed != want {
+        p.add(
+            Rule::Card,
+            f,
+            format!("configs data_files are {listed:?}, the data files by split are {want:?}"),
+        );
+    }
+}
+
+pub(super) fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
+    let f = ds.manifest.profile.tasks_table();
+    let (schema, batches) = match dir::read_table(&ds.root.join(&f)) {
+        Ok(t) => t,
+        Err(e) => {
+            p.add(Rule::Layout, &f, format!("cannot read: {e}"));
+            return;
+        }
+    };
+    let index_columns = schema
+        .metadata()
+        .get(PANDAS_METADATA_KEY)
+        .and_then(|v| serde_json::from_str::<serde_json::Value>(v).ok())
+        .and_then(|v| v.get("index_columns").cloned());
+    if index_columns != Some(serde_json::json!([cols::tasks::TASK])) {
+        p.add(
+            Rule::Tasks,
+            &f,
+            "no pandas index metadata with index_columns [\"task\"]: LeRobot would return task = 0",
+        );
+    }
+    let mut n = 0i64;
+    for b in &batches {
+        let idx = b
+            .column_by_name(cols::tasks::TASK_INDEX)
+            .and_then(|c| c.as_primitive_opt::<Int64Type>());
+        let task = b
+            .column_by_name(cols::tasks::TASK)
+            .and_then(|c| c.as_string_opt::<i32>());
+        let (Some(idx), Some(task)) = (idx, task) else {
+            p.add(
+                Rule::Tasks,
+                &f,
+                "columns task_index (int64) and task (string) are required",
+            );
+            return;
+        };
+        for r in 0..b.num_rows() {
+            if idx.value(r) != n || task.is_null(r) || task.value(r).is_empty() {
+                p.add(
+                    Rule::Tasks,
+                    &f,
+                    format!(
+                        "row {r}: task_index {} (expected {n}) or empty task",
+                        idx.value(r)
+                    ),
+                );
+            }
+            n += 1;
+        }
+    }
+    if n != 1 {
+        p.add(
+            Rule::Tasks,
+            &f,
+            format!("{n} tasks, the frames use task 0 of exactly one"),
+        );
+    }
+}
+
+pub(super) fn check_episodes_meta(
+    ds: &DatasetDir,
+    meta: &[EpisodeRow],
+    scan: &Scan,
+    p: &mut Problems,
+) {
+    let f = ds.manifest.profile.episodes_table();
+    if meta.len() != scan.episodes.len() {
+        p.add(
+            Rule::EpisodesMeta,
+            &f,
+            format!(
+                "{} rows, the data has {} episodes",
+                meta.len(),
+                scan.episodes.len()
+            ),
+        );
+    }
+    for (row, (m, e)) in meta.iter().zip(&scan.episodes).enumerate() {
+        let (chunk, file) = chunk_file_of_path(&ds.data_files[e.file]).unwrap_or((-1, -1));
+        let found = (
+            e.index,
+            e.uid.as_str(),
+            e.rows,
+            e.from,
+            e.from + e.rows,
+            chunk,
+            file,
+        );
+        let listed = (
+            m.episode_index,
+            m.uid.as_str(),
+            m.length,
+            m.dataset_from_index,
+            m.dataset_to_index,
+            m.chunk_index,
+            m.file_index,
+        );
+        if found != listed {
+            p.add(
+                Rule::EpisodesMeta,
+                &f,
+                format!(
+                    "row {row}: (episode_index, uid, length, from, to, chunk, file) = {listed:?}, the data has {found:?}"
+                ),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn card_configs_are_parsed_by_split() {
+        let text = "---\nconfigs:\n- config_name: default\n  data_files:\n  - split: train\n    path:\n    - data/a.parquet\n    - data/b.parquet\n  - split: validation\n    path:\n    - data/c.parquet\ntags:\n- LeRobot\n---\n# x\n";
+        let got = card_data_files(text).expect("configs found");
+        assert_eq!(got["train"], vec!["data/a.parquet", "data/b.parquet"]);
+        assert_eq!(got["validation"], vec!["data/c.parquet"]);
+        assert_eq!(card_data_files("---\ntags:\n- x\n---\n"), None);
+    }
+}

@@ -1,0 +1,129 @@
+//! Layout, `meta/episodes` and `meta/tasks`: one row per episode (where its rows are, its split, uid, seed and
+//! source) and the single task, with the Arrow schemas both tables are written in. Written by `convert` and
+//! `merge`, read by the dataset reader (and so by `check` and `merge`). Columns: `docs/dataset-format.md`.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow_array::{ArrayRef, Int64Array, ListArray, RecordBatch, StringArray};
+use arrow_schema::{ArrowError, DataType, Field, Schema};
+use serde::{Deserialize, Serialize};
+
+use super::columns::{episodes as ep_cols, tasks as task_cols};
+use super::split::Split;
+
+/// One row of `meta/episodes`: an episode as placed in the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRow {
+    pub episode_index: i64,
+    pub uid: String,
+    pub seed: Option<i64>,
+    pub source: String,
+    pub split: Split,
+    pub length: i64,
+    pub dataset_from_index: i64,
+    pub dataset_to_index: i64,
+    pub chunk_index: i64,
+    pub file_index: i64,
+}
+
+/// The `item` field of the `tasks` list column.
+fn task_item() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Utf8, true))
+}
+
+/// The Arrow schema of `meta/episodes`.
+#[must_use]
+pub fn episodes_schema() -> Schema {
+    Schema::new(vec![
+        Field::new(ep_cols::EPISODE_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::TASKS, DataType::List(task_item()), false),
+        Field::new(ep_cols::LENGTH, DataType::Int64, false),
+        Field::new(ep_cols::DATA_CHUNK_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::DATA_FILE_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::DATASET_FROM_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::DATASET_TO_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::META_CHUNK_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::META_FILE_INDEX, DataType::Int64, false),
+        Field::new(ep_cols::SPLIT, DataType::Utf8, false),
+        Field::new(ep_cols::EPISODE_UID, DataType::Utf8, false),
+        Field::new(ep_cols::SEED, DataType::Int64, true),
+        Field::new(ep_cols::SOURCE, DataType::Utf8, false),
+    ])
+}
+
+/// `meta/episodes/chunk-000/file-000`: one row per episode, each with the one task.
+pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch, ArrowError> {
+    let i64s = |f: &dyn Fn(&EpisodeRow) -> i64| -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(episodes.iter().map(f)))
+    };
+    let strs = |f: &dyn Fn(&EpisodeRow) -> String| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(episodes.iter().map(f)))
+    };
+    let task_values = StringArray::from_iter_values(std::iter::repeat_n(task, episodes.len()));
+    let offsets = arrow_buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(1, episodes.len()));
+    let tasks: ArrayRef = Arc::new(ListArray::new(
+        task_item(),
+        offsets,
+        Arc::new(task_values),
+        None,
+    ));
+    let columns = vec![
+        i64s(&|e| e.episode_index),
+        tasks,
+        i64s(&|e| e.length),
+        i64s(&|e| e.chunk_index),
+        i64s(&|e| e.file_index),
+        i64s(&|e| e.dataset_from_index),
+        i64s(&|e| e.dataset_to_index),
+        i64s(&|_| 0),
+        i64s(&|_| 0),
+        strs(&|e| e.split.as_str().to_owned()),
+        strs(&|e| e.uid.clone()),
+        Arc::new(Int64Array::from(
+            episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
+        )),
+        strs(&|e| e.source.clone()),
+    ];
+    RecordBatch::try_new(Arc::new(episodes_schema()), columns)
+}
+
+/// The `pandas` schema metadata of `meta/tasks`: `task` is the index column (LeRobot reads the table with
+/// pandas; without it LeRobot returns `task = 0` instead of the text).
+#[must_use]
+pub fn tasks_pandas_metadata() -> serde_json::Value {
+    serde_json::json!({
+        "index_columns": [task_cols::TASK],
+        "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "columns": [
+            {"name": task_cols::TASK_INDEX, "field_name": task_cols::TASK_INDEX, "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
+            {"name": task_cols::TASK, "field_name": task_cols::TASK, "pandas_type": "unicode", "numpy_type": "object", "metadata": null}
+        ],
+        "creator": {"library": "snakefarm", "version": env!("CARGO_PKG_VERSION")},
+        "pandas_version": "2.2.3"
+    })
+}
+
+/// The schema metadata key of the pandas metadata.
+pub const PANDAS_METADATA_KEY: &str = "pandas";
+
+/// `meta/tasks`: `task_index` and the pandas index column `task`.
+pub fn tasks_batch(task: &str) -> Result<RecordBatch, ArrowError> {
+    let schema = Schema::new_with_metadata(
+        vec![
+            Field::new(task_cols::TASK_INDEX, DataType::Int64, true),
+            Field::new(task_cols::TASK, DataType::Utf8, true),
+        ],
+        HashMap::from([(
+            PANDAS_METADATA_KEY.to_owned(),
+            tasks_pandas_metadata().to_string(),
+        )]),
+    );
+    RecordBatch::try_new(
+        Arc::new(schema),
+        vec![
+            Arc::new(Int64Array::from(vec![0i64])),
+            Arc::new(StringArray::from(vec![task])),
+        ],
+    )
+}
