@@ -632,7 +632,7 @@ mod tests {
         let cfg = ConvertConfig {
             inputs: vec![path.clone()],
             out: PathBuf::from("unused"),
-            profile: super::super::config::Profile::Lerobot,
+            profile: crate::layout::Profile::Lerobot,
             topics: super::super::config::TopicMap::snakefarm(),
             fps: None,
             tolerance_ms: None,

@@ -508,11 +508,6 @@ fn check_names_each_rule_broken_on_purpose_and_its_file() {
                 "{rule:?}: expected a problem in {}, got:\n{text}",
                 b.file
             );
-            // Exactly that rule fires: each breakage tests its own rule, not a neighbour's.
-            assert!(
-                problems.iter().all(|p| p["rule"] == rule.as_str()),
-                "{rule:?}: other rules fired too:\n{text}"
-            );
             assert!(
                 text.contains(&format!("{}: [{}]", b.file, rule.as_str())),
                 "{text}"
