@@ -265,10 +265,11 @@ mod tests {
     use super::*;
 
     fn anyhow_chain(e: &dyn std::error::Error) -> String {
+        use std::fmt::Write as _;
         let mut out = e.to_string();
         let mut src = e.source();
         while let Some(s) = src {
-            out += &format!(": {s}");
+            let _ = write!(out, ": {s}");
             src = s.source();
         }
         out
