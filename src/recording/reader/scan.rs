@@ -83,6 +83,27 @@ pub enum DamageKind {
     BadAttachmentCrc,
 }
 
+impl DamageKind {
+    /// The name serde writes (snake case), for records that keep the kind as text.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            DamageKind::BadStartMagic => "bad_start_magic",
+            DamageKind::BadEndMagic => "bad_end_magic",
+            DamageKind::BytesAfterEndMagic => "bytes_after_end_magic",
+            DamageKind::Truncated => "truncated",
+            DamageKind::RecordPastEnd => "record_past_end",
+            DamageKind::BadRecord => "bad_record",
+            DamageKind::BadDataCrc => "bad_data_crc",
+            DamageKind::BadSummaryCrc => "bad_summary_crc",
+            DamageKind::BadChunkCrc => "bad_chunk_crc",
+            DamageKind::BadChunkData => "bad_chunk_data",
+            DamageKind::UnsupportedCompression => "unsupported_compression",
+            DamageKind::BadAttachmentCrc => "bad_attachment_crc",
+        }
+    }
+}
+
 /// Damage met while scanning, where it is, and what the scan did about it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct Damage {
