@@ -27,7 +27,7 @@ use crate::layout::{DataFile, EpisodeRow, Profile, Split};
 #[derive(Debug, Clone)]
 pub struct EpisodeSource {
     pub uid: String,
-    pub seed: Option<i64>,
+    pub seed: Option<u64>,
     pub source: String,
     pub split: Split,
     pub rows: u64,

@@ -23,7 +23,7 @@ pub enum Msg {
     Start {
         fps: u32,
         uid_base: String,
-        seed: Option<i64>,
+        seed: Option<u64>,
     },
     /// The element names of the `ordinal`-th numeric topic, fixed by its first message (sent before any row
     /// that holds a value of it).
@@ -138,7 +138,7 @@ pub fn read_rows(
 pub struct Prime {
     pub fps: u32,
     pub uid_base: String,
-    pub seed: Option<i64>,
+    pub seed: Option<u64>,
     pub t0_ns: u64,
 }
 
@@ -215,7 +215,7 @@ impl<'a> RowReader<'a> {
         })
     }
 
-    fn start_values(&self) -> (String, Option<i64>) {
+    fn start_values(&self) -> (String, Option<u64>) {
         if let Some(p) = &self.prime {
             return (p.uid_base.clone(), p.seed);
         }

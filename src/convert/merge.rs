@@ -129,7 +129,7 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
 }
 
 /// Seed, source and split by episode uid.
-type EpisodeMeta = BTreeMap<String, (Option<i64>, String, Split)>;
+type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split)>;
 
 /// Seed, source and split of each episode uid, from `meta/episodes` (LeRobot and arrow profiles).
 fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {

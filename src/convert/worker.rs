@@ -40,7 +40,7 @@ pub struct EpisodePart {
     pub piece: u64,
     /// The temporary Parquet file that holds it.
     pub file: PathBuf,
-    pub seed: Option<i64>,
+    pub seed: Option<u64>,
     pub source: String,
     pub rows: u64,
     /// Row group in the temporary file.
@@ -254,7 +254,7 @@ struct Ctx<'a> {
     path: &'a Path,
     streams: &'a Streams,
     uid_base: String,
-    seed: Option<i64>,
+    seed: Option<u64>,
     source: String,
     /// The element names of each numeric topic, once its first message was read.
     numeric_names: Vec<Option<Vec<String>>>,

@@ -189,6 +189,27 @@ fn str_column<'a>(
         })
 }
 
+/// The `seed` column: `uint64` (or, in datasets written before seeds above `i64::MAX` were kept, `int64`).
+fn seed_column(path: &Path, batch: &RecordBatch) -> Result<Vec<Option<u64>>, DatasetError> {
+    let col = batch
+        .column_by_name(ep_cols::SEED)
+        .ok_or_else(|| DatasetError::MissingColumn {
+            path: path.to_owned(),
+            column: ep_cols::SEED.to_owned(),
+        })?;
+    if let Some(a) = col.as_primitive_opt::<arrow_array::types::UInt64Type>() {
+        return Ok(a.iter().collect());
+    }
+    let a = col
+        .as_primitive_opt::<Int64Type>()
+        .ok_or_else(|| DatasetError::ColumnType {
+            column: ep_cols::SEED.to_owned(),
+            expected: "uint64",
+            found: col.data_type().to_string(),
+        })?;
+    Ok(a.iter().map(|v| v.and_then(|v| u64::try_from(v).ok())).collect())
+}
+
 /// Reads a `meta/episodes` table into its rows (in table order).
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
     let (_, batches) = read_table(path)?;
@@ -200,11 +221,11 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
         let to = i64_column(path, b, ep_cols::DATASET_TO_INDEX)?;
         let chunk = i64_column(path, b, ep_cols::DATA_CHUNK_INDEX)?;
         let file = i64_column(path, b, ep_cols::DATA_FILE_INDEX)?;
-        let seed = i64_column(path, b, ep_cols::SEED)?;
+        let seed = seed_column(path, b)?;
         let split = str_column(path, b, ep_cols::SPLIT)?;
         let uid = str_column(path, b, ep_cols::EPISODE_UID)?;
         let source = str_column(path, b, ep_cols::SOURCE)?;
-        for r in 0..b.num_rows() {
+        for (r, seed) in seed.iter().enumerate() {
             let split = Split::from_name(split.value(r)).ok_or_else(|| DatasetError::BadValue {
                 path: path.to_owned(),
                 row: out.len(),
@@ -214,7 +235,7 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
             out.push(EpisodeRow {
                 episode_index: idx.value(r),
                 uid: uid.value(r).to_owned(),
-                seed: seed.is_valid(r).then(|| seed.value(r)),
+                seed: *seed,
                 source: source.value(r).to_owned(),
                 split,
                 length: len.value(r),

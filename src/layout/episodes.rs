@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Int64Array, ListArray, RecordBatch, StringArray};
+use arrow_array::{ArrayRef, Int64Array, ListArray, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{ArrowError, DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
@@ -17,7 +17,8 @@ use super::split::Split;
 pub struct EpisodeRow {
     pub episode_index: i64,
     pub uid: String,
-    pub seed: Option<i64>,
+    /// The simulation seed from the recording's metadata: any `u64` (`uint64` column, null when absent).
+    pub seed: Option<u64>,
     pub source: String,
     pub split: Split,
     pub length: i64,
@@ -47,7 +48,7 @@ pub fn episodes_schema() -> Schema {
         Field::new(ep_cols::META_FILE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::SPLIT, DataType::Utf8, false),
         Field::new(ep_cols::EPISODE_UID, DataType::Utf8, false),
-        Field::new(ep_cols::SEED, DataType::Int64, true),
+        Field::new(ep_cols::SEED, DataType::UInt64, true),
         Field::new(ep_cols::SOURCE, DataType::Utf8, false),
     ])
 }
@@ -80,7 +81,7 @@ pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch
         i64s(&|_| 0),
         strs(&|e| e.split.as_str().to_owned()),
         strs(&|e| e.uid.clone()),
-        Arc::new(Int64Array::from(
+        Arc::new(UInt64Array::from(
             episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
         )),
         strs(&|e| e.source.clone()),

@@ -22,6 +22,7 @@
 //! - Physics: 10 ms steps with 4 solver iterations (substeps); stiff acceleration-based joint motors
 //!   (k = 1e5 s⁻², c = 2√k) track their targets within a few degrees.
 
+use crate::sim::portable::Portable as _;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -397,7 +398,7 @@ impl SimConfig {
             // From any point, the farthest waypoint is at least half the waypoint area's diagonal away.
             let half_diagonal_m = 0.5
                 * (arena.length_m - 2.0 * gait.waypoint_wall_margin_m)
-                    .hypot(arena.width_m - 2.0 * gait.waypoint_wall_margin_m);
+                    .hypot_p(arena.width_m - 2.0 * gait.waypoint_wall_margin_m);
             if gait.waypoint_min_distance_m > half_diagonal_m {
                 check.push(
                     "gait.waypoint_min_distance_m",

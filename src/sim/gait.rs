@@ -1,6 +1,7 @@
 //! Gait and commands: reads the gait config, the head position and body heading, writes joint targets
 //! (serpenoid + steering offset) and the [`GaitCommand`] toward a random waypoint.
 
+use crate::sim::portable::Portable as _;
 use std::f64::consts::PI;
 
 use rand::Rng;
@@ -32,7 +33,7 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 pub fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f64) {
     let phase =
         command.angular_frequency_rad_per_s * t_s - joint_index as f64 * command.phase_lag_rad;
-    let (sin, cos) = phase.sin_cos();
+    let (sin, cos) = phase.sin_cos_p();
     (
         command.amplitude_rad * sin + command.offset_rad,
         command.amplitude_rad * command.angular_frequency_rad_per_s * cos,
@@ -45,8 +46,8 @@ pub fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f
 pub fn body_heading_rad(yaws_rad: impl IntoIterator<Item = f64>) -> f64 {
     let (sin, cos) = yaws_rad
         .into_iter()
-        .fold((0.0, 0.0), |(s, c), yaw| (s + yaw.sin(), c + yaw.cos()));
-    sin.atan2(cos)
+        .fold((0.0, 0.0), |(s, c), yaw| (s + yaw.sin_p(), c + yaw.cos_p()));
+    sin.atan2_p(cos)
 }
 
 /// Picks waypoints and turns the heading error toward the current one into a steering offset.
@@ -112,7 +113,7 @@ impl Commander {
         rng: &mut impl Rng,
     ) {
         let distance_m =
-            (self.command.target_x_m - head_xy_m.0).hypot(self.command.target_y_m - head_xy_m.1);
+            (self.command.target_x_m - head_xy_m.0).hypot_p(self.command.target_y_m - head_xy_m.1);
         let timed_out = t_s - self.waypoint_start_s >= self.config.waypoint_timeout_s;
         if distance_m <= self.config.waypoint_reached_m || timed_out {
             let (x, y) = self.draw_waypoint(head_xy_m, rng);
@@ -129,7 +130,7 @@ impl Commander {
     /// (positive error) needs a negative offset.
     fn steer(&mut self, head_xy_m: (f64, f64), body_heading_rad: f64) {
         let bearing_rad =
-            (self.command.target_y_m - head_xy_m.1).atan2(self.command.target_x_m - head_xy_m.0);
+            (self.command.target_y_m - head_xy_m.1).atan2_p(self.command.target_x_m - head_xy_m.0);
         let mut error_rad = wrap_angle(bearing_rad - body_heading_rad);
         let previous = self.command.offset_rad;
         if error_rad.abs() > KEEP_TURN_DIRECTION_RAD
@@ -157,12 +158,12 @@ impl Commander {
             let y =
                 self.area.min_y_m + rng.random::<f64>() * (self.area.max_y_m - self.area.min_y_m);
             let blocked = self.keep_out.iter().any(|&(ox, oy, radius_m)| {
-                (x - ox).hypot(y - oy) < radius_m + self.config.waypoint_reached_m
+                (x - ox).hypot_p(y - oy) < radius_m + self.config.waypoint_reached_m
             });
             if blocked {
                 continue;
             }
-            let distance_m = (x - head_xy_m.0).hypot(y - head_xy_m.1);
+            let distance_m = (x - head_xy_m.0).hypot_p(y - head_xy_m.1);
             if distance_m >= self.config.waypoint_min_distance_m {
                 return (x, y);
             }
@@ -251,7 +252,7 @@ mod tests {
         assert!((commander.command().heading_error_rad - PI / 2.0).abs() < 1e-12);
         assert!((commander.command().offset_rad + config.max_offset_rad).abs() < 1e-12);
         // Small error to the right: proportional positive offset.
-        commander.update(1.1, (0.0, 0.0), 1.5f64.atan2(0.0) + 0.1, &mut rng);
+        commander.update(1.1, (0.0, 0.0), 1.5f64.atan2_p(0.0) + 0.1, &mut rng);
         assert!((commander.command().offset_rad - config.steering_gain * 0.1).abs() < 1e-9);
         assert_eq!(commander.command().waypoint_index, 0);
     }
@@ -287,7 +288,7 @@ mod tests {
             commander.command().target_y_m,
         );
         assert!(area.contains(first.0, first.1));
-        assert!(first.0.hypot(first.1) >= config.waypoint_min_distance_m);
+        assert!(first.0.hypot_p(first.1) >= config.waypoint_min_distance_m);
         // Arrival.
         commander.update(2.0, first, 0.0, &mut rng);
         let second = (
@@ -296,7 +297,7 @@ mod tests {
         );
         assert_eq!(commander.command().waypoint_index, 1);
         assert!(area.contains(second.0, second.1));
-        assert!((second.0 - first.0).hypot(second.1 - first.1) >= config.waypoint_min_distance_m);
+        assert!((second.0 - first.0).hypot_p(second.1 - first.1) >= config.waypoint_min_distance_m);
         // Not yet timed out, far away: same waypoint.
         commander.update(
             2.0 + config.waypoint_timeout_s - 0.5,

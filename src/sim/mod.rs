@@ -20,6 +20,7 @@
 //! | [`contact`] | a PNG of the first frames of 16 episodes |
 //! | [`error`] | [`SimError`] |
 //! | [`farm`] | many episodes in parallel → MCAP files + manifest, crash-safe and resumable |
+//! | `portable` | libm's sin/cos/atan2/hypot for the simulated state: the same bits on every platform |
 
 pub mod arena;
 pub mod camera;
@@ -32,6 +33,7 @@ pub mod error;
 pub mod farm;
 pub mod gait;
 pub mod look;
+mod portable;
 pub mod projector;
 pub mod rig;
 pub mod scene;

@@ -2,6 +2,7 @@
 //! (boxes and cylinders) placed so that the start pose is free, and inserts them as fixed rapier colliders the
 //! snake collides with.
 
+use crate::sim::portable::Portable as _;
 use rand::Rng;
 use rapier2d::prelude::{
     ColliderBuilder, InteractionGroups, InteractionTestMode, PhysicsWorld, Vector,
@@ -54,7 +55,7 @@ impl Distractor {
     #[must_use]
     pub fn bounding_radius_m(&self) -> f64 {
         match self.kind {
-            DistractorKind::Box => self.half_x_m.hypot(self.half_y_m),
+            DistractorKind::Box => self.half_x_m.hypot_p(self.half_y_m),
             DistractorKind::Cylinder => self.half_x_m,
         }
     }
@@ -91,10 +92,10 @@ pub fn distance_to_chain_m(
     poses
         .iter()
         .map(|pose| {
-            let (sin, cos) = pose.yaw_rad.sin_cos();
+            let (sin, cos) = pose.yaw_rad.sin_cos_p();
             let along = ((x_m - pose.x_m) * cos + (y_m - pose.y_m) * sin).clamp(-half, half);
             let (px, py) = (pose.x_m + along * cos, pose.y_m + along * sin);
-            (x_m - px).hypot(y_m - py) - radius_m
+            (x_m - px).hypot_p(y_m - py) - radius_m
         })
         .fold(f64::INFINITY, f64::min)
 }
@@ -151,7 +152,7 @@ pub fn place(
             let free_of_snake = distance_to_chain_m(x_m, y_m, start, link_length_m, link_radius_m)
                 > radius_m + ranges.clearance_m;
             let free_of_others = placed.iter().all(|o| {
-                (o.x_m - x_m).hypot(o.y_m - y_m) > o.bounding_radius_m() + radius_m + OBJECT_GAP_M
+                (o.x_m - x_m).hypot_p(o.y_m - y_m) > o.bounding_radius_m() + radius_m + OBJECT_GAP_M
             });
             if free_of_snake && free_of_others {
                 object.x_m = x_m;
@@ -197,7 +198,7 @@ mod tests {
                 assert!(d > r + ranges.clearance_m, "seed {seed}: {o:?} at {d} m");
                 assert!(floor.shrunk(r).contains(o.x_m, o.y_m), "{o:?}");
                 for p in &objects[..i] {
-                    assert!((o.x_m - p.x_m).hypot(o.y_m - p.y_m) > r + p.bounding_radius_m());
+                    assert!((o.x_m - p.x_m).hypot_p(o.y_m - p.y_m) > r + p.bounding_radius_m());
                 }
             }
         }

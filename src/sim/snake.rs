@@ -2,6 +2,7 @@
 //! rapier2d world; each physics step it applies the anisotropic ground friction and the joint targets, and it
 //! reads back link poses and joint angles.
 
+use crate::sim::portable::Portable as _;
 use rapier2d::prelude::{
     ColliderBuilder, ImpulseJointHandle, InteractionGroups, InteractionTestMode, JointAxis,
     MotorModel, PhysicsWorld, RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle, Vector,
@@ -27,8 +28,8 @@ pub fn chain_poses(
     for angle in joint_angles_rad {
         let yaw_rad = previous.yaw_rad + angle;
         let next = Pose2 {
-            x_m: previous.x_m - half * (previous.yaw_rad.cos() + yaw_rad.cos()),
-            y_m: previous.y_m - half * (previous.yaw_rad.sin() + yaw_rad.sin()),
+            x_m: previous.x_m - half * (previous.yaw_rad.cos_p() + yaw_rad.cos_p()),
+            y_m: previous.y_m - half * (previous.yaw_rad.sin_p() + yaw_rad.sin_p()),
             yaw_rad: wrap_angle(yaw_rad),
         };
         out.push(next);
@@ -48,8 +49,8 @@ pub fn chain_extent(poses: &[Pose2], link_length_m: f64, radius_m: f64) -> [f64;
     ];
     for pose in poses {
         for sign in [-1.0, 1.0] {
-            let x = pose.x_m + sign * half * pose.yaw_rad.cos();
-            let y = pose.y_m + sign * half * pose.yaw_rad.sin();
+            let x = pose.x_m + sign * half * pose.yaw_rad.cos_p();
+            let y = pose.y_m + sign * half * pose.yaw_rad.sin_p();
             extent[0] = extent[0].min(x - radius_m);
             extent[1] = extent[1].min(y - radius_m);
             extent[2] = extent[2].max(x + radius_m);
@@ -288,14 +289,14 @@ mod tests {
         chain_poses(head, &[0.4, -0.7, 1.0], 0.25, &mut poses);
         for pair in poses.windows(2) {
             let back = (
-                pair[0].x_m - 0.125 * pair[0].yaw_rad.cos(),
-                pair[0].y_m - 0.125 * pair[0].yaw_rad.sin(),
+                pair[0].x_m - 0.125 * pair[0].yaw_rad.cos_p(),
+                pair[0].y_m - 0.125 * pair[0].yaw_rad.sin_p(),
             );
             let front = (
-                pair[1].x_m + 0.125 * pair[1].yaw_rad.cos(),
-                pair[1].y_m + 0.125 * pair[1].yaw_rad.sin(),
+                pair[1].x_m + 0.125 * pair[1].yaw_rad.cos_p(),
+                pair[1].y_m + 0.125 * pair[1].yaw_rad.sin_p(),
             );
-            assert!((back.0 - front.0).hypot(back.1 - front.1) < 1e-12);
+            assert!((back.0 - front.0).hypot_p(back.1 - front.1) < 1e-12);
         }
         assert!((poses[3].yaw_rad - (0.3 + 0.4 - 0.7 + 1.0)).abs() < 1e-12);
     }

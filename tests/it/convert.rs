@@ -6,6 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
+use arrow_array::Array as _;
 use arrow_array::cast::AsArray as _;
 use arrow_array::types::Int64Type;
 use arrow_array::{ArrayRef, Int64Array, RecordBatch, StringArray};
@@ -566,6 +567,46 @@ fn check_finds_undecodable_png_outside_stats_sample() {
         detail.starts_with("row 7 (index 7): the PNG does not decode"),
         "{detail}"
     );
+}
+
+/// Issue 20: an episode seed above `i64::MAX` (about half of them: seeds are any `u64`) was written as null in
+/// `meta/episodes`; every seed must be there as generated, in a `uint64` column.
+#[test]
+fn episode_seeds_above_i64_max_survive_into_meta_episodes() {
+    let generated: Value =
+        serde_json::from_str(&std::fs::read_to_string(raw().join("manifest.json")).unwrap())
+            .unwrap();
+    let want: BTreeMap<String, u64> = generated["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["episode_uid"].as_str().unwrap().to_owned(),
+                e["episode_seed"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert!(
+        want.values().any(|&s| s > i64::MAX as u64),
+        "the fixture has no seed above i64::MAX: {want:?}"
+    );
+    let (_, g) = read_groups(&base().join("meta/episodes/chunk-000/file-000.parquet"));
+    let uid = g[0]
+        .column_by_name("episode_uid")
+        .unwrap()
+        .as_string::<i32>();
+    let seed = g[0]
+        .column_by_name("seed")
+        .unwrap()
+        .as_primitive::<arrow_array::types::UInt64Type>();
+    let got: BTreeMap<String, u64> = (0..g[0].num_rows())
+        .map(|r| {
+            assert!(seed.is_valid(r), "row {r}: null seed");
+            (uid.value(r).to_owned(), seed.value(r))
+        })
+        .collect();
+    assert_eq!(got, want);
 }
 
 /// At 0.5 each shard holds a validation episode by its hash alone (seed 5: e000000 and e000001 hash below 0.5),
