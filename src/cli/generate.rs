@@ -336,6 +336,12 @@ pub fn run(args: GenerateArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
 /// Creates the output directory and checks a file can be created in it, so that a bad `--out` is reported as
 /// such before any work.
 fn check_writable(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(usage(anyhow::anyhow!(
+            "--out {} exists and is not a directory",
+            dir.display()
+        )));
+    }
     fs_err::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let probe = dir.join(".snakefarm-write-test");
     fs_err::write(&probe, b"").with_context(|| format!("cannot write {}", dir.display()))?;

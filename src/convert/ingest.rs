@@ -159,6 +159,9 @@ pub struct RowReader<'a> {
     fps: u32,
     batch: Vec<JoinedFrame<ImageData>>,
     stem: String,
+    /// Messages of a wanted channel that did not decode (skipped, counted as dropped), and the first error.
+    undecodable: u64,
+    first_undecodable: Option<String>,
 }
 
 impl<'a> RowReader<'a> {
@@ -187,6 +190,8 @@ impl<'a> RowReader<'a> {
                 || "episode".to_owned(),
                 |s| s.to_string_lossy().into_owned(),
             ),
+            undecodable: 0,
+            first_undecodable: None,
         }
     }
 
@@ -373,13 +378,35 @@ impl<'a> RowReader<'a> {
                     .expect("invariant: checked above");
                 for (role, decoder) in decoders.iter_mut() {
                     let decode_timer = Timer::start(Stage::Decode);
+                    // A message that does not decode (damage the chunk's checks did not catch, or a writer's
+                    // bug) is skipped and counted as dropped: the frames around it are still trusted.
+                    let mut skip = |err: ConvertError| {
+                        self.undecodable += 1;
+                        self.first_undecodable
+                            .get_or_insert_with(|| anyhow_like(&err));
+                    };
                     let value = match decoder {
-                        Decoder::Typed(d) => match d.decode(path, log_time_ns, data)? {
-                            Some(value) => value,
-                            None => continue,
+                        Decoder::Typed(d) => match d.decode(path, log_time_ns, data) {
+                            Ok(Some(value)) => value,
+                            Ok(None) => continue,
+                            Err(err @ ConvertError::Decode { .. }) => {
+                                skip(err);
+                                continue;
+                            }
+                            Err(err) => return Err(err),
                         },
                         Decoder::Numeric(d) => {
-                            let (values, first) = d.decode(path, log_time_ns, data)?;
+                            let (values, first) = match d.decode(path, log_time_ns, data) {
+                                Ok(decoded) => decoded,
+                                Err(
+                                    err @ (ConvertError::Decode { .. }
+                                    | ConvertError::DecodeJson { .. }),
+                                ) => {
+                                    skip(err);
+                                    continue;
+                                }
+                                Err(err) => return Err(err),
+                            };
                             if first && let Role::State(i) = *role {
                                 let ordinal =
                                     streams.numeric.iter().position(|&s| s == i).expect(
@@ -412,7 +439,7 @@ impl<'a> RowReader<'a> {
         emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
     ) -> Result<ReadEnd, ConvertError> {
         let path = self.path;
-        let damage = match end {
+        let mut damage = match end {
             SourceEnd::Complete { .. } | SourceEnd::Stopped => None,
             SourceEnd::Damaged { salvage } => {
                 let first = salvage.spans.first();
@@ -442,6 +469,7 @@ impl<'a> RowReader<'a> {
                         .collect(),
                     messages_dropped: salvage.messages_dropped,
                     messages_unaccounted: salvage.messages_unaccounted,
+                    messages_undecodable: 0,
                 };
                 tracing::warn!(
                     path = %path.display(),
@@ -458,6 +486,23 @@ impl<'a> RowReader<'a> {
                 Some(damage)
             }
         };
+        if self.undecodable > 0 {
+            let error = self.first_undecodable.take().unwrap_or_default();
+            tracing::warn!(
+                path = %path.display(),
+                messages = self.undecodable,
+                "skipped messages that do not decode, the first: {error}"
+            );
+            let d = damage.get_or_insert_with(|| Damage {
+                offset: 0,
+                error,
+                spans: Vec::new(),
+                messages_dropped: 0,
+                messages_unaccounted: 0,
+                messages_undecodable: 0,
+            });
+            d.messages_undecodable = self.undecodable;
+        }
         // Channels may be announced late (after other topics' first messages): check once the file is read.
         check_topics(path, self.wanted, &self.roles, &self.topics_present)?;
         if let Some(j) = &mut self.joiner {
@@ -557,4 +602,16 @@ fn check_topics(
         }
     }
     Ok(())
+}
+
+/// An error with its causes, as `{:#}` of an `anyhow::Error` prints them.
+fn anyhow_like(err: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = err.to_string();
+    let mut source = err.source();
+    while let Some(s) = source {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        source = s.source();
+    }
+    text
 }

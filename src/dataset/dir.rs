@@ -207,7 +207,9 @@ fn seed_column(path: &Path, batch: &RecordBatch) -> Result<Vec<Option<u64>>, Dat
             expected: "uint64",
             found: col.data_type().to_string(),
         })?;
-    Ok(a.iter().map(|v| v.and_then(|v| u64::try_from(v).ok())).collect())
+    Ok(a.iter()
+        .map(|v| v.and_then(|v| u64::try_from(v).ok()))
+        .collect())
 }
 
 /// Reads a `meta/episodes` table into its rows (in table order).

@@ -18,6 +18,13 @@ pub enum DatasetError {
         #[source]
         source: serde_json::Error,
     },
+    #[error("{path}: the stats of `{feature}` are not of the expected shape")]
+    StatsEntry {
+        path: PathBuf,
+        feature: String,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error("{path}: Parquet error (row group {row_group:?})")]
     Parquet {
         path: PathBuf,

@@ -87,7 +87,19 @@ pub struct Stats(pub StatsJson);
 
 /// Reads `meta/stats.json`.
 pub fn read_stats(path: &Path) -> Result<Stats, DatasetError> {
-    read_json(path).map(Stats)
+    // Feature by feature, so that an error names the feature whose entry is malformed.
+    let raw: std::collections::BTreeMap<String, serde_json::Value> = read_json(path)?;
+    raw.into_iter()
+        .map(|(feature, value)| match serde_json::from_value(value) {
+            Ok(stats) => Ok((feature, stats)),
+            Err(source) => Err(DatasetError::StatsEntry {
+                path: path.to_owned(),
+                feature,
+                source,
+            }),
+        })
+        .collect::<Result<_, _>>()
+        .map(Stats)
 }
 
 /// One episode of the dataset.

@@ -56,13 +56,19 @@ pub struct Damage {
     /// Messages the input's statistics list beyond those read and those known to be lost.
     #[serde(default)]
     pub messages_unaccounted: u64,
+    /// Messages of a wanted channel that were read but do not decode (skipped; the frames around them kept).
+    #[serde(default)]
+    pub messages_undecodable: u64,
 }
 
 impl Damage {
     /// Whether data was lost (not only an integrity check that failed with everything kept).
     #[must_use]
     pub fn dropped_anything(&self) -> bool {
-        self.messages_dropped > 0 || self.messages_unaccounted > 0 || self.spans.iter().any(|s| s.lost_data)
+        self.messages_dropped > 0
+            || self.messages_unaccounted > 0
+            || self.messages_undecodable > 0
+            || self.spans.iter().any(|s| s.lost_data)
     }
 }
 

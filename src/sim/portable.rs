@@ -41,13 +41,18 @@ mod tests {
     fn agrees_with_the_platform_to_an_ulp_or_two() {
         for i in -200..=200 {
             let x = f64::from(i) * 0.0371;
-            let close = |a: f64, b: f64| (a - b).abs() <= 4.0 * f64::EPSILON * a.abs().max(b.abs()).max(1.0);
+            let close = |a: f64, b: f64| {
+                (a - b).abs() <= 4.0 * f64::EPSILON * a.abs().max(b.abs()).max(1.0)
+            };
             assert!(close(x.sin_p(), x.sin()), "sin {x}");
             assert!(close(x.cos_p(), x.cos()), "cos {x}");
             let (s, c) = x.sin_cos_p();
             assert!(close(s, x.sin()) && close(c, x.cos()), "sin_cos {x}");
             assert!(close(x.atan2_p(1.5 - x), x.atan2(1.5 - x)), "atan2 {x}");
-            assert!(close(x.hypot_p(2.0 * x + 1.0), x.hypot(2.0 * x + 1.0)), "hypot {x}");
+            assert!(
+                close(x.hypot_p(2.0 * x + 1.0), x.hypot(2.0 * x + 1.0)),
+                "hypot {x}"
+            );
         }
     }
 }

@@ -556,6 +556,15 @@ fn check_finds_undecodable_png_outside_stats_sample() {
         },
         false,
     );
+    // The rewritten file has another size: list it, so that only the image can break a rule.
+    let bytes = std::fs::metadata(first_data(&copy)).unwrap().len();
+    edit_json(&copy.join("manifest.json"), |v| {
+        for f in v["files"].as_array_mut().unwrap() {
+            if f["path"] == "data/chunk-000/file-000.parquet" {
+                f["bytes"] = bytes.into();
+            }
+        }
+    });
     let (code, report, text) = check(&copy);
     assert_eq!(code, Some(1), "{text}");
     let problems = report["problems"].as_array().unwrap();

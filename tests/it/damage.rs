@@ -670,10 +670,18 @@ fn convert_read_path_survives_random_damage() {
         .unwrap();
         let images =
             snakefarm::recording::salvage::count_messages_on(&recovered, IMAGE_TOPIC).unwrap();
-        assert_eq!(
-            images, report.counts.frames_in,
-            "case {case}: recover kept {images} images, convert {} frames ({:?})",
-            report.counts.frames_in, r.dropped
+        // Recover copies a chunk whose only fault is its CRC as it is; a message in it whose payload the damage
+        // reached does not decode, and convert skips it (counted as undecodable).
+        let undecodable: u64 = report
+            .damaged_inputs
+            .iter()
+            .map(|(_, d)| d.messages_undecodable)
+            .sum();
+        assert!(
+            report.counts.frames_in <= images && images <= report.counts.frames_in + undecodable,
+            "case {case}: recover kept {images} images, convert {} frames, {undecodable} undecodable ({:?})",
+            report.counts.frames_in,
+            r.dropped
         );
     }
     assert!(converted * 2 > cases, "{converted}/{cases} converted");

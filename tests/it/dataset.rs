@@ -465,5 +465,8 @@ fn broken_datasets_are_refused_with_the_file() {
         )
         .unwrap();
     });
-    assert!(e.contains("stats.json") && e.contains("action.std"), "{e}");
+    assert!(
+        e.contains("stats.json") && e.contains("`action`") && e.contains("`max`"),
+        "{e}"
+    );
 }

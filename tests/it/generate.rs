@@ -103,9 +103,12 @@ fn shards_union_equals_the_unsharded_run() {
 
 /// The digest of the message payloads of a fixed small run. It changes whenever the simulation, the renderer
 /// or the message encoding changes. To update it deliberately: run this test, check that the change in
-/// behaviour is intended, and paste the digest it prints.
+/// behaviour is intended, and paste the digest it prints. Last renewed when the simulation moved to portable
+/// math (rapier2d's `enhanced-determinism`, `libm` in `sim::portable`): the trajectories are now the same bits on
+/// every IEEE 754 machine, so this digest is a promise across machines of one architecture (the rendered
+/// pixels go through tiny-skia's SIMD code), not only on the one that wrote it.
 const GOLDEN_PAYLOAD_DIGEST: &str =
-    "814047e272df4d9de7275c01aea1fefa7ebac5b1b0f03a67bc60e1c3b0b3d172";
+    "5b2a09c9b7163112cb659eae6d9e1c5789902e321e4a1125b8551af462e7cc35";
 
 #[test]
 fn golden_payload_digest() {
@@ -224,8 +227,8 @@ fn bad_input_is_a_usage_error_naming_the_problem() {
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["--episodes=-3"], "--episodes"),
         (vec!["--seed", "seven"], "--seed"),
-        (vec!["--width", "0"], "sim.camera.width_px"),
-        (vec!["--frames-per-episode", "0"], "frames_per_episode"),
+        (vec!["--width", "0"], "--width"),
+        (vec!["--frames-per-episode", "0"], "--frames-per-episode"),
         (vec!["--shard-index", "2", "--shard-count", "2"], "shard"),
     ];
     for (extra, needle) in cases {

@@ -349,7 +349,10 @@ fn a_flipped_byte_in_a_chunk_drops_exactly_that_chunk() {
 #[test]
 fn recover_copies_intact_chunks_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
-    for fixture in [ZSTD_MANY, LZ4_MANY, PLAIN_MANY] {
+    // A flipped byte in an uncompressed chunk only breaks its CRC: that chunk is kept, not dropped
+    // (`damage::recover_keeps_a_chunk_whose_only_fault_is_its_crc`), so the compressed fixtures are the ones
+    // where exactly one chunk is lost.
+    for fixture in [ZSTD_MANY, LZ4_MANY] {
         let bytes = write_fixture(fixture);
         let good = save(dir.path(), "good.mcap", &bytes);
         let input = messages_of(&good);
@@ -361,8 +364,14 @@ fn recover_copies_intact_chunks_byte_for_byte() {
         let out = dir.path().join("recovered.mcap");
         let _ = std::fs::remove_file(&out);
         let r = recover(&path, &out);
-        assert_eq!(r.dropped.chunks, 1);
-        assert_eq!(r.dropped.messages, lost.len() as u64);
+        // The flip breaks the chunk's data (dropped, with its messages) or, where the codec still decodes it
+        // (lz4 literals), only its CRC (kept, rebuilt from its records): either way it is not copied as it is.
+        let dropped = usize::try_from(r.dropped.chunks).unwrap();
+        assert!(dropped <= 1, "{:?}", r.dropped);
+        assert_eq!(
+            r.dropped.messages,
+            if dropped == 1 { lost.len() as u64 } else { 0 }
+        );
         let written = std::fs::read(&out).unwrap();
         let output = messages_of(&out);
         let copies: std::collections::HashSet<&[u8]> = output
@@ -378,8 +387,8 @@ fn recover_copies_intact_chunks_byte_for_byte() {
                 "input chunk {i} at {o}: copied as it is iff intact"
             );
         }
-        // The damaged chunk's neighbours are intact, so nothing but the dropped chunk is rebuilt.
-        assert_eq!(output.chunks.len(), input.chunks.len() - 1);
+        // The damaged chunk's neighbours are intact, so nothing but the damaged chunk is dropped or rebuilt.
+        assert_eq!(output.chunks.len(), input.chunks.len() - dropped);
         assert!(
             doctor_file(&out, &DoctorConfig::default())
                 .unwrap()
