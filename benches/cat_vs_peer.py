@@ -3,7 +3,7 @@
 
     python benches/cat_vs_peer.py FILE.mcap [--bin target/release/snakefarm] [--reps 7]
 
-Run it with the peer's venv (`../shared/peers/setup.sh` makes it), e.g.
+Run it with the peer's venv (`$SNAKEFARM_PEERS_DIR/setup.sh` makes it; the peers are the project's shared/peers folder), e.g.
 `~/.cache/snakefarm-peers/venv/bin/python benches/cat_vs_peer.py /tmp/benchkeep/bench-10MB.mcap`.
 The file of `cargo bench --bench inspect` is kept with `SNAKEFARM_BENCH_KEEP_DIR=DIR`.
 

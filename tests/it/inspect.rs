@@ -681,7 +681,7 @@ fn fuzz_read_path_mutations() {
     ];
     let suite = std::env::var_os("SNAKEFARM_CONFORMANCE_DIR")
         .map_or_else(
-            || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mcap-conformance"),
+            || Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mcap-conformance"),
             PathBuf::from,
         )
         .join("data/TenMessages");
