@@ -272,7 +272,7 @@ class Seaweed:
             "-s3", f"-s3.port={self.S3_PORT}", f"-s3.config={config}",
             log=log,
         )  # fmt: skip
-        wait_for("the S3 gateway", lambda: self.tool("mb", "farm", check=False).returncode == 0, 90, 1)
+        wait_for("the S3 gateway", lambda: self.tool("mb", "datasets", check=False).returncode == 0, 90, 1)
 
     def tool(self, *args, check=True) -> subprocess.CompletedProcess:
         return self.ns.run(

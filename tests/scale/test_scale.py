@@ -200,7 +200,7 @@ def test_s3_run_survives_a_killed_worker_node_and_rerun_skips_every_shard(
     ray_cluster, seaweed, reference, work, snakefarm_bin
 ):
     ray_cluster.ensure_workers(2)
-    url, pids = "s3://farm/runs/one", work / "s3-pids"
+    url, pids = "s3://datasets/runs/one", work / "s3-pids"
     args = farm_args(url, "--test-hold", "convert:2:150", "--test-pid-dir", str(pids), "--endpoint-url",
                      seaweed.endpoint, "--scratch", str(work / "s3-scratch"), bin_path=snakefarm_bin)  # fmt: skip
     proc = ray_cluster.farm(*args, env=seaweed.env)
