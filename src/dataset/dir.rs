@@ -150,18 +150,27 @@ pub fn for_each_unit<E: From<DatasetError>>(
     Ok(schema)
 }
 
+/// A column of a batch by name, or an error naming the file.
+fn named_column<'a>(
+    path: &Path,
+    batch: &'a RecordBatch,
+    name: &str,
+) -> Result<&'a arrow_array::ArrayRef, DatasetError> {
+    batch
+        .column_by_name(name)
+        .ok_or_else(|| DatasetError::MissingColumn {
+            path: path.to_owned(),
+            column: name.to_owned(),
+        })
+}
+
 /// An `int64` column of a batch by name, or an error naming the file.
 pub fn i64_column<'a>(
     path: &Path,
     batch: &'a RecordBatch,
     name: &str,
 ) -> Result<&'a arrow_array::PrimitiveArray<Int64Type>, DatasetError> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or_else(|| DatasetError::MissingColumn {
-            path: path.to_owned(),
-            column: name.to_owned(),
-        })?;
+    let col = named_column(path, batch, name)?;
     col.as_primitive_opt::<Int64Type>()
         .ok_or_else(|| DatasetError::ColumnType {
             column: name.to_owned(),
@@ -175,12 +184,7 @@ fn str_column<'a>(
     batch: &'a RecordBatch,
     name: &str,
 ) -> Result<&'a arrow_array::StringArray, DatasetError> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or_else(|| DatasetError::MissingColumn {
-            path: path.to_owned(),
-            column: name.to_owned(),
-        })?;
+    let col = named_column(path, batch, name)?;
     col.as_string_opt::<i32>()
         .ok_or_else(|| DatasetError::ColumnType {
             column: name.to_owned(),
@@ -191,12 +195,7 @@ fn str_column<'a>(
 
 /// The `seed` column: `uint64` (or, in datasets written before seeds above `i64::MAX` were kept, `int64`).
 fn seed_column(path: &Path, batch: &RecordBatch) -> Result<Vec<Option<u64>>, DatasetError> {
-    let col = batch
-        .column_by_name(ep_cols::SEED)
-        .ok_or_else(|| DatasetError::MissingColumn {
-            path: path.to_owned(),
-            column: ep_cols::SEED.to_owned(),
-        })?;
+    let col = named_column(path, batch, ep_cols::SEED)?;
     if let Some(a) = col.as_primitive_opt::<arrow_array::types::UInt64Type>() {
         return Ok(a.iter().collect());
     }

@@ -5,12 +5,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use arrow_array::cast::AsArray as _;
-use arrow_array::types::Int64Type;
 use arrow_array::{Array as _, RecordBatch};
 use arrow_schema::DataType;
 use serde::{Deserialize, Serialize};
 
-use super::dir::read_json;
+use super::dir::{i64_column, read_json};
 use super::error::DatasetError;
 use super::shard::Shard;
 use crate::layout::columns::{self as cols, episodes as ep_cols};
@@ -121,20 +120,7 @@ pub struct Episode {
 }
 
 fn i64_col(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<i64>, DatasetError> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or_else(|| DatasetError::MissingColumn {
-            path: path.to_owned(),
-            column: name.to_owned(),
-        })?;
-    let a = col
-        .as_primitive_opt::<Int64Type>()
-        .ok_or_else(|| DatasetError::ColumnType {
-            column: name.to_owned(),
-            expected: "int64",
-            found: col.data_type().to_string(),
-        })?;
-    Ok(a.values().to_vec())
+    Ok(i64_column(path, batch, name)?.values().to_vec())
 }
 
 fn str_col(batch: &RecordBatch, name: &str) -> Option<Vec<String>> {
