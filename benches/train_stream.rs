@@ -15,8 +15,8 @@ use ndarray::Array4;
 use snakefarm::convert::Split;
 use snakefarm::dataset::Dataset;
 use snakefarm::train::adam::{Adam, AdamConfig};
+use snakefarm::train::data::ImageSource;
 use snakefarm::train::data::open_split;
-use snakefarm::train::fit::ImageSource;
 use snakefarm::train::model::{Autoencoder, ModelConfig};
 
 const BATCH: usize = 64;

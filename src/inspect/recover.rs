@@ -17,6 +17,7 @@ use crate::recording::salvage::{ChunkTrust, DamagedSpan, Ledger, Verdict};
 use crate::schema::topics::RECOVER_METADATA_NAME;
 
 use super::InspectError;
+pub use super::verify::RecordCounts;
 use super::verify::verify;
 
 /// How `recover` runs (written into the output as the `snakefarm.recover` metadata record).
@@ -29,16 +30,6 @@ pub struct RecoverConfig {
     pub zstd_level: u32,
     /// Target uncompressed chunk size of the output, in bytes.
     pub chunk_size_bytes: u64,
-}
-
-/// Records of each kind.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct RecordCounts {
-    pub schemas: u64,
-    pub channels: u64,
-    pub messages: u64,
-    pub attachments: u64,
-    pub metadata: u64,
 }
 
 /// What could not be kept.

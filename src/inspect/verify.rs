@@ -13,6 +13,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use mcap::records::{Record, op};
+use serde::Serialize;
 
 use crate::recording::reader::{
     ChunkInfo, ChunkItem, ChunkStatus, Damage, McapFile, ScanOptions, ScanVisitor,
@@ -20,7 +21,16 @@ use crate::recording::reader::{
 use crate::recording::rewriter::{Written, WrittenChunk, message_index_body};
 
 use super::InspectError;
-use super::recover::RecordCounts;
+
+/// Records of each kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct RecordCounts {
+    pub schemas: u64,
+    pub channels: u64,
+    pub messages: u64,
+    pub attachments: u64,
+    pub metadata: u64,
+}
 
 /// Reads the output `path` back and checks it against `written` (what the rewriter wrote) and `kept` (what
 /// recover counted): the counts must match, plus the recover metadata record.

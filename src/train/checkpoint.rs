@@ -6,8 +6,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
-use super::fit::Trainer;
+use super::adam::Adam;
 use super::model::Autoencoder;
 
 /// Errors reading or writing weights.
@@ -147,24 +149,29 @@ const FIT_CONFIG: &str = "fit_config";
 const HISTORY: &str = "history";
 const ADAM_STEP: &str = "adam_step";
 
+/// What a checkpoint holds besides the config it was written with: the model, the optimiser and the history
+/// (any serde value; the trainer's epoch records). `fit` owns the meaning, this module only the bytes.
+pub struct State<'a, H> {
+    pub model: &'a mut Autoencoder,
+    pub adam: &'a mut Adam,
+    pub history: &'a mut H,
+}
+
 /// Writes a checkpoint: weights, Adam's moments (`adam.m.NNN`, `adam.v.NNN` in parameter order), the config,
 /// the history and the optimiser step.
-pub fn save(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
-    let mut tensors = model_tensors(&trainer.model);
-    let shapes: Vec<Vec<usize>> = trainer
-        .model
-        .params_mut()
-        .iter()
-        .map(|p| p.shape.clone())
-        .collect();
-    for (i, ((m, v), shape)) in trainer
-        .adam
-        .m
-        .iter()
-        .zip(&trainer.adam.v)
-        .zip(shapes)
-        .enumerate()
-    {
+pub fn save<H: Serialize>(
+    path: &Path,
+    config: &impl Serialize,
+    state: State<'_, H>,
+) -> Result<(), CheckpointError> {
+    let State {
+        model,
+        adam,
+        history,
+    } = state;
+    let mut tensors = model_tensors(model);
+    let shapes: Vec<Vec<usize>> = model.params_mut().iter().map(|p| p.shape.clone()).collect();
+    for (i, ((m, v), shape)) in adam.m.iter().zip(&adam.v).zip(shapes).enumerate() {
         let (m, v) = (
             m.as_slice().expect("contiguous"),
             v.as_slice().expect("contiguous"),
@@ -180,19 +187,28 @@ pub fn save(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
     let metadata = HashMap::from([
         (
             FIT_CONFIG.to_string(),
-            serde_json::to_string(&trainer.config).expect("invariant: config serialises"),
+            serde_json::to_string(config).expect("invariant: config serialises"),
         ),
         (
             HISTORY.to_string(),
-            serde_json::to_string(&trainer.history).expect("invariant: history serialises"),
+            serde_json::to_string(&*history).expect("invariant: history serialises"),
         ),
-        (ADAM_STEP.to_string(), trainer.adam.step.to_string()),
+        (ADAM_STEP.to_string(), adam.step.to_string()),
     ]);
     write(path, &tensors, metadata)
 }
 
-/// Restores a checkpoint written by [`save`] into a trainer built with the same config.
-pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
+/// Restores a checkpoint written by [`save`] with the same config into `state` (built from that config).
+pub fn load<H: DeserializeOwned>(
+    path: &Path,
+    written_with: &impl Serialize,
+    state: State<'_, H>,
+) -> Result<(), CheckpointError> {
+    let State {
+        model,
+        adam,
+        history: history_out,
+    } = state;
     let bytes = read(path)?;
     let format = |source| CheckpointError::Format {
         path: path.to_path_buf(),
@@ -214,7 +230,7 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
         serde_json::from_str(entry(FIT_CONFIG)?).map_err(|_| bad(FIT_CONFIG))?;
     // Compared after the same text round trip, so that f32 fields compare as they were written.
     let ours: serde_json::Value = serde_json::from_str(
-        &serde_json::to_string(&trainer.config).expect("invariant: config serialises"),
+        &serde_json::to_string(written_with).expect("invariant: config serialises"),
     )
     .expect("invariant: our JSON parses");
     if config != ours {
@@ -225,13 +241,8 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
     let history = serde_json::from_str(entry(HISTORY)?).map_err(|_| bad(HISTORY))?;
     let step: u64 = entry(ADAM_STEP)?.parse().map_err(|_| bad(ADAM_STEP))?;
     let st = SafeTensors::deserialize(&bytes).map_err(format)?;
-    load_model_tensors(path, &st, &mut trainer.model)?;
-    let dims: Vec<(usize, usize)> = trainer
-        .model
-        .params_mut()
-        .iter()
-        .map(|p| p.value.dim())
-        .collect();
+    load_model_tensors(path, &st, model)?;
+    let dims: Vec<(usize, usize)> = model.params_mut().iter().map(|p| p.value.dim()).collect();
     let (mut ms, mut vs) = (Vec::new(), Vec::new());
     for (i, dim) in dims.into_iter().enumerate() {
         for (kind, out) in [("m", &mut ms), ("v", &mut vs)] {
@@ -250,9 +261,9 @@ pub fn load(path: &Path, trainer: &mut Trainer) -> Result<(), CheckpointError> {
             out.push(values);
         }
     }
-    trainer.adam.m = ms;
-    trainer.adam.v = vs;
-    trainer.adam.step = step;
-    trainer.history = history;
+    adam.m = ms;
+    adam.v = vs;
+    adam.step = step;
+    *history_out = history;
     Ok(())
 }

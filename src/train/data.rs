@@ -8,9 +8,11 @@ use std::ops::Range;
 use std::path::PathBuf;
 
 use ndarray::{Array2, Array4, s};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::fit::{Batches, ImageSource, epoch_order};
 use super::model::IMAGE_CHANNELS;
 use crate::dataset::{
     Dataset, DatasetError, ImageScale, LoaderConfig, OrderedIter, ShuffleLoader, TensorSpec,
@@ -18,6 +20,35 @@ use crate::dataset::{
 };
 use crate::layout::Split;
 use crate::layout::columns as col;
+
+/// Batches of frames, `[b, 3, size, size]` in [0, 1], or the error that ended the stream.
+pub type Batches<'a> = Box<dyn Iterator<Item = Result<Array4<f32>, DataError>> + 'a>;
+
+/// Frames a trainer can draw batches from, as NCHW floats in [0, 1] at the model's input size: streamed from
+/// a dataset ([`DatasetImages`]) or held in memory ([`Frames`]).
+pub trait ImageSource {
+    /// Number of frames.
+    fn len(&self) -> usize;
+    /// Whether there is no frame.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// One epoch's training batches: full batches of `batch` frames, each frame at most once, in an order that
+    /// depends only on `seed` and `epoch`.
+    fn shuffled(&self, batch: usize, seed: u64, epoch: usize) -> Batches<'_>;
+    /// The first `limit` frames in dataset order, in batches of `batch` (the last one may be short).
+    fn ordered(&self, batch: usize, limit: usize) -> Batches<'_>;
+}
+
+/// Epoch `epoch`'s order of `n` frames: a permutation that depends only on the seed and the epoch.
+#[must_use]
+pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut rng);
+    order
+}
 
 /// Errors reading a dataset for training.
 #[derive(Debug, thiserror::Error)]

@@ -12,11 +12,9 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, CheckpointError};
 use super::codes::{self, CodeRows, CodesError};
-use super::data::{DataError, Truth};
+use super::data::{DataError, ImageSource, Truth};
 use super::eval::{self, SplitView};
-use super::fit::{
-    self, FitConfig, FitError, FitEvent, ImageSource, Trainer, checkpoint_path, pick_frames,
-};
+use super::fit::{self, FitConfig, FitError, FitEvent, Trainer, checkpoint_path, pick_frames};
 use super::foreground::{ForegroundStats, ROBOT_THRESHOLD};
 use super::lstm::{LstmConfig, LstmPredictor, Sequence};
 use super::model::{Autoencoder, IMAGE_CHANNELS};

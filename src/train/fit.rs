@@ -9,34 +9,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use ndarray::{Array3, Array4, s};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
 use super::checkpoint::{self, CheckpointError};
-use super::data::DataError;
+use super::data::{DataError, ImageSource};
 use super::model::{Autoencoder, IMAGE_CHANNELS, LossWeighting, ModelConfig, ModelConfigError};
-
-/// Batches of frames, `[b, 3, size, size]` in [0, 1], or the error that ended the stream.
-pub type Batches<'a> = Box<dyn Iterator<Item = Result<Array4<f32>, DataError>> + 'a>;
-
-/// Frames a trainer can draw batches from, as NCHW floats in [0, 1] at the model's input size: streamed from
-/// a dataset ([`super::data::DatasetImages`]) or held in memory ([`super::data::Frames`]).
-pub trait ImageSource {
-    /// Number of frames.
-    fn len(&self) -> usize;
-    /// Whether there is no frame.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// One epoch's training batches: full batches of `batch` frames, each frame at most once, in an order that
-    /// depends only on `seed` and `epoch`.
-    fn shuffled(&self, batch: usize, seed: u64, epoch: usize) -> Batches<'_>;
-    /// The first `limit` frames in dataset order, in batches of `batch` (the last one may be short).
-    fn ordered(&self, batch: usize, limit: usize) -> Batches<'_>;
-}
 
 /// How to fit the autoencoder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -191,7 +169,21 @@ impl Trainer {
     pub fn resume_or_new(config: FitConfig, checkpoint: &Path) -> Result<Self, FitError> {
         let mut trainer = Trainer::new(config)?;
         if checkpoint.exists() {
-            checkpoint::load(checkpoint, &mut trainer)?;
+            let Trainer {
+                config,
+                model,
+                adam,
+                history,
+            } = &mut trainer;
+            checkpoint::load(
+                checkpoint,
+                config,
+                checkpoint::State {
+                    model,
+                    adam,
+                    history,
+                },
+            )?;
         }
         Ok(trainer)
     }
@@ -297,21 +289,19 @@ impl Trainer {
             });
             self.history.push(record);
             if let Some(path) = checkpoint {
-                checkpoint::save(path, self)?;
+                checkpoint::save(
+                    path,
+                    &self.config,
+                    checkpoint::State {
+                        model: &mut self.model,
+                        adam: &mut self.adam,
+                        history: &mut self.history,
+                    },
+                )?;
             }
         }
         Ok(())
     }
-}
-
-/// Epoch `epoch`'s order of `n` frames: a permutation that depends only on the seed and the epoch.
-#[must_use]
-pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
-    let mut rng =
-        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
-    let mut order: Vec<usize> = (0..n).collect();
-    order.shuffle(&mut rng);
-    order
 }
 
 /// Eval-mode MSE over the first `limit` frames of `source` (all of them when `limit` is 0), in batches.

@@ -1,0 +1,301 @@
+//! train, model: the passes — forward (batch or running statistics), the loss (plain or foreground-weighted
+//! MSE, plus the keypoint terms) and backward, and the steps built from them.
+
+use ndarray::{Array2, ArrayView2, ArrayView4};
+use rayon::prelude::*;
+
+use super::{Autoencoder, Bottleneck, CHUNK, IMAGE_CHANNELS, from_features, to_features};
+use crate::train::norm::{leaky_backward, leaky_forward};
+
+impl Autoencoder {
+    /// Runs the network on the loaded input; `train` selects batch statistics (and updates the running ones).
+    pub(super) fn forward(&mut self, train: bool) {
+        let batch = self
+            .buffers
+            .as_ref()
+            .expect("invariant: input loaded")
+            .batch;
+        let bottom_hw = self.config.bottom_size().pow(2);
+        let buf = self.buffers.as_mut().expect("invariant: input loaded");
+        let x_enc = if matches!(self.bottleneck, Bottleneck::Keypoints(_)) {
+            buf.xin.view()
+        } else {
+            buf.x.view()
+        };
+        for i in 0..self.enc_conv.len() {
+            let (prev, rest) = buf.enc.split_at_mut(i);
+            let input = prev.last().map_or(x_enc, |l| l.a.view());
+            let level = &mut rest[0];
+            self.enc_conv[i].forward(input, batch, level.z.view_mut());
+            match self.enc_bn.get_mut(i) {
+                Some(bn) if train => bn.forward_train(level.z.view_mut(), level.a.view_mut()),
+                Some(bn) => bn.forward_eval(level.z.view(), level.a.view_mut()),
+                None => leaky_forward(level.z.view(), level.a.view_mut()),
+            }
+        }
+        let top = buf.enc.last().expect("invariant: at least one layer");
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
+            kp.conv.forward(top.a.view(), buf.logits.z.view_mut());
+            let t = kp.log_temperature.value[[0, 0]].exp();
+            buf.logits.z.par_mapv_inplace(|v| v * t);
+            let support = self
+                .config
+                .foreground_softmax()
+                .then_some(buf.support.as_slice());
+            kp.softmax
+                .forward(buf.logits.z.view(), support, buf.feat.view_mut());
+        } else {
+            to_features(&top.a.view(), bottom_hw, buf.feat.view_mut());
+        }
+        self.enc_fc.forward(buf.feat.view(), buf.code.view_mut());
+        self.dec_fc.forward(buf.code.view(), buf.h.view_mut());
+        let level = &mut buf.dec[0];
+        match &mut self.bottleneck {
+            Bottleneck::Keypoints(kp) => kp.maps.forward(buf.h.view(), level.a.view_mut()),
+            Bottleneck::Dense { bn0 } => {
+                from_features(&buf.h.view(), bottom_hw, level.z.view_mut());
+                if train {
+                    bn0.forward_train(level.z.view_mut(), level.a.view_mut());
+                } else {
+                    bn0.forward_eval(level.z.view(), level.a.view_mut());
+                }
+            }
+        }
+        let last = self.dec_conv.len() - 1;
+        for j in 0..last {
+            let (prev, rest) = buf.dec.split_at_mut(j + 1);
+            let level = &mut rest[0];
+            self.dec_conv[j].forward(prev[j].a.view(), batch, level.z.view_mut());
+            if train {
+                self.dec_bn[j].forward_train(level.z.view_mut(), level.a.view_mut());
+            } else {
+                self.dec_bn[j].forward_eval(level.z.view(), level.a.view_mut());
+            }
+        }
+        self.dec_conv[last].forward(buf.dec[last].a.view(), batch, buf.y.view_mut());
+        if let Some(kp) = self.bottleneck.keypoints() {
+            let hw = self.config.image_size.pow(2);
+            for (mut row, bg) in buf.y.outer_iter_mut().zip(kp.background.value.outer_iter()) {
+                let row = row.as_slice_mut().expect("invariant: contiguous");
+                let bg = bg.to_slice().expect("invariant: contiguous");
+                row.par_chunks_mut(hw).for_each(|sample| {
+                    sample.iter_mut().zip(bg).for_each(|(v, b)| *v += b);
+                });
+            }
+        }
+        let ys = buf.y.as_slice_mut().expect("invariant: contiguous");
+        ys.par_chunks_mut(CHUNK)
+            .for_each(|c| c.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp())));
+    }
+
+    /// MSE of the current output against the input, and ∂L/∂logit of the (weighted, see [`LossWeighting`])
+    /// squared error into `dy` when `grad`.
+    fn loss(&mut self, grad: bool) -> f64 {
+        let buf = self.buffers.as_mut().expect("invariant: forward ran");
+        let n = buf.y.len() as f64;
+        let scale = (2.0 / n) as f32;
+        let weight = &buf.weight;
+        let (mut total, mut total_weighted) = (0.0, 0.0);
+        for ch in 0..IMAGE_CHANNELS {
+            let (x, y) = (
+                buf.x.row(ch).to_slice().expect("contiguous"),
+                buf.y.row(ch).to_slice().expect("contiguous"),
+            );
+            let mut dy_row = buf.dy.row_mut(ch);
+            let dy = dy_row.as_slice_mut().expect("contiguous");
+            let partial: Vec<(f64, f64)> = x
+                .par_chunks(CHUNK)
+                .zip(y.par_chunks(CHUNK))
+                .zip(dy.par_chunks_mut(CHUNK))
+                .zip(weight.par_chunks(CHUNK))
+                .map(|(((xc, yc), dc), wc)| {
+                    let (mut sum, mut weighted) = (0.0f64, 0.0f64);
+                    for (((&xv, &yv), d), &wv) in xc.iter().zip(yc).zip(dc.iter_mut()).zip(wc) {
+                        let e = yv - xv;
+                        sum += f64::from(e * e);
+                        weighted += f64::from(wv * e * e);
+                        if grad {
+                            *d = scale * wv * e * yv * (1.0 - yv);
+                        }
+                    }
+                    (sum, weighted)
+                })
+                .collect();
+            total += partial.iter().map(|p| p.0).sum::<f64>();
+            total_weighted += partial.iter().map(|p| p.1).sum::<f64>();
+        }
+        buf.objective = total_weighted / n;
+        total / n
+    }
+
+    /// The objective the last pass differentiated: the weighted squared error (equal to the MSE without a
+    /// [`LossWeighting`]).
+    #[must_use]
+    pub fn last_objective(&self) -> f64 {
+        self.buffers.as_ref().map_or(f64::NAN, |b| b.objective)
+    }
+
+    fn backward(&mut self) {
+        let batch = self.buffers.as_ref().expect("invariant: forward ran").batch;
+        let bottom_hw = self.config.bottom_size().pow(2);
+        let buf = self.buffers.as_mut().expect("invariant: forward ran");
+        let last = self.dec_conv.len() - 1;
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
+            let hw = self.config.image_size.pow(2);
+            for (dy, mut grad) in buf.dy.outer_iter().zip(kp.background.grad.outer_iter_mut()) {
+                let dy = dy.to_slice().expect("invariant: contiguous");
+                let grad = grad.as_slice_mut().expect("invariant: contiguous");
+                grad.fill(0.0);
+                for sample in dy.chunks(hw) {
+                    grad.iter_mut().zip(sample).for_each(|(g, d)| *g += d);
+                }
+            }
+        }
+        {
+            let level = &mut buf.dec[last];
+            self.dec_conv[last].backward(level.a.view(), buf.dy.view(), batch, level.g.view_mut());
+        }
+        for j in (0..last).rev() {
+            let (prev, rest) = buf.dec.split_at_mut(j + 1);
+            let level = &mut rest[0];
+            self.dec_bn[j].backward(level.z.view(), level.a.view(), level.g.view_mut());
+            self.dec_conv[j].backward(
+                prev[j].a.view(),
+                level.g.view(),
+                batch,
+                prev[j].g.view_mut(),
+            );
+        }
+        let level = &mut buf.dec[0];
+        match &mut self.bottleneck {
+            Bottleneck::Keypoints(kp) => kp.maps.backward(
+                buf.h.view(),
+                level.a.view(),
+                level.g.view(),
+                buf.dh.view_mut(),
+            ),
+            Bottleneck::Dense { bn0 } => {
+                bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
+                to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
+            }
+        }
+        self.dec_fc
+            .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
+        self.enc_fc.backward(
+            buf.feat.view(),
+            buf.dcode.view(),
+            Some(buf.dfeat.view_mut()),
+        );
+        let top = buf.enc.last_mut().expect("invariant: at least one layer");
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
+            kp.softmax
+                .backward(buf.feat.view(), buf.dfeat.view(), buf.logits.g.view_mut());
+            // The logits are t·(W a + b) with t = e^τ: ∂L/∂τ = t·Σ g·(W a + b) = Σ g·logit, and the layer
+            // sees t·g.
+            let t = kp.log_temperature.value[[0, 0]].exp();
+            let dt: f64 = buf
+                .logits
+                .g
+                .as_slice()
+                .expect("invariant: contiguous")
+                .par_chunks(CHUNK)
+                .zip(
+                    buf.logits
+                        .z
+                        .as_slice()
+                        .expect("invariant: contiguous")
+                        .par_chunks(CHUNK),
+                )
+                .map(|(g, z)| {
+                    g.iter()
+                        .zip(z)
+                        .map(|(&g, &z)| f64::from(g * z))
+                        .sum::<f64>()
+                })
+                .sum();
+            kp.log_temperature.grad[[0, 0]] = dt as f32;
+            buf.logits.g.par_mapv_inplace(|v| v * t);
+            kp.conv
+                .backward(top.a.view(), buf.logits.g.view(), Some(top.g.view_mut()));
+        } else {
+            from_features(&buf.dfeat.view(), bottom_hw, top.g.view_mut());
+        }
+        let x_enc = if matches!(self.bottleneck, Bottleneck::Keypoints(_)) {
+            buf.xin.view()
+        } else {
+            buf.x.view()
+        };
+        for i in (0..self.enc_conv.len()).rev() {
+            let (prev, rest) = buf.enc.split_at_mut(i);
+            let level = &mut rest[0];
+            match self.enc_bn.get_mut(i) {
+                Some(bn) => bn.backward(level.z.view(), level.a.view(), level.g.view_mut()),
+                None => leaky_backward(level.a.view(), level.g.view_mut()),
+            }
+            match prev.last_mut() {
+                Some(p) => self.enc_conv[i].backward(
+                    p.a.view(),
+                    level.g.view(),
+                    batch,
+                    Some(p.g.view_mut()),
+                ),
+                None => self.enc_conv[i].backward(x_enc, level.g.view(), batch, None),
+            }
+        }
+    }
+
+    /// One training pass: forward in train mode, MSE, backward. Gradients are overwritten (not accumulated).
+    /// Returns the batch MSE.
+    pub fn train_step(&mut self, images: &ArrayView4<'_, f32>) -> f64 {
+        self.load(images);
+        self.forward(true);
+        let loss = self.loss(true);
+        self.backward();
+        loss
+    }
+
+    /// Eval mode (running BatchNorm statistics): the batch MSE, and the reconstructions as NCHW when asked.
+    pub fn evaluate(&mut self, images: &ArrayView4<'_, f32>) -> f64 {
+        self.load(images);
+        self.forward(false);
+        self.loss(false)
+    }
+
+    /// The reconstructions of the last forward pass, as `[B, 3, H, W]`.
+    #[must_use]
+    pub fn reconstructions(&self) -> ndarray::Array4<f32> {
+        let buf = self.buffers.as_ref().expect("invariant: forward ran");
+        let s = self.config.image_size;
+        let y = buf
+            .y
+            .view()
+            .into_shape_with_order((IMAGE_CHANNELS, buf.batch, s, s))
+            .expect("invariant: shape");
+        y.permuted_axes([1, 0, 2, 3])
+            .as_standard_layout()
+            .into_owned()
+    }
+
+    /// Eval-mode codes of `images`: `[B, latent]`. Runs the whole network (the decoder's cost is small next to
+    /// reading the data) so that the buffers stay one set.
+    pub fn encode(&mut self, images: &ArrayView4<'_, f32>) -> Array2<f32> {
+        self.load(images);
+        self.forward(false);
+        self.buffers
+            .as_ref()
+            .expect("invariant: forward ran")
+            .code
+            .t()
+            .to_owned()
+    }
+
+    /// The codes of the last forward pass, `[latent, B]`.
+    #[must_use]
+    pub fn last_codes(&self) -> ArrayView2<'_, f32> {
+        self.buffers
+            .as_ref()
+            .expect("invariant: forward ran")
+            .code
+            .view()
+    }
+}
