@@ -89,7 +89,7 @@ fn camera(c: &mut Criterion) {
     let cfg = config(true, &[CameraKind::Oblique, CameraKind::Head]);
     let seed = cfg.episode_seed(0);
     let draws = EpisodeDraws::draw(&cfg.sim, &cfg.randomisation, &cfg.cameras, seed);
-    let mut views = EpisodeViews::new(&cfg, &draws, seed).unwrap();
+    let mut views = EpisodeViews::new(&cfg.sim, &draws, seed).unwrap();
     let mut states = Vec::new();
     for frame in 0..FRAMES {
         if frame > 0 {

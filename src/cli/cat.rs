@@ -62,6 +62,13 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         }
         other => other.with_context(|| format!("cannot read {}", args.path.display()))?,
     };
+    let file_len = fs_err::metadata(&args.path)?.len();
+    if summary.messages_written == 0
+        && let Some(what) =
+            snakefarm::recording::reader::Damage::not_mcap(file_len, &summary.damage)
+    {
+        anyhow::bail!("{} is not an MCAP file: {what}", args.path.display());
+    }
     for d in &summary.damage {
         tracing::warn!(
             "{}: {:?} at {}: {}",

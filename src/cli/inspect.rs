@@ -43,20 +43,12 @@ pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let not_mcap: Vec<_> = set
         .files
         .iter()
-        .filter(|r| {
-            r.file_size_bytes == 0
-                || r.damage.iter().any(|d| {
-                    use snakefarm::recording::reader::DamageKind as K;
-                    d.kind == K::BadStartMagic || (d.kind == K::Truncated && d.at.offset < 16)
-                })
+        .filter_map(|r| {
+            snakefarm::recording::reader::Damage::not_mcap(r.file_size_bytes, &r.damage)
+                .map(|what| (r, what))
         })
         .collect();
-    for r in &not_mcap {
-        let what = if r.file_size_bytes == 0 {
-            "the file is empty (0 bytes)"
-        } else {
-            "it does not start with the MCAP magic"
-        };
+    for (r, what) in &not_mcap {
         tracing::error!("{} is not an MCAP file: {what}", r.path.display());
     }
     if set.failures.is_empty() && not_mcap.is_empty() {

@@ -15,6 +15,7 @@ use crate::recording::reader::{
 use super::InspectError;
 use super::census::Census;
 
+mod decode;
 mod summary;
 
 /// How `doctor` runs.
@@ -124,9 +125,7 @@ pub fn doctor_file(path: &Path, config: &DoctorConfig) -> Result<DoctorReport, I
     }
     doctor.finish();
     if config.decode {
-        doctor
-            .problems
-            .extend(super::decode_check::decode_problems(path)?);
+        doctor.problems.extend(decode::decode_problems(path)?);
     }
     let mut problems = doctor.problems;
     problems.sort_by_key(|p| (p.severity, p.at));

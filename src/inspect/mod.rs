@@ -10,20 +10,18 @@
 //! | [`rosbag`] | a rosbag2 directory (`metadata.yaml` + its files) as a whole | [`rosbag::BagReport`] |
 //! | [`census`] | counts of one scan (shared by the above) | [`census::Census`] |
 //! | [`decode`] | protobuf/JSON decoding and image frame sizes | [`decode::Decoder`] |
-//! | `decode_check` | does every message decode with its schema? (`doctor --decode`) | `decode_check::decode_problems` |
+//! | `doctor::decode` | does every message decode with its schema? (`doctor --decode`) | `decode_problems` |
 //! | [`protojson`] | protobuf bytes → prost-reflect's JSON text, directly | [`protojson::Plan`] |
 //! | [`render`] | the text form of the reports | [`render::inspect_text`] |
 
 pub mod cat;
 pub mod census;
 pub mod decode;
-mod decode_check;
 pub mod doctor;
 pub mod protojson;
 pub mod recover;
 pub mod render;
 pub mod report;
-pub mod rosbag;
 mod verify;
 
 use std::path::PathBuf;
@@ -31,6 +29,7 @@ use std::path::PathBuf;
 pub use cat::{CatConfig, CatFormat, CatSummary, cat_file};
 pub use doctor::{DoctorConfig, DoctorReport, doctor_file};
 pub use recover::{RecoverConfig, RecoverReport, recover_file};
+pub use report::rosbag;
 pub use report::{InspectConfig, InspectReport, InspectSet, inspect_file, inspect_files};
 
 /// Errors of the inspect stage.
@@ -48,4 +47,6 @@ pub enum InspectError {
     Verify { path: PathBuf, what: String },
     #[error("cannot write the output")]
     Output(#[source] std::io::Error),
+    #[error("{path} is not an MCAP file: {what}")]
+    NotMcap { path: PathBuf, what: &'static str },
 }

@@ -132,6 +132,14 @@ fn recover_with(
             salvage.seed(summary);
         }
         input.scan(ScanOptions::SALVAGE, &mut salvage)?;
+        if salvage.report_counts == RecordCounts::default()
+            && let Some(what) = Damage::not_mcap(input.len(), &salvage.damage)
+        {
+            return Err(InspectError::NotMcap {
+                path: config.input.clone(),
+                what,
+            });
+        }
         salvage.ledger.finish();
         let statistics_messages = summary
             .as_ref()

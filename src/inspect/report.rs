@@ -16,6 +16,8 @@ use super::InspectError;
 use super::census::Census;
 use super::decode::{Decoder, ImageInfo, image_info, is_image_schema};
 
+pub mod rosbag;
+
 /// How `inspect` runs.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -514,7 +516,7 @@ pub struct InspectSet {
     pub total: InspectTotal,
     /// The rosbag2 bags among the files (directories with a `metadata.yaml`), each as a whole.
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub bags: Vec<super::rosbag::BagReport>,
+    pub bags: Vec<rosbag::BagReport>,
 }
 
 /// Inspects every file (in the order given), collecting failures instead of stopping at the first.
@@ -560,7 +562,7 @@ pub fn inspect_files(
         }
         on_done();
     }
-    set.bags = super::rosbag::bag_reports(&set.files);
+    set.bags = rosbag::bag_reports(&set.files);
     set
 }
 

@@ -9,7 +9,6 @@
 //! | messages in log-time order, filtered by topic/time, through the index | [`McapFile::indexed_messages`] |
 //! | every message in file order, memory bounded by the largest chunk | [`messages`] |
 
-mod chunk;
 pub mod scan;
 
 use std::io::{BufReader, Read, Seek, SeekFrom};

@@ -42,7 +42,7 @@ pub fn write_contact_sheet(config: &GenerateConfig, path: &Path) -> Result<Sheet
             let draws =
                 EpisodeDraws::draw(&config.sim, &config.randomisation, &config.cameras, seed);
             let mut views =
-                EpisodeViews::new(config, &draws, seed).map_err(|source| FarmError::Sim {
+                EpisodeViews::new(&config.sim, &draws, seed).map_err(|source| FarmError::Sim {
                     episode_index,
                     source,
                 })?;

@@ -520,7 +520,7 @@ fn write_episode(
         };
         let seed = config.episode_seed(episode_index);
         let draws = EpisodeDraws::draw(&config.sim, &config.randomisation, &config.cameras, seed);
-        let mut views = EpisodeViews::new(config, &draws, seed).map_err(sim_err)?;
+        let mut views = EpisodeViews::new(&config.sim, &draws, seed).map_err(sim_err)?;
         let mut writer = EpisodeWriter::new(
             BufWriter::with_capacity(256 * 1024, file),
             &partial_path,

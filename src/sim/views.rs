@@ -6,10 +6,10 @@
 //! [`Projector`].
 
 use super::camera::Camera;
+use super::config::SimConfig;
 use super::draws::EpisodeDraws;
 use super::episode::Episode;
 use super::error::SimError;
-use super::farm::GenerateConfig;
 use super::projector::Projector;
 use super::rig::{CameraSpec, OVERHEAD_NAME};
 use crate::schema::frame::FrameState;
@@ -41,23 +41,23 @@ pub struct EpisodeViews {
 }
 
 impl EpisodeViews {
-    /// The world of the episode with seed `episode_seed` and a renderer per camera of `config.cameras`.
+    /// The world of the episode with seed `episode_seed` under `sim` and a renderer per camera the draws give.
     pub fn new(
-        config: &GenerateConfig,
+        sim_config: &SimConfig,
         draws: &EpisodeDraws,
         episode_seed: u64,
     ) -> Result<Self, SimError> {
-        let sim = draws.apply_physics(&config.sim);
+        let sim = draws.apply_physics(sim_config);
         let episode = Episode::in_scene(&sim, episode_seed, draws.distractor_list())?;
         let mut overhead = None;
         let mut extras = Vec::new();
         for camera in &draws.cameras {
             let view =
                 if camera.spec.name == OVERHEAD_NAME && draws.looks_fixed() && !camera.randomised {
-                    View::Fixed(Box::new(Camera::new(&config.sim)?))
+                    View::Fixed(Box::new(Camera::new(sim_config)?))
                 } else {
                     View::Projected(Box::new(Projector::new(
-                        &config.sim,
+                        sim_config,
                         camera,
                         draws.appearance.as_ref(),
                         draws.distractor_list(),

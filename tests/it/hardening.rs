@@ -226,19 +226,32 @@ fn exit_codes_hold_for_every_verb() {
     }
     // Bad input: 1 (failure) in every verb that reads it.
     for bad in [&text, &empty] {
-        // `cat` and `recover` still exit 3 on these (they read past the damage): not yet in the table.
         let bad_cases: Vec<Vec<String>> = vec![
             vec!["inspect".into(), s(bad).into()],
             vec!["doctor".into(), s(bad).into()],
+            vec!["cat".into(), s(bad).into()],
+            vec!["recover".into(), s(bad).into(), "-o".into(), out("r.mcap")],
             vec!["convert".into(), s(bad).into(), "--out".into(), out("ds")],
         ];
         for args in &bad_cases {
             let (c, err) = code(&args.iter().map(String::as_str).collect::<Vec<_>>());
             assert_eq!(c, Some(1), "{args:?}\n{err}");
-            if bad == &empty {
-                assert!(err.contains("empty") || c == Some(1), "{args:?}\n{err}");
+            if args[0] != "doctor" && args[0] != "convert" {
+                let why = if bad == &empty {
+                    "is not an MCAP file: the file is empty (0 bytes)"
+                } else {
+                    "is not an MCAP file: it does not start with the MCAP magic"
+                };
+                assert!(err.contains(why), "{args:?}\n{err}");
             }
         }
+        // `recover` leaves nothing behind, neither the output nor its temporary sibling.
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("r.mcap") || n.starts_with(".r.mcap"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
     let (c, err) = code(&["doctor", s(&empty)]);
     assert_eq!(c, Some(1));

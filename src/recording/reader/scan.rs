@@ -15,8 +15,10 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::{Deserialize, Serialize};
 
 use super::Location;
-use super::chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
-pub use super::chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
+mod chunk;
+
+use chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
+pub use chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
 
 /// Opcode + record length prefix of every MCAP record.
 pub const RECORD_PREFIX_LEN: u64 = 9;
@@ -116,6 +118,25 @@ pub struct Damage {
     pub resumed_at: Option<u64>,
     /// Bytes between the damage and the place reading went on that were not read as records.
     pub skipped_bytes: u64,
+}
+
+impl Damage {
+    /// Why a file with this damage is not an MCAP file at all (rather than a damaged one): it is empty, or
+    /// its first bytes are not the MCAP magic. `inspect`, `doctor`, `cat` and `recover` fail on such a file
+    /// (exit 1) when nothing could be read past it.
+    #[must_use]
+    pub fn not_mcap(file_len: u64, damage: &[Damage]) -> Option<&'static str> {
+        if file_len == 0 {
+            return Some("the file is empty (0 bytes)");
+        }
+        damage
+            .iter()
+            .any(|d| {
+                d.kind == DamageKind::BadStartMagic
+                    || (d.kind == DamageKind::Truncated && d.at.offset < 16)
+            })
+            .then_some("it does not start with the MCAP magic")
+    }
 }
 
 /// A chunk as the scan saw it.

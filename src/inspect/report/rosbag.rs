@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::report::InspectReport;
+use super::InspectReport;
 
 /// File name of rosbag2's bag description.
 pub const METADATA_YAML: &str = "metadata.yaml";

@@ -15,9 +15,9 @@ use crate::recording::reader::{
 };
 use crate::ros;
 
-use super::InspectError;
-use super::decode::{JSON, PROTOBUF, descriptor_of};
-use super::doctor::{Check, Problem, Severity};
+use super::super::InspectError;
+use super::super::decode::{JSON, PROTOBUF, descriptor_of};
+use super::{Check, Problem, Severity};
 
 /// How the messages of one channel are checked.
 enum Checker {

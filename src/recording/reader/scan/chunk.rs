@@ -11,14 +11,14 @@ use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use rayon::prelude::*;
 
-use super::Location;
-use super::scan::{
+use super::super::Location;
+use super::{
     ChunkInfo, ChunkItem, ChunkStatus, ChunkWork, ChunkWorker, Damage, DamageKind,
     RECORD_PREFIX_LEN, ScanVisitor, opcode_name,
 };
 
 /// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
-pub(super) const CHUNK_FIXED_HEADER_LEN: u64 = 8 + 8 + 8 + 4 + 4 + 8;
+pub(in crate::recording::reader) const CHUNK_FIXED_HEADER_LEN: u64 = 8 + 8 + 8 + 4 + 4 + 8;
 
 /// The largest uncompressed chunk this reader accepts: memory is bounded by the largest chunk, and a corrupt
 /// header must not make it allocate more than this.
