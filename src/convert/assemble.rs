@@ -16,7 +16,7 @@ use parquet::file::metadata::{ParquetMetaData, ParquetMetaDataReader};
 use parquet::file::writer::SerializedFileWriter;
 use rayon::prelude::*;
 
-use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
 use super::stats::Moments;
 use crate::layout::columns as cols;
 use crate::layout::parquet::{PageCodecs, writer_properties};
@@ -128,7 +128,7 @@ pub fn write_data(
         *no += 1;
         let path = root.join(&rel);
         fs_err::create_dir_all(path.parent().expect("invariant: data files are in data/"))
-            .map_err(io_err(&path))?;
+            .map_err(file_err(FileOp::Create, &path))?;
         let (chunk, file) = chunk_and_file(file_no);
         let mut rows = 0u64;
         let mut placements = Vec::new();
@@ -281,7 +281,7 @@ fn write_parquet<'s>(
     }
     let props = Arc::new(writer_properties(codecs, extra));
     let out = fs_err::File::create(path)
-        .map_err(io_err(path))?
+        .map_err(file_err(FileOp::Create, path))?
         .into_parts()
         .0;
     let mut writer =
@@ -593,7 +593,8 @@ fn copy_range(
                 .min(SpliceSink::STAGE);
             bounce.resize(n, 0);
             src.read_exact_at(bounce, from).map_err(io_err(src_path))?;
-            dst.write_all_at(bounce, to).map_err(io_err(dst_path))?;
+            dst.write_all_at(bounce, to)
+                .map_err(file_err(FileOp::Write, dst_path))?;
             (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
         }
         Ok(())
@@ -686,7 +687,7 @@ fn write_ipc<'s>(
 ) -> Result<(), ConvertError> {
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
-        fs_err::File::create(path).map_err(io_err(path))?,
+        fs_err::File::create(path).map_err(file_err(FileOp::Create, path))?,
     );
     let mut w = arrow_ipc::writer::FileWriter::try_new(out, schema).map_err(arrow_err(path))?;
     for &(i, episode_index, from) in placements {

@@ -11,6 +11,14 @@ pub enum ConvertError {
         #[source]
         source: std::io::Error,
     },
+    /// Any file operation but a read (those are [`ConvertError::Io`]), named as `docs/exit-codes.md` says.
+    #[error("cannot {op} {path}")]
+    File {
+        op: FileOp,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error(
         "{path} is not a readable MCAP file: no frame could be read from it (damaged from byte offset {offset}: {detail})"
     )]
@@ -140,7 +148,39 @@ pub enum ConvertError {
 #[error("{0}")]
 pub struct DatasetProblem(pub String);
 
-/// Maps an `fs-err` / std IO error to [`ConvertError::Io`].
+/// What was done to a file when it failed (the verb of "cannot … PATH").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileOp {
+    Write,
+    Create,
+    Rename,
+    Remove,
+}
+
+impl std::fmt::Display for FileOp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            FileOp::Write => "write",
+            FileOp::Create => "create",
+            FileOp::Rename => "rename",
+            FileOp::Remove => "remove",
+        })
+    }
+}
+
+/// Maps a failed write (or create, rename, remove) of `path` to [`ConvertError::File`].
+pub(crate) fn file_err(
+    op: FileOp,
+    path: &std::path::Path,
+) -> impl FnOnce(std::io::Error) -> ConvertError + '_ {
+    move |source| ConvertError::File {
+        op,
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Maps an `fs-err` / std IO error of a read to [`ConvertError::Io`].
 pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> ConvertError + '_ {
     move |source| ConvertError::Io {
         path: path.to_owned(),

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::assemble::{EpisodeSource, write_data};
 use super::config::{DEFAULT_MAX_FILE_BYTES, DEFAULT_TASK};
-use super::error::{ConvertError, DatasetProblem, io_err, pq_err};
+use super::error::{ConvertError, DatasetProblem, FileOp, file_err, pq_err};
 use super::meta::write_meta;
 use super::readback::sketch_train_split;
 use super::run::temp_dir_for;
@@ -111,17 +111,17 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
     }
     let tmp = temp_dir_for(&cfg.out);
     if tmp.exists() {
-        fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+        fs_err::remove_dir_all(&tmp).map_err(file_err(FileOp::Remove, &tmp))?;
     }
     let work = tmp.join(".work");
-    fs_err::create_dir_all(&work).map_err(io_err(&work))?;
+    fs_err::create_dir_all(&work).map_err(file_err(FileOp::Create, &work))?;
     let result = merge_into(cfg, &inputs, &tmp, &work);
     if result.is_err() {
         let _ = fs_err::remove_dir_all(&tmp);
         return result;
     }
-    fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
-    fs_err::rename(&tmp, &cfg.out).map_err(io_err(&cfg.out))?;
+    fs_err::remove_dir_all(&work).map_err(file_err(FileOp::Remove, &work))?;
+    fs_err::rename(&tmp, &cfg.out).map_err(file_err(FileOp::Rename, &cfg.out))?;
     result.map(|mut r| {
         r.out.clone_from(&cfg.out);
         r
@@ -148,7 +148,9 @@ fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), Conv
     let mut current: Option<i64> = None;
     dir::for_each_unit(src, |_, batch| {
         if writer.is_none() {
-            let file = std::io::BufWriter::new(fs_err::File::create(dst).map_err(io_err(dst))?);
+            let file = std::io::BufWriter::new(
+                fs_err::File::create(dst).map_err(file_err(FileOp::Create, dst))?,
+            );
             let props = writer_properties(codecs, Vec::new());
             writer =
                 Some(ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq_err(dst))?);

@@ -9,7 +9,7 @@ use arrow_array::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use serde::Serialize;
 
-use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::error::{ConvertError, FileOp, arrow_err, file_err, pq_err};
 use super::quantile::FloatSketches;
 use super::stats::Moments;
 use crate::layout::columns::{self as cols, FrameLayout};
@@ -25,7 +25,7 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<(), ConvertError> {
         path: path.to_owned(),
         source,
     })?;
-    fs_err::write(path, text + "\n").map_err(io_err(path))
+    fs_err::write(path, text + "\n").map_err(file_err(FileOp::Write, path))
 }
 
 /// Writes every metadata file of the profile.
@@ -50,7 +50,7 @@ pub fn write_meta(
     let episodes_dir = episodes_table
         .parent()
         .expect("invariant: the episodes table is in a directory");
-    fs_err::create_dir_all(episodes_dir).map_err(io_err(&meta))?;
+    fs_err::create_dir_all(episodes_dir).map_err(file_err(FileOp::Create, &meta))?;
     write_json(
         &root.join(profile::INFO),
         &InfoJson::new(profile, fps, layout, episodes, files),
@@ -66,13 +66,13 @@ pub fn write_meta(
         &episodes_batch(episodes, task).map_err(arrow_err(&episodes_table))?,
     )?;
     fs_err::write(root.join(profile::CARD), card(files, episodes, manifest))
-        .map_err(io_err(root))?;
+        .map_err(file_err(FileOp::Write, root))?;
     Ok(())
 }
 
 /// Writes a small table as Parquet (zstd) or Arrow IPC, by extension.
 pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError> {
-    let file = fs_err::File::create(path).map_err(io_err(path))?;
+    let file = fs_err::File::create(path).map_err(file_err(FileOp::Create, path))?;
     if TableFormat::of_path(path) == TableFormat::ArrowIpc {
         let mut w = arrow_ipc::writer::FileWriter::try_new(file, &batch.schema())
             .map_err(arrow_err(path))?;

@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use super::assemble::{EpisodeSource, write_data};
 use super::config::ConvertConfig;
-use super::error::{ConvertError, DatasetProblem, io_err};
+use super::error::{ConvertError, DatasetProblem, FileOp, file_err};
 use super::meta::write_meta;
 use super::profile::{Stage, Timer};
 use super::quantile::SketchPool;
@@ -71,21 +71,21 @@ pub fn convert(
     let tmp = temp_dir_for(&cfg.out);
     crate::scratch::remove_dead(&cfg.out, "partial", "");
     if tmp.exists() {
-        fs_err::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+        fs_err::remove_dir_all(&tmp).map_err(file_err(FileOp::Remove, &tmp))?;
     }
     let work = tmp.join(".work");
-    fs_err::create_dir_all(&work).map_err(io_err(&work))?;
+    fs_err::create_dir_all(&work).map_err(file_err(FileOp::Create, &work))?;
     let result = convert_into(cfg, &tmp, &work, on_rows);
     if result.is_err() {
         let _ = fs_err::remove_dir_all(&tmp);
         return result;
     }
-    fs_err::remove_dir_all(&work).map_err(io_err(&work))?;
+    fs_err::remove_dir_all(&work).map_err(file_err(FileOp::Remove, &work))?;
     super::profile::mark("temporary files removed");
     if let Err(e) = fs_err::rename(&tmp, &cfg.out) {
         // Another conversion into the same --out finished first: this one's work goes.
         let _ = fs_err::remove_dir_all(&tmp);
-        return Err(io_err(&cfg.out)(e));
+        return Err(file_err(FileOp::Rename, &cfg.out)(e));
     }
     super::profile::mark("renamed");
     super::profile::report(started.elapsed().as_secs_f64());

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
-use super::error::{ConvertError, arrow_err, io_err, pq_err};
+use super::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
 use super::ingest::{Msg, ReadEnd, Streams, read_rows, wanted_topics};
 use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
@@ -486,7 +486,7 @@ impl Ctx<'_> {
         if out.writer.is_none() {
             let file = std::io::BufWriter::with_capacity(
                 1 << 20,
-                fs_err::File::create(&out.temp).map_err(io_err(&out.temp))?,
+                fs_err::File::create(&out.temp).map_err(file_err(FileOp::Create, &out.temp))?,
             );
             let props = writer_properties(self.cfg.page_codecs(), Vec::new());
             out.writer = Some(

@@ -365,3 +365,16 @@ fn doctor_accepts_a_schema_only_in_the_summary_of_rosbag2() {
             .contains("no channel of the data section uses it")
     );
 }
+
+#[test]
+fn a_failed_create_says_cannot_create_not_cannot_read() {
+    let dir = scratch();
+    // `--out` under a regular file: the output directory cannot be created (ENOTDIR), whoever runs the test.
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let out = file.join("ds");
+    let (c, err) = code(&["convert", s(episode()), "--out", s(&out)]);
+    assert_eq!(c, Some(1), "{err}");
+    assert!(err.contains("cannot create"), "{err}");
+    assert!(!err.contains("cannot read"), "{err}");
+}
