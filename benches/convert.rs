@@ -29,6 +29,7 @@ fn cfg(
         profile: Profile::Lerobot,
         topics,
         fps: None,
+        time_source: snakefarm::convert::config::TimeSource::LogTime,
         tolerance_ms: None,
         horizons: vec![3, 20, 40],
         episode_seconds,
@@ -98,6 +99,7 @@ fn bench(c: &mut Criterion) {
             pose_child_frame: None,
             link_poses: None,
             joint_states: None,
+            joint_names: Vec::new(),
             command: None,
             numeric: Vec::new(),
         };

@@ -3,14 +3,18 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
+use snakefarm::convert::config::TimeSource;
 use snakefarm::convert::{self, ConvertConfig, Profile, TopicMap, config};
+use snakefarm::recording::rosbag2;
 
 use super::{GlobalArgs, Outcome, usage};
 
 /// Arguments of `snakefarm convert`.
 #[derive(Debug, clap::Args)]
 pub struct ConvertArgs {
-    /// MCAP files, or directories whose `*.mcap` files are all converted.
+    /// MCAP files, or directories whose `*.mcap` files are all converted, each its own recording. A rosbag2
+    /// bag directory (one with a `metadata.yaml`) is one recording: its files are read in the order the
+    /// `metadata.yaml` lists them, as one set of episodes.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
     /// The dataset directory to create. It must not exist; it appears only when the dataset is complete.
@@ -23,37 +27,55 @@ pub struct ConvertArgs {
     /// Fraction of episodes that go to the validation split (by a hash of the episode uid).
     #[arg(long, default_value_t = 0.1, value_parser = super::values::fraction)]
     pub validation_fraction: f64,
-    /// Camera topic (RawImage or CompressedImage png/jpeg). Giving this or --pose-topic switches from our
-    /// episode topics to a foreign log: then only the topics you name are used.
+    /// Camera topic: foxglove RawImage or CompressedImage (png, jpeg), or ROS sensor_msgs/Image (rgb8, bgr8,
+    /// rgba8, bgra8, mono8, mono16; mono16 keeps its high byte) or sensor_msgs/CompressedImage (png, jpeg).
+    /// Giving this or --pose-topic switches from our episode topics to a foreign log: then only the topics you
+    /// name are used.
     #[arg(long)]
     pub image_topic: Option<String>,
-    /// Head pose topic (PoseInFrame, PosesInFrame, FrameTransform or FrameTransforms).
+    /// Head pose topic: foxglove PoseInFrame, PosesInFrame, FrameTransform or FrameTransforms, or ROS
+    /// geometry_msgs/PoseStamped, PoseWithCovarianceStamped, TransformStamped, nav_msgs/Odometry or
+    /// tf2_msgs/TFMessage. Planar x, y and the yaw of the quaternion are taken. With `/tf`, the transforms of
+    /// `/tf_static` count too (a static one holds until `/tf` gives that frame).
     #[arg(long)]
     pub pose_topic: Option<String>,
-    /// With a FrameTransform(s) pose topic: the child frame id to follow.
+    /// With a transform pose topic (FrameTransform(s), TFMessage): the child frame id to follow. Default: the
+    /// first transform of each message.
     #[arg(long)]
     pub pose_child_frame: Option<String>,
-    /// Link poses topic (PosesInFrame) of a foreign log.
+    /// Link poses topic (PosesInFrame, or ROS geometry_msgs/PoseArray) of a foreign log.
     #[arg(long)]
     pub link_poses_topic: Option<String>,
-    /// Joint states topic (JointStates) of a foreign log.
-    #[arg(long)]
+    /// Joint states topic (JointStates, or ROS sensor_msgs/JointState: its `position`) of a foreign log.
+    #[arg(long, visible_alias = "joints-topic")]
     pub joint_states_topic: Option<String>,
+    /// With a sensor_msgs/JointState topic: the joints to take, comma separated, in this order, by the
+    /// message's `name` (default: every joint in message order). Messages that carry only some of them
+    /// update those (several publishers on one topic); frames before every named joint has a value are
+    /// dropped and counted as `no_state`; a name that no message of the topic carries is an error.
+    #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+    pub joint_names: Vec<String>,
     /// Command topic (snakefarm.GaitCommand) of a foreign log.
     #[arg(long)]
     pub command_topic: Option<String>,
-    /// A numeric topic (any protobuf message, or JSON): every numeric field of its messages becomes one element
-    /// of the float32 column `observation.<topic>` (`/imu/data` → `observation.imu.data`), joined like the pose.
-    /// Repeatable; works with our episodes, with --image-topic/--pose-topic and with --topics.
+    /// A numeric topic (any protobuf, JSON or ROS message): every numeric field of its messages becomes one
+    /// element of the float32 column `observation.<topic>` (`/imu/data` → `observation.imu.data`), joined like
+    /// the pose. ROS messages are flattened in schema order (a std_msgs/Header is left out). Repeatable; works
+    /// with our episodes, with --image-topic/--pose-topic and with --topics.
     #[arg(long = "numeric-topic", value_name = "TOPIC")]
     pub numeric_topics: Vec<String>,
     /// A TOML file with the topic mapping (keys: image, pose, pose_child_frame, link_poses, joint_states,
-    /// command, and `numeric = ["/a", "/b"]`).
+    /// `joint_names = ["a", "b"]`, command, and `numeric = ["/a", "/b"]`).
     #[arg(long, conflicts_with_all = ["image_topic", "pose_topic"])]
     pub topics: Option<PathBuf>,
     /// Frames per second of the output grid. Default: the fps in our episode metadata, else 20.
     #[arg(long, value_parser = super::values::at_least_one_u32)]
     pub fps: Option<u32>,
+    /// Which clock messages are joined on: `log_time` (the MCAP record's, when the recorder received it) or
+    /// `header_stamp` (the ROS message's header.stamp, when the sensor took it; a TFMessage's followed
+    /// transform's). Messages without a header (protobuf, JSON, geometry_msgs/Twist, …) keep their log time.
+    #[arg(long, value_enum, default_value = "log_time")]
+    pub time_source: TimeSourceArg,
     /// How old (in milliseconds) a pose may be at a frame and still be joined. Default: one frame period.
     #[arg(long, value_parser = super::values::non_negative_f64)]
     pub tolerance_ms: Option<f64>,
@@ -84,20 +106,70 @@ pub struct ConvertArgs {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum TimeSourceArg {
+    #[value(name = "log_time")]
+    LogTime,
+    #[value(name = "header_stamp")]
+    HeaderStamp,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum ProfileArg {
     Lerobot,
     Hf,
     Arrow,
 }
 
-/// The inputs: files as given, directories searched recursively for `*.mcap` files as `inspect` does.
+/// The recordings: files as given, directories searched recursively for `*.mcap` files as `inspect` does,
+/// except that a rosbag2 bag directory (with a `metadata.yaml`) is one recording, kept as the directory (its
+/// files are listed, and checked, here).
 fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    fn walk(dir: &std::path::Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
+        if rosbag2::is_bag(dir) {
+            rosbag2::bag_files(dir).map_err(usage)?;
+            out.push(dir.to_owned());
+            return Ok(());
+        }
+        let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
+            .map(|e| e.map(|e| e.path()))
+            .collect::<Result<_, _>>()?;
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                walk(&p, out)?;
+            } else if p.extension().is_some_and(|e| e == "mcap") {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut out = Vec::new();
     for p in inputs {
         super::require_input(p)?;
+        if p.is_dir() {
+            walk(p, &mut out)?;
+        } else {
+            out.push(p.clone());
+        }
     }
-    let mut out = super::inspect::mcap_files(inputs).map_err(usage)?;
+    if out.is_empty() {
+        return Err(usage(anyhow::anyhow!("no MCAP files found")));
+    }
     out.sort();
     out.dedup();
+    // A file given on its own that is also part of a bag given as a directory would be read twice.
+    let bags: Vec<PathBuf> = out.iter().filter(|p| p.is_dir()).cloned().collect();
+    if let Some(f) = out
+        .iter()
+        .find(|f| f.is_file() && f.parent().is_some_and(|d| bags.iter().any(|b| b == d)))
+    {
+        return Err(usage(anyhow::anyhow!(
+            "{} is part of the rosbag2 bag {} given too",
+            f.display(),
+            f.parent()
+                .map_or_else(String::new, |d| d.display().to_string())
+        )));
+    }
     Ok(out)
 }
 
@@ -130,6 +202,7 @@ impl ConvertArgs {
                 pose_child_frame: self.pose_child_frame.clone(),
                 link_poses: self.link_poses_topic.clone(),
                 joint_states: self.joint_states_topic.clone(),
+                joint_names: Vec::new(),
                 command: self.command_topic.clone(),
                 numeric: Vec::new(),
             }
@@ -140,6 +213,25 @@ impl ConvertArgs {
             if !topics.numeric.contains(t) {
                 topics.numeric.push(t.clone());
             }
+        }
+        if !self.joint_names.is_empty() {
+            topics.joint_names.clone_from(&self.joint_names);
+        }
+        if !topics.joint_names.is_empty() && topics.joint_states.is_none() {
+            return Err(usage(anyhow::anyhow!(
+                "--joint-names (joint_names) needs a joint states topic (--joint-states-topic, joint_states)"
+            )));
+        }
+        if let Some(dup) = topics
+            .joint_names
+            .iter()
+            .enumerate()
+            .find(|(i, n)| n.is_empty() || topics.joint_names[..*i].contains(n))
+        {
+            return Err(usage(anyhow::anyhow!(
+                "--joint-names: {:?} is empty or given twice",
+                dup.1
+            )));
         }
         topics.check_numeric().map_err(usage)?;
         let mut horizons = self.horizons.clone();
@@ -155,6 +247,10 @@ impl ConvertArgs {
             },
             topics,
             fps: self.fps,
+            time_source: match self.time_source {
+                TimeSourceArg::LogTime => TimeSource::LogTime,
+                TimeSourceArg::HeaderStamp => TimeSource::HeaderStamp,
+            },
             tolerance_ms: self.tolerance_ms,
             horizons,
             episode_seconds: self.episode_seconds,

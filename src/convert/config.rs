@@ -24,9 +24,14 @@ pub struct TopicMap {
     /// Every link's pose (PosesInFrame) → `observation.link_poses`.
     #[serde(default)]
     pub link_poses: Option<String>,
-    /// Joint angles (JointStates) → `observation.joint_positions` and the tail of `observation.state`.
+    /// Joint angles (JointStates, or ROS `sensor_msgs/JointState`) → `observation.joint_positions` and the
+    /// tail of `observation.state`.
     #[serde(default)]
     pub joint_states: Option<String>,
+    /// With a `sensor_msgs/JointState` topic: the joints to take, in this order, by the message's `name`
+    /// (every joint in message order when empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joint_names: Vec<String>,
     /// The gait command (snakefarm.GaitCommand) → `action`.
     #[serde(default)]
     pub command: Option<String>,
@@ -63,6 +68,7 @@ impl TopicMap {
             pose_child_frame: None,
             link_poses: Some(Topic::LinkPoses.name().to_owned()),
             joint_states: Some(Topic::JointStates.name().to_owned()),
+            joint_names: Vec::new(),
             command: Some(Topic::Command.name().to_owned()),
             numeric: Vec::new(),
         }
@@ -104,16 +110,48 @@ impl TopicMap {
     }
 }
 
+/// Which clock a message's time is read from (the values of `--time-source`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeSource {
+    /// The MCAP record's `log_time` (when the recorder received the message).
+    #[default]
+    LogTime,
+    /// The ROS message's `header.stamp` (when the sensor took it); messages without a header (protobuf,
+    /// JSON, ROS types like `geometry_msgs/Twist`) keep their `log_time`.
+    HeaderStamp,
+}
+
+impl TimeSource {
+    /// The value's name, as `--time-source` and the config files spell it.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            TimeSource::LogTime => "log_time",
+            TimeSource::HeaderStamp => "header_stamp",
+        }
+    }
+
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+    fn is_log_time(&self) -> bool {
+        *self == TimeSource::LogTime
+    }
+}
+
 /// Everything that decides what `convert` writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConvertConfig {
-    /// Input MCAP files, sorted.
+    /// Input recordings, sorted: MCAP files, and rosbag2 bag directories (a `metadata.yaml` and the MCAP
+    /// files it lists, read as one recording).
     pub inputs: Vec<PathBuf>,
     pub out: PathBuf,
     pub profile: Profile,
     pub topics: TopicMap,
     /// Frame rate of the grid; `None`: the `fps` of our episode metadata, else 20.
     pub fps: Option<u32>,
+    /// The clock messages are joined on.
+    #[serde(default, skip_serializing_if = "TimeSource::is_log_time")]
+    pub time_source: TimeSource,
     /// How old a state value may be relative to its frame; `None`: one frame period.
     pub tolerance_ms: Option<f64>,
     /// Horizons in frames, ascending and deduplicated.

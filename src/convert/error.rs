@@ -19,6 +19,12 @@ pub enum ConvertError {
         offset: u64,
         detail: String,
     },
+    #[error("cannot read the rosbag2 bag {path}")]
+    Bag {
+        path: PathBuf,
+        #[source]
+        source: crate::recording::rosbag2::BagError,
+    },
     #[error("{path} has no {role} topic {wanted:?}; topics present: {present}")]
     MissingTopic {
         path: PathBuf,
@@ -51,6 +57,41 @@ pub enum ConvertError {
         log_time_ns: u64,
         #[source]
         source: prost::DecodeError,
+    },
+    #[error("{path}: topic {topic} has a ROS schema {schema:?} that cannot be read")]
+    RosSchema {
+        path: PathBuf,
+        topic: String,
+        schema: String,
+        #[source]
+        source: Box<crate::ros::RosError>,
+    },
+    #[error(
+        "{path}: topic {topic} has ROS type {type_name}, which cannot be used as {role}: {detail}"
+    )]
+    RosType {
+        path: PathBuf,
+        topic: String,
+        type_name: String,
+        role: &'static str,
+        detail: String,
+    },
+    #[error("{path}: cannot decode the ROS message at log time {log_time_ns} ns on {topic}")]
+    DecodeRos {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        #[source]
+        source: Box<crate::ros::RosError>,
+    },
+    #[error(
+        "{path}: no message of joint states topic {topic} names the joint {joint:?} of --joint-names; its joints: {present}"
+    )]
+    MissingJoint {
+        path: PathBuf,
+        topic: String,
+        joint: String,
+        present: String,
     },
     #[error("{path}: message on {topic} at log time {log_time_ns} ns lacks field {field}")]
     MissingField {

@@ -4,14 +4,18 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
-use super::config::{ConvertConfig, DEFAULT_FPS};
-use super::decode::{ChannelDecoder, Decoded, ImageData, Kind};
-use super::error::ConvertError;
+use super::config::{ConvertConfig, DEFAULT_FPS, TimeSource};
+use super::decode::{Decoded, ImageData};
+use super::error::{ConvertError, io_err};
 use super::join::{JoinedFrame, Joiner, join_config};
-use super::numeric::NumericDecoder;
 use super::profile::{Stage, Timer};
+use super::roles::{
+    ChannelDecoders, ChannelKey, Decoded as Decoded_, Decoder, Role, Streams, decoders_for,
+};
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
+use super::stamp::Reorder;
 use crate::layout::manifest::{Damage, JoinCounts};
+use crate::recording::rosbag2;
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
 /// Joined rows per message of the reading side.
@@ -42,80 +46,29 @@ pub struct ReadEnd {
     pub damage: Option<Damage>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    Image,
-    /// A state stream (index into the joiner's streams).
-    State(usize),
-}
-
-/// State streams in order: 0 head pose, then the optional ones that the topic map names, then one per numeric
-/// topic.
-pub struct Streams {
-    pub joints: Option<usize>,
-    pub links: Option<usize>,
-    pub command: Option<usize>,
-    /// The stream of each numeric topic, in the topic map's order.
-    pub numeric: Vec<usize>,
-    pub count: usize,
-}
-
-impl Streams {
-    #[must_use]
-    pub fn new(cfg: &ConvertConfig) -> Streams {
-        let mut count = 1;
-        let mut next = |on: bool| {
-            on.then(|| {
-                count += 1;
-                count - 1
-            })
-        };
-        let joints = next(cfg.topics.joint_states.is_some());
-        let links = next(cfg.topics.link_poses.is_some());
-        let command = next(cfg.topics.command.is_some());
-        let numeric = cfg
-            .topics
-            .numeric
-            .iter()
-            .filter_map(|_| next(true))
-            .collect();
-        Streams {
-            joints,
-            links,
-            command,
-            numeric,
-            count,
-        }
+/// The MCAP files of one input recording: the file itself, or a rosbag2 bag directory's files in the order
+/// its `metadata.yaml` lists them.
+pub fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, ConvertError> {
+    if path.is_dir() {
+        rosbag2::bag_files(path).map_err(|source| ConvertError::Bag {
+            path: path.to_owned(),
+            source,
+        })
+    } else {
+        Ok(vec![path.to_owned()])
     }
 }
 
-/// The topics a conversion reads: (topic, role, role name for errors).
-#[must_use]
-pub fn wanted_topics<'a>(
-    cfg: &'a ConvertConfig,
-    streams: &Streams,
-) -> Vec<(&'a str, Role, &'static str)> {
-    let mut w = vec![
-        (cfg.topics.image.as_str(), Role::Image, "image"),
-        (cfg.topics.pose.as_str(), Role::State(0), "pose"),
-    ];
-    if let (Some(t), Some(i)) = (&cfg.topics.joint_states, streams.joints) {
-        w.push((t.as_str(), Role::State(i), "joint states"));
-    }
-    if let (Some(t), Some(i)) = (&cfg.topics.link_poses, streams.links) {
-        w.push((t.as_str(), Role::State(i), "link poses"));
-    }
-    if let (Some(t), Some(i)) = (&cfg.topics.command, streams.command) {
-        w.push((t.as_str(), Role::State(i), "command"));
-    }
-    for (t, &i) in cfg.topics.numeric.iter().zip(&streams.numeric) {
-        w.push((t.as_str(), Role::State(i), "numeric"));
-    }
-    w
+/// The bytes of one input recording (all its files).
+pub fn input_bytes(path: &Path) -> Result<u64, ConvertError> {
+    input_files(path)?.iter().try_fold(0, |sum, f| {
+        Ok(sum + fs_err::metadata(f).map_err(io_err(f))?.len())
+    })
 }
 
-/// Reads `path`, joins its frames and hands [`Msg`]s to `emit`; errors of `emit` stop reading. With `pool`,
-/// chunks are decompressed on it ahead of the join (see [`read_mcap`]).
+/// Reads the recording `path` (an MCAP file, or a rosbag2 bag directory whose files are read one after the
+/// other as one recording), joins its frames and hands [`Msg`]s to `emit`; errors of `emit` stop reading.
+/// With `pool`, chunks are decompressed on it ahead of the join (see [`read_mcap`]).
 pub fn read_rows(
     cfg: &ConvertConfig,
     path: &Path,
@@ -124,12 +77,18 @@ pub fn read_rows(
     wanted: &[(&str, Role, &'static str)],
     emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
 ) -> Result<ReadEnd, ConvertError> {
+    let files = input_files(path)?;
     let mut reader = RowReader::new(cfg, path, streams, wanted, None);
-    let end = read_mcap(path, pool, |rec| {
-        reader.record(rec, emit)?;
-        Ok(Flow::Continue)
-    })?;
-    reader.finish(end, emit)
+    reader.multi_file = files.len() > 1;
+    for file in &files {
+        reader.next_file(file);
+        let end = read_mcap(file, pool, |rec| {
+            reader.record(rec, emit)?;
+            Ok(Flow::Continue)
+        })?;
+        reader.note_end(end);
+    }
+    reader.finish(SourceEnd::Stopped, emit)
 }
 
 /// What a join of part of a recording takes from the start of the file: the [`Msg::Start`] values and the
@@ -142,17 +101,32 @@ pub struct Prime {
     pub t0_ns: u64,
 }
 
-/// The reading side of one file as a state machine: records in, [`Msg`]s out (stages 2 and 3).
+/// The reading side of one recording as a state machine: records in, [`Msg`]s out (stages 2 and 3).
 pub struct RowReader<'a> {
     cfg: &'a ConvertConfig,
-    path: &'a Path,
+    /// The recording (an MCAP file or a bag directory): names errors about it as a whole.
+    input: &'a Path,
+    /// The file being read.
+    path: std::path::PathBuf,
+    /// Whether the recording is several files (damage then names the file).
+    multi_file: bool,
     streams: &'a Streams,
     wanted: &'a [(&'a str, Role, &'static str)],
     /// `Some`: a part of a recording, started with what the start of the file says.
     prime: Option<Prime>,
+    /// Of the file being read.
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
-    // A channel may feed several roles (a pose topic that is also a numeric topic).
-    roles: HashMap<u16, Vec<(Role, Decoder)>>,
+    /// Of the file being read: channel id → index into `decoders`.
+    channels: HashMap<u16, usize>,
+    /// The decoders of every channel seen, kept from file to file (a bag's files repeat their channels).
+    decoders: Vec<ChannelDecoders>,
+    /// `--time-source header_stamp`: values wait here to be joined in the order of their stamps.
+    reorder: Option<Reorder>,
+    /// Per state stream: the latest latched value (a TFMessage on `tf_static`), and whether a value that is
+    /// not latched has come (from then on the latched one is not used).
+    latched: Vec<Option<Vec<f32>>>,
+    dynamic: Vec<bool>,
+    damage: Option<Damage>,
     topics_present: BTreeSet<String>,
     metadata: BTreeMap<String, String>,
     joiner: Option<Joiner<ImageData>>,
@@ -175,24 +149,101 @@ impl<'a> RowReader<'a> {
     ) -> RowReader<'a> {
         RowReader {
             cfg,
-            path,
+            input: path,
+            path: path.to_owned(),
+            multi_file: false,
             streams,
             wanted,
             prime,
             schemas: HashMap::new(),
-            roles: HashMap::new(),
+            channels: HashMap::new(),
+            decoders: Vec::new(),
+            reorder: (cfg.time_source == TimeSource::HeaderStamp).then(Reorder::default),
+            latched: vec![None; streams.count],
+            dynamic: vec![false; streams.count],
+            damage: None,
             topics_present: BTreeSet::new(),
             metadata: BTreeMap::new(),
             joiner: None,
             fps: cfg.fps.unwrap_or(DEFAULT_FPS),
             batch: Vec::with_capacity(ROWS_PER_MESSAGE),
-            stem: path.file_stem().map_or_else(
+            // A bag directory's whole name (rosbag2 names them `rosbag2_2024_01_31-12_00_00`), a file's stem.
+            stem: if path.is_dir() {
+                path.file_name()
+            } else {
+                path.file_stem()
+            }
+            .map_or_else(
                 || "episode".to_owned(),
                 |s| s.to_string_lossy().into_owned(),
             ),
             undecodable: 0,
             first_undecodable: None,
         }
+    }
+
+    /// Starts reading the next file of the recording (its schema and channel ids are its own).
+    pub fn next_file(&mut self, path: &Path) {
+        path.clone_into(&mut self.path);
+        self.schemas.clear();
+        self.channels.clear();
+    }
+
+    /// Notes how reading one file ended (its damage, read past).
+    pub fn note_end(&mut self, end: SourceEnd) {
+        let SourceEnd::Damaged { salvage } = end else {
+            return;
+        };
+        let file = self.multi_file.then(|| {
+            self.path
+                .file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+        });
+        let named = |detail: &str| match &file {
+            Some(f) => format!("{f}: {detail}"),
+            None => detail.to_owned(),
+        };
+        let first = salvage.spans.first();
+        let error = named(&first.map_or_else(
+            || {
+                format!(
+                    "the statistics list {} messages more than the file holds",
+                    salvage.messages_unaccounted
+                )
+            },
+            |s| s.detail.clone(),
+        ));
+        tracing::warn!(
+            path = %self.path.display(),
+            offset = first.map_or(0, |s| s.start),
+            spans = salvage.spans.len(),
+            messages_dropped = salvage.messages_dropped + salvage.messages_unaccounted,
+            "damaged input: read past the damage, {error}"
+        );
+        let d = self.damage.get_or_insert_with(|| Damage {
+            offset: first.map_or(0, |s| s.start),
+            error,
+            spans: Vec::new(),
+            messages_dropped: 0,
+            messages_unaccounted: 0,
+            messages_undecodable: 0,
+        });
+        d.spans.extend(
+            salvage
+                .spans
+                .iter()
+                .map(|span| crate::layout::manifest::DamagedSpan {
+                    start: span.start,
+                    end: span.end,
+                    kind: span.kind.name().to_owned(),
+                    detail: named(&span.detail),
+                    messages_dropped: span.messages_dropped,
+                    messages_kept: span.messages_kept,
+                    lost_data: span.dropped_anything(),
+                }),
+        );
+        d.messages_dropped += salvage.messages_dropped;
+        d.messages_unaccounted += salvage.messages_unaccounted;
     }
 
     /// The join, once the first message of a wanted channel created it.
@@ -259,7 +310,7 @@ impl<'a> RowReader<'a> {
         rec: SourceRecord<'_>,
         emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
     ) -> Result<(), ConvertError> {
-        let (cfg, path, streams) = (self.cfg, self.path, self.streams);
+        let (cfg, streams) = (self.cfg, self.streams);
         match rec {
             SourceRecord::Schema {
                 id,
@@ -278,58 +329,26 @@ impl<'a> RowReader<'a> {
             } => {
                 self.topics_present.insert(topic.to_owned());
                 // A channel record may be repeated (in every chunk that uses it): its first one counts.
-                if self.roles.contains_key(&id) {
+                if self.channels.contains_key(&id) {
                     return Ok(());
                 }
-                for &(_, role, role_name) in self.wanted.iter().filter(|(t, _, _)| *t == topic) {
-                    let (sname, sencoding, sdata) =
-                        self.schemas.get(&schema_id).cloned().unwrap_or_default();
-                    if let Role::State(i) = role
-                        && streams.numeric.contains(&i)
-                    {
-                        let decoder = NumericDecoder::new(
-                            path,
-                            topic,
-                            &sname,
-                            &sencoding,
-                            message_encoding,
-                            &sdata,
-                        )?;
-                        self.roles
-                            .entry(id)
-                            .or_default()
-                            .push((role, Decoder::Numeric(decoder)));
-                        continue;
-                    }
-                    let unsupported = || ConvertError::UnsupportedSchema {
-                        path: path.to_owned(),
-                        topic: topic.to_owned(),
-                        schema: sname.clone(),
-                        encoding: format!("{sencoding}/{message_encoding}"),
-                        role: role_name,
-                    };
-                    let kind = Kind::from_schema_name(&sname).ok_or_else(unsupported)?;
-                    let fits = match role {
-                        Role::Image => kind.is_image(),
-                        Role::State(0) => kind.is_pose(),
-                        Role::State(i) if Some(i) == streams.links => kind == Kind::PosesInFrame,
-                        Role::State(i) if Some(i) == streams.joints => kind == Kind::JointStates,
-                        Role::State(_) => kind == Kind::GaitCommand,
-                    };
-                    if !fits || sencoding != "protobuf" || message_encoding != "protobuf" {
-                        return Err(unsupported());
-                    }
-                    let child = if role == Role::State(0) {
-                        cfg.topics.pose_child_frame.clone()
-                    } else {
-                        None
-                    };
-                    let decoder = ChannelDecoder::new(path, topic, kind, &sname, &sdata, child)?;
-                    self.roles
-                        .entry(id)
-                        .or_default()
-                        .push((role, Decoder::Typed(decoder)));
+                let (sname, sencoding, sdata) =
+                    self.schemas.get(&schema_id).cloned().unwrap_or_default();
+                let key = ChannelKey {
+                    topic: topic.to_owned(),
+                    schema_name: sname,
+                    schema_encoding: sencoding,
+                    schema_data: sdata,
+                    message_encoding: message_encoding.to_owned(),
+                };
+                // The same channel in a later file of a bag: the same decoders (numeric names stay fixed).
+                if let Some(i) = self.decoders.iter().position(|d| d.key == key) {
+                    self.channels.insert(id, i);
+                    return Ok(());
                 }
+                let roles = decoders_for(self.cfg, self.streams, self.wanted, &self.path, &key)?;
+                self.channels.insert(id, self.decoders.len());
+                self.decoders.push(ChannelDecoders { key, roles });
             }
             SourceRecord::Metadata { name, entries } => {
                 if name == EPISODE_METADATA_NAME || name == "episode" {
@@ -342,7 +361,10 @@ impl<'a> RowReader<'a> {
                 log_time_ns,
                 data,
             } => {
-                if !self.roles.contains_key(&channel_id) {
+                let Some(&ci) = self.channels.get(&channel_id) else {
+                    return Ok(());
+                };
+                if self.decoders[ci].roles.is_empty() {
                     return Ok(());
                 }
                 if self.joiner.is_none() {
@@ -372,55 +394,72 @@ impl<'a> RowReader<'a> {
                     .joiner
                     .as_mut()
                     .expect("invariant: created at the first message");
-                let decoders = self
-                    .roles
-                    .get_mut(&channel_id)
-                    .expect("invariant: checked above");
-                for (role, decoder) in decoders.iter_mut() {
+                let path = self.path.as_path();
+                for (role, decoder) in &mut self.decoders[ci].roles {
                     let decode_timer = Timer::start(Stage::Decode);
-                    // A message that does not decode (damage the chunk's checks did not catch, or a writer's
-                    // bug) is skipped and counted as dropped: the frames around it are still trusted.
-                    let mut skip = |err: ConvertError| {
-                        self.undecodable += 1;
-                        self.first_undecodable
-                            .get_or_insert_with(|| anyhow_like(&err));
-                    };
-                    let value = match decoder {
-                        Decoder::Typed(d) => match d.decode(path, log_time_ns, data) {
-                            Ok(Some(value)) => value,
-                            Ok(None) => continue,
-                            Err(err @ ConvertError::Decode { .. }) => {
-                                skip(err);
+                    let (value, stamp_ns, latched) =
+                        match decoder.decode(path, log_time_ns, data)? {
+                            Decoded_::Nothing => continue,
+                            // A message that does not decode (damage the chunk's checks did not catch, or a
+                            // writer's bug) is skipped and counted as dropped: the frames around it are trusted.
+                            Decoded_::Undecodable(err) => {
+                                self.undecodable += 1;
+                                self.first_undecodable
+                                    .get_or_insert_with(|| anyhow_like(&err));
                                 continue;
                             }
-                            Err(err) => return Err(err),
-                        },
-                        Decoder::Numeric(d) => {
-                            let (values, first) = match d.decode(path, log_time_ns, data) {
-                                Ok(decoded) => decoded,
-                                Err(
-                                    err @ (ConvertError::Decode { .. }
-                                    | ConvertError::DecodeJson { .. }),
-                                ) => {
-                                    skip(err);
-                                    continue;
+                            Decoded_::Value {
+                                value,
+                                stamp_ns,
+                                latched,
+                                first_names,
+                            } => {
+                                if let (Some(names), Role::State(i)) = (first_names, *role) {
+                                    let ordinal =
+                                        streams.numeric.iter().position(|&s| s == i).expect(
+                                            "invariant: a numeric decoder has a numeric stream",
+                                        );
+                                    emit(Msg::NumericNames { ordinal, names })?;
                                 }
-                                Err(err) => return Err(err),
-                            };
-                            if first && let Role::State(i) = *role {
-                                let ordinal =
-                                    streams.numeric.iter().position(|&s| s == i).expect(
-                                        "invariant: a numeric decoder has a numeric stream",
-                                    );
-                                let names = d.names().unwrap_or_default().to_vec();
-                                emit(Msg::NumericNames { ordinal, names })?;
+                                (value, stamp_ns, latched)
                             }
-                            Decoded::Numeric(values)
-                        }
-                    };
+                        };
                     drop(decode_timer);
                     let join_timer = Timer::start(Stage::Join);
-                    push(j, *role, log_time_ns, value);
+                    if latched {
+                        if let Role::State(i) = *role {
+                            self.latched[i] = state_values(i, value);
+                        }
+                        continue;
+                    }
+                    match &mut self.reorder {
+                        None => deliver(
+                            j,
+                            &self.latched,
+                            &mut self.dynamic,
+                            *role,
+                            log_time_ns,
+                            value,
+                        ),
+                        Some(reorder) => {
+                            reorder.push(
+                                stamp_ns.unwrap_or(log_time_ns),
+                                log_time_ns,
+                                *role,
+                                value,
+                            );
+                            while let Some(h) = reorder.pop_ready() {
+                                deliver(
+                                    j,
+                                    &self.latched,
+                                    &mut self.dynamic,
+                                    h.role,
+                                    h.time_ns,
+                                    h.value,
+                                );
+                            }
+                        }
+                    }
                     self.batch.extend(j.drain());
                     drop(join_timer);
                 }
@@ -432,64 +471,25 @@ impl<'a> RowReader<'a> {
         Ok(())
     }
 
-    /// The end of the file (or of the part read): the rows still held are resolved and handed on.
+    /// The end of the recording (or of the part read; `end`: how its last file ended): the rows still held
+    /// are resolved and handed on.
     pub fn finish(
         mut self,
         end: SourceEnd,
         emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
     ) -> Result<ReadEnd, ConvertError> {
-        let path = self.path;
-        let mut damage = match end {
-            SourceEnd::Complete { .. } | SourceEnd::Stopped => None,
-            SourceEnd::Damaged { salvage } => {
-                let first = salvage.spans.first();
-                let damage = Damage {
-                    offset: first.map_or(0, |s| s.start),
-                    error: first.map_or_else(
-                        || {
-                            format!(
-                                "the statistics list {} messages more than the file holds",
-                                salvage.messages_unaccounted
-                            )
-                        },
-                        |s| s.detail.clone(),
-                    ),
-                    spans: salvage
-                        .spans
-                        .iter()
-                        .map(|span| crate::layout::manifest::DamagedSpan {
-                            start: span.start,
-                            end: span.end,
-                            kind: span.kind.name().to_owned(),
-                            detail: span.detail.clone(),
-                            messages_dropped: span.messages_dropped,
-                            messages_kept: span.messages_kept,
-                            lost_data: span.dropped_anything(),
-                        })
-                        .collect(),
-                    messages_dropped: salvage.messages_dropped,
-                    messages_unaccounted: salvage.messages_unaccounted,
-                    messages_undecodable: 0,
-                };
-                tracing::warn!(
-                    path = %path.display(),
-                    offset = damage.offset,
-                    spans = damage.spans.len(),
-                    messages_dropped = damage.messages_dropped + damage.messages_unaccounted,
-                    "damaged input: read past the damage, {}", damage.error
-                );
-                if self.joiner.is_none() {
-                    // Nothing of it could be converted: reported and skipped, not the end of the run.
-                    self.flush(emit)?;
-                    return Ok(self.end(Some(damage)));
-                }
-                Some(damage)
-            }
-        };
+        self.note_end(end);
+        let input = self.input;
+        let mut damage = self.damage.take();
+        if damage.is_some() && self.joiner.is_none() {
+            // Nothing of it could be converted: reported and skipped, not the end of the run.
+            self.flush(emit)?;
+            return Ok(self.end(damage));
+        }
         if self.undecodable > 0 {
             let error = self.first_undecodable.take().unwrap_or_default();
             tracing::warn!(
-                path = %path.display(),
+                path = %input.display(),
                 messages = self.undecodable,
                 "skipped messages that do not decode, the first: {error}"
             );
@@ -504,8 +504,34 @@ impl<'a> RowReader<'a> {
             d.messages_undecodable = self.undecodable;
         }
         // Channels may be announced late (after other topics' first messages): check once the file is read.
-        check_topics(path, self.wanted, &self.roles, &self.topics_present)?;
+        check_topics(input, self.wanted, &self.decoders, &self.topics_present)?;
+        for d in &self.decoders {
+            for (_, decoder) in &d.roles {
+                if let Decoder::Ros(r) = decoder
+                    && let Some((joint, present)) = r.missing_joints()
+                {
+                    return Err(ConvertError::MissingJoint {
+                        path: input.to_owned(),
+                        topic: d.key.topic.clone(),
+                        joint,
+                        present,
+                    });
+                }
+            }
+        }
         if let Some(j) = &mut self.joiner {
+            if let Some(reorder) = &mut self.reorder {
+                while let Some(h) = reorder.pop() {
+                    deliver(
+                        j,
+                        &self.latched,
+                        &mut self.dynamic,
+                        h.role,
+                        h.time_ns,
+                        h.value,
+                    );
+                }
+            }
             j.finish();
             self.batch.extend(j.drain());
         }
@@ -519,7 +545,12 @@ impl<'a> RowReader<'a> {
         mut self,
         emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
     ) -> Result<ReadEnd, ConvertError> {
-        check_topics(self.path, self.wanted, &self.roles, &self.topics_present)?;
+        check_topics(
+            self.input,
+            self.wanted,
+            &self.decoders,
+            &self.topics_present,
+        )?;
         self.flush(emit)?;
         Ok(self.end(None))
     }
@@ -547,48 +578,66 @@ impl<'a> RowReader<'a> {
     }
 }
 
-/// How one channel is decoded for one role.
-enum Decoder {
-    /// The image, pose, joints and command kinds.
-    Typed(ChannelDecoder),
-    /// A `--numeric-topic`.
-    Numeric(NumericDecoder),
+/// A decoded value as the state vector of stream `stream` (0: the head pose x, y, yaw).
+fn state_values(stream: usize, value: Decoded) -> Option<Vec<f32>> {
+    match (stream, value) {
+        (0, Decoded::Poses(p)) => {
+            let h = p.first().copied().unwrap_or_default();
+            Some(vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32])
+        }
+        (_, Decoded::Poses(p)) => Some(
+            p.iter()
+                .flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32])
+                .collect(),
+        ),
+        (_, Decoded::Joints(v) | Decoded::Command(v) | Decoded::Numeric(v)) => Some(v),
+        (_, Decoded::Image(_)) => None,
+    }
 }
 
-/// One decoded value into the join.
-fn push(j: &mut Joiner<ImageData>, role: Role, log_time_ns: u64, value: Decoded) {
+/// One decoded value at time `t` into the join. A frame first renews the latched values of the streams that
+/// have had no other value (a static transform holds for every frame).
+fn deliver(
+    j: &mut Joiner<ImageData>,
+    latched: &[Option<Vec<f32>>],
+    dynamic: &mut [bool],
+    role: Role,
+    t: u64,
+    value: Decoded,
+) {
     match (role, value) {
-        (Role::Image, Decoded::Image(img)) => j.push_frame(log_time_ns, img),
-        (Role::State(0), Decoded::Poses(p)) => {
-            let h = p.first().copied().unwrap_or_default();
-            j.push_state(
-                0,
-                log_time_ns,
-                vec![h.x_m as f32, h.y_m as f32, h.yaw_rad as f32],
-            );
+        (Role::Image, Decoded::Image(img)) => {
+            for (i, v) in latched.iter().enumerate() {
+                if let Some(v) = v
+                    && !dynamic[i]
+                {
+                    j.push_state(i, t, v.clone());
+                }
+            }
+            j.push_frame(t, img);
         }
-        (Role::State(i), Decoded::Poses(p)) => {
-            let flat = p
-                .iter()
-                .flat_map(|q| [q.x_m as f32, q.y_m as f32, q.yaw_rad as f32])
-                .collect();
-            j.push_state(i, log_time_ns, flat);
+        (Role::State(i), value) => {
+            if let Some(v) = state_values(i, value) {
+                dynamic[i] = true;
+                j.push_state(i, t, v);
+            }
         }
-        (Role::State(i), Decoded::Joints(v) | Decoded::Command(v) | Decoded::Numeric(v)) => {
-            j.push_state(i, log_time_ns, v);
-        }
-        _ => {}
+        (Role::Image, _) => {}
     }
 }
 
 fn check_topics(
     path: &Path,
     wanted: &[(&str, Role, &'static str)],
-    roles: &HashMap<u16, Vec<(Role, Decoder)>>,
+    decoders: &[ChannelDecoders],
     present: &BTreeSet<String>,
 ) -> Result<(), ConvertError> {
     for &(topic, role, role_name) in wanted {
-        if !roles.values().flatten().any(|(r, _)| *r == role) {
+        if !decoders
+            .iter()
+            .flat_map(|d| &d.roles)
+            .any(|(r, _)| *r == role)
+        {
             return Err(ConvertError::MissingTopic {
                 path: path.to_owned(),
                 role: role_name,

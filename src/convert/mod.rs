@@ -7,7 +7,11 @@
 //! | [`chunks`] | an indexed MCAP file's chunk list; any run of its chunks read by offset |
 //! | [`decode`] | protobuf → image / poses / joints / command, typed when the file's descriptor matches |
 //! | [`numeric`] | any protobuf or JSON message of a `--numeric-topic` → its numeric fields, flattened |
-//! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
+//! | [`rosdecode`] | ROS messages (`sensor_msgs/Image`, poses, TF, odometry, joint states) → image / poses / joints |
+//! | [`rosnumeric`] | any ROS message of a `--numeric-topic` → its numeric fields, flattened |
+//! | [`stamp`] | `--time-source header_stamp`: decoded values re-ordered by their stamps before the join |
+//! | [`roles`] | which channel feeds which role (image, pose, joints, …, numeric) and the decoder of each |
+//! | [`ingest`] | stages 1–3 of one recording (a file or a rosbag2 bag): records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
 //! | [`worker`] | one input file → a temporary Parquet file, one row group per episode (reading on its own thread
@@ -39,9 +43,13 @@ pub mod profile;
 pub mod quantile;
 pub mod ranges;
 pub mod readback;
+pub mod roles;
+pub mod rosdecode;
+pub mod rosnumeric;
 pub mod run;
 pub mod source;
 pub mod split;
+pub mod stamp;
 pub mod stats;
 pub mod worker;
 

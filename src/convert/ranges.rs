@@ -21,8 +21,9 @@ use super::chunks::{FileIndex, read_chunks, read_index};
 use super::config::ConvertConfig;
 use super::decode::ImageData;
 use super::error::ConvertError;
-use super::ingest::{Msg, Prime, ReadEnd, Role, RowReader, Streams, wanted_topics};
+use super::ingest::{Msg, Prime, ReadEnd, RowReader};
 use super::join::{JoinState, join_config};
+use super::roles::{Role, Streams, wanted_topics};
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use super::worker::{FileOutput, FileWriter};
 
@@ -60,8 +61,16 @@ pub fn convert_in_ranges(
     temp_stem: &Path,
     on_rows: &(dyn Fn(u64) + Sync),
 ) -> Option<FileOutput> {
-    // Numeric topics take their element names from the file's first message of the topic: not cut.
-    if cfg.episode_seconds.is_none() || !cfg.topics.numeric.is_empty() {
+    // Numeric topics take their element names from the file's first message of the topic: not cut. Nor is a
+    // bag of several files, a join on header stamps (values re-ordered across any seam), or a TF pose topic
+    // (a static transform from the start of the file holds for every range).
+    if cfg.episode_seconds.is_none()
+        || !cfg.topics.numeric.is_empty()
+        || path.is_dir()
+        || cfg.time_source != super::config::TimeSource::LogTime
+        || super::rosdecode::static_sibling(&cfg.topics.pose).is_some()
+        || super::rosdecode::is_tf_static(&cfg.topics.pose)
+    {
         return None;
     }
     let index = read_index(path).ok()??;
@@ -364,6 +373,7 @@ mod tests {
             profile: Profile::Lerobot,
             topics: TopicMap::snakefarm(),
             fps: None,
+            time_source: crate::convert::config::TimeSource::LogTime,
             tolerance_ms: None,
             horizons,
             episode_seconds,

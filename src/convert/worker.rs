@@ -17,10 +17,11 @@ use serde::{Deserialize, Serialize};
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::ingest::{Msg, ReadEnd, Streams, read_rows, wanted_topics};
+use super::ingest::{Msg, ReadEnd, read_rows};
 use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
 use super::quantile::FloatSketches;
+use super::roles::{Streams, wanted_topics};
 use super::split::provisional_split;
 use super::stats::{Moments, Rgb8Histogram, rgb8_histogram};
 use crate::layout::Split;
@@ -97,7 +98,7 @@ pub fn convert_file(
     pipelined: bool,
     on_rows: &(dyn Fn(u64) + Sync),
 ) -> Result<FileOutput, ConvertError> {
-    let bytes_in = fs_err::metadata(path).map_err(io_err(path))?.len();
+    let bytes_in = super::ingest::input_bytes(path)?;
     let streams = Streams::new(cfg);
     let mut writer = FileWriter::new(cfg, path, &streams, temp);
     let wanted = wanted_topics(cfg, &streams);

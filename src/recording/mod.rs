@@ -3,6 +3,7 @@
 
 pub mod reader;
 pub mod rewriter;
+pub mod rosbag2;
 pub mod salvage;
 pub mod writer;
 

@@ -14,4 +14,5 @@ mod inspect;
 mod inspect_snapshots;
 mod randomise;
 mod ros;
+mod ros_convert;
 mod train;
