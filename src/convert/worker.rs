@@ -33,6 +33,11 @@ use crate::layout::stats::IMAGE_STATS_EVERY;
 
 /// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
 const BATCH_ROWS: usize = 256;
+/// Image bytes per batch, at most about: frames larger than 64 kB (a 320×240 rgb8 frame is 230 kB) are
+/// written in batches of fewer rows, so that a batch's pixels (and their PNG, Arrow and stats copies) stay a
+/// few tens of megabytes. Batch boundaries decide Parquet page boundaries: smaller frames (our 128×128
+/// episodes, 49 kB, 12.6 MB a batch) keep their 256-row batches and so their bytes.
+const BATCH_IMAGE_BYTES: usize = 16 << 20;
 /// One episode written to a temporary file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodePart {
@@ -70,6 +75,8 @@ pub struct FileOutput {
 struct Episode {
     piece: u64,
     rows: Vec<JoinedFrame<ImageData>>,
+    /// Image bytes of `rows`.
+    row_bytes: usize,
     written: u64,
     stats: Moments,
     /// Whether its uid hashes into train: its floats then go into [`Output::train_sketches`].
@@ -279,13 +286,15 @@ impl Ctx<'_> {
         let ep = episode.get_or_insert_with(|| Episode {
             piece: row.piece,
             rows: Vec::new(),
+            row_bytes: 0,
             written: 0,
             stats: Moments::default(),
             train: provisional_split(&self.uid(row.piece), self.cfg.validation_fraction)
                 == Split::Train,
         });
+        ep.row_bytes += row.image.len_bytes();
         ep.rows.push(row);
-        if ep.rows.len() >= BATCH_ROWS {
+        if ep.rows.len() >= BATCH_ROWS || ep.row_bytes >= BATCH_IMAGE_BYTES {
             let n = ep.rows.len() as u64;
             self.write_rows(ep, out, fps)?;
             on_rows(n);
@@ -369,6 +378,7 @@ impl Ctx<'_> {
 
     fn write_rows(&self, ep: &mut Episode, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
         let mut rows = std::mem::take(&mut ep.rows);
+        ep.row_bytes = 0;
         let path = self.path;
         // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
         let encoded: Vec<Encoded> = rows
