@@ -12,6 +12,8 @@ order) and tf2_msgs/TFMessage (3 transforms, a gripper among them) at 100 Hz eac
 - `snakefarm convert BAG --image-topic /camera/image_raw --pose-topic /tf --pose-child-frame gripper
   --joint-states-topic /joint_states --joint-names joint_1,…,joint_6 --fps 30`: the whole LeRobot v3 dataset
   (PNG frames, Parquet, stats with quantiles, episodes, card, manifest), `--jobs` threads (default: all);
+- the same with `--episode-seconds 5` (episodes of 150 frames: the Parquet writer holds one episode's row
+  group at a time, so this is the memory of the pipeline itself);
 - `benches/ros_convert_peer.py` on the same bag: `mcap-ros2-support` decoding, the same as-of join, Pillow PNG
   (`compress_level=1`), one Parquet file with pyarrow (no stats, no metadata: less work than ours).
 
@@ -152,11 +154,13 @@ def main():
                 "--fps", "30", "--image-topic", "/camera/image_raw", "--pose-topic", "/tf",
                 "--child-frame", "gripper", "--joints-topic", "/joint_states",
                 "--joint-names", ",".join(JOINT_NAMES)]
-    runs = {"snakefarm convert": [], "peer (mcap-ros2-support + Pillow + pyarrow)": []}
+    ours = {"snakefarm convert": ours_cmd, "snakefarm convert --episode-seconds 5": ours_cmd + ["--episode-seconds", "5"]}
+    runs = {name: [] for name in ours}
+    runs["peer (mcap-ros2-support + Pillow + pyarrow)"] = []
     for _ in range(args.reps):
-        wall, cpu, rss, out = timed(ours_cmd, ours_out)
-        frames_ours = json.loads(out)["frames"]
-        runs["snakefarm convert"].append((wall, cpu, rss, frames_ours))
+        for name, cmd in ours.items():
+            wall, cpu, rss, out = timed(cmd, ours_out)
+            runs[name].append((wall, cpu, rss, json.loads(out)["frames"]))
         wall, cpu, rss, out = timed(peer_cmd, peer_out)
         runs["peer (mcap-ros2-support + Pillow + pyarrow)"].append((wall, cpu, rss, int(out)))
 

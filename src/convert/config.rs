@@ -240,4 +240,22 @@ mod tests {
         let m: TopicMap = toml::from_str("image = \"/cam\"\npose = \"/tf\"\n").unwrap();
         assert!(m.numeric.is_empty());
     }
+
+    #[test]
+    fn joint_names_and_the_time_source_are_left_out_of_old_configs() {
+        let m: TopicMap = toml::from_str(
+            "image = \"/cam\"\npose = \"/tf\"\njoint_states = \"/joint_states\"\njoint_names = [\"b\", \"a\"]\n",
+        )
+        .unwrap();
+        assert_eq!(m.joint_names, ["b", "a"]);
+        // What earlier versions wrote (and `manifest.json` holds) keeps its keys: no joint_names, no time_source.
+        let ours = serde_json::to_value(TopicMap::snakefarm()).unwrap();
+        assert!(ours.get("joint_names").is_none(), "{ours}");
+        assert_eq!(
+            serde_json::to_value(TimeSource::HeaderStamp).unwrap(),
+            "header_stamp"
+        );
+        assert_eq!(TimeSource::HeaderStamp.name(), "header_stamp");
+        assert_eq!(TimeSource::default().name(), "log_time");
+    }
 }
