@@ -607,3 +607,37 @@ fn unsupported_encodings_and_unknown_joint_names_are_clear_errors() {
     ]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn a_damaged_file_of_a_bag_is_read_past_and_named() {
+    // The second file cut short: the first file's frames and what the second still holds are converted, the
+    // damage is reported against the bag with the file's name, exit 3.
+    let dir = scratch();
+    let bag = dir.path().join("arm");
+    copy_dir(&sensors("arm"), &bag);
+    let second = bag.join("arm_1.mcap");
+    let bytes = std::fs::read(&second).unwrap();
+    std::fs::write(&second, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let root = dir.path().join("ds");
+    let out = convert_arm(&bag, &root, &[]);
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report(&out);
+    let frames = rep["frames"].as_u64().unwrap();
+    assert!((20..40).contains(&frames), "{rep:#}");
+    let damaged = rep["damaged_inputs"].as_array().unwrap();
+    assert_eq!(damaged.len(), 1, "{rep:#}");
+    assert!(damaged[0][0].as_str().unwrap().ends_with("arm"), "{rep:#}");
+    assert!(
+        damaged[0][1]["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("arm_1.mcap: "),
+        "{rep:#}"
+    );
+    check_ok(&root);
+}
