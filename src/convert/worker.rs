@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
-use super::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
+use super::error::{ConvertError, FileOp, arrow_err, file_err, pq_err};
 use super::ingest::{Msg, ReadEnd, read_rows};
 use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
