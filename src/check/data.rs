@@ -12,12 +12,12 @@ use arrow_schema::Schema;
 use parquet::file::metadata::ParquetMetaDataReader;
 use rayon::prelude::*;
 
+use super::target::{Target, same_type};
 use super::{MAX_ROW_GROUP_BYTES, Problems, Rule, Scan, SeenEpisode};
-use crate::convert::config::DEFAULT_MAX_FILE_BYTES;
 use crate::convert::stats::{Moments, push_frames};
 use crate::dataset::DatasetError;
-use crate::dataset::dir::{self, DatasetDir};
-use crate::layout::columns::{self as cols, FrameLayout, timestamp_s};
+use crate::dataset::dir;
+use crate::layout::columns::{self as cols, timestamp_s};
 use crate::layout::png::png_dimensions;
 use crate::layout::profile::hf_file_split;
 use crate::layout::stats::IMAGE_STATS_EVERY;
@@ -28,15 +28,9 @@ struct Cursor {
     next_frame: i64,
 }
 
-pub(super) fn scan_data(ds: &DatasetDir, meta: Option<&[EpisodeRow]>, p: &mut Problems) -> Scan {
-    let m = &ds.manifest;
-    let expected = m.layout.arrow_schema();
-    let float_names: Vec<String> = m.layout.float_columns().into_iter().map(|c| c.0).collect();
-    let cap = m
-        .config
-        .settings()
-        .max_file_bytes
-        .unwrap_or(DEFAULT_MAX_FILE_BYTES);
+pub(super) fn scan_data(ds: &Target, meta: Option<&[EpisodeRow]>, p: &mut Problems) -> Scan {
+    let float_names = &ds.floats;
+    let cap = ds.max_file_bytes;
     let mut scan = Scan::default();
     let mut cur = Cursor {
         next_index: 0,
@@ -49,7 +43,7 @@ pub(super) fn scan_data(ds: &DatasetDir, meta: Option<&[EpisodeRow]>, p: &mut Pr
     for (fi, relpath) in ds.data_files.iter().enumerate() {
         let path = ds.root.join(relpath);
         let bytes = fs_err::metadata(&path).map_or(0, |m| m.len());
-        let file_split = if m.profile == Profile::Hf {
+        let file_split = if ds.profile == Profile::Hf {
             let s = hf_file_split(relpath);
             if s.is_none() {
                 p.add(
@@ -80,13 +74,13 @@ pub(super) fn scan_data(ds: &DatasetDir, meta: Option<&[EpisodeRow]>, p: &mut Pr
                 &mut cur,
                 &mut scan,
                 &mut episode_stats,
-                &float_names,
+                float_names,
                 p,
             );
             Ok::<(), DatasetError>(())
         });
         match result {
-            Ok(schema) => check_schema(relpath, &schema, &expected, m.profile, p),
+            Ok(schema) => check_schema(relpath, &schema, ds, p),
             Err(e) => p.add(Rule::Layout, relpath, format!("cannot read: {e}")),
         }
         let episodes_in_file = scan.episodes.len() - before;
@@ -142,15 +136,16 @@ fn check_row_groups(path: &Path, relpath: &str, p: &mut Problems) {
     }
 }
 
-fn check_schema(
-    relpath: &str,
-    schema: &Schema,
-    expected: &Schema,
-    profile: Profile,
-    p: &mut Problems,
-) {
-    let names =
-        |s: &Schema| -> Vec<String> { s.fields().iter().map(|f| f.name().clone()).collect() };
+fn check_schema(relpath: &str, schema: &Schema, ds: &Target, p: &mut Problems) {
+    let expected = &ds.schema;
+    // Ours in column order; another dataset's features come from `info.json`, whose order is not kept.
+    let names = |s: &Schema| -> Vec<String> {
+        let mut n: Vec<String> = s.fields().iter().map(|f| f.name().clone()).collect();
+        if !ds.is_ours() {
+            n.sort();
+        }
+        n
+    };
     if names(schema) != names(expected) {
         p.add(
             Rule::Schema,
@@ -164,7 +159,11 @@ fn check_schema(
     }
     for f in expected.fields() {
         if let Ok(g) = schema.field_with_name(f.name())
-            && g.data_type() != f.data_type()
+            && !(if ds.is_ours() {
+                g.data_type() == f.data_type()
+            } else {
+                same_type(g.data_type(), f.data_type())
+            })
         {
             let rule = if f.name() == cols::IMAGE {
                 Rule::Image
@@ -185,7 +184,30 @@ fn check_schema(
     }
     let want: serde_json::Value =
         serde_json::from_str(&cols::huggingface_metadata()).expect("invariant: our JSON parses");
-    match schema.metadata().get(cols::HUGGINGFACE_METADATA_KEY) {
+    let got = schema.metadata().get(cols::HUGGINGFACE_METADATA_KEY);
+    if !ds.is_ours() {
+        // LeRobot writes every feature there (`datasets` 4.x's form); what a loader needs is each image named.
+        let features = got
+            .and_then(|v| serde_json::from_str::<serde_json::Value>(v).ok())
+            .and_then(|v| v.get("info")?.get("features").cloned());
+        for (name, _) in &ds.images {
+            let ty = features
+                .as_ref()
+                .and_then(|f| f.get(name)?.get("_type")?.as_str().map(str::to_owned));
+            if ty.as_deref() != Some("Image") {
+                p.add(
+                    Rule::Schema,
+                    relpath,
+                    format!(
+                        "the {:?} schema metadata does not name {name} an Image: datasets would not decode it",
+                        cols::HUGGINGFACE_METADATA_KEY
+                    ),
+                );
+            }
+        }
+        return;
+    }
+    match got {
         None => p.add(
             Rule::Schema,
             relpath,
@@ -207,7 +229,7 @@ fn check_schema(
             }
         }
     }
-    if profile != Profile::Arrow && !schema.metadata().contains_key(cols::CONFIG_METADATA_KEY) {
+    if ds.profile != Profile::Arrow && !schema.metadata().contains_key(cols::CONFIG_METADATA_KEY) {
         p.add(
             Rule::Schema,
             relpath,
@@ -219,11 +241,22 @@ fn check_schema(
     }
 }
 
-fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mut Problems) {
-    let Some(img) = batch
-        .column_by_name(cols::IMAGE)
-        .and_then(|c| c.as_struct_opt())
-    else {
+fn check_images(relpath: &str, batch: &RecordBatch, ds: &Target, p: &mut Problems) {
+    for (column, dims) in &ds.images {
+        check_image_column(relpath, batch, column, *dims, ds.is_ours(), p);
+    }
+}
+
+/// The images of one column; `ours`: the path must be null (LeRobot keeps the image's file name there).
+fn check_image_column(
+    relpath: &str,
+    batch: &RecordBatch,
+    column: &str,
+    want: (u32, u32),
+    ours: bool,
+    p: &mut Problems,
+) {
+    let Some(img) = batch.column_by_name(column).and_then(|c| c.as_struct_opt()) else {
         return;
     };
     let (Some(bytes), Some(paths)) = (
@@ -233,7 +266,6 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
     ) else {
         return;
     };
-    let want = (layout.image_width_px, layout.image_height_px);
     let index = batch
         .column_by_name(cols::INDEX)
         .and_then(|c| c.as_primitive_opt::<Int64Type>());
@@ -279,7 +311,7 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
                 format!("row {r}{at}: the PNG does not decode: {e}"),
             );
         }
-        if paths.is_valid(r) {
+        if ours && paths.is_valid(r) {
             p.add(
                 Rule::Image,
                 relpath,
@@ -291,7 +323,7 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
 
 #[allow(clippy::many_single_char_names)] // r(ow), i(ndex), e(pisode), f(rame), p(roblems)
 fn check_batch(
-    ds: &DatasetDir,
+    ds: &Target,
     relpath: &str,
     fi: usize,
     unit: usize,
@@ -304,8 +336,7 @@ fn check_batch(
     float_names: &[String],
     p: &mut Problems,
 ) {
-    let m = &ds.manifest;
-    check_images(relpath, batch, &m.layout, p);
+    check_images(relpath, batch, ds, p);
     let col = |name: &str| {
         batch
             .column_by_name(name)
@@ -345,21 +376,20 @@ fn check_batch(
             );
         }
         cur.next_index = i + 1;
-        if task.value(r) != 0 {
+        if task.value(r) < 0 {
             p.add(
                 Rule::Indices,
                 relpath,
-                format!(
-                    "row {r}: task_index {} is not in meta/tasks (only 0)",
-                    task.value(r)
-                ),
+                format!("row {r}: task_index {} is negative", task.value(r)),
             );
         }
+        scan.max_task_index = scan.max_task_index.max(task.value(r));
         let row_uid = uid.map_or("", |u| u.value(r));
         let same = scan.episodes.last().is_some_and(|l| l.index == e);
         if !same {
             if r > start {
-                push_stats(
+                push_segment(
+                    ds,
                     relpath,
                     &batch.slice(start, r - start),
                     episode_stats,
@@ -390,7 +420,9 @@ fn check_batch(
                     ),
                 );
             }
-            if relpath.ends_with(".parquet")
+            // One row group per episode is ours (random access); LeRobot's tools write several per group.
+            if ds.is_ours()
+                && relpath.ends_with(".parquet")
                 && scan
                     .episodes
                     .last()
@@ -404,13 +436,16 @@ fn check_batch(
                     ),
                 );
             }
-            let split = file_split.or_else(|| {
-                meta.and_then(|m| m.iter().find(|x| x.episode_index == e))
-                    .map(|x| x.split)
-            });
+            let meta_row = meta.and_then(|m| m.iter().find(|x| x.episode_index == e));
+            let split = file_split.or_else(|| meta_row.map(|x| x.split));
+            // Without the frame provenance columns, the uid is meta/episodes' alone.
+            let episode_uid = match (uid, meta_row) {
+                (None, Some(x)) => x.uid.clone(),
+                _ => row_uid.to_owned(),
+            };
             scan.episodes.push(SeenEpisode {
                 index: e,
-                uid: row_uid.to_owned(),
+                uid: episode_uid,
                 file: fi,
                 units: vec![unit],
                 from: i,
@@ -421,7 +456,7 @@ fn check_batch(
         }
         let ep = scan.episodes.last_mut().expect("invariant: pushed above");
         if ep.file != fi || !ep.units.contains(&unit) {
-            if relpath.ends_with(".parquet") {
+            if ds.is_ours() && relpath.ends_with(".parquet") {
                 p.add(
                     Rule::RowGroups,
                     relpath,
@@ -433,7 +468,7 @@ fn check_batch(
             }
         }
         ep.rows += 1;
-        if row_uid != ep.uid {
+        if uid.is_some() && row_uid != ep.uid {
             p.add(
                 Rule::Indices,
                 relpath,
@@ -452,7 +487,7 @@ fn check_batch(
         }
         cur.next_frame = f + 1;
         if let Some(ts) = timestamp {
-            let want = timestamp_s(f, m.fps);
+            let want = timestamp_s(f, ds.fps);
             if ts.value(r).to_bits() != want.to_bits() {
                 p.add(
                     Rule::Timestamp,
@@ -460,7 +495,7 @@ fn check_batch(
                     format!(
                         "row {r}: timestamp {} != frame_index {f} / fps {} = {want}",
                         ts.value(r),
-                        m.fps
+                        ds.fps
                     ),
                 );
             }
@@ -469,13 +504,39 @@ fn check_batch(
         }
     }
     if batch.num_rows() > start {
-        push_stats(
+        push_segment(
+            ds,
             relpath,
             &batch.slice(start, batch.num_rows() - start),
             episode_stats,
             float_names,
             scan,
         );
+    }
+}
+
+/// Adds the rows of one episode to the statistics: ours as the converter computes them (train only); another
+/// dataset's numeric columns over every episode and over the train ones (its `stats.json` is LeRobot's, whose
+/// image statistics come from downsampled frames: see `stats`).
+fn push_segment(
+    ds: &Target,
+    relpath: &str,
+    batch: &RecordBatch,
+    episode_stats: &mut Moments,
+    float_names: &[String],
+    scan: &mut Scan,
+) {
+    if ds.is_ours() {
+        push_stats(relpath, batch, episode_stats, float_names, scan);
+        return;
+    }
+    super::stats::push_numeric(&mut scan.all_numeric, batch, &ds.schema);
+    if scan
+        .episodes
+        .last()
+        .is_some_and(|e| e.split == Some(Split::Train))
+    {
+        super::stats::push_numeric(&mut scan.train_numeric, batch, &ds.schema);
     }
 }
 

@@ -10,16 +10,16 @@ use arrow_array::cast::AsArray as _;
 use arrow_array::types::Int64Type;
 
 use super::splits::split_counts;
+use super::target::Target;
 use super::{Problems, Rule, Scan};
-use crate::dataset::dir::{self, DatasetDir};
+use crate::dataset::dir;
 use crate::layout::columns as cols;
-use crate::layout::episodes::PANDAS_METADATA_KEY;
+use crate::layout::episodes::{EPISODE_STAT_KEYS, PANDAS_METADATA_KEY, stat_column};
 use crate::layout::info::{self, InfoJson, LEROBOT_DTYPES};
 use crate::layout::profile::{self, chunk_file_of_path};
 use crate::layout::{EpisodeRow, Manifest, Split};
 
-pub(super) fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
-    let m: &Manifest = &ds.manifest;
+pub(super) fn check_manifest(ds: &Target, m: &Manifest, scan: &Scan, p: &mut Problems) {
     let f = profile::MANIFEST;
     if m.total_frames != scan.frames {
         p.add(
@@ -88,7 +88,7 @@ pub(super) fn check_manifest(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
 }
 
 #[allow(clippy::many_single_char_names)] // d(s), s(can), p(roblems), f(ile), n
-pub(super) fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+pub(super) fn check_info(ds: &Target, scan: &Scan, tasks: Option<usize>, p: &mut Problems) {
     let f = profile::INFO;
     let path = ds.root.join(f);
     let value: serde_json::Value = match fs_err::read_to_string(&path)
@@ -108,7 +108,6 @@ pub(super) fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
             return;
         }
     };
-    let m = &ds.manifest;
     let n_train = scan
         .episodes
         .iter()
@@ -121,21 +120,49 @@ pub(super) fn check_info(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
             json(&info.codebase_version),
             json(&profile::CODEBASE_VERSION),
         ),
-        ("fps", json(&info.fps), json(&m.fps)),
+        ("fps", json(&info.fps), json(&ds.fps)),
         (
             "data_path",
             json(&info.data_path),
-            json(&m.profile.data_path_template()),
+            json(&ds.profile.data_path_template()),
         ),
         ("total_episodes", json(&info.total_episodes), json(&n)),
         ("total_frames", json(&info.total_frames), json(&scan.frames)),
-        ("total_tasks", json(&info.total_tasks), json(&1)),
+        ("total_tasks", json(&info.total_tasks), json(&tasks)),
     ];
     for (key, got, want) in checks {
-        if got != want {
+        if got != want && !(key == "total_tasks" && tasks.is_none()) {
             p.add(Rule::Info, f, format!("{key} is {got}, expected {want}"));
         }
     }
+    let Some(m) = &ds.manifest else {
+        // Another dataset: its splits are episode ranges, its features the data's columns (the schema rule).
+        for (split, range) in &info.splits {
+            let bounds = range
+                .split_once(':')
+                .and_then(|(a, b)| Some((a.parse::<usize>().ok()?, b.parse::<usize>().ok()?)));
+            if !bounds.is_some_and(|(a, b)| a <= b && b <= n) {
+                p.add(
+                    Rule::Info,
+                    f,
+                    format!("splits.{split} is {range:?}, not a range a:b of the {n} episodes"),
+                );
+            }
+        }
+        for (name, feat) in &info.features {
+            if !LEROBOT_DTYPES.contains(&feat.dtype.as_str()) {
+                p.add(
+                    Rule::Info,
+                    f,
+                    format!(
+                        "feature {name} has dtype {:?}, not one of LeRobot's {LEROBOT_DTYPES:?}",
+                        feat.dtype
+                    ),
+                );
+            }
+        }
+        return;
+    };
     let splits = info::splits(n_train, n);
     if info.splits != splits {
         p.add(
@@ -220,7 +247,7 @@ fn card_data_files(text: &str) -> Option<BTreeMap<String, Vec<String>>> {
     config_default.then_some(out)
 }
 
-pub(super) fn check_card(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+pub(super) fn check_card(ds: &Target, scan: &Scan, p: &mut Problems) {
     let f = profile::CARD;
     let text = match fs_err::read_to_string(ds.root.join(f)) {
         Ok(t) => t,
@@ -255,13 +282,14 @@ pub(super) fn check_card(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     }
 }
 
-pub(super) fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
-    let f = ds.manifest.profile.tasks_table();
+/// The tasks rule on `meta/tasks`; returns the number of tasks it holds (`None` when it cannot be read).
+pub(super) fn check_tasks(ds: &Target, p: &mut Problems) -> Option<usize> {
+    let f = ds.profile.tasks_table();
     let (schema, batches) = match dir::read_table(&ds.root.join(&f)) {
         Ok(t) => t,
         Err(e) => {
             p.add(Rule::Layout, &f, format!("cannot read: {e}"));
-            return;
+            return None;
         }
     };
     let index_columns = schema
@@ -290,7 +318,7 @@ pub(super) fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
                 &f,
                 "columns task_index (int64) and task (string) are required",
             );
-            return;
+            return None;
         };
         for r in 0..b.num_rows() {
             if idx.value(r) != n || task.is_null(r) || task.value(r).is_empty() {
@@ -306,22 +334,82 @@ pub(super) fn check_tasks(ds: &DatasetDir, p: &mut Problems) {
             n += 1;
         }
     }
-    if n != 1 {
+    // Ours have exactly one task; LeRobot's any number.
+    if (ds.is_ours() && n != 1) || n == 0 {
         p.add(
             Rule::Tasks,
             &f,
-            format!("{n} tasks, the frames use task 0 of exactly one"),
+            format!(
+                "{n} tasks, {}",
+                if ds.is_ours() {
+                    "the frames use task 0 of exactly one"
+                } else {
+                    "a dataset has at least one"
+                }
+            ),
+        );
+    }
+    Some(n as usize)
+}
+
+/// Every frame's `task_index` is a row of `meta/tasks` (`tasks` of them).
+pub(super) fn check_task_indices(ds: &Target, scan: &Scan, tasks: Option<usize>, p: &mut Problems) {
+    if let Some(n) = tasks
+        && scan.frames > 0
+        && scan.max_task_index >= n as i64
+    {
+        p.add(
+            Rule::Indices,
+            &ds.profile.tasks_table(),
+            format!(
+                "a frame has task_index {}, meta/tasks has {n} tasks (0..{n})",
+                scan.max_task_index
+            ),
         );
     }
 }
 
-pub(super) fn check_episodes_meta(
-    ds: &DatasetDir,
-    meta: &[EpisodeRow],
-    scan: &Scan,
-    p: &mut Problems,
-) {
-    let f = ds.manifest.profile.episodes_table();
+/// The per-episode statistics columns LeRobot's `delete_episodes` and `split_dataset` aggregate into the new
+/// `stats.json` (without them it is written empty): `stats/<feature>/<stat>` of every image and numeric feature.
+fn check_episode_stat_columns(ds: &Target, p: &mut Problems) {
+    let f = ds.profile.episodes_table();
+    let Ok((schema, _)) = dir::read_table(&ds.root.join(&f)) else {
+        return;
+    };
+    let numeric = |t: &arrow_schema::DataType| match t {
+        arrow_schema::DataType::FixedSizeList(item, _) => item.data_type().is_numeric(),
+        t => t.is_numeric(),
+    };
+    let features = ds.images.iter().map(|(name, _)| name.as_str()).chain(
+        ds.schema
+            .fields()
+            .iter()
+            // Our provenance column (`--frame-provenance`) is a log time, not a feature to normalise.
+            .filter(|x| numeric(x.data_type()) && x.name() != cols::SIM_TIME_NS)
+            .map(|x| x.name().as_str()),
+    );
+    for feature in features {
+        let missing: Vec<&str> = EPISODE_STAT_KEYS
+            .into_iter()
+            .filter(|stat| schema.index_of(&stat_column(feature, stat)).is_err())
+            .collect();
+        if !missing.is_empty() {
+            p.add(
+                Rule::EpisodesMeta,
+                &f,
+                format!(
+                    "no per-episode statistics stats/{feature}/{{{}}}: LeRobot's delete_episodes and \
+                     split_dataset would write a stats.json without {feature}",
+                    missing.join(",")
+                ),
+            );
+        }
+    }
+}
+
+pub(super) fn check_episodes_meta(ds: &Target, meta: &[EpisodeRow], scan: &Scan, p: &mut Problems) {
+    let f = ds.profile.episodes_table();
+    check_episode_stat_columns(ds, p);
     if meta.len() != scan.episodes.len() {
         p.add(
             Rule::EpisodesMeta,
@@ -344,9 +432,15 @@ pub(super) fn check_episodes_meta(
             chunk,
             file,
         );
+        // LeRobot's tools drop our uid from meta/episodes (the frames may still carry it).
+        let uid = if m.uid.is_empty() && !ds.is_ours() {
+            e.uid.as_str()
+        } else {
+            m.uid.as_str()
+        };
         let listed = (
             m.episode_index,
-            m.uid.as_str(),
+            uid,
             m.length,
             m.dataset_from_index,
             m.dataset_to_index,

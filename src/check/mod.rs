@@ -1,11 +1,14 @@
-//! Check: a dataset directory (any profile) → the list of broken rules, each with the file it is in. The rules
-//! are those of `docs/dataset-format.md` ("What check checks"): each one broke a real loader (LeRobot, Hugging
-//! Face `datasets`, the HF viewer) when left out. The dataset is read through [`crate::dataset::dir`], once, row
-//! group by row group (memory: one row group); every image is decoded.
+//! Check: a dataset directory (any profile, or any LeRobot v3 dataset) → the list of broken rules, each with
+//! the file it is in. The rules are those of `docs/dataset-format.md` ("What check checks"): each one broke a
+//! real loader (LeRobot, Hugging Face `datasets`, the HF viewer) when left out. The dataset is read through
+//! [`crate::dataset::dir`], once, row group by row group (memory: one row group); every image is decoded. A
+//! dataset without our `manifest.json` (LeRobot wrote it, or its tools edited one of ours) is checked against
+//! its `meta/info.json`; the rules that need the manifest are skipped and listed as such.
 //!
 //! | file | rules |
 //! |---|---|
 //! | [`rule`] | the [`Rule`] enum |
+//! | [`target`] | what the rules check against: our manifest, or another dataset's `info.json` |
 //! | `data` | layout (data files), schema, image, indices, timestamp, row-groups, file-size |
 //! | `splits` | split-alignment, split-leak |
 //! | `meta` | manifest, info, card, tasks, episodes-meta |
@@ -26,8 +29,10 @@ mod meta;
 pub mod rule;
 mod splits;
 mod stats;
+pub mod target;
 
 pub use rule::Rule;
+use target::{SKIPPED_WITHOUT_MANIFEST, Target};
 
 /// The Hugging Face viewer rejects row groups above this many bytes (≈ 286 MiB).
 pub const MAX_ROW_GROUP_BYTES: u64 = 286 * 1024 * 1024;
@@ -58,15 +63,32 @@ impl std::fmt::Display for Problem {
     }
 }
 
+/// A rule `check` did not apply, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Skipped {
+    pub rule: Rule,
+    pub reason: String,
+}
+
+impl std::fmt::Display for Skipped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "[{}] {}", self.rule.as_str(), self.reason)
+    }
+}
+
 /// What `check` found.
 #[derive(Debug, Clone, Serialize)]
 pub struct CheckReport {
     pub root: String,
     pub profile: Option<Profile>,
+    /// Whether the dataset has our `manifest.json` (else it was checked as any LeRobot v3 dataset).
+    pub manifest: bool,
     pub data_files: usize,
     pub episodes: u64,
     pub frames: u64,
     pub problems: Vec<Problem>,
+    /// The rules not applied (those that need our manifest, on a dataset without one).
+    pub skipped: Vec<Skipped>,
 }
 
 impl CheckReport {
@@ -137,30 +159,73 @@ pub fn check(root: &Path) -> Result<CheckReport, CheckError> {
         });
     }
     let mut p = Problems::default();
-    let ds = match DatasetDir::open(root) {
-        Ok(ds) => ds,
-        Err(e) => {
-            p.add(
-                Rule::Manifest,
-                profile::MANIFEST,
-                format!("cannot read the manifest: {e}"),
-            );
-            return Ok(CheckReport {
-                root: root.display().to_string(),
-                profile: None,
-                data_files: 0,
-                episodes: 0,
-                frames: 0,
-                problems: p.finish(),
-            });
-        }
+    let unreadable = |mut p: Problems, rule: Rule, file: &str, detail: String| CheckReport {
+        root: root.display().to_string(),
+        profile: None,
+        manifest: false,
+        data_files: 0,
+        episodes: 0,
+        frames: 0,
+        problems: {
+            p.add(rule, file, detail);
+            p.finish()
+        },
+        skipped: Vec::new(),
     };
-    let m = &ds.manifest;
-    let meta_episodes = if m.profile == Profile::Hf {
+    let ds = if root.join(profile::MANIFEST).exists() {
+        match DatasetDir::open(root) {
+            Ok(ds) => Target::ours(ds),
+            Err(e) => {
+                return Ok(unreadable(
+                    p,
+                    Rule::Manifest,
+                    profile::MANIFEST,
+                    format!("cannot read the manifest: {e}"),
+                ));
+            }
+        }
+    } else if root.join(profile::INFO).exists() {
+        match Target::lerobot(root) {
+            Ok(t) => t,
+            Err(e) => {
+                return Ok(unreadable(
+                    p,
+                    Rule::Info,
+                    profile::INFO,
+                    format!("no manifest.json, and not a LeRobot v3 dataset: {e}"),
+                ));
+            }
+        }
+    } else {
+        return Ok(unreadable(
+            p,
+            Rule::Manifest,
+            profile::MANIFEST,
+            "neither manifest.json nor meta/info.json: not a snakefarm or LeRobot v3 dataset"
+                .to_owned(),
+        ));
+    };
+    let skipped: Vec<Skipped> = if ds.is_ours() {
+        Vec::new()
+    } else {
+        SKIPPED_WITHOUT_MANIFEST
+            .iter()
+            .map(|&(rule, reason)| Skipped {
+                rule,
+                reason: reason.to_owned(),
+            })
+            .collect()
+    };
+    let meta_episodes = if ds.profile == Profile::Hf {
         None
     } else {
         let path = ds.episodes_table();
-        match dir::read_episodes(&path) {
+        let read = if ds.is_ours() {
+            dir::read_episodes(&path)
+        } else {
+            dir::read_lerobot_episodes(&path)
+        };
+        match read {
             Ok(e) => Some(e),
             Err(e) => {
                 p.add(Rule::Layout, &rel(root, &path), e.to_string());
@@ -170,11 +235,16 @@ pub fn check(root: &Path) -> Result<CheckReport, CheckError> {
     };
     let scan = data::scan_data(&ds, meta_episodes.as_deref(), &mut p);
     splits::check_splits(&ds, &scan, &mut p);
-    meta::check_manifest(&ds, &scan, &mut p);
-    if m.profile != Profile::Hf {
-        meta::check_info(&ds, &scan, &mut p);
-        meta::check_card(&ds, &scan, &mut p);
-        meta::check_tasks(&ds, &mut p);
+    if let Some(m) = &ds.manifest {
+        meta::check_manifest(&ds, m, &scan, &mut p);
+    }
+    if ds.profile != Profile::Hf {
+        let tasks = meta::check_tasks(&ds, &mut p);
+        meta::check_info(&ds, &scan, tasks, &mut p);
+        if ds.is_ours() {
+            meta::check_card(&ds, &scan, &mut p);
+        }
+        meta::check_task_indices(&ds, &scan, tasks, &mut p);
         if let Some(meta) = &meta_episodes {
             meta::check_episodes_meta(&ds, meta, &scan, &mut p);
         }
@@ -182,11 +252,13 @@ pub fn check(root: &Path) -> Result<CheckReport, CheckError> {
     }
     Ok(CheckReport {
         root: root.display().to_string(),
-        profile: Some(m.profile),
+        profile: Some(ds.profile),
+        manifest: ds.is_ours(),
         data_files: ds.data_files.len(),
         episodes: scan.episodes.len() as u64,
         frames: scan.frames,
         problems: p.finish(),
+        skipped,
     })
 }
 
@@ -208,4 +280,12 @@ struct Scan {
     /// The train rows' float summaries (for the quantiles).
     train_quantiles: FloatSketches,
     stats_error: Option<(String, String)>,
+    /// The largest `task_index` of any frame (the tasks rule wants it in `meta/tasks`).
+    max_task_index: i64,
+    /// Another LeRobot dataset: the moments of its numeric columns over every episode (what LeRobot's
+    /// `stats.json` is computed over), by column.
+    all_numeric: Moments,
+    /// The same over its train episodes (after LeRobot's merge of one of ours, `stats.json` adds our train-only
+    /// statistics to the other dataset's: the episodes whose `split` is train, or who have none).
+    train_numeric: Moments,
 }

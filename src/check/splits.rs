@@ -1,13 +1,38 @@
-//! Check, splits: a data file never mixes splits, train episodes come first, and no episode uid is in two
-//! episodes (or two splits).
+//! Check, splits: a data file never mixes splits, train episodes come first (both only for our datasets:
+//! LeRobot's tools keep neither), and no episode uid is in two episodes (or two splits).
 
 use std::collections::BTreeMap;
 
+use super::target::Target;
 use super::{Problems, Rule, Scan, SeenEpisode};
-use crate::dataset::dir::DatasetDir;
 use crate::layout::Split;
 
-pub(super) fn check_splits(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
+pub(super) fn check_splits(ds: &Target, scan: &Scan, p: &mut Problems) {
+    if ds.is_ours() {
+        check_alignment(ds, scan, p);
+    }
+    let mut by_uid: BTreeMap<&str, Vec<&SeenEpisode>> = BTreeMap::new();
+    // An episode without a uid (LeRobot's own) cannot leak by it.
+    for e in scan.episodes.iter().filter(|e| !e.uid.is_empty()) {
+        by_uid.entry(e.uid.as_str()).or_default().push(e);
+    }
+    for (uid, eps) in by_uid {
+        if eps.len() > 1 {
+            let splits: Vec<&str> = eps
+                .iter()
+                .map(|e| e.split.map_or("?", Split::as_str))
+                .collect();
+            let indices: Vec<i64> = eps.iter().map(|e| e.index).collect();
+            p.add(
+                Rule::SplitLeak,
+                &ds.data_files[eps[1].file],
+                format!("episode uid {uid} is in episodes {indices:?} (splits {splits:?})"),
+            );
+        }
+    }
+}
+
+fn check_alignment(ds: &Target, scan: &Scan, p: &mut Problems) {
     for (fi, (_, _, splits)) in scan.files.iter().enumerate() {
         let mut distinct = splits.clone();
         distinct.sort();
@@ -43,24 +68,6 @@ pub(super) fn check_splits(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
                 &ds.data_files[e.file],
                 format!("episode {} has no split", e.index),
             ),
-        }
-    }
-    let mut by_uid: BTreeMap<&str, Vec<&SeenEpisode>> = BTreeMap::new();
-    for e in &scan.episodes {
-        by_uid.entry(e.uid.as_str()).or_default().push(e);
-    }
-    for (uid, eps) in by_uid {
-        if eps.len() > 1 {
-            let splits: Vec<&str> = eps
-                .iter()
-                .map(|e| e.split.map_or("?", Split::as_str))
-                .collect();
-            let indices: Vec<i64> = eps.iter().map(|e| e.index).collect();
-            p.add(
-                Rule::SplitLeak,
-                &ds.data_files[eps[1].file],
-                format!("episode uid {uid} is in episodes {indices:?} (splits {splits:?})"),
-            );
         }
     }
 }

@@ -1,5 +1,6 @@
 //! `snakefarm check`: is a dataset what loaders assume? Problems on stdout (text, or JSON with `--json`), one
-//! per line with the file it is in; exit 1 if there is any.
+//! per line with the file it is in, then the rules skipped (on a LeRobot dataset without our manifest); exit 1
+//! if there is any problem.
 
 use std::path::PathBuf;
 
@@ -11,7 +12,9 @@ use super::{GlobalArgs, Outcome};
 /// Arguments of `snakefarm check`.
 #[derive(Debug, clap::Args)]
 pub struct CheckArgs {
-    /// The dataset directory (any profile: lerobot, hf or arrow).
+    /// The dataset directory (any profile: lerobot, hf or arrow), or any LeRobot v3 dataset (one LeRobot wrote,
+    /// or its tools edited): without our manifest.json it is checked against its meta/info.json, and the rules
+    /// that need the manifest are skipped and listed.
     pub dataset: PathBuf,
     /// Print the report as JSON (root, profile, counts, problems with rule, file and detail).
     #[arg(long)]
@@ -30,6 +33,13 @@ pub fn run(args: CheckArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
                 tracing::error!("{p}");
             } else {
                 println!("{p}");
+            }
+        }
+        for s in &report.skipped {
+            if global.inner_stage {
+                tracing::warn!("{s}");
+            } else {
+                println!("{s}");
             }
         }
     }

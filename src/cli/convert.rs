@@ -78,6 +78,11 @@ pub struct ConvertArgs {
     /// already; zstd over it costs most of the Parquet encode time and saves ≈ 27 % on the peer's scene).
     #[arg(long, value_parser = super::values::zstd_level)]
     pub image_zstd_level: Option<i32>,
+    /// Also write the columns `episode_uid` (the episode's stable id) and `sim_time_ns` (the source frame's log
+    /// time) in every frame. Off by default: meta/episodes has the uid, and LeRobot's merge refuses a dataset
+    /// whose features differ from the other's. Always on for `--profile hf` (it has no meta/episodes).
+    #[arg(long)]
+    pub frame_provenance: bool,
     /// Worker threads (input files are converted in parallel). Default: the number of CPUs.
     #[arg(long, short = 'j', value_parser = super::values::at_least_one)]
     pub jobs: Option<usize>,
@@ -163,6 +168,7 @@ impl ConvertArgs {
             task: self.task.clone(),
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
+            frame_provenance: self.frame_provenance,
         })
     }
 }

@@ -130,6 +130,11 @@ pub struct ConvertConfig {
     /// zstd level of the PNG bytes' pages; `None`: uncompressed.
     #[serde(default)]
     pub image_zstd_level: Option<i32>,
+    /// Also write the frame-level provenance columns `episode_uid` and `sim_time_ns` (always for the `hf`
+    /// profile, which has no `meta/episodes` to keep the uid in). Off by default: a LeRobot dataset with the
+    /// same features has no such columns, and LeRobot's merge refuses datasets whose features differ.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub frame_provenance: bool,
 }
 
 impl ConvertConfig {
@@ -140,6 +145,12 @@ impl ConvertConfig {
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
         }
+    }
+
+    /// Whether the frames carry `episode_uid` and `sim_time_ns`.
+    #[must_use]
+    pub fn writes_frame_provenance(&self) -> bool {
+        self.frame_provenance || self.profile == Profile::Hf
     }
 }
 

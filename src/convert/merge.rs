@@ -131,15 +131,23 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
 /// Seed, source and split by episode uid.
 type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split)>;
 
-/// Seed, source and split of each episode uid, from `meta/episodes` (LeRobot and arrow profiles).
-fn episode_meta(ds: &DatasetDir) -> Result<EpisodeMeta, ConvertError> {
+/// Seed, source and split of each episode uid, and the uid of each `episode_index`, from `meta/episodes`
+/// (LeRobot and arrow profiles; the uid is there whether or not the frames carry it).
+fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>), ConvertError> {
     if ds.manifest.profile == Profile::Hf {
-        return Ok(BTreeMap::new());
+        return Ok((BTreeMap::new(), BTreeMap::new()));
     }
-    Ok(dir::read_episodes(&ds.episodes_table())?
-        .into_iter()
-        .map(|e| (e.uid, (e.seed, e.source, e.split)))
-        .collect())
+    let rows = dir::read_episodes(&ds.episodes_table())?;
+    let uids = rows
+        .iter()
+        .map(|e| (e.episode_index, e.uid.clone()))
+        .collect();
+    Ok((
+        rows.into_iter()
+            .map(|e| (e.uid, (e.seed, e.source, e.split)))
+            .collect(),
+        uids,
+    ))
 }
 
 /// Rewrites an Arrow IPC data file as Parquet with one row group per episode (the assembler copies row groups).
@@ -233,7 +241,7 @@ fn input_episodes(
     input_no: usize,
     codecs: PageCodecs,
 ) -> Result<Vec<EpisodeSource>, ConvertError> {
-    let meta = episode_meta(ds)?;
+    let (meta, uid_of_index) = episode_meta(ds)?;
     let float_names: Vec<String> = ds
         .manifest
         .layout
@@ -254,16 +262,27 @@ fn input_episodes(
         dir::for_each_unit(&file, |rg, batch: RecordBatch| {
             if last_group != Some(rg) {
                 last_group = Some(rg);
-                let uid = batch
+                let from_frames = batch
                     .column_by_name(cols::EPISODE_UID)
                     .and_then(|c| c.as_string_opt::<i32>())
                     .filter(|c| !c.is_empty() && c.is_valid(0))
-                    .ok_or_else(|| ConvertError::BadDataset {
+                    .map(|c| c.value(0).to_owned());
+                // Without `--frame-provenance` the uid is in meta/episodes only, by episode_index.
+                let from_meta = || {
+                    batch
+                        .column_by_name(cols::EPISODE_INDEX)
+                        .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
+                        .filter(|c| !c.is_empty())
+                        .and_then(|c| uid_of_index.get(&c.value(0)).cloned())
+                };
+                let uid = from_frames.or_else(from_meta).ok_or_else(|| {
+                    ConvertError::BadDataset {
                         path: file.clone(),
-                        detail: DatasetProblem(format!("row group {rg} has no episode_uid")),
-                    })?
-                    .value(0)
-                    .to_owned();
+                        detail: DatasetProblem(format!(
+                            "row group {rg} has no episode_uid, in its frames or in meta/episodes"
+                        )),
+                    }
+                })?;
                 let (seed, source, split) = match (meta.get(&uid), hf_split) {
                     (Some((seed, source, split)), _) => (*seed, source.clone(), *split),
                     (None, Some(split)) => (None, ds.root.display().to_string(), split),
@@ -392,6 +411,7 @@ fn merge_into(
         &task,
         &placed,
         &files,
+        &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),
         &train_stats,
         &train_quantiles,
         &manifest,

@@ -11,7 +11,8 @@ use serde::Serialize;
 
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::quantile::FloatSketches;
-use super::stats::Moments;
+use super::readback::episode_floats;
+use super::stats::{EpisodeSpan, INDEX_COLUMNS, Moments, index_column_stats};
 use crate::layout::columns::{self as cols, FrameLayout};
 use crate::layout::episodes::{episodes_batch, tasks_batch};
 use crate::layout::info::InfoJson;
@@ -28,7 +29,9 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<(), ConvertError> {
     fs_err::write(path, text + "\n").map_err(io_err(path))
 }
 
-/// Writes every metadata file of the profile.
+/// Writes every metadata file of the profile. `episode_moments` are the moments of each episode (in dataset
+/// order, as `episodes`) the writer kept: their image statistics go into `meta/episodes` (the float columns'
+/// are read back from the data files, quantiles included).
 pub fn write_meta(
     root: &Path,
     profile: Profile,
@@ -37,6 +40,7 @@ pub fn write_meta(
     task: &str,
     episodes: &[EpisodeRow],
     files: &[DataFile],
+    episode_moments: &[&Moments],
     train_stats: &Moments,
     train_quantiles: &FloatSketches,
     manifest: &Manifest,
@@ -55,15 +59,26 @@ pub fn write_meta(
         &root.join(profile::INFO),
         &InfoJson::new(profile, fps, layout, episodes, files),
     )?;
+    let train_spans: Vec<EpisodeSpan> = episodes
+        .iter()
+        .filter(|e| e.split == Split::Train)
+        .map(span)
+        .collect();
     write_json(
         &root.join(profile::STATS),
-        &stats_json(train_stats, train_quantiles),
+        &stats_json(train_stats, train_quantiles, &train_spans, fps),
     )?;
     let tasks = root.join(profile.tasks_table());
     write_table(&tasks, &tasks_batch(task).map_err(arrow_err(&tasks))?)?;
+    let per_episode = episode_stats(root, fps, layout, episodes, files, episode_moments)?;
+    let features: Vec<String> = std::iter::once(cols::IMAGE.to_owned())
+        .chain(layout.float_columns().into_iter().map(|c| c.0))
+        .chain(INDEX_COLUMNS.iter().map(|&c| c.to_owned()))
+        .collect();
     write_table(
         &episodes_table,
-        &episodes_batch(episodes, task).map_err(arrow_err(&episodes_table))?,
+        &episodes_batch(episodes, task, &features, &per_episode)
+            .map_err(arrow_err(&episodes_table))?,
     )?;
     fs_err::write(root.join(profile::CARD), card(files, episodes, manifest))
         .map_err(io_err(root))?;
@@ -87,11 +102,27 @@ pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError>
     Ok(())
 }
 
-/// `meta/stats.json` from the train split's accumulators: moments, and quantiles from the image histograms and
-/// the float summaries.
+/// The rows of an episode, for the statistics of the bookkeeping columns.
 #[must_use]
-pub fn stats_json(stats: &Moments, quantiles: &FloatSketches) -> StatsJson {
-    stats
+pub fn span(e: &EpisodeRow) -> EpisodeSpan {
+    EpisodeSpan {
+        episode_index: e.episode_index,
+        from: e.dataset_from_index,
+        length: e.length.max(0) as u64,
+    }
+}
+
+/// `meta/stats.json` from the train split's accumulators: moments, and quantiles from the image histograms and
+/// the float summaries; and the bookkeeping columns (`timestamp`, `frame_index`, `episode_index`, `index`,
+/// `task_index`) of the train episodes `train`, as LeRobot records them.
+#[must_use]
+pub fn stats_json(
+    stats: &Moments,
+    quantiles: &FloatSketches,
+    train: &[EpisodeSpan],
+    fps: u32,
+) -> StatsJson {
+    let mut out: StatsJson = stats
         .0
         .iter()
         .map(|(name, s)| {
@@ -103,7 +134,51 @@ pub fn stats_json(stats: &Moments, quantiles: &FloatSketches) -> StatsJson {
             };
             (name.clone(), s.to_feature_stats(image, q))
         })
-        .collect()
+        .collect();
+    for (name, s) in index_column_stats(train, fps) {
+        out.insert(name.to_owned(), s);
+    }
+    out
+}
+
+/// The statistics of each episode (in `episodes` order), as LeRobot keeps them in `meta/episodes`
+/// (`stats/<feature>/<stat>`): the image's from the writer's moments, the float columns' read back from the
+/// data files (exact quantiles as in `stats.json`), the bookkeeping columns' from where the episode is.
+fn episode_stats(
+    root: &Path,
+    fps: u32,
+    layout: &FrameLayout,
+    episodes: &[EpisodeRow],
+    files: &[DataFile],
+    episode_moments: &[&Moments],
+) -> Result<Vec<StatsJson>, ConvertError> {
+    let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
+    let paths: Vec<std::path::PathBuf> = files.iter().map(|f| root.join(&f.path)).collect();
+    let floats = episode_floats(&paths, &float_names)?;
+    Ok(episodes
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let mut out = StatsJson::new();
+            if let Some(img) = episode_moments.get(i).and_then(|m| m.0.get(cols::IMAGE)) {
+                out.insert(
+                    cols::IMAGE.to_owned(),
+                    img.to_feature_stats(true, img.hist_quantiles()),
+                );
+            }
+            if let Some((m, q)) = floats.get(&e.episode_index) {
+                for name in &float_names {
+                    if let Some(s) = m.0.get(name) {
+                        out.insert(name.clone(), s.to_feature_stats(false, q.quantiles(name)));
+                    }
+                }
+            }
+            for (name, s) in index_column_stats(&[span(e)], fps) {
+                out.insert(name.to_owned(), s);
+            }
+            out
+        })
+        .collect())
 }
 
 fn card(files: &[DataFile], episodes: &[EpisodeRow], manifest: &Manifest) -> String {

@@ -46,7 +46,7 @@ fn from_key(k: u32) -> f32 {
 }
 
 /// The quantile `q` of `n` sorted values given by `at(rank)` (numpy's `linear` method).
-fn linear_quantile(n: u64, q: f64, at: impl Fn(u64) -> f64) -> f64 {
+pub(crate) fn linear_quantile(n: u64, q: f64, at: impl Fn(u64) -> f64) -> f64 {
     let h = (n - 1) as f64 * q;
     let lo = h.floor() as u64;
     let frac = h - lo as f64;

@@ -8,8 +8,14 @@ use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
+use std::collections::BTreeMap;
+
+use arrow_array::cast::AsArray as _;
+
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
 use super::quantile::FloatSketches;
+use super::stats::Moments;
+use crate::layout::columns as cols;
 use crate::layout::profile::TableFormat;
 use crate::layout::{DataFile, FrameLayout, Split};
 
@@ -101,4 +107,88 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
             sketches.settle();
             sketches
         })
+}
+
+/// The moments and float summaries of `columns` of each episode (by `episode_index`) in `paths` (data files,
+/// Parquet or Arrow IPC): what the per-episode statistics of `meta/episodes` are made of. Reads only those
+/// columns and `episode_index`; one rayon task per file.
+pub fn episode_floats(
+    paths: &[PathBuf],
+    columns: &[String],
+) -> Result<BTreeMap<i64, (Moments, FloatSketches)>, ConvertError> {
+    let open = |path: &Path| {
+        fs_err::File::open(path)
+            .map(|f| f.into_parts().0)
+            .map_err(io_err(path))
+    };
+    let wanted = |schema: &arrow_schema::Schema| -> Vec<usize> {
+        columns
+            .iter()
+            .map(String::as_str)
+            .chain([cols::EPISODE_INDEX])
+            .filter_map(|c| schema.index_of(c).ok())
+            .collect()
+    };
+    let per_file = paths
+        .par_iter()
+        .map(|path| {
+            let mut out: BTreeMap<i64, (Moments, FloatSketches)> = BTreeMap::new();
+            let mut add = |batch: arrow_array::RecordBatch| -> Result<(), ConvertError> {
+                let Some(episode) = batch
+                    .column_by_name(cols::EPISODE_INDEX)
+                    .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
+                else {
+                    return Ok(());
+                };
+                let episode = episode.values().clone();
+                let mut start = 0;
+                while start < batch.num_rows() {
+                    let e = episode[start];
+                    let end = (start..batch.num_rows())
+                        .find(|&r| episode[r] != e)
+                        .unwrap_or(batch.num_rows());
+                    let rows = batch.slice(start, end - start);
+                    let (m, s) = out.entry(e).or_default();
+                    m.push_batch(&rows, columns);
+                    s.push_batch(&rows, columns);
+                    start = end;
+                }
+                Ok(())
+            };
+            if TableFormat::of_path(path) == TableFormat::ArrowIpc {
+                let schema = arrow_ipc::reader::FileReader::try_new(open(path)?, None)
+                    .map_err(arrow_err(path))?
+                    .schema();
+                let reader =
+                    arrow_ipc::reader::FileReader::try_new(open(path)?, Some(wanted(&schema)))
+                        .map_err(arrow_err(path))?;
+                for batch in reader {
+                    add(batch.map_err(arrow_err(path))?)?;
+                }
+            } else {
+                let builder =
+                    ParquetRecordBatchReaderBuilder::try_new(open(path)?).map_err(pq_err(path))?;
+                let mask =
+                    ProjectionMask::roots(builder.parquet_schema(), wanted(builder.schema()));
+                let reader = builder
+                    .with_projection(mask)
+                    .with_batch_size(8192)
+                    .build()
+                    .map_err(pq_err(path))?;
+                for batch in reader {
+                    add(batch.map_err(arrow_err(path))?)?;
+                }
+            }
+            Ok::<_, ConvertError>(out)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut out: BTreeMap<i64, (Moments, FloatSketches)> = BTreeMap::new();
+    for file in per_file {
+        for (e, (m, s)) in file {
+            let (am, asum) = out.entry(e).or_default();
+            am.merge(&m);
+            asum.merge(&s);
+        }
+    }
+    Ok(out)
 }

@@ -298,6 +298,7 @@ fn convert_into(
         &cfg.task,
         &placed,
         &files,
+        &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),
         &train_stats,
         &train_quantiles,
         &manifest,

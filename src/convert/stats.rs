@@ -26,6 +26,15 @@ pub struct VecStats {
     /// u8 features (images): 256 counts per element, of the raw values (before the scaling by 1/255).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub hist: Vec<u64>,
+    /// Images: how many frames were sampled (`count` is their pixels). LeRobot's `count` of an image feature
+    /// is this number, and its merge weighs each dataset's image statistics by it.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub samples: u64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl VecStats {
@@ -56,6 +65,23 @@ impl VecStats {
         self.count += (values.len() / dim) as u64;
     }
 
+    /// Adds rows of `dim` `f64` values each (row-major): any numeric column, for `check`.
+    pub fn push_rows_f64(&mut self, values: &[f64], dim: usize) {
+        if dim == 0 {
+            return;
+        }
+        self.ensure(dim);
+        for row in values.chunks_exact(dim) {
+            for (d, &v) in row.iter().enumerate() {
+                self.min[d] = self.min[d].min(v);
+                self.max[d] = self.max[d].max(v);
+                self.sum[d] += v;
+                self.sum_sq[d] += v * v;
+            }
+        }
+        self.count += (values.len() / dim) as u64;
+    }
+
     /// Merges another accumulator of the same dimension.
     pub fn merge(&mut self, o: &VecStats) {
         if o.count == 0 {
@@ -75,6 +101,7 @@ impl VecStats {
             *a += b;
         }
         self.count += o.count;
+        self.samples += o.samples;
     }
 
     #[must_use]
@@ -112,7 +139,7 @@ impl VecStats {
     }
 
     /// The LeRobot `stats.json` entry with `quantiles` (key, one value per element); images have their values
-    /// per channel (shape (3, 1, 1)).
+    /// per channel (shape (3, 1, 1)) and count the sampled frames, as LeRobot does.
     #[must_use]
     pub fn to_feature_stats(
         &self,
@@ -121,7 +148,7 @@ impl VecStats {
     ) -> stats_json::FeatureStats {
         let wrap = |v: Vec<f64>| StatValues::new(v, image);
         let mut out = stats_json::FeatureStats {
-            count: [self.count],
+            count: [if image { self.samples } else { self.count }],
             max: wrap(self.max.clone()),
             mean: wrap(self.mean()),
             min: wrap(self.min.clone()),
@@ -182,6 +209,7 @@ impl Moments {
             *a += u64::from(b);
         }
         s.count += hist[..256].iter().map(|&c| u64::from(c)).sum::<u64>();
+        s.samples += 1;
     }
 
     pub fn merge(&mut self, o: &Moments) {
@@ -295,6 +323,137 @@ pub fn push_frames(
     Ok(())
 }
 
+/// The bookkeeping columns every dataset has, whose statistics LeRobot also records (in `stats.json` and per
+/// episode), in its order.
+pub const INDEX_COLUMNS: [&str; 5] = [
+    cols::TIMESTAMP,
+    cols::FRAME_INDEX,
+    cols::EPISODE_INDEX,
+    cols::INDEX,
+    cols::TASK_INDEX,
+];
+
+/// Where an episode's rows are: the statistics of the bookkeeping columns follow from it alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeSpan {
+    pub episode_index: i64,
+    /// `index` of its first row.
+    pub from: i64,
+    pub length: u64,
+}
+
+/// A column's values over episodes as runs `start, start + step, …` (`length` values, `step` 0 or 1).
+struct Run {
+    start: i64,
+    step: i64,
+    length: u64,
+}
+
+impl Run {
+    fn count_le(&self, v: i64) -> u64 {
+        if v < self.start {
+            0
+        } else if self.step == 0 {
+            self.length
+        } else {
+            ((v - self.start + 1) as u64).min(self.length)
+        }
+    }
+}
+
+/// The `k`-th smallest (from 0) of the values of `runs`, with `lo..=hi` bounding them.
+fn kth(runs: &[Run], k: u64, mut lo: i64, mut hi: i64) -> i64 {
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if runs.iter().map(|r| r.count_le(mid)).sum::<u64>() > k {
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    lo
+}
+
+/// `stats.json` entries of [`INDEX_COLUMNS`] over the rows of `spans` (the train episodes, or one episode):
+/// moments from every value, quantiles exact (numpy's `linear`), `timestamp` as the data hold it
+/// (`frame_index / fps` in float32). Nothing when `spans` has no rows.
+#[must_use]
+pub fn index_column_stats(
+    spans: &[EpisodeSpan],
+    fps: u32,
+) -> Vec<(&'static str, stats_json::FeatureStats)> {
+    let n: u64 = spans.iter().map(|s| s.length).sum();
+    if n == 0 {
+        return Vec::new();
+    }
+    let runs_of = |column: &str| -> Vec<Run> {
+        spans
+            .iter()
+            .filter(|s| s.length > 0)
+            .map(|s| match column {
+                cols::EPISODE_INDEX => Run {
+                    start: s.episode_index,
+                    step: 0,
+                    length: s.length,
+                },
+                cols::INDEX => Run {
+                    start: s.from,
+                    step: 1,
+                    length: s.length,
+                },
+                cols::TASK_INDEX => Run {
+                    start: 0,
+                    step: 0,
+                    length: s.length,
+                },
+                _ => Run {
+                    start: 0,
+                    step: 1,
+                    length: s.length,
+                },
+            })
+            .collect()
+    };
+    INDEX_COLUMNS
+        .iter()
+        .map(|&column| {
+            let runs = runs_of(column);
+            let value = |v: i64| -> f64 {
+                if column == cols::TIMESTAMP {
+                    f64::from(cols::timestamp_s(v, fps))
+                } else {
+                    v as f64
+                }
+            };
+            let mut m = VecStats::default();
+            m.ensure(1);
+            let (mut lo, mut hi) = (i64::MAX, i64::MIN);
+            for r in &runs {
+                let last = r.start + r.step * (r.length as i64 - 1);
+                lo = lo.min(r.start);
+                hi = hi.max(last);
+                for i in 0..r.length as i64 {
+                    let v = value(r.start + r.step * i);
+                    m.sum[0] += v;
+                    m.sum_sq[0] += v * v;
+                }
+            }
+            m.min[0] = value(lo);
+            m.max[0] = value(hi);
+            m.count = n;
+            let quantiles = QUANTILES
+                .iter()
+                .map(|&(q, key)| {
+                    let v =
+                        super::quantile::linear_quantile(n, q, |k| value(kth(&runs, k, lo, hi)));
+                    (key, vec![v])
+                })
+                .collect();
+            (column, m.to_feature_stats(false, Some(quantiles)))
+        })
+        .collect()
+}
+
 /// Which rows of an episode of `len` frames are sampled for image statistics.
 #[must_use]
 pub fn image_sample_step(len: usize) -> usize {
@@ -342,6 +501,50 @@ mod tests {
     }
 
     #[test]
+    fn index_column_stats_are_numpys() {
+        // Two episodes: 0 with 4 rows (index 0..4), 2 with 3 rows (index 7..10), 10 fps.
+        let spans = [
+            EpisodeSpan {
+                episode_index: 0,
+                from: 0,
+                length: 4,
+            },
+            EpisodeSpan {
+                episode_index: 2,
+                from: 7,
+                length: 3,
+            },
+        ];
+        let got: BTreeMap<&str, serde_json::Value> = index_column_stats(&spans, 10)
+            .into_iter()
+            .map(|(k, v)| (k, serde_json::to_value(v).unwrap()))
+            .collect();
+        // frame_index values 0 0 1 1 2 2 3: numpy.quantile(…, 0.5) = 1, 0.9 → rank 5.4 → 2 + 0.4 = 2.4.
+        let f = &got[cols::FRAME_INDEX];
+        assert_eq!(f["count"], serde_json::json!([7]));
+        assert_eq!(f["q50"], serde_json::json!([1.0]));
+        assert!((f["q90"][0].as_f64().unwrap() - 2.4).abs() < 1e-12);
+        assert_eq!(
+            (f["min"][0].as_f64(), f["max"][0].as_f64()),
+            (Some(0.0), Some(3.0))
+        );
+        assert!((f["mean"][0].as_f64().unwrap() - 9.0 / 7.0).abs() < 1e-12);
+        // index 0 1 2 3 7 8 9: q50 = 3, q10 → rank 0.6 → 0.6.
+        let i = &got[cols::INDEX];
+        assert_eq!(i["q50"], serde_json::json!([3.0]));
+        assert!((i["q10"][0].as_f64().unwrap() - 0.6).abs() < 1e-12);
+        // episode_index 0 0 0 0 2 2 2: q50 = 0, q90 → rank 5.4 → 2.
+        assert_eq!(got[cols::EPISODE_INDEX]["q90"], serde_json::json!([2.0]));
+        assert_eq!(got[cols::TASK_INDEX]["max"], serde_json::json!([0.0]));
+        // timestamp = frame_index / 10 in float32.
+        assert_eq!(
+            got[cols::TIMESTAMP]["max"],
+            serde_json::json!([f64::from(0.3f32)])
+        );
+        assert!(index_column_stats(&[], 10).is_empty());
+    }
+
+    #[test]
     fn image_stats_are_per_channel_in_unit_range() {
         let mut f = Moments::default();
         f.push_rgb8("img", &[0, 255, 51, 255, 255, 51]);
@@ -349,7 +552,9 @@ mod tests {
         assert_eq!(s.mean(), vec![0.5, 1.0, 0.2]);
         let j = serde_json::to_value(s.to_feature_stats(true, s.hist_quantiles())).unwrap();
         assert_eq!(j["mean"][2][0][0], 0.2);
-        assert_eq!(j["count"][0], 2);
+        // One frame sampled (of two pixels): LeRobot counts frames.
+        assert_eq!(j["count"][0], 1);
+        assert_eq!(s.count, 2);
         // Channel 0 holds [0, 255]: q50 at rank 0.5 → 0.5; q99 at rank 0.99.
         assert_eq!(j["q50"][0][0][0], 0.5);
         assert_eq!(j["q99"][0][0][0], 0.99);

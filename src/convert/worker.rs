@@ -363,6 +363,7 @@ impl Ctx<'_> {
             action_len: s.command.map(|i| row.states[i].len()),
             horizons: self.cfg.horizons.clone(),
             numeric,
+            frame_provenance: self.cfg.writes_frame_provenance(),
         }
     }
 
@@ -463,13 +464,15 @@ impl Ctx<'_> {
         columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
         columns.push(Arc::new(Int64Array::from(frame)));
         columns.push(Arc::new(Int64Array::from(vec![0i64; n])));
-        let uid = self.uid(ep.piece);
-        columns.push(Arc::new(StringArray::from_iter_values(
-            std::iter::repeat_n(uid.as_str(), n),
-        )));
-        columns.push(Arc::new(Int64Array::from_iter_values(
-            rows.iter().map(|r| r.time_ns as i64),
-        )));
+        if layout.frame_provenance {
+            let uid = self.uid(ep.piece);
+            columns.push(Arc::new(StringArray::from_iter_values(
+                std::iter::repeat_n(uid.as_str(), n),
+            )));
+            columns.push(Arc::new(Int64Array::from_iter_values(
+                rows.iter().map(|r| r.time_ns as i64),
+            )));
+        }
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(path))?;
         let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
         ep.stats.push_batch(&batch, &float_names);

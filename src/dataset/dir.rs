@@ -213,8 +213,25 @@ fn seed_column(path: &Path, batch: &RecordBatch) -> Result<Vec<Option<u64>>, Dat
 
 /// Reads a `meta/episodes` table into its rows (in table order).
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
+    read_episodes_table(path, true)
+}
+
+/// Reads the `meta/episodes` table of any LeRobot v3 dataset: LeRobot's own columns are required, ours
+/// (`split`, `episode_uid`, `seed`, `source`) are taken where present and not null. An episode without a split
+/// is in train (what LeRobot's `info.json` `splits` says of every episode its tools write), one without a uid
+/// has an empty one.
+pub fn read_lerobot_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
+    read_episodes_table(path, false)
+}
+
+fn read_episodes_table(path: &Path, ours: bool) -> Result<Vec<EpisodeRow>, DatasetError> {
     let (_, batches) = read_table(path)?;
     let mut out = Vec::new();
+    let optional = |b: &RecordBatch, name: &str| -> Option<arrow_array::StringArray> {
+        b.column_by_name(name)
+            .and_then(|c| c.as_string_opt::<i32>())
+            .cloned()
+    };
     for b in &batches {
         let idx = i64_column(path, b, ep_cols::EPISODE_INDEX)?;
         let len = i64_column(path, b, ep_cols::LENGTH)?;
@@ -222,22 +239,41 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRow>, DatasetError> {
         let to = i64_column(path, b, ep_cols::DATASET_TO_INDEX)?;
         let chunk = i64_column(path, b, ep_cols::DATA_CHUNK_INDEX)?;
         let file = i64_column(path, b, ep_cols::DATA_FILE_INDEX)?;
-        let seed = seed_column(path, b)?;
-        let split = str_column(path, b, ep_cols::SPLIT)?;
-        let uid = str_column(path, b, ep_cols::EPISODE_UID)?;
-        let source = str_column(path, b, ep_cols::SOURCE)?;
+        let (seed, split, uid, source) = if ours {
+            (
+                seed_column(path, b)?,
+                Some(str_column(path, b, ep_cols::SPLIT)?.clone()),
+                Some(str_column(path, b, ep_cols::EPISODE_UID)?.clone()),
+                Some(str_column(path, b, ep_cols::SOURCE)?.clone()),
+            )
+        } else {
+            (
+                seed_column(path, b).unwrap_or_else(|_| vec![None; b.num_rows()]),
+                optional(b, ep_cols::SPLIT),
+                optional(b, ep_cols::EPISODE_UID),
+                optional(b, ep_cols::SOURCE),
+            )
+        };
+        let text = |a: &Option<arrow_array::StringArray>, r: usize| -> Option<String> {
+            a.as_ref()
+                .filter(|a| a.is_valid(r))
+                .map(|a| a.value(r).to_owned())
+        };
         for (r, seed) in seed.iter().enumerate() {
-            let split = Split::from_name(split.value(r)).ok_or_else(|| DatasetError::BadValue {
-                path: path.to_owned(),
-                row: out.len(),
-                field: "split",
-                value: format!("{:?} (neither train nor validation)", split.value(r)),
-            })?;
+            let split = match text(&split, r) {
+                None => Split::Train,
+                Some(name) => Split::from_name(&name).ok_or_else(|| DatasetError::BadValue {
+                    path: path.to_owned(),
+                    row: out.len(),
+                    field: "split",
+                    value: format!("{name:?} (neither train nor validation)"),
+                })?,
+            };
             out.push(EpisodeRow {
                 episode_index: idx.value(r),
-                uid: uid.value(r).to_owned(),
+                uid: text(&uid, r).unwrap_or_default(),
                 seed: *seed,
-                source: source.value(r).to_owned(),
+                source: text(&source, r).unwrap_or_default(),
                 split,
                 length: len.value(r),
                 dataset_from_index: from.value(r),

@@ -102,6 +102,19 @@ pub struct FrameLayout {
     /// Numeric topics the user named, in the order given; each column comes after `action`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub numeric: Vec<NumericColumn>,
+    /// Whether the frames end with `episode_uid` and `sim_time_ns` (`convert --frame-provenance`, and every
+    /// `hf` dataset). Written only when false: datasets made before it was optional have both columns.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub frame_provenance: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 impl FrameLayout {
@@ -174,10 +187,12 @@ impl FrameLayout {
             (EPISODE_INDEX, DataType::Int64),
             (INDEX, DataType::Int64),
             (TASK_INDEX, DataType::Int64),
-            (EPISODE_UID, DataType::Utf8),
-            (SIM_TIME_NS, DataType::Int64),
         ] {
             fields.push(Field::new(name, ty, false));
+        }
+        if self.frame_provenance {
+            fields.push(Field::new(EPISODE_UID, DataType::Utf8, false));
+            fields.push(Field::new(SIM_TIME_NS, DataType::Int64, false));
         }
         let metadata = std::collections::HashMap::from([(
             HUGGINGFACE_METADATA_KEY.to_owned(),

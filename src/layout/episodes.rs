@@ -1,16 +1,19 @@
-//! Layout, `meta/episodes` and `meta/tasks`: one row per episode (where its rows are, its split, uid, seed and
-//! source) and the single task, with the Arrow schemas both tables are written in. Written by `convert` and
-//! `merge`, read by the dataset reader (and so by `check` and `merge`). Columns: `docs/dataset-format.md`.
+//! Layout, `meta/episodes` and `meta/tasks`: one row per episode (where its rows are, its statistics as LeRobot
+//! keeps them, its split, uid, seed and source) and the single task, with the Arrow schemas both tables are
+//! written in. Written by `convert` and `merge`, read by the dataset reader (and so by `check` and `merge`).
+//! Columns: `docs/dataset-format.md`.
 
 use std::collections::HashMap;
 use std::sync::Arc;
 
+use arrow_array::builder::{Float64Builder, Int64Builder, ListBuilder};
 use arrow_array::{ArrayRef, Int64Array, ListArray, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{ArrowError, DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
 use super::columns::{episodes as ep_cols, tasks as task_cols};
 use super::split::Split;
+use super::stats::{FeatureStats, StatValues, StatsJson};
 
 /// One row of `meta/episodes`: an episode as placed in the dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,10 +36,54 @@ fn task_item() -> Arc<Field> {
     Arc::new(Field::new("item", DataType::Utf8, true))
 }
 
-/// The Arrow schema of `meta/episodes`.
+/// The statistics of a per-episode `stats/<feature>/<stat>` column, in LeRobot's order.
+pub const EPISODE_STAT_KEYS: [&str; 10] = [
+    "min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99",
+];
+
+/// The name of the `meta/episodes` column of `stat` of `feature`: `stats/<feature>/<stat>`, as LeRobot names it.
 #[must_use]
-pub fn episodes_schema() -> Schema {
-    Schema::new(vec![
+pub fn stat_column(feature: &str, stat: &str) -> String {
+    format!("stats/{feature}/{stat}")
+}
+
+fn list_of(t: DataType) -> DataType {
+    DataType::List(Arc::new(Field::new("item", t, true)))
+}
+
+/// The Arrow type of a statistic as LeRobot writes it: `count` as `list<int64>`, a vector's values as
+/// `list<double>`, an image's per channel as `list<list<list<double>>>` (shape (3, 1, 1)).
+fn stat_type(stat: &str, per_channel: bool) -> DataType {
+    if stat == "count" {
+        list_of(DataType::Int64)
+    } else if per_channel {
+        list_of(list_of(list_of(DataType::Float64)))
+    } else {
+        list_of(DataType::Float64)
+    }
+}
+
+/// The features of the per-episode statistics and whether each is per channel (an image), in the order of
+/// `features` (the data's columns): those the first episode has statistics of.
+fn stat_features(features: &[String], stats: &[StatsJson]) -> Vec<(String, bool)> {
+    let Some(first) = stats.first() else {
+        return Vec::new();
+    };
+    features
+        .iter()
+        .filter_map(|f| {
+            first
+                .get(f)
+                .map(|s| (f.clone(), matches!(s.mean, StatValues::PerChannel(_))))
+        })
+        .collect()
+}
+
+/// The Arrow schema of `meta/episodes`, with the `stats/<feature>/<stat>` columns of `stat_features`
+/// (feature, per channel) after `dataset_to_index`, where LeRobot has them.
+#[must_use]
+pub fn episodes_schema(stat_features: &[(String, bool)]) -> Schema {
+    let mut fields = vec![
         Field::new(ep_cols::EPISODE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::TASKS, DataType::List(task_item()), false),
         Field::new(ep_cols::LENGTH, DataType::Int64, false),
@@ -44,17 +91,98 @@ pub fn episodes_schema() -> Schema {
         Field::new(ep_cols::DATA_FILE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::DATASET_FROM_INDEX, DataType::Int64, false),
         Field::new(ep_cols::DATASET_TO_INDEX, DataType::Int64, false),
+    ];
+    for (feature, per_channel) in stat_features {
+        for stat in EPISODE_STAT_KEYS {
+            fields.push(Field::new(
+                stat_column(feature, stat),
+                stat_type(stat, *per_channel),
+                true,
+            ));
+        }
+    }
+    fields.extend([
         Field::new(ep_cols::META_CHUNK_INDEX, DataType::Int64, false),
         Field::new(ep_cols::META_FILE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::SPLIT, DataType::Utf8, false),
         Field::new(ep_cols::EPISODE_UID, DataType::Utf8, false),
         Field::new(ep_cols::SEED, DataType::UInt64, true),
         Field::new(ep_cols::SOURCE, DataType::Utf8, false),
-    ])
+    ]);
+    Schema::new(fields)
 }
 
-/// `meta/episodes/chunk-000/file-000`: one row per episode, each with the one task.
-pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch, ArrowError> {
+/// One statistic of every episode as a column of [`stat_type`] (null where an episode lacks it).
+fn stat_array(stats: &[StatsJson], feature: &str, stat: &str, per_channel: bool) -> ArrayRef {
+    let get = |s: &StatsJson| -> Option<Vec<f64>> {
+        let f: &FeatureStats = s.get(feature)?;
+        match stat {
+            "min" => Some(f.min.values()),
+            "max" => Some(f.max.values()),
+            "mean" => Some(f.mean.values()),
+            "std" => Some(f.std.values()),
+            key => f.quantile(key).map(StatValues::values),
+        }
+    };
+    if stat == "count" {
+        let mut b = ListBuilder::new(Int64Builder::new()).with_field(Arc::new(Field::new(
+            "item",
+            DataType::Int64,
+            true,
+        )));
+        for s in stats {
+            match s.get(feature) {
+                Some(f) => {
+                    b.values().append_value(f.count[0] as i64);
+                    b.append(true);
+                }
+                None => b.append(false),
+            }
+        }
+        return Arc::new(b.finish());
+    }
+    let item = |t: DataType| Arc::new(Field::new("item", t, true));
+    if per_channel {
+        let inner = ListBuilder::new(Float64Builder::new()).with_field(item(DataType::Float64));
+        let middle = ListBuilder::new(inner).with_field(item(list_of(DataType::Float64)));
+        let mut b = ListBuilder::new(middle).with_field(item(list_of(list_of(DataType::Float64))));
+        for s in stats {
+            match get(s) {
+                Some(values) => {
+                    for v in values {
+                        let middle = b.values();
+                        middle.values().values().append_value(v);
+                        middle.values().append(true);
+                        middle.append(true);
+                    }
+                    b.append(true);
+                }
+                None => b.append(false),
+            }
+        }
+        return Arc::new(b.finish());
+    }
+    let mut b = ListBuilder::new(Float64Builder::new()).with_field(item(DataType::Float64));
+    for s in stats {
+        match get(s) {
+            Some(values) => {
+                b.values().append_slice(&values);
+                b.append(true);
+            }
+            None => b.append(false),
+        }
+    }
+    Arc::new(b.finish())
+}
+
+/// `meta/episodes/chunk-000/file-000`: one row per episode, each with the one task and its statistics
+/// (`stats`, one per episode, in the same order; the features in the order of `features`, the data's columns).
+pub fn episodes_batch(
+    episodes: &[EpisodeRow],
+    task: &str,
+    features: &[String],
+    stats: &[StatsJson],
+) -> Result<RecordBatch, ArrowError> {
     let i64s = |f: &dyn Fn(&EpisodeRow) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(episodes.iter().map(f)))
     };
@@ -69,7 +197,12 @@ pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch
         Arc::new(task_values),
         None,
     ));
-    let columns = vec![
+    let stat_features = if stats.len() == episodes.len() {
+        stat_features(features, stats)
+    } else {
+        Vec::new()
+    };
+    let mut columns = vec![
         i64s(&|e| e.episode_index),
         tasks,
         i64s(&|e| e.length),
@@ -77,6 +210,13 @@ pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch
         i64s(&|e| e.file_index),
         i64s(&|e| e.dataset_from_index),
         i64s(&|e| e.dataset_to_index),
+    ];
+    for (feature, per_channel) in &stat_features {
+        for stat in EPISODE_STAT_KEYS {
+            columns.push(stat_array(stats, feature, stat, *per_channel));
+        }
+    }
+    columns.extend([
         i64s(&|_| 0),
         i64s(&|_| 0),
         strs(&|e| e.split.as_str().to_owned()),
@@ -85,8 +225,8 @@ pub fn episodes_batch(episodes: &[EpisodeRow], task: &str) -> Result<RecordBatch
             episodes.iter().map(|e| e.seed).collect::<Vec<_>>(),
         )),
         strs(&|e| e.source.clone()),
-    ];
-    RecordBatch::try_new(Arc::new(episodes_schema()), columns)
+    ]);
+    RecordBatch::try_new(Arc::new(episodes_schema(&stat_features)), columns)
 }
 
 /// The `pandas` schema metadata of `meta/tasks`: `task` is the index column (LeRobot reads the table with

@@ -19,8 +19,8 @@ pub const LEROBOT_DTYPES: [&str; 7] = [
 
 /// LeRobot's data file cap in MB, the least `data_files_size_in_mb` we record.
 pub const DATA_FILES_SIZE_IN_MB: u64 = 100;
-/// LeRobot's video file cap in MB (we write no videos).
-pub const VIDEO_FILES_SIZE_IN_MB: u64 = 500;
+/// LeRobot's video file cap in MB (what LeRobot 0.6.1 writes; we write no videos).
+pub const VIDEO_FILES_SIZE_IN_MB: u64 = 200;
 
 /// One entry of `info.json` `features`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,7 +98,11 @@ pub fn features(layout: &FrameLayout) -> BTreeMap<String, Feature> {
         (cols::TASK_INDEX, "int64"),
         (cols::EPISODE_UID, "string"),
         (cols::SIM_TIME_NS, "int64"),
-    ] {
+    ]
+    .into_iter()
+    .filter(|(name, _)| {
+        layout.frame_provenance || ![cols::EPISODE_UID, cols::SIM_TIME_NS].contains(name)
+    }) {
         f.insert(
             name.to_owned(),
             Feature {

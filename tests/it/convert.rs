@@ -49,10 +49,12 @@ fn generate(out: &Path, extra: &[&str]) {
     run_ok(args);
 }
 
+/// `convert` with the frame provenance columns (`episode_uid`, `sim_time_ns`), which these tests read the
+/// rows by; `converted_datasets_pass_check_in_every_profile` also converts without them (the default).
 fn convert(inputs: &[&Path], out: &Path, extra: &[&str]) -> Value {
     let mut args: Vec<&str> = vec!["convert"];
     args.extend(inputs.iter().map(|p| s(p)));
-    args.extend(["--out", s(out), "-q"]);
+    args.extend(["--out", s(out), "-q", "--frame-provenance"]);
     args.extend_from_slice(extra);
     serde_json::from_slice(&run_ok(args).stdout).expect("convert prints JSON")
 }
@@ -179,9 +181,31 @@ fn rows(root: &Path) -> Vec<(i64, i64, i64, String, i64)> {
 #[test]
 fn converted_datasets_pass_check_in_every_profile() {
     let dir = scratch();
-    for profile in ["lerobot", "hf", "arrow"] {
-        let out = dir.path().join(profile);
-        let report = convert(&[raw()], &out, &["--profile", profile, "--horizons", "3"]);
+    for (profile, default) in [
+        ("lerobot", false),
+        ("hf", false),
+        ("arrow", false),
+        ("lerobot", true),
+        ("arrow", true),
+    ] {
+        let out = dir.path().join(format!("{profile}-{default}"));
+        let report = if default {
+            // Without `--frame-provenance`: the uid is in meta/episodes only.
+            let args = [
+                "convert",
+                s(raw()),
+                "--out",
+                s(&out),
+                "-q",
+                "--profile",
+                profile,
+                "--horizons",
+                "3",
+            ];
+            serde_json::from_slice(&run_ok(args).stdout).unwrap()
+        } else {
+            convert(&[raw()], &out, &["--profile", profile, "--horizons", "3"])
+        };
         // 6 episodes × 60 frames, minus 3 frames without a future per episode.
         assert_eq!(
             report["frames"],
@@ -1011,7 +1035,7 @@ proptest! {
         }
         let h: Vec<String> = horizons.iter().map(u32::to_string).collect();
         let mut args = vec!["convert".to_owned(), s(&raw_copy).to_owned(), "--out".into(),
-            s(&dir.path().join("ds")).to_owned(), "-q".into()];
+            s(&dir.path().join("ds")).to_owned(), "-q".into(), "--frame-provenance".into()];
         if !h.is_empty() {
             args.extend(["--horizons".into(), h.join(",")]);
         }

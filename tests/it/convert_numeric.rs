@@ -195,6 +195,7 @@ fn numeric_topics_become_float_columns_joined_like_the_pose() {
         "/wheel",
         "--fps",
         "20",
+        "--frame-provenance",
         "-q",
     ]);
     // Frame 0 has no JSON message at or before it (the first comes 20 ms later): dropped, counted, exit 3.
@@ -309,6 +310,7 @@ fn our_gait_command_as_a_numeric_topic_equals_the_action_column() {
         s(&root),
         "--numeric-topic",
         "/snake/command",
+        "--frame-provenance",
         "-q",
     ]);
     let info = json(&root.join("meta/info.json"));

@@ -61,6 +61,7 @@ fn fixture() -> &'static Fixture {
                 profile,
                 "--validation-fraction",
                 "0.3",
+                "--frame-provenance",
                 "-q",
             ]);
         }

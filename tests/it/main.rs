@@ -1,5 +1,6 @@
 //! Integration tests: the real binary and the real file formats, end to end. One module per area.
 
+mod check_lerobot;
 mod common;
 mod conformance;
 mod convert;

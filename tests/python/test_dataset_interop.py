@@ -68,13 +68,15 @@ def test_loaders_agree(which, request, snakefarm):
         assert pq.ParquetFile(path).num_row_groups == len(set(table.column("episode_index").to_pylist()))
 
     glob = str(root / "data" / "**" / "*.parquet")
+    episodes = pl.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    # The frames carry no uid by default (`--frame-provenance`): meta/episodes maps episode_index to it.
+    uid_of = dict(zip(episodes["episode_index"], episodes["episode_uid"]))
     splits_of_uid = {}
     for rel, split, _ in files:
-        for (uid,) in duckdb.sql(f"select distinct episode_uid from read_parquet('{root / rel}')").fetchall():
-            splits_of_uid.setdefault(uid, set()).add(split)
+        for (e,) in duckdb.sql(f"select distinct episode_index from read_parquet('{root / rel}')").fetchall():
+            splits_of_uid.setdefault(uid_of[e], set()).add(split)
     assert len(splits_of_uid) == report["episodes"]
     assert all(len(s) == 1 for s in splits_of_uid.values())
-    episodes = pl.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     by_split = episodes.group_by("split").agg(pl.col("episode_uid").n_unique())
     train = set(episodes.filter(pl.col("split") == "train")["episode_uid"])
     validation = set(episodes.filter(pl.col("split") == "validation")["episode_uid"])
@@ -92,11 +94,13 @@ def test_peer_recording_is_cut_into_episodes_with_gaps(peer):
     assert counts["frames_in"] == 900
     assert counts["frames_in"] + counts["held"] == sum(counts[k] for k in ["emitted", "resampled", "no_state", "no_future", "in_gap"])
     table = pl.scan_parquet(str(root / "data" / "**" / "*.parquet")).collect()
-    lengths = table.group_by("episode_uid").agg(pl.len().alias("n"))["n"].to_list()
+    assert "episode_uid" not in table.columns and "sim_time_ns" not in table.columns
+    lengths = table.group_by("episode_index").agg(pl.len().alias("n"))["n"].to_list()
     assert sorted(lengths) == [160] * 5
     assert counts["in_gap"] == 4 * 20
     assert (table["timestamp"] == (table["frame_index"] / 20).cast(pl.Float32)).all()
-    assert table["episode_uid"].str.contains("-p000[0-4]$").all()
+    episodes = pl.read_parquet(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    assert episodes["episode_uid"].str.contains("-p000[0-4]$").all()
 
 
 @pytest.mark.parametrize("which", ["ours", "peer"])
@@ -115,6 +119,8 @@ def test_stats_quantiles_are_numpys_on_the_train_split(which, request):
     keys = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
     floats = [name for name, s in stats.items() if name != "observation.image"]
     assert "observation.state" in floats
+    # LeRobot's bookkeeping columns have statistics too (one value each).
+    assert {"timestamp", "frame_index", "episode_index", "index", "task_index"} <= set(floats)
     for name in floats:
         values = np.concatenate([np.array(t.column(name).to_pylist(), dtype=np.float32) for t in train])
         for key, q in keys.items():
@@ -125,8 +131,9 @@ def test_stats_quantiles_are_numpys_on_the_train_split(which, request):
         for frame, img in zip(t.column("frame_index").to_pylist(), t.column("observation.image").to_pylist()):
             if frame % 50 == 0:
                 pixels.append(np.asarray(Image.open(io.BytesIO(img["bytes"])).convert("RGB")).reshape(-1, 3))
-    pixels = np.concatenate(pixels).astype(np.float64) / 255.0
+    # LeRobot's count of an image feature: the frames sampled.
     assert stats["observation.image"]["count"] == [len(pixels)]
+    pixels = np.concatenate(pixels).astype(np.float64) / 255.0
     for key, q in keys.items():
         want = np.quantile(pixels, q, axis=0).reshape(3, 1, 1)
         np.testing.assert_allclose(stats["observation.image"][key], want, rtol=1e-9, atol=1e-12, err_msg=key)
