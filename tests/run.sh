@@ -17,9 +17,9 @@ fi
 # The LeRobot interop tests' venv (tests/lerobot/requirements.txt says why it is separate and what it holds):
 # lerobot 0.6.1 needs Python >= 3.12. The first python3.12+ found that runs: on PATH (a pyenv shim that is there
 # but not selected fails to run, so each is tried; 3.12 first, the version the pins were frozen with), then
-# pyenv's installed versions. Re-installed only when the
-# requirements change. Measured on this machine image: 2 min 57 s from PyPI with an empty pip cache (1 min 22 s
-# from the cache), 4.8 GB on disk, most of it the nvidia-* wheels.
+# pyenv's installed versions. Re-installed only when the requirements change. Measured on this machine image:
+# 2 min 57 s from PyPI with an empty pip cache (1 min 22 s from the cache), 4.8 GB on disk, most of it the
+# nvidia-* wheels; the tests then take about 40 s.
 lerobot_venv="${SNAKEFARM_LEROBOT_VENV:-$PWD/target/lerobot-venv}"
 lerobot_req=tests/lerobot/requirements.txt
 lerobot_python=""

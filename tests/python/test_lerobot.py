@@ -307,6 +307,18 @@ def test_merge_with_a_dataset_lerobot_wrote(ours, snakefarm, tmp_path):
     after = episodes_meta(out).to_pylist()
     assert {r["episode_uid"]: r["split"] for r in after[:6]} == before
     assert [r["split"] for r in after[6:]] == [None, None]
+    # stats.json is LeRobot's count-weighted merge of the two inputs': our train split's and theirs.
+    def load(root):
+        return {k: {s: np.array(v) for s, v in f.items()} for k, f in
+                json.loads((root / "meta" / "stats.json").read_text()).items()}
+    want = compute_stats.aggregate_stats([load(ours), load(tmp_path / "theirs")])
+    got = load(out)
+    assert set(got) == set(want)
+    for k in got:
+        for stat in ["count", "min", "max", "mean", "std"]:
+            np.testing.assert_allclose(got[k][stat], want[k][stat], rtol=1e-9, err_msg=f"{k}.{stat}")
+    train_frames = sum(r["length"] for r in episodes_meta(ours).to_pylist() if r["split"] == "train")
+    assert got["observation.state"]["count"].tolist() == [train_frames + 80]
     report = assert_check_passes(snakefarm, out)
     assert report["episodes"] == 8
 
