@@ -37,6 +37,7 @@ fn cfg(
         task: config::DEFAULT_TASK.to_owned(),
         zstd_level: 1,
         image_zstd_level: None,
+        mapping: None,
     }
 }
 

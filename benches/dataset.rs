@@ -52,6 +52,7 @@ fn dataset(dir: &std::path::Path) -> Dataset {
         task: "bench".into(),
         zstd_level: 1,
         image_zstd_level: None,
+        mapping: None,
     };
     snakefarm::convert::convert(&cfg, &|_| {}).unwrap();
     Dataset::open(dir.join("ds")).unwrap()

@@ -166,7 +166,7 @@ fn check_schema(
         if let Ok(g) = schema.field_with_name(f.name())
             && g.data_type() != f.data_type()
         {
-            let rule = if f.name() == cols::IMAGE {
+            let rule = if f.data_type() == &cols::image_type() {
                 Rule::Image
             } else {
                 Rule::Schema
@@ -183,8 +183,13 @@ fn check_schema(
             );
         }
     }
-    let want: serde_json::Value =
-        serde_json::from_str(&cols::huggingface_metadata()).expect("invariant: our JSON parses");
+    let want: serde_json::Value = serde_json::from_str(
+        expected
+            .metadata()
+            .get(cols::HUGGINGFACE_METADATA_KEY)
+            .map_or(&cols::huggingface_metadata(), |v| v),
+    )
+    .expect("invariant: our JSON parses");
     match schema.metadata().get(cols::HUGGINGFACE_METADATA_KEY) {
         None => p.add(
             Rule::Schema,
@@ -220,10 +225,19 @@ fn check_schema(
 }
 
 fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mut Problems) {
-    let Some(img) = batch
-        .column_by_name(cols::IMAGE)
-        .and_then(|c| c.as_struct_opt())
-    else {
+    for (column, height_px, width_px) in layout.image_columns() {
+        check_image_column(relpath, batch, &column, (width_px, height_px), p);
+    }
+}
+
+fn check_image_column(
+    relpath: &str,
+    batch: &RecordBatch,
+    column: &str,
+    want: (u32, u32),
+    p: &mut Problems,
+) {
+    let Some(img) = batch.column_by_name(column).and_then(|c| c.as_struct_opt()) else {
         return;
     };
     let (Some(bytes), Some(paths)) = (
@@ -233,7 +247,6 @@ fn check_images(relpath: &str, batch: &RecordBatch, layout: &FrameLayout, p: &mu
     ) else {
         return;
     };
-    let want = (layout.image_width_px, layout.image_height_px);
     let index = batch
         .column_by_name(cols::INDEX)
         .and_then(|c| c.as_primitive_opt::<Int64Type>());

@@ -4,7 +4,6 @@
 use super::{Problems, Rule, Scan};
 use crate::convert::meta::stats_json;
 use crate::dataset::dir::DatasetDir;
-use crate::layout::columns as cols;
 use crate::layout::profile;
 use serde::Deserialize as _;
 
@@ -71,8 +70,11 @@ pub(super) fn check_stats(ds: &DatasetDir, scan: &Scan, p: &mut Problems) {
     let stats = json(&stats);
     let want = json(&stats_json(&scan.train_stats, &scan.train_quantiles));
     let layout = &ds.manifest.layout;
-    let mut expected_shapes: Vec<(String, Vec<usize>)> =
-        vec![(cols::IMAGE.to_owned(), vec![3, 1, 1])];
+    let mut expected_shapes: Vec<(String, Vec<usize>)> = layout
+        .image_columns()
+        .into_iter()
+        .map(|(c, _, _)| (c, vec![3, 1, 1]))
+        .collect();
     expected_shapes.extend(
         layout
             .float_columns()

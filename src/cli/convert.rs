@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
+use snakefarm::convert::mapping::{HorizonsSpec, Mapping};
 use snakefarm::convert::{self, ConvertConfig, Profile, TopicMap, config};
 
 use super::{GlobalArgs, Outcome, usage};
@@ -11,11 +12,11 @@ use super::{GlobalArgs, Outcome, usage};
 #[derive(Debug, clap::Args)]
 pub struct ConvertArgs {
     /// MCAP files, or directories whose `*.mcap` files are all converted.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "print_mapping")]
     pub inputs: Vec<PathBuf>,
     /// The dataset directory to create. It must not exist; it appears only when the dataset is complete.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "print_mapping")]
+    pub out: Option<PathBuf>,
     /// Layout: `lerobot` (LeRobot v3.0 + card), `hf` (data/{split}-NNNNN-of-NNNNN.parquet only), or `arrow`
     /// (the LeRobot layout with Arrow IPC files).
     #[arg(long, value_enum, default_value = "lerobot")]
@@ -68,9 +69,10 @@ pub struct ConvertArgs {
     /// Data files are closed before they pass this many megabytes (MiB).
     #[arg(long, default_value_t = 100, value_parser = super::values::at_least_one_u64)]
     pub max_file_mb: u64,
-    /// The task text written to meta/tasks.parquet.
-    #[arg(long, default_value = config::DEFAULT_TASK)]
-    pub task: String,
+    /// The task text written to meta/tasks.parquet. Default: the mapping's `task`, else "crawl to the
+    /// waypoints" for our episodes and "unspecified" for a mapping.
+    #[arg(long)]
+    pub task: Option<String>,
     /// zstd level of the Parquet pages (1 is pyarrow's default).
     #[arg(long, default_value_t = 1, value_parser = super::values::zstd_level)]
     pub zstd_level: i32,
@@ -78,9 +80,39 @@ pub struct ConvertArgs {
     /// already; zstd over it costs most of the Parquet encode time and saves ≈ 27 % on the peer's scene).
     #[arg(long, value_parser = super::values::zstd_level)]
     pub image_zstd_level: Option<i32>,
+    /// A feature mapping (TOML; every key in docs/mapping.md): image topics → `observation.images.<name>`,
+    /// numeric fields (ROS field paths, JointState names, TF child frames, protobuf/JSON fields) →
+    /// `observation.state`, `action` or any `observation.*`, an action derived from the next state or its
+    /// delta, the fps, tolerances, time source, task and how recordings are cut into episodes. A directory
+    /// input (a rosbag2 bag) is one recording. The flags --fps, --tolerance-ms, --horizons, --episode-seconds,
+    /// --episode-gap, --min-episode-seconds and --task override the file's keys.
+    #[arg(long, conflicts_with_all = ["topics", "image_topic", "pose_topic", "pose_child_frame",
+        "link_poses_topic", "joint_states_topic", "command_topic", "numeric_topics", "preset"])]
+    pub mapping: Option<PathBuf>,
+    /// A built-in mapping. `snake` (the default): our own episodes, converted by the snake converter exactly
+    /// as without this flag; `--print-mapping` shows it as a mapping file.
+    #[arg(long, value_enum)]
+    pub preset: Option<PresetArg>,
+    /// Print the resolved mapping (the --mapping file with the flags applied, or the snake preset's equivalent
+    /// mapping) as TOML and exit. A printed mapping converts to the same dataset.
+    #[arg(long)]
+    pub print_mapping: bool,
+    /// With --mapping: cut episodes where no mapped message arrives for longer than this many seconds
+    /// (`[episodes] gap_s`).
+    #[arg(long, value_parser = super::values::positive_f64, requires = "mapping")]
+    pub episode_gap: Option<f64>,
+    /// With --mapping: drop episodes shorter than this many seconds, counted in the report as
+    /// `short_episodes` (`[episodes] min_seconds`).
+    #[arg(long, value_parser = super::values::non_negative_f64, requires = "mapping")]
+    pub min_episode_seconds: Option<f64>,
     /// Worker threads (input files are converted in parallel). Default: the number of CPUs.
     #[arg(long, short = 'j', value_parser = super::values::at_least_one)]
     pub jobs: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PresetArg {
+    Snake,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -102,8 +134,115 @@ fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 impl ConvertArgs {
-    /// The validated library config.
+    /// The validated library config: the snake converter's, or with --mapping the mapping's.
     pub fn to_config(&self) -> anyhow::Result<ConvertConfig> {
+        let cfg = self.snake_config()?;
+        match &self.mapping {
+            None => Ok(cfg),
+            Some(path) => self.mapped_config(cfg, path),
+        }
+    }
+
+    /// The resolved mapping as TOML (`--print-mapping`).
+    pub fn mapping_toml(cfg: &ConvertConfig) -> String {
+        if let Some(m) = &cfg.mapping {
+            return m.to_toml();
+        }
+        let mut m = Mapping::snake(&cfg.topics);
+        m.fps = cfg.fps;
+        m.task = Some(cfg.task.clone());
+        m.tolerance_ms = cfg.tolerance_ms;
+        m.episodes.seconds = cfg.episode_seconds;
+        if !cfg.horizons.is_empty() {
+            m.horizons = Some(HorizonsSpec {
+                of: convert::mapping::SNAKE_HORIZONS_OF.to_owned(),
+                frames: cfg.horizons.clone(),
+            });
+        }
+        m.to_toml()
+    }
+
+    /// `cfg` with the mapping file at `path` (and the flags that override its keys) applied.
+    fn mapped_config(
+        &self,
+        mut cfg: ConvertConfig,
+        path: &std::path::Path,
+    ) -> anyhow::Result<ConvertConfig> {
+        let text = fs_err::read_to_string(path).map_err(usage)?;
+        let mut m = Mapping::parse(path, &text).map_err(usage)?;
+        let horizons = |m: &Mapping| {
+            let mut h = m
+                .horizons
+                .as_ref()
+                .map(|h| h.frames.clone())
+                .unwrap_or_default();
+            h.sort_unstable();
+            h.dedup();
+            h
+        };
+        if let Some(topics) = m.snake_topics().filter(|_| m.is_snake()) {
+            topics.check_numeric().map_err(usage)?;
+            cfg.topics = topics;
+            cfg.fps = self.fps.or(m.fps);
+            cfg.tolerance_ms = self.tolerance_ms.or(m.tolerance_ms);
+            cfg.episode_seconds = self.episode_seconds.or(m.episodes.seconds);
+            if self.horizons.is_empty() {
+                cfg.horizons = horizons(&m);
+            }
+            cfg.task = self
+                .task
+                .clone()
+                .or(m.task)
+                .unwrap_or_else(|| config::DEFAULT_TASK.to_owned());
+            return Ok(cfg);
+        }
+        m.fps = Some(self.fps.or(m.fps).unwrap_or(config::DEFAULT_FPS));
+        if self.tolerance_ms.is_some() {
+            m.tolerance_ms = self.tolerance_ms;
+        }
+        let e = &mut m.episodes;
+        e.seconds = self.episode_seconds.or(e.seconds);
+        e.gap_s = self.episode_gap.or(e.gap_s);
+        e.min_seconds = self.min_episode_seconds.or(e.min_seconds);
+        if self.task.is_some() {
+            m.task.clone_from(&self.task);
+            m.task_topic = None;
+        }
+        if !self.horizons.is_empty() {
+            m.horizons = Some(HorizonsSpec {
+                of: m
+                    .horizons
+                    .take()
+                    .map_or_else(|| "observation.state".to_owned(), |h| h.of),
+                frames: self.horizons.clone(),
+            });
+        }
+        m.check().map_err(|(key, what)| {
+            usage(anyhow::anyhow!(
+                "{} (with the flags applied): {key}: {what}",
+                path.display()
+            ))
+        })?;
+        if let Some(t) = &m.task_topic {
+            return Err(usage(anyhow::anyhow!(
+                "{}: task_topic = {t:?}: a task per episode from a topic is not implemented yet; give `task`",
+                path.display()
+            )));
+        }
+        cfg.fps = m.fps;
+        cfg.tolerance_ms = m.tolerance_ms;
+        cfg.horizons = horizons(&m);
+        cfg.episode_seconds = m.episodes.seconds;
+        cfg.task = m
+            .task
+            .clone()
+            .unwrap_or_else(|| convert::mapping::DEFAULT_MAPPED_TASK.to_owned());
+        cfg.mapping = Some(m);
+        Ok(cfg)
+    }
+
+    /// The snake converter's config (our episodes, --topics, --image-topic, …).
+    fn snake_config(&self) -> anyhow::Result<ConvertConfig> {
         if !(0.0..1.0).contains(&self.validation_fraction) {
             return Err(usage(anyhow::anyhow!(
                 "--validation-fraction must be in [0, 1)"
@@ -146,8 +285,12 @@ impl ConvertArgs {
         horizons.sort_unstable();
         horizons.dedup();
         Ok(ConvertConfig {
-            inputs: expand_inputs(&self.inputs)?,
-            out: self.out.clone(),
+            inputs: if self.print_mapping {
+                Vec::new()
+            } else {
+                expand_inputs(&self.inputs)?
+            },
+            out: self.out.clone().unwrap_or_default(),
             profile: match self.profile {
                 ProfileArg::Lerobot => Profile::Lerobot,
                 ProfileArg::Hf => Profile::Hf,
@@ -160,15 +303,23 @@ impl ConvertArgs {
             episode_seconds: self.episode_seconds,
             validation_fraction: self.validation_fraction,
             max_file_bytes: self.max_file_mb.max(1) * 1024 * 1024,
-            task: self.task.clone(),
+            task: self
+                .task
+                .clone()
+                .unwrap_or_else(|| config::DEFAULT_TASK.to_owned()),
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
+            mapping: None,
         })
     }
 }
 
 pub fn run(args: ConvertArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let cfg = args.to_config()?;
+    if args.print_mapping {
+        print!("{}", ConvertArgs::mapping_toml(&cfg));
+        return Ok(Outcome::Ok);
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.jobs.unwrap_or(0))
         .build()

@@ -279,6 +279,16 @@ fn write_parquet<'s>(
     if let Some(kv) = arrow_schema_kv.and_then(|k| k.value.map(|v| (k.key, v))) {
         extra.push(kv);
     }
+    // The sources' `huggingface` key names their image columns (a mapped dataset has several).
+    if let Some(hf) = first
+        .meta
+        .file_metadata()
+        .key_value_metadata()
+        .and_then(|kv| kv.iter().find(|k| k.key == cols::HUGGINGFACE_METADATA_KEY))
+        .and_then(|k| k.value.clone())
+    {
+        extra.push((cols::HUGGINGFACE_METADATA_KEY.to_owned(), hf));
+    }
     let props = Arc::new(writer_properties(codecs, extra));
     let out = fs_err::File::create(path)
         .map_err(io_err(path))?

@@ -130,6 +130,10 @@ pub struct ConvertConfig {
     /// zstd level of the PNG bytes' pages; `None`: uncompressed.
     #[serde(default)]
     pub image_zstd_level: Option<i32>,
+    /// A general feature mapping (`--mapping`): `None` for the snake converter (our episodes, `--topics`,
+    /// `--image-topic`, the snake preset), which is then what runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mapping: Option<super::mapping::Mapping>,
 }
 
 impl ConvertConfig {

@@ -82,6 +82,22 @@ pub enum ConvertError {
         log_time_ns: u64,
         detail: String,
     },
+    #[error("{path}: topic {topic} (schema {schema:?}) cannot feed the mapping: {detail}")]
+    MappingSource {
+        path: PathBuf,
+        topic: String,
+        schema: String,
+        detail: String,
+    },
+    #[error(
+        "{path}: the message at log time {log_time_ns} ns on {topic} does not give the mapped values: {detail}"
+    )]
+    MappingDecode {
+        path: PathBuf,
+        topic: String,
+        log_time_ns: u64,
+        detail: String,
+    },
     #[error("{path}: image at log time {log_time_ns} ns cannot be used: {reason}")]
     BadImage {
         path: PathBuf,

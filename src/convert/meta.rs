@@ -95,7 +95,8 @@ pub fn stats_json(stats: &Moments, quantiles: &FloatSketches) -> StatsJson {
         .0
         .iter()
         .map(|(name, s)| {
-            let image = name == cols::IMAGE;
+            // Images (ours, and a mapped dataset's `observation.images.*`) keep per-channel histograms.
+            let image = name == cols::IMAGE || !s.hist.is_empty();
             let q = if image {
                 s.hist_quantiles()
             } else {

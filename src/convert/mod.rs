@@ -9,6 +9,8 @@
 //! | [`numeric`] | any protobuf or JSON message of a `--numeric-topic` → its numeric fields, flattened |
 //! | [`ingest`] | stages 1–3 of one file: records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
+//! | [`mapping`] | `--mapping`: any robot's topics → LeRobot features (TOML, resampling, episodes), one
+//! temporary Parquet file per recording like [`worker`]'s |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
 //! | [`worker`] | one input file → a temporary Parquet file, one row group per episode (reading on its own thread
 //! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
@@ -32,6 +34,7 @@ pub mod decode;
 pub mod error;
 pub mod ingest;
 pub mod join;
+pub mod mapping;
 pub mod merge;
 pub mod meta;
 pub mod numeric;

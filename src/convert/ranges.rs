@@ -372,6 +372,7 @@ mod tests {
             task: String::new(),
             zstd_level: 1,
             image_zstd_level: None,
+            mapping: None,
         }
     }
 

@@ -118,34 +118,54 @@ fn convert_into(
     // One task per input. Rayon's adaptive split leaves runs of up to a quarter of the inputs (with two threads)
     // that one thread works through alone: the other, done with its share, had nothing to steal (a 26 ms tail
     // of a 125 ms run on 20 of our PNG episodes, three inputs converted after the other thread had finished).
-    let results: Vec<Result<FileOutput, ConvertError>> = cfg
-        .inputs
-        .par_iter()
-        .with_max_len(1)
-        .enumerate()
-        .map(|(i, path)| {
-            let _span = tracing::info_span!("input", path = %path.display()).entered();
-            // Threads idle with files alone: a large file is first cut into time ranges, one task each (no
-            // thread waits on another); a file that cannot be cut is pipelined.
-            if pipelined
-                && let Some(out) = super::ranges::convert_in_ranges(
+    let results: Vec<Result<FileOutput, ConvertError>> = if let Some(mapping) = &cfg.mapping {
+        // A feature mapping: one task per recording (a file, or a rosbag2 directory's files).
+        let plan = super::mapping::plan::Plan::new(mapping);
+        let recordings = super::mapping::worker::Recording::of_inputs(&cfg.inputs)?;
+        recordings
+            .par_iter()
+            .with_max_len(1)
+            .enumerate()
+            .map(|(i, rec)| {
+                let _span = tracing::info_span!("input", path = %rec.path.display()).entered();
+                fold_sketches(super::mapping::worker::convert_recording(
+                    cfg,
+                    &plan,
+                    rec,
+                    &work.join(format!("input-{i:06}.parquet")),
+                    on_rows,
+                ))
+            })
+            .collect()
+    } else {
+        cfg.inputs
+            .par_iter()
+            .with_max_len(1)
+            .enumerate()
+            .map(|(i, path)| {
+                let _span = tracing::info_span!("input", path = %path.display()).entered();
+                // Threads idle with files alone: a large file is first cut into time ranges, one task each (no
+                // thread waits on another); a file that cannot be cut is pipelined.
+                if pipelined
+                    && let Some(out) = super::ranges::convert_in_ranges(
+                        cfg,
+                        path,
+                        &work.join(format!("input-{i:06}")),
+                        on_rows,
+                    )
+                {
+                    return fold_sketches(Ok(out));
+                }
+                fold_sketches(convert_file(
                     cfg,
                     path,
-                    &work.join(format!("input-{i:06}")),
+                    &work.join(format!("input-{i:06}.parquet")),
+                    pipelined,
                     on_rows,
-                )
-            {
-                return fold_sketches(Ok(out));
-            }
-            fold_sketches(convert_file(
-                cfg,
-                path,
-                &work.join(format!("input-{i:06}.parquet")),
-                pipelined,
-                on_rows,
-            ))
-        })
-        .collect();
+                ))
+            })
+            .collect()
+    };
     super::profile::mark("inputs converted");
     let total = results.len();
     let (outputs, failures): (Vec<_>, Vec<_>) = results.into_iter().partition(Result::is_ok);

@@ -263,21 +263,42 @@ pub fn push_frames(
     float_columns: &[String],
     image_every: u64,
 ) -> Result<(), (usize, String)> {
-    use rayon::prelude::*;
     stats.push_batch(batch, float_columns);
     let frames = batch
         .column_by_name(cols::FRAME_INDEX)
         .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
         .ok_or((0, "no int64 frame_index column".to_owned()))?;
+    let rows: Vec<usize> = (0..batch.num_rows())
+        .filter(|&r| (frames.value(r) as u64).is_multiple_of(image_every))
+        .collect();
+    // Every image column (ours: `observation.image`; a mapped dataset's `observation.images.*`).
+    let image_columns: Vec<String> = batch
+        .schema()
+        .fields()
+        .iter()
+        .filter(|f| f.data_type() == &cols::image_type())
+        .map(|f| f.name().clone())
+        .collect();
+    // None at all: a mapped dataset without cameras (a missing image column of ours is a schema problem).
+    for column in &image_columns {
+        push_image_column(stats, batch, column, &rows)?;
+    }
+    Ok(())
+}
+
+fn push_image_column(
+    stats: &mut Moments,
+    batch: &arrow_array::RecordBatch,
+    column: &str,
+    rows: &[usize],
+) -> Result<(), (usize, String)> {
+    use rayon::prelude::*;
     let images = batch
-        .column_by_name(cols::IMAGE)
+        .column_by_name(column)
         .and_then(|c| c.as_struct_opt())
         .and_then(|s| s.column_by_name("bytes"))
         .and_then(|b| b.as_binary_opt::<i32>())
         .ok_or((0, "no image struct with binary bytes".to_owned()))?;
-    let rows: Vec<usize> = (0..batch.num_rows())
-        .filter(|&r| (frames.value(r) as u64).is_multiple_of(image_every))
-        .collect();
     let decoded: Vec<Result<Vec<u8>, (usize, String)>> = rows
         .par_iter()
         .map(|&r| {
@@ -290,7 +311,7 @@ pub fn push_frames(
         })
         .collect();
     for px in decoded {
-        stats.push_rgb8(cols::IMAGE, &px?);
+        stats.push_rgb8(column, &px?);
     }
     Ok(())
 }

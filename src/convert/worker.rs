@@ -363,6 +363,7 @@ impl Ctx<'_> {
             action_len: s.command.map(|i| row.states[i].len()),
             horizons: self.cfg.horizons.clone(),
             numeric,
+            mapped: None,
         }
     }
 

@@ -102,6 +102,26 @@ pub struct FrameLayout {
     /// Numeric topics the user named, in the order given; each column comes after `action`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub numeric: Vec<NumericColumn>,
+    /// A mapped dataset's own features (`convert --mapping`): when present the frame table holds exactly these
+    /// image and float columns (then the fields above are unused: zero, `None`, empty).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mapped: Option<MappedFeatures>,
+}
+
+/// The features of a dataset converted through a mapping, in column order: the images, then the vectors.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct MappedFeatures {
+    pub images: Vec<ImageColumn>,
+    /// `fixed_size_list<float32>[names.len()]` columns (`observation.state`, `action`, …) with element names.
+    pub vectors: Vec<NumericColumn>,
+}
+
+/// One image column (`observation.images.<name>`): PNG frames of one size.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ImageColumn {
+    pub column: String,
+    pub height_px: u32,
+    pub width_px: u32,
 }
 
 impl FrameLayout {
@@ -111,9 +131,49 @@ impl FrameLayout {
         3 + self.joint_count.unwrap_or(0)
     }
 
+    /// The image columns (name, height, width) in schema order: `observation.image` for our episodes.
+    #[must_use]
+    pub fn image_columns(&self) -> Vec<(String, u32, u32)> {
+        match &self.mapped {
+            Some(m) => m
+                .images
+                .iter()
+                .map(|i| (i.column.clone(), i.height_px, i.width_px))
+                .collect(),
+            None => vec![(IMAGE.to_owned(), self.image_height_px, self.image_width_px)],
+        }
+    }
+
+    /// Whether `column` is one of the image columns.
+    #[must_use]
+    pub fn is_image(&self, column: &str) -> bool {
+        self.image_columns().iter().any(|(c, _, _)| c == column)
+    }
+
+    /// The value of the `huggingface` schema metadata key: every image column as an `Image` feature.
+    #[must_use]
+    pub fn huggingface_metadata(&self) -> String {
+        if self.mapped.is_none() {
+            return huggingface_metadata();
+        }
+        let features: serde_json::Map<String, serde_json::Value> = self
+            .image_columns()
+            .into_iter()
+            .map(|(c, _, _)| (c, serde_json::json!({"_type": "Image"})))
+            .collect();
+        serde_json::json!({"info": {"features": features}}).to_string()
+    }
+
     /// The float vector columns (name, length, names of the elements) in schema order.
     #[must_use]
     pub fn float_columns(&self) -> Vec<(String, usize, Vec<String>)> {
+        if let Some(m) = &self.mapped {
+            return m
+                .vectors
+                .iter()
+                .map(|v| (v.column.clone(), v.names.len(), v.names.clone()))
+                .collect();
+        }
         let joints: Vec<String> = (0..self.joint_count.unwrap_or(0))
             .map(|i| format!("joint_{i}"))
             .collect();
@@ -164,7 +224,11 @@ impl FrameLayout {
     pub fn arrow_schema(&self) -> arrow_schema::Schema {
         use arrow_schema::{DataType, Field, Schema};
         // Nullable, as `datasets` compares the whole field (nullability included) with its `Image` field.
-        let mut fields = vec![Field::new(IMAGE, image_type(), true)];
+        let mut fields: Vec<Field> = self
+            .image_columns()
+            .into_iter()
+            .map(|(c, _, _)| Field::new(c, image_type(), true))
+            .collect();
         for (name, len, _) in self.float_columns() {
             fields.push(Field::new(name, float_list_type(len), false));
         }
@@ -181,7 +245,7 @@ impl FrameLayout {
         }
         let metadata = std::collections::HashMap::from([(
             HUGGINGFACE_METADATA_KEY.to_owned(),
-            huggingface_metadata(),
+            self.huggingface_metadata(),
         )]);
         Schema::new_with_metadata(fields, metadata)
     }

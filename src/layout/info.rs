@@ -68,18 +68,16 @@ pub struct InfoJson {
 #[must_use]
 pub fn features(layout: &FrameLayout) -> BTreeMap<String, Feature> {
     let mut f = BTreeMap::new();
-    f.insert(
-        cols::IMAGE.to_owned(),
-        Feature {
-            dtype: "image".into(),
-            names: Some(vec!["height".into(), "width".into(), "channels".into()]),
-            shape: vec![
-                layout.image_height_px as usize,
-                layout.image_width_px as usize,
-                3,
-            ],
-        },
-    );
+    for (column, height_px, width_px) in layout.image_columns() {
+        f.insert(
+            column,
+            Feature {
+                dtype: "image".into(),
+                names: Some(vec!["height".into(), "width".into(), "channels".into()]),
+                shape: vec![height_px as usize, width_px as usize, 3],
+            },
+        );
+    }
     for (name, len, names) in layout.float_columns() {
         f.insert(
             name,

@@ -108,6 +108,22 @@ pub struct JoinCounts {
     /// buckets above.
     #[serde(default)]
     pub held: u64,
+    /// A mapping's grid frames before every stream of the episode had its first message: not written.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub lead_in: u64,
+    /// A mapping's episodes shorter than `min_seconds`, dropped, and their frames.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub short_episodes: u64,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub short_frames: u64,
+    /// A mapping's messages that arrived further out of time order than the reorder window: not used.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub late: u64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 impl JoinCounts {
@@ -120,6 +136,10 @@ impl JoinCounts {
         self.no_future += o.no_future;
         self.in_gap += o.in_gap;
         self.held += o.held;
+        self.lead_in += o.lead_in;
+        self.short_episodes += o.short_episodes;
+        self.short_frames += o.short_frames;
+        self.late += o.late;
     }
 }
 

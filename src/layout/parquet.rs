@@ -40,36 +40,58 @@ impl PageCodecs {
     }
 }
 
-/// Parquet writer properties of every frame file: zstd (the PNG bytes as `codecs` says), no dictionary or
-/// statistics on the image bytes, the `huggingface` key and any `extra` key-value pairs.
+/// Parquet writer properties of every frame file of our episodes' layout: zstd (the PNG bytes as `codecs`
+/// says), no dictionary or statistics on the image bytes, the `huggingface` key (unless `extra` has one: then
+/// that, in its place) and any `extra` key-value pairs.
 #[must_use]
 pub fn writer_properties(codecs: PageCodecs, extra: Vec<(String, String)>) -> WriterProperties {
+    frame_writer_properties(&[cols::IMAGE.to_owned()], codecs, extra)
+}
+
+/// [`writer_properties`] of a frame file whose image columns are `images` (a mapped dataset's
+/// `observation.images.*`).
+#[must_use]
+pub fn frame_writer_properties(
+    images: &[String],
+    codecs: PageCodecs,
+    mut extra: Vec<(String, String)>,
+) -> WriterProperties {
+    let hf = match extra
+        .iter()
+        .position(|(k, _)| k == cols::HUGGINGFACE_METADATA_KEY)
+    {
+        Some(i) => extra.remove(i).1,
+        None => cols::huggingface_metadata(),
+    };
     let mut kv = vec![parquet::file::metadata::KeyValue::new(
         cols::HUGGINGFACE_METADATA_KEY.to_owned(),
-        cols::huggingface_metadata(),
+        hf,
     )];
     kv.extend(
         extra
             .into_iter()
             .map(|(k, v)| parquet::file::metadata::KeyValue::new(k, v)),
     );
-    let image_bytes = ColumnPath::new(vec![cols::IMAGE.to_owned(), "bytes".to_owned()]);
-    WriterProperties::builder()
+    let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(
             ZstdLevel::try_new(codecs.zstd_level).unwrap_or_default(),
         ))
         .set_dictionary_enabled(false)
-        .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true)
-        .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
-        .set_column_compression(
-            image_bytes,
-            codecs
-                .image_zstd_level
-                .map_or(Compression::UNCOMPRESSED, |l| {
-                    Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
-                }),
-        )
-        .set_max_row_group_row_count(None)
+        .set_column_dictionary_enabled(ColumnPath::new(vec![cols::EPISODE_UID.to_owned()]), true);
+    for image in images {
+        let image_bytes = ColumnPath::new(vec![image.clone(), "bytes".to_owned()]);
+        b = b
+            .set_column_statistics_enabled(image_bytes.clone(), EnabledStatistics::None)
+            .set_column_compression(
+                image_bytes,
+                codecs
+                    .image_zstd_level
+                    .map_or(Compression::UNCOMPRESSED, |l| {
+                        Compression::ZSTD(ZstdLevel::try_new(l).unwrap_or_default())
+                    }),
+            );
+    }
+    b.set_max_row_group_row_count(None)
         .set_key_value_metadata(Some(kv))
         .build()
 }

@@ -649,6 +649,7 @@ fn convert_read_path_survives_random_damage() {
             task: String::new(),
             zstd_level: 1,
             image_zstd_level: None,
+            mapping: None,
         };
         let Ok(report) = pool.install(|| convert(&cfg, &|_| {})) else {
             continue;

@@ -12,6 +12,7 @@ mod generate;
 mod hardening;
 mod inspect;
 mod inspect_snapshots;
+mod mapping;
 mod randomise;
 mod ros;
 mod train;
