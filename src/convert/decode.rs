@@ -92,6 +92,17 @@ pub enum ImageData {
     },
 }
 
+impl ImageData {
+    /// The bytes it holds (encoded or pixels).
+    #[must_use]
+    pub fn len_bytes(&self) -> usize {
+        match self {
+            ImageData::Png(b) | ImageData::Jpeg(b) => b.len(),
+            ImageData::Rgb8 { pixels, .. } => pixels.len(),
+        }
+    }
+}
+
 /// What one message gave.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decoded {

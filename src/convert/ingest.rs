@@ -18,8 +18,12 @@ use crate::layout::manifest::{Damage, JoinCounts};
 use crate::recording::rosbag2;
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
-/// Joined rows per message of the reading side.
+/// Joined rows per message of the reading side, at most.
 pub const ROWS_PER_MESSAGE: usize = 256;
+/// Image bytes per message of the reading side (and per batch of the writing side), at most about: large
+/// camera frames (a 320×240 rgb8 frame is 230 kB) are handed on in smaller batches, so that what is in
+/// flight stays a few tens of megabytes whatever the image size.
+pub const BATCH_IMAGE_BYTES: usize = 8 << 20;
 
 /// What the reading side hands on, in order.
 pub enum Msg {
@@ -132,6 +136,8 @@ pub struct RowReader<'a> {
     joiner: Option<Joiner<ImageData>>,
     fps: u32,
     batch: Vec<JoinedFrame<ImageData>>,
+    /// Image bytes of `batch`.
+    batch_bytes: usize,
     stem: String,
     /// Messages of a wanted channel that did not decode (skipped, counted as dropped), and the first error.
     undecodable: u64,
@@ -167,6 +173,7 @@ impl<'a> RowReader<'a> {
             joiner: None,
             fps: cfg.fps.unwrap_or(DEFAULT_FPS),
             batch: Vec::with_capacity(ROWS_PER_MESSAGE),
+            batch_bytes: 0,
             // A bag directory's whole name (rosbag2 names them `rosbag2_2024_01_31-12_00_00`), a file's stem.
             stem: if path.is_dir() {
                 path.file_name()
@@ -297,6 +304,7 @@ impl<'a> RowReader<'a> {
         if self.batch.is_empty() {
             return Ok(());
         }
+        self.batch_bytes = 0;
         emit(Msg::Rows(std::mem::replace(
             &mut self.batch,
             Vec::with_capacity(ROWS_PER_MESSAGE),
@@ -460,10 +468,13 @@ impl<'a> RowReader<'a> {
                             }
                         }
                     }
-                    self.batch.extend(j.drain());
+                    for row in j.drain() {
+                        self.batch_bytes += row.image.len_bytes();
+                        self.batch.push(row);
+                    }
                     drop(join_timer);
                 }
-                if self.batch.len() >= ROWS_PER_MESSAGE {
+                if self.batch.len() >= ROWS_PER_MESSAGE || self.batch_bytes >= BATCH_IMAGE_BYTES {
                     self.flush(emit)?;
                 }
             }

@@ -12,7 +12,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use super::decode::{Decoded, ImageData};
+use super::decode::Decoded;
 use super::roles::Role;
 
 /// How far behind the log clock a stamp may be and still be put in order.
@@ -54,8 +54,7 @@ impl Ord for Held {
 
 fn bytes_of(v: &Decoded) -> usize {
     match v {
-        Decoded::Image(ImageData::Png(b) | ImageData::Jpeg(b)) => b.len(),
-        Decoded::Image(ImageData::Rgb8 { pixels, .. }) => pixels.len(),
+        Decoded::Image(img) => img.len_bytes(),
         _ => 0,
     }
 }

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::ingest::{Msg, ReadEnd, read_rows};
+use super::ingest::{BATCH_IMAGE_BYTES, Msg, ReadEnd, read_rows};
 use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
 use super::quantile::FloatSketches;
@@ -70,6 +70,8 @@ pub struct FileOutput {
 struct Episode {
     piece: u64,
     rows: Vec<JoinedFrame<ImageData>>,
+    /// Image bytes of `rows`.
+    row_bytes: usize,
     written: u64,
     stats: Moments,
     /// Whether its uid hashes into train: its floats then go into [`Output::train_sketches`].
@@ -279,13 +281,15 @@ impl Ctx<'_> {
         let ep = episode.get_or_insert_with(|| Episode {
             piece: row.piece,
             rows: Vec::new(),
+            row_bytes: 0,
             written: 0,
             stats: Moments::default(),
             train: provisional_split(&self.uid(row.piece), self.cfg.validation_fraction)
                 == Split::Train,
         });
+        ep.row_bytes += row.image.len_bytes();
         ep.rows.push(row);
-        if ep.rows.len() >= BATCH_ROWS {
+        if ep.rows.len() >= BATCH_ROWS || ep.row_bytes >= BATCH_IMAGE_BYTES {
             let n = ep.rows.len() as u64;
             self.write_rows(ep, out, fps)?;
             on_rows(n);
@@ -369,6 +373,7 @@ impl Ctx<'_> {
 
     fn write_rows(&self, ep: &mut Episode, out: &mut Output, fps: u32) -> Result<(), ConvertError> {
         let mut rows = std::mem::take(&mut ep.rows);
+        ep.row_bytes = 0;
         let path = self.path;
         // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
         let encoded: Vec<Encoded> = rows
