@@ -15,4 +15,5 @@ mod inspect_snapshots;
 mod mapping;
 mod randomise;
 mod ros;
+mod ros_convert;
 mod train;

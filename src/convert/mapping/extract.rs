@@ -23,6 +23,7 @@ use super::{Source, TimeSource};
 use crate::convert::decode::{ChannelDecoder, Decoded, ImageData, Kind};
 use crate::convert::error::ConvertError;
 use crate::convert::numeric::NumericDecoder;
+use crate::convert::rosdecode::{self, RosChannel, RosRole};
 use crate::ros::{self, Array, Codec, FieldPath, Type, Value};
 
 /// A stream's value at one message.
@@ -102,6 +103,11 @@ enum Extractor {
     Image {
         decoder: Box<ChannelDecoder>,
         stamp: Option<(Codec, FieldPath, FieldPath)>,
+    },
+    /// `sensor_msgs/Image` or `CompressedImage`, by [`RosChannel`] (with its header stamp).
+    RosImage {
+        channel: Box<RosChannel>,
+        header_stamp: bool,
     },
 }
 
@@ -440,14 +446,10 @@ fn numeric_extractor(
             )
         }
     };
+    // Types without a header (geometry_msgs/Twist) keep their log time, as `--time-source` does.
     let stamp = match time {
         TimeSource::LogTime => None,
-        TimeSource::HeaderStamp => Some(stamp_paths(&base).ok_or_else(|| {
-            fail(format!(
-                "time = \"header_stamp\", but {} has no header.stamp",
-                base.root().name
-            ))
-        })?),
+        TimeSource::HeaderStamp => stamp_paths(&base),
     };
     let field = src.field.clone().unwrap_or_default();
     let (values, names) = if let Some(want) = &src.names {
@@ -542,6 +544,21 @@ fn image_extractor(
     time: TimeSource,
 ) -> Result<Extractor, ConvertError> {
     let fail = |detail: String| mapping_err(path, topic, schema_name, detail);
+    if ros::is_ros_schema(schema_encoding) {
+        let codec = rosdecode::codec(
+            path,
+            topic,
+            schema_name,
+            schema_encoding,
+            message_encoding,
+            data,
+        )?;
+        let channel = RosChannel::new(path, topic, RosRole::Image, codec, None, &[])?;
+        return Ok(Extractor::RosImage {
+            channel: Box::new(channel),
+            header_stamp: time == TimeSource::HeaderStamp,
+        });
+    }
     let kind = Kind::from_schema_name(schema_name)
         .filter(|k| k.is_image())
         .ok_or_else(|| fail("not an image type the converter decodes".into()))?;
@@ -692,17 +709,9 @@ fn extract(
                     });
                 }
                 if *want_stamp {
+                    // Without a `timestamp` the log time stays.
                     let at = |n: &str| all_names.iter().position(|x| x == n);
-                    *stamp = Some(
-                        at("timestamp.seconds")
-                            .zip(at("timestamp.nanos"))
-                            .ok_or_else(|| {
-                                undecodable(
-                                    "time = \"header_stamp\", but the message has no timestamp"
-                                        .into(),
-                                )
-                            })?,
-                    );
+                    *stamp = at("timestamp.seconds").zip(at("timestamp.nanos"));
                 }
                 *keep = Some(k);
                 *names = Some(n);
@@ -720,6 +729,23 @@ fn extract(
                 payload: Payload::Vector(keep.iter().map(|&i| all[i]).collect()),
             }))
         }
+        Extractor::RosImage {
+            channel,
+            header_stamp,
+        } => match channel.decode(path, log_time_ns, data)? {
+            Some(d) => match d.value {
+                Decoded::Image(img) => Ok(Some(Extracted {
+                    t_ns: if *header_stamp {
+                        d.stamp_ns.unwrap_or(log_time_ns)
+                    } else {
+                        log_time_ns
+                    },
+                    payload: Payload::Image(Arc::new(img)),
+                })),
+                _ => Ok(None),
+            },
+            None => Ok(None),
+        },
         Extractor::Image { decoder, stamp } => {
             let t_ns = match stamp {
                 None => log_time_ns,

@@ -31,16 +31,9 @@ use serde::{Deserialize, Serialize};
 use super::config::TopicMap;
 use crate::layout::columns as cols;
 
-/// Where a message's time comes from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TimeSource {
-    /// The MCAP record's log time.
-    #[default]
-    LogTime,
-    /// The message's `header.stamp` (ROS messages with a `std_msgs/Header`; TF: each transform's own).
-    HeaderStamp,
-}
+/// Where a message's time comes from (`time`): the MCAP record's log time, or the message's `header.stamp`
+/// (ROS messages with a `std_msgs/Header`; TF: each transform's own; others keep their log time).
+pub use super::config::TimeSource;
 
 /// How a derived feature follows its source feature.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -246,12 +239,20 @@ impl Mapping {
             child_frame: topics.pose_child_frame.clone(),
             ..Source::default()
         }];
+        let joint_names = (!topics.joint_names.is_empty()).then(|| topics.joint_names.clone());
         if let Some(j) = &topics.joint_states {
             state.push(Source {
                 topic: j.clone(),
+                names: joint_names.clone(),
                 ..Source::default()
             });
-            features.insert(cols::JOINT_POSITIONS.to_owned(), one(j));
+            features.insert(
+                cols::JOINT_POSITIONS.to_owned(),
+                FeatureSpec {
+                    names: joint_names,
+                    ..one(j)
+                },
+            );
         }
         features.insert(
             cols::STATE.to_owned(),
@@ -303,6 +304,11 @@ impl Mapping {
             pose_child_frame: pose.child_frame.clone(),
             link_poses: topic(cols::LINK_POSES),
             joint_states: topic(cols::JOINT_POSITIONS),
+            joint_names: self
+                .features
+                .get(cols::JOINT_POSITIONS)
+                .and_then(|f| f.names.clone())
+                .unwrap_or_default(),
             command: topic(cols::ACTION),
             numeric,
         };
@@ -343,7 +349,6 @@ impl Mapping {
             }
             let unsupported = [
                 ("task_topic", self.task_topic.is_some()),
-                ("time", self.time.is_some()),
                 ("episodes.gap_s", e.gap_s.is_some()),
                 ("episodes.marker_topic", e.marker_topic.is_some()),
                 ("episodes.min_seconds", e.min_seconds.is_some()),
@@ -358,7 +363,8 @@ impl Mapping {
                 return err(
                     key,
                     "the snake preset's converter does not take this key (its horizons are of \
-                     observation.head_pose's x, y); remove `preset` to convert generally",
+                     observation.head_pose's x, y; its time is the top-level `time`); remove `preset` to \
+                     convert generally",
                 );
             }
             return Ok(());

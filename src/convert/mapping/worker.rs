@@ -52,42 +52,18 @@ pub struct Recording {
 }
 
 impl Recording {
-    /// The recordings of `inputs`: a directory is one recording of its `*.mcap` files (name order), and so
-    /// are the files of one rosbag2 bag (a directory with a `metadata.yaml`) given one by one.
+    /// The recordings of `inputs`: a file, or a rosbag2 bag directory's files in the order its
+    /// `metadata.yaml` lists them ([`crate::convert::ingest::input_files`], as the snake converter reads them).
     pub fn of_inputs(inputs: &[PathBuf]) -> Result<Vec<Recording>, ConvertError> {
-        let mut out: Vec<Recording> = Vec::new();
-        for p in inputs {
-            if p.is_dir() {
-                let mut files: Vec<PathBuf> = fs_err::read_dir(p)
-                    .map_err(io_err(p))?
-                    .filter_map(Result::ok)
-                    .map(|e| e.path())
-                    .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
-                    .collect();
-                files.sort();
-                out.push(Recording {
+        inputs
+            .iter()
+            .map(|p| {
+                Ok(Recording {
                     path: p.clone(),
-                    files,
-                });
-                continue;
-            }
-            let bag = p
-                .parent()
-                .filter(|d| d.join("metadata.yaml").is_file())
-                .map(Path::to_path_buf);
-            match (bag, out.last_mut()) {
-                (Some(dir), Some(last)) if last.path == dir => last.files.push(p.clone()),
-                (Some(dir), _) => out.push(Recording {
-                    path: dir,
-                    files: vec![p.clone()],
-                }),
-                (None, _) => out.push(Recording {
-                    path: p.clone(),
-                    files: vec![p.clone()],
-                }),
-            }
-        }
-        Ok(out)
+                    files: crate::convert::ingest::input_files(p)?,
+                })
+            })
+            .collect()
     }
 
     fn stem(&self) -> String {
@@ -200,7 +176,17 @@ pub fn convert_recording(
                         &mut got,
                     ) {
                         Ok(()) => {}
-                        Err(e @ ConvertError::MappingDecode { .. }) => {
+                        // A message that does not decode is skipped and counted, as the snake converter does.
+                        Err(
+                            e @ (ConvertError::MappingDecode { .. }
+                            | ConvertError::DecodeRos { .. }
+                            | ConvertError::Decode { .. }
+                            | ConvertError::DecodeJson { .. }
+                            | ConvertError::NumericShape { .. }
+                            | ConvertError::MissingField { .. }
+                            | ConvertError::BadImage { .. }
+                            | ConvertError::ImageCodec { .. }),
+                        ) => {
                             undecodable += 1;
                             first_undecodable.get_or_insert_with(|| e.to_string());
                             return Ok(Flow::Continue);
