@@ -459,3 +459,104 @@ fn a_missing_topic_or_field_names_the_topic_and_its_type() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml:4") && err.contains("feild"), "{err}");
 }
+
+#[test]
+fn fixed_length_episodes_horizons_and_a_minimum_length() {
+    let dir = scratch();
+    let out = dir.path().join("mobile");
+    let bag = repo("tests/fixtures/ros2/sensors/mobile");
+    let report = convert(
+        &[&bag],
+        &out,
+        &[
+            "--mapping",
+            s(&repo("examples/mappings/mobile.toml")),
+            "--episode-seconds",
+            "1.5",
+            "--horizons",
+            "2",
+            "--min-episode-seconds",
+            "1",
+        ],
+    );
+    check_passes(&out);
+    // Episodes from 0, 1.5 and 3.0 s: 15, 15 and 10 grid frames, each with a lead-in frame (the camera comes
+    // 5 ms after the odometry) and two frames at the end without a frame 2 ahead; the last (7 rows) is shorter
+    // than 1 s (10 rows) and dropped.
+    let c = &report["counts"];
+    assert_eq!(c["frames_in"], 40, "{report}");
+    assert_eq!(c["lead_in"], 3, "{report}");
+    assert_eq!(c["no_future"], 6, "{report}");
+    assert_eq!(c["short_episodes"], 1, "{report}");
+    assert_eq!(c["short_frames"], 7, "{report}");
+    assert_eq!(c["emitted"], 24, "{report}");
+    assert_eq!(report["episodes"], 2);
+    let info = info(&out);
+    assert_eq!(names(&info, "target.observation.state.h2"), ["x", "y", "z"]);
+    let d = data(&out);
+    let uids = d.column_by_name("episode_uid").unwrap().as_string::<i32>();
+    let state = vectors(&d, "observation.state");
+    let target = vectors(&d, "target.observation.state.h2");
+    let frame = d
+        .column_by_name("frame_index")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    let odom = |n: f64| {
+        vec![
+            (0.01 * (5.0 * n)) as f32,
+            (0.005 * (5.0 * n)) as f32,
+            0.0f32,
+        ]
+    };
+    for r in 0..24 {
+        // Episode e starts at 1.5 s · e; row i of it is grid frame i + 1.
+        let start = match uids.value(r) {
+            "mobile-e0000" => 0.0,
+            "mobile-e0001" => 15.0,
+            other => panic!("unexpected episode {other}"),
+        };
+        let n = start + frame.value(r) as f64 + 1.0;
+        assert_eq!(state[r], odom(n), "row {r}");
+        assert_eq!(target[r], odom(n + 2.0), "row {r}");
+    }
+}
+
+#[test]
+fn header_stamps_put_the_grid_on_the_sensors_clock() {
+    let dir = scratch();
+    let out = dir.path().join("arm");
+    let mapping = dir.path().join("arm.toml");
+    let text = std::fs::read_to_string(repo("examples/mappings/arm.toml")).unwrap();
+    std::fs::write(&mapping, format!("time = \"header_stamp\"\n{text}")).unwrap();
+    let report = convert(
+        &[&repo("tests/fixtures/ros2/sensors/arm")],
+        &out,
+        &["--mapping", s(&mapping)],
+    );
+    check_passes(&out);
+    assert_eq!(report["counts"]["lead_in"], 1, "{report}");
+    let d = data(&out);
+    // Stamps are log time minus each topic's lag: the wrist camera's first frame (6 − 40 ms) starts the grid
+    // at T0 − 34 ms; grid frame 1 (T0 + 66 ms) takes joint state 6 (stamped T0 + 58 ms), the leader's 6
+    // (T0 + 61 − 3 ms) and TF message 3 (T0 + 62 − 1 ms).
+    let t0: i64 = 1_700_000_000_000_000_000;
+    let t = d
+        .column_by_name("sim_time_ns")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    assert_eq!(t.value(0), t0 - 34_000_000 + 100_000_000);
+    let state = vectors(&d, "observation.state");
+    let want: Vec<f32> = (1..=6)
+        .map(|j| (f64::from(j) * 0.1 + 6.0 * 0.001) as f32)
+        .collect();
+    assert_eq!(state[0], want);
+    let action = vectors(&d, "action");
+    let want: Vec<f32> = (1..=6)
+        .map(|j| (f64::from(j) * 0.1 + 6.0 * 0.001 + 0.05) as f32)
+        .collect();
+    assert_eq!(action[0], want);
+    assert_eq!(
+        vectors(&d, "observation.gripper_pose")[0][0].to_bits(),
+        ((0.25 + 0.001 * 3.0) as f32).to_bits()
+    );
+}
