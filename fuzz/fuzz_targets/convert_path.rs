@@ -28,6 +28,7 @@ fuzz_target!(|data: &[u8]| {
         task: String::new(),
         zstd_level: 1,
         image_zstd_level: None,
+        mapping: None,
     };
     let Ok(report) = convert(&cfg, &|_| {}) else {
         return;
