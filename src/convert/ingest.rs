@@ -20,9 +20,9 @@ use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
 /// Joined rows per message of the reading side, at most.
 pub const ROWS_PER_MESSAGE: usize = 256;
-/// Image bytes per message of the reading side (and per batch of the writing side), at most about: large
-/// camera frames (a 320×240 rgb8 frame is 230 kB) are handed on in smaller batches, so that what is in
-/// flight stays a few tens of megabytes whatever the image size.
+/// Image bytes per message of the reading side, at most about: large camera frames (a 320×240 rgb8 frame is
+/// 230 kB) are handed on in messages of fewer rows, so that what is in flight stays a few tens of megabytes
+/// whatever the image size (message boundaries do not change what is written).
 pub const BATCH_IMAGE_BYTES: usize = 8 << 20;
 
 /// What the reading side hands on, in order.

@@ -33,6 +33,11 @@ use crate::layout::stats::IMAGE_STATS_EVERY;
 
 /// Rows per Arrow batch handed to the Parquet writer (and per parallel PNG encode).
 const BATCH_ROWS: usize = 256;
+/// Image bytes per batch, at most about: frames larger than 64 kB (a 320×240 rgb8 frame is 230 kB) are
+/// written in batches of fewer rows, so that a batch's pixels (and their PNG, Arrow and stats copies) stay a
+/// few tens of megabytes. Batch boundaries decide Parquet page boundaries: smaller frames (our 128×128
+/// episodes, 49 kB, 12.6 MB a batch) keep their 256-row batches and so their bytes.
+const BATCH_IMAGE_BYTES: usize = 16 << 20;
 /// One episode written to a temporary file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EpisodePart {
