@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::ImageData;
 use super::error::{ConvertError, arrow_err, io_err, pq_err};
-use super::ingest::{BATCH_IMAGE_BYTES, Msg, ReadEnd, read_rows};
+use super::ingest::{Msg, ReadEnd, read_rows};
 use super::join::JoinedFrame;
 use super::profile::{Stage, Timer};
 use super::quantile::FloatSketches;

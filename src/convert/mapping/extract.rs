@@ -17,14 +17,14 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
+use super::TimeSource;
 use super::plan::{Plan, StreamWhat};
 use super::resample::Lerp;
-use super::{Source, TimeSource};
 use crate::convert::decode::{ChannelDecoder, Decoded, ImageData, Kind};
 use crate::convert::error::ConvertError;
 use crate::convert::numeric::NumericDecoder;
 use crate::convert::rosdecode::{self, RosChannel, RosRole};
-use crate::ros::{self, Array, Codec, FieldPath, Type, Value};
+use crate::ros::{self, Codec, FieldPath, Type, Value};
 
 /// A stream's value at one message.
 #[derive(Debug, Clone, PartialEq)]
@@ -598,8 +598,8 @@ fn select_flat(names: &[String], field: Option<&str>) -> (Vec<usize>, Vec<String
     (keep, out)
 }
 
-mod ros;
-use ros::{numeric_extractor, stamp_ns, stamp_paths};
+mod rospath;
+use rospath::{numeric_extractor, stamp_ns, stamp_paths};
 
 #[cfg(test)]
 mod tests {
