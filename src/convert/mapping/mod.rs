@@ -540,8 +540,10 @@ fn line_of(text: &str, key: &str) -> Option<usize> {
             .map(|i| i + 1)
     };
     let field_line = |table: &str, field: &str| -> Option<usize> {
+        // `[features."action"]` and `[features.action]` (as printed) are the same table.
+        let bare = |t: &str| t.replace([' ', '"'], "");
         let start = line_starting(&|l| {
-            l.starts_with('[') && l.replace(' ', "").trim_matches(['[', ']']) == table
+            l.starts_with('[') && bare(l).trim_matches(['[', ']']) == bare(table)
         })?;
         let after = text
             .lines()

@@ -129,6 +129,14 @@ fn a_bad_value_names_its_key_and_line() {
     let e = parse(&CONTRACT.replace("derive = \"next\"", "derive = \"later\"")).unwrap_err();
     assert_eq!(e.line, Some(12), "{e}");
     assert!(e.what.contains("later"), "{e}");
+    // A printed mapping writes bare keys: `[features.action]`.
+    let e = parse("fps = 10\n[features.action]\nderive = \"next\"\nof = \"observation.x\"\n")
+        .unwrap_err();
+    assert_eq!(
+        (e.key.as_str(), e.line),
+        ("features.\"action\".of", Some(4)),
+        "{e}"
+    );
     let e = parse("[features.\"timestamp\"]\ntopic = \"/a\"\n").unwrap_err();
     assert!(e.what.contains("every dataset has"), "{e}");
     let e = parse("[features.\"speed\"]\ntopic = \"/a\"\n").unwrap_err();
