@@ -165,7 +165,7 @@ fn check_schema(relpath: &str, schema: &Schema, ds: &Target, p: &mut Problems) {
                 same_type(g.data_type(), f.data_type())
             })
         {
-            let rule = if f.name() == cols::IMAGE {
+            let rule = if f.data_type() == &cols::image_type() {
                 Rule::Image
             } else {
                 Rule::Schema
@@ -182,8 +182,13 @@ fn check_schema(relpath: &str, schema: &Schema, ds: &Target, p: &mut Problems) {
             );
         }
     }
-    let want: serde_json::Value =
-        serde_json::from_str(&cols::huggingface_metadata()).expect("invariant: our JSON parses");
+    let want: serde_json::Value = serde_json::from_str(
+        expected
+            .metadata()
+            .get(cols::HUGGINGFACE_METADATA_KEY)
+            .map_or(&cols::huggingface_metadata(), |v| v),
+    )
+    .expect("invariant: our JSON parses");
     let got = schema.metadata().get(cols::HUGGINGFACE_METADATA_KEY);
     if !ds.is_ours() {
         // LeRobot writes every feature there (`datasets` 4.x's form); what a loader needs is each image named.

@@ -276,8 +276,12 @@ pub(super) fn check_stats(ds: &Target, scan: &Scan, p: &mut Problems) {
     let Some(m) = &ds.manifest else {
         return;
     };
-    let mut expected_shapes: Vec<(String, Vec<usize>)> =
-        vec![(cols::IMAGE.to_owned(), vec![3, 1, 1])];
+    let mut expected_shapes: Vec<(String, Vec<usize>)> = m
+        .layout
+        .image_columns()
+        .into_iter()
+        .map(|(c, _, _)| (c, vec![3, 1, 1]))
+        .collect();
     expected_shapes.extend(
         m.layout
             .float_columns()

@@ -12,7 +12,7 @@ use super::Rule;
 use crate::convert::config::DEFAULT_MAX_FILE_BYTES;
 use crate::dataset::DatasetError;
 use crate::dataset::dir::{self, DatasetDir};
-use crate::layout::columns::{self as cols, float_list_type, image_type};
+use crate::layout::columns::{float_list_type, image_type};
 use crate::layout::info::InfoJson;
 use crate::layout::{Manifest, Profile, profile};
 
@@ -62,10 +62,11 @@ impl Target {
             profile: m.profile,
             fps: m.fps,
             schema: layout.arrow_schema(),
-            images: vec![(
-                cols::IMAGE.to_owned(),
-                (layout.image_width_px, layout.image_height_px),
-            )],
+            images: layout
+                .image_columns()
+                .into_iter()
+                .map(|(c, h, w)| (c, (w, h)))
+                .collect(),
             floats: layout.float_columns().into_iter().map(|c| c.0).collect(),
             max_file_bytes: m
                 .config

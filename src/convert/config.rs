@@ -173,6 +173,10 @@ pub struct ConvertConfig {
     /// same features has no such columns, and LeRobot's merge refuses datasets whose features differ.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub frame_provenance: bool,
+    /// A general feature mapping (`--mapping`): `None` for the snake converter (our episodes, `--topics`,
+    /// `--image-topic`, the snake preset), which is then what runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mapping: Option<super::mapping::Mapping>,
 }
 
 impl ConvertConfig {

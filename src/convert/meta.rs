@@ -71,7 +71,10 @@ pub fn write_meta(
     let tasks = root.join(profile.tasks_table());
     write_table(&tasks, &tasks_batch(task).map_err(arrow_err(&tasks))?)?;
     let per_episode = episode_stats(root, fps, layout, episodes, files, episode_moments)?;
-    let features: Vec<String> = std::iter::once(cols::IMAGE.to_owned())
+    let features: Vec<String> = layout
+        .image_columns()
+        .into_iter()
+        .map(|c| c.0)
         .chain(layout.float_columns().into_iter().map(|c| c.0))
         .chain(INDEX_COLUMNS.iter().map(|&c| c.to_owned()))
         .collect();
@@ -126,7 +129,8 @@ pub fn stats_json(
         .0
         .iter()
         .map(|(name, s)| {
-            let image = name == cols::IMAGE;
+            // Images (ours, and a mapped dataset's `observation.images.*`) keep per-channel histograms.
+            let image = name == cols::IMAGE || !s.hist.is_empty();
             let q = if image {
                 s.hist_quantiles()
             } else {
@@ -153,6 +157,7 @@ fn episode_stats(
     episode_moments: &[&Moments],
 ) -> Result<Vec<StatsJson>, ConvertError> {
     let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
+    let image_names: Vec<String> = layout.image_columns().into_iter().map(|c| c.0).collect();
     let paths: Vec<std::path::PathBuf> = files.iter().map(|f| root.join(&f.path)).collect();
     let floats = episode_floats(&paths, &float_names)?;
     Ok(episodes
@@ -160,11 +165,13 @@ fn episode_stats(
         .enumerate()
         .map(|(i, e)| {
             let mut out = StatsJson::new();
-            if let Some(img) = episode_moments.get(i).and_then(|m| m.0.get(cols::IMAGE)) {
-                out.insert(
-                    cols::IMAGE.to_owned(),
-                    img.to_feature_stats(true, img.hist_quantiles()),
-                );
+            for name in &image_names {
+                if let Some(img) = episode_moments.get(i).and_then(|m| m.0.get(name)) {
+                    out.insert(
+                        name.clone(),
+                        img.to_feature_stats(true, img.hist_quantiles()),
+                    );
+                }
             }
             if let Some((m, q)) = floats.get(&e.episode_index) {
                 for name in &float_names {

@@ -383,6 +383,7 @@ mod tests {
             zstd_level: 1,
             image_zstd_level: None,
             frame_provenance: false,
+            mapping: None,
         }
     }
 

@@ -374,6 +374,7 @@ impl Ctx<'_> {
             horizons: self.cfg.horizons.clone(),
             numeric,
             frame_provenance: self.cfg.writes_frame_provenance(),
+            mapped: None,
         }
     }
 

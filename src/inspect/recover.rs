@@ -133,6 +133,7 @@ fn recover_with(
         }
         input.scan(ScanOptions::SALVAGE, &mut salvage)?;
         if salvage.report_counts == RecordCounts::default()
+            && Damage::no_magic(input.len(), &salvage.damage)
             && let Some(what) = Damage::not_mcap(input.len(), &salvage.damage)
         {
             return Err(InspectError::NotMcap {

@@ -179,6 +179,9 @@ fn messages_of(path: &Path) -> Messages {
     m
 }
 
+/// The MCAP magic every file starts with.
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
 fn recover(input: &Path, output: &Path) -> snakefarm::inspect::RecoverReport {
     let _ = std::fs::remove_file(output);
     recover_file(&RecoverConfig {
@@ -547,6 +550,24 @@ fn corruption_sweep_never_panics_or_hangs_and_recover_output_is_valid() {
         let _ = doctor_file(&path, &DoctorConfig::default()).unwrap();
         let _ = cat_file(&path, &CatConfig::default(), &mut std::io::sink());
         let out = dir.path().join("case-out.mcap");
+        if case.is_empty() || !case.starts_with(MAGIC) {
+            // Not MCAP at all (empty, or its magic is hit): recover refuses it and writes nothing.
+            let _ = std::fs::remove_file(&out);
+            let e = recover_file(&RecoverConfig {
+                input: path.clone(),
+                output: out.clone(),
+                zstd_level: 1,
+                chunk_size_bytes: 64 * 1024,
+            });
+            if let Err(e) = e {
+                assert!(
+                    e.to_string().contains("is not an MCAP file"),
+                    "case {n}: {e}"
+                );
+                assert!(!out.exists(), "case {n}");
+                continue;
+            }
+        }
         let r = recover(&path, &out);
         assert_eq!(r.verified, r.kept, "case {n}");
         assert!(

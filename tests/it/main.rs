@@ -13,6 +13,7 @@ mod generate;
 mod hardening;
 mod inspect;
 mod inspect_snapshots;
+mod mapping;
 mod randomise;
 mod ros;
 mod ros_convert;

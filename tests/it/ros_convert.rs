@@ -148,7 +148,15 @@ const ARM_ARGS: [&str; 10] = [
 ];
 
 fn convert_arm(input: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
-    let mut args = vec!["convert", s(input), "--out", s(out), "--fps", "10"];
+    let mut args = vec![
+        "convert",
+        "--frame-provenance",
+        s(input),
+        "--out",
+        s(out),
+        "--fps",
+        "10",
+    ];
     args.extend(ARM_ARGS);
     args.extend(["--validation-fraction", "0", "-q"]);
     args.extend(extra);
@@ -282,6 +290,7 @@ fn a_static_transform_holds_for_every_frame() {
     let root = dir.path().join("ds");
     let out = run_ok([
         "convert",
+        "--frame-provenance",
         s(&sensors("arm")),
         "--out",
         s(&root),
@@ -345,6 +354,7 @@ fn the_mobile_bag_converts_with_odometry_poses_and_a_numeric_twist() {
         let root = dir.path().join(topic.trim_start_matches('/'));
         let out = run([
             "convert",
+            "--frame-provenance",
             s(&mobile),
             "--out",
             s(&root),
@@ -536,6 +546,7 @@ fn unsupported_encodings_and_unknown_joint_names_are_clear_errors() {
     let dir = scratch();
     let out = run([
         "convert",
+        "--frame-provenance",
         s(&sensors("encodings")),
         "--out",
         s(&dir.path().join("a")),
@@ -554,6 +565,7 @@ fn unsupported_encodings_and_unknown_joint_names_are_clear_errors() {
     assert!(!dir.path().join("a").exists());
     let out = run([
         "convert",
+        "--frame-provenance",
         s(&sensors("arm")),
         "--out",
         s(&dir.path().join("b")),
@@ -577,6 +589,7 @@ fn unsupported_encodings_and_unknown_joint_names_are_clear_errors() {
     // A ROS type that is not one of the role's: the error names the type and the role.
     let out = run([
         "convert",
+        "--frame-provenance",
         s(&sensors("mobile")),
         "--out",
         s(&dir.path().join("c")),
@@ -595,6 +608,7 @@ fn unsupported_encodings_and_unknown_joint_names_are_clear_errors() {
     // --joint-names without a joint states topic is a usage error.
     let out = run([
         "convert",
+        "--frame-provenance",
         s(&sensors("arm")),
         "--out",
         s(&dir.path().join("d")),

@@ -38,7 +38,7 @@ def bag():
 @pytest.fixture(scope="module")
 def arm(snakefarm, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("arm")
-    proc = snakefarm("convert", ARM, "--out", tmp / "ds", "--fps", "10",
+    proc = snakefarm("convert", "--frame-provenance", ARM, "--out", tmp / "ds", "--fps", "10",
                      "--image-topic", "/camera/front/image_raw", "--pose-topic", "/tf",
                      "--pose-child-frame", "gripper", "--joint-states-topic", "/joint_states",
                      "--joint-names", ",".join(JOINTS), "--validation-fraction", "0", "-q")

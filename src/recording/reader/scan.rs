@@ -129,13 +129,21 @@ impl Damage {
         if file_len == 0 {
             return Some("the file is empty (0 bytes)");
         }
+        if damage.iter().any(|d| d.kind == DamageKind::BadStartMagic) {
+            return Some("it does not start with the MCAP magic");
+        }
         damage
             .iter()
-            .any(|d| {
-                d.kind == DamageKind::BadStartMagic
-                    || (d.kind == DamageKind::Truncated && d.at.offset < 16)
-            })
-            .then_some("it does not start with the MCAP magic")
+            .any(|d| d.kind == DamageKind::Truncated && d.at.offset < 16)
+            .then_some("it ends inside the MCAP header")
+    }
+
+    /// Whether a file with this damage has no sign of being MCAP at all: it is empty or does not start with
+    /// the magic (a file cut inside its header still has the magic, and `recover` makes a valid empty file
+    /// of it).
+    #[must_use]
+    pub fn no_magic(file_len: u64, damage: &[Damage]) -> bool {
+        file_len == 0 || damage.iter().any(|d| d.kind == DamageKind::BadStartMagic)
     }
 }
 
