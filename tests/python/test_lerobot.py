@@ -378,3 +378,38 @@ def test_the_split_is_recomputed_from_the_uid_after_an_edit(snakefarm, tmp_path)
     assert len(uids) == 5 and uids < set(split_of)
     assert all((split_of[u] == "validation") == validation(u, 0.3) for u in uids)
     assert_check_passes(snakefarm, out)
+
+
+def test_the_mapped_arm_bag_loads_with_both_cameras_state_and_action(snakefarm, tmp_path):
+    """The ROS 2 arm (tests/fixtures/ros2/sensors/arm) through examples/mappings/arm.toml: LeRobot sees both
+    cameras as image features, state and action with the joint names, and the frames pyarrow reads."""
+    from conftest import ROOT
+    arm = ROOT / "tests" / "fixtures" / "ros2" / "sensors" / "arm"
+    mapping = ROOT / "examples" / "mappings" / "arm.toml"
+    root = tmp_path / "arm"
+    snakefarm("convert", arm, "--out", root, "--mapping", mapping, "--episode-seconds", "1",
+              "--validation-fraction", "0.5", "-q")
+    assert check(snakefarm, root)["problems"] == []
+    meta = LeRobotDatasetMetadata("local/arm", root=root)
+    joints = [f"joint_{j}" for j in range(1, 7)]
+    assert meta.fps == 10
+    assert set(meta.camera_keys) == {"observation.images.front", "observation.images.wrist"}
+    assert meta.features["observation.state"]["names"] == joints
+    assert meta.features["action"]["names"] == joints
+    ds = LeRobotDataset("local/arm", root=root)
+    table = frames(root)
+    assert len(ds) == table.num_rows > 0
+    for i in [0, len(ds) // 2, len(ds) - 1]:
+        item = ds[i]
+        for cam in ("observation.images.front", "observation.images.wrist"):
+            img = item[cam]
+            assert tuple(img.shape) == (3, 48, 64), cam
+            want = decode(table.column(cam)[i].as_py()["bytes"]).astype(np.float32) / 255.0
+            assert torch.allclose(img, torch.from_numpy(want).permute(2, 0, 1), atol=1e-6), cam
+        for key in ("observation.state", "action"):
+            want = np.asarray(table.column(key)[i].as_py(), dtype=np.float32)
+            assert torch.allclose(item[key], torch.from_numpy(want)), key
+        assert item["task"] == "pick the cube"
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2, shuffle=False)
+    seen = torch.cat([b["index"] for b in loader]).tolist()
+    assert seen == list(range(len(ds)))
