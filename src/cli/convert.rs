@@ -161,30 +161,20 @@ pub enum ProfileArg {
 /// except that a rosbag2 bag directory (with a `metadata.yaml`) is one recording, kept as the directory (its
 /// files are listed, and checked, here).
 fn expand_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    fn walk(dir: &std::path::Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
-        if rosbag2::is_bag(dir) {
-            rosbag2::bag_files(dir).map_err(usage)?;
-            out.push(dir.to_owned());
-            return Ok(());
+    // A bag directory is one recording: kept as the directory, its files listed (and checked) here.
+    let mut bag_whole = |dir: &std::path::Path, out: &mut Vec<PathBuf>| -> anyhow::Result<bool> {
+        if !rosbag2::is_bag(dir) {
+            return Ok(false);
         }
-        let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
-            .map(|e| e.map(|e| e.path()))
-            .collect::<Result<_, _>>()?;
-        entries.sort();
-        for p in entries {
-            if p.is_dir() {
-                walk(&p, out)?;
-            } else if p.extension().is_some_and(|e| e == "mcap") {
-                out.push(p);
-            }
-        }
-        Ok(())
-    }
+        rosbag2::bag_files(dir).map_err(usage)?;
+        out.push(dir.to_owned());
+        Ok(true)
+    };
     let mut out = Vec::new();
     for p in inputs {
         super::require_input(p)?;
         if p.is_dir() {
-            walk(p, &mut out)?;
+            super::inspect::walk_mcap(p, &mut out, &mut bag_whole)?;
         } else {
             out.push(p.clone());
         }

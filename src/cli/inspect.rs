@@ -64,27 +64,37 @@ pub fn run(args: InspectArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     }
 }
 
+/// The `*.mcap` files under `dir`, recursively, each directory's entries sorted. `whole` is asked first of each
+/// directory: when it takes the directory (pushes what it wants and returns true), the walk does not descend.
+pub(super) fn walk_mcap(
+    dir: &std::path::Path,
+    out: &mut Vec<PathBuf>,
+    whole: &mut dyn FnMut(&std::path::Path, &mut Vec<PathBuf>) -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
+    if whole(dir, out)? {
+        return Ok(());
+    }
+    let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<Result<_, _>>()?;
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            walk_mcap(&p, out, whole)?;
+        } else if p.extension().is_some_and(|e| e == "mcap") {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
 /// The MCAP files named by `paths`: files as given, directories searched recursively for `*.mcap`, each
 /// directory's files sorted (`convert` finds its inputs the same way).
 pub(super) fn mcap_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
-    fn walk(dir: &std::path::Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
-        let mut entries: Vec<PathBuf> = fs_err::read_dir(dir)?
-            .map(|e| e.map(|e| e.path()))
-            .collect::<Result<_, _>>()?;
-        entries.sort();
-        for p in entries {
-            if p.is_dir() {
-                walk(&p, out)?;
-            } else if p.extension().is_some_and(|e| e == "mcap") {
-                out.push(p);
-            }
-        }
-        Ok(())
-    }
     let mut files = Vec::new();
     for p in paths {
         if p.is_dir() {
-            walk(p, &mut files)?;
+            walk_mcap(p, &mut files, &mut |_, _| Ok(false))?;
         } else if p.is_file() {
             files.push(p.clone());
         } else {

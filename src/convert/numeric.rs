@@ -309,7 +309,8 @@ fn plan(descriptor: &MessageDescriptor, depth: usize) -> Vec<Node> {
     out
 }
 
-fn child_name(prefix: &str, name: &str) -> String {
+/// `prefix.name`, or `name` at the top level: the column name of a nested field.
+pub(crate) fn child_name(prefix: &str, name: &str) -> String {
     if prefix.is_empty() {
         name.to_owned()
     } else {

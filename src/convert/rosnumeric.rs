@@ -12,6 +12,7 @@
 use std::path::Path;
 
 use super::error::ConvertError;
+use super::numeric::child_name;
 use crate::ros::{Array, Codec, Schema, Type, Value};
 
 /// Nested messages deeper than this are not followed (the schema refuses recursion already).
@@ -75,14 +76,6 @@ fn plan(schema: &Schema, m: usize, depth: usize) -> Vec<Leaf> {
         }
     }
     out
-}
-
-fn child_name(prefix: &str, name: &str) -> String {
-    if prefix.is_empty() {
-        name.to_owned()
-    } else {
-        format!("{prefix}.{name}")
-    }
 }
 
 /// Appends the numeric values of the message `v` (and their names, when asked) in plan order.
