@@ -1,8 +1,10 @@
-//! Inputs the fuzzer (`fuzz/`) found that once crashed a verb: every file in `tests/fixtures/fuzz/` goes through
-//! `inspect` (summary and scan), `doctor`, `recover` and `cat`, which must end with one of our exit codes
-//! (0–3), never a panic (101) or a signal.
+//! Inputs the fuzzers (`fuzz/`, `.ci/fuzz`) found that once crashed a verb or broke a harness's property: every
+//! file in `tests/fixtures/fuzz/` goes through `inspect` (summary and scan), `doctor`, `recover`, `cat` and
+//! `convert`, which must end with one of our exit codes (0–3), never a panic (101) or a signal.
 
 use std::process::Command;
+
+use serde_json::Value;
 
 #[test]
 fn fuzz_found_inputs_never_crash_a_verb() {
@@ -14,8 +16,9 @@ fn fuzz_found_inputs_never_crash_a_verb() {
         .collect();
     files.sort();
     assert!(!files.is_empty(), "no fixture in {}", dir.display());
-    for file in &files {
+    for (i, file) in files.iter().enumerate() {
         let recovered = out.path().join("recovered.mcap");
+        let dataset = out.path().join(format!("ds-{i}"));
         let runs: Vec<Vec<std::ffi::OsString>> = vec![
             vec!["inspect".into(), file.into()],
             vec!["inspect".into(), "--scan".into(), file.into()],
@@ -27,6 +30,12 @@ fn fuzz_found_inputs_never_crash_a_verb() {
                 recovered.clone().into(),
             ],
             vec!["cat".into(), file.into()],
+            vec![
+                "convert".into(),
+                file.into(),
+                "--out".into(),
+                dataset.clone().into(),
+            ],
         ];
         for args in runs {
             let output = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
@@ -43,4 +52,58 @@ fn fuzz_found_inputs_never_crash_a_verb() {
             );
         }
     }
+}
+
+fn snakefarm(args: &[&std::ffi::OsStr]) -> (Option<i32>, Vec<u8>) {
+    let o = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
+        .arg("-q")
+        .args(args)
+        .output()
+        .expect("run snakefarm");
+    (o.status.code(), o.stdout)
+}
+
+/// `.ci/fuzz`'s first find: a damaged episode whose surviving bytes hold 4 image messages, one of them with
+/// mangled protobuf. `recover` keeps all 4 (it does not decode); `convert` makes 3 frames, counts the fourth
+/// as undecodable, fills its slot with the previous frame (`held`) and exits 3. The harness had asserted
+/// frames == recovered images; the property is frames ≤ images ≤ frames + undecodable.
+#[test]
+fn undecodable_image_is_counted_not_a_frame() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz/convert-undecodable-image-held.mcap");
+    let out = tempfile::tempdir().expect("tempdir");
+    let ds = out.path().join("ds");
+    let (code, stdout) = snakefarm(&[
+        "convert".as_ref(),
+        file.as_ref(),
+        "--out".as_ref(),
+        ds.as_ref(),
+    ]);
+    assert_eq!(code, Some(3), "damage read past is exit 3");
+    let report: Value = serde_json::from_slice(&stdout).expect("convert's JSON report");
+    assert_eq!(report["counts"]["frames_in"], 3, "{:#}", report["counts"]);
+    assert_eq!(report["counts"]["held"], 1);
+    assert_eq!(report["counts"]["emitted"], 4);
+    let damage = &report["damaged_inputs"][0][1];
+    assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
+    assert!(!damage["spans"].as_array().expect("spans").is_empty());
+    let recovered = out.path().join("r.mcap");
+    let (rcode, _) = snakefarm(&[
+        "recover".as_ref(),
+        file.as_ref(),
+        "-o".as_ref(),
+        recovered.as_ref(),
+    ]);
+    assert_eq!(rcode, Some(3));
+    let (icode, inspect) = snakefarm(&["inspect".as_ref(), recovered.as_ref(), "--json".as_ref()]);
+    assert_eq!(icode, Some(0));
+    let inspect: Value = serde_json::from_slice(&inspect).expect("inspect's JSON");
+    let images: u64 = inspect["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .filter(|c| c["topic"] == "/camera/image")
+        .map(|c| c["message_count"].as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(images, 4);
 }

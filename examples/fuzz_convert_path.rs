@@ -1,7 +1,11 @@
 //! Fuzz target: arbitrary bytes → `convert`'s whole read path (the fast linear reader, the salvage path it
 //! switches to on damage, decoding, the join and the Parquet writer), as `snakefarm convert` runs it. It may
 //! fail with an error, never panic; a conversion that succeeds must name every damaged span it read past, and
-//! its frames must be the image messages `recover` keeps from the same bytes.
+//! its frames must be the image messages `recover` keeps from the same bytes, but for those it counted as
+//! undecodable (`recover` keeps a message whose bytes are damaged; `convert` cannot make a frame of it).
+//!
+//! Built and run by CI's short fuzz run (`.ci/fuzz`, the `fuzz` feature) and, for long runs, by the cargo-fuzz
+//! crate in `fuzz/` (see its README).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
@@ -51,10 +55,17 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(r) = recover_file(&recover) {
         let images = snakefarm::recording::salvage::count_messages_on(&recovered, "/camera/image")
             .expect("recover's output reads back");
-        assert_eq!(
-            images, report.counts.frames_in,
-            "recover kept {images} images, convert {} frames ({:?})",
-            report.counts.frames_in, r.dropped
+        let undecodable: u64 = report
+            .damaged_inputs
+            .iter()
+            .map(|(_, d)| d.messages_undecodable)
+            .sum();
+        let frames = report.counts.frames_in;
+        assert!(
+            frames <= images && images <= frames + undecodable,
+            "recover kept {images} images, convert {frames} frames and {undecodable} undecodable \
+             messages ({:?})",
+            r.dropped
         );
     }
 });
