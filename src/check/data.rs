@@ -456,6 +456,7 @@ fn check_batch(
                 from: i,
                 rows: 0,
                 split,
+                task: task.value(r),
             });
             cur.next_frame = 0;
         }

@@ -282,8 +282,8 @@ pub(super) fn check_card(ds: &Target, scan: &Scan, p: &mut Problems) {
     }
 }
 
-/// The tasks rule on `meta/tasks`; returns the number of tasks it holds (`None` when it cannot be read).
-pub(super) fn check_tasks(ds: &Target, p: &mut Problems) -> Option<usize> {
+/// The tasks rule on `meta/tasks`; returns its texts by `task_index` (`None` when it cannot be read).
+pub(super) fn check_tasks(ds: &Target, p: &mut Problems) -> Option<Vec<String>> {
     let f = ds.profile.tasks_table();
     let (schema, batches) = match dir::read_table(&ds.root.join(&f)) {
         Ok(t) => t,
@@ -305,6 +305,7 @@ pub(super) fn check_tasks(ds: &Target, p: &mut Problems) -> Option<usize> {
         );
     }
     let mut n = 0i64;
+    let mut texts = Vec::new();
     for b in &batches {
         let idx = b
             .column_by_name(cols::tasks::TASK_INDEX)
@@ -331,25 +332,49 @@ pub(super) fn check_tasks(ds: &Target, p: &mut Problems) -> Option<usize> {
                     ),
                 );
             }
+            texts.push(if task.is_null(r) {
+                String::new()
+            } else {
+                task.value(r).to_owned()
+            });
             n += 1;
         }
     }
-    // Ours have exactly one task; LeRobot's any number.
-    if (ds.is_ours() && n != 1) || n == 0 {
-        p.add(
-            Rule::Tasks,
-            &f,
-            format!(
-                "{n} tasks, {}",
-                if ds.is_ours() {
-                    "the frames use task 0 of exactly one"
-                } else {
-                    "a dataset has at least one"
-                }
-            ),
-        );
+    if n == 0 {
+        p.add(Rule::Tasks, &f, "no task: a dataset has at least one");
     }
-    Some(n as usize)
+    Some(texts)
+}
+
+/// Each episode's task in `meta/episodes` (the first of its `tasks` list) is the `meta/tasks` row its frames'
+/// `task_index` names.
+pub(super) fn check_episode_tasks(
+    ds: &Target,
+    meta: &[EpisodeRow],
+    scan: &Scan,
+    tasks: &[String],
+    p: &mut Problems,
+) {
+    let f = ds.profile.episodes_table();
+    for seen in &scan.episodes {
+        let Some(row) = meta.iter().find(|m| m.episode_index == seen.index) else {
+            continue;
+        };
+        let named = usize::try_from(seen.task).ok().and_then(|t| tasks.get(t));
+        if let Some(named) = named
+            && !row.task.is_empty()
+            && *named != row.task
+        {
+            p.add(
+                Rule::Tasks,
+                &f,
+                format!(
+                    "episode {}: meta/episodes gives task {:?}, its frames' task_index {} is {named:?}",
+                    seen.index, row.task, seen.task
+                ),
+            );
+        }
+    }
 }
 
 /// Every frame's `task_index` is a row of `meta/tasks` (`tasks` of them).

@@ -148,6 +148,8 @@ struct SeenEpisode {
     from: i64,
     rows: i64,
     split: Option<Split>,
+    /// `task_index` of its first row (ours hold one task per episode).
+    task: i64,
 }
 
 /// Checks the dataset at `root`. Errors only when `root` is not a directory; everything else is a problem.
@@ -240,13 +242,16 @@ pub fn check(root: &Path) -> Result<CheckReport, CheckError> {
     }
     if ds.profile != Profile::Hf {
         let tasks = meta::check_tasks(&ds, &mut p);
-        meta::check_info(&ds, &scan, tasks, &mut p);
+        meta::check_info(&ds, &scan, tasks.as_ref().map(Vec::len), &mut p);
         if ds.is_ours() {
             meta::check_card(&ds, &scan, &mut p);
         }
-        meta::check_task_indices(&ds, &scan, tasks, &mut p);
+        meta::check_task_indices(&ds, &scan, tasks.as_ref().map(Vec::len), &mut p);
         if let Some(meta) = &meta_episodes {
             meta::check_episodes_meta(&ds, meta, &scan, &mut p);
+            if let Some(tasks) = &tasks {
+                meta::check_episode_tasks(&ds, meta, &scan, tasks, &mut p);
+            }
         }
         stats::check_stats(&ds, &scan, &mut p);
     }

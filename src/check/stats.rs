@@ -265,6 +265,7 @@ pub(super) fn check_stats(ds: &Target, scan: &Scan, p: &mut Problems) {
             episode_index: e.index,
             from: e.from,
             length: e.rows.max(0) as u64,
+            task_index: e.task,
         })
         .collect();
     let want = json(&stats_json(

@@ -297,12 +297,6 @@ impl ConvertArgs {
                 path.display()
             ))
         })?;
-        if let Some(t) = &m.task_topic {
-            return Err(usage(anyhow::anyhow!(
-                "{}: task_topic = {t:?}: a task per episode from a topic is not implemented yet; give `task`",
-                path.display()
-            )));
-        }
         cfg.fps = m.fps;
         cfg.tolerance_ms = m.tolerance_ms;
         cfg.horizons = horizons(&m);

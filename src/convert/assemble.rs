@@ -37,6 +37,12 @@ pub struct EpisodeSource {
     /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
     /// pages are dropped instead of written back (a large conversion then has half as much data in flight).
     pub scratch: bool,
+    /// Its task (a row of `meta/tasks`) and that row's index in the dataset being written.
+    pub task: String,
+    pub task_index: i64,
+    /// The `task_index` its rows hold in `file` (0 as the converter writes them; the source dataset's in a
+    /// merge): the column is encoded afresh where it differs from `task_index`.
+    pub file_task_index: i64,
 }
 
 struct Opened {
@@ -147,6 +153,7 @@ pub fn write_data(
                 dataset_to_index: index + ep.rows as i64,
                 chunk_index: chunk as i64,
                 file_index: file as i64,
+                task: ep.task.clone(),
             });
             index += ep.rows as i64;
             rows += ep.rows;
@@ -343,7 +350,7 @@ enum Part {
 }
 
 /// Appends one episode's row group to `writer`: its column chunks as they are in the source file, but
-/// `episode_index` and `index`, which are encoded afresh. The copied chunks are not written by the writer, which
+/// `episode_index` and `index` (and `task_index` where the episode's changed), which are encoded afresh. The copied chunks are not written by the writer, which
 /// only counts their bytes: the returned (source offset, offset in the file, length) ranges are to be copied
 /// into place. Every column's size is known before the row group starts, so where each chunk lands is
 /// planned, and checked against the offsets the writer records.
@@ -366,6 +373,8 @@ fn copy_row_group(
             Some(vec![episode_index; ep.rows as usize])
         } else if name == cols::INDEX {
             Some((from..from + ep.rows as i64).collect())
+        } else if name == cols::TASK_INDEX && ep.task_index != ep.file_task_index {
+            Some(vec![ep.task_index; ep.rows as usize])
         } else {
             None
         };
@@ -661,12 +670,13 @@ pub fn read_row_group(
         .map_err(arrow_err(path))
 }
 
-/// Replaces `episode_index` and `index` in a batch.
+/// Replaces `episode_index` and `index` in a batch, and `task_index` when `task_index` is given.
 pub fn renumber(
     path: &Path,
     batch: &RecordBatch,
     episode_index: i64,
     from: i64,
+    task_index: Option<i64>,
 ) -> Result<RecordBatch, ConvertError> {
     let n = batch.num_rows();
     let schema = batch.schema();
@@ -679,6 +689,8 @@ pub fn renumber(
                 Arc::new(Int64Array::from(vec![episode_index; n]))
             } else if f.name() == cols::INDEX {
                 Arc::new(Int64Array::from_iter_values(from..from + n as i64))
+            } else if let Some(t) = task_index.filter(|_| f.name() == cols::TASK_INDEX) {
+                Arc::new(Int64Array::from(vec![t; n]))
             } else {
                 c.clone()
             }
@@ -705,7 +717,8 @@ fn write_ipc<'s>(
         let mut at = from;
         let src = &cache[&ep.file];
         for batch in read_row_group(&ep.file, &src.file, ep.row_group)? {
-            let b = renumber(path, &batch, episode_index, at)?;
+            let task = (ep.task_index != ep.file_task_index).then_some(ep.task_index);
+            let b = renumber(path, &batch, episode_index, at, task)?;
             at += b.num_rows() as i64;
             let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
                 .map_err(arrow_err(path))?;
@@ -832,6 +845,9 @@ mod tests {
             row_group: 0,
             stats: Moments::default(),
             scratch: false,
+            task: String::new(),
+            task_index: 0,
+            file_task_index: 0,
         };
         let out = dir.path().join("out");
         let dst = Arc::new(std::fs::File::create(&out).unwrap());

@@ -23,6 +23,7 @@ use super::split::assign_splits;
 use super::stats::{Moments, push_frames};
 use crate::dataset::dir::{self, DatasetDir};
 use crate::layout::columns as cols;
+use crate::layout::episodes::task_table;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::hf_file_split;
@@ -129,9 +130,9 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
 }
 
 /// Seed, source and split by episode uid.
-type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split)>;
+type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split, String)>;
 
-/// Seed, source and split of each episode uid, and the uid of each `episode_index`, from `meta/episodes`
+/// Seed, source, split and task of each episode uid, and the uid of each `episode_index`, from `meta/episodes`
 /// (LeRobot and arrow profiles; the uid is there whether or not the frames carry it).
 fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>), ConvertError> {
     if ds.manifest.profile == Profile::Hf {
@@ -144,7 +145,7 @@ fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>),
         .collect();
     Ok((
         rows.into_iter()
-            .map(|e| (e.uid, (e.seed, e.source, e.split)))
+            .map(|e| (e.uid, (e.seed, e.source, e.split, e.task)))
             .collect(),
         uids,
     ))
@@ -242,6 +243,7 @@ fn input_episodes(
     work: &Path,
     input_no: usize,
     codecs: PageCodecs,
+    default_task: &str,
 ) -> Result<Vec<EpisodeSource>, ConvertError> {
     let (meta, uid_of_index) = episode_meta(ds)?;
     let float_names: Vec<String> = ds
@@ -285,9 +287,16 @@ fn input_episodes(
                         )),
                     }
                 })?;
-                let (seed, source, split) = match (meta.get(&uid), hf_split) {
-                    (Some((seed, source, split)), _) => (*seed, source.clone(), *split),
-                    (None, Some(split)) => (None, ds.root.display().to_string(), split),
+                let (seed, source, split, task) = match (meta.get(&uid), hf_split) {
+                    (Some((seed, source, split, task)), _) => {
+                        (*seed, source.clone(), *split, task.clone())
+                    }
+                    (None, Some(split)) => (
+                        None,
+                        ds.root.display().to_string(),
+                        split,
+                        default_task.to_owned(),
+                    ),
                     (None, None) => {
                         return Err(ConvertError::BadDataset {
                             path: ds.episodes_table(),
@@ -305,6 +314,17 @@ fn input_episodes(
                     row_group: rg,
                     stats: Moments::default(),
                     scratch: false,
+                    task: if task.is_empty() {
+                        default_task.to_owned()
+                    } else {
+                        task
+                    },
+                    task_index: 0,
+                    file_task_index: batch
+                        .column_by_name(cols::TASK_INDEX)
+                        .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
+                        .filter(|c| !c.is_empty())
+                        .map_or(0, |c| c.value(0)),
                 });
             }
             let ep = out.last_mut().expect("invariant: pushed above");
@@ -339,7 +359,9 @@ fn merge_into(
     let mut seen: BTreeMap<String, PathBuf> = BTreeMap::new();
     for (i, ds) in inputs.iter().enumerate() {
         let _span = tracing::info_span!("merge input", path = %ds.root.display()).entered();
-        for e in input_episodes(ds, work, i, codecs)? {
+        let ds_task = &ds.manifest.config.settings().task;
+        let ds_task = ds_task.as_deref().unwrap_or(DEFAULT_TASK);
+        for e in input_episodes(ds, work, i, codecs, ds_task)? {
             if let Some(prev) = seen.insert(e.uid.clone(), ds.root.clone()) {
                 return Err(mismatch(format!(
                     "episode uid {} is in both {} and {}",
@@ -355,8 +377,12 @@ fn merge_into(
     if let Some(f) = validation_fraction {
         resplit(&mut episodes, f);
     }
-    // The converter's order: train first, then by uid.
+    // The converter's order: train first, then by uid; the tasks numbered in that order.
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
+    let (tasks, task_indexes) = task_table(episodes.iter().map(|e| e.task.as_str()));
+    for (e, t) in episodes.iter_mut().zip(task_indexes) {
+        e.task_index = t;
+    }
     let config = serde_json::json!({
         "merge": cfg,
         "max_file_bytes": max_file_bytes,
@@ -410,7 +436,7 @@ fn merge_into(
         first.profile,
         first.fps,
         &layout,
-        &task,
+        &tasks,
         &placed,
         &files,
         &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),

@@ -37,7 +37,7 @@ pub fn write_meta(
     profile: Profile,
     fps: u32,
     layout: &FrameLayout,
-    task: &str,
+    tasks: &[String],
     episodes: &[EpisodeRow],
     files: &[DataFile],
     episode_moments: &[&Moments],
@@ -62,15 +62,18 @@ pub fn write_meta(
     let train_spans: Vec<EpisodeSpan> = episodes
         .iter()
         .filter(|e| e.split == Split::Train)
-        .map(span)
+        .map(|e| span(e, tasks))
         .collect();
     write_json(
         &root.join(profile::STATS),
         &stats_json(train_stats, train_quantiles, &train_spans, fps),
     )?;
-    let tasks = root.join(profile.tasks_table());
-    write_table(&tasks, &tasks_batch(task).map_err(arrow_err(&tasks))?)?;
-    let per_episode = episode_stats(root, fps, layout, episodes, files, episode_moments)?;
+    let tasks_table = root.join(profile.tasks_table());
+    write_table(
+        &tasks_table,
+        &tasks_batch(tasks).map_err(arrow_err(&tasks_table))?,
+    )?;
+    let per_episode = episode_stats(root, fps, layout, tasks, episodes, files, episode_moments)?;
     let features: Vec<String> = layout
         .image_columns()
         .into_iter()
@@ -80,8 +83,7 @@ pub fn write_meta(
         .collect();
     write_table(
         &episodes_table,
-        &episodes_batch(episodes, task, &features, &per_episode)
-            .map_err(arrow_err(&episodes_table))?,
+        &episodes_batch(episodes, &features, &per_episode).map_err(arrow_err(&episodes_table))?,
     )?;
     fs_err::write(root.join(profile::CARD), card(files, episodes, manifest))
         .map_err(file_err(FileOp::Write, root))?;
@@ -105,13 +107,15 @@ pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError>
     Ok(())
 }
 
-/// The rows of an episode, for the statistics of the bookkeeping columns.
+/// The rows of an episode, for the statistics of the bookkeeping columns (`tasks`: the dataset's, by
+/// `task_index`).
 #[must_use]
-pub fn span(e: &EpisodeRow) -> EpisodeSpan {
+pub fn span(e: &EpisodeRow, tasks: &[String]) -> EpisodeSpan {
     EpisodeSpan {
         episode_index: e.episode_index,
         from: e.dataset_from_index,
         length: e.length.max(0) as u64,
+        task_index: tasks.iter().position(|t| *t == e.task).unwrap_or(0) as i64,
     }
 }
 
@@ -152,6 +156,7 @@ fn episode_stats(
     root: &Path,
     fps: u32,
     layout: &FrameLayout,
+    tasks: &[String],
     episodes: &[EpisodeRow],
     files: &[DataFile],
     episode_moments: &[&Moments],
@@ -180,7 +185,7 @@ fn episode_stats(
                     }
                 }
             }
-            for (name, s) in index_column_stats(&[span(e)], fps) {
+            for (name, s) in index_column_stats(&[span(e, tasks)], fps) {
                 out.insert(name.to_owned(), s);
             }
             out

@@ -18,6 +18,7 @@ use super::readback::sketch_train_split;
 use super::split::{assign_splits, provisional_split};
 use super::stats::Moments;
 use super::worker::{FileOutput, convert_file};
+use crate::layout::episodes::task_table;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::{DataFile, Manifest, Split};
 
@@ -244,6 +245,9 @@ fn convert_into(
                 row_group: e.row_group,
                 stats: e.stats.clone(),
                 scratch: true,
+                task: e.task.clone().unwrap_or_else(|| cfg.task.clone()),
+                task_index: 0,
+                file_task_index: 0,
             });
         }
     }
@@ -253,6 +257,26 @@ fn convert_into(
         e.split = s;
     }
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
+    if let Some(topic) = cfg.mapping.as_ref().and_then(|m| m.task_topic.as_deref()) {
+        let untasked: Vec<&str> = outputs
+            .iter()
+            .flat_map(|o| &o.episodes)
+            .filter(|e| e.task.is_none())
+            .map(|e| e.uid.as_str())
+            .collect();
+        if !untasked.is_empty() {
+            tracing::warn!(
+                episodes = untasked.len(),
+                first = untasked[0],
+                "no message on the task topic {topic} before the episode ended: task {:?}",
+                cfg.task
+            );
+        }
+    }
+    let (tasks, task_indexes) = task_table(episodes.iter().map(|e| e.task.as_str()));
+    for (e, t) in episodes.iter_mut().zip(task_indexes) {
+        e.task_index = t;
+    }
     let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
     let schema = Arc::new(layout.arrow_schema());
     let assemble_timer = Timer::start(Stage::Assemble);
@@ -315,7 +339,7 @@ fn convert_into(
         cfg.profile,
         fps,
         &layout,
-        &cfg.task,
+        &tasks,
         &placed,
         &files,
         &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),

@@ -361,6 +361,8 @@ pub struct EpisodeSpan {
     /// `index` of its first row.
     pub from: i64,
     pub length: u64,
+    /// Its `task_index` (one per episode).
+    pub task_index: i64,
 }
 
 /// A column's values over episodes as runs `start, start + step, …` (`length` values, `step` 0 or 1).
@@ -423,7 +425,7 @@ pub fn index_column_stats(
                     length: s.length,
                 },
                 cols::TASK_INDEX => Run {
-                    start: 0,
+                    start: s.task_index,
                     step: 0,
                     length: s.length,
                 },
@@ -529,11 +531,13 @@ mod tests {
                 episode_index: 0,
                 from: 0,
                 length: 4,
+                task_index: 0,
             },
             EpisodeSpan {
                 episode_index: 2,
                 from: 7,
                 length: 3,
+                task_index: 0,
             },
         ];
         let got: BTreeMap<&str, serde_json::Value> = index_column_stats(&spans, 10)

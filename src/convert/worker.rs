@@ -52,6 +52,8 @@ pub struct EpisodePart {
     /// Row group in the temporary file.
     pub row_group: usize,
     pub stats: Moments,
+    /// Its task from the recording (a mapping's `task_topic`); `None`: the conversion's `task`.
+    pub task: Option<String>,
 }
 
 /// What one input file became.
@@ -336,6 +338,7 @@ impl Ctx<'_> {
             rows: ep.written,
             row_group: out.row_groups,
             stats: ep.stats,
+            task: None,
         });
         out.row_groups += 1;
         Ok(())

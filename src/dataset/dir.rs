@@ -254,6 +254,21 @@ fn read_episodes_table(path: &Path, ours: bool) -> Result<Vec<EpisodeRow>, Datas
                 optional(b, ep_cols::SOURCE),
             )
         };
+        // LeRobot's `tasks`: a list of texts per episode; ours hold one, the episode's task.
+        let tasks = b
+            .column_by_name(ep_cols::TASKS)
+            .and_then(|c| c.as_list_opt::<i32>());
+        let task_of = |r: usize| -> String {
+            tasks
+                .filter(|l| l.is_valid(r))
+                .and_then(|l| {
+                    let v = l.value(r);
+                    v.as_string_opt::<i32>()
+                        .filter(|s| !s.is_empty() && s.is_valid(0))
+                        .map(|s| s.value(0).to_owned())
+                })
+                .unwrap_or_default()
+        };
         let text = |a: &Option<arrow_array::StringArray>, r: usize| -> Option<String> {
             a.as_ref()
                 .filter(|a| a.is_valid(r))
@@ -280,6 +295,7 @@ fn read_episodes_table(path: &Path, ours: bool) -> Result<Vec<EpisodeRow>, Datas
                 dataset_to_index: to.value(r),
                 chunk_index: chunk.value(r),
                 file_index: file.value(r),
+                task: task_of(r),
             });
         }
     }

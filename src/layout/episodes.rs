@@ -1,5 +1,5 @@
 //! Layout, `meta/episodes` and `meta/tasks`: one row per episode (where its rows are, its statistics as LeRobot
-//! keeps them, its split, uid, seed and source) and the single task, with the Arrow schemas both tables are
+//! keeps them, its split, uid, seed, source and task) and the tasks, with the Arrow schemas both tables are
 //! written in. Written by `convert` and `merge`, read by the dataset reader (and so by `check` and `merge`).
 //! Columns: `docs/dataset-format.md`.
 
@@ -29,6 +29,27 @@ pub struct EpisodeRow {
     pub dataset_to_index: i64,
     pub chunk_index: i64,
     pub file_index: i64,
+    /// The episode's task: the text of its row of `meta/tasks` (LeRobot's `tasks` list holds this one).
+    #[serde(default)]
+    pub task: String,
+}
+
+/// The dataset's tasks (`meta/tasks`, by `task_index`) from its episodes' tasks in dataset order: each text
+/// once, numbered in order of first appearance; and each episode's `task_index`.
+#[must_use]
+pub fn task_table<'a>(episode_tasks: impl IntoIterator<Item = &'a str>) -> (Vec<String>, Vec<i64>) {
+    let mut tasks: Vec<String> = Vec::new();
+    let mut index_of: HashMap<&'a str, i64> = HashMap::new();
+    let indexes = episode_tasks
+        .into_iter()
+        .map(|t| {
+            *index_of.entry(t).or_insert_with(|| {
+                tasks.push(t.to_owned());
+                tasks.len() as i64 - 1
+            })
+        })
+        .collect();
+    (tasks, indexes)
 }
 
 /// The `item` field of the `tasks` list column.
@@ -175,11 +196,10 @@ fn stat_array(stats: &[StatsJson], feature: &str, stat: &str, per_channel: bool)
     Arc::new(b.finish())
 }
 
-/// `meta/episodes/chunk-000/file-000`: one row per episode, each with the one task and its statistics
+/// `meta/episodes/chunk-000/file-000`: one row per episode, each with its task and its statistics
 /// (`stats`, one per episode, in the same order; the features in the order of `features`, the data's columns).
 pub fn episodes_batch(
     episodes: &[EpisodeRow],
-    task: &str,
     features: &[String],
     stats: &[StatsJson],
 ) -> Result<RecordBatch, ArrowError> {
@@ -189,7 +209,7 @@ pub fn episodes_batch(
     let strs = |f: &dyn Fn(&EpisodeRow) -> String| -> ArrayRef {
         Arc::new(StringArray::from_iter_values(episodes.iter().map(f)))
     };
-    let task_values = StringArray::from_iter_values(std::iter::repeat_n(task, episodes.len()));
+    let task_values = StringArray::from_iter_values(episodes.iter().map(|e| e.task.as_str()));
     let offsets = arrow_buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(1, episodes.len()));
     let tasks: ArrayRef = Arc::new(ListArray::new(
         task_item(),
@@ -248,8 +268,8 @@ pub fn tasks_pandas_metadata() -> serde_json::Value {
 /// The schema metadata key of the pandas metadata.
 pub const PANDAS_METADATA_KEY: &str = "pandas";
 
-/// `meta/tasks`: `task_index` and the pandas index column `task`.
-pub fn tasks_batch(task: &str) -> Result<RecordBatch, ArrowError> {
+/// `meta/tasks`: `task_index` (0..) and the pandas index column `task`, one row per task.
+pub fn tasks_batch(tasks: &[String]) -> Result<RecordBatch, ArrowError> {
     let schema = Schema::new_with_metadata(
         vec![
             Field::new(task_cols::TASK_INDEX, DataType::Int64, true),
@@ -263,8 +283,8 @@ pub fn tasks_batch(task: &str) -> Result<RecordBatch, ArrowError> {
     RecordBatch::try_new(
         Arc::new(schema),
         vec![
-            Arc::new(Int64Array::from(vec![0i64])),
-            Arc::new(StringArray::from(vec![task])),
+            Arc::new(Int64Array::from_iter_values(0..tasks.len() as i64)),
+            Arc::new(StringArray::from_iter_values(tasks)),
         ],
     )
 }

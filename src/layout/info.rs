@@ -158,7 +158,12 @@ impl InfoJson {
             splits: splits(n_train, episodes.len()),
             total_episodes: episodes.len() as u64,
             total_frames: total_frames as u64,
-            total_tasks: 1,
+            total_tasks: episodes
+                .iter()
+                .map(|e| e.task.as_str())
+                .collect::<std::collections::HashSet<_>>()
+                .len()
+                .max(1) as u64,
             video_files_size_in_mb: VIDEO_FILES_SIZE_IN_MB,
             video_path: None,
         }

@@ -560,3 +560,134 @@ fn header_stamps_put_the_grid_on_the_sensors_clock() {
         ((0.25 + 0.001 * 3.0) as f32).to_bits()
     );
 }
+
+/// One table of a dataset's `meta/` as a batch.
+fn meta_table(root: &Path, rel: &str) -> RecordBatch {
+    let r = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(root.join(rel)).unwrap())
+        .unwrap()
+        .build()
+        .unwrap();
+    let batches: Vec<RecordBatch> = r.map(Result::unwrap).collect();
+    arrow_select::concat::concat_batches(&batches[0].schema(), &batches).unwrap()
+}
+
+fn strings(batch: &RecordBatch, name: &str) -> Vec<String> {
+    let c = batch.column_by_name(name).unwrap().as_string::<i32>();
+    (0..c.len()).map(|r| c.value(r).to_owned()).collect()
+}
+
+#[test]
+fn a_task_topic_gives_each_episode_its_task() {
+    // tests/fixtures/ros2/sensors/tasks: three 2 s episodes 3 s apart, announced on /task as "pick the cube",
+    // "place the cube", "pick the cube"; joint j of episode e at message i is j + 10 e + 0.01 i.
+    let dir = scratch();
+    let mapping = dir.path().join("tasks.toml");
+    std::fs::write(
+        &mapping,
+        r#"fps = 10
+task_topic = "/task"
+[episodes]
+gap_s = 1.0
+[features."observation.state"]
+topic = "/joint_states"
+field = "position"
+names = ["shoulder", "elbow", "wrist"]
+[features."action"]
+derive = "next"
+of = "observation.state"
+"#,
+    )
+    .unwrap();
+    let out = dir.path().join("ds");
+    let bag = repo("tests/fixtures/ros2/sensors/tasks");
+    let report = convert(&[&bag], &out, &["--mapping", s(&mapping)]);
+    assert_eq!(report["episodes"], 3, "{report:#}");
+    check_passes(&out);
+    let tasks = meta_table(&out, "meta/tasks.parquet");
+    assert_eq!(
+        tasks
+            .column_by_name("task_index")
+            .unwrap()
+            .as_primitive::<Int64Type>()
+            .values()
+            .to_vec(),
+        vec![0, 1]
+    );
+    let texts = strings(&tasks, "task");
+    let mut sorted = texts.clone();
+    sorted.sort();
+    assert_eq!(sorted, ["pick the cube", "place the cube"]);
+    assert_eq!(info(&out)["total_tasks"], 2);
+    // Every frame's task is its episode's announcement (the episode from the state's first joint).
+    let frames = data(&out);
+    let state = vectors(&frames, "observation.state");
+    let task_index = frames
+        .column_by_name("task_index")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    let episode_index = frames
+        .column_by_name("episode_index")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    let announced = ["pick the cube", "place the cube", "pick the cube"];
+    let mut task_of_episode: BTreeMap<i64, String> = BTreeMap::new();
+    for (r, s) in state.iter().enumerate() {
+        let e = (s[0] / 10.0).floor() as usize;
+        let got = &texts[task_index.value(r) as usize];
+        assert_eq!(got, announced[e], "row {r}: state {s:?}");
+        task_of_episode.insert(episode_index.value(r), got.clone());
+    }
+    assert_eq!(task_of_episode.len(), 3);
+    // meta/episodes' `tasks` lists the same text for each episode.
+    let episodes = meta_table(&out, "meta/episodes/chunk-000/file-000.parquet");
+    let list = episodes.column_by_name("tasks").unwrap().as_list::<i32>();
+    let index = episodes
+        .column_by_name("episode_index")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    for r in 0..episodes.num_rows() {
+        let v = list.value(r);
+        let v = v.as_string::<i32>();
+        assert_eq!(v.len(), 1);
+        assert_eq!(
+            v.value(0),
+            task_of_episode[&index.value(r)],
+            "episode row {r}"
+        );
+    }
+    // A merge with a second conversion of the bag (another name, one fixed task for every episode) numbers
+    // the three texts afresh and keeps every frame's.
+    let other_bag = dir.path().join("other");
+    copy_dir(&bag, &other_bag);
+    let other = dir.path().join("other-ds");
+    convert(
+        &[&other_bag],
+        &other,
+        &["--mapping", s(&mapping), "--task", "stack the cubes"],
+    );
+    let merged = dir.path().join("merged");
+    run_ok(["merge", s(&out), s(&other), "--out", s(&merged), "-q"]);
+    check_passes(&merged);
+    assert_eq!(info(&merged)["total_tasks"], 3);
+    let m = data(&merged);
+    let mt = strings(&meta_table(&merged, "meta/tasks.parquet"), "task");
+    let m_state = vectors(&m, "observation.state");
+    let m_task = m
+        .column_by_name("task_index")
+        .unwrap()
+        .as_primitive::<Int64Type>();
+    let m_uid = strings(&m, "episode_uid");
+    for (r, s) in m_state.iter().enumerate() {
+        let want = if m_uid[r].starts_with("other") {
+            "stack the cubes"
+        } else {
+            announced[(s[0] / 10.0).floor() as usize]
+        };
+        assert_eq!(
+            mt[m_task.value(r) as usize],
+            want,
+            "merged row {r} ({})",
+            m_uid[r]
+        );
+    }
+}

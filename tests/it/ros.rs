@@ -31,8 +31,9 @@ fn samples() -> Vec<PathBuf> {
 #[test]
 fn cat_decodes_every_message_of_every_rosbag2_sample() {
     let files = samples();
-    // The 13 upstream samples and our 4 sensor bag files (`sensors/`: arm_0, arm_1, mobile_0, encodings_0).
-    assert_eq!(files.len(), 17);
+    // The 13 upstream samples and our 5 sensor bag files (`sensors/`: arm_0, arm_1, mobile_0, encodings_0,
+    // tasks_0).
+    assert_eq!(files.len(), 18);
     let mut total = 0;
     for path in &files {
         let mut out = Vec::new();
@@ -86,8 +87,8 @@ fn cat_decodes_every_message_of_every_rosbag2_sample() {
         total += lines.len();
     }
     // 10 + 12 + 13 + 7 + 150 + 75 + 1324 + 1324 + 529 + 20 + 5 + 1246 (wrong_rmw_test not counted), and the
-    // sensor bags: 541 + 540 (arm), 440 (mobile), 13 (encodings).
-    assert_eq!(total, 4715 + 1081 + 440 + 13);
+    // sensor bags: 541 + 540 (arm), 440 (mobile), 13 (encodings), 3 + 300 (tasks).
+    assert_eq!(total, 4715 + 1081 + 440 + 13 + 303);
 }
 
 #[test]

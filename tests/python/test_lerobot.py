@@ -413,3 +413,42 @@ def test_the_mapped_arm_bag_loads_with_both_cameras_state_and_action(snakefarm, 
     loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2, shuffle=False)
     seen = torch.cat([b["index"] for b in loader]).tolist()
     assert seen == list(range(len(ds)))
+
+
+TASKS_MAPPING = """fps = 10
+task_topic = "/task"
+[episodes]
+gap_s = 1.0
+[features."observation.state"]
+topic = "/joint_states"
+field = "position"
+names = ["shoulder", "elbow", "wrist"]
+[features."action"]
+derive = "next"
+of = "observation.state"
+"""
+
+
+def test_a_task_topic_gives_lerobot_each_episodes_task(snakefarm, tmp_path):
+    """tests/fixtures/ros2/sensors/tasks announces "pick the cube", "place the cube", "pick the cube" on /task
+    before its three episodes (joint 0 of episode e is 10 e + 0.01 i): LeRobot's metadata holds the two texts
+    and every item's `task` is its episode's."""
+    from conftest import ROOT
+    bag = ROOT / "tests" / "fixtures" / "ros2" / "sensors" / "tasks"
+    mapping = tmp_path / "tasks.toml"
+    mapping.write_text(TASKS_MAPPING)
+    root = tmp_path / "tasks"
+    snakefarm("convert", bag, "--out", root, "--mapping", mapping, "-q")
+    assert check(snakefarm, root)["problems"] == []
+    meta = LeRobotDatasetMetadata("local/tasks", root=root)
+    assert meta.total_tasks == 2
+    assert sorted(meta.tasks.index) == ["pick the cube", "place the cube"]
+    ds = LeRobotDataset("local/tasks", root=root)
+    announced = ["pick the cube", "place the cube", "pick the cube"]
+    seen = set()
+    for i in range(len(ds)):
+        item = ds[i]
+        e = int(item["observation.state"][0].item() // 10)
+        assert item["task"] == announced[e], i
+        seen.add(e)
+    assert seen == {0, 1, 2}

@@ -396,10 +396,10 @@ fn on_out(
                 &mut |r| writer.row(r),
             )
         }
-        Out::End { task: _ } => {
+        Out::End { task } => {
             let kept = composer.end(&mut |r| writer.row(r))?;
             if kept {
-                writer.end_episode()?;
+                writer.end_episode(task)?;
             }
             Ok(())
         }
@@ -453,7 +453,8 @@ impl Writer<'_> {
         Ok(())
     }
 
-    fn end_episode(&mut self) -> Result<(), ConvertError> {
+    /// Closes the episode's row group; `task`: the latest text on the task topic, if any.
+    fn end_episode(&mut self, task: Option<String>) -> Result<(), ConvertError> {
         if !self.rows.is_empty() {
             self.write_rows()?;
         }
@@ -470,6 +471,7 @@ impl Writer<'_> {
             rows: self.written,
             row_group: self.row_groups,
             stats: std::mem::take(&mut self.stats),
+            task,
         });
         self.row_groups += 1;
         self.episode += 1;
