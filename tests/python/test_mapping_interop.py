@@ -65,3 +65,49 @@ def test_datasets_decodes_both_cameras_and_pyarrow_sees_the_names(arm, snakefarm
             k = round((t - t0) / 1e8)
             for j, v in enumerate(state, start=1):
                 assert math.isclose(v, j * 0.1 + (10 * k) * 0.001, rel_tol=1e-6)
+
+
+TASKS_MAPPING = """fps = 10
+task_topic = "/task"
+[episodes]
+gap_s = 1.0
+[features."observation.state"]
+topic = "/joint_states"
+field = "position"
+names = ["shoulder", "elbow", "wrist"]
+"""
+
+
+def test_tasks_from_a_topic_read_in_duckdb_and_a_wrong_episode_task_fails_check(snakefarm, tmp_path):
+    """The tasks bag's three announced episodes: DuckDB joins the frames with meta/tasks and sees each
+    episode's text; an edit that gives one episode another task in meta/episodes fails `check`'s tasks rule."""
+    import duckdb
+    import pyarrow as pa
+
+    bag = ROOT / "tests" / "fixtures" / "ros2" / "sensors" / "tasks"
+    mapping = tmp_path / "tasks.toml"
+    mapping.write_text(TASKS_MAPPING)
+    root = tmp_path / "ds"
+    snakefarm("convert", bag, "--out", root, "--mapping", mapping, "-q")
+    rows = duckdb.sql(
+        f"""select floor(d."observation.state"[1] / 10)::int as e, t.task, count(*) as n
+            from read_parquet('{root}/data/*/*.parquet') d
+            join read_parquet('{root}/meta/tasks.parquet') t using (task_index)
+            group by all order by e"""
+    ).fetchall()
+    assert [(e, task) for e, task, _ in rows] == [
+        (0, "pick the cube"), (1, "place the cube"), (2, "pick the cube")]
+    assert all(n > 0 for _, _, n in rows)
+    report = json.loads(snakefarm("check", root, "--json", "-q").stdout)
+    assert report["problems"] == []
+
+    path = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(path)
+    tasks = table.column("tasks").to_pylist()
+    tasks[0] = ["stack the cubes"]
+    i = table.schema.get_field_index("tasks")
+    pq.write_table(table.set_column(i, table.schema.field(i), pa.array(tasks, table.schema.field(i).type)), path)
+    done = snakefarm("check", root, "--json", "-q", check=False)
+    assert done.returncode == 1
+    problems = json.loads(done.stdout)["problems"]
+    assert any(p["rule"] == "tasks" and "stack the cubes" in p["detail"] for p in problems), problems
