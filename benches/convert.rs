@@ -104,6 +104,7 @@ fn bench(c: &mut Criterion) {
             joint_names: Vec::new(),
             command: None,
             numeric: Vec::new(),
+            cameras: Vec::new(),
         };
         cases.push((
             "peer".into(),

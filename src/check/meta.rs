@@ -407,9 +407,78 @@ fn check_episode_stat_columns(ds: &Target, p: &mut Problems) {
     }
 }
 
+/// The drawn-value columns (`rand.*`, one per key `generate` recorded): a key of the table in
+/// `schema::drawn` has its type (`uint64`, `float64` with finite values, `string` holding a lower-case word),
+/// another `rand.*` column one of those three types.
+fn check_drawn_columns(ds: &Target, p: &mut Problems) {
+    use crate::schema::drawn::{self, ValueType};
+    use arrow_schema::DataType;
+    let f = ds.profile.episodes_table();
+    let Ok((schema, batches)) = dir::read_table(&ds.root.join(&f)) else {
+        return;
+    };
+    for (i, field) in schema.fields().iter().enumerate() {
+        let name = field.name();
+        if !name.starts_with(crate::layout::episodes::DRAWN_PREFIX) {
+            continue;
+        }
+        let t = field.data_type();
+        let want = drawn::value_type(name);
+        let expected = match want {
+            Some(ValueType::U64) => Some(DataType::UInt64),
+            Some(ValueType::F64) => Some(DataType::Float64),
+            Some(ValueType::Word) => Some(DataType::Utf8),
+            None => None,
+        };
+        let type_ok = match &expected {
+            Some(e) => t == e,
+            None => matches!(t, DataType::UInt64 | DataType::Float64 | DataType::Utf8),
+        };
+        if !type_ok {
+            p.add(
+                Rule::EpisodesMeta,
+                &f,
+                format!(
+                    "drawn-value column {name} is {t}, expected {}",
+                    expected
+                        .map_or_else(|| "uint64, float64 or string".to_owned(), |e| e.to_string())
+                ),
+            );
+            continue;
+        }
+        for b in &batches {
+            let col = b.column(i);
+            let bad: Option<String> = match t {
+                DataType::Float64 => col
+                    .as_primitive::<arrow_array::types::Float64Type>()
+                    .iter()
+                    .flatten()
+                    .find(|v| !v.is_finite())
+                    .map(|v| v.to_string()),
+                DataType::Utf8 if want == Some(ValueType::Word) => col
+                    .as_string::<i32>()
+                    .iter()
+                    .flatten()
+                    .find(|v| !ValueType::Word.parses(v))
+                    .map(|v| format!("{v:?}")),
+                _ => None,
+            };
+            if let Some(v) = bad {
+                p.add(
+                    Rule::EpisodesMeta,
+                    &f,
+                    format!("drawn-value column {name} holds {v}, not a value generate draws"),
+                );
+                break;
+            }
+        }
+    }
+}
+
 pub(super) fn check_episodes_meta(ds: &Target, meta: &[EpisodeRow], scan: &Scan, p: &mut Problems) {
     let f = ds.profile.episodes_table();
     check_episode_stat_columns(ds, p);
+    check_drawn_columns(ds, p);
     if meta.len() != scan.episodes.len() {
         p.add(
             Rule::EpisodesMeta,

@@ -346,6 +346,7 @@ impl ConvertArgs {
                 joint_names: Vec::new(),
                 command: self.command_topic.clone(),
                 numeric: Vec::new(),
+                cameras: Vec::new(),
             }
         } else {
             TopicMap::snakefarm()
@@ -375,15 +376,25 @@ impl ConvertArgs {
             )));
         }
         topics.check_numeric().map_err(usage)?;
+        topics
+            .check_cameras()
+            .map_err(|e| usage(anyhow::anyhow!("{e}")))?;
+        let inputs = if self.print_mapping {
+            Vec::new()
+        } else {
+            expand_inputs(&self.inputs)?
+        };
+        // Our episodes from a run with several cameras: one `observation.images.<name>` column each.
+        if topics == TopicMap::snakefarm()
+            && let Some(first) = inputs.first()
+        {
+            topics.cameras = convert::roles::detect_cameras(first);
+        }
         let mut horizons = self.horizons.clone();
         horizons.sort_unstable();
         horizons.dedup();
         Ok(ConvertConfig {
-            inputs: if self.print_mapping {
-                Vec::new()
-            } else {
-                expand_inputs(&self.inputs)?
-            },
+            inputs,
             out: self.out.clone().unwrap_or_default(),
             profile: match self.profile {
                 ProfileArg::Lerobot => Profile::Lerobot,

@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use super::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
 use super::stats::Moments;
 use crate::layout::columns as cols;
+use crate::layout::episodes::DrawnValue;
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::chunk_and_file;
 use crate::layout::{DataFile, EpisodeRow, Profile, Split};
@@ -30,6 +31,8 @@ pub struct EpisodeSource {
     pub seed: Option<u64>,
     pub source: String,
     pub split: Split,
+    /// The values `generate` drew for it (`meta/episodes` `rand.*` columns).
+    pub drawn: std::collections::BTreeMap<String, DrawnValue>,
     pub rows: u64,
     pub file: PathBuf,
     pub row_group: usize,
@@ -147,6 +150,7 @@ pub fn write_data(
                 dataset_to_index: index + ep.rows as i64,
                 chunk_index: chunk as i64,
                 file_index: file as i64,
+                drawn: ep.drawn.clone(),
             });
             index += ep.rows as i64;
             rows += ep.rows;
@@ -827,6 +831,7 @@ mod tests {
             seed: None,
             source: "s".into(),
             split: Split::Train,
+            drawn: std::collections::BTreeMap::new(),
             rows: 1000,
             file: path.clone(),
             row_group: 0,

@@ -39,6 +39,20 @@ pub struct TopicMap {
     /// [`cols::numeric_column`]), in this order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub numeric: Vec<String>,
+    /// Several cameras: every camera's name and topic, in column order, each becoming
+    /// `observation.images.<name>` (the one whose topic is `image` puts the frames on the grid; the others are
+    /// joined to it as state streams are). Empty: the one camera `image`, as `observation.image`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<CameraTopic>,
+}
+
+/// One camera of a run with several (`[[cameras]]` in `snakefarm generate`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraTopic {
+    /// The camera's name: its column is `observation.images.<name>`.
+    pub name: String,
+    pub topic: String,
 }
 
 /// Why the numeric topics of a [`TopicMap`] cannot be used (a usage error).
@@ -71,7 +85,46 @@ impl TopicMap {
             joint_names: Vec::new(),
             command: Some(Topic::Command.name().to_owned()),
             numeric: Vec::new(),
+            cameras: Vec::new(),
         }
+    }
+
+    /// The cameras other than `image` (the views joined to its frames), in column order.
+    pub fn views(&self) -> impl Iterator<Item = &CameraTopic> {
+        self.cameras.iter().filter(|c| c.topic != self.image)
+    }
+
+    /// Checks the camera list: names of lower-case letters, digits and `_`, each once, and one camera on the
+    /// `image` topic.
+    pub fn check_cameras(&self) -> Result<(), String> {
+        if self.cameras.is_empty() {
+            return Ok(());
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            let ok = !c.name.is_empty()
+                && c.name
+                    .bytes()
+                    .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+            if !ok {
+                return Err(format!(
+                    "camera name {:?}: lower-case letters, digits and _ only",
+                    c.name
+                ));
+            }
+            if self.cameras[..i]
+                .iter()
+                .any(|d| d.name == c.name || d.topic == c.topic)
+            {
+                return Err(format!("camera {:?} ({}) is listed twice", c.name, c.topic));
+            }
+        }
+        if !self.cameras.iter().any(|c| c.topic == self.image) {
+            return Err(format!(
+                "no camera of the list is on the image topic {}",
+                self.image
+            ));
+        }
+        Ok(())
     }
 
     /// Checks that every numeric topic gives its own column, distinct from the columns the converter writes.

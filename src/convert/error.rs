@@ -160,6 +160,13 @@ pub enum ConvertError {
         #[source]
         source: image::ImageError,
     },
+    #[error("{path}: the episode metadata's drawn value {key} = {value:?} is not {expected}")]
+    BadDrawnValue {
+        path: PathBuf,
+        key: String,
+        value: String,
+        expected: &'static str,
+    },
     #[error("{path}: frame layout differs from the first input ({detail})")]
     LayoutMismatch { path: PathBuf, detail: String },
     #[error("cannot write Parquet file {path}")]

@@ -14,6 +14,7 @@ use super::roles::{
 };
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use super::stamp::Reorder;
+use crate::layout::episodes::DrawnValue;
 use crate::layout::manifest::{Damage, JoinCounts};
 use crate::recording::rosbag2;
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
@@ -32,6 +33,8 @@ pub enum Msg {
         fps: u32,
         uid_base: String,
         seed: Option<u64>,
+        /// The values `generate` drew for the episode (the metadata's `rand.*` keys, typed).
+        drawn: Drawn,
     },
     /// The element names of the `ordinal`-th numeric topic, fixed by its first message (sent before any row
     /// that holds a value of it).
@@ -102,7 +105,48 @@ pub struct Prime {
     pub fps: u32,
     pub uid_base: String,
     pub seed: Option<u64>,
+    pub drawn: Drawn,
     pub t0_ns: u64,
+}
+
+/// The drawn values of an episode, by key.
+pub type Drawn = BTreeMap<String, DrawnValue>;
+
+/// The `rand.*` entries of an episode's metadata, typed by the key table of [`crate::schema::drawn`] (a key
+/// it does not know is kept as text); a value that is not of its key's type is an error naming the file.
+pub fn drawn_values(
+    path: &Path,
+    metadata: &BTreeMap<String, String>,
+) -> Result<Drawn, ConvertError> {
+    use crate::schema::drawn::{self, ValueType};
+    let mut out = Drawn::new();
+    for (key, text) in metadata.range(drawn::PREFIX.to_owned()..) {
+        if !key.starts_with(drawn::PREFIX) {
+            break;
+        }
+        let ty = drawn::value_type(key);
+        let bad = |expected: &'static str| ConvertError::BadDrawnValue {
+            path: path.to_owned(),
+            key: key.clone(),
+            value: text.clone(),
+            expected,
+        };
+        let value = match ty {
+            Some(ValueType::U64) => DrawnValue::U64(text.parse().map_err(|_| bad("a u64"))?),
+            Some(ValueType::F64) => DrawnValue::F64(
+                text.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| bad("a finite number"))?,
+            ),
+            Some(ValueType::Word) if !ValueType::Word.parses(text) => {
+                return Err(bad("a lower-case word"));
+            }
+            Some(ValueType::Word) | None => DrawnValue::Text(text.clone()),
+        };
+        out.insert(key.clone(), value);
+    }
+    Ok(out)
 }
 
 /// The reading side of one recording as a state machine: records in, [`Msg`]s out (stages 2 and 3).
@@ -274,8 +318,17 @@ impl<'a> RowReader<'a> {
             fps: self.fps,
             uid_base,
             seed,
+            drawn: self.drawn().ok()?,
             t0_ns,
         })
+    }
+
+    /// The drawn values: the prime's, or those of the file's metadata.
+    fn drawn(&self) -> Result<Drawn, ConvertError> {
+        match &self.prime {
+            Some(p) => Ok(p.drawn.clone()),
+            None => drawn_values(self.input, &self.metadata),
+        }
     }
 
     fn start_values(&self) -> (String, Option<u64>) {
@@ -391,12 +444,16 @@ impl<'a> RowReader<'a> {
                         fps: self.fps,
                         uid_base,
                         seed,
+                        drawn: self.drawn()?,
                     })?;
                     let join = join_config(cfg, self.fps);
-                    self.joiner = Some(match &self.prime {
-                        Some(p) => Joiner::with_origin(join, streams.count, p.t0_ns),
-                        None => Joiner::new(join, streams.count),
-                    });
+                    self.joiner = Some(
+                        match &self.prime {
+                            Some(p) => Joiner::with_origin(join, streams.count, p.t0_ns),
+                            None => Joiner::new(join, streams.count),
+                        }
+                        .with_views(streams.views),
+                    );
                 }
                 let j = self
                     .joiner
@@ -469,7 +526,8 @@ impl<'a> RowReader<'a> {
                         }
                     }
                     for row in j.drain() {
-                        self.batch_bytes += row.image.len_bytes();
+                        self.batch_bytes += row.image.len_bytes()
+                            + row.views.iter().map(ImageData::len_bytes).sum::<usize>();
                         self.batch.push(row);
                     }
                     drop(join_timer);
@@ -572,8 +630,12 @@ impl<'a> RowReader<'a> {
         if let Some(j) = &self.joiner {
             counts = j.counts;
             for &(topic, role, _) in self.wanted {
-                if let Role::State(i) = role
-                    && let Some(&n) = j.no_state_by_stream().get(i)
+                let stream = match role {
+                    Role::State(i) => i,
+                    Role::View(k) => self.streams.count + k,
+                    Role::Image => continue,
+                };
+                if let Some(&n) = j.no_state_by_stream().get(stream)
                     && n > 0
                 {
                     no_state_by_topic.insert(topic.to_owned(), n);
@@ -633,7 +695,8 @@ fn deliver(
                 j.push_state(i, t, v);
             }
         }
-        (Role::Image, _) => {}
+        (Role::View(k), Decoded::Image(img)) => j.push_view(k, t, img),
+        (Role::Image | Role::View(_), _) => {}
     }
 }
 

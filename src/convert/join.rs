@@ -67,16 +67,28 @@ pub struct JoinedFrame<P> {
     /// Head x, y at slot + each horizon (stream 0's first two values).
     pub targets: Vec<[f32; 2]>,
     pub image: P,
+    /// One frame per further camera (a view), joined as a state stream is: its latest frame at or before
+    /// `time_ns` within the tolerance.
+    pub views: Vec<P>,
 }
 
-#[derive(Debug, Clone, Default, PartialEq)]
-struct AsOf {
-    cur: Option<(u64, Vec<f32>)>,
-    prev: Option<(u64, Vec<f32>)>,
+#[derive(Debug, Clone, PartialEq)]
+struct AsOf<V> {
+    cur: Option<(u64, V)>,
+    prev: Option<(u64, V)>,
 }
 
-impl AsOf {
-    fn set(&mut self, t: u64, v: Vec<f32>) {
+impl<V> Default for AsOf<V> {
+    fn default() -> Self {
+        AsOf {
+            cur: None,
+            prev: None,
+        }
+    }
+}
+
+impl<V> AsOf<V> {
+    fn set(&mut self, t: u64, v: V) {
         match &self.cur {
             Some((ct, _)) if t < *ct => {
                 // An out-of-order older value: keep it only as the fallback if it is newer than `prev`.
@@ -89,7 +101,7 @@ impl AsOf {
     }
 
     /// The latest value at or before `t`, within `tol`.
-    fn at(&self, t: u64, tol: u64) -> Option<&Vec<f32>> {
+    fn at(&self, t: u64, tol: u64) -> Option<&V> {
         [&self.cur, &self.prev]
             .into_iter()
             .flatten()
@@ -105,6 +117,7 @@ struct Aligned<P> {
     time_ns: u64,
     states: Vec<Vec<f32>>,
     image: P,
+    views: Vec<P>,
 }
 
 /// Everything of a [`Joiner`] that decides its future rows, except the per-piece row counters: two joiners
@@ -112,7 +125,8 @@ struct Aligned<P> {
 /// that a join started partway into a recording (after a warm-up) has caught up with the serial join.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JoinState<P> {
-    streams: Vec<AsOf>,
+    streams: Vec<AsOf<Vec<f32>>>,
+    views: Vec<AsOf<P>>,
     pending: VecDeque<(u64, P)>,
     t0: Option<u64>,
     last_slot: Option<u64>,
@@ -124,7 +138,9 @@ pub struct JoinState<P> {
 /// The streaming join of one recording.
 pub struct Joiner<P> {
     cfg: JoinConfig,
-    streams: Vec<AsOf>,
+    streams: Vec<AsOf<Vec<f32>>>,
+    /// The further cameras' frames.
+    views: Vec<AsOf<P>>,
     pending: VecDeque<(u64, P)>,
     t0: Option<u64>,
     last_slot: Option<u64>,
@@ -146,6 +162,7 @@ impl<P: Clone> Joiner<P> {
         Joiner {
             cfg,
             streams: vec![AsOf::default(); stream_count],
+            views: Vec::new(),
             pending: VecDeque::new(),
             t0: None,
             last_slot: None,
@@ -167,6 +184,15 @@ impl<P: Clone> Joiner<P> {
         j
     }
 
+    /// The join with `view_count` further cameras (pushed with [`Joiner::push_view`]); a frame lacking one
+    /// in tolerance is dropped as `no_state`, counted for stream `stream_count + view`.
+    #[must_use]
+    pub fn with_views(mut self, view_count: usize) -> Self {
+        self.views = (0..view_count).map(|_| AsOf::default()).collect();
+        self.missing.resize(self.streams.len() + view_count, 0);
+        self
+    }
+
     /// The log time of the grid's slot 0 (the first camera frame), once known.
     #[must_use]
     pub fn origin(&self) -> Option<u64> {
@@ -178,6 +204,7 @@ impl<P: Clone> Joiner<P> {
     pub fn state(&self) -> JoinState<P> {
         JoinState {
             streams: self.streams.clone(),
+            views: self.views.clone(),
             pending: self.pending.clone(),
             t0: self.t0,
             last_slot: self.last_slot,
@@ -196,8 +223,8 @@ impl<P: Clone> Joiner<P> {
         self.ready.clear();
     }
 
-    /// Per state stream: how many of the `no_state` frames lacked a value of that stream (a frame may lack
-    /// several).
+    /// Per state stream, then per view: how many of the `no_state` frames lacked a value of it (a frame may
+    /// lack several).
     #[must_use]
     pub fn no_state_by_stream(&self) -> &[u64] {
         &self.missing
@@ -207,6 +234,12 @@ impl<P: Clone> Joiner<P> {
     pub fn push_state(&mut self, stream: usize, t: u64, value: Vec<f32>) {
         self.advance(t);
         self.streams[stream].set(t, value);
+    }
+
+    /// A frame of further camera `view` at log time `t`.
+    pub fn push_view(&mut self, view: usize, t: u64, image: P) {
+        self.advance(t);
+        self.views[view].set(t, image);
     }
 
     /// A camera frame at log time `t`.
@@ -248,13 +281,21 @@ impl<P: Clone> Joiner<P> {
             return;
         }
         let mut states = Vec::with_capacity(self.streams.len());
-        for (s, missing) in self.streams.iter().zip(&mut self.missing) {
+        let (state_missing, view_missing) = self.missing.split_at_mut(self.streams.len());
+        for (s, missing) in self.streams.iter().zip(state_missing) {
             match s.at(t, self.cfg.tolerance_ns) {
                 Some(v) => states.push(v.clone()),
                 None => *missing += 1,
             }
         }
-        if states.len() < self.streams.len() {
+        let mut views = Vec::with_capacity(self.views.len());
+        for (v, missing) in self.views.iter().zip(view_missing) {
+            match v.at(t, self.cfg.tolerance_ns) {
+                Some(v) => views.push(v.clone()),
+                None => *missing += 1,
+            }
+        }
+        if states.len() < self.streams.len() || views.len() < self.views.len() {
             self.counts.no_state += 1;
             self.back_is_latest = false;
             return;
@@ -267,6 +308,7 @@ impl<P: Clone> Joiner<P> {
             time_ns: t,
             states,
             image,
+            views,
         });
         let max_h = u64::from(self.cfg.horizons.last().copied().unwrap_or(0));
         // The newest entry stays until the next frame: it may have to fill the slots before that one.
@@ -297,6 +339,7 @@ impl<P: Clone> Joiner<P> {
                 time_ns: back.time_ns,
                 states: back.states.clone(),
                 image: back.image.clone(),
+                views: back.views.clone(),
             });
         }
         self.counts.held += fill.len() as u64;
@@ -347,6 +390,7 @@ impl<P: Clone> Joiner<P> {
             states: f.states,
             targets,
             image: f.image,
+            views: f.views,
         });
     }
 }
@@ -487,6 +531,35 @@ mod tests {
         assert_eq!(j.drain().map(|r| r.time_ns).collect::<Vec<_>>(), vec![150]);
         assert_eq!(j.counts.no_state, 3);
         assert_eq!(j.no_state_by_stream(), &[2, 2]);
+    }
+
+    #[test]
+    fn views_are_joined_as_states_and_a_frame_without_one_is_dropped() {
+        let mut j = Joiner::new(cfg(vec![], None, 0), 1).with_views(1);
+        let mut rows = Vec::new();
+        // Our writer logs every camera of a step at one log time, the gridded one first.
+        for t in [0u64, 50, 100] {
+            j.push_state(0, t, vec![0.0; 3]);
+            j.push_frame(t, t);
+            if t != 50 {
+                j.push_view(0, t, t + 1000);
+            }
+            rows.extend(j.drain());
+        }
+        j.finish();
+        rows.extend(j.drain());
+        // At 50 the view's latest frame is the one at 0: 50 old, within the tolerance.
+        assert_eq!(
+            rows.iter().map(|r| (r.image, r.views.clone())).collect::<Vec<_>>(),
+            vec![(0, vec![1000]), (50, vec![1000]), (100, vec![1100])]
+        );
+        let mut j = Joiner::new(cfg(vec![], None, 0), 1).with_views(1);
+        j.push_state(0, 0, vec![0.0; 3]);
+        j.push_frame(0, 0u64);
+        j.finish();
+        assert_eq!(j.drain().count(), 0);
+        assert_eq!(j.counts.no_state, 1);
+        assert_eq!(j.no_state_by_stream(), &[0, 1]);
     }
 
     #[test]

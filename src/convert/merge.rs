@@ -23,6 +23,7 @@ use super::split::assign_splits;
 use super::stats::{Moments, push_frames};
 use crate::dataset::dir::{self, DatasetDir};
 use crate::layout::columns as cols;
+use crate::layout::episodes::DrawnValue;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::hf_file_split;
@@ -128,8 +129,8 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
     })
 }
 
-/// Seed, source and split by episode uid.
-type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split)>;
+/// Seed, source, split and drawn values by episode uid.
+type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split, BTreeMap<String, DrawnValue>)>;
 
 /// Seed, source and split of each episode uid, and the uid of each `episode_index`, from `meta/episodes`
 /// (LeRobot and arrow profiles; the uid is there whether or not the frames carry it).
@@ -144,7 +145,7 @@ fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>),
         .collect();
     Ok((
         rows.into_iter()
-            .map(|e| (e.uid, (e.seed, e.source, e.split)))
+            .map(|e| (e.uid, (e.seed, e.source, e.split, e.drawn)))
             .collect(),
         uids,
     ))
@@ -285,9 +286,13 @@ fn input_episodes(
                         )),
                     }
                 })?;
-                let (seed, source, split) = match (meta.get(&uid), hf_split) {
-                    (Some((seed, source, split)), _) => (*seed, source.clone(), *split),
-                    (None, Some(split)) => (None, ds.root.display().to_string(), split),
+                let (seed, source, split, drawn) = match (meta.get(&uid), hf_split) {
+                    (Some((seed, source, split, drawn)), _) => {
+                        (*seed, source.clone(), *split, drawn.clone())
+                    }
+                    (None, Some(split)) => {
+                        (None, ds.root.display().to_string(), split, BTreeMap::new())
+                    }
                     (None, None) => {
                         return Err(ConvertError::BadDataset {
                             path: ds.episodes_table(),
@@ -300,6 +305,7 @@ fn input_episodes(
                     seed,
                     source,
                     split,
+                    drawn,
                     rows: 0,
                     file: file.clone(),
                     row_group: rg,

@@ -143,9 +143,10 @@ fn first_frame(
                 fps,
                 uid_base,
                 seed,
+                drawn,
             } = m
             {
-                start = Some((fps, uid_base, seed));
+                start = Some((fps, uid_base, seed, drawn));
             }
             Ok(())
         })?;
@@ -161,11 +162,12 @@ fn first_frame(
         return None;
     }
     let t0_ns = reader.joiner()?.origin()?;
-    let (fps, uid_base, seed) = start?;
+    let (fps, uid_base, seed, drawn) = start?;
     Some(Prime {
         fps,
         uid_base,
         seed,
+        drawn,
         t0_ns,
     })
 }

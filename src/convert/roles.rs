@@ -16,6 +16,8 @@ pub enum Role {
     Image,
     /// A state stream (index into the joiner's streams).
     State(usize),
+    /// A further camera (index into the joiner's views: [`super::config::TopicMap::views`]).
+    View(usize),
 }
 
 /// State streams in order: 0 head pose, then the optional ones that the topic map names, then one per numeric
@@ -27,6 +29,8 @@ pub struct Streams {
     /// The stream of each numeric topic, in the topic map's order.
     pub numeric: Vec<usize>,
     pub count: usize,
+    /// Further cameras joined to the frames.
+    pub views: usize,
 }
 
 impl Streams {
@@ -54,6 +58,7 @@ impl Streams {
             command,
             numeric,
             count,
+            views: cfg.topics.views().count(),
         }
     }
 }
@@ -80,7 +85,41 @@ pub fn wanted_topics<'a>(
     for (t, &i) in cfg.topics.numeric.iter().zip(&streams.numeric) {
         w.push((t.as_str(), Role::State(i), "numeric"));
     }
+    for (k, c) in cfg.topics.views().enumerate() {
+        w.push((c.topic.as_str(), Role::View(k), "camera"));
+    }
     w
+}
+
+/// The cameras of a recording of ours with several (`snakefarm generate` with `[[cameras]]`): the camera
+/// topics its summary lists (`/camera/image` and `/camera/<name>/image`), in name order; empty when it has one
+/// camera, or no summary to tell.
+#[must_use]
+pub fn detect_cameras(path: &Path) -> Vec<super::config::CameraTopic> {
+    use crate::schema::topics::camera_of_topic;
+    let Some(summary) = crate::recording::reader::McapFile::open(path)
+        .and_then(|mut f| f.read_summary())
+        .ok()
+        .and_then(|s| s.summary)
+    else {
+        return Vec::new();
+    };
+    let mut cameras: Vec<super::config::CameraTopic> = summary
+        .channels
+        .values()
+        .filter_map(|c| {
+            camera_of_topic(&c.topic).map(|name| super::config::CameraTopic {
+                name: name.to_owned(),
+                topic: c.topic.clone(),
+            })
+        })
+        .collect();
+    cameras.sort_by(|a, b| a.name.cmp(&b.name));
+    cameras.dedup();
+    if cameras.len() < 2 {
+        cameras.clear();
+    }
+    cameras
 }
 
 /// What identifies a channel across the files of a bag: its topic, schema and message encoding.
@@ -229,7 +268,7 @@ pub fn decoders_for(
                 Decoder::RosNumeric(RosNumeric::new(path, topic, ros_codec()?)?)
             } else {
                 let ros_role = match role {
-                    Role::Image => RosRole::Image,
+                    Role::Image | Role::View(_) => RosRole::Image,
                     Role::State(0) => RosRole::Pose,
                     Role::State(i) if Some(i) == streams.links => RosRole::LinkPoses,
                     Role::State(_) if joints => RosRole::Joints,
@@ -274,7 +313,7 @@ pub fn decoders_for(
             };
             let kind = Kind::from_schema_name(sname).ok_or_else(|| unsupported(role_name))?;
             let fits = match role {
-                Role::Image => kind.is_image(),
+                Role::Image | Role::View(_) => kind.is_image(),
                 Role::State(0) => kind.is_pose(),
                 Role::State(i) if Some(i) == streams.links => kind == Kind::PosesInFrame,
                 Role::State(_) if joints => kind == Kind::JointStates,

@@ -239,6 +239,7 @@ fn convert_into(
                 seed: e.seed,
                 source: e.source.clone(),
                 split: Split::Train,
+                drawn: e.drawn.clone(),
                 rows: e.rows,
                 file: e.file.clone(),
                 row_group: e.row_group,

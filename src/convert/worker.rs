@@ -27,7 +27,7 @@ use super::stats::{Moments, Rgb8Histogram, rgb8_histogram};
 use crate::layout::Split;
 use crate::layout::columns::{self as cols, FrameLayout, timestamp_s};
 use crate::layout::manifest::{Damage, JoinCounts};
-use crate::layout::parquet::writer_properties;
+use crate::layout::parquet::frame_writer_properties;
 use crate::layout::png::png_dimensions;
 use crate::layout::stats::IMAGE_STATS_EVERY;
 
@@ -47,6 +47,8 @@ pub struct EpisodePart {
     /// The temporary Parquet file that holds it.
     pub file: PathBuf,
     pub seed: Option<u64>,
+    /// The values `generate` drew for it.
+    pub drawn: super::ingest::Drawn,
     pub source: String,
     pub rows: u64,
     /// Row group in the temporary file.
@@ -160,6 +162,7 @@ impl<'a> FileWriter<'a> {
                 streams,
                 uid_base: String::new(),
                 seed: None,
+                drawn: super::ingest::Drawn::new(),
                 source: source_name,
                 numeric_names: vec![None; streams.numeric.len()],
             },
@@ -232,10 +235,12 @@ impl Sink {
                 fps,
                 uid_base,
                 seed,
+                drawn,
             } => {
                 self.fps = fps;
                 ctx.uid_base = uid_base;
                 ctx.seed = seed;
+                ctx.drawn = drawn;
             }
             Msg::NumericNames { ordinal, names } => {
                 ctx.numeric_names[ordinal] = Some(names);
@@ -263,6 +268,7 @@ struct Ctx<'a> {
     streams: &'a Streams,
     uid_base: String,
     seed: Option<u64>,
+    drawn: super::ingest::Drawn,
     source: String,
     /// The element names of each numeric topic, once its first message was read.
     numeric_names: Vec<Option<Vec<String>>>,
@@ -292,7 +298,8 @@ impl Ctx<'_> {
             train: provisional_split(&self.uid(row.piece), self.cfg.validation_fraction)
                 == Split::Train,
         });
-        ep.row_bytes += row.image.len_bytes();
+        ep.row_bytes +=
+            row.image.len_bytes() + row.views.iter().map(ImageData::len_bytes).sum::<usize>();
         ep.rows.push(row);
         if ep.rows.len() >= BATCH_ROWS || ep.row_bytes >= BATCH_IMAGE_BYTES {
             let n = ep.rows.len() as u64;
@@ -332,6 +339,7 @@ impl Ctx<'_> {
             piece: ep.piece,
             file: out.temp.clone(),
             seed: self.seed,
+            drawn: self.drawn.clone(),
             source: self.source.clone(),
             rows: ep.written,
             row_group: out.row_groups,
@@ -341,11 +349,31 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    /// The layout of a row; the numeric columns only `with_numeric` (their length is fixed by the decoder).
+    /// Which image of a row each image column holds, in column order: the gridded frame (`None`) or view `k`.
+    fn image_sources(&self) -> Vec<Option<usize>> {
+        let topics = &self.cfg.topics;
+        if topics.cameras.is_empty() {
+            return vec![None];
+        }
+        let mut next_view = 0;
+        topics
+            .cameras
+            .iter()
+            .map(|c| {
+                (c.topic != topics.image).then(|| {
+                    next_view += 1;
+                    next_view - 1
+                })
+            })
+            .collect()
+    }
+
+    /// The layout of a row whose images (in column order) have the sizes `dims` (width, height); the numeric
+    /// columns only `with_numeric` (their length is fixed by the decoder).
     fn layout_of(
         &self,
         row: &JoinedFrame<ImageData>,
-        image_dims: (u32, u32),
+        dims: &[(u32, u32)],
         with_numeric: bool,
     ) -> FrameLayout {
         let s = self.streams;
@@ -365,6 +393,23 @@ impl Ctx<'_> {
         } else {
             Vec::new()
         };
+        let sources = self.image_sources();
+        let image_dims = sources
+            .iter()
+            .position(Option::is_none)
+            .map_or((0, 0), |i| dims[i]);
+        let cameras = self
+            .cfg
+            .topics
+            .cameras
+            .iter()
+            .zip(dims)
+            .map(|(c, d)| cols::ImageColumn {
+                column: cols::camera_column(&c.name),
+                height_px: d.1,
+                width_px: d.0,
+            })
+            .collect();
         FrameLayout {
             image_height_px: image_dims.1,
             image_width_px: image_dims.0,
@@ -375,6 +420,7 @@ impl Ctx<'_> {
             numeric,
             frame_provenance: self.cfg.writes_frame_provenance(),
             mapped: None,
+            cameras,
         }
     }
 
@@ -382,23 +428,30 @@ impl Ctx<'_> {
         let mut rows = std::mem::take(&mut ep.rows);
         ep.row_bytes = 0;
         let path = self.path;
-        // PNG bytes + dimensions + (sampled) pixels for stats, in parallel.
-        let encoded: Vec<Encoded> = rows
+        // PNG bytes + dimensions + (sampled) pixels for stats of every image column, in parallel.
+        let sources = self.image_sources();
+        let encoded: Vec<Vec<Encoded>> = rows
             .par_iter_mut()
             .map(|r| {
                 let _t = Timer::start(Stage::Png);
-                to_png(
-                    path,
-                    r.time_ns,
-                    &mut r.image,
-                    r.frame_in_piece % IMAGE_STATS_EVERY == 0,
-                )
+                let sampled = r.frame_in_piece % IMAGE_STATS_EVERY == 0;
+                let t = r.time_ns;
+                sources
+                    .iter()
+                    .map(|s| {
+                        let img = match s {
+                            None => &mut r.image,
+                            Some(k) => &mut r.views[*k],
+                        };
+                        to_png(path, t, img, sampled)
+                    })
+                    .collect::<Result<Vec<_>, _>>()
             })
             .collect::<Result<_, _>>()?;
         let batch_timer = Timer::start(Stage::Batch);
-        let dims = encoded[0].1;
+        let dims_of = |e: &[Encoded]| e.iter().map(|x| x.1).collect::<Vec<_>>();
         if out.layout.is_none() {
-            let layout = self.layout_of(&rows[0], dims, true);
+            let layout = self.layout_of(&rows[0], &dims_of(&encoded[0]), true);
             out.schema = Some(Arc::new(layout.arrow_schema()));
             out.layout = Some(layout);
         }
@@ -409,7 +462,7 @@ impl Ctx<'_> {
             ..layout.clone()
         };
         for (r, e) in rows.iter().zip(&encoded) {
-            let l = self.layout_of(r, e.1, false);
+            let l = self.layout_of(r, &dims_of(e), false);
             if l != plain {
                 return Err(ConvertError::LayoutMismatch {
                     path: path.to_owned(),
@@ -422,17 +475,18 @@ impl Ctx<'_> {
         }
         let n = rows.len();
         let mut columns: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
-        let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e.0.as_slice()));
-        let paths = StringArray::new_null(n);
-        let cols::FrameLayout { .. } = layout;
         let arrow_schema::DataType::Struct(image_fields) = cols::image_type() else {
             unreachable!("invariant: the image type is a struct")
         };
-        columns.push(Arc::new(StructArray::new(
-            image_fields,
-            vec![Arc::new(bytes), Arc::new(paths)],
-            None,
-        )));
+        for i in 0..sources.len() {
+            let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e[i].0.as_slice()));
+            let paths = StringArray::new_null(n);
+            columns.push(Arc::new(StructArray::new(
+                image_fields.clone(),
+                vec![Arc::new(bytes), Arc::new(paths)],
+                None,
+            )));
+        }
         let s = self.streams;
         let head = |r: &JoinedFrame<ImageData>| r.states[0].clone();
         let mut vector = |f: &dyn Fn(&JoinedFrame<ImageData>) -> Vec<f32>, len: usize| {
@@ -491,9 +545,12 @@ impl Ctx<'_> {
         if ep.train {
             out.train_sketches.push_batch(&batch, &float_names);
         }
+        let image_names: Vec<String> = layout.image_columns().into_iter().map(|c| c.0).collect();
         for e in &encoded {
-            if let Some(hist) = &e.2 {
-                ep.stats.push_rgb8_histogram(cols::IMAGE, hist);
+            for (name, e) in image_names.iter().zip(e) {
+                if let Some(hist) = &e.2 {
+                    ep.stats.push_rgb8_histogram(name, hist);
+                }
             }
         }
         drop(batch_timer);
@@ -503,7 +560,14 @@ impl Ctx<'_> {
                 1 << 20,
                 fs_err::File::create(&out.temp).map_err(file_err(FileOp::Create, &out.temp))?,
             );
-            let props = writer_properties(self.cfg.page_codecs(), Vec::new());
+            let props = frame_writer_properties(
+                &image_names,
+                self.cfg.page_codecs(),
+                vec![(
+                    cols::HUGGINGFACE_METADATA_KEY.to_owned(),
+                    layout.huggingface_metadata(),
+                )],
+            );
             out.writer = Some(
                 ArrowWriter::try_new(file, schema.clone(), Some(props))
                     .map_err(pq_err(&out.temp))?,

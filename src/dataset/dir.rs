@@ -280,6 +280,7 @@ fn read_episodes_table(path: &Path, ours: bool) -> Result<Vec<EpisodeRow>, Datas
                 dataset_to_index: to.value(r),
                 chunk_index: chunk.value(r),
                 file_index: file.value(r),
+                drawn: crate::layout::episodes::read_drawn(b, r),
             });
         }
     }

@@ -110,7 +110,20 @@ pub struct FrameLayout {
     /// image and float columns (then the fields above are unused: zero, `None`, empty).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mapped: Option<MappedFeatures>,
+    /// Our episodes from a run with several cameras: one `observation.images.<name>` column per camera, in
+    /// this order, in place of `observation.image` (whose size is then the gridded camera's, above).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<ImageColumn>,
 }
+
+/// The column of camera `name` in a dataset with several: `observation.images.<name>`.
+#[must_use]
+pub fn camera_column(name: &str) -> String {
+    format!("{IMAGES_PREFIX}{name}")
+}
+
+/// Prefix of the image columns of a dataset with several cameras (and of a mapped dataset's).
+pub const IMAGES_PREFIX: &str = "observation.images.";
 
 fn yes() -> bool {
     true
@@ -144,15 +157,19 @@ impl FrameLayout {
         3 + self.joint_count.unwrap_or(0)
     }
 
-    /// The image columns (name, height, width) in schema order: `observation.image` for our episodes.
+    /// The image columns (name, height, width) in schema order: `observation.image` for our episodes, one
+    /// `observation.images.<name>` per camera with several.
     #[must_use]
     pub fn image_columns(&self) -> Vec<(String, u32, u32)> {
-        match &self.mapped {
-            Some(m) => m
-                .images
+        let of = |images: &[ImageColumn]| {
+            images
                 .iter()
                 .map(|i| (i.column.clone(), i.height_px, i.width_px))
-                .collect(),
+                .collect()
+        };
+        match &self.mapped {
+            Some(m) => of(&m.images),
+            None if !self.cameras.is_empty() => of(&self.cameras),
             None => vec![(IMAGE.to_owned(), self.image_height_px, self.image_width_px)],
         }
     }
@@ -166,7 +183,7 @@ impl FrameLayout {
     /// The value of the `huggingface` schema metadata key: every image column as an `Image` feature.
     #[must_use]
     pub fn huggingface_metadata(&self) -> String {
-        if self.mapped.is_none() {
+        if self.mapped.is_none() && self.cameras.is_empty() {
             return huggingface_metadata();
         }
         let features: serde_json::Map<String, serde_json::Value> = self

@@ -1,13 +1,16 @@
 //! Layout, `meta/episodes` and `meta/tasks`: one row per episode (where its rows are, its statistics as LeRobot
-//! keeps them, its split, uid, seed and source) and the single task, with the Arrow schemas both tables are
-//! written in. Written by `convert` and `merge`, read by the dataset reader (and so by `check` and `merge`).
+//! keeps them, its split, uid, seed and source, and the values `generate` drew for it) and the single task,
+//! with the Arrow schemas both tables are written in. Written by `convert` and `merge`, read by the dataset reader (and so by `check` and `merge`).
 //! Columns: `docs/dataset-format.md`.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow_array::builder::{Float64Builder, Int64Builder, ListBuilder};
-use arrow_array::{ArrayRef, Int64Array, ListArray, RecordBatch, StringArray, UInt64Array};
+use arrow_array::cast::AsArray as _;
+use arrow_array::{
+    Array, ArrayRef, Float64Array, Int64Array, ListArray, RecordBatch, StringArray, UInt64Array,
+};
 use arrow_schema::{ArrowError, DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +32,120 @@ pub struct EpisodeRow {
     pub dataset_to_index: i64,
     pub chunk_index: i64,
     pub file_index: i64,
+    /// The values domain randomisation drew for the episode (`rand.*` keys of its recording's metadata): one
+    /// `meta/episodes` column per key, named as the key.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub drawn: BTreeMap<String, DrawnValue>,
+}
+
+/// Prefix of the `meta/episodes` columns of drawn values (`rand.<group>.<name>`, as `generate` keys them).
+pub const DRAWN_PREFIX: &str = "rand.";
+
+/// One drawn value, typed as its column: `uint64`, `float64` or `string`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum DrawnValue {
+    U64(u64),
+    F64(f64),
+    Text(String),
+}
+
+impl DrawnValue {
+    /// The Arrow type of its column.
+    #[must_use]
+    pub fn data_type(&self) -> DataType {
+        match self {
+            DrawnValue::U64(_) => DataType::UInt64,
+            DrawnValue::F64(_) => DataType::Float64,
+            DrawnValue::Text(_) => DataType::Utf8,
+        }
+    }
+}
+
+/// The drawn-value columns of `episodes`: every key any episode has, in name order, with its type; an error
+/// names a key whose values have two types.
+pub fn drawn_columns(episodes: &[EpisodeRow]) -> Result<Vec<(String, DataType)>, ArrowError> {
+    let mut out: BTreeMap<&str, DataType> = BTreeMap::new();
+    for e in episodes {
+        for (key, value) in &e.drawn {
+            let t = value.data_type();
+            match out.get(key.as_str()) {
+                Some(prev) if *prev != t => {
+                    return Err(ArrowError::InvalidArgumentError(format!(
+                        "drawn value {key} is {prev} in one episode and {t} in episode {}",
+                        e.uid
+                    )));
+                }
+                Some(_) => {}
+                None => {
+                    out.insert(key, t);
+                }
+            }
+        }
+    }
+    Ok(out.into_iter().map(|(k, t)| (k.to_owned(), t)).collect())
+}
+
+/// One drawn-value column (null where an episode lacks the key).
+fn drawn_array(episodes: &[EpisodeRow], key: &str, t: &DataType) -> ArrayRef {
+    fn get<'a>(e: &'a EpisodeRow, key: &str) -> Option<&'a DrawnValue> {
+        e.drawn.get(key)
+    }
+    match t {
+        DataType::UInt64 => Arc::new(
+            episodes
+                .iter()
+                .map(|e| match get(e, key) {
+                    Some(DrawnValue::U64(v)) => Some(*v),
+                    _ => None,
+                })
+                .collect::<UInt64Array>(),
+        ),
+        DataType::Float64 => Arc::new(
+            episodes
+                .iter()
+                .map(|e| match get(e, key) {
+                    Some(DrawnValue::F64(v)) => Some(*v),
+                    _ => None,
+                })
+                .collect::<Float64Array>(),
+        ),
+        _ => Arc::new(
+            episodes
+                .iter()
+                .map(|e| match get(e, key) {
+                    Some(DrawnValue::Text(v)) => Some(v.as_str()),
+                    _ => None,
+                })
+                .collect::<StringArray>(),
+        ),
+    }
+}
+
+/// The drawn values of row `row` of a `meta/episodes` batch: its non-null `rand.*` columns of type `uint64`,
+/// `float64` or `string` (a column of another type is left out; `check` reports it).
+#[must_use]
+pub fn read_drawn(batch: &RecordBatch, row: usize) -> BTreeMap<String, DrawnValue> {
+    let mut out = BTreeMap::new();
+    for (field, col) in batch.schema().fields().iter().zip(batch.columns()) {
+        if !field.name().starts_with(DRAWN_PREFIX) || !col.is_valid(row) {
+            continue;
+        }
+        let value = match col.data_type() {
+            DataType::UInt64 => DrawnValue::U64(
+                col.as_primitive::<arrow_array::types::UInt64Type>()
+                    .value(row),
+            ),
+            DataType::Float64 => DrawnValue::F64(
+                col.as_primitive::<arrow_array::types::Float64Type>()
+                    .value(row),
+            ),
+            DataType::Utf8 => DrawnValue::Text(col.as_string::<i32>().value(row).to_owned()),
+            _ => continue,
+        };
+        out.insert(field.name().clone(), value);
+    }
+    out
 }
 
 /// The `item` field of the `tasks` list column.
@@ -80,9 +197,10 @@ fn stat_features(features: &[String], stats: &[StatsJson]) -> Vec<(String, bool)
 }
 
 /// The Arrow schema of `meta/episodes`, with the `stats/<feature>/<stat>` columns of `stat_features`
-/// (feature, per channel) after `dataset_to_index`, where LeRobot has them.
+/// (feature, per channel) after `dataset_to_index`, where LeRobot has them, and the nullable drawn-value
+/// columns `drawn` (name, type) last.
 #[must_use]
-pub fn episodes_schema(stat_features: &[(String, bool)]) -> Schema {
+pub fn episodes_schema(stat_features: &[(String, bool)], drawn: &[(String, DataType)]) -> Schema {
     let mut fields = vec![
         Field::new(ep_cols::EPISODE_INDEX, DataType::Int64, false),
         Field::new(ep_cols::TASKS, DataType::List(task_item()), false),
@@ -109,6 +227,9 @@ pub fn episodes_schema(stat_features: &[(String, bool)]) -> Schema {
         Field::new(ep_cols::SEED, DataType::UInt64, true),
         Field::new(ep_cols::SOURCE, DataType::Utf8, false),
     ]);
+    for (name, t) in drawn {
+        fields.push(Field::new(name, t.clone(), true));
+    }
     Schema::new(fields)
 }
 
@@ -226,7 +347,11 @@ pub fn episodes_batch(
         )),
         strs(&|e| e.source.clone()),
     ]);
-    RecordBatch::try_new(Arc::new(episodes_schema(&stat_features)), columns)
+    let drawn = drawn_columns(episodes)?;
+    for (key, t) in &drawn {
+        columns.push(drawn_array(episodes, key, t));
+    }
+    RecordBatch::try_new(Arc::new(episodes_schema(&stat_features, &drawn)), columns)
 }
 
 /// The `pandas` schema metadata of `meta/tasks`: `task` is the index column (LeRobot reads the table with
@@ -267,4 +392,67 @@ pub fn tasks_batch(task: &str) -> Result<RecordBatch, ArrowError> {
             Arc::new(StringArray::from(vec![task])),
         ],
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(index: i64, drawn: &[(&str, DrawnValue)]) -> EpisodeRow {
+        EpisodeRow {
+            episode_index: index,
+            uid: format!("e{index}"),
+            seed: None,
+            source: String::new(),
+            split: Split::Train,
+            length: 1,
+            dataset_from_index: index,
+            dataset_to_index: index + 1,
+            chunk_index: 0,
+            file_index: 0,
+            drawn: drawn
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), v.clone()))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn drawn_values_are_typed_nullable_columns_that_read_back() {
+        let rows = [
+            row(
+                0,
+                &[
+                    ("rand.a.n", DrawnValue::U64(u64::MAX)),
+                    ("rand.a.x", DrawnValue::F64(0.1)),
+                    ("rand.b.kind", DrawnValue::Text("box".into())),
+                ],
+            ),
+            row(1, &[("rand.a.x", DrawnValue::F64(-2.5))]),
+        ];
+        let batch = episodes_batch(&rows, "t", &[], &[]).unwrap();
+        let schema = batch.schema();
+        let tail: Vec<(&str, &DataType, bool)> = schema.fields()[schema.fields().len() - 3..]
+            .iter()
+            .map(|f| (f.name().as_str(), f.data_type(), f.is_nullable()))
+            .collect();
+        assert_eq!(
+            tail,
+            [
+                ("rand.a.n", &DataType::UInt64, true),
+                ("rand.a.x", &DataType::Float64, true),
+                ("rand.b.kind", &DataType::Utf8, true),
+            ]
+        );
+        assert_eq!(read_drawn(&batch, 0), rows[0].drawn);
+        assert_eq!(read_drawn(&batch, 1), rows[1].drawn);
+        let clash = [
+            row(0, &[("rand.a.x", DrawnValue::F64(1.0))]),
+            row(1, &[("rand.a.x", DrawnValue::U64(1))]),
+        ];
+        assert!(episodes_batch(&clash, "t", &[], &[]).is_err());
+        // Without drawn values the schema is as before.
+        let plain = episodes_batch(&[row(0, &[])], "t", &[], &[]).unwrap();
+        assert_eq!(plain.schema().fields().last().unwrap().name(), ep_cols::SOURCE);
+    }
 }

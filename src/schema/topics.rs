@@ -46,6 +46,34 @@ impl Topic {
     }
 }
 
+/// Name of the camera that writes [`Topic::Camera`] (`overhead` in `[[cameras]]`).
+pub const OVERHEAD_CAMERA: &str = "overhead";
+
+/// The topic of camera `name`: [`Topic::Camera`] for the overhead camera, else `/camera/<name>/image`.
+#[must_use]
+pub fn camera_topic(name: &str) -> String {
+    if name == OVERHEAD_CAMERA {
+        Topic::Camera.name().to_owned()
+    } else {
+        format!("/camera/{name}/image")
+    }
+}
+
+/// The camera whose topic is `topic` ([`camera_topic`] backwards), if it is one.
+#[must_use]
+pub fn camera_of_topic(topic: &str) -> Option<&str> {
+    if topic == Topic::Camera.name() {
+        return Some(OVERHEAD_CAMERA);
+    }
+    let name = topic.strip_prefix("/camera/")?.strip_suffix("/image")?;
+    let ok = !name.is_empty()
+        && name != OVERHEAD_CAMERA
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+    ok.then_some(name)
+}
+
 /// Frame id of the world frame (arena centre at the origin, x along the long side, y to the left, z up).
 pub const WORLD_FRAME_ID: &str = "world";
 /// Frame id of the overhead camera.

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::SimConfig;
 use super::error::ConfigProblem;
-use crate::schema::topics::{CAMERA_FRAME_ID, Topic};
+use crate::schema::topics::CAMERA_FRAME_ID;
 
 /// What a camera is attached to and how it looks at the arena.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,7 +45,7 @@ pub struct CameraSpec {
 }
 
 /// Name of the camera that writes `/camera/image`.
-pub const OVERHEAD_NAME: &str = "overhead";
+pub const OVERHEAD_NAME: &str = crate::schema::topics::OVERHEAD_CAMERA;
 
 /// A pinhole camera pose. For a `head` camera, x/y/yaw are relative to the head link (x forward, y left).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,11 +89,7 @@ impl CameraSpec {
     /// The MCAP topic of this camera's images.
     #[must_use]
     pub fn topic(&self) -> String {
-        if self.name == OVERHEAD_NAME {
-            Topic::Camera.name().to_owned()
-        } else {
-            format!("/camera/{}/image", self.name)
-        }
+        crate::schema::topics::camera_topic(&self.name)
     }
 
     /// The frame id of this camera's images.

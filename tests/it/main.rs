@@ -15,6 +15,7 @@ mod inspect;
 mod inspect_snapshots;
 mod mapping;
 mod randomise;
+mod randomise_dataset;
 mod ros;
 mod ros_convert;
 mod train;

@@ -413,3 +413,31 @@ def test_the_mapped_arm_bag_loads_with_both_cameras_state_and_action(snakefarm, 
     loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2, shuffle=False)
     seen = torch.cat([b["index"] for b in loader]).tolist()
     assert seen == list(range(len(ds)))
+
+
+def test_a_randomised_run_with_two_cameras_loads_with_both_images(snakefarm, tmp_path):
+    """`generate --randomise all --cameras overhead,head` converted: LeRobot sees both cameras as image
+    features with the run's shape, each item holds both images as pyarrow reads them, and meta/episodes
+    (with its `rand.*` columns) loads."""
+    runs, root = tmp_path / "runs", tmp_path / "ds"
+    snakefarm("generate", "--out", runs, "--episodes", "3", "--frames-per-episode", "8", "--width", "48",
+              "--height", "32", "--seed", "4", "--randomise", "all", "--cameras", "overhead,head", "-q")
+    snakefarm("convert", runs, "--out", root, "--validation-fraction", "0.3", "-q")
+    assert check(snakefarm, root)["problems"] == []
+    cams = ("observation.images.head", "observation.images.overhead")
+    meta = LeRobotDatasetMetadata("local/rand", root=root)
+    assert set(meta.camera_keys) == set(cams)
+    for cam in cams:
+        assert tuple(meta.features[cam]["shape"]) == (32, 48, 3), cam
+    assert "rand.physics.link_mass_kg" in meta.episodes.column_names
+    ds = LeRobotDataset("local/rand", root=root)
+    table = frames(root)
+    assert len(ds) == table.num_rows == 24
+    for i in [0, 9, len(ds) - 1]:
+        item = ds[i]
+        for cam in cams:
+            img = item[cam]
+            assert tuple(img.shape) == (3, 32, 48), cam
+            want = decode(table.column(cam)[i].as_py()["bytes"]).astype(np.float32) / 255.0
+            assert torch.allclose(img, torch.from_numpy(want).permute(2, 0, 1), atol=1e-6), cam
+        assert not torch.equal(item[cams[0]], item[cams[1]])

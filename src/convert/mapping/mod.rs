@@ -311,6 +311,7 @@ impl Mapping {
                 .unwrap_or_default(),
             command: topic(cols::ACTION),
             numeric,
+            cameras: Vec::new(),
         };
         // Same features as the preset of those topics, in every key (numeric topics in name order).
         (Mapping::snake(&topics).features == self.features).then_some(topics)

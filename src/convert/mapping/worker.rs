@@ -466,6 +466,7 @@ impl Writer<'_> {
             piece: self.episode,
             file: self.temp.clone(),
             seed: None,
+            drawn: super::super::ingest::Drawn::new(),
             source: self.source.clone(),
             rows: self.written,
             row_group: self.row_groups,
@@ -530,6 +531,7 @@ impl Writer<'_> {
             numeric: Vec::new(),
             frame_provenance: self.cfg.writes_frame_provenance(),
             mapped: Some(MappedFeatures { images, vectors }),
+            cameras: Vec::new(),
         })
     }
 
