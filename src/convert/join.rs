@@ -550,7 +550,9 @@ mod tests {
         rows.extend(j.drain());
         // At 50 the view's latest frame is the one at 0: 50 old, within the tolerance.
         assert_eq!(
-            rows.iter().map(|r| (r.image, r.views.clone())).collect::<Vec<_>>(),
+            rows.iter()
+                .map(|r| (r.image, r.views.clone()))
+                .collect::<Vec<_>>(),
             vec![(0, vec![1000]), (50, vec![1000]), (100, vec![1100])]
         );
         let mut j = Joiner::new(cfg(vec![], None, 0), 1).with_views(1);

@@ -453,6 +453,9 @@ mod tests {
         assert!(episodes_batch(&clash, "t", &[], &[]).is_err());
         // Without drawn values the schema is as before.
         let plain = episodes_batch(&[row(0, &[])], "t", &[], &[]).unwrap();
-        assert_eq!(plain.schema().fields().last().unwrap().name(), ep_cols::SOURCE);
+        assert_eq!(
+            plain.schema().fields().last().unwrap().name(),
+            ep_cols::SOURCE
+        );
     }
 }
