@@ -79,9 +79,55 @@ struct Solid {
     half_y_m: f64,
     height_m: f64,
     rgb: [f64; 3],
+    /// Its footprint's bounding box in the floor plane, widened by [`BOUNDS_MARGIN_M`]: min x, max x, min y,
+    /// max y (set by [`Solid::bounded`]).
+    bounds: [f64; 4],
 }
 
+/// How much wider than the footprint a solid's bounding box is: a ray that passes outside it cannot hit the
+/// solid whatever the rounding of [`Solid::hit`], so the test only skips work.
+const BOUNDS_MARGIN_M: f64 = 1e-6;
+
 impl Solid {
+    /// The solid with its [`Solid::bounds`].
+    fn bounded(mut self) -> Self {
+        let (ex, ey) = match self.shape {
+            DistractorKind::Box => (
+                self.cos.abs() * self.half_x_m + self.sin.abs() * self.half_y_m,
+                self.sin.abs() * self.half_x_m + self.cos.abs() * self.half_y_m,
+            ),
+            DistractorKind::Cylinder => (self.half_x_m, self.half_x_m),
+        };
+        let (ex, ey) = (ex + BOUNDS_MARGIN_M, ey + BOUNDS_MARGIN_M);
+        self.bounds = [self.x_m - ex, self.x_m + ex, self.y_m - ey, self.y_m + ey];
+        self
+    }
+
+    /// Whether the ray from `o` along `d` may hit the solid before `t_max`: false when, over the stretch of
+    /// the ray between the floor and the solid's top (a hit is there), the ray stays outside its bounding box.
+    fn may_hit(&self, o: V3, d: V3, t_max: f64) -> bool {
+        let (t_lo, t_hi) = if d[2].abs() < 1e-12 {
+            if o[2] < 0.0 || o[2] > self.height_m {
+                return false;
+            }
+            (0.0, t_max)
+        } else {
+            let (a, b) = (-o[2] / d[2], (self.height_m - o[2]) / d[2]);
+            let (a, b) = if a > b { (b, a) } else { (a, b) };
+            (a.max(0.0), b.min(t_max))
+        };
+        if t_lo > t_hi {
+            return false;
+        }
+        if !t_hi.is_finite() {
+            return true;
+        }
+        let (xa, xb) = (o[0] + t_lo * d[0], o[0] + t_hi * d[0]);
+        let (ya, yb) = (o[1] + t_lo * d[1], o[1] + t_hi * d[1]);
+        let [x0, x1, y0, y1] = self.bounds;
+        xa.max(xb) >= x0 && xa.min(xb) <= x1 && ya.max(yb) >= y0 && ya.min(yb) <= y1
+    }
+
     fn from_distractor(d: &Distractor) -> Self {
         Self {
             shape: d.kind,
@@ -93,7 +139,9 @@ impl Solid {
             half_y_m: d.half_y_m,
             height_m: d.height_m,
             rgb: d.rgb.map(f64::from),
+            bounds: [0.0; 4],
         }
+        .bounded()
     }
 
     /// Nearest hit in front of `o` along `d`: (distance parameter, shaded colour).
@@ -246,16 +294,20 @@ impl Projector {
         let mut solids: Vec<Solid> = arena
             .wall_boxes()
             .iter()
-            .map(|&[x, y, hx, hy]| Solid {
-                shape: DistractorKind::Box,
-                x_m: x,
-                y_m: y,
-                cos: 1.0,
-                sin: 0.0,
-                half_x_m: hx,
-                half_y_m: hy,
-                height_m: WALL_HEIGHT_M,
-                rgb: wall,
+            .map(|&[x, y, hx, hy]| {
+                Solid {
+                    shape: DistractorKind::Box,
+                    x_m: x,
+                    y_m: y,
+                    cos: 1.0,
+                    sin: 0.0,
+                    half_x_m: hx,
+                    half_y_m: hy,
+                    height_m: WALL_HEIGHT_M,
+                    rgb: wall,
+                    bounds: [0.0; 4],
+                }
+                .bounded()
             })
             .collect();
         solids.extend(distractors.iter().map(Solid::from_distractor));
@@ -374,7 +426,7 @@ impl Projector {
         }
         let ground_m = best_t * dot(d, d).sqrt();
         for (i, solid) in self.solids.iter().enumerate() {
-            if near_m.get(i).is_some_and(|&near| near >= ground_m) {
+            if near_m.get(i).is_some_and(|&near| near >= ground_m) || !solid.may_hit(o, d, best_t) {
                 continue;
             }
             if let Some((t, c)) = solid.hit(o, d)
