@@ -186,9 +186,17 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
 fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
     let row_bytes = 3 * width_px;
     let height_px = rgb.len() / row_bytes;
-    let centre_q8 = 256 - 2 * w_q8;
+    // In u16 lanes (twice as many per vector as u32, and a native 16-bit multiply): with w ≤ 64 (blur ≤ 0.25)
+    // the sum is at most 255 · 256 + 128 < 2¹⁶, so the wrapping operations never wrap and the result is the
+    // exact one.
+    assert!(w_q8 <= 64, "invariant: the blur weight is at most 0.25");
+    let w = w_q8 as u16;
+    let centre_q8 = 256 - 2 * w;
     let mix = |a: u8, c: u8, b: u8| {
-        ((w_q8 * (u32::from(a) + u32::from(b)) + centre_q8 * u32::from(c) + 128) >> 8) as u8
+        (w.wrapping_mul(u16::from(a) + u16::from(b))
+            .wrapping_add(centre_q8.wrapping_mul(u16::from(c)))
+            .wrapping_add(128)
+            >> 8) as u8
     };
     scratch.resize(rgb.len(), 0);
     for (line, out) in rgb
