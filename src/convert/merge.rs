@@ -23,7 +23,7 @@ use super::split::assign_splits;
 use super::stats::{Moments, push_frames};
 use crate::dataset::dir::{self, DatasetDir};
 use crate::layout::columns as cols;
-use crate::layout::episodes::task_table;
+use crate::layout::episodes::{DrawnValue, task_table};
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::hf_file_split;
@@ -129,8 +129,17 @@ pub fn merge(cfg: &MergeConfig) -> Result<MergeReport, ConvertError> {
     })
 }
 
-/// Seed, source and split by episode uid.
-type EpisodeMeta = BTreeMap<String, (Option<u64>, String, Split, String)>;
+/// Seed, source, split, task and drawn values by episode uid.
+type EpisodeMeta = BTreeMap<
+    String,
+    (
+        Option<u64>,
+        String,
+        Split,
+        String,
+        BTreeMap<String, DrawnValue>,
+    ),
+>;
 
 /// Seed, source, split and task of each episode uid, and the uid of each `episode_index`, from `meta/episodes`
 /// (LeRobot and arrow profiles; the uid is there whether or not the frames carry it).
@@ -145,7 +154,7 @@ fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>),
         .collect();
     Ok((
         rows.into_iter()
-            .map(|e| (e.uid, (e.seed, e.source, e.split, e.task)))
+            .map(|e| (e.uid, (e.seed, e.source, e.split, e.task, e.drawn)))
             .collect(),
         uids,
     ))
@@ -287,15 +296,16 @@ fn input_episodes(
                         )),
                     }
                 })?;
-                let (seed, source, split, task) = match (meta.get(&uid), hf_split) {
-                    (Some((seed, source, split, task)), _) => {
-                        (*seed, source.clone(), *split, task.clone())
+                let (seed, source, split, task, drawn) = match (meta.get(&uid), hf_split) {
+                    (Some((seed, source, split, task, drawn)), _) => {
+                        (*seed, source.clone(), *split, task.clone(), drawn.clone())
                     }
                     (None, Some(split)) => (
                         None,
                         ds.root.display().to_string(),
                         split,
                         default_task.to_owned(),
+                        BTreeMap::new(),
                     ),
                     (None, None) => {
                         return Err(ConvertError::BadDataset {
@@ -309,6 +319,7 @@ fn input_episodes(
                     seed,
                     source,
                     split,
+                    drawn,
                     rows: 0,
                     file: file.clone(),
                     row_group: rg,

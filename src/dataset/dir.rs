@@ -296,6 +296,7 @@ fn read_episodes_table(path: &Path, ours: bool) -> Result<Vec<EpisodeRow>, Datas
                 chunk_index: chunk.value(r),
                 file_index: file.value(r),
                 task: task_of(r),
+                drawn: crate::layout::episodes::read_drawn(b, r),
             });
         }
     }
