@@ -21,6 +21,11 @@ const EPISODES: u64 = 4;
 const FRAMES: u64 = 150;
 
 fn config(randomised: bool, extra: &[CameraKind]) -> GenerateConfig {
+    config_with(randomised, true, extra)
+}
+
+/// `noise`: with the preset's sensor noise (without it the frames stay compressible).
+fn config_with(randomised: bool, noise: bool, extra: &[CameraKind]) -> GenerateConfig {
     let mut config = GenerateConfig {
         episodes: EPISODES,
         frames_per_episode: FRAMES,
@@ -28,6 +33,9 @@ fn config(randomised: bool, extra: &[CameraKind]) -> GenerateConfig {
     };
     if randomised {
         config.randomisation = RandomisationConfig::randomised();
+        if !noise {
+            config.randomisation.appearance.noise_std = [0.0, 0.0];
+        }
     }
     let mut cameras = default_cameras();
     for kind in extra {
@@ -48,24 +56,27 @@ fn generate(c: &mut Criterion) {
     group.throughput(Throughput::Elements(EPISODES * FRAMES));
     group
         .sample_size(10)
-        .measurement_time(Duration::from_secs(10));
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap();
-    let variants: [(&str, bool, &[CameraKind]); 5] = [
-        ("fixed", false, &[]),
-        ("randomised", true, &[]),
-        ("randomised+oblique", true, &[CameraKind::Oblique]),
-        ("randomised+head", true, &[CameraKind::Head]),
+    let variants: [(&str, bool, bool, &[CameraKind]); 6] = [
+        ("fixed", false, false, &[]),
+        ("randomised", true, true, &[]),
+        ("randomised-sensor-noise", true, false, &[]),
+        ("randomised+oblique", true, true, &[CameraKind::Oblique]),
+        ("randomised+head", true, true, &[CameraKind::Head]),
         (
             "randomised+oblique+head",
+            true,
             true,
             &[CameraKind::Oblique, CameraKind::Head],
         ),
     ];
-    for (name, randomised, extra) in variants {
-        let cfg = config(randomised, extra);
+    for (name, randomised, noise, extra) in variants {
+        let cfg = config_with(randomised, noise, extra);
         group.bench_function(format!("{name}/128"), |b| {
             b.iter(|| {
                 let dir = tempfile::tempdir().unwrap();
@@ -85,7 +96,8 @@ fn camera(c: &mut Criterion) {
     group.throughput(Throughput::Elements(FRAMES));
     group
         .sample_size(10)
-        .measurement_time(Duration::from_secs(6));
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
     let cfg = config(true, &[CameraKind::Oblique, CameraKind::Head]);
     let seed = cfg.episode_seed(0);
     let draws = EpisodeDraws::draw(&cfg.sim, &cfg.randomisation, &cfg.cameras, seed);

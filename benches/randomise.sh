@@ -18,7 +18,8 @@ def median_us_per_frame(group, name, frames):
     with open(hits[0]) as f:
         return json.load(f)["median"]["point_estimate"] / 1e3 / frames
 gen = {n: median_us_per_frame("generate", f"{n}/128", 600) for n in
-       ["fixed", "randomised", "randomised+oblique", "randomised+head", "randomised+oblique+head"]}
+       ["fixed", "randomised", "randomised-sensor-noise", "randomised+oblique", "randomised+head",
+        "randomised+oblique+head"]}
 cam = {n: median_us_per_frame("camera", f"{n}/128", 150) for n in
        ["render/overhead", "render/oblique", "render/head", "encode/oblique"]}
 base = gen["fixed"]

@@ -546,19 +546,28 @@ impl Projector {
         let (fx, fy) = (dx.floor(), dy.floor());
         let (ax, ay) = (((dx - fx) * 256.0) as u32, ((dy - fy) * 256.0) as u32);
         let (ix, iy) = (fx as i64, fy as i64);
-        let at = |c: i64, r: i64, k: usize| {
-            let (c, r) = (c.clamp(0, w - 1), r.clamp(0, h - 1));
-            u32::from(rgba[((r * w + c) * 4) as usize + k])
+        // out(c, r) = in(c − dx, r − dy): the two source columns of each output column and the two source rows
+        // of each output row, clamped at the edges, found once per frame rather than per pixel and channel.
+        let clamp_col = |c: i64| 4 * c.clamp(0, w - 1) as usize;
+        let columns: Vec<(usize, usize)> = (0..w)
+            .map(|c| {
+                let sc = c - ix - 1;
+                (clamp_col(sc), clamp_col(sc + 1))
+            })
+            .collect();
+        let row_bytes = 4 * w as usize;
+        let source_row = |r: i64| {
+            let start = r.clamp(0, h - 1) as usize * row_bytes;
+            &rgba[start..start + row_bytes]
         };
-        for r in 0..h {
-            for c in 0..w {
-                // out(c, r) = in(c − dx, r − dy)
-                let (sc, sr) = (c - ix - 1, r - iy - 1);
+        for (r, out) in (0..h).zip(self.rgb.chunks_exact_mut(3 * w as usize)) {
+            let sr = r - iy - 1;
+            let (up, down) = (source_row(sr), source_row(sr + 1));
+            for (o, &(a, b)) in out.chunks_exact_mut(3).zip(&columns) {
                 for k in 0..3 {
-                    let top = at(sc, sr, k) * ax + at(sc + 1, sr, k) * (256 - ax);
-                    let bottom = at(sc, sr + 1, k) * ax + at(sc + 1, sr + 1, k) * (256 - ax);
-                    let v = (top * ay + bottom * (256 - ay) + (1 << 15)) >> 16;
-                    self.rgb[((r * w + c) * 3) as usize + k] = v as u8;
+                    let top = u32::from(up[a + k]) * ax + u32::from(up[b + k]) * (256 - ax);
+                    let bottom = u32::from(down[a + k]) * ax + u32::from(down[b + k]) * (256 - ax);
+                    o[k] = ((top * ay + bottom * (256 - ay) + (1 << 15)) >> 16) as u8;
                 }
             }
         }
