@@ -29,7 +29,7 @@ fn cfg(
         profile: Profile::Lerobot,
         topics,
         fps: None,
-        time_source: snakefarm::convert::config::TimeSource::LogTime,
+        time_source: snakefarm::convert::TimeSource::LogTime,
         tolerance_ms: None,
         horizons: vec![3, 20, 40],
         episode_seconds,

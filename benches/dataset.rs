@@ -44,7 +44,7 @@ fn dataset(dir: &std::path::Path) -> Dataset {
         profile: Profile::Lerobot,
         topics: TopicMap::snakefarm(),
         fps: None,
-        time_source: snakefarm::convert::config::TimeSource::LogTime,
+        time_source: snakefarm::convert::TimeSource::LogTime,
         tolerance_ms: None,
         horizons: vec![],
         episode_seconds: None,

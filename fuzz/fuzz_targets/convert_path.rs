@@ -20,7 +20,7 @@ fuzz_target!(|data: &[u8]| {
         profile: Profile::Lerobot,
         topics: TopicMap::snakefarm(),
         fps: None,
-        time_source: snakefarm::convert::config::TimeSource::LogTime,
+        time_source: snakefarm::convert::TimeSource::LogTime,
         tolerance_ms: None,
         horizons: vec![],
         episode_seconds: None,

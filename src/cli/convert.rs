@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use snakefarm::convert::config::TimeSource;
+use snakefarm::convert::TimeSource;
 use snakefarm::convert::mapping::{HorizonsSpec, Mapping};
 use snakefarm::convert::{self, ConvertConfig, Profile, TopicMap, config};
 use snakefarm::recording::rosbag2;

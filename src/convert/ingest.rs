@@ -4,7 +4,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
-use super::config::{ConvertConfig, DEFAULT_FPS, TimeSource};
+use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::{Decoded, ImageData};
 use super::error::{ConvertError, io_err};
 use super::join::{JoinedFrame, Joiner, join_config};
@@ -14,6 +14,7 @@ use super::roles::{
 };
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use super::stamp::Reorder;
+use super::topics::TimeSource;
 use crate::layout::manifest::{Damage, JoinCounts};
 use crate::recording::rosbag2;
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};

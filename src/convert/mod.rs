@@ -11,6 +11,7 @@
 //! | [`rosnumeric`] | any ROS message of a `--numeric-topic` → its numeric fields, flattened |
 //! | [`stamp`] | `--time-source header_stamp`: decoded values re-ordered by their stamps before the join |
 //! | [`roles`] | which channel feeds which role (image, pose, joints, …, numeric) and the decoder of each |
+//! | [`topics`] | `--topics` ([`TopicMap`]: which topic feeds which column) and `--time-source` ([`TimeSource`]), held by the config and read by [`mapping`] |
 //! | [`ingest`] | stages 1–3 of one recording (a file or a rosbag2 bag): records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`mapping`] | `--mapping`: any robot's topics → LeRobot features (TOML, resampling, episodes), one
@@ -54,10 +55,12 @@ pub mod source;
 pub mod split;
 pub mod stamp;
 pub mod stats;
+pub mod topics;
 pub mod worker;
 
-pub use config::{ConvertConfig, TopicMap};
+pub use config::ConvertConfig;
 pub use error::ConvertError;
 pub use run::{ConvertReport, convert};
+pub use topics::{TimeSource, TopicMap};
 
 pub use crate::layout::{Profile, Split};

@@ -67,7 +67,7 @@ pub fn convert_in_ranges(
     if cfg.episode_seconds.is_none()
         || !cfg.topics.numeric.is_empty()
         || path.is_dir()
-        || cfg.time_source != super::config::TimeSource::LogTime
+        || cfg.time_source != super::topics::TimeSource::LogTime
         || super::rosdecode::static_sibling(&cfg.topics.pose).is_some()
         || super::rosdecode::is_tf_static(&cfg.topics.pose)
     {
@@ -347,7 +347,7 @@ mod tests {
     use arrow_array::RecordBatch;
 
     use super::*;
-    use crate::convert::config::TopicMap;
+    use crate::convert::topics::TopicMap;
     use crate::convert::worker::convert_file;
     use crate::layout::Profile;
     use crate::sim::farm::{GenerateConfig, Shard, episode_file_name, generate};
@@ -373,7 +373,7 @@ mod tests {
             profile: Profile::Lerobot,
             topics: TopicMap::snakefarm(),
             fps: None,
-            time_source: crate::convert::config::TimeSource::LogTime,
+            time_source: crate::convert::topics::TimeSource::LogTime,
             tolerance_ms: None,
             horizons,
             episode_seconds,

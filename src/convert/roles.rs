@@ -4,12 +4,13 @@
 
 use std::path::Path;
 
-use super::config::{ConvertConfig, TimeSource};
+use super::config::ConvertConfig;
 use super::decode::{ChannelDecoder, Decoded as Value, Kind};
 use super::error::ConvertError;
 use super::numeric::NumericDecoder;
 use super::rosdecode::{self, RosChannel, RosRole};
 use super::rosnumeric::RosNumeric;
+use super::topics::TimeSource;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {

@@ -641,7 +641,7 @@ fn convert_read_path_survives_random_damage() {
             profile: Profile::Lerobot,
             topics: TopicMap::snakefarm(),
             fps: None,
-            time_source: snakefarm::convert::config::TimeSource::LogTime,
+            time_source: snakefarm::convert::TimeSource::LogTime,
             tolerance_ms: None,
             horizons: vec![],
             episode_seconds: None,

@@ -11,6 +11,7 @@ mod dataset_snapshots;
 mod fuzz_regressions;
 mod generate;
 mod hardening;
+mod imports;
 mod inspect;
 mod inspect_snapshots;
 mod mapping;

@@ -28,12 +28,12 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::TopicMap;
+use super::topics::TopicMap;
 use crate::layout::columns as cols;
 
 /// Where a message's time comes from (`time`): the MCAP record's log time, or the message's `header.stamp`
 /// (ROS messages with a `std_msgs/Header`; TF: each transform's own; others keep their log time).
-pub use super::config::TimeSource;
+pub use super::topics::TimeSource;
 
 /// How a derived feature follows its source feature.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
