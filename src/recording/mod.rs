@@ -2,7 +2,7 @@
 //! inspect, doctor, recover, cat and convert. Errors carry the file path and, where it applies, the byte offset.
 
 pub mod reader;
-pub mod rewriter;
+pub(crate) mod rewriter;
 pub mod rosbag2;
 pub mod salvage;
 pub mod writer;

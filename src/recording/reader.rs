@@ -225,7 +225,7 @@ impl McapFile {
     }
 
     /// The header record (right after the start magic).
-    pub fn read_header(&mut self) -> Result<mcap::records::Header, ReadError> {
+    pub(crate) fn read_header(&mut self) -> Result<mcap::records::Header, ReadError> {
         let offset = scan::MAGIC_LEN;
         match self.read_record_at(offset, None)? {
             mcap::records::Record::Header(h) => Ok(h),
@@ -234,7 +234,7 @@ impl McapFile {
     }
 
     /// The metadata record a metadata index points to.
-    pub fn read_metadata(
+    pub(crate) fn read_metadata(
         &mut self,
         index: &mcap::records::MetadataIndex,
     ) -> Result<mcap::records::Metadata, ReadError> {

@@ -21,7 +21,7 @@ const _: () = assert!(mcap::MAGIC.len() as u64 == MAGIC_LEN);
 
 /// Options of the output file.
 #[derive(Debug, Clone)]
-pub struct RewriteOptions {
+pub(crate) struct RewriteOptions {
     pub profile: String,
     pub library: String,
     /// zstd level of the chunks built from loose messages.
@@ -37,7 +37,7 @@ struct Declared<T> {
 
 /// A chunk as the rewriter wrote it: what reading the output back checks it against.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct WrittenChunk {
+pub(crate) struct WrittenChunk {
     /// Offset of the chunk record in the output.
     pub offset: u64,
     /// Length of the whole record, prefix included.
@@ -52,7 +52,7 @@ pub struct WrittenChunk {
 
 /// What a copied chunk holds (known from reading it in the input).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct CopiedChunk {
+pub(crate) struct CopiedChunk {
     /// CRC-32 of the whole chunk record (opcode, length, body).
     pub record_crc: u32,
     /// Ids of the schema and channel records inside it, in order.
@@ -64,7 +64,7 @@ pub struct CopiedChunk {
 
 /// What [`Rewriter::finish`] wrote, besides the bytes.
 #[derive(Debug, Clone, Default)]
-pub struct Written {
+pub(crate) struct Written {
     /// Every chunk, in file order.
     pub chunks: Vec<WrittenChunk>,
     /// The summary's statistics, chunk, attachment and metadata indexes, as written.
@@ -85,7 +85,7 @@ struct OpenChunk {
 }
 
 /// Writes an MCAP file from copied chunks and loose records.
-pub struct Rewriter<W: Write + Seek> {
+pub(crate) struct Rewriter<W: Write + Seek> {
     out: W,
     /// Bytes written so far (the position in the file).
     pos: u64,
@@ -173,7 +173,7 @@ fn message_indexes_body(body: &mut Vec<u8>, channel_id: u16, entries: &[(u64, u6
 
 /// The body of a message index record as this writer writes it (what [`WrittenChunk::message_indexes_crc`]
 /// covers), for a record read back.
-pub fn message_index_body(body: &mut Vec<u8>, index: &mcap::records::MessageIndex) {
+pub(crate) fn message_index_body(body: &mut Vec<u8>, index: &mcap::records::MessageIndex) {
     body.u16(index.channel_id);
     body.u32(len32(index.records.len() * 16));
     for entry in &index.records {
@@ -240,7 +240,7 @@ impl<W: Write + Seek> Rewriter<W> {
 
     /// Whether a schema with this id was declared.
     #[must_use]
-    pub fn has_schema(&self, id: u16) -> bool {
+    pub(crate) fn has_schema(&self, id: u16) -> bool {
         self.schemas.contains_key(&id)
     }
 
@@ -259,7 +259,7 @@ impl<W: Write + Seek> Rewriter<W> {
     }
 
     /// Declares a schema (the caller has checked that its id is new and not 0).
-    pub fn declare_schema(&mut self, header: &SchemaHeader, data: &[u8]) {
+    pub(crate) fn declare_schema(&mut self, header: &SchemaHeader, data: &[u8]) {
         self.schemas.entry(header.id).or_insert_with(|| Declared {
             record: (header.clone(), data.to_vec()),
             written: false,
@@ -267,7 +267,7 @@ impl<W: Write + Seek> Rewriter<W> {
     }
 
     /// Declares a channel (the caller has checked that its id is new and its schema declared or 0).
-    pub fn declare_channel(&mut self, channel: &Channel) {
+    pub(crate) fn declare_channel(&mut self, channel: &Channel) {
         self.channels.entry(channel.id).or_insert_with(|| Declared {
             record: channel.clone(),
             written: false,
@@ -403,7 +403,7 @@ impl<W: Write + Seek> Rewriter<W> {
     /// `items`. Every schema and channel it defines must have been declared with the same content, and every
     /// message's channel declared. Schemas and channels its records use before it defines them are written
     /// first; message indexes and the chunk index are rebuilt from `items`.
-    pub fn copy_chunk(
+    pub(crate) fn copy_chunk(
         &mut self,
         record: &[u8],
         header: &ChunkHeader,

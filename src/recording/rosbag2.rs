@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 /// File name of rosbag2's bag description.
-pub const METADATA_YAML: &str = "metadata.yaml";
+pub(crate) const METADATA_YAML: &str = "metadata.yaml";
 
 /// Why a bag's files cannot be listed.
 #[derive(Debug, thiserror::Error)]

@@ -43,7 +43,7 @@ pub struct DamagedSpan {
 impl DamagedSpan {
     /// Whether data was lost here (not only an integrity check that failed).
     #[must_use]
-    pub fn dropped_anything(&self) -> bool {
+    pub(crate) fn dropped_anything(&self) -> bool {
         self.messages_dropped > 0
             || (self.end > self.start
                 && !matches!(
@@ -55,7 +55,7 @@ impl DamagedSpan {
 
 /// What to do with a chunk's records.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ChunkTrust {
+pub(crate) enum ChunkTrust {
     /// Intact: keep its records.
     Keep,
     /// Cut off by the end of the file, or only its stored CRC is wrong: keep its records (the span is
@@ -67,7 +67,7 @@ pub enum ChunkTrust {
 
 /// What happened to a schema, channel or message record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
+pub(crate) enum Verdict {
     /// First of its id (or a message on a known channel): kept.
     New,
     /// Its id was kept already: the first one counts.
@@ -78,7 +78,7 @@ pub enum Verdict {
 
 /// The salvage rules and their bookkeeping (see the module docs).
 #[derive(Debug, Default)]
-pub struct Ledger {
+pub(crate) struct Ledger {
     file_len: u64,
     schemas: BTreeSet<u16>,
     channels: BTreeSet<u16>,
@@ -153,12 +153,6 @@ impl Ledger {
         }
     }
 
-    /// Whether a schema with this id was kept.
-    #[must_use]
-    pub fn has_schema(&self, id: u16) -> bool {
-        self.schemas.contains(&id)
-    }
-
     /// Messages known to be lost: in dropped spans and without a channel.
     #[must_use]
     pub fn messages_dropped(&self) -> u64 {
@@ -171,16 +165,6 @@ impl Ledger {
         statistics_messages.map_or(0, |n| {
             n.saturating_sub(self.messages_kept + self.messages_dropped())
         })
-    }
-
-    /// Whether anything was lost (given the statistics' message count, when known).
-    #[must_use]
-    pub fn dropped_anything(&self, statistics_messages: Option<u64>) -> bool {
-        self.spans.iter().any(DamagedSpan::dropped_anything)
-            || self.messages_without_channel > 0
-            || self.schemas_dropped > 0
-            || self.channels_dropped > 0
-            || self.unaccounted(statistics_messages) > 0
     }
 
     /// A chunk and its status: what to do with its records. Call [`Ledger::schema`], [`Ledger::channel`] and
@@ -311,7 +295,7 @@ impl Ledger {
 /// A record handed on by [`salvage_records`]: from the file (in file order) or, first, a schema or channel of
 /// the summary (so that messages whose channel record was in a damaged chunk can still be kept).
 #[derive(Debug)]
-pub enum Salvaged<'a, 'r> {
+pub(crate) enum Salvaged<'a, 'r> {
     /// A record of the file, and whether the rules keep it (a repeated schema or channel, a message without
     /// channel and the like are handed on with `kept = false`: a reader counting records sees them all).
     File { record: &'a Record<'r>, kept: bool },
@@ -321,7 +305,7 @@ pub enum Salvaged<'a, 'r> {
 
 /// How [`salvage_records`] ended.
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct SalvageEnd {
+pub(crate) struct SalvageEnd {
     /// Damaged spans, in file order.
     pub spans: Vec<DamagedSpan>,
     /// Messages kept.
@@ -337,19 +321,9 @@ pub struct SalvageEnd {
     pub stopped: bool,
 }
 
-impl SalvageEnd {
-    /// Whether anything was lost.
-    #[must_use]
-    pub fn dropped_anything(&self) -> bool {
-        self.messages_dropped > 0
-            || self.messages_unaccounted > 0
-            || self.spans.iter().any(DamagedSpan::dropped_anything)
-    }
-}
-
 /// Reads `path` past any damage with the salvage rules and hands each record to `on_record` in file order
 /// (summary schemas and channels first) until it returns `false`.
-pub fn salvage_records(
+pub(crate) fn salvage_records(
     path: &Path,
     mut on_record: impl FnMut(Salvaged<'_, '_>) -> bool,
 ) -> Result<SalvageEnd, ReadError> {

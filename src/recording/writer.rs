@@ -236,7 +236,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     }
 
     /// Writes one frame: the camera image (tightly packed rgb8 rows) and the state, all at `sim_time_ns`.
-    pub fn write_frame(&mut self, state: &FrameState, rgb: &[u8]) -> Result<(), WriteError> {
+    pub(crate) fn write_frame(&mut self, state: &FrameState, rgb: &[u8]) -> Result<(), WriteError> {
         let time_ns = state.sim_time_ns;
         let timestamp = Some(messages::timestamp_from_ns(time_ns));
         self.put_image(

@@ -21,9 +21,9 @@ use chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
 pub use chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
 
 /// Opcode + record length prefix of every MCAP record.
-pub const RECORD_PREFIX_LEN: u64 = 9;
+pub(crate) const RECORD_PREFIX_LEN: u64 = 9;
 /// Length of the magic bytes at each end of a file.
-pub const MAGIC_LEN: u64 = 8;
+pub(crate) const MAGIC_LEN: u64 = 8;
 /// How much the scanner reads from the source per request.
 const READ_SIZE: usize = 256 * 1024;
 /// Bytes examined per window while looking for the next valid record.
@@ -48,7 +48,7 @@ impl ScanOptions {
         stop_at_data_end: false,
     };
     /// Every check, read past damage, data section only (recover).
-    pub const SALVAGE: Self = Self {
+    pub(crate) const SALVAGE: Self = Self {
         validate_crcs: true,
         resync: true,
         stop_at_data_end: true,
@@ -142,7 +142,7 @@ impl Damage {
     /// the magic (a file cut inside its header still has the magic, and `recover` makes a valid empty file
     /// of it).
     #[must_use]
-    pub fn no_magic(file_len: u64, damage: &[Damage]) -> bool {
+    pub(crate) fn no_magic(file_len: u64, damage: &[Damage]) -> bool {
         file_len == 0 || damage.iter().any(|d| d.kind == DamageKind::BadStartMagic)
     }
 }
