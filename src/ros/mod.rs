@@ -17,7 +17,7 @@
 //! straight into `cat`'s buffer (byte arrays base64-encoded in one pass, no value tree) is short and is what
 //! makes `cat` fast, and the same walk feeds a value builder.
 
-pub mod idl;
+pub(crate) mod idl;
 pub mod json;
 pub mod msg;
 pub mod schema;
@@ -107,7 +107,7 @@ pub enum RosError {
 
 /// Whether `schema_encoding` is one this module decodes.
 #[must_use]
-pub fn is_ros_schema(schema_encoding: &str) -> bool {
+pub(crate) fn is_ros_schema(schema_encoding: &str) -> bool {
     matches!(schema_encoding, ROS2MSG | ROS2IDL | ROS1MSG)
 }
 

@@ -31,7 +31,7 @@ impl ValueType {
 
 /// One row of the key table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct DrawnKey {
+pub(crate) struct DrawnKey {
     /// The key, with `{camera}` or `{i}` where a camera name or distractor index goes.
     pub pattern: &'static str,
     pub ty: ValueType,
@@ -43,7 +43,7 @@ pub const PREFIX: &str = "rand.";
 macro_rules! keys {
     ($($pattern:literal : $ty:ident),* $(,)?) => {
         /// Every drawn key (pattern) and its type.
-        pub const KEYS: &[DrawnKey] = &[$(DrawnKey { pattern: $pattern, ty: ValueType::$ty }),*];
+        pub(crate) const KEYS: &[DrawnKey] = &[$(DrawnKey { pattern: $pattern, ty: ValueType::$ty }),*];
     };
 }
 
@@ -96,19 +96,19 @@ pub fn key(group: &str, name: &str) -> String {
 
 /// `rand.camera.<camera>.<name>`.
 #[must_use]
-pub fn key_camera(camera: &str, name: &str) -> String {
+pub(crate) fn key_camera(camera: &str, name: &str) -> String {
     format!("{PREFIX}camera.{camera}.{name}")
 }
 
 /// `rand.scene.distractor.<i>.<name>`.
 #[must_use]
-pub fn key_distractor(index: usize, name: &str) -> String {
+pub(crate) fn key_distractor(index: usize, name: &str) -> String {
     format!("{PREFIX}scene.distractor.{index}.{name}")
 }
 
 /// The table pattern a concrete key belongs to (the camera name or index replaced by `{camera}` / `{i}`).
 #[must_use]
-pub fn pattern_of(key: &str) -> String {
+pub(crate) fn pattern_of(key: &str) -> String {
     let camera = format!("{PREFIX}camera.");
     let distractor = format!("{PREFIX}scene.distractor.");
     for (prefix, placeholder) in [(camera, "{camera}"), (distractor, "{i}")] {

@@ -13,14 +13,14 @@ pub mod snakefarm {
 }
 
 /// The binary `FileDescriptorSet` of `schemas/*.proto`, including `google/protobuf/timestamp.proto`.
-pub const SNAKEFARM_DESCRIPTOR_SET: &[u8] =
+pub(crate) const SNAKEFARM_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/snakefarm_descriptor.bin"));
 
 /// Schema name (fully qualified protobuf type) of [`snakefarm::GaitCommand`].
-pub const GAIT_COMMAND_SCHEMA_NAME: &str = "snakefarm.GaitCommand";
+pub(crate) const GAIT_COMMAND_SCHEMA_NAME: &str = "snakefarm.GaitCommand";
 
 /// Encoding strings of protobuf channels and schemas (MCAP well-known encodings).
-pub const PROTOBUF_ENCODING: &str = "protobuf";
+pub(crate) const PROTOBUF_ENCODING: &str = "protobuf";
 
 /// An MCAP schema record's three fields.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -77,7 +77,7 @@ pub fn quaternion_from_yaw(yaw_rad: f64) -> Quaternion {
 
 /// The yaw (rotation about +z) of a quaternion, in (-pi, pi].
 #[must_use]
-pub fn yaw_from_quaternion(q: &Quaternion) -> f64 {
+pub(crate) fn yaw_from_quaternion(q: &Quaternion) -> f64 {
     // Standard z-y-x Euler extraction, yaw part.
     (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 }
@@ -148,7 +148,7 @@ pub enum DescriptorSetError {
 /// `proto3` makes it label the error with a file it has not added yet. Such sets are refused before
 /// prost-reflect sees them; any other panic is caught and reported as a bad schema, so no input makes a verb
 /// panic (the fuzzer's panic hook aborts even on a caught panic, which is how the second case was found).
-pub fn decode_descriptor_set(
+pub(crate) fn decode_descriptor_set(
     bytes: &[u8],
 ) -> Result<prost_reflect::DescriptorPool, DescriptorSetError> {
     if let Ok(set) = <prost_types::FileDescriptorSet as prost::Message>::decode(bytes)

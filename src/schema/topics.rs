@@ -38,36 +38,30 @@ impl Topic {
             Topic::Command => "/snake/command",
         }
     }
-
-    /// Looks a topic up by its channel name.
-    #[must_use]
-    pub fn from_name(name: &str) -> Option<Topic> {
-        Topic::ALL.into_iter().find(|t| t.name() == name)
-    }
 }
 
 /// Frame id of the world frame (arena centre at the origin, x along the long side, y to the left, z up).
-pub const WORLD_FRAME_ID: &str = "world";
+pub(crate) const WORLD_FRAME_ID: &str = "world";
 /// Frame id of the overhead camera.
-pub const CAMERA_FRAME_ID: &str = "camera";
+pub(crate) const CAMERA_FRAME_ID: &str = "camera";
 /// Name of the MCAP metadata record that holds everything needed to reproduce an episode.
 pub const EPISODE_METADATA_NAME: &str = "snakefarm.episode";
 /// Keys of the episode metadata record.
 pub mod metadata_keys {
     /// The full generation config, as JSON.
-    pub const CONFIG: &str = "config";
+    pub(crate) const CONFIG: &str = "config";
     /// The run seed (decimal).
-    pub const RUN_SEED: &str = "run_seed";
+    pub(crate) const RUN_SEED: &str = "run_seed";
     /// The episode's own seed, derived from the run seed and the episode index (decimal).
-    pub const EPISODE_SEED: &str = "episode_seed";
+    pub(crate) const EPISODE_SEED: &str = "episode_seed";
     /// The episode index within the run (decimal).
     pub const EPISODE_INDEX: &str = "episode_index";
     /// The episode's stable id, e.g. `seed7-ep000003`.
     pub const EPISODE_UID: &str = "episode_uid";
     /// Frames per second of the camera.
-    pub const FPS: &str = "fps";
+    pub(crate) const FPS: &str = "fps";
     /// The crate version that wrote the file.
-    pub const CRATE_VERSION: &str = "snakefarm_version";
+    pub(crate) const CRATE_VERSION: &str = "snakefarm_version";
 }
 /// Name of the MCAP metadata record `snakefarm recover` adds to its output (its config, as JSON).
-pub const RECOVER_METADATA_NAME: &str = "snakefarm.recover";
+pub(crate) const RECOVER_METADATA_NAME: &str = "snakefarm.recover";
