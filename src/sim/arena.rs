@@ -29,7 +29,7 @@ impl Rect {
 
     /// The rectangle shrunk by `margin_m` on every side.
     #[must_use]
-    pub fn shrunk(&self, margin_m: f64) -> Rect {
+    pub(crate) fn shrunk(&self, margin_m: f64) -> Rect {
         Rect {
             min_x_m: self.min_x_m + margin_m,
             min_y_m: self.min_y_m + margin_m,
@@ -41,7 +41,7 @@ impl Rect {
 
 /// The walled rectangle, centred on the world origin.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Arena {
+pub(crate) struct Arena {
     config: ArenaConfig,
 }
 
@@ -55,7 +55,7 @@ impl Arena {
 
     /// The floor inside the walls (wall face to wall face).
     #[must_use]
-    pub fn inner(&self) -> Rect {
+    pub(crate) fn inner(&self) -> Rect {
         let hx = 0.5 * self.config.length_m;
         let hy = 0.5 * self.config.width_m;
         Rect {
@@ -68,14 +68,14 @@ impl Arena {
 
     /// The walls' outer boundary.
     #[must_use]
-    pub fn outer(&self) -> Rect {
+    pub(crate) fn outer(&self) -> Rect {
         self.inner().shrunk(-self.config.wall_thickness_m)
     }
 
     /// The four walls as (centre x, centre y, half extent x, half extent y), in metres. The long walls (along x)
     /// cover the corners.
     #[must_use]
-    pub fn wall_boxes(&self) -> [[f64; 4]; 4] {
+    pub(crate) fn wall_boxes(&self) -> [[f64; 4]; 4] {
         let t = self.config.wall_thickness_m;
         let hx = 0.5 * self.config.length_m;
         let hy = 0.5 * self.config.width_m;
@@ -88,7 +88,7 @@ impl Arena {
     }
 
     /// Inserts the walls as fixed (bodiless) cuboid colliders.
-    pub fn insert_into(&self, world: &mut PhysicsWorld) {
+    pub(crate) fn insert_into(&self, world: &mut PhysicsWorld) {
         let groups = InteractionGroups::new(WALL_GROUP, SNAKE_GROUP, InteractionTestMode::And);
         for [x, y, hx, hy] in self.wall_boxes() {
             let collider = ColliderBuilder::cuboid(hx as f32, hy as f32)

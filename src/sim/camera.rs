@@ -101,16 +101,18 @@ impl Camera {
         self.config.height_px
     }
 
+    #[cfg(test)]
     /// Pixels per metre.
     #[must_use]
-    pub fn scale_px_per_m(&self) -> f64 {
+    pub(crate) fn scale_px_per_m(&self) -> f64 {
         self.scale_px_per_m
     }
 
+    #[cfg(test)]
     /// World → pixel transform used by render: `(col, row)` with pixel centres at whole numbers, so
     /// `(col.round(), row.round())` is the pixel that contains the point; row 0 is the top row.
     #[must_use]
-    pub fn pixel_from_world(&self, x_m: f64, y_m: f64) -> (f64, f64) {
+    pub(crate) fn pixel_from_world(&self, x_m: f64, y_m: f64) -> (f64, f64) {
         (
             0.5 * f64::from(self.config.width_px) + self.scale_px_per_m * x_m - 0.5,
             0.5 * f64::from(self.config.height_px) - self.scale_px_per_m * y_m - 0.5,

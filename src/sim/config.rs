@@ -228,11 +228,11 @@ impl Default for CameraConfig {
 }
 
 /// Largest image side the camera accepts.
-pub const MAX_IMAGE_SIDE_PX: u32 = 4096;
+pub(crate) const MAX_IMAGE_SIDE_PX: u32 = 4096;
 /// Largest number of links.
-pub const MAX_LINKS: u32 = 64;
+pub(crate) const MAX_LINKS: u32 = 64;
 /// Largest number of solver substeps.
-pub const MAX_SUBSTEPS: u32 = 64;
+pub(crate) const MAX_SUBSTEPS: u32 = 64;
 
 /// Collects problems while walking the config.
 struct Checker(Vec<ConfigProblem>);
@@ -455,7 +455,7 @@ impl SimConfig {
 
     /// Physics steps per camera frame: 1 / (fps · dt_s), rounded (validate() checks it is whole).
     #[must_use]
-    pub fn steps_per_frame(&self) -> u32 {
+    pub(crate) fn steps_per_frame(&self) -> u32 {
         (1.0 / (f64::from(self.fps) * self.physics.dt_s))
             .round()
             .max(1.0) as u32
@@ -463,19 +463,19 @@ impl SimConfig {
 
     /// Simulation time between two frames: 50_000_000 ns at 20 fps.
     #[must_use]
-    pub fn frame_period_ns(&self) -> u64 {
+    pub(crate) fn frame_period_ns(&self) -> u64 {
         1_000_000_000 / u64::from(self.fps.max(1))
     }
 
     /// Total length of the snake, joint axis of the first link to the last link's end.
     #[must_use]
-    pub fn snake_length_m(&self) -> f64 {
+    pub(crate) fn snake_length_m(&self) -> f64 {
         f64::from(self.snake.links) * self.snake.link_length_m
     }
 
     /// Parses a TOML text (any subset of fields; unknown keys are an error) and validates it.
     /// `path` names where the text came from, for the error message.
-    pub fn from_toml_str(text: &str, path: &Path) -> Result<SimConfig, SimError> {
+    pub(crate) fn from_toml_str(text: &str, path: &Path) -> Result<SimConfig, SimError> {
         let config: SimConfig = toml::from_str(text).map_err(|source| SimError::ParseConfig {
             path: path.to_path_buf(),
             source,

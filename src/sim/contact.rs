@@ -12,7 +12,7 @@ use super::farm::{FarmError, GenerateConfig};
 use super::views::EpisodeViews;
 
 /// Episodes on a contact sheet (fewer when the run has fewer).
-pub const SHEET_EPISODES: u64 = 16;
+pub(crate) const SHEET_EPISODES: u64 = 16;
 /// Cells per row.
 const COLUMNS: u64 = 4;
 /// Pixels between two cameras of a cell, and between cells.

@@ -131,9 +131,9 @@ pub struct PhysicsRanges {
 }
 
 /// Largest number of distractor objects.
-pub const MAX_DISTRACTORS: u32 = 16;
+pub(crate) const MAX_DISTRACTORS: u32 = 16;
 /// Physics factors stay in this range: the gait is tested at both ends (`sim::episode::tests`).
-pub const PHYSICS_SCALE_LIMITS: [f64; 2] = [0.5, 2.0];
+pub(crate) const PHYSICS_SCALE_LIMITS: [f64; 2] = [0.5, 2.0];
 
 impl Default for AppearanceRanges {
     fn default() -> Self {
@@ -200,15 +200,16 @@ impl Default for PhysicsRanges {
 }
 
 impl RandomisationConfig {
+    #[cfg(test)]
     /// Whether any group is on.
     #[must_use]
-    pub fn any_enabled(&self) -> bool {
+    pub(crate) fn any_enabled(&self) -> bool {
         self.appearance.enabled || self.camera.enabled || self.scene.enabled || self.physics.enabled
     }
 
     /// Whether the section is at its defaults (then it is not serialized, so old configs keep their bytes).
     #[must_use]
-    pub fn is_default(&self) -> bool {
+    pub(crate) fn is_default(&self) -> bool {
         *self == Self::default()
     }
 

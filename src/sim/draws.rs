@@ -17,13 +17,13 @@ use super::scene::{self, Distractor};
 use crate::schema::drawn;
 
 /// Stream of the appearance draws.
-pub const STREAM_APPEARANCE: u64 = 1;
+pub(crate) const STREAM_APPEARANCE: u64 = 1;
 /// Stream of the camera pose draws.
-pub const STREAM_CAMERA: u64 = 2;
+pub(crate) const STREAM_CAMERA: u64 = 2;
 /// Stream of the distractor draws.
-pub const STREAM_SCENE: u64 = 3;
+pub(crate) const STREAM_SCENE: u64 = 3;
 /// Stream of the physics draws.
-pub const STREAM_PHYSICS: u64 = 4;
+pub(crate) const STREAM_PHYSICS: u64 = 4;
 
 /// Colours, texture, light and sensor of one episode.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,7 +75,7 @@ impl Appearance {
 }
 
 /// The colour temperature that leaves colours as they are.
-pub const NEUTRAL_K: f64 = 6500.0;
+pub(crate) const NEUTRAL_K: f64 = 6500.0;
 
 /// The camera of one episode: the drawn pose (the nominal one when the camera group is off).
 #[derive(Debug, Clone, PartialEq)]
@@ -232,7 +232,7 @@ impl EpisodeDraws {
 
     /// The simulation config of this episode: `sim` with the drawn physics.
     #[must_use]
-    pub fn apply_physics(&self, sim: &SimConfig) -> SimConfig {
+    pub(crate) fn apply_physics(&self, sim: &SimConfig) -> SimConfig {
         let mut out = sim.clone();
         if let Some(p) = &self.physics {
             out.snake.friction_tangential_n_s_per_m = p.friction_tangential_n_s_per_m;
@@ -246,14 +246,14 @@ impl EpisodeDraws {
 
     /// The distractors (none when the scene group is off).
     #[must_use]
-    pub fn distractor_list(&self) -> &[Distractor] {
+    pub(crate) fn distractor_list(&self) -> &[Distractor] {
         self.distractors.as_deref().unwrap_or(&[])
     }
 
     /// Whether every camera can be drawn by today's orthographic renderer (nothing visual is randomised and
     /// the only camera kind is overhead): then a run keeps today's bytes.
     #[must_use]
-    pub fn looks_fixed(&self) -> bool {
+    pub(crate) fn looks_fixed(&self) -> bool {
         self.appearance.is_none() && self.distractors.is_none()
     }
 

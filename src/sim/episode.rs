@@ -41,7 +41,7 @@ impl std::fmt::Debug for Episode {
 /// The start pose (every link, head first) that [`Episode::new`] draws from `seed`: heading and position
 /// drawn fully inside the arena, in the shape of the t = 0 gait targets. `config` must be valid.
 #[must_use]
-pub fn start_poses(config: &SimConfig, seed: u64) -> Vec<Pose2> {
+pub(crate) fn start_poses(config: &SimConfig, seed: u64) -> Vec<Pose2> {
     draw_start(config, &mut ChaCha8Rng::seed_from_u64(seed))
 }
 
@@ -92,7 +92,7 @@ impl Episode {
 
     /// Like [`Episode::new`], with static distractor objects as colliders the snake collides with (placed by
     /// the caller so that the start pose is free: `scene::place`); waypoints are drawn away from them.
-    pub fn in_scene(
+    pub(crate) fn in_scene(
         config: &SimConfig,
         seed: u64,
         distractors: &[Distractor],
@@ -164,8 +164,9 @@ impl Episode {
         self.commander.command()
     }
 
+    #[cfg(test)]
     /// Replaces waypoint steering by a fixed offset on every joint (for scripted runs and tests).
-    pub fn set_fixed_offset(&mut self, offset_rad: f64) {
+    pub(crate) fn set_fixed_offset(&mut self, offset_rad: f64) {
         self.commander.set_fixed_offset(offset_rad);
     }
 

@@ -25,7 +25,7 @@ use crate::sim::rig::{self, CameraSpec, default_cameras, is_default_cameras};
 use crate::sim::views::EpisodeViews;
 
 /// Name of the manifest in the output directory.
-pub const MANIFEST_FILE: &str = "manifest.json";
+pub(crate) const MANIFEST_FILE: &str = "manifest.json";
 /// Suffix of files being written; they get their final name only when complete.
 const PARTIAL_SUFFIX: &str = ".partial";
 
@@ -307,7 +307,7 @@ pub struct RunSummary {
 
 /// The file name of an episode.
 #[must_use]
-pub fn episode_file_name(episode_index: u64) -> String {
+pub(crate) fn episode_file_name(episode_index: u64) -> String {
     format!("episode-{episode_index:06}.mcap")
 }
 

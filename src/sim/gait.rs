@@ -18,7 +18,7 @@ const WAYPOINT_TRIES: u32 = 64;
 
 /// Wraps an angle to (−π, π].
 #[must_use]
-pub fn wrap_angle(angle_rad: f64) -> f64 {
+pub(crate) fn wrap_angle(angle_rad: f64) -> f64 {
     let wrapped = (angle_rad + PI).rem_euclid(2.0 * PI) - PI;
     if wrapped <= -PI {
         wrapped + 2.0 * PI
@@ -30,7 +30,7 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 /// The serpenoid joint target of joint `joint_index` (head joint 0) at time `t_s`:
 /// (φ_i, dφ_i/dt) with φ_i = A·sin(ωt − i·β) + offset.
 #[must_use]
-pub fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f64) {
+pub(crate) fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f64) {
     let phase =
         command.angular_frequency_rad_per_s * t_s - joint_index as f64 * command.phase_lag_rad;
     let (sin, cos) = phase.sin_cos_p();
@@ -43,7 +43,7 @@ pub fn serpenoid(command: &GaitCommand, t_s: f64, joint_index: usize) -> (f64, f
 /// The mean heading of a chain of links: the circular mean of their yaws. Over about one body wave it cancels
 /// the serpenoid's oscillation and points where the snake is going.
 #[must_use]
-pub fn body_heading_rad(yaws_rad: impl IntoIterator<Item = f64>) -> f64 {
+pub(crate) fn body_heading_rad(yaws_rad: impl IntoIterator<Item = f64>) -> f64 {
     let (sin, cos) = yaws_rad
         .into_iter()
         .fold((0.0, 0.0), |(s, c), yaw| (s + yaw.sin_p(), c + yaw.cos_p()));
@@ -52,7 +52,7 @@ pub fn body_heading_rad(yaws_rad: impl IntoIterator<Item = f64>) -> f64 {
 
 /// Picks waypoints and turns the heading error toward the current one into a steering offset.
 #[derive(Debug, Clone)]
-pub struct Commander {
+pub(crate) struct Commander {
     config: GaitConfig,
     /// Where waypoints are drawn: the arena floor minus the wall margin.
     area: Rect,
@@ -98,8 +98,9 @@ impl Commander {
         &self.command
     }
 
+    #[cfg(test)]
     /// Overrides the steering: a fixed offset with no waypoint logic (for tests and scripted runs).
-    pub fn set_fixed_offset(&mut self, offset_rad: f64) {
+    pub(crate) fn set_fixed_offset(&mut self, offset_rad: f64) {
         self.config.steering_gain = 0.0;
         self.command.offset_rad = offset_rad;
     }

@@ -16,7 +16,7 @@ const NOISE_TABLE_LEN: usize = 1 << 16;
 
 /// The drawn appearance made ready for rendering.
 #[derive(Debug, Clone)]
-pub struct Look {
+pub(crate) struct Look {
     appearance: Appearance,
     /// Output value per input value, per channel.
     lut: [[u8; 256]; 3],
@@ -27,7 +27,7 @@ pub struct Look {
 
 /// splitmix64: a well-mixed hash of one word.
 #[must_use]
-pub fn mix64(mut z: u64) -> u64 {
+pub(crate) fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -100,7 +100,7 @@ impl Look {
 
     /// A colour under this episode's light.
     #[must_use]
-    pub fn lit(&self, rgb: [u8; 3]) -> [u8; 3] {
+    pub(crate) fn lit(&self, rgb: [u8; 3]) -> [u8; 3] {
         [
             self.lut[0][rgb[0] as usize],
             self.lut[1][rgb[1] as usize],
@@ -110,13 +110,13 @@ impl Look {
 
     /// A colour given as floats in 0–255 under this episode's light.
     #[must_use]
-    pub fn lit_f64(&self, rgb: [f64; 3]) -> [u8; 3] {
+    pub(crate) fn lit_f64(&self, rgb: [f64; 3]) -> [u8; 3] {
         self.lit(rgb.map(|c| c.round().clamp(0.0, 255.0) as u8))
     }
 
     /// The floor's colour (before the light) at a world point.
     #[must_use]
-    pub fn floor_at(&self, x_m: f64, y_m: f64) -> [f64; 3] {
+    pub(crate) fn floor_at(&self, x_m: f64, y_m: f64) -> [f64; 3] {
         let a = &self.appearance;
         let shade = match a.texture {
             Texture::Plain => 0.0,
@@ -143,7 +143,13 @@ impl Look {
     }
 
     /// Blur and sensor noise of frame `frame_index`, in place on packed RGB8 rows; `scratch` is reused.
-    pub fn post(&self, rgb: &mut [u8], width_px: usize, frame_index: u64, scratch: &mut Vec<u8>) {
+    pub(crate) fn post(
+        &self,
+        rgb: &mut [u8],
+        width_px: usize,
+        frame_index: u64,
+        scratch: &mut Vec<u8>,
+    ) {
         if self.blur_q8 > 0 {
             blur3(rgb, width_px, self.blur_q8, scratch);
         }

@@ -190,7 +190,7 @@ impl Solid {
 }
 
 /// One camera's renderer for one episode.
-pub struct Projector {
+pub(crate) struct Projector {
     draw: CameraDraw,
     look: Look,
     width_px: u32,
@@ -615,22 +615,6 @@ impl Projector {
             }
             None => PathBuilder::new(),
         }
-    }
-
-    #[must_use]
-    pub fn width_px(&self) -> u32 {
-        self.width_px
-    }
-
-    #[must_use]
-    pub fn height_px(&self) -> u32 {
-        self.height_px
-    }
-
-    /// Per pixel, the fraction (of 255) of the background samples that hit the floor plane first.
-    #[must_use]
-    pub fn ground_coverage(&self) -> &[u8] {
-        &self.ground_coverage
     }
 }
 

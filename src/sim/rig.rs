@@ -45,7 +45,7 @@ pub struct CameraSpec {
 }
 
 /// Name of the camera that writes `/camera/image`.
-pub const OVERHEAD_NAME: &str = "overhead";
+pub(crate) const OVERHEAD_NAME: &str = "overhead";
 
 /// A pinhole camera pose. For a `head` camera, x/y/yaw are relative to the head link (x forward, y left).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,7 +69,7 @@ pub fn default_cameras() -> Vec<CameraSpec> {
 
 /// Whether the list is the default (then it is not serialized, so old configs keep their bytes).
 #[must_use]
-pub fn is_default_cameras(cameras: &[CameraSpec]) -> bool {
+pub(crate) fn is_default_cameras(cameras: &[CameraSpec]) -> bool {
     cameras == default_cameras().as_slice()
 }
 
@@ -108,7 +108,7 @@ impl CameraSpec {
 
     /// The nominal pose for `sim` (arena size, overhead view width, link length).
     #[must_use]
-    pub fn nominal_pose(&self, sim: &SimConfig) -> CameraPose {
+    pub(crate) fn nominal_pose(&self, sim: &SimConfig) -> CameraPose {
         use std::f64::consts::FRAC_PI_2;
         let pose = match self.kind {
             CameraKind::Overhead => {
@@ -152,9 +152,9 @@ impl CameraSpec {
 }
 
 /// Height of the overhead pinhole camera when its pose is randomised.
-pub const OVERHEAD_HEIGHT_M: f64 = 10.0;
+pub(crate) const OVERHEAD_HEIGHT_M: f64 = 10.0;
 /// Height of the walls as the oblique and head cameras see them (the physics is planar).
-pub const WALL_HEIGHT_M: f64 = 0.3;
+pub(crate) const WALL_HEIGHT_M: f64 = 0.3;
 
 /// Every problem with the camera list, with paths under `cameras`.
 pub(crate) fn check(cameras: &[CameraSpec], problems: &mut Vec<ConfigProblem>) {

@@ -53,7 +53,7 @@ pub struct Distractor {
 impl Distractor {
     /// Radius of the smallest disc about the centre that holds the footprint.
     #[must_use]
-    pub fn bounding_radius_m(&self) -> f64 {
+    pub(crate) fn bounding_radius_m(&self) -> f64 {
         match self.kind {
             DistractorKind::Box => self.half_x_m.hypot_p(self.half_y_m),
             DistractorKind::Cylinder => self.half_x_m,
@@ -61,7 +61,7 @@ impl Distractor {
     }
 
     /// Inserts the object as a fixed (bodiless) collider in the walls' collision group.
-    pub fn insert_into(&self, world: &mut PhysicsWorld) {
+    pub(crate) fn insert_into(&self, world: &mut PhysicsWorld) {
         let groups = InteractionGroups::new(WALL_GROUP, SNAKE_GROUP, InteractionTestMode::And);
         let builder = match self.kind {
             DistractorKind::Box => {
@@ -81,7 +81,7 @@ impl Distractor {
 
 /// Distance from a point to the nearest capsule of a chain (negative inside one).
 #[must_use]
-pub fn distance_to_chain_m(
+pub(crate) fn distance_to_chain_m(
     x_m: f64,
     y_m: f64,
     poses: &[Pose2],

@@ -15,7 +15,7 @@ use crate::schema::frame::Pose2;
 
 /// `world_from_link` of every link for a given head pose and joint angles (head joint first): the chain is
 /// built backwards from the head, link i+1 turned by φ_i relative to link i, joined end to end.
-pub fn chain_poses(
+pub(crate) fn chain_poses(
     head: Pose2,
     joint_angles_rad: &[f64],
     link_length_m: f64,
@@ -39,7 +39,7 @@ pub fn chain_poses(
 
 /// The axis-aligned extent (min x, min y, max x, max y) of a chain of capsules.
 #[must_use]
-pub fn chain_extent(poses: &[Pose2], link_length_m: f64, radius_m: f64) -> [f64; 4] {
+pub(crate) fn chain_extent(poses: &[Pose2], link_length_m: f64, radius_m: f64) -> [f64; 4] {
     let half = 0.5 * link_length_m;
     let mut extent = [
         f64::INFINITY,
@@ -91,7 +91,7 @@ pub struct Snake {
 impl Snake {
     /// Inserts the links at `poses` (head first, e.g. from [`chain_poses`]) at rest, and the joints whose
     /// motors start at the angles the poses have.
-    pub fn insert_into(
+    pub(crate) fn insert_into(
         world: &mut PhysicsWorld,
         config: &SnakeConfig,
         poses: &[Pose2],
@@ -172,14 +172,14 @@ impl Snake {
 
     /// Number of links.
     #[must_use]
-    pub fn link_count(&self) -> usize {
+    pub(crate) fn link_count(&self) -> usize {
         self.links.len()
     }
 
     /// Replaces last step's ground friction with the friction for the current velocities: in the link frame
     /// (t along, n across) F = −c_t(v·t)t − c_n(v·n)n plus clamped Coulomb terms, and a drag torque.
     /// Clears forces and torques first (rapier keeps both until cleared, and `reset_forces` keeps torques).
-    pub fn apply_ground_friction(&self, world: &mut PhysicsWorld) {
+    pub(crate) fn apply_ground_friction(&self, world: &mut PhysicsWorld) {
         let fr = self.friction;
         // A Coulomb term opposing `slip`, never more than what stops the slip within one step.
         let coulomb = |slip: f32, bound: f32, clamp: f32| -> f32 {
@@ -208,7 +208,7 @@ impl Snake {
 
     /// Sets the motor target (angle, angular rate) of every joint, head joint first. Angles are clamped to
     /// the joint limit.
-    pub fn set_joint_targets(
+    pub(crate) fn set_joint_targets(
         &self,
         world: &mut PhysicsWorld,
         targets: impl Iterator<Item = (f64, f64)>,
@@ -229,7 +229,7 @@ impl Snake {
 
     /// `world_from_link` of link `index` (head 0).
     #[must_use]
-    pub fn link_pose(&self, world: &PhysicsWorld, index: usize) -> Pose2 {
+    pub(crate) fn link_pose(&self, world: &PhysicsWorld, index: usize) -> Pose2 {
         let body = &world.bodies[self.links[index]];
         let translation = body.translation();
         Pose2 {
@@ -240,13 +240,13 @@ impl Snake {
     }
 
     /// Writes every link pose (head first) into `out`, reusing its allocation.
-    pub fn link_poses_into(&self, world: &PhysicsWorld, out: &mut Vec<Pose2>) {
+    pub(crate) fn link_poses_into(&self, world: &PhysicsWorld, out: &mut Vec<Pose2>) {
         out.clear();
         out.extend((0..self.links.len()).map(|i| self.link_pose(world, i)));
     }
 
     /// Writes the measured joint angles (head joint first; yaw of link i+1 relative to link i) into `out`.
-    pub fn joint_angles_into(&self, world: &PhysicsWorld, out: &mut Vec<f64>) {
+    pub(crate) fn joint_angles_into(&self, world: &PhysicsWorld, out: &mut Vec<f64>) {
         out.clear();
         out.extend(self.links.windows(2).map(|pair| {
             let parent = world.bodies[pair[0]].rotation();

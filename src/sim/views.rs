@@ -16,7 +16,7 @@ use crate::schema::frame::FrameState;
 
 /// One camera's renderer.
 #[derive(Debug)]
-pub enum View {
+pub(crate) enum View {
     /// Today's overhead renderer.
     Fixed(Box<Camera>),
     Projected(Box<Projector>),
@@ -84,7 +84,7 @@ impl EpisodeViews {
 
     /// The cameras besides the overhead one, in config order.
     #[must_use]
-    pub fn extra_cameras(&self) -> Vec<CameraSpec> {
+    pub(crate) fn extra_cameras(&self) -> Vec<CameraSpec> {
         self.extras.iter().map(|(spec, _)| spec.clone()).collect()
     }
 
@@ -99,7 +99,7 @@ impl EpisodeViews {
     }
 
     /// Every camera's image of `state` (overhead first, then config order), copied.
-    pub fn render_all(&mut self, state: &FrameState) -> Vec<Vec<u8>> {
+    pub(crate) fn render_all(&mut self, state: &FrameState) -> Vec<Vec<u8>> {
         let mut out = vec![self.overhead.render(state).to_vec()];
         for (_, view) in &mut self.extras {
             out.push(view.render(state).to_vec());
