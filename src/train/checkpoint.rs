@@ -91,7 +91,7 @@ fn write(
 }
 
 /// Writes `model.safetensors`: the state dict, with `metadata` (e.g. the config as JSON) in the header.
-pub fn save_weights<S: std::hash::BuildHasher>(
+pub(crate) fn save_weights<S: std::hash::BuildHasher>(
     path: &Path,
     model: &Autoencoder,
     metadata: &HashMap<String, String, S>,
@@ -133,16 +133,6 @@ fn load_model_tensors(
         model.set_batch_counter(&prefix, i64::from_le_bytes(bytes));
     }
     Ok(())
-}
-
-/// Loads weights written by [`save_weights`] (or by PyTorch's `save_file(model.state_dict())`) into `model`.
-pub fn load_weights(path: &Path, model: &mut Autoencoder) -> Result<(), CheckpointError> {
-    let bytes = read(path)?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|source| CheckpointError::Format {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    load_model_tensors(path, &st, model)
 }
 
 const FIT_CONFIG: &str = "fit_config";

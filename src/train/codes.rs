@@ -16,11 +16,11 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
 /// Column names of `codes.parquet`.
-pub const CODE: &str = "code";
-pub const SPLIT: &str = "split";
-pub const HEAD_X_M: &str = "head_x_m";
-pub const HEAD_Y_M: &str = "head_y_m";
-pub const HEAD_YAW_RAD: &str = "head_yaw_rad";
+pub(crate) const CODE: &str = "code";
+pub(crate) const SPLIT: &str = "split";
+pub(crate) const HEAD_X_M: &str = "head_x_m";
+pub(crate) const HEAD_Y_M: &str = "head_y_m";
+pub(crate) const HEAD_YAW_RAD: &str = "head_yaw_rad";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CodesError {

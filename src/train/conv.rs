@@ -15,7 +15,7 @@ use super::im2col::{TAPS, col2im, im2col};
 use super::param::Param;
 
 /// Most blocks a batch is cut into.
-pub const MAX_TASKS: usize = 8;
+pub(crate) const MAX_TASKS: usize = 8;
 /// Fewest small-grid columns per block worth a task of its own.
 const MIN_TASK_COLS: usize = 256;
 /// Floats of one column-matrix slab (1 MiB): samples are fed to the GEMM in slabs of about this size.

@@ -22,7 +22,7 @@ use crate::layout::Split;
 use crate::layout::columns as col;
 
 /// Batches of frames, `[b, 3, size, size]` in [0, 1], or the error that ended the stream.
-pub type Batches<'a> = Box<dyn Iterator<Item = Result<Array4<f32>, DataError>> + 'a>;
+pub(crate) type Batches<'a> = Box<dyn Iterator<Item = Result<Array4<f32>, DataError>> + 'a>;
 
 /// Frames a trainer can draw batches from, as NCHW floats in [0, 1] at the model's input size: streamed from
 /// a dataset ([`DatasetImages`]) or held in memory ([`Frames`]).
@@ -42,7 +42,7 @@ pub trait ImageSource {
 
 /// Epoch `epoch`'s order of `n` frames: a permutation that depends only on the seed and the epoch.
 #[must_use]
-pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+pub(crate) fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
     let mut rng =
         ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64);
     let mut order: Vec<usize> = (0..n).collect();

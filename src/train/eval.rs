@@ -14,11 +14,11 @@ use serde::{Deserialize, Serialize};
 use super::linalg::{columns, r2, ridge};
 
 /// Ridge penalty of the probes and the dynamics fit (relative to the mean input variance).
-pub const RIDGE: f64 = 1e-6;
+pub(crate) const RIDGE: f64 = 1e-6;
 
 /// One split's per-frame evaluation inputs.
 #[derive(Debug, Clone, Copy)]
-pub struct SplitView<'a> {
+pub(crate) struct SplitView<'a> {
     /// `[N, latent]`.
     pub codes: ArrayView2<'a, f32>,
     /// `[N, 3]` head x_m, y_m, yaw_rad.
@@ -88,6 +88,7 @@ pub fn probe(train: &SplitView<'_>, validation: &SplitView<'_>) -> Probe {
 
 /// Linear dynamics in code space.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::struct_field_names)] // the names are the report's JSON keys
 pub struct Dynamics {
     /// R² of z(t+1) predicted from z(t), u(t) on validation.
     pub one_step_r2: f64,
@@ -176,7 +177,7 @@ fn pose_distance_cm(a: ArrayView2<'_, f32>, i: usize, b: ArrayView2<'_, f32>, j:
 
 /// Up to `queries` validation frames (evenly spaced) against every training frame.
 #[must_use]
-pub fn neighbourhood(
+pub(crate) fn neighbourhood(
     train: &SplitView<'_>,
     validation: &SplitView<'_>,
     queries: usize,

@@ -35,10 +35,10 @@ pub struct FitConfig {
 
 /// Batches whose statistics replace the BatchNorm running averages after every epoch (see
 /// [`Autoencoder::recalibrate_batch_norm`]).
-pub const BN_RECALIBRATION_BATCHES: usize = 16;
+pub(crate) const BN_RECALIBRATION_BATCHES: usize = 16;
 
 /// Training frames (evenly spaced) whose per-pixel median is the static background.
-pub const BACKGROUND_FRAMES: usize = 255;
+pub(crate) const BACKGROUND_FRAMES: usize = 255;
 
 /// The per-pixel median of up to [`BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
 /// With a fixed camera and a robot that moves, that is the empty arena. Streams the source once.
@@ -58,7 +58,7 @@ pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, 
 }
 
 /// Frames `picks` (ascending) of `source`, found by streaming it in order: `[picks.len(), 3, size, size]`.
-pub fn pick_frames(
+pub(crate) fn pick_frames(
     source: &dyn ImageSource,
     picks: &[usize],
     size: usize,
@@ -166,7 +166,7 @@ impl Trainer {
     }
 
     /// Resumes from `checkpoint` when it exists and was written with the same config; a fresh trainer otherwise.
-    pub fn resume_or_new(config: FitConfig, checkpoint: &Path) -> Result<Self, FitError> {
+    pub(crate) fn resume_or_new(config: FitConfig, checkpoint: &Path) -> Result<Self, FitError> {
         let mut trainer = Trainer::new(config)?;
         if checkpoint.exists() {
             let Trainer {
@@ -186,12 +186,6 @@ impl Trainer {
             )?;
         }
         Ok(trainer)
-    }
-
-    /// Epochs done so far.
-    #[must_use]
-    pub fn epochs_done(&self) -> usize {
-        self.history.len()
     }
 
     /// One optimiser step on a batch. Returns the batch MSE.
@@ -328,6 +322,6 @@ pub fn mse(
 
 /// Where a fit keeps its checkpoint inside an output directory.
 #[must_use]
-pub fn checkpoint_path(out_dir: &Path) -> PathBuf {
+pub(crate) fn checkpoint_path(out_dir: &Path) -> PathBuf {
     out_dir.join("checkpoint.safetensors")
 }

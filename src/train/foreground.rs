@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 /// Colour difference from the empty arena above which a pixel counts as the robot's: a quarter of the
 /// [0, 1] range, far above compression noise and below the contrast of the snake's links with the floor, so a
 /// reconstruction must draw the robot clearly (not a faint blur) for its pixels to count.
-pub const ROBOT_THRESHOLD: f32 = 0.25;
+pub(crate) const ROBOT_THRESHOLD: f32 = 0.25;
 
 /// The report's `reconstruction` section (validation split).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,7 +31,7 @@ pub struct ReconstructionQuality {
 
 /// Running sums of [`ReconstructionQuality`] over batches.
 #[derive(Debug, Clone)]
-pub struct ForegroundStats {
+pub(crate) struct ForegroundStats {
     background: Array3<f32>,
     mean_image: Array3<f32>,
     threshold: f32,
@@ -98,7 +98,7 @@ impl ForegroundStats {
     ///
     /// # Panics
     /// When a shape differs from the background's.
-    pub fn add(&mut self, inputs: &ArrayView4<'_, f32>, outputs: &ArrayView4<'_, f32>) {
+    pub(crate) fn add(&mut self, inputs: &ArrayView4<'_, f32>, outputs: &ArrayView4<'_, f32>) {
         assert_eq!(inputs.dim(), outputs.dim(), "batch shapes");
         let mean_mask = robot_mask(self.mean_image.view(), &self.background, self.threshold);
         for (x, y) in inputs.axis_iter(Axis(0)).zip(outputs.axis_iter(Axis(0))) {

@@ -25,7 +25,7 @@ use ndarray::linalg::general_mat_mul;
 use ndarray::{ArrayView2, ArrayViewMut2};
 
 /// Inner-dimension block of [`gemm_nn`]: `KC` rows of a `B` strip stay in L1 across the panels of `A`.
-pub const KC: usize = 128;
+pub(crate) const KC: usize = 128;
 
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Isa {
@@ -112,7 +112,7 @@ fn out(c: &mut ArrayViewMut2<'_, f32>) -> Out {
 
 /// `c = a · b` (`accumulate` false) or `c += a · b`. `a` is `M × K` with any strides, `b` is `K × N` and `c` is
 /// `M × N`, both with contiguous rows.
-pub fn gemm_nn(
+pub(crate) fn gemm_nn(
     a: &ArrayView2<'_, f32>,
     b: &ArrayView2<'_, f32>,
     c: &mut ArrayViewMut2<'_, f32>,
@@ -138,7 +138,7 @@ pub fn gemm_nn(
 
 /// `c = a · bᵀ` (`accumulate` false) or `c += a · bᵀ`. `a` is `M × P`, `b` is `N × P` and `c` is `M × N`, all
 /// with contiguous rows.
-pub fn gemm_nt(
+pub(crate) fn gemm_nt(
     a: &ArrayView2<'_, f32>,
     b: &ArrayView2<'_, f32>,
     c: &mut ArrayViewMut2<'_, f32>,
@@ -225,7 +225,7 @@ fn transpose(b: Raw) -> Vec<f32> {
 /// kept in the kernels' vector lanes (`M × N ×` lane width floats) and reduced to `M × N` once by
 /// [`Self::finish`]. The sums are made in an order fixed by the shapes of the calls alone.
 #[derive(Debug, Clone, Default)]
-pub struct NtLanes {
+pub(crate) struct NtLanes {
     m: usize,
     n: usize,
     lanes: Vec<f32>,
@@ -234,7 +234,7 @@ pub struct NtLanes {
 
 impl NtLanes {
     /// Starts a new sum of `m × n` outputs (keeps the allocation).
-    pub fn reset(&mut self, m: usize, n: usize) {
+    pub(crate) fn reset(&mut self, m: usize, n: usize) {
         self.m = m;
         self.n = n;
         self.lanes.resize(m * n * lane_width(), 0.0);
@@ -242,7 +242,7 @@ impl NtLanes {
     }
 
     /// Adds `a · bᵀ`; `a` is `M × P`, `b` is `N × P`, both with contiguous rows.
-    pub fn add(&mut self, a: &ArrayView2<'_, f32>, b: &ArrayView2<'_, f32>) {
+    pub(crate) fn add(&mut self, a: &ArrayView2<'_, f32>, b: &ArrayView2<'_, f32>) {
         assert_eq!(a.nrows(), self.m, "rows of a");
         assert_eq!(b.nrows(), self.n, "rows of b");
         assert_eq!(a.ncols(), b.ncols(), "inner dimensions");

@@ -10,7 +10,7 @@
 use ndarray::{ArrayView2, ArrayViewMut2};
 
 /// Kernel side.
-pub const KERNEL: usize = 4;
+pub(crate) const KERNEL: usize = 4;
 /// Kernel taps per channel (rows of the column matrix per channel).
 pub const TAPS: usize = KERNEL * KERNEL;
 
@@ -126,7 +126,7 @@ pub fn im2col(
 /// Scatter-adds `cols` (`C·16 × [nb·(h/2)·(w/2)]`) into `x` (`C × [nb·H·W]`, big grid `h × w`), which is
 /// overwritten: the adjoint of [`im2col`]. `cols` is scratch: its entries that fall in the padding are
 /// zeroed. Every big-grid value receives its taps in the order ky, then kx.
-pub fn col2im(
+pub(crate) fn col2im(
     cols: &mut ArrayViewMut2<'_, f32>,
     nb: usize,
     h: usize,

@@ -19,7 +19,7 @@ fn cell_centre(i: usize, side: usize) -> f32 {
 
 /// Softmax over each `side × side` map, then the expected x and y of each map's distribution.
 #[derive(Debug, Clone)]
-pub struct SpatialSoftmax {
+pub(crate) struct SpatialSoftmax {
     pub keypoints: usize,
     pub side: usize,
     /// The last forward pass's probabilities, `K × [B·s·s]`, for the backward pass.
@@ -146,7 +146,7 @@ impl SpatialSoftmax {
 /// the grid (cell `i` of a layer covers cells `2i − 1 ..= 2i + 2` of the one below). Returns `[B·s·s]` with
 /// `s = size / 2^levels`.
 #[must_use]
-pub fn foreground_cells(
+pub(crate) fn foreground_cells(
     diff: ArrayView2<'_, f32>,
     colour: usize,
     size: usize,
@@ -184,7 +184,7 @@ pub fn foreground_cells(
 
 /// K isotropic Gaussian blobs of standard deviation `sigma` (in the same [−1, 1] units), peak 1.
 #[derive(Debug, Clone)]
-pub struct GaussianMaps {
+pub(crate) struct GaussianMaps {
     pub keypoints: usize,
     pub side: usize,
     pub sigma: f32,

@@ -5,7 +5,7 @@ use ndarray::{Array1, Array2, ArrayView2, Axis, concatenate};
 
 /// A fitted affine map `y = x W + b`.
 #[derive(Debug, Clone)]
-pub struct LinearFit {
+pub(crate) struct LinearFit {
     /// `[inputs, outputs]`.
     pub weight: Array2<f64>,
     /// `[outputs]`.
@@ -15,14 +15,14 @@ pub struct LinearFit {
 impl LinearFit {
     /// Predictions for the rows of `x`.
     #[must_use]
-    pub fn predict(&self, x: &ArrayView2<'_, f64>) -> Array2<f64> {
+    pub(crate) fn predict(&self, x: &ArrayView2<'_, f64>) -> Array2<f64> {
         x.dot(&self.weight) + &self.bias
     }
 }
 
 /// Solves `a x = b` for a symmetric positive definite `a` by Cholesky; `None` when `a` is not positive definite.
 #[must_use]
-pub fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<f64>> {
+pub(crate) fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<f64>> {
     let n = a.nrows();
     let mut l = Array2::<f64>::zeros((n, n));
     for i in 0..n {
@@ -66,7 +66,7 @@ pub fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<f64>> {
 /// varies little but matters — a keypoint code moves by thousandths — is not shrunk away); the bias is not
 /// penalised.
 #[must_use]
-pub fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> LinearFit {
+pub(crate) fn ridge(x: &ArrayView2<'_, f64>, y: &ArrayView2<'_, f64>, lambda: f64) -> LinearFit {
     let n = x.nrows() as f64;
     let (xm, ym) = (
         x.mean_axis(Axis(0)).expect("invariant: rows"),

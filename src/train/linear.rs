@@ -9,7 +9,7 @@ use super::param::Param;
 
 /// `Linear(inputs, outputs, bias)` with PyTorch's `[outputs, inputs]` weight.
 #[derive(Debug, Clone)]
-pub struct Linear {
+pub(crate) struct Linear {
     pub inputs: usize,
     pub outputs: usize,
     pub weight: Param,

@@ -40,7 +40,7 @@ impl Default for LstmConfig {
 
 /// One LSTM layer (gates in PyTorch's order i, f, g, o) and a linear read-out of its last hidden state.
 #[derive(Debug, Clone)]
-pub struct LstmNet {
+pub(crate) struct LstmNet {
     pub inputs: usize,
     pub hidden: usize,
     /// `[4H, I + H]`: the input and recurrent weights side by side.
@@ -52,7 +52,7 @@ pub struct LstmNet {
 
 /// What the forward pass keeps for the backward one, per step.
 #[derive(Debug, Clone)]
-pub struct LstmTape {
+pub(crate) struct LstmTape {
     /// `[x_t; h_{t−1}]`, `[I + H, B]`.
     xh: Vec<Array2<f32>>,
     /// Activated gates `[4H, B]`.
@@ -213,8 +213,7 @@ impl Standardise {
 
 /// The LSTM over a window of (code, command) frames to the head x, y (metres) k frames after its last frame.
 #[derive(Debug, Clone)]
-pub struct LstmPredictor {
-    pub config: LstmConfig,
+pub(crate) struct LstmPredictor {
     window: usize,
     net: LstmNet,
     codes: Standardise,
@@ -224,7 +223,7 @@ pub struct LstmPredictor {
 
 /// The per-frame inputs of the LSTM: codes `[N, latent]` and commands `[N, K]` of one split.
 #[derive(Debug, Clone, Copy)]
-pub struct Sequence<'a> {
+pub(crate) struct Sequence<'a> {
     pub codes: ArrayView2<'a, f32>,
     pub commands: ArrayView2<'a, f32>,
 }
@@ -263,7 +262,6 @@ impl LstmPredictor {
         let inputs = seq.codes.ncols() + seq.commands.ncols();
         let targets = head_xy.select(Axis(0), &idx.iter().map(|t| t + k).collect::<Vec<_>>());
         let mut p = LstmPredictor {
-            config: config.clone(),
             window,
             net: LstmNet::new(inputs, config.hidden, 2, &mut rng),
             codes: Standardise::fit(&seq.codes),
@@ -303,7 +301,7 @@ impl LstmPredictor {
 
     /// Predicted head x, y (metres) k frames after each sample frame: `[idx.len(), 2]`.
     #[must_use]
-    pub fn predict(&self, seq: Sequence<'_>, idx: &[usize]) -> Array2<f32> {
+    pub(crate) fn predict(&self, seq: Sequence<'_>, idx: &[usize]) -> Array2<f32> {
         let mut out = Array2::zeros((idx.len(), 2));
         for (chunk, mut rows) in idx
             .chunks(1024)

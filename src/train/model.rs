@@ -85,7 +85,7 @@ struct Buffers {
 /// MSE the network learns the floor and blurs the robot away, which is exactly what the representation must
 /// not lose. Reported losses stay plain MSE; only the gradient is weighted.
 #[derive(Debug, Clone, PartialEq)]
-pub struct LossWeighting {
+pub(crate) struct LossWeighting {
     /// `[3, H, W]` in [0, 1].
     pub background: ndarray::Array3<f32>,
     pub foreground_weight: f32,
@@ -488,7 +488,7 @@ impl Autoencoder {
     /// (momentum 0.1) follow the last few batches of weights that were still moving; eval mode then sees
     /// statistics that do not belong to the final weights, and the codes drift from what training optimised.
     /// Weights and gradients are not touched; the batches go through the network in train mode.
-    pub fn recalibrate_batch_norm<'a>(
+    pub(crate) fn recalibrate_batch_norm<'a>(
         &mut self,
         batches: impl IntoIterator<Item = ArrayView4<'a, f32>>,
     ) {
@@ -527,7 +527,7 @@ impl Autoencoder {
 
     /// Whether the network has the keypoint bottleneck.
     #[must_use]
-    pub fn has_keypoints(&self) -> bool {
+    pub(crate) fn has_keypoints(&self) -> bool {
         matches!(self.bottleneck, Bottleneck::Keypoints(_))
     }
 
@@ -538,7 +538,7 @@ impl Autoencoder {
     ///
     /// # Panics
     /// When the shape is not `[3, image_size, image_size]`.
-    pub fn init_background(&mut self, background: &ndarray::Array3<f32>) {
+    pub(crate) fn init_background(&mut self, background: &ndarray::Array3<f32>) {
         let s = self.config.image_size;
         assert_eq!(background.dim(), (IMAGE_CHANNELS, s, s), "background shape");
         if let Some(kp) = self.bottleneck.keypoints_mut() {
@@ -556,19 +556,11 @@ impl Autoencoder {
         }
     }
 
-    /// The keypoint positions of the last forward pass, `[2K, B]` (rows 0..K are x, K..2K are y, in [−1, 1]
-    /// over the keypoint grid), or `None` for the dense network.
-    #[must_use]
-    pub fn last_keypoints(&self) -> Option<ArrayView2<'_, f32>> {
-        self.bottleneck.keypoints()?;
-        Some(self.buffers.as_ref()?.feat.view())
-    }
-
     /// Sets (or clears) the foreground weighting of the training loss.
     ///
     /// # Panics
     /// When the background's shape is not `[3, image_size, image_size]`.
-    pub fn set_loss_weighting(&mut self, weighting: Option<LossWeighting>) {
+    pub(crate) fn set_loss_weighting(&mut self, weighting: Option<LossWeighting>) {
         if let Some(lw) = &weighting {
             let s = self.config.image_size;
             assert_eq!(

@@ -7,11 +7,11 @@ use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Zip};
 use super::param::Param;
 
 /// PyTorch's BatchNorm epsilon.
-pub const BN_EPS: f32 = 1e-5;
+pub(crate) const BN_EPS: f32 = 1e-5;
 /// PyTorch's BatchNorm momentum (weight of the new batch in the running averages).
-pub const BN_MOMENTUM: f32 = 0.1;
+pub(crate) const BN_MOMENTUM: f32 = 0.1;
 /// The LeakyReLU slope for negative inputs.
-pub const LEAKY_SLOPE: f32 = 0.2;
+pub(crate) const LEAKY_SLOPE: f32 = 0.2;
 
 #[inline]
 fn leaky(v: f32) -> f32 {
@@ -168,7 +168,7 @@ impl BnLeaky {
     }
 
     /// Eval mode: `a = leaky(γ (z − running mean)/√(running var + ε) + β)`; `z` is left as it is.
-    pub fn forward_eval(&self, z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
+    pub(crate) fn forward_eval(&self, z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
         Zip::from(z.rows())
             .and(a.rows_mut())
             .and(self.gamma.value.rows())
@@ -227,7 +227,7 @@ impl BnLeaky {
 }
 
 /// `LeakyReLU(0.2)` alone (layers without normalisation): `a = leaky(z)`.
-pub fn leaky_forward(z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
+pub(crate) fn leaky_forward(z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
     Zip::from(&mut a)
         .and(&z)
         .par_for_each(|av, &zv| *av = leaky(zv));
@@ -235,7 +235,7 @@ pub fn leaky_forward(z: ArrayView2<'_, f32>, mut a: ArrayViewMut2<'_, f32>) {
 
 /// Backward of [`leaky_forward`]: `g` holds ∂L/∂a on entry and ∂L/∂z on return (the slope is read off the
 /// sign of the output `a`).
-pub fn leaky_backward(a: ArrayView2<'_, f32>, mut g: ArrayViewMut2<'_, f32>) {
+pub(crate) fn leaky_backward(a: ArrayView2<'_, f32>, mut g: ArrayViewMut2<'_, f32>) {
     Zip::from(&mut g).and(&a).par_for_each(|gv, &av| {
         if av <= 0.0 {
             *gv *= LEAKY_SLOPE;

@@ -39,7 +39,7 @@ impl Param {
     /// PyTorch's default for `Linear`, `Conv2d` and `ConvTranspose2d` weights and biases
     /// (`kaiming_uniform_(a = √5)` and the bias rule): uniform in ±1/√fan_in.
     #[must_use]
-    pub fn uniform(
+    pub(crate) fn uniform(
         name: &'static str,
         shape: Vec<usize>,
         rows: usize,
@@ -64,12 +64,4 @@ impl Param {
     pub fn is_empty(&self) -> bool {
         self.value.is_empty()
     }
-}
-
-/// A state-dict entry that is not learned (BatchNorm running statistics), exported next to the parameters.
-#[derive(Debug, Clone)]
-pub struct Buffer<'a> {
-    pub name: &'static str,
-    pub shape: Vec<usize>,
-    pub values: &'a [f32],
 }

@@ -39,7 +39,7 @@ const FONT_PATHS: &[&str] = &[
 ];
 
 /// Registers a system TrueType font as "sans-serif" once; whether one was found.
-pub fn font_available() -> bool {
+pub(crate) fn font_available() -> bool {
     static FOUND: OnceLock<bool> = OnceLock::new();
     *FOUND.get_or_init(|| {
         for path in FONT_PATHS {
@@ -151,7 +151,7 @@ fn chart(
 }
 
 /// Batch loss per step (blue) and eval-mode validation MSE per epoch (red), log-free.
-pub fn loss_curves(
+pub(crate) fn loss_curves(
     path: &Path,
     batch_losses: &[f64],
     steps_per_epoch: usize,
@@ -231,7 +231,7 @@ pub fn trajectory(
 
 /// The top two principal directions of `codes` (`[N, latent]`), by power iteration with deflation.
 #[must_use]
-pub fn pca2(codes: &ArrayView2<'_, f32>) -> Array2<f64> {
+pub(crate) fn pca2(codes: &ArrayView2<'_, f32>) -> Array2<f64> {
     let x = codes.mapv(f64::from);
     let xc = &x - &x.mean_axis(Axis(0)).expect("invariant: rows");
     let mut cov = xc.t().dot(&xc) / x.nrows().max(1) as f64;

@@ -72,21 +72,21 @@ impl Scaler {
 /// neighbouring frames are nearly collinear, so the best penalty depends on the representation: measured on
 /// the quick preset's codes, a window of 10 with 1e-6 predicts 1–5 cm better than 1e-4, and 1e-2 is what a
 /// noisy code needs.
-pub const LINEAR_RIDGE: [f64; 3] = [1e-6, 1e-4, 1e-2];
+pub(crate) const LINEAR_RIDGE: [f64; 3] = [1e-6, 1e-4, 1e-2];
 
 /// Share of the training samples (the last ones, i.e. the last episodes) held out to choose the ridge penalty
 /// and whether the MLP helps.
-pub const HELD_OUT_FRACTION: f64 = 0.2;
+pub(crate) const HELD_OUT_FRACTION: f64 = 0.2;
 
 /// Folds of the cross-validation that chooses the ridge penalty.
-pub const RIDGE_FOLDS: usize = 5;
+pub(crate) const RIDGE_FOLDS: usize = 5;
 
 /// A window of codes to the head x, y (metres) k frames ahead: a ridge-regression map, plus an MLP fitted to
 /// what the linear map leaves when that predicts held-out training episodes better than the linear map
 /// alone. The linear part reads position and velocity off a code that is linear in them; the MLP can add
 /// what is not linear (turns, the walls) but with a dozen training episodes it can also just overfit.
 #[derive(Debug, Clone)]
-pub struct Predictor {
+pub(crate) struct Predictor {
     pub config: PredictorConfig,
     /// Standardised window → standardised target.
     linear: LinearFit,
@@ -178,13 +178,13 @@ impl Predictor {
 
     /// The ridge penalty chosen for the linear part (see [`Self::fit`]).
     #[must_use]
-    pub fn ridge(&self) -> f64 {
+    pub(crate) fn ridge(&self) -> f64 {
         self.ridge
     }
 
     /// Whether the MLP is part of the prediction (see [`Self::fit`]).
     #[must_use]
-    pub fn uses_mlp(&self) -> bool {
+    pub(crate) fn uses_mlp(&self) -> bool {
         self.mlp
     }
 
@@ -297,7 +297,7 @@ impl Predictor {
 
     /// Predicted head x, y (metres) k frames after each sample frame: `[idx.len(), 2]`.
     #[must_use]
-    pub fn predict(&self, codes: &ArrayView2<'_, f32>, idx: &[usize]) -> Array2<f32> {
+    pub(crate) fn predict(&self, codes: &ArrayView2<'_, f32>, idx: &[usize]) -> Array2<f32> {
         let mut out = Array2::zeros((idx.len(), 2));
         for (chunk, mut rows) in idx
             .chunks(1024)
@@ -320,7 +320,7 @@ impl Predictor {
 
 /// Mean Euclidean distance in cm between predicted and true positions.
 #[must_use]
-pub fn mean_error_cm(pred: &ArrayView2<'_, f32>, truth: &ArrayView2<'_, f32>) -> f64 {
+pub(crate) fn mean_error_cm(pred: &ArrayView2<'_, f32>, truth: &ArrayView2<'_, f32>) -> f64 {
     let n = pred.nrows();
     let sum: f64 = (0..n)
         .map(|i| {
@@ -377,7 +377,7 @@ pub fn baselines(
 
 /// The centre of the bounding box of `head_xy` (the room centre when the snake explores the whole room).
 #[must_use]
-pub fn bounding_box_centre(head_xy: &ArrayView2<'_, f32>) -> [f32; 2] {
+pub(crate) fn bounding_box_centre(head_xy: &ArrayView2<'_, f32>) -> [f32; 2] {
     let mut out = [0.0; 2];
     for (c, o) in out.iter_mut().enumerate() {
         let col = head_xy.slice(s![.., c]);

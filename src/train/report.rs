@@ -12,9 +12,9 @@ use super::foreground::ReconstructionQuality;
 use super::predictor::PredictorConfig;
 
 /// The paper's reported errors (Greer, CS 331B) at 3 frames ahead: LSTM, room centre, current position.
-pub const PAPER_MODEL_CM: f64 = 30.0;
-pub const PAPER_ROOM_CENTRE_CM: f64 = 208.0;
-pub const PAPER_CURRENT_POSITION_CM: f64 = 90.0;
+pub(crate) const PAPER_MODEL_CM: f64 = 30.0;
+pub(crate) const PAPER_ROOM_CENTRE_CM: f64 = 208.0;
+pub(crate) const PAPER_CURRENT_POSITION_CM: f64 = 90.0;
 
 /// Prediction error at one horizon on the validation split.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,7 +106,7 @@ pub struct EpochSummary {
 impl Report {
     /// `report.md`.
     #[must_use]
-    pub fn markdown(&self) -> String {
+    pub(crate) fn markdown(&self) -> String {
         let mut s = String::new();
         let f = &self.frames;
         let _ = writeln!(s, "# snakefarm train report\n");

@@ -195,7 +195,7 @@ impl ModelConfig {
 
     /// Side of the innermost grid of the encoder.
     #[must_use]
-    pub fn bottom_size(&self) -> usize {
+    pub(crate) fn bottom_size(&self) -> usize {
         self.image_size >> self.widths.len()
     }
 }

@@ -128,10 +128,11 @@ impl Autoencoder {
         total / n
     }
 
+    #[cfg(test)]
     /// The objective the last pass differentiated: the weighted squared error (equal to the MSE without a
     /// [`LossWeighting`]).
     #[must_use]
-    pub fn last_objective(&self) -> f64 {
+    pub(crate) fn last_objective(&self) -> f64 {
         self.buffers.as_ref().map_or(f64::NAN, |b| b.objective)
     }
 
@@ -255,7 +256,7 @@ impl Autoencoder {
     }
 
     /// Eval mode (running BatchNorm statistics): the batch MSE, and the reconstructions as NCHW when asked.
-    pub fn evaluate(&mut self, images: &ArrayView4<'_, f32>) -> f64 {
+    pub(crate) fn evaluate(&mut self, images: &ArrayView4<'_, f32>) -> f64 {
         self.load(images);
         self.forward(false);
         self.loss(false)
@@ -291,7 +292,7 @@ impl Autoencoder {
 
     /// The codes of the last forward pass, `[latent, B]`.
     #[must_use]
-    pub fn last_codes(&self) -> ArrayView2<'_, f32> {
+    pub(crate) fn last_codes(&self) -> ArrayView2<'_, f32> {
         self.buffers
             .as_ref()
             .expect("invariant: forward ran")

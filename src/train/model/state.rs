@@ -33,7 +33,7 @@ impl Autoencoder {
     /// State-dict entries (parameters and BatchNorm buffers) in PyTorch order: (name, shape, values).
     /// `num_batches_tracked` is returned separately by [`Self::batch_counters`].
     #[must_use]
-    pub fn state_dict(&self) -> Vec<(String, Vec<usize>, &[f32])> {
+    pub(crate) fn state_dict(&self) -> Vec<(String, Vec<usize>, &[f32])> {
         let mut out = Vec::new();
         for (i, conv) in self.enc_conv.iter().enumerate() {
             push_param(&mut out, &format!("encoder.conv.{}", 3 * i), &conv.weight);
@@ -87,7 +87,7 @@ impl Autoencoder {
 
     /// `num_batches_tracked` of every BatchNorm layer, by state-dict prefix.
     #[must_use]
-    pub fn batch_counters(&self) -> Vec<(String, i64)> {
+    pub(crate) fn batch_counters(&self) -> Vec<(String, i64)> {
         let mut out: Vec<(String, i64)> = self
             .enc_bn
             .iter()
@@ -108,7 +108,7 @@ impl Autoencoder {
 
     /// Overwrites the state-dict entry `name` (as listed by [`Self::state_dict`]) with `values`.
     /// Returns false when the name is unknown or the length differs.
-    pub fn set_tensor(&mut self, name: &str, values: &[f32]) -> bool {
+    pub(crate) fn set_tensor(&mut self, name: &str, values: &[f32]) -> bool {
         let mut done = false;
         let mut set = |dst: &mut [f32]| {
             if dst.len() == values.len() {
@@ -210,7 +210,7 @@ impl Autoencoder {
     }
 
     /// Sets `num_batches_tracked` of the BatchNorm layer with state-dict prefix `prefix`.
-    pub fn set_batch_counter(&mut self, prefix: &str, value: i64) {
+    pub(crate) fn set_batch_counter(&mut self, prefix: &str, value: i64) {
         let bns = self
             .enc_bn
             .iter_mut()
