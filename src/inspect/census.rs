@@ -96,12 +96,12 @@ pub struct Census {
 impl Census {
     /// Whether the data end record was passed: later records are the summary.
     #[must_use]
-    pub fn in_summary(&self) -> bool {
+    pub(crate) fn in_summary(&self) -> bool {
         self.data_end.is_some()
     }
 
     /// Takes in one record of the data section.
-    pub fn data_record(&mut self, at: Location, record: &Record<'_>) {
+    pub(crate) fn data_record(&mut self, at: Location, record: &Record<'_>) {
         match record {
             Record::Header(h) if self.header.is_none() => self.header = Some(h.clone()),
             Record::Schema { header, data } => {
@@ -171,7 +171,12 @@ impl Census {
     }
 
     /// Takes in one chunk and its records.
-    pub fn data_chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
+    pub(crate) fn data_chunk(
+        &mut self,
+        info: &ChunkInfo,
+        items: &[ChunkItem],
+        status: &ChunkStatus,
+    ) {
         let trusted = !matches!(status, ChunkStatus::Bad(_));
         let mut seen = ChunkSeen {
             offset: info.offset,

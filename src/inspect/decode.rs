@@ -7,13 +7,13 @@ use prost_reflect::{DynamicMessage, MessageDescriptor};
 use serde::Serialize;
 
 /// Schema encoding and message encoding of protobuf channels.
-pub const PROTOBUF: &str = "protobuf";
+pub(crate) const PROTOBUF: &str = "protobuf";
 /// Message encoding of JSON channels.
 pub const JSON: &str = "json";
 /// Schema name of Foxglove raw images.
-pub const RAW_IMAGE: &str = "foxglove.RawImage";
+pub(crate) const RAW_IMAGE: &str = "foxglove.RawImage";
 /// Schema name of Foxglove compressed images.
-pub const COMPRESSED_IMAGE: &str = "foxglove.CompressedImage";
+pub(crate) const COMPRESSED_IMAGE: &str = "foxglove.CompressedImage";
 
 /// Why a message could not be decoded.
 #[derive(Debug, thiserror::Error)]
@@ -47,7 +47,7 @@ pub enum Decoded {
 
 /// Caches one message descriptor per schema id (a descriptor set is parsed once per file).
 #[derive(Default)]
-pub struct Decoder {
+pub(crate) struct Decoder {
     descriptors: HashMap<u16, Result<MessageDescriptor, String>>,
 }
 
@@ -68,6 +68,7 @@ impl Decoder {
         }
     }
 
+    #[cfg(test)]
     /// Decodes `data` of a channel with `message_encoding` and `schema`; `Ok(None)` for encodings it does not
     /// know (the caller prints them as base64).
     pub fn decode(
@@ -114,7 +115,7 @@ pub fn descriptor_of(schema: &mcap::Schema<'_>) -> Result<MessageDescriptor, Dec
 
 /// Whether a schema is one of the Foxglove image types.
 #[must_use]
-pub fn is_image_schema(name: &str, encoding: &str) -> bool {
+pub(crate) fn is_image_schema(name: &str, encoding: &str) -> bool {
     encoding == PROTOBUF && (name == RAW_IMAGE || name == COMPRESSED_IMAGE)
 }
 
@@ -133,7 +134,7 @@ pub struct ImageInfo {
 }
 
 /// Decodes the first frame of an image channel through its descriptor.
-pub fn image_info(
+pub(crate) fn image_info(
     decoder: &mut Decoder,
     schema: &mcap::Schema<'_>,
     data: &[u8],

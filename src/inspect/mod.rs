@@ -29,7 +29,7 @@ use std::path::PathBuf;
 pub use cat::{CatConfig, CatFormat, CatSummary, cat_file};
 pub use doctor::{DoctorConfig, DoctorReport, doctor_file};
 pub use recover::{RecoverConfig, RecoverReport, recover_file};
-pub use report::rosbag;
+pub(crate) use report::rosbag;
 pub use report::{InspectConfig, InspectReport, InspectSet, inspect_file, inspect_files};
 
 /// Errors of the inspect stage.

@@ -101,7 +101,7 @@ pub struct Plan {
 
 /// Buffers reused across messages: field occurrences, and the date and time of the last timestamp.
 #[derive(Default)]
-pub struct Scratch {
+pub(crate) struct Scratch {
     occurrences: Vec<Occurrence>,
     /// Seconds of the last timestamp written, and its `YYYY-MM-DDTHH:MM:SS` text.
     last_second: Option<(i64, Vec<u8>)>,
@@ -201,7 +201,12 @@ impl Plan {
     }
 
     /// [`Plan::write_json`] with buffers kept from one message to the next.
-    pub fn write_json_with(&self, data: &[u8], out: &mut Vec<u8>, scratch: &mut Scratch) -> bool {
+    pub(crate) fn write_json_with(
+        &self,
+        data: &[u8],
+        out: &mut Vec<u8>,
+        scratch: &mut Scratch,
+    ) -> bool {
         let start = out.len();
         scratch.occurrences.clear();
         let ok = self.message(0, data, out, scratch, 0).is_some();
@@ -585,7 +590,7 @@ fn timestamp(
 }
 
 /// Appends the decimal digits of `v` (what `Display` prints).
-pub fn push_u64(out: &mut Vec<u8>, v: u64) {
+pub(crate) fn push_u64(out: &mut Vec<u8>, v: u64) {
     out.extend_from_slice(itoa::Buffer::new().format(v).as_bytes());
 }
 

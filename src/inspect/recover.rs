@@ -17,7 +17,7 @@ use crate::recording::salvage::{ChunkTrust, DamagedSpan, Ledger, Verdict};
 use crate::schema::topics::RECOVER_METADATA_NAME;
 
 use super::InspectError;
-pub use super::verify::RecordCounts;
+pub(crate) use super::verify::RecordCounts;
 use super::verify::verify;
 
 /// How `recover` runs (written into the output as the `snakefarm.recover` metadata record).

@@ -16,7 +16,7 @@ use super::InspectError;
 use super::census::Census;
 use super::decode::{Decoder, ImageInfo, image_info, is_image_schema};
 
-pub mod rosbag;
+pub(crate) mod rosbag;
 
 /// How `inspect` runs.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -415,7 +415,7 @@ fn codec_stats<'a>(chunks: impl Iterator<Item = (&'a str, u64, u64)>) -> Vec<Cod
 
 /// Chunk sizes and log-time overlaps.
 #[must_use]
-pub fn chunk_stats(indexes: &[ChunkIndex]) -> ChunkStats {
+pub(crate) fn chunk_stats(indexes: &[ChunkIndex]) -> ChunkStats {
     if indexes.is_empty() {
         return ChunkStats::default();
     }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::InspectReport;
 
 /// File name of rosbag2's bag description.
-pub const METADATA_YAML: &str = "metadata.yaml";
+pub(crate) const METADATA_YAML: &str = "metadata.yaml";
 
 #[derive(Debug, Deserialize)]
 struct MetadataFile {
