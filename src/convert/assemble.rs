@@ -25,7 +25,7 @@ use crate::layout::{DataFile, EpisodeRow, Profile, Split};
 
 /// An episode to place: where its rows are and what is known about it.
 #[derive(Debug, Clone)]
-pub struct EpisodeSource {
+pub(crate) struct EpisodeSource {
     pub uid: String,
     pub seed: Option<u64>,
     pub source: String,
@@ -74,7 +74,7 @@ struct PlannedFile {
 
 /// Writes `episodes` (already in dataset order: train first) under `root/data/`, the files in parallel on
 /// the current rayon pool.
-pub fn write_data(
+pub(crate) fn write_data(
     root: &Path,
     profile: Profile,
     episodes: &[EpisodeSource],
@@ -645,7 +645,7 @@ impl std::io::Read for Unwritten {
 }
 
 /// Reads one episode's row group as record batches.
-pub fn read_row_group(
+pub(crate) fn read_row_group(
     path: &Path,
     file: &std::fs::File,
     row_group: usize,
@@ -662,7 +662,7 @@ pub fn read_row_group(
 }
 
 /// Replaces `episode_index` and `index` in a batch.
-pub fn renumber(
+pub(crate) fn renumber(
     path: &Path,
     batch: &RecordBatch,
     episode_index: i64,

@@ -25,7 +25,7 @@ const MAX_SUMMARY_BYTES: u64 = 256 << 20;
 
 /// One chunk of the data section.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ChunkSpan {
+pub(crate) struct ChunkSpan {
     /// Offset of the chunk record (its opcode byte) in the file.
     pub offset: u64,
     /// Length of the whole record, header included.
@@ -37,7 +37,7 @@ pub struct ChunkSpan {
 
 /// What reading a part of an indexed file needs.
 #[derive(Debug, Clone)]
-pub struct FileIndex {
+pub(crate) struct FileIndex {
     /// The summary's schema and channel records (opcode, body), handed on before a part's chunks so that a
     /// part sees every channel whatever chunk it starts at.
     pub definitions: Vec<(u8, Vec<u8>)>,
@@ -67,7 +67,7 @@ fn header_at(file: &std::fs::File, offset: u64) -> Option<(u8, u64)> {
 
 /// The index of `path`, or `None` when the file is not one whose chunks alone hold its messages (see the
 /// module doc). I/O errors opening the file are errors; anything unexpected in its bytes is `None`.
-pub fn read_index(path: &Path) -> Result<Option<FileIndex>, ConvertError> {
+pub(crate) fn read_index(path: &Path) -> Result<Option<FileIndex>, ConvertError> {
     let _t = Timer::start(Stage::Read);
     let file = fs_err::File::open(path)
         .map_err(io_err(path))?
@@ -168,7 +168,7 @@ fn data_section_is_chunks(file: &std::fs::File, summary_start: u64, chunks: &[Ch
 /// Hands on `definitions`, then the records of `chunks` in order, until `on_record` says stop (then
 /// [`SourceEnd::Stopped`]), the last chunk (then [`SourceEnd::Complete`]) or damage. `chunk_number` is called
 /// with each chunk's position in `chunks` before its records.
-pub fn read_chunks(
+pub(crate) fn read_chunks(
     path: &Path,
     index: &FileIndex,
     chunks: std::ops::Range<usize>,
@@ -184,7 +184,6 @@ pub fn read_chunks(
             return Ok(end);
         }
     }
-    let mut bytes = 0;
     for n in chunks {
         let span = index.chunks[n];
         let read_timer = Timer::start(Stage::Read);
@@ -197,7 +196,6 @@ pub fn read_chunks(
             }
         };
         drop(read_timer);
-        bytes = span.offset + span.length;
         chunk_number(n);
         let mut rest = &records[..];
         while !rest.is_empty() {
@@ -213,5 +211,5 @@ pub fn read_chunks(
             rest = next;
         }
     }
-    Ok(SourceEnd::Complete { bytes })
+    Ok(SourceEnd::Complete)
 }

@@ -54,7 +54,7 @@ pub struct ConvertConfig {
 impl ConvertConfig {
     /// The page codecs the config asks for.
     #[must_use]
-    pub fn page_codecs(&self) -> PageCodecs {
+    pub(crate) fn page_codecs(&self) -> PageCodecs {
         PageCodecs {
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
@@ -63,7 +63,7 @@ impl ConvertConfig {
 
     /// Whether the frames carry `episode_uid` and `sim_time_ns`.
     #[must_use]
-    pub fn writes_frame_provenance(&self) -> bool {
+    pub(crate) fn writes_frame_provenance(&self) -> bool {
         self.frame_provenance || self.profile == Profile::Hf
     }
 }

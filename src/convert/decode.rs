@@ -16,7 +16,7 @@ use crate::schema::messages::{
 
 /// The message types the converter understands, by schema name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
+pub(crate) enum Kind {
     RawImage,
     CompressedImage,
     PoseInFrame,
@@ -30,7 +30,7 @@ pub enum Kind {
 impl Kind {
     /// The kind of a schema name, if the converter understands it.
     #[must_use]
-    pub fn from_schema_name(name: &str) -> Option<Kind> {
+    pub(crate) fn from_schema_name(name: &str) -> Option<Kind> {
         Some(match name {
             "foxglove.RawImage" => Kind::RawImage,
             "foxglove.CompressedImage" => Kind::CompressedImage,
@@ -46,13 +46,13 @@ impl Kind {
 
     /// Whether a channel of this kind can give frames.
     #[must_use]
-    pub fn is_image(self) -> bool {
+    pub(crate) fn is_image(self) -> bool {
         matches!(self, Kind::RawImage | Kind::CompressedImage)
     }
 
     /// Whether a channel of this kind can give a (head) pose.
     #[must_use]
-    pub fn is_pose(self) -> bool {
+    pub(crate) fn is_pose(self) -> bool {
         matches!(
             self,
             Kind::PoseInFrame | Kind::PosesInFrame | Kind::FrameTransform | Kind::FrameTransforms
@@ -95,7 +95,7 @@ pub enum ImageData {
 impl ImageData {
     /// The bytes it holds (encoded or pixels).
     #[must_use]
-    pub fn len_bytes(&self) -> usize {
+    pub(crate) fn len_bytes(&self) -> usize {
         match self {
             ImageData::Png(b) | ImageData::Jpeg(b) => b.len(),
             ImageData::Rgb8 { pixels, .. } => pixels.len(),
@@ -117,7 +117,7 @@ pub enum Decoded {
 
 /// Decodes the messages of one channel.
 #[derive(Debug, Clone)]
-pub struct ChannelDecoder {
+pub(crate) struct ChannelDecoder {
     kind: Kind,
     topic: String,
     /// `None`: the typed path; `Some`: the file's own descriptor, read by field name.
@@ -173,15 +173,10 @@ impl ChannelDecoder {
         })
     }
 
-    /// The message kind.
-    #[must_use]
-    pub fn kind(&self) -> Kind {
-        self.kind
-    }
-
+    #[cfg(test)]
     /// Whether the typed (fast) path is used.
     #[must_use]
-    pub fn is_typed(&self) -> bool {
+    pub(crate) fn is_typed(&self) -> bool {
         self.dynamic.is_none()
     }
 

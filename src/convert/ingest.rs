@@ -20,14 +20,14 @@ use crate::recording::rosbag2;
 use crate::schema::topics::{EPISODE_METADATA_NAME, metadata_keys};
 
 /// Joined rows per message of the reading side, at most.
-pub const ROWS_PER_MESSAGE: usize = 256;
+pub(crate) const ROWS_PER_MESSAGE: usize = 256;
 /// Image bytes per message of the reading side, at most about: large camera frames (a 320×240 rgb8 frame is
 /// 230 kB) are handed on in messages of fewer rows, so that what is in flight stays a few tens of megabytes
 /// whatever the image size (message boundaries do not change what is written).
-pub const BATCH_IMAGE_BYTES: usize = 8 << 20;
+pub(crate) const BATCH_IMAGE_BYTES: usize = 8 << 20;
 
 /// What the reading side hands on, in order.
-pub enum Msg {
+pub(crate) enum Msg {
     /// Sent once, before the first rows: what the file's metadata says.
     Start {
         fps: u32,
@@ -43,7 +43,7 @@ pub enum Msg {
 
 /// How reading ended.
 #[derive(Debug)]
-pub struct ReadEnd {
+pub(crate) struct ReadEnd {
     pub fps: u32,
     pub counts: JoinCounts,
     /// Per state topic: the dropped (`no_state`) frames at which it had no value in tolerance.
@@ -53,7 +53,7 @@ pub struct ReadEnd {
 
 /// The MCAP files of one input recording: the file itself, or a rosbag2 bag directory's files in the order
 /// its `metadata.yaml` lists them.
-pub fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, ConvertError> {
+pub(crate) fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, ConvertError> {
     if path.is_dir() {
         rosbag2::bag_files(path).map_err(|source| ConvertError::Bag {
             path: path.to_owned(),
@@ -65,7 +65,7 @@ pub fn input_files(path: &Path) -> Result<Vec<std::path::PathBuf>, ConvertError>
 }
 
 /// The bytes of one input recording (all its files).
-pub fn input_bytes(path: &Path) -> Result<u64, ConvertError> {
+pub(crate) fn input_bytes(path: &Path) -> Result<u64, ConvertError> {
     input_files(path)?.iter().try_fold(0, |sum, f| {
         Ok(sum + fs_err::metadata(f).map_err(io_err(f))?.len())
     })
@@ -74,7 +74,7 @@ pub fn input_bytes(path: &Path) -> Result<u64, ConvertError> {
 /// Reads the recording `path` (an MCAP file, or a rosbag2 bag directory whose files are read one after the
 /// other as one recording), joins its frames and hands [`Msg`]s to `emit`; errors of `emit` stop reading.
 /// With `pool`, chunks are decompressed on it ahead of the join (see [`read_mcap`]).
-pub fn read_rows(
+pub(crate) fn read_rows(
     cfg: &ConvertConfig,
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
@@ -99,7 +99,7 @@ pub fn read_rows(
 /// What a join of part of a recording takes from the start of the file: the [`Msg::Start`] values and the
 /// log time of the first camera frame (the grid's origin).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Prime {
+pub(crate) struct Prime {
     pub fps: u32,
     pub uid_base: String,
     pub seed: Option<u64>,
@@ -107,7 +107,7 @@ pub struct Prime {
 }
 
 /// The reading side of one recording as a state machine: records in, [`Msg`]s out (stages 2 and 3).
-pub struct RowReader<'a> {
+pub(crate) struct RowReader<'a> {
     cfg: &'a ConvertConfig,
     /// The recording (an MCAP file or a bag directory): names errors about it as a whole.
     input: &'a Path,
@@ -191,14 +191,14 @@ impl<'a> RowReader<'a> {
     }
 
     /// Starts reading the next file of the recording (its schema and channel ids are its own).
-    pub fn next_file(&mut self, path: &Path) {
+    pub(crate) fn next_file(&mut self, path: &Path) {
         path.clone_into(&mut self.path);
         self.schemas.clear();
         self.channels.clear();
     }
 
     /// Notes how reading one file ended (its damage, read past).
-    pub fn note_end(&mut self, end: SourceEnd) {
+    pub(crate) fn note_end(&mut self, end: SourceEnd) {
         let SourceEnd::Damaged { salvage } = end else {
             return;
         };
@@ -256,27 +256,13 @@ impl<'a> RowReader<'a> {
 
     /// The join, once the first message of a wanted channel created it.
     #[must_use]
-    pub fn joiner(&self) -> Option<&Joiner<ImageData>> {
+    pub(crate) fn joiner(&self) -> Option<&Joiner<ImageData>> {
         self.joiner.as_ref()
     }
 
     /// The join, once created.
-    pub fn joiner_mut(&mut self) -> Option<&mut Joiner<ImageData>> {
+    pub(crate) fn joiner_mut(&mut self) -> Option<&mut Joiner<ImageData>> {
         self.joiner.as_mut()
-    }
-
-    /// What this reader would prime a join of a later part of the file with, once it has seen the first
-    /// camera frame.
-    #[must_use]
-    pub fn prime(&self) -> Option<Prime> {
-        let t0_ns = self.joiner.as_ref()?.origin()?;
-        let (uid_base, seed) = self.start_values();
-        Some(Prime {
-            fps: self.fps,
-            uid_base,
-            seed,
-            t0_ns,
-        })
     }
 
     fn start_values(&self) -> (String, Option<u64>) {
@@ -553,7 +539,7 @@ impl<'a> RowReader<'a> {
 
     /// Stops at a seam with a later part of the file: the rows handed on so far are this part's; the join is
     /// not finished (the later part's join goes on from the same state).
-    pub fn stop_at_seam(
+    pub(crate) fn stop_at_seam(
         mut self,
         emit: &mut dyn FnMut(Msg) -> Result<(), ConvertError>,
     ) -> Result<ReadEnd, ConvertError> {

@@ -22,7 +22,7 @@ use crate::layout::manifest::JoinCounts;
 
 /// How frames are aligned (part of the converter's config).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct JoinConfig {
+pub(crate) struct JoinConfig {
     /// Grid period: `1e9 / fps`.
     pub period_ns: u64,
     /// A state value older than this (relative to the frame) does not count.
@@ -37,7 +37,7 @@ pub struct JoinConfig {
 
 /// The join settings of a conversion at `fps`.
 #[must_use]
-pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
+pub(crate) fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
     let period_ns = 1_000_000_000 / u64::from(fps.max(1));
     let tolerance_ns = cfg.tolerance_ms.map_or(period_ns, |ms| (ms * 1e6) as u64);
     let max_h = u64::from(cfg.horizons.last().copied().unwrap_or(0));
@@ -54,7 +54,7 @@ pub fn join_config(cfg: &ConvertConfig, fps: u32) -> JoinConfig {
 
 /// One output row.
 #[derive(Debug, Clone, PartialEq)]
-pub struct JoinedFrame<P> {
+pub(crate) struct JoinedFrame<P> {
     /// Grid slot from the first frame of the recording.
     pub slot: u64,
     /// Log time of the camera frame.
@@ -111,7 +111,7 @@ struct Aligned<P> {
 /// with equal states that are fed the same messages from then on emit the same rows and counts. Used to prove
 /// that a join started partway into a recording (after a warm-up) has caught up with the serial join.
 #[derive(Debug, Clone, PartialEq)]
-pub struct JoinState<P> {
+pub(crate) struct JoinState<P> {
     streams: Vec<AsOf>,
     pending: VecDeque<(u64, P)>,
     t0: Option<u64>,
@@ -122,7 +122,7 @@ pub struct JoinState<P> {
 }
 
 /// The streaming join of one recording.
-pub struct Joiner<P> {
+pub(crate) struct Joiner<P> {
     cfg: JoinConfig,
     streams: Vec<AsOf>,
     pending: VecDeque<(u64, P)>,
@@ -161,7 +161,7 @@ impl<P: Clone> Joiner<P> {
     /// A join whose grid starts at `t0_ns` (the log time of the recording's first camera frame) instead of at
     /// the first frame it is given: the join of a part of a recording.
     #[must_use]
-    pub fn with_origin(cfg: JoinConfig, stream_count: usize, t0_ns: u64) -> Self {
+    pub(crate) fn with_origin(cfg: JoinConfig, stream_count: usize, t0_ns: u64) -> Self {
         let mut j = Self::new(cfg, stream_count);
         j.t0 = Some(t0_ns);
         j
@@ -169,7 +169,7 @@ impl<P: Clone> Joiner<P> {
 
     /// The log time of the grid's slot 0 (the first camera frame), once known.
     #[must_use]
-    pub fn origin(&self) -> Option<u64> {
+    pub(crate) fn origin(&self) -> Option<u64> {
         self.t0
     }
 
@@ -189,7 +189,7 @@ impl<P: Clone> Joiner<P> {
 
     /// Forgets what was counted and emitted so far (counts, per-stream misses, per-piece row numbers): from
     /// here on the join counts and numbers rows as if it had started now, its state kept.
-    pub fn restart_counting(&mut self) {
+    pub(crate) fn restart_counting(&mut self) {
         self.counts = JoinCounts::default();
         self.missing.iter_mut().for_each(|m| *m = 0);
         self.next_row.clear();
@@ -199,18 +199,18 @@ impl<P: Clone> Joiner<P> {
     /// Per state stream: how many of the `no_state` frames lacked a value of that stream (a frame may lack
     /// several).
     #[must_use]
-    pub fn no_state_by_stream(&self) -> &[u64] {
+    pub(crate) fn no_state_by_stream(&self) -> &[u64] {
         &self.missing
     }
 
     /// A state value at log time `t`.
-    pub fn push_state(&mut self, stream: usize, t: u64, value: Vec<f32>) {
+    pub(crate) fn push_state(&mut self, stream: usize, t: u64, value: Vec<f32>) {
         self.advance(t);
         self.streams[stream].set(t, value);
     }
 
     /// A camera frame at log time `t`.
-    pub fn push_frame(&mut self, t: u64, image: P) {
+    pub(crate) fn push_frame(&mut self, t: u64, image: P) {
         self.advance(t);
         // The first frame pushed is the first resolved (first in, first out): slot 0 is its time.
         self.t0.get_or_insert(t);

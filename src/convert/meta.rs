@@ -32,7 +32,7 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<(), ConvertError> {
 /// Writes every metadata file of the profile. `episode_moments` are the moments of each episode (in dataset
 /// order, as `episodes`) the writer kept: their image statistics go into `meta/episodes` (the float columns'
 /// are read back from the data files, quantiles included).
-pub fn write_meta(
+pub(crate) fn write_meta(
     root: &Path,
     profile: Profile,
     fps: u32,
@@ -89,7 +89,7 @@ pub fn write_meta(
 }
 
 /// Writes a small table as Parquet (zstd) or Arrow IPC, by extension.
-pub fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError> {
+pub(crate) fn write_table(path: &Path, batch: &RecordBatch) -> Result<(), ConvertError> {
     let file = fs_err::File::create(path).map_err(file_err(FileOp::Create, path))?;
     if TableFormat::of_path(path) == TableFormat::ArrowIpc {
         let mut w = arrow_ipc::writer::FileWriter::try_new(file, &batch.schema())

@@ -32,24 +32,24 @@
 //! Rows without a future: a frame whose target `max(horizons)` frames ahead does not exist (the end of a
 //! recording, or a dropped frame at the target slot) is not written; it is counted as `no_future`.
 
-pub mod assemble;
+pub(crate) mod assemble;
 pub mod chunks;
 pub mod config;
 pub mod decode;
 pub mod error;
-pub mod ingest;
+pub(crate) mod ingest;
 pub mod join;
 pub mod mapping;
 pub mod merge;
 pub mod meta;
 pub mod numeric;
 pub mod profile;
-pub mod quantile;
+pub(crate) mod quantile;
 pub mod ranges;
 pub mod readback;
-pub mod roles;
+pub(crate) mod roles;
 pub mod rosdecode;
-pub mod rosnumeric;
+pub(crate) mod rosnumeric;
 pub mod run;
 pub mod source;
 pub mod split;

@@ -46,7 +46,7 @@ enum Format {
 
 /// Decodes the messages of one numeric channel into flat `f32` vectors of a fixed length.
 #[derive(Debug, Clone)]
-pub struct NumericDecoder {
+pub(crate) struct NumericDecoder {
     topic: String,
     format: Format,
     /// Set by the first message.

@@ -8,7 +8,7 @@ use std::time::Instant;
 
 /// The stages that are timed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stage {
+pub(crate) enum Stage {
     /// Reading the file and decompressing MCAP chunks (the `mcap` reader, outside our callbacks).
     Read,
     /// Protobuf decoding of messages.
@@ -48,7 +48,7 @@ pub fn enabled() -> bool {
 }
 
 /// Adds the time from its creation to its drop to a stage (when profiling is enabled).
-pub struct Timer {
+pub(crate) struct Timer {
     stage: Stage,
     start: Option<Instant>,
 }
@@ -72,13 +72,8 @@ impl Drop for Timer {
 }
 
 /// Adds `nanos` to a stage.
-pub fn add(stage: Stage, nanos: u64) {
+pub(crate) fn add(stage: Stage, nanos: u64) {
     NANOS[stage as usize].fetch_add(nanos, Ordering::Relaxed);
-}
-
-/// Subtracts `nanos` from a stage (time of nested stages measured inside it).
-pub fn sub(stage: Stage, nanos: u64) {
-    NANOS[stage as usize].fetch_sub(nanos, Ordering::Relaxed);
 }
 
 /// The stage totals in seconds, in stage order, set back to zero (what [`report`] prints is the time since the
@@ -106,7 +101,7 @@ fn marks() -> std::sync::MutexGuard<'static, Vec<(&'static str, Instant)>> {
 }
 
 /// Starts the profile of a conversion: what an earlier one left (one that failed before its report) is cleared.
-pub fn begin() {
+pub(crate) fn begin() {
     if enabled() {
         take_totals();
         marks().clear();
@@ -116,7 +111,7 @@ pub fn begin() {
 
 /// Records that the conversion reached a phase (when profiling is enabled): the report gives the wall time
 /// between phases, which shows what is serial.
-pub fn mark(phase: &'static str) {
+pub(crate) fn mark(phase: &'static str) {
     if enabled() {
         marks().push((phase, Instant::now()));
     }

@@ -21,10 +21,10 @@ use arrow_array::RecordBatch;
 use arrow_array::cast::AsArray as _;
 use rayon::prelude::*;
 
-pub use crate::layout::stats::QUANTILES;
+pub(crate) use crate::layout::stats::QUANTILES;
 
 /// Buckets a float summary may hold before it coarsens (≈ 128 KiB per element).
-pub const MAX_BUCKETS: usize = 1 << 13;
+pub(crate) const MAX_BUCKETS: usize = 1 << 13;
 
 /// The `f32`'s bits mapped so that unsigned order is numeric order (negative values flipped).
 fn key(v: f32) -> u32 {
@@ -241,7 +241,7 @@ impl FloatSketch {
 
     /// The quantile `q` in [0, 1]; `None` without values.
     #[must_use]
-    pub fn quantile(&self, q: f64) -> Option<f64> {
+    pub(crate) fn quantile(&self, q: f64) -> Option<f64> {
         let settled = self.settled();
         let n = settled.count();
         (n > 0).then(|| linear_quantile(n, q, |r| settled.at_rank(r, n)))
@@ -291,7 +291,7 @@ fn coarsen_in_place(buckets: &mut Vec<(u32, u64)>, bits: u32) {
 /// The quantile `q` of u8 values from their 256-bin histogram, each value divided by `divisor`; `None` when
 /// empty.
 #[must_use]
-pub fn histogram_quantile(hist: &[u64], q: f64, divisor: f64) -> Option<f64> {
+pub(crate) fn histogram_quantile(hist: &[u64], q: f64, divisor: f64) -> Option<f64> {
     let n: u64 = hist.iter().sum();
     (n > 0).then(|| {
         linear_quantile(n, q, |rank| {
@@ -313,7 +313,7 @@ pub struct FloatSketches(pub BTreeMap<String, Vec<FloatSketch>>);
 
 impl FloatSketches {
     /// Adds every `fixed_size_list<float32>` column of `batch` named in `columns`.
-    pub fn push_batch(&mut self, batch: &RecordBatch, columns: &[String]) {
+    pub(crate) fn push_batch(&mut self, batch: &RecordBatch, columns: &[String]) {
         for name in columns {
             if let Some(list) = batch
                 .column_by_name(name)
@@ -345,7 +345,7 @@ impl FloatSketches {
 
     /// Merges every summary's pending keys into its buckets, the elements in parallel on the pool (the
     /// quantiles then read the buckets as they are).
-    pub fn settle(&mut self) {
+    pub(crate) fn settle(&mut self) {
         self.0
             .values_mut()
             .flat_map(|sketches| sketches.iter_mut())
@@ -377,7 +377,7 @@ impl FloatSketches {
 /// summary whatever the number of inputs, and the result (a function of the multiset of values) does not
 /// depend on the order of the adds.
 #[derive(Debug, Default)]
-pub struct SketchPool(Mutex<BTreeMap<String, Vec<Arc<Mutex<FloatSketch>>>>>);
+pub(crate) struct SketchPool(Mutex<BTreeMap<String, Vec<Arc<Mutex<FloatSketch>>>>>);
 
 /// A lock, also when a panicking thread held it (the summaries stay consistent: a merge has no partial state
 /// that a later merge or flush would misread).
@@ -387,7 +387,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 impl SketchPool {
     /// Merges `sketches` into the pool's summaries.
-    pub fn add(&self, sketches: &FloatSketches) {
+    pub(crate) fn add(&self, sketches: &FloatSketches) {
         for (name, theirs) in &sketches.0 {
             let ours: Vec<Arc<Mutex<FloatSketch>>> = {
                 let mut map = lock(&self.0);

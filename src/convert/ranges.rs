@@ -55,7 +55,7 @@ struct RangeOutput {
 /// Converts `path` as time ranges on the current pool into temporary files named after `temp_stem`; `None`
 /// when the file cannot be cut (no `--episode-seconds`, numeric topics, not indexed, one piece) or a range
 /// failed its checks: then nothing of it is left behind and the caller converts the file serially.
-pub fn convert_in_ranges(
+pub(crate) fn convert_in_ranges(
     cfg: &ConvertConfig,
     path: &Path,
     temp_stem: &Path,
@@ -285,9 +285,9 @@ impl Range<'_> {
         )?;
         let read: ReadEnd = match end {
             SourceEnd::Stopped => reader.stop_at_seam(&mut emit)?,
-            SourceEnd::Complete { .. } if self.end.is_none() => reader.finish(end, &mut emit)?,
+            SourceEnd::Complete if self.end.is_none() => reader.finish(end, &mut emit)?,
             // Damage, or the end of the file before the seam.
-            SourceEnd::Damaged { .. } | SourceEnd::Complete { .. } => return Ok(None),
+            SourceEnd::Damaged { .. } | SourceEnd::Complete => return Ok(None),
         };
         if self.start.is_some() && start_state.is_none() {
             return Ok(None);

@@ -21,7 +21,7 @@ use crate::layout::{DataFile, FrameLayout, Split};
 
 /// The paths of the data files of one split.
 #[must_use]
-pub fn split_paths(root: &Path, files: &[DataFile], split: Split) -> Vec<PathBuf> {
+pub(crate) fn split_paths(root: &Path, files: &[DataFile], split: Split) -> Vec<PathBuf> {
     files
         .iter()
         .filter(|f| f.split == split)
@@ -43,7 +43,10 @@ pub fn sketch_train_split(
 /// The float summaries of `columns` over every row of `paths` (data files, Parquet or Arrow IPC), reading only
 /// those columns; one rayon task per Parquet row group (per file for Arrow IPC). The result does not depend on
 /// the pool's size.
-pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketches, ConvertError> {
+pub(crate) fn sketch_files(
+    paths: &[PathBuf],
+    columns: &[String],
+) -> Result<FloatSketches, ConvertError> {
     let open = |path: &Path| {
         fs_err::File::open(path)
             .map(|f| f.into_parts().0)
@@ -112,7 +115,7 @@ pub fn sketch_files(paths: &[PathBuf], columns: &[String]) -> Result<FloatSketch
 /// The moments and float summaries of `columns` of each episode (by `episode_index`) in `paths` (data files,
 /// Parquet or Arrow IPC): what the per-episode statistics of `meta/episodes` are made of. Reads only those
 /// columns and `episode_index`; one rayon task per file.
-pub fn episode_floats(
+pub(crate) fn episode_floats(
     paths: &[PathBuf],
     columns: &[String],
 ) -> Result<BTreeMap<i64, (Moments, FloatSketches)>, ConvertError> {

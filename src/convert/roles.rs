@@ -21,7 +21,7 @@ pub enum Role {
 
 /// State streams in order: 0 head pose, then the optional ones that the topic map names, then one per numeric
 /// topic.
-pub struct Streams {
+pub(crate) struct Streams {
     pub joints: Option<usize>,
     pub links: Option<usize>,
     pub command: Option<usize>,
@@ -61,7 +61,7 @@ impl Streams {
 
 /// The topics a conversion reads: (topic, role, role name for errors).
 #[must_use]
-pub fn wanted_topics<'a>(
+pub(crate) fn wanted_topics<'a>(
     cfg: &'a ConvertConfig,
     streams: &Streams,
 ) -> Vec<(&'a str, Role, &'static str)> {
@@ -86,7 +86,7 @@ pub fn wanted_topics<'a>(
 
 /// What identifies a channel across the files of a bag: its topic, schema and message encoding.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ChannelKey {
+pub(crate) struct ChannelKey {
     pub topic: String,
     pub schema_name: String,
     pub schema_encoding: String,
@@ -95,13 +95,13 @@ pub struct ChannelKey {
 }
 
 /// A channel's decoders, one per role it feeds (none: a channel the conversion does not read).
-pub struct ChannelDecoders {
+pub(crate) struct ChannelDecoders {
     pub key: ChannelKey,
     pub roles: Vec<(Role, Decoder)>,
 }
 
 /// How one channel is decoded for one role.
-pub enum Decoder {
+pub(crate) enum Decoder {
     /// The image, pose, joints and command kinds (protobuf).
     Typed(ChannelDecoder),
     /// A `--numeric-topic` (protobuf or JSON).
@@ -115,7 +115,7 @@ pub enum Decoder {
 impl Decoder {
     /// Whether its messages carry a time of their own for `--time-source header_stamp`.
     #[must_use]
-    pub fn has_stamp(&self) -> bool {
+    pub(crate) fn has_stamp(&self) -> bool {
         match self {
             Decoder::Typed(_) | Decoder::Numeric(_) => false,
             Decoder::Ros(d) => d.has_stamp(),
@@ -192,7 +192,7 @@ impl Decoder {
 
 /// The decoders of a newly announced channel: one per role that names its topic (a pose topic may also
 /// be a numeric topic), and the latched pose decoder of the `tf_static` beside a `/tf` pose topic.
-pub fn decoders_for(
+pub(crate) fn decoders_for(
     cfg: &ConvertConfig,
     streams: &Streams,
     wanted: &[(&str, Role, &'static str)],

@@ -376,13 +376,13 @@ impl RosChannel {
 
     /// Whether messages have a time of their own (`header.stamp`, or a TFMessage's transforms' stamps).
     #[must_use]
-    pub fn has_stamp(&self) -> bool {
+    pub(crate) fn has_stamp(&self) -> bool {
         self.stamp.is_some() || matches!(self.extract, Extract::Transforms { stamp: Some(_), .. })
     }
 
     /// Whether values hold until replaced (a TFMessage on `tf_static`), not just for the join tolerance.
     #[must_use]
-    pub fn latched(&self) -> bool {
+    pub(crate) fn latched(&self) -> bool {
         self.latched
     }
 
@@ -393,7 +393,7 @@ impl RosChannel {
 
     /// The joint names asked for that no message of the topic carried, with the names that came.
     #[must_use]
-    pub fn missing_joints(&self) -> Option<(String, String)> {
+    pub(crate) fn missing_joints(&self) -> Option<(String, String)> {
         let pick = self.joints.as_ref()?;
         let missing = pick.wanted.iter().find(|w| !pick.seen.contains(*w))?;
         let present = if pick.seen.is_empty() {
@@ -572,23 +572,23 @@ impl JointPick {
 
 /// Whether `topic` is a static transform topic (`/tf_static`, `/robot/tf_static`).
 #[must_use]
-pub fn is_tf_static(topic: &str) -> bool {
+pub(crate) fn is_tf_static(topic: &str) -> bool {
     topic == "tf_static" || topic.ends_with("/tf_static")
 }
 
 /// The static transform topic read along with a pose topic `/tf` (`/robot/tf` → `/robot/tf_static`).
 #[must_use]
-pub fn static_sibling(pose_topic: &str) -> Option<String> {
+pub(crate) fn static_sibling(pose_topic: &str) -> Option<String> {
     (pose_topic == "tf" || pose_topic.ends_with("/tf")).then(|| format!("{pose_topic}_static"))
 }
 
 /// The encodings [`rgb8_from_raw`] takes.
-pub const RAW_ENCODINGS: &str = "rgb8, bgr8, rgba8, bgra8, mono8, mono16";
+pub(crate) const RAW_ENCODINGS: &str = "rgb8, bgr8, rgba8, bgra8, mono8, mono16";
 
 /// Tightly packed rgb8 pixels of a raw image: `width`×`height` pixels of `encoding`, rows `step` bytes apart
 /// (padding after each row skipped), 16-bit values in `big_endian` order. Grey is spread over R, G, B; mono16
 /// keeps its high byte; alpha is dropped. `data` is reused when it already is tightly packed rgb8.
-pub fn rgb8_from_raw(
+pub(crate) fn rgb8_from_raw(
     encoding: &str,
     width: u64,
     height: u64,

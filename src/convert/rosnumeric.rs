@@ -36,7 +36,7 @@ enum Leaf {
 
 /// Decodes the messages of one ROS numeric channel into flat `f32` vectors of a fixed length.
 #[derive(Debug, Clone)]
-pub struct RosNumeric {
+pub(crate) struct RosNumeric {
     codec: Codec,
     topic: String,
     plan: Vec<Leaf>,
@@ -186,7 +186,7 @@ impl RosNumeric {
 
     /// Whether messages have a `header.stamp`.
     #[must_use]
-    pub fn has_stamp(&self) -> bool {
+    pub(crate) fn has_stamp(&self) -> bool {
         self.stamp.is_some()
     }
 

@@ -25,7 +25,7 @@ use crate::recording::salvage::{DamagedSpan, SalvageEnd, Salvaged, salvage_recor
 
 /// One record the converter cares about.
 #[derive(Clone, Copy)]
-pub enum SourceRecord<'a> {
+pub(crate) enum SourceRecord<'a> {
     Schema {
         id: u16,
         name: &'a str,
@@ -51,7 +51,7 @@ pub enum SourceRecord<'a> {
 
 /// Whether the stream goes on after a record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flow {
+pub(crate) enum Flow {
     Continue,
     /// The consumer has what it wants: stop reading (ends the stream with [`SourceEnd::Stopped`]).
     Stop,
@@ -59,9 +59,9 @@ pub enum Flow {
 
 /// How reading a file ended.
 #[derive(Debug)]
-pub enum SourceEnd {
+pub(crate) enum SourceEnd {
     /// The data section was read to its end.
-    Complete { bytes: u64 },
+    Complete,
     /// The consumer asked to stop.
     Stopped,
     /// The file is damaged: it was read past the damage by the salvage rules, every record they keep was
@@ -73,7 +73,7 @@ impl SourceEnd {
     /// Damage at `offset` that was not read past (an indexed read of a time range: the caller then reads the
     /// file from its start).
     #[must_use]
-    pub fn damaged_at(offset: u64, error: &McapError) -> Self {
+    pub(crate) fn damaged_at(offset: u64, error: &McapError) -> Self {
         SourceEnd::Damaged {
             salvage: SalvageEnd {
                 spans: vec![DamagedSpan {
@@ -124,7 +124,7 @@ enum Pending {
 ///
 /// Damage switches to the salvage path (see the module docs): the records handed on already are skipped
 /// there, so the consumer sees each trusted record once, in file order.
-pub fn read_mcap(
+pub(crate) fn read_mcap(
     path: &Path,
     pool: Option<&rayon::Scope<'_>>,
     mut on_record: impl FnMut(SourceRecord<'_>) -> Result<Flow, ConvertError>,
@@ -145,7 +145,7 @@ pub fn read_mcap(
     };
     let fast = read_linear(path, pool, &mut counting)?;
     match fast {
-        Some(SourceEnd::Complete { .. }) if statistics_messages.is_some_and(|n| n > messages) => {}
+        Some(SourceEnd::Complete) if statistics_messages.is_some_and(|n| n > messages) => {}
         Some(end) => return Ok(end),
         None => {}
     }
@@ -211,9 +211,7 @@ fn salvage(
     }
     if end.spans.is_empty() && end.messages_unaccounted == 0 && end.messages_dropped == 0 {
         // A record of a private opcode (not a damaged chunk): nothing was wrong.
-        return Ok(SourceEnd::Complete {
-            bytes: fs_err::metadata(path).map_err(io_err(path))?.len(),
-        });
+        return Ok(SourceEnd::Complete);
     }
     Ok(SourceEnd::Damaged { salvage: end })
 }
@@ -265,7 +263,7 @@ fn read_linear(
                     drop(read_timer);
                     return Ok(match drain(&mut queue, 0, on_record)? {
                         Some(end) => Some(end).filter(is_stopped),
-                        None => Some(SourceEnd::Complete { bytes: offset }),
+                        None => Some(SourceEnd::Complete),
                     });
                 }
                 if !is_known_opcode(opcode) {
@@ -312,7 +310,7 @@ fn read_linear(
     // The reader ends without a data end record only on a clean EOF where none was required.
     Ok(match drain(&mut queue, 0, on_record)? {
         Some(end) => Some(end).filter(is_stopped),
-        None => Some(SourceEnd::Complete { bytes: offset }),
+        None => Some(SourceEnd::Complete),
     })
 }
 

@@ -7,7 +7,7 @@ use crate::layout::Split;
 
 /// The uid's position in [0, 1): the first 8 bytes of SHA-256(uid) as a fraction.
 #[must_use]
-pub fn split_hash(uid: &str) -> f64 {
+pub(crate) fn split_hash(uid: &str) -> f64 {
     let digest = Sha256::digest(uid.as_bytes());
     let v = u64::from_be_bytes(
         digest[..8]
@@ -36,7 +36,7 @@ fn split_of_hash(hash: f64, validation_fraction: f64) -> Split {
 /// empty and there are at least two episodes (and the fraction is in (0, 1)), the episode whose hash is closest
 /// to the threshold moves over. The result is in the order of `uids`.
 #[must_use]
-pub fn assign_splits(uids: &[&str], validation_fraction: f64) -> Vec<Split> {
+pub(crate) fn assign_splits(uids: &[&str], validation_fraction: f64) -> Vec<Split> {
     let hashes: Vec<f64> = uids.iter().map(|u| split_hash(u)).collect();
     let mut out: Vec<Split> = hashes
         .iter()

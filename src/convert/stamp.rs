@@ -16,11 +16,11 @@ use super::decode::Decoded;
 use super::roles::Role;
 
 /// How far behind the log clock a stamp may be and still be put in order.
-pub const WINDOW_NS: u64 = 1_000_000_000;
+pub(crate) const WINDOW_NS: u64 = 1_000_000_000;
 /// Values held at most.
-pub const MAX_HELD: usize = 4096;
+pub(crate) const MAX_HELD: usize = 4096;
 /// Image bytes held at most.
-pub const MAX_HELD_BYTES: usize = 256 << 20;
+pub(crate) const MAX_HELD_BYTES: usize = 256 << 20;
 
 /// One decoded value waiting for its turn.
 #[derive(Debug)]
@@ -61,7 +61,7 @@ fn bytes_of(v: &Decoded) -> usize {
 
 /// The re-ordering buffer of one recording.
 #[derive(Debug, Default)]
-pub struct Reorder {
+pub(crate) struct Reorder {
     heap: BinaryHeap<Held>,
     seq: u64,
     bytes: usize,
@@ -83,7 +83,7 @@ impl Reorder {
     }
 
     /// The next value whose turn has come (by the log clock, or because too much is held).
-    pub fn pop_ready(&mut self) -> Option<Held> {
+    pub(crate) fn pop_ready(&mut self) -> Option<Held> {
         let top = self.heap.peek()?;
         let due = top.time_ns.saturating_add(WINDOW_NS) <= self.clock_ns;
         if due || self.heap.len() > MAX_HELD || self.bytes > MAX_HELD_BYTES {

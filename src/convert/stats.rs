@@ -12,9 +12,6 @@ use super::quantile::histogram_quantile;
 use crate::layout::columns::{self as cols, float_list_values};
 use crate::layout::stats::{self as stats_json, QUANTILES, StatValues};
 
-/// Frames of an episode whose image goes into the image statistics: every `k`-th, at most this many.
-pub const IMAGE_SAMPLES_PER_EPISODE: usize = 64;
-
 /// Running moments of a vector feature.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct VecStats {
@@ -48,7 +45,7 @@ impl VecStats {
     }
 
     /// Adds rows of `dim` values each (row-major).
-    pub fn push_rows(&mut self, values: &[f32], dim: usize) {
+    pub(crate) fn push_rows(&mut self, values: &[f32], dim: usize) {
         if dim == 0 {
             return;
         }
@@ -66,7 +63,7 @@ impl VecStats {
     }
 
     /// Adds rows of `dim` `f64` values each (row-major): any numeric column, for `check`.
-    pub fn push_rows_f64(&mut self, values: &[f64], dim: usize) {
+    pub(crate) fn push_rows_f64(&mut self, values: &[f64], dim: usize) {
         if dim == 0 {
             return;
         }
@@ -122,7 +119,7 @@ impl VecStats {
 
     /// The quantiles of a u8 feature from its histograms, scaled to [0, 1]; `None` without histograms.
     #[must_use]
-    pub fn hist_quantiles(&self) -> Option<Vec<(&'static str, Vec<f64>)>> {
+    pub(crate) fn hist_quantiles(&self) -> Option<Vec<(&'static str, Vec<f64>)>> {
         if self.hist.is_empty() {
             return None;
         }
@@ -141,7 +138,7 @@ impl VecStats {
     /// The LeRobot `stats.json` entry with `quantiles` (key, one value per element); images have their values
     /// per channel (shape (3, 1, 1)) and count the sampled frames, as LeRobot does.
     #[must_use]
-    pub fn to_feature_stats(
+    pub(crate) fn to_feature_stats(
         &self,
         image: bool,
         quantiles: Option<Vec<(&'static str, Vec<f64>)>>,
@@ -172,7 +169,7 @@ pub struct Moments(pub BTreeMap<String, VecStats>);
 
 impl Moments {
     /// Adds every float vector column of `batch` named in `columns`.
-    pub fn push_batch(&mut self, batch: &arrow_array::RecordBatch, columns: &[String]) {
+    pub(crate) fn push_batch(&mut self, batch: &arrow_array::RecordBatch, columns: &[String]) {
         for name in columns {
             if let Some(col) = batch.column_by_name(name)
                 && let Some(list) = col.as_fixed_size_list_opt()
@@ -187,12 +184,12 @@ impl Moments {
     }
 
     /// Adds the pixels of one rgb8 image (values / 255) to `column`.
-    pub fn push_rgb8(&mut self, column: &str, pixels: &[u8]) {
+    pub(crate) fn push_rgb8(&mut self, column: &str, pixels: &[u8]) {
         self.push_rgb8_histogram(column, &rgb8_histogram(pixels));
     }
 
     /// Adds one rgb8 image given by its [`rgb8_histogram`] to `column`.
-    pub fn push_rgb8_histogram(&mut self, column: &str, hist: &Rgb8Histogram) {
+    pub(crate) fn push_rgb8_histogram(&mut self, column: &str, hist: &Rgb8Histogram) {
         let s = self.0.entry(column.to_owned()).or_default();
         s.ensure(3);
         if s.hist.is_empty() {
@@ -220,12 +217,12 @@ impl Moments {
 }
 
 /// Per-channel counts of each value of one rgb8 image: `[channel * 256 + value]`.
-pub type Rgb8Histogram = [u32; 3 * 256];
+pub(crate) type Rgb8Histogram = [u32; 3 * 256];
 
 /// The per-channel histogram of rgb8 pixels (an image has fewer than 2³² pixels). Two sets of tables for
 /// alternate pixels, so that runs of equal pixels (flat backgrounds) do not serialise on one counter.
 #[must_use]
-pub fn rgb8_histogram(pixels: &[u8]) -> Rgb8Histogram {
+pub(crate) fn rgb8_histogram(pixels: &[u8]) -> Rgb8Histogram {
     let mut a = [0u32; 3 * 256];
     let mut b = [0u32; 3 * 256];
     let pairs = pixels.chunks_exact(6);
@@ -285,7 +282,7 @@ impl Rgb8Moments {
 /// Adds frame-table rows the way the converter does: every float vector column in `float_columns`, and the
 /// decoded PNG of each row whose `frame_index` is a multiple of `image_every` (`check` and `merge` recompute
 /// stats from the data with this). Returns the first row whose image is not a decodable PNG.
-pub fn push_frames(
+pub(crate) fn push_frames(
     stats: &mut Moments,
     batch: &arrow_array::RecordBatch,
     float_columns: &[String],
@@ -346,7 +343,7 @@ fn push_image_column(
 
 /// The bookkeeping columns every dataset has, whose statistics LeRobot also records (in `stats.json` and per
 /// episode), in its order.
-pub const INDEX_COLUMNS: [&str; 5] = [
+pub(crate) const INDEX_COLUMNS: [&str; 5] = [
     cols::TIMESTAMP,
     cols::FRAME_INDEX,
     cols::EPISODE_INDEX,
@@ -399,7 +396,7 @@ fn kth(runs: &[Run], k: u64, mut lo: i64, mut hi: i64) -> i64 {
 /// moments from every value, quantiles exact (numpy's `linear`), `timestamp` as the data hold it
 /// (`frame_index / fps` in float32). Nothing when `spans` has no rows.
 #[must_use]
-pub fn index_column_stats(
+pub(crate) fn index_column_stats(
     spans: &[EpisodeSpan],
     fps: u32,
 ) -> Vec<(&'static str, stats_json::FeatureStats)> {
@@ -473,12 +470,6 @@ pub fn index_column_stats(
             (column, m.to_feature_stats(false, Some(quantiles)))
         })
         .collect()
-}
-
-/// Which rows of an episode of `len` frames are sampled for image statistics.
-#[must_use]
-pub fn image_sample_step(len: usize) -> usize {
-    len.div_ceil(IMAGE_SAMPLES_PER_EPISODE).max(1)
 }
 
 #[cfg(test)]

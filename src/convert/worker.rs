@@ -40,7 +40,7 @@ const BATCH_ROWS: usize = 256;
 const BATCH_IMAGE_BYTES: usize = 16 << 20;
 /// One episode written to a temporary file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EpisodePart {
+pub(crate) struct EpisodePart {
     pub uid: String,
     /// The piece of the recording (0 without `--episode-seconds`).
     pub piece: u64,
@@ -56,7 +56,7 @@ pub struct EpisodePart {
 
 /// What one input file became.
 #[derive(Debug)]
-pub struct FileOutput {
+pub(crate) struct FileOutput {
     pub path: PathBuf,
     pub fps: u32,
     pub layout: Option<FrameLayout>,
@@ -98,7 +98,7 @@ struct Output {
 /// reading (chunk decompression, protobuf decode, join) runs on its own thread, a bounded channel of row
 /// batches ahead of the writing side (PNG work, Arrow batches, Parquet encoding); else both run inline. The
 /// rows, and so the bytes, are the same either way.
-pub fn convert_file(
+pub(crate) fn convert_file(
     cfg: &ConvertConfig,
     path: &Path,
     temp: &Path,
@@ -137,7 +137,7 @@ pub fn convert_file(
 
 /// The writing side of one input file, or of one part of it, into one temporary Parquet file: [`Msg`]s in,
 /// one row group per episode out.
-pub struct FileWriter<'a> {
+pub(crate) struct FileWriter<'a> {
     ctx: Ctx<'a>,
     sink: Sink,
 }
@@ -595,7 +595,7 @@ fn to_png(
 /// Encodes rgb8 pixels as PNG (lossless): fast compression (fdeflate) with the Paeth filter on every row.
 /// On our 128×128 episodes that is ≈ 3× faster than the default adaptive filter (which tries all five per
 /// row) for ≈ 5 % more bytes; the `png_encoder_settings` scratch test measures the alternatives.
-pub fn encode_png(
+pub(crate) fn encode_png(
     path: &Path,
     t: u64,
     rgb: &[u8],

@@ -28,7 +28,7 @@ use crate::ros::{self, Codec, FieldPath, Type, Value};
 
 /// A stream's value at one message.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Payload {
+pub(crate) enum Payload {
     Vector(Vec<f32>),
     /// Shared: a slow camera's frame is held over several grid frames.
     Image(Arc<ImageData>),
@@ -44,7 +44,7 @@ impl Lerp for Payload {
 }
 
 /// What a message gave a stream: its time, value, and (the first time) the element names.
-pub struct Extracted {
+pub(crate) struct Extracted {
     pub t_ns: u64,
     pub payload: Payload,
 }
@@ -112,10 +112,10 @@ enum Extractor {
 }
 
 /// The element names a stream's values got, per stream, once known.
-pub type StreamNames = Vec<Option<Vec<String>>>;
+pub(crate) type StreamNames = Vec<Option<Vec<String>>>;
 
 /// The extractors of one file.
-pub struct FileExtractors<'p> {
+pub(crate) struct FileExtractors<'p> {
     plan: &'p Plan,
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
     by_channel: HashMap<u16, Vec<(usize, Extractor)>>,
@@ -126,7 +126,11 @@ pub struct FileExtractors<'p> {
 }
 
 /// Checks that every topic the plan reads is among `topics` (a recording's, over all its files).
-pub fn check_topics(plan: &Plan, path: &Path, topics: &[String]) -> Result<(), ConvertError> {
+pub(crate) fn check_topics(
+    plan: &Plan,
+    path: &Path,
+    topics: &[String],
+) -> Result<(), ConvertError> {
     let mut wanted: Vec<&str> = plan
         .streams
         .iter()
@@ -151,7 +155,7 @@ pub fn check_topics(plan: &Plan, path: &Path, topics: &[String]) -> Result<(), C
 }
 
 /// What one message became.
-pub enum Got {
+pub(crate) enum Got {
     Data(usize, Extracted),
     Marker,
     Task(String),

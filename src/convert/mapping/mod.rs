@@ -18,9 +18,9 @@
 //! were. `--print-mapping` prints it as the equivalent mapping (with `preset = "snake"`, which a mapping file
 //! may carry to ask for that converter).
 
-pub mod extract;
+pub(crate) mod extract;
 pub mod plan;
-pub mod resample;
+pub(crate) mod resample;
 pub mod worker;
 
 use std::collections::BTreeMap;
@@ -165,7 +165,7 @@ pub struct Mapping {
 }
 
 /// The name of the snake preset.
-pub const SNAKE_PRESET: &str = "snake";
+pub(crate) const SNAKE_PRESET: &str = "snake";
 /// The feature whose x, y the snake preset's horizons (`target.head_position.h{k}`) follow.
 pub const SNAKE_HORIZONS_OF: &str = cols::HEAD_POSE;
 /// The task of a mapping that names none.
@@ -182,7 +182,7 @@ pub struct MappingError {
 }
 
 /// The prefix of image features.
-pub const IMAGES_PREFIX: &str = "observation.images.";
+pub(crate) const IMAGES_PREFIX: &str = "observation.images.";
 
 impl Mapping {
     /// Parses and checks a mapping file's text; errors name `file`, the line and the key.

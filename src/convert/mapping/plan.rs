@@ -80,7 +80,7 @@ pub struct Plan {
 
 /// The column of a horizon target of `feature` `k` frames ahead.
 #[must_use]
-pub fn target_column(feature: &str, k: u32) -> String {
+pub(crate) fn target_column(feature: &str, k: u32) -> String {
     format!("target.{feature}.h{k}")
 }
 
@@ -214,9 +214,10 @@ impl Plan {
             .collect()
     }
 
+    #[cfg(test)]
     /// The features a stream feeds (for messages naming what a frame lacked).
     #[must_use]
-    pub fn features_of_stream(&self, stream: usize) -> Vec<&str> {
+    pub(crate) fn features_of_stream(&self, stream: usize) -> Vec<&str> {
         self.images
             .iter()
             .chain(&self.vectors)

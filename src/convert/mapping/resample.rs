@@ -12,7 +12,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 /// A value that can be interpolated (numeric vectors; images cannot: `None`).
-pub trait Lerp: Clone {
+pub(crate) trait Lerp: Clone {
     /// `self` blended towards `next` by `w` in `[0, 1]`.
     fn lerp(&self, next: &Self, w: f64) -> Option<Self>;
 }
@@ -30,7 +30,7 @@ impl Lerp for Vec<f32> {
 
 /// What happens at a time.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Event<P> {
+pub(crate) enum Event<P> {
     /// A message of stream `.0`.
     Data(usize, P),
     /// A message on the marker topic: a new episode starts here.
@@ -42,7 +42,7 @@ pub enum Event<P> {
 /// Orders events by time within a window: an event is released once an event `window_ns` later has arrived
 /// (ties keep their arrival order); an event older than one released already is late (dropped, counted).
 #[derive(Debug)]
-pub struct Reorder<P> {
+pub(crate) struct Reorder<P> {
     window_ns: u64,
     pending: BTreeMap<(u64, u64), Event<P>>,
     seq: u64,
@@ -123,7 +123,7 @@ pub struct Rules {
 
 /// What the resampler hands on.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Out<P> {
+pub(crate) enum Out<P> {
     /// A grid frame past the lead-in: every stream's value (`None`: none within its tolerance).
     Frame {
         k: u64,
@@ -136,7 +136,7 @@ pub enum Out<P> {
 
 /// Frames decided per episode that came before every stream had started.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
-pub struct ResampleCounts {
+pub(crate) struct ResampleCounts {
     pub frames: u64,
     pub lead_in: u64,
 }
@@ -152,7 +152,7 @@ struct Open<P> {
 
 /// Time-ordered events → episodes → grid frames.
 #[derive(Debug)]
-pub struct Resampler<P> {
+pub(crate) struct Resampler<P> {
     rules: Rules,
     /// How far past a grid time the events must have come before the frame is decided.
     delay_ns: u64,
@@ -338,7 +338,7 @@ pub struct Row<I> {
 
 /// What the composer did with the rows of an episode.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
-pub struct ComposeCounts {
+pub(crate) struct ComposeCounts {
     /// Rows dropped because a derived feature or a horizon needs a frame that is not there.
     pub no_future: u64,
     /// Episodes dropped for being shorter than the minimum, and their rows.
@@ -350,7 +350,7 @@ pub struct ComposeCounts {
 /// fewer than `min_rows` rows are dropped. Holds `max(frames ahead)` rows, and the first `min_rows` of an
 /// episode until it is long enough.
 #[derive(Debug)]
-pub struct Composer<I> {
+pub(crate) struct Composer<I> {
     derived: Vec<Derived>,
     ahead: u64,
     min_rows: u64,

@@ -45,7 +45,7 @@ const REORDER_WINDOW_NS: u64 = 1_000_000_000;
 
 /// One recording: a file, or the files of a rosbag2 directory in order.
 #[derive(Debug, Clone)]
-pub struct Recording {
+pub(crate) struct Recording {
     /// What the episodes are named after (the file, or the bag directory).
     pub path: PathBuf,
     pub files: Vec<PathBuf>,
@@ -54,7 +54,7 @@ pub struct Recording {
 impl Recording {
     /// The recordings of `inputs`: a file, or a rosbag2 bag directory's files in the order its
     /// `metadata.yaml` lists them ([`crate::convert::ingest::input_files`], as the snake converter reads them).
-    pub fn of_inputs(inputs: &[PathBuf]) -> Result<Vec<Recording>, ConvertError> {
+    pub(crate) fn of_inputs(inputs: &[PathBuf]) -> Result<Vec<Recording>, ConvertError> {
         inputs
             .iter()
             .map(|p| {
@@ -80,7 +80,7 @@ impl Recording {
 }
 
 /// Converts one recording into `temp`.
-pub fn convert_recording(
+pub(crate) fn convert_recording(
     cfg: &ConvertConfig,
     plan: &Plan,
     rec: &Recording,
