@@ -22,6 +22,17 @@
 //! | [`dataset`] | dataset reader | Parquet / Arrow IPC shards | `RecordBatch`, ndarray batches |
 //! | [`train`] | autoencoder, predictor, report | dataset | weights, codes, report, plots |
 //! | [`scratch`] | temporary siblings of outputs | — | removes those of dead processes |
+//!
+//! # The public API
+//! Items are `pub(crate)` unless something outside the library uses them. Deliberately public, as a library:
+//! [`layout`] (the dataset format) and [`dataset`] (its reader: the example in its docs is a training loop),
+//! and each verb's config and entry point (`convert::{ConvertConfig, convert}`, `convert::merge`,
+//! `check`, `inspect::{inspect_file, doctor_file, recover_file, cat_file}` with their configs,
+//! `sim::farm::GenerateConfig`, `train::experiment::TrainConfig`). Public only because the `snakefarm` binary
+//! (`src/cli`), the integration tests (`tests/it`), the benches or the fuzz targets use them: the rest of what
+//! `pub` leaves visible in [`schema`], [`recording`], [`ros`], [`sim`], [`inspect`], [`convert`] and [`train`]
+//! (the binary is its own crate, so it sees only what is `pub`). `tests/it/imports.rs` checks that no file
+//! imports a sibling that imports it back.
 
 pub mod check;
 pub mod convert;

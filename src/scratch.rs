@@ -16,7 +16,7 @@ pub fn sibling(output: &Path, tag: &str, suffix: &str) -> PathBuf {
 /// Whether the process `pid` is alive. Read from `/proc` (Linux); where that cannot tell (no `/proc`), every
 /// process counts as alive, so nothing of a running process is ever removed.
 #[must_use]
-pub fn alive(pid: u32) -> bool {
+pub(crate) fn alive(pid: u32) -> bool {
     let proc_root = Path::new("/proc");
     if !proc_root.join("self").exists() {
         return true;
@@ -26,7 +26,7 @@ pub fn alive(pid: u32) -> bool {
 
 /// Removes the temporary siblings of `output` (files or directories, see [`sibling`]) left by dead processes;
 /// returns the paths removed. Errors are ignored: a leftover that cannot be removed is no reason to fail.
-pub fn remove_dead(output: &Path, tag: &str, suffix: &str) -> Vec<PathBuf> {
+pub(crate) fn remove_dead(output: &Path, tag: &str, suffix: &str) -> Vec<PathBuf> {
     let Some(name) = output.file_name().map(|n| n.to_string_lossy().into_owned()) else {
         return Vec::new();
     };

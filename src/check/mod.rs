@@ -35,9 +35,9 @@ pub use rule::Rule;
 use target::{SKIPPED_WITHOUT_MANIFEST, Target};
 
 /// The Hugging Face viewer rejects row groups above this many bytes (≈ 286 MiB).
-pub const MAX_ROW_GROUP_BYTES: u64 = 286 * 1024 * 1024;
+pub(crate) const MAX_ROW_GROUP_BYTES: u64 = 286 * 1024 * 1024;
 /// At most this many problems of one rule in one file are listed; the rest are counted.
-pub const MAX_PROBLEMS_PER_RULE_AND_FILE: usize = 5;
+pub(crate) const MAX_PROBLEMS_PER_RULE_AND_FILE: usize = 5;
 
 /// What `check` failed to do: only when the root is not a directory (everything else is a problem).
 #[derive(Debug, thiserror::Error)]

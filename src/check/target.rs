@@ -18,7 +18,7 @@ use crate::layout::{Manifest, Profile, profile};
 
 /// The rules that need our `manifest.json` (or what only our writer promises), with the reason each is
 /// skipped on a dataset without one.
-pub const SKIPPED_WITHOUT_MANIFEST: [(Rule, &str); 3] = [
+pub(crate) const SKIPPED_WITHOUT_MANIFEST: [(Rule, &str); 3] = [
     (Rule::Manifest, "skipped: no manifest.json"),
     (
         Rule::Card,
@@ -146,13 +146,13 @@ impl Target {
 
     /// Whether `convert` or `merge` wrote it (it has our manifest).
     #[must_use]
-    pub fn is_ours(&self) -> bool {
+    pub(crate) fn is_ours(&self) -> bool {
         self.manifest.is_some()
     }
 
     /// The episodes table path (LeRobot and arrow profiles).
     #[must_use]
-    pub fn episodes_table(&self) -> PathBuf {
+    pub(crate) fn episodes_table(&self) -> PathBuf {
         self.root.join(self.profile.episodes_table())
     }
 }
@@ -161,7 +161,7 @@ impl Target {
 /// nullability aside (pyarrow names them `element`, we `item`), nested types compared the same way; a `Null`
 /// want accepts any column.
 #[must_use]
-pub fn same_type(got: &DataType, want: &DataType) -> bool {
+pub(crate) fn same_type(got: &DataType, want: &DataType) -> bool {
     match (got, want) {
         (_, DataType::Null)
         | (DataType::LargeUtf8 | DataType::Utf8View, DataType::Utf8)
