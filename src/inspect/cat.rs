@@ -263,20 +263,20 @@ pub fn cat_file(
     config: &CatConfig,
     out: &mut impl Write,
 ) -> Result<CatSummary, InspectError> {
-    cat_with(path, config, out, true, true)
+    cat_with(path, config, out, true)
 }
 
-/// [`cat_file`], with the direct protobuf → JSON path or (`fast = false`) prost-reflect's only, and with
-/// whole chunks rendered on the pool (`pooled`) or every chunk handed to the calling thread.
+/// [`cat_file`], with whole chunks rendered on the pool (`pooled`, what `cat` does) or every chunk handed to
+/// the calling thread (the serial path; also what a chunk takes after an output error). Both give the same
+/// bytes.
 fn cat_with(
     path: &Path,
     config: &CatConfig,
     out: &mut impl Write,
-    fast: bool,
     pooled: bool,
 ) -> Result<CatSummary, InspectError> {
     let mut file = McapFile::open(path)?;
-    let mut cat = Cat::new(config, out, fast, pooled);
+    let mut cat = Cat::new(config, out, pooled);
     file.scan(
         ScanOptions {
             validate_crcs: true,
@@ -293,7 +293,6 @@ fn cat_with(
 }
 
 struct Cat<'c, W> {
-    fast: bool,
     /// Whether whole chunks are rendered by the scan's pool tasks ([`Renderer`] as its worker).
     pooled: bool,
     renderer: Renderer<'c>,
@@ -434,9 +433,8 @@ fn render_reference(
 }
 
 impl<'c, W: Write> Cat<'c, W> {
-    fn new(config: &'c CatConfig, out: &'c mut W, fast: bool, pooled: bool) -> Self {
+    fn new(config: &'c CatConfig, out: &'c mut W, pooled: bool) -> Self {
         Self {
-            fast,
             pooled,
             renderer: Renderer {
                 config,
@@ -492,18 +490,11 @@ impl<'c, W: Write> Cat<'c, W> {
             return;
         };
         let schema = channel.schema.as_deref();
-        let fast = self.fast;
         let codec = match schema {
             Some(s) if channel.message_encoding == PROTOBUF && s.encoding == PROTOBUF => Some(
                 self.codecs
                     .entry(s.id)
-                    .or_insert_with(|| {
-                        let mut codec = Codec::new(s);
-                        if !fast {
-                            codec.plan = None;
-                        }
-                        Arc::new(codec)
-                    })
+                    .or_insert_with(|| Arc::new(Codec::new(s)))
                     .clone(),
             ),
             _ => None,
@@ -775,7 +766,7 @@ mod tests {
         sample_file(&path);
         let config = CatConfig::default();
         let mut sink = std::io::sink();
-        let mut cat = Cat::new(&config, &mut sink, true, true);
+        let mut cat = Cat::new(&config, &mut sink, true);
         let mut counting = Counting {
             cat: &mut cat,
             worked: 0,
@@ -825,7 +816,7 @@ mod tests {
     }
 
     #[test]
-    fn output_is_the_reference_rendering_byte_for_byte() {
+    fn the_pooled_and_the_serial_path_give_the_same_bytes() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.mcap");
         sample_file(&path);
@@ -838,19 +829,16 @@ mod tests {
                 ..CatConfig::default()
             },
         ] {
-            let (mut fast, mut reference, mut sequential) = (Vec::new(), Vec::new(), Vec::new());
-            let a = cat_with(&path, &config, &mut fast, true, true).unwrap();
-            let b = cat_with(&path, &config, &mut reference, false, true).unwrap();
-            let c = cat_with(&path, &config, &mut sequential, true, false).unwrap();
-            assert_eq!(a, b);
+            let (mut pooled, mut serial) = (Vec::new(), Vec::new());
+            let a = cat_with(&path, &config, &mut pooled, true).unwrap();
+            let c = cat_with(&path, &config, &mut serial, false).unwrap();
             assert_eq!(a, c);
             assert!(a.messages_written > 100);
             assert!(a.decode_errors > 0, "the sample has undecodable messages");
-            let fast = String::from_utf8(fast).unwrap();
-            assert_eq!(fast, String::from_utf8(reference).unwrap());
-            assert_eq!(fast, String::from_utf8(sequential).unwrap());
+            let pooled = String::from_utf8(pooled).unwrap();
+            assert_eq!(pooled, String::from_utf8(serial).unwrap());
             assert!(
-                config.topics.is_some() || fast.contains(r#"{"topic":"/cdr-late","#),
+                config.topics.is_some() || pooled.contains(r#"{"topic":"/cdr-late","#),
                 "the late channel is printed"
             );
         }
