@@ -25,7 +25,7 @@
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
 //! | [`readback`] | those summaries of data files already written (a moved episode, `merge`) |
-//! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |
+//! | [`profile`] | time per stage and phase, as debug events (`snakefarm -v convert`) |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
 //! | [`merge`] | datasets of separate workers → one |
 //!

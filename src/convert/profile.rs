@@ -1,8 +1,8 @@
-//! Convert, profiling: wall-clock time per stage of a conversion, summed over threads, behind the environment
-//! variable `SNAKEFARM_CONVERT_PROFILE=1` (printed to stderr at the end of `convert`). Off by default: a disabled
-//! [`Timer`] costs one relaxed atomic load.
+//! Convert, profiling: wall-clock time per stage of a conversion, summed over threads, and the wall time of its
+//! phases, reported as `tracing` events at the debug level at the end of `convert` (`snakefarm -v convert …`, or
+//! `RUST_LOG=snakefarm::convert::profile=debug`). Off unless that level is enabled: a disabled [`Timer`] costs
+//! tracing's level check (one relaxed atomic load). The library reads no environment variable for it.
 
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
@@ -40,11 +40,10 @@ const STAGES: [(Stage, &str); 8] = [
 
 static NANOS: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 
-/// Whether `SNAKEFARM_CONVERT_PROFILE` is set (to anything but `0`).
+/// Whether the subscriber takes this module's debug events (the CLI's `-v`, or `RUST_LOG`).
 #[must_use]
-pub fn enabled() -> bool {
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| std::env::var("SNAKEFARM_CONVERT_PROFILE").is_ok_and(|v| v != "0"))
+pub(crate) fn enabled() -> bool {
+    tracing::enabled!(tracing::Level::DEBUG)
 }
 
 /// Adds the time from its creation to its drop to a stage (when profiling is enabled).
@@ -117,23 +116,29 @@ pub(crate) fn mark(phase: &'static str) {
     }
 }
 
-/// Prints the stage totals and the phases' wall times to stderr when profiling is enabled, and clears them, so
-/// that a later conversion in the same process reports only its own.
-pub fn report(wall_s: f64) {
+/// Reports the stage totals (thread-seconds) and the phases' wall times (seconds since the start of `convert`)
+/// as debug events when profiling is enabled, and clears them, so that a later conversion in the same process
+/// reports only its own.
+pub(crate) fn report(wall_s: f64) {
     if !enabled() {
         return;
     }
-    eprintln!("convert profile (thread-seconds; wall {wall_s:.3} s):");
-    for (name, s) in take_totals() {
-        eprintln!("  {name:<22} {s:>8.3}");
+    for (stage, thread_s) in take_totals() {
+        tracing::debug!(
+            stage,
+            thread_s = format_args!("{thread_s:.3}"),
+            wall_s = format_args!("{wall_s:.3}"),
+            "convert stage"
+        );
     }
     let marks = std::mem::take(&mut *marks());
     if let Some(&(_, first)) = marks.first() {
-        eprintln!("phases (wall seconds since the start of convert):");
         for &(phase, at) in &marks {
-            eprintln!(
-                "  {phase:<26} {:>8.4}",
-                at.duration_since(first).as_secs_f64()
+            let since_start_s = at.duration_since(first).as_secs_f64();
+            tracing::debug!(
+                phase,
+                since_start_s = format_args!("{since_start_s:.4}"),
+                "convert phase"
             );
         }
     }
