@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use snakefarm::convert::config::TimeSource;
+use snakefarm::convert::TimeSource;
 use snakefarm::convert::mapping::{HorizonsSpec, Mapping};
 use snakefarm::convert::{self, ConvertConfig, Profile, TopicMap, config};
 use snakefarm::recording::rosbag2;
@@ -382,7 +382,7 @@ impl ConvertArgs {
         if topics == TopicMap::snakefarm()
             && let Some(first) = inputs.first()
         {
-            topics.cameras = convert::roles::detect_cameras(first);
+            topics.cameras = convert::detect_cameras(first);
         }
         let mut horizons = self.horizons.clone();
         horizons.sort_unstable();

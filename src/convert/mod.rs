@@ -11,6 +11,7 @@
 //! | [`rosnumeric`] | any ROS message of a `--numeric-topic` → its numeric fields, flattened |
 //! | [`stamp`] | `--time-source header_stamp`: decoded values re-ordered by their stamps before the join |
 //! | [`roles`] | which channel feeds which role (image, pose, joints, …, numeric) and the decoder of each |
+//! | [`topics`] | `--topics` ([`TopicMap`]: which topic feeds which column) and `--time-source` ([`TimeSource`]), held by the config and read by [`mapping`] |
 //! | [`ingest`] | stages 1–3 of one recording (a file or a rosbag2 bag): records → decoded values → joined rows, in batches |
 //! | [`join`] | as-of join on a fixed-fps grid, horizon targets, pieces (`--episode-seconds`) |
 //! | [`mapping`] | `--mapping`: any robot's topics → LeRobot features (TOML, resampling, episodes), one
@@ -24,40 +25,43 @@
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
 //! | [`readback`] | those summaries of data files already written (a moved episode, `merge`) |
-//! | [`profile`] | time per stage behind `SNAKEFARM_CONVERT_PROFILE=1` |
+//! | [`profile`] | time per stage and phase, as debug events (`snakefarm -v convert`) |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
 //! | [`merge`] | datasets of separate workers → one |
 //!
 //! Rows without a future: a frame whose target `max(horizons)` frames ahead does not exist (the end of a
 //! recording, or a dropped frame at the target slot) is not written; it is counted as `no_future`.
 
-pub mod assemble;
+pub(crate) mod assemble;
 pub mod chunks;
 pub mod config;
 pub mod decode;
 pub mod error;
-pub mod ingest;
+pub(crate) mod ingest;
 pub mod join;
 pub mod mapping;
 pub mod merge;
 pub mod meta;
 pub mod numeric;
 pub mod profile;
-pub mod quantile;
+pub(crate) mod quantile;
 pub mod ranges;
 pub mod readback;
-pub mod roles;
+pub(crate) mod roles;
 pub mod rosdecode;
-pub mod rosnumeric;
+pub(crate) mod rosnumeric;
 pub mod run;
 pub mod source;
 pub mod split;
 pub mod stamp;
 pub mod stats;
+pub mod topics;
 pub mod worker;
 
-pub use config::{ConvertConfig, TopicMap};
+pub use config::ConvertConfig;
 pub use error::ConvertError;
 pub use run::{ConvertReport, convert};
+pub use roles::detect_cameras;
+pub use topics::{CameraTopic, TimeSource, TopicMap};
 
 pub use crate::layout::{Profile, Split};

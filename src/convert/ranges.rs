@@ -55,7 +55,7 @@ struct RangeOutput {
 /// Converts `path` as time ranges on the current pool into temporary files named after `temp_stem`; `None`
 /// when the file cannot be cut (no `--episode-seconds`, numeric topics, not indexed, one piece) or a range
 /// failed its checks: then nothing of it is left behind and the caller converts the file serially.
-pub fn convert_in_ranges(
+pub(crate) fn convert_in_ranges(
     cfg: &ConvertConfig,
     path: &Path,
     temp_stem: &Path,
@@ -67,7 +67,7 @@ pub fn convert_in_ranges(
     if cfg.episode_seconds.is_none()
         || !cfg.topics.numeric.is_empty()
         || path.is_dir()
-        || cfg.time_source != super::config::TimeSource::LogTime
+        || cfg.time_source != super::topics::TimeSource::LogTime
         || super::rosdecode::static_sibling(&cfg.topics.pose).is_some()
         || super::rosdecode::is_tf_static(&cfg.topics.pose)
     {
@@ -287,9 +287,9 @@ impl Range<'_> {
         )?;
         let read: ReadEnd = match end {
             SourceEnd::Stopped => reader.stop_at_seam(&mut emit)?,
-            SourceEnd::Complete { .. } if self.end.is_none() => reader.finish(end, &mut emit)?,
+            SourceEnd::Complete if self.end.is_none() => reader.finish(end, &mut emit)?,
             // Damage, or the end of the file before the seam.
-            SourceEnd::Damaged { .. } | SourceEnd::Complete { .. } => return Ok(None),
+            SourceEnd::Damaged { .. } | SourceEnd::Complete => return Ok(None),
         };
         if self.start.is_some() && start_state.is_none() {
             return Ok(None);
@@ -349,7 +349,7 @@ mod tests {
     use arrow_array::RecordBatch;
 
     use super::*;
-    use crate::convert::config::TopicMap;
+    use crate::convert::topics::TopicMap;
     use crate::convert::worker::convert_file;
     use crate::layout::Profile;
     use crate::sim::farm::{GenerateConfig, Shard, episode_file_name, generate};
@@ -375,7 +375,7 @@ mod tests {
             profile: Profile::Lerobot,
             topics: TopicMap::snakefarm(),
             fps: None,
-            time_source: crate::convert::config::TimeSource::LogTime,
+            time_source: crate::convert::topics::TimeSource::LogTime,
             tolerance_ms: None,
             horizons,
             episode_seconds,

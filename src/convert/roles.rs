@@ -4,12 +4,13 @@
 
 use std::path::Path;
 
-use super::config::{ConvertConfig, TimeSource};
+use super::config::ConvertConfig;
 use super::decode::{ChannelDecoder, Decoded as Value, Kind};
 use super::error::ConvertError;
 use super::numeric::NumericDecoder;
 use super::rosdecode::{self, RosChannel, RosRole};
 use super::rosnumeric::RosNumeric;
+use super::topics::TimeSource;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
@@ -22,7 +23,7 @@ pub enum Role {
 
 /// State streams in order: 0 head pose, then the optional ones that the topic map names, then one per numeric
 /// topic.
-pub struct Streams {
+pub(crate) struct Streams {
     pub joints: Option<usize>,
     pub links: Option<usize>,
     pub command: Option<usize>,
@@ -65,7 +66,7 @@ impl Streams {
 
 /// The topics a conversion reads: (topic, role, role name for errors).
 #[must_use]
-pub fn wanted_topics<'a>(
+pub(crate) fn wanted_topics<'a>(
     cfg: &'a ConvertConfig,
     streams: &Streams,
 ) -> Vec<(&'a str, Role, &'static str)> {
@@ -95,7 +96,7 @@ pub fn wanted_topics<'a>(
 /// topics its summary lists (`/camera/image` and `/camera/<name>/image`), in name order; empty when it has one
 /// camera, or no summary to tell.
 #[must_use]
-pub fn detect_cameras(path: &Path) -> Vec<super::config::CameraTopic> {
+pub fn detect_cameras(path: &Path) -> Vec<super::topics::CameraTopic> {
     use crate::schema::topics::camera_of_topic;
     let Some(summary) = crate::recording::reader::McapFile::open(path)
         .and_then(|mut f| f.read_summary())
@@ -104,11 +105,11 @@ pub fn detect_cameras(path: &Path) -> Vec<super::config::CameraTopic> {
     else {
         return Vec::new();
     };
-    let mut cameras: Vec<super::config::CameraTopic> = summary
+    let mut cameras: Vec<super::topics::CameraTopic> = summary
         .channels
         .values()
         .filter_map(|c| {
-            camera_of_topic(&c.topic).map(|name| super::config::CameraTopic {
+            camera_of_topic(&c.topic).map(|name| super::topics::CameraTopic {
                 name: name.to_owned(),
                 topic: c.topic.clone(),
             })
@@ -124,7 +125,7 @@ pub fn detect_cameras(path: &Path) -> Vec<super::config::CameraTopic> {
 
 /// What identifies a channel across the files of a bag: its topic, schema and message encoding.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ChannelKey {
+pub(crate) struct ChannelKey {
     pub topic: String,
     pub schema_name: String,
     pub schema_encoding: String,
@@ -133,13 +134,13 @@ pub struct ChannelKey {
 }
 
 /// A channel's decoders, one per role it feeds (none: a channel the conversion does not read).
-pub struct ChannelDecoders {
+pub(crate) struct ChannelDecoders {
     pub key: ChannelKey,
     pub roles: Vec<(Role, Decoder)>,
 }
 
 /// How one channel is decoded for one role.
-pub enum Decoder {
+pub(crate) enum Decoder {
     /// The image, pose, joints and command kinds (protobuf).
     Typed(ChannelDecoder),
     /// A `--numeric-topic` (protobuf or JSON).
@@ -153,7 +154,7 @@ pub enum Decoder {
 impl Decoder {
     /// Whether its messages carry a time of their own for `--time-source header_stamp`.
     #[must_use]
-    pub fn has_stamp(&self) -> bool {
+    pub(crate) fn has_stamp(&self) -> bool {
         match self {
             Decoder::Typed(_) | Decoder::Numeric(_) => false,
             Decoder::Ros(d) => d.has_stamp(),
@@ -230,7 +231,7 @@ impl Decoder {
 
 /// The decoders of a newly announced channel: one per role that names its topic (a pose topic may also
 /// be a numeric topic), and the latched pose decoder of the `tf_static` beside a `/tf` pose topic.
-pub fn decoders_for(
+pub(crate) fn decoders_for(
     cfg: &ConvertConfig,
     streams: &Streams,
     wanted: &[(&str, Role, &'static str)],
