@@ -63,6 +63,13 @@ pub struct TrainArgs {
     /// predictor, so it is not the default.
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub foreground_weight: f32,
+    /// Extra weight of the robot's pixels in the decoder's loss alone: the decoder (everything after the code)
+    /// descends a squared error where a pixel counts 1 + W·(the larger of the input's and the reconstruction's
+    /// largest colour difference from the empty arena), while the gradient that reaches the code, and so the
+    /// encoder, stays the plain MSE's. The decoder learns to draw the robot; the encoder is not asked to
+    /// change the code for it. 0 turns it off. Exclusive with --foreground-weight.
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub decoder_foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
     /// the robot is into code values that vary linearly with its position. Off by default: the network is
     /// then exactly the PyTorch peer's (its state dict loads there), and in our 8-epoch runs the planes did
@@ -207,6 +214,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             seed: args.seed,
             eval_frames: args.eval_frames,
             foreground_weight: args.foreground_weight,
+            decoder_foreground_weight: args.decoder_foreground_weight,
         },
         predictor: PredictorConfig {
             seed: args.seed,

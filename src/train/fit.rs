@@ -14,7 +14,9 @@ use serde::{Deserialize, Serialize};
 use super::adam::{Adam, AdamConfig};
 use super::checkpoint::{self, CheckpointError};
 use super::data::{DataError, ImageSource};
-use super::model::{Autoencoder, IMAGE_CHANNELS, LossWeighting, ModelConfig, ModelConfigError};
+use super::model::{
+    Autoencoder, IMAGE_CHANNELS, LossWeighting, ModelConfig, ModelConfigError, WeightedPart,
+};
 
 /// How to fit the autoencoder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +33,10 @@ pub struct FitConfig {
     /// background is the per-pixel median of [`BACKGROUND_FRAMES`] training frames.
     #[serde(default)]
     pub foreground_weight: f32,
+    /// Weight of the robot's pixels in the decoder's loss only (see [`WeightedPart::Decoder`]; 0 = plain MSE):
+    /// the encoder's gradient stays the plain MSE's. Exclusive with [`Self::foreground_weight`].
+    #[serde(default)]
+    pub decoder_foreground_weight: f32,
 }
 
 /// Batches whose statistics replace the BatchNorm running averages after every epoch (see
@@ -86,6 +92,9 @@ pub fn pick_frames(
 impl FitConfig {
     pub fn validate(&self) -> Result<(), FitError> {
         self.model.validate()?;
+        if self.foreground_weight > 0.0 && self.decoder_foreground_weight > 0.0 {
+            return Err(FitError::TwoWeightings);
+        }
         if self.batch_size < 2 {
             return Err(FitError::BatchTooSmall {
                 batch_size: self.batch_size,
@@ -120,6 +129,10 @@ pub enum FitError {
     Model(#[from] ModelConfigError),
     #[error("batch size {batch_size} is too small: BatchNorm needs at least 2 frames per batch")]
     BatchTooSmall { batch_size: usize },
+    #[error(
+        "a foreground weight for the whole network and one for the decoder alone cannot both be set: choose one"
+    )]
+    TwoWeightings,
     #[error("the train split has {frames} frames, fewer than one batch of {batch_size}")]
     TooFewFrames { frames: usize, batch_size: usize },
     #[error(transparent)]
@@ -235,18 +248,24 @@ impl Trainer {
         }
         let batches = train.len() / bs;
         let fresh = self.history.is_empty() && self.config.epochs > 0;
-        let weighted =
-            self.config.foreground_weight > 0.0 && self.history.len() < self.config.epochs;
+        let weighting = if self.config.decoder_foreground_weight > 0.0 {
+            Some((self.config.decoder_foreground_weight, WeightedPart::Decoder))
+        } else {
+            (self.config.foreground_weight > 0.0)
+                .then_some((self.config.foreground_weight, WeightedPart::Network))
+        };
+        let weighted = weighting.is_some() && self.history.len() < self.config.epochs;
         if weighted || (fresh && self.model.has_keypoints()) {
             let background = background(train, self.config.model.image_size)?;
             if fresh {
                 // Before the first step only: a resumed run has the background it learned in its checkpoint.
                 self.model.init_background(&background);
             }
-            if weighted {
+            if let Some((foreground_weight, part)) = weighting.filter(|_| weighted) {
                 self.model.set_loss_weighting(Some(LossWeighting {
                     background,
-                    foreground_weight: self.config.foreground_weight,
+                    foreground_weight,
+                    part,
                 }));
             }
         }

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::linear::Linear;
 use super::lstm::LstmNet;
-use super::model::{Autoencoder, KeypointConfig, LossWeighting, ModelConfig};
+use super::model::{Autoencoder, KeypointConfig, LossWeighting, ModelConfig, WeightedPart};
 use super::norm::BnLeaky;
 
 fn random(shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<f32> {
@@ -217,6 +217,7 @@ fn foreground_weighted_gradient_matches_finite_differences() {
         Some(LossWeighting {
             background,
             foreground_weight: 20.0,
+            part: WeightedPart::Network,
         }),
         false,
     );

@@ -75,6 +75,9 @@ struct Buffers {
     dy: Array2<f32>,
     /// Per-pixel loss weight `[B·H·W]` (all ones without a [`LossWeighting`]).
     weight: Vec<f32>,
+    /// With [`WeightedPart::Decoder`] only: ∂(plain MSE)/∂logit, the gradient the code receives (`dy` holds
+    /// the weighted one); empty otherwise.
+    dy_plain: Array2<f32>,
     /// The last pass's weighted squared error.
     objective: f64,
 }
@@ -89,6 +92,24 @@ pub struct LossWeighting {
     /// `[3, H, W]` in [0, 1].
     pub background: ndarray::Array3<f32>,
     pub foreground_weight: f32,
+    /// Which parameters the weighted loss trains (see [`WeightedPart`]).
+    pub part: WeightedPart,
+}
+
+/// The parameters a [`LossWeighting`] applies to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightedPart {
+    /// Every parameter descends the weighted loss (the encoder through the code too).
+    Network,
+    /// Only the decoder (everything after the code: the decoder's linear layer, its normalisation, its
+    /// transposed convolutions and the keypoint network's learned background) descends the weighted loss; the
+    /// gradient that reaches the code, and so every encoder parameter, is the plain MSE's, exactly as without
+    /// the weighting. The weighted part's gradient stops at the code: the decoder learns to draw the robot
+    /// and the encoder is not asked to change the code for it. The weight is symmetric here: a pixel counts
+    /// `1 + foreground_weight · max(d(x), d(y))`, with `d` the largest colour difference from the background
+    /// of the input `x` or of the reconstruction `y` (held constant in the gradient), so that drawing the
+    /// robot where it is not costs as much as leaving it out — the two halves of the robot-mask IoU.
+    Decoder,
 }
 
 /// The layers of the keypoint bottleneck that the dense one does not have.
@@ -324,6 +345,28 @@ impl Autoencoder {
         out
     }
 
+    /// The decoder's learnable parameters: everything after the code (a subset of [`Self::params_mut`]).
+    fn decoder_params_mut(&mut self) -> Vec<&mut Param> {
+        let mut out: Vec<&mut Param> = vec![&mut self.dec_fc.weight];
+        out.extend(self.dec_fc.bias.as_mut());
+        match &mut self.bottleneck {
+            Bottleneck::Dense { bn0 } => {
+                out.push(&mut bn0.gamma);
+                out.push(&mut bn0.beta);
+            }
+            Bottleneck::Keypoints(kp) => out.push(&mut kp.background),
+        }
+        for conv in &mut self.dec_conv {
+            out.push(&mut conv.weight);
+            out.extend(conv.bias.as_mut());
+        }
+        for bn in &mut self.dec_bn {
+            out.push(&mut bn.gamma);
+            out.push(&mut bn.beta);
+        }
+        out
+    }
+
     /// Number of learnable scalars.
     pub fn param_count(&mut self) -> usize {
         self.params_mut().iter().map(|p| p.len()).sum()
@@ -397,6 +440,7 @@ impl Autoencoder {
                 y: Array2::zeros((IMAGE_CHANNELS, pixels)),
                 dy: Array2::zeros((IMAGE_CHANNELS, pixels)),
                 weight: vec![1.0; pixels],
+                dy_plain: Array2::zeros((0, 0)),
                 objective: f64::NAN,
             });
         }
@@ -581,6 +625,7 @@ impl Autoencoder {
             && let Some(buf) = self.buffers.as_mut()
         {
             buf.weight.fill(1.0);
+            buf.dy_plain = Array2::zeros((0, 0));
         }
         self.weighting = weighting;
     }

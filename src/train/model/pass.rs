@@ -4,7 +4,9 @@
 use ndarray::{Array2, ArrayView2, ArrayView4};
 use rayon::prelude::*;
 
-use super::{Autoencoder, Bottleneck, CHUNK, IMAGE_CHANNELS, from_features, to_features};
+use super::{
+    Autoencoder, Bottleneck, CHUNK, IMAGE_CHANNELS, WeightedPart, from_features, to_features,
+};
 use crate::train::norm::{leaky_backward, leaky_forward};
 
 impl Autoencoder {
@@ -89,12 +91,42 @@ impl Autoencoder {
     }
 
     /// MSE of the current output against the input, and ∂L/∂logit of the (weighted, see [`LossWeighting`])
-    /// squared error into `dy` when `grad`.
+    /// squared error into `dy` when `grad` (with [`WeightedPart::Decoder`], the plain MSE's into `dy_plain` too).
     fn loss(&mut self, grad: bool) -> f64 {
+        let decoder_only = self
+            .weighting
+            .as_ref()
+            .filter(|lw| lw.part == WeightedPart::Decoder);
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
         let n = buf.y.len() as f64;
         let scale = (2.0 / n) as f32;
+        if let Some(lw) = decoder_only {
+            // The symmetric weight: the input's (already in `weight`) or the reconstruction's difference from
+            // the background, whichever is larger.
+            let hw = self.config.image_size.pow(2);
+            let bg = lw
+                .background
+                .as_slice()
+                .expect("invariant: standard layout");
+            let y = &buf.y;
+            buf.weight
+                .par_chunks_mut(hw)
+                .enumerate()
+                .for_each(|(b, wb)| {
+                    for (p, wv) in wb.iter_mut().enumerate() {
+                        let mut d = 0.0f32;
+                        for ch in 0..IMAGE_CHANNELS {
+                            d = d.max((y[[ch, b * hw + p]] - bg[ch * hw + p]).abs());
+                        }
+                        *wv = wv.max(1.0 + lw.foreground_weight * d);
+                    }
+                });
+            if grad && buf.dy_plain.dim() != buf.dy.dim() {
+                buf.dy_plain = Array2::zeros(buf.dy.dim());
+            }
+        }
         let weight = &buf.weight;
+        let plain = decoder_only.is_some() && grad;
         let (mut total, mut total_weighted) = (0.0, 0.0);
         for ch in 0..IMAGE_CHANNELS {
             let (x, y) = (
@@ -103,19 +135,39 @@ impl Autoencoder {
             );
             let mut dy_row = buf.dy.row_mut(ch);
             let dy = dy_row.as_slice_mut().expect("contiguous");
+            let mut dp_row = if plain {
+                Some(buf.dy_plain.row_mut(ch))
+            } else {
+                None
+            };
+            let mut empty: [f32; 0] = [];
+            let dp: &mut [f32] = match dp_row.as_mut() {
+                Some(row) => row.as_slice_mut().expect("contiguous"),
+                None => &mut empty,
+            };
+            let chunks = x.len().div_ceil(CHUNK);
+            let mut dp_chunks: Vec<&mut [f32]> = dp.chunks_mut(CHUNK).collect();
+            dp_chunks.resize_with(chunks, || &mut []);
             let partial: Vec<(f64, f64)> = x
                 .par_chunks(CHUNK)
                 .zip(y.par_chunks(CHUNK))
                 .zip(dy.par_chunks_mut(CHUNK))
                 .zip(weight.par_chunks(CHUNK))
-                .map(|(((xc, yc), dc), wc)| {
+                .zip(dp_chunks.into_par_iter())
+                .map(|((((xc, yc), dc), wc), pc)| {
                     let (mut sum, mut weighted) = (0.0f64, 0.0f64);
-                    for (((&xv, &yv), d), &wv) in xc.iter().zip(yc).zip(dc.iter_mut()).zip(wc) {
+                    for (i, (((&xv, &yv), d), &wv)) in
+                        xc.iter().zip(yc).zip(dc.iter_mut()).zip(wc).enumerate()
+                    {
                         let e = yv - xv;
                         sum += f64::from(e * e);
                         weighted += f64::from(wv * e * e);
                         if grad {
-                            *d = scale * wv * e * yv * (1.0 - yv);
+                            let g = scale * e * yv * (1.0 - yv);
+                            *d = wv * g;
+                            if let Some(p) = pc.get_mut(i) {
+                                *p = g;
+                            }
                         }
                     }
                     (sum, weighted)
@@ -136,6 +188,33 @@ impl Autoencoder {
     }
 
     fn backward(&mut self) {
+        let decoder_only = self
+            .weighting
+            .as_ref()
+            .is_some_and(|lw| lw.part == WeightedPart::Decoder);
+        self.backward_decoder();
+        if decoder_only {
+            // The decoder's gradients are the weighted loss's; the code's is the plain MSE's, through the same
+            // decoder: a second pass from `dy_plain`, whose parameter gradients are dropped.
+            let weighted: Vec<Array2<f32>> = self
+                .decoder_params_mut()
+                .into_iter()
+                .map(|p| p.grad.clone())
+                .collect();
+            let buf = self.buffers.as_mut().expect("invariant: forward ran");
+            std::mem::swap(&mut buf.dy, &mut buf.dy_plain);
+            self.backward_decoder();
+            let buf = self.buffers.as_mut().expect("invariant: forward ran");
+            std::mem::swap(&mut buf.dy, &mut buf.dy_plain);
+            for (p, g) in self.decoder_params_mut().into_iter().zip(weighted) {
+                p.grad = g;
+            }
+        }
+        self.backward_encoder();
+    }
+
+    /// From `dy` (∂L/∂logit) back to `dcode`, writing the decoder's parameter gradients.
+    fn backward_decoder(&mut self) {
         let batch = self.buffers.as_ref().expect("invariant: forward ran").batch;
         let bottom_hw = self.config.bottom_size().pow(2);
         let buf = self.buffers.as_mut().expect("invariant: forward ran");
@@ -181,6 +260,13 @@ impl Autoencoder {
         }
         self.dec_fc
             .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
+    }
+
+    /// From `dcode` back to the input, writing the encoder's parameter gradients.
+    fn backward_encoder(&mut self) {
+        let batch = self.buffers.as_ref().expect("invariant: forward ran").batch;
+        let bottom_hw = self.config.bottom_size().pow(2);
+        let buf = self.buffers.as_mut().expect("invariant: forward ran");
         self.enc_fc.backward(
             buf.feat.view(),
             buf.dcode.view(),
@@ -297,5 +383,134 @@ impl Autoencoder {
             .expect("invariant: forward ran")
             .code
             .view()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use ndarray::{Array2, Array3, Array4};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::super::{KeypointConfig, LossWeighting, ModelConfig, WeightedPart};
+    use super::Autoencoder;
+    use crate::train::param::Param;
+
+    /// The gradients of the encoder's parameters (every parameter not in `decoder_params_mut`) and of the
+    /// decoder's, after one training step on `images`.
+    fn step_gradients(
+        mut model: Autoencoder,
+        images: &Array4<f32>,
+    ) -> (Vec<Array2<f32>>, Vec<Array2<f32>>) {
+        model.train_step(&images.view());
+        let decoder: Vec<*const Param> = model
+            .decoder_params_mut()
+            .into_iter()
+            .map(|p| std::ptr::from_ref(p))
+            .collect();
+        let decoder_grads: Vec<Array2<f32>> = model
+            .decoder_params_mut()
+            .into_iter()
+            .map(|p| p.grad.clone())
+            .collect();
+        let all = model.params_mut();
+        let total = all.len();
+        let encoder_grads: Vec<Array2<f32>> = all
+            .into_iter()
+            .filter(|p| !decoder.contains(&std::ptr::from_ref(&**p)))
+            .map(|p| p.grad.clone())
+            .collect();
+        assert_eq!(encoder_grads.len() + decoder_grads.len(), total);
+        assert!(!encoder_grads.is_empty() && !decoder_grads.is_empty());
+        (encoder_grads, decoder_grads)
+    }
+
+    fn largest_difference(a: &[Array2<f32>], b: &[Array2<f32>]) -> f32 {
+        a.iter()
+            .zip(b)
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()))
+            .fold(0.0, f32::max)
+    }
+
+    /// A background and frames of it with a "robot" of random pixels somewhere different in each.
+    fn scene(size: usize, rng: &mut ChaCha8Rng) -> (Array3<f32>, Array4<f32>) {
+        let background = Array3::from_shape_fn((3, size, size), |_| rng.random_range(0.2..0.8f32));
+        let mut images = Array4::zeros((4, 3, size, size));
+        for mut frame in images.outer_iter_mut() {
+            frame.assign(&background);
+            let (r0, c0) = (rng.random_range(0..size - 3), rng.random_range(0..size - 3));
+            for r in r0..r0 + 3 {
+                for c in c0..c0 + 2 {
+                    for ch in 0..3 {
+                        frame[[ch, r, c]] = rng.random_range(0.0..1.0f32);
+                    }
+                }
+            }
+        }
+        (background, images)
+    }
+
+    fn check(mut model: Autoencoder, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (background, images) = scene(model.config.image_size, &mut rng);
+        model.init_background(&background);
+        let weighted = |part| {
+            let mut m = model.clone();
+            m.set_loss_weighting(Some(LossWeighting {
+                background: background.clone(),
+                foreground_weight: 20.0,
+                part,
+            }));
+            m
+        };
+        let (plain_enc, plain_dec) = step_gradients(model.clone(), &images);
+        let (dec_enc, dec_dec) = step_gradients(weighted(WeightedPart::Decoder), &images);
+        let (net_enc, net_dec) = step_gradients(weighted(WeightedPart::Network), &images);
+        // The encoder's gradient is the plain MSE's, bit for bit…
+        assert_eq!(dec_enc, plain_enc);
+        // …while the decoder's is not, and weighting the whole network moves the encoder's too.
+        let scale = plain_dec
+            .iter()
+            .flat_map(|g| g.iter().map(|v| v.abs()))
+            .fold(0.0, f32::max);
+        assert!(largest_difference(&dec_dec, &plain_dec) > 0.1 * scale);
+        assert!(largest_difference(&net_dec, &plain_dec) > 0.1 * scale);
+        let enc_scale = plain_enc
+            .iter()
+            .flat_map(|g| g.iter().map(|v| v.abs()))
+            .fold(0.0, f32::max);
+        assert!(largest_difference(&net_enc, &plain_enc) > 0.1 * enc_scale);
+    }
+
+    #[test]
+    fn weighting_the_decoder_leaves_the_keypoint_encoders_gradient_to_the_plain_mse() {
+        for foreground_softmax in [false, true] {
+            let config = ModelConfig {
+                image_size: 16,
+                widths: vec![3, 4],
+                latent: 3,
+                coord_channels: false,
+                keypoints: Some(KeypointConfig {
+                    count: 2,
+                    sigma: 0.3,
+                    temperature: 2.0,
+                    decoder_layers: 2,
+                    foreground_softmax,
+                }),
+            };
+            check(Autoencoder::new(&config, 3).expect("valid config"), 21);
+        }
+    }
+
+    #[test]
+    fn weighting_the_decoder_leaves_the_dense_encoders_gradient_to_the_plain_mse() {
+        let config = ModelConfig {
+            image_size: 8,
+            widths: vec![3, 4, 2],
+            latent: 3,
+            coord_channels: false,
+            keypoints: None,
+        };
+        check(Autoencoder::new(&config, 3).expect("valid config"), 22);
     }
 }
