@@ -67,7 +67,10 @@ pub struct TrainArgs {
     /// descends a squared error where a pixel counts 1 + W·(the larger of the input's and the reconstruction's
     /// largest colour difference from the empty arena), while the gradient that reaches the code, and so the
     /// encoder, stays the plain MSE's. The decoder learns to draw the robot; the encoder is not asked to
-    /// change the code for it. 0 turns it off. Exclusive with --foreground-weight.
+    /// change the code for it. 0 (the default) turns it off. Exclusive with --foreground-weight. On the quick
+    /// preset (keypoints, 8 epochs, seed 0) 50 lowered the head-position probe R² from 0.990 to 0.816 (the
+    /// encoder's plain gradient still flows through the decoder, which now learns something else) and drew no
+    /// robot pixel past the report's threshold (robot_iou 0.000), so it is not the default.
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub decoder_foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
