@@ -59,8 +59,9 @@ pub struct TrainArgs {
     /// Extra weight of the robot's pixels in the training loss: a pixel's squared error counts
     /// 1 + W·(its largest colour difference from the empty arena, the per-pixel median of training frames).
     /// The robot covers under 1 % of the frame: with plain MSE (0, the default) the reconstructions show mostly
-    /// floor; 50 makes them show the snake, but in our 8-epoch runs it did not raise the linear probe or the
-    /// predictor, so it is not the default.
+    /// floor; 50 makes them show where the snake is (a robot-coloured patch: on the quick preset with keypoints,
+    /// seed 0, the foreground error falls to 0.485 of the mean image's, robot IoU 0.133) but lowers the linear
+    /// probe (0.990 to 0.939) and the predictor, so it is not the default.
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub foreground_weight: f32,
     /// Extra weight of the robot's pixels in the decoder's loss alone: the decoder (everything after the code)
