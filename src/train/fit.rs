@@ -350,3 +350,28 @@ pub fn mse(
 pub fn checkpoint_path(out_dir: &Path) -> PathBuf {
     out_dir.join("checkpoint.safetensors")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_two_weightings_are_exclusive() {
+        let mut config = FitConfig {
+            model: ModelConfig::keypoint(16, 3),
+            adam: AdamConfig::default(),
+            epochs: 1,
+            batch_size: 4,
+            seed: 0,
+            eval_frames: 0,
+            foreground_weight: 50.0,
+            decoder_foreground_weight: 50.0,
+        };
+        assert!(matches!(config.validate(), Err(FitError::TwoWeightings)));
+        config.foreground_weight = 0.0;
+        assert!(config.validate().is_ok());
+        config.decoder_foreground_weight = 0.0;
+        config.foreground_weight = 50.0;
+        assert!(config.validate().is_ok());
+    }
+}

@@ -127,6 +127,22 @@ fn numbers_are_range_checked_where_they_are_parsed() {
         vec!["train", s(&ds), "--out", "x", "--lr", "0"],
         vec!["train", s(&ds), "--out", "x", "--foreground-weight", "nan"],
         vec!["train", s(&ds), "--out", "x", "--foreground-weight", "-1"],
+        vec![
+            "train",
+            s(&ds),
+            "--out",
+            "x",
+            "--decoder-foreground-weight",
+            "nan",
+        ],
+        vec![
+            "train",
+            s(&ds),
+            "--out",
+            "x",
+            "--decoder-foreground-weight",
+            "-1",
+        ],
         vec!["train", s(&ds), "--out", "x", "--batch-size", "0"],
         vec!["generate", "--out", "x", "--episodes", "1000000000000"],
         vec![
