@@ -59,10 +59,21 @@ pub struct TrainArgs {
     /// Extra weight of the robot's pixels in the training loss: a pixel's squared error counts
     /// 1 + W·(its largest colour difference from the empty arena, the per-pixel median of training frames).
     /// The robot covers under 1 % of the frame: with plain MSE (0, the default) the reconstructions show mostly
-    /// floor; 50 makes them show the snake, but in our 8-epoch runs it did not raise the linear probe or the
-    /// predictor, so it is not the default.
+    /// floor; 50 makes them show where the snake is (a robot-coloured patch: on the quick preset with keypoints,
+    /// seed 0, the foreground error falls to 0.485 of the mean image's, robot IoU 0.133) but lowers the linear
+    /// probe (0.990 to 0.939) and the predictor, so it is not the default.
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub foreground_weight: f32,
+    /// Extra weight of the robot's pixels in the decoder's loss alone: the decoder (everything after the code)
+    /// descends a squared error where a pixel counts 1 + W·(the larger of the input's and the reconstruction's
+    /// largest colour difference from the empty arena), while the gradient that reaches the code, and so the
+    /// encoder, stays the plain MSE's. The decoder learns to draw the robot; the encoder is not asked to
+    /// change the code for it. 0 (the default) turns it off. Exclusive with --foreground-weight. On the quick
+    /// preset (keypoints, 8 epochs, seed 0) 50 lowered the head-position probe R² from 0.990 to 0.816 (the
+    /// encoder's plain gradient still flows through the decoder, which now learns something else) and drew no
+    /// robot pixel past the report's threshold (robot_iou 0.000), so it is not the default.
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub decoder_foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
     /// the robot is into code values that vary linearly with its position. Off by default: the network is
     /// then exactly the PyTorch peer's (its state dict loads there), and in our 8-epoch runs the planes did
@@ -207,6 +218,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             seed: args.seed,
             eval_frames: args.eval_frames,
             foreground_weight: args.foreground_weight,
+            decoder_foreground_weight: args.decoder_foreground_weight,
         },
         predictor: PredictorConfig {
             seed: args.seed,
