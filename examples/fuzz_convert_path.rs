@@ -39,9 +39,13 @@ fuzz_target!(|data: &[u8]| {
     let Ok(report) = convert(&cfg, &|_| {}) else {
         return;
     };
+    // Damage is a byte range read past, messages the summary lists that never came, or messages whose bytes
+    // did not decode (counted, the first error named by topic and log time): never an empty entry.
     for (path, damage) in &report.damaged_inputs {
         assert!(
-            !damage.spans.is_empty() || damage.messages_unaccounted > 0,
+            !damage.spans.is_empty()
+                || damage.messages_unaccounted > 0
+                || damage.messages_undecodable > 0,
             "{path}: damage without a span: {damage:?}"
         );
     }

@@ -107,3 +107,30 @@ fn undecodable_image_is_counted_not_a_frame() {
         .sum();
     assert_eq!(images, 4);
 }
+
+/// `.ci/fuzz`'s second find: an uncompressed episode whose one `/snake/joint_states` message has a mangled
+/// wire type. Nothing is wrong with the file's bytes as MCAP, so the damage has no byte span: it is the
+/// message that did not decode, counted and named by topic and log time, and the run exits 3.
+#[test]
+fn an_undecodable_message_is_damage_without_a_span() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz/convert-undecodable-joint-state-no-span.mcap");
+    let out = tempfile::tempdir().expect("tempdir");
+    let ds = out.path().join("ds");
+    let (code, stdout) = snakefarm(&[
+        "convert".as_ref(),
+        file.as_ref(),
+        "--out".as_ref(),
+        ds.as_ref(),
+    ]);
+    assert_eq!(code, Some(3));
+    let report: Value = serde_json::from_slice(&stdout).expect("convert's JSON report");
+    let damage = &report["damaged_inputs"][0][1];
+    assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
+    assert_eq!(damage["spans"].as_array().map(Vec::len), Some(0));
+    let error = damage["error"].as_str().expect("the first error");
+    assert!(
+        error.contains("/snake/joint_states") && error.contains("log time"),
+        "{error}"
+    );
+}
