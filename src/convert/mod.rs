@@ -60,8 +60,8 @@ pub mod worker;
 
 pub use config::ConvertConfig;
 pub use error::ConvertError;
-pub use run::{ConvertReport, convert};
 pub use roles::detect_cameras;
+pub use run::{ConvertReport, convert};
 pub use topics::{CameraTopic, TimeSource, TopicMap};
 
 pub use crate::layout::{Profile, Split};
