@@ -249,7 +249,8 @@ pub fn check(root: &Path) -> Result<CheckReport, CheckError> {
         meta::check_task_indices(&ds, &scan, tasks.as_ref().map(Vec::len), &mut p);
         if let Some(meta) = &meta_episodes {
             meta::check_episodes_meta(&ds, meta, &scan, &mut p);
-            if let Some(tasks) = &tasks {
+            // Ours hold one task per episode; LeRobot's `tasks` list may name several, in any order.
+            if let Some(tasks) = tasks.as_ref().filter(|_| ds.is_ours()) {
                 meta::check_episode_tasks(&ds, meta, &scan, tasks, &mut p);
             }
         }
