@@ -20,6 +20,7 @@ use super::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
 use super::stats::Moments;
 use crate::layout::columns as cols;
 use crate::layout::episodes::DrawnValue;
+use crate::layout::episodes::task_table;
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::chunk_and_file;
 use crate::layout::{DataFile, EpisodeRow, Profile, Split};
@@ -51,6 +52,16 @@ pub(crate) struct EpisodeSource {
 struct Opened {
     file: std::fs::File,
     meta: Arc<ParquetMetaData>,
+}
+
+/// Sets each episode's `task_index` from its task, in dataset order ([`task_table`]); returns the dataset's
+/// tasks (`meta/tasks`, by `task_index`).
+pub(crate) fn number_tasks(episodes: &mut [EpisodeSource]) -> Vec<String> {
+    let (tasks, indexes) = task_table(episodes.iter().map(|e| e.task.as_str()));
+    for (e, t) in episodes.iter_mut().zip(indexes) {
+        e.task_index = t;
+    }
+    tasks
 }
 
 /// Opens a source file (for writing too when its row groups may be punched out) and reads its footer.

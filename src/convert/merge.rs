@@ -13,7 +13,7 @@ use arrow_array::cast::AsArray as _;
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 
-use super::assemble::{EpisodeSource, write_data};
+use super::assemble::{EpisodeSource, number_tasks, write_data};
 use super::config::{DEFAULT_MAX_FILE_BYTES, DEFAULT_TASK};
 use super::error::{ConvertError, DatasetProblem, FileOp, file_err, pq_err};
 use super::meta::write_meta;
@@ -23,7 +23,7 @@ use super::split::assign_splits;
 use super::stats::{Moments, push_frames};
 use crate::dataset::dir::{self, DatasetDir};
 use crate::layout::columns as cols;
-use crate::layout::episodes::{DrawnValue, task_table};
+use crate::layout::episodes::DrawnValue;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::hf_file_split;
@@ -390,10 +390,7 @@ fn merge_into(
     }
     // The converter's order: train first, then by uid; the tasks numbered in that order.
     episodes.sort_by(|a, b| (a.split, &a.uid).cmp(&(b.split, &b.uid)));
-    let (tasks, task_indexes) = task_table(episodes.iter().map(|e| e.task.as_str()));
-    for (e, t) in episodes.iter_mut().zip(task_indexes) {
-        e.task_index = t;
-    }
+    let tasks = number_tasks(&mut episodes);
     let config = serde_json::json!({
         "merge": cfg,
         "max_file_bytes": max_file_bytes,

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::assemble::{EpisodeSource, write_data};
+use super::assemble::{EpisodeSource, number_tasks, write_data};
 use super::config::ConvertConfig;
 use super::error::{ConvertError, DatasetProblem, FileOp, file_err};
 use super::meta::write_meta;
@@ -18,7 +18,6 @@ use super::readback::sketch_train_split;
 use super::split::{assign_splits, provisional_split};
 use super::stats::Moments;
 use super::worker::{FileOutput, convert_file};
-use crate::layout::episodes::task_table;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::{DataFile, Manifest, Split};
 
@@ -274,10 +273,7 @@ fn convert_into(
             );
         }
     }
-    let (tasks, task_indexes) = task_table(episodes.iter().map(|e| e.task.as_str()));
-    for (e, t) in episodes.iter_mut().zip(task_indexes) {
-        e.task_index = t;
-    }
+    let tasks = number_tasks(&mut episodes);
     let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
     let schema = Arc::new(layout.arrow_schema());
     let assemble_timer = Timer::start(Stage::Assemble);

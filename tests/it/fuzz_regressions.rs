@@ -6,6 +6,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
+use crate::common::{run, run_ok};
+
 #[test]
 fn fuzz_found_inputs_never_crash_a_verb() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz");
@@ -54,13 +56,20 @@ fn fuzz_found_inputs_never_crash_a_verb() {
     }
 }
 
-fn snakefarm(args: &[&std::ffi::OsStr]) -> (Option<i32>, Vec<u8>) {
-    let o = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
-        .arg("-q")
-        .args(args)
-        .output()
-        .expect("run snakefarm");
-    (o.status.code(), o.stdout)
+/// `convert` of the fuzz fixture `name` into `out`: its exit code and its JSON report.
+fn convert_fixture(name: &str, out: &std::path::Path) -> (Option<i32>, Value) {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz")
+        .join(name);
+    let o = run([
+        "-q".as_ref(),
+        "convert".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let report = serde_json::from_slice(&o.stdout).expect("convert's JSON report");
+    (o.status.code(), report)
 }
 
 /// `.ci/fuzz`'s first find: a damaged episode whose surviving bytes hold 4 image messages, one of them with
@@ -69,35 +78,35 @@ fn snakefarm(args: &[&std::ffi::OsStr]) -> (Option<i32>, Vec<u8>) {
 /// frames == recovered images; the property is frames ≤ images ≤ frames + undecodable.
 #[test]
 fn undecodable_image_is_counted_not_a_frame() {
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/fuzz/convert-undecodable-image-held.mcap");
+    let name = "convert-undecodable-image-held.mcap";
     let out = tempfile::tempdir().expect("tempdir");
-    let ds = out.path().join("ds");
-    let (code, stdout) = snakefarm(&[
-        "convert".as_ref(),
-        file.as_ref(),
-        "--out".as_ref(),
-        ds.as_ref(),
-    ]);
+    let (code, report) = convert_fixture(name, &out.path().join("ds"));
     assert_eq!(code, Some(3), "damage read past is exit 3");
-    let report: Value = serde_json::from_slice(&stdout).expect("convert's JSON report");
     assert_eq!(report["counts"]["frames_in"], 3, "{:#}", report["counts"]);
     assert_eq!(report["counts"]["held"], 1);
     assert_eq!(report["counts"]["emitted"], 4);
     let damage = &report["damaged_inputs"][0][1];
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
     assert!(!damage["spans"].as_array().expect("spans").is_empty());
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz")
+        .join(name);
     let recovered = out.path().join("r.mcap");
-    let (rcode, _) = snakefarm(&[
+    let r = run([
+        "-q".as_ref(),
         "recover".as_ref(),
-        file.as_ref(),
+        file.as_os_str(),
         "-o".as_ref(),
-        recovered.as_ref(),
+        recovered.as_os_str(),
     ]);
-    assert_eq!(rcode, Some(3));
-    let (icode, inspect) = snakefarm(&["inspect".as_ref(), recovered.as_ref(), "--json".as_ref()]);
-    assert_eq!(icode, Some(0));
-    let inspect: Value = serde_json::from_slice(&inspect).expect("inspect's JSON");
+    assert_eq!(r.status.code(), Some(3));
+    let inspect = run_ok([
+        "-q".as_ref(),
+        "inspect".as_ref(),
+        recovered.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    let inspect: Value = serde_json::from_slice(&inspect.stdout).expect("inspect's JSON");
     let images: u64 = inspect["channels"]
         .as_array()
         .expect("channels")
@@ -113,18 +122,12 @@ fn undecodable_image_is_counted_not_a_frame() {
 /// message that did not decode, counted and named by topic and log time, and the run exits 3.
 #[test]
 fn an_undecodable_message_is_damage_without_a_span() {
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/fuzz/convert-undecodable-joint-state-no-span.mcap");
     let out = tempfile::tempdir().expect("tempdir");
-    let ds = out.path().join("ds");
-    let (code, stdout) = snakefarm(&[
-        "convert".as_ref(),
-        file.as_ref(),
-        "--out".as_ref(),
-        ds.as_ref(),
-    ]);
+    let (code, report) = convert_fixture(
+        "convert-undecodable-joint-state-no-span.mcap",
+        &out.path().join("ds"),
+    );
     assert_eq!(code, Some(3));
-    let report: Value = serde_json::from_slice(&stdout).expect("convert's JSON report");
     let damage = &report["damaged_inputs"][0][1];
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
     assert_eq!(damage["spans"].as_array().map(Vec::len), Some(0));
