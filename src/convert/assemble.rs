@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::Arc;
 
 use arrow_array::{ArrayRef, Int64Array, RecordBatch};
 use arrow_schema::Schema;
@@ -182,92 +182,33 @@ pub(crate) fn write_data(
         });
     }
     super::profile::mark("data files planned");
-    let cache = &cache;
-    let failed = &Mutex::new(None);
-    // Column chunks are copied into place, and copied row groups punched out of the temporary files, by tasks
-    // of their own, which a thread that has no file left to write takes on: the writers only plan and count
-    // (one file's writes are serialised by the file system, but its reads and the other files' writes are
-    // not).
-    let files = rayon::scope(|scope| {
-        let side = Side { scope, failed };
-        let files = planned
-            .into_par_iter()
-            .with_max_len(1)
-            .map(|f| {
-                match profile {
-                    Profile::Arrow => {
-                        write_ipc(&f.path, episodes, &f.placements, cache, schema, &side)?;
-                    }
-                    Profile::Lerobot | Profile::Hf => write_parquet(
-                        &f.path,
-                        episodes,
-                        &f.placements,
-                        cache,
-                        codecs,
-                        config_json,
-                        &side,
-                    )?,
-                }
-                let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
-                Ok(DataFile {
-                    path: f.rel,
-                    split: f.split,
-                    rows: f.rows,
-                    episodes: f.placements.len() as u64,
-                    bytes,
-                })
-            })
-            .collect::<Result<Vec<_>, ConvertError>>();
-        super::profile::mark("data files' writers done");
-        files
-    })?;
-    if let Some(error) = failed.lock().unwrap_or_else(PoisonError::into_inner).take() {
-        return Err(error);
-    }
-    Ok((placed, files))
-}
-
-/// The tasks beside the writers of the data files, and the first error any of them met.
-struct Side<'a, 's> {
-    scope: &'a rayon::Scope<'s>,
-    failed: &'s Mutex<Option<ConvertError>>,
-}
-
-impl<'s> Side<'_, 's> {
-    /// Spawns the copy of an episode's column chunks from its source file into `dst` (`(from, to, len)`
-    /// ranges), then, when its file is the converter's scratch, the punching out of its row group. The data
-    /// file is complete when the scope ends.
-    fn copy(
-        &self,
-        ep: &'s EpisodeSource,
-        src: &'s Opened,
-        (dst, dst_path): (Arc<std::fs::File>, PathBuf),
-        ranges: Vec<(u64, u64, u64)>,
-    ) {
-        let failed = self.failed;
-        self.scope.spawn(move |_| {
-            for (from, to, len) in ranges {
-                if let Err(error) =
-                    copy_range((&src.file, &ep.file), from, (&dst, &dst_path), to, len)
-                {
-                    failed
-                        .lock()
-                        .unwrap_or_else(PoisonError::into_inner)
-                        .get_or_insert(error);
-                    return;
-                }
+    let files = planned
+        .into_par_iter()
+        .with_max_len(1)
+        .map(|f| {
+            match profile {
+                Profile::Arrow => write_ipc(&f.path, episodes, &f.placements, &cache, schema)?,
+                Profile::Lerobot | Profile::Hf => write_parquet(
+                    &f.path,
+                    episodes,
+                    &f.placements,
+                    &cache,
+                    codecs,
+                    config_json,
+                )?,
             }
-            punch_out_scratch(ep, src);
-        });
-    }
-
-    /// Spawns the punching out of an episode's row group once it is copied, when its file is the converter's
-    /// scratch.
-    fn punch_out_copied(&self, ep: &'s EpisodeSource, src: &'s Opened) {
-        if ep.scratch {
-            self.scope.spawn(move |_| punch_out_scratch(ep, src));
-        }
-    }
+            let bytes = fs_err::metadata(&f.path).map_err(io_err(&f.path))?.len();
+            Ok(DataFile {
+                path: f.rel,
+                split: f.split,
+                rows: f.rows,
+                episodes: f.placements.len() as u64,
+                bytes,
+            })
+        })
+        .collect::<Result<Vec<_>, ConvertError>>()?;
+    super::profile::mark("data files written");
+    Ok((placed, files))
 }
 
 /// [`punch_out`] of an episode's row group, when its file is the converter's scratch.
@@ -277,14 +218,13 @@ fn punch_out_scratch(ep: &EpisodeSource, src: &Opened) {
     }
 }
 
-fn write_parquet<'s>(
+fn write_parquet(
     path: &Path,
-    episodes: &'s [EpisodeSource],
+    episodes: &[EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &'s HashMap<PathBuf, Opened>,
+    cache: &HashMap<PathBuf, Opened>,
     codecs: PageCodecs,
     config_json: &str,
-    side: &Side<'_, 's>,
 ) -> Result<(), ConvertError> {
     let first = &cache[&episodes[placements[0].0].file];
     let descr = first.meta.file_metadata().schema_descr_ptr();
@@ -312,13 +252,12 @@ fn write_parquet<'s>(
         extra.push((cols::HUGGINGFACE_METADATA_KEY.to_owned(), hf));
     }
     let props = Arc::new(writer_properties(codecs, extra));
-    let out = fs_err::File::create(path)
-        .map_err(file_err(FileOp::Create, path))?
-        .into_parts()
-        .0;
+    let out = std::io::BufWriter::with_capacity(
+        1 << 20,
+        fs_err::File::create(path).map_err(file_err(FileOp::Create, path))?,
+    );
     let mut writer =
-        SerializedFileWriter::new(SpliceSink::new(out), descr.root_schema_ptr(), props)
-            .map_err(pq_err(path))?;
+        SerializedFileWriter::new(out, descr.root_schema_ptr(), props).map_err(pq_err(path))?;
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
@@ -335,53 +274,30 @@ fn write_parquet<'s>(
                 )),
             });
         }
-        let ranges = copy_row_group(&mut writer, path, ep, rg_meta, episode_index, from)?;
-        side.copy(
-            ep,
-            src,
-            (writer.inner().file.clone(), path.to_owned()),
-            ranges,
-        );
+        copy_row_group(&mut writer, path, (ep, src), rg_meta, episode_index, from)?;
+        punch_out_scratch(ep, src);
     }
-    writer.finish().map_err(pq_err(path))?;
-    let sink = writer.inner();
-    if !sink.reserved.is_empty() || sink.pos != writer.bytes_written() as u64 {
-        return Err(pq_err(path)(parquet::errors::ParquetError::General(
-            format!(
-                "internal: the writer counted {} bytes, the file got {} and {} reserved ranges are left",
-                writer.bytes_written(),
-                sink.pos,
-                sink.reserved.len()
-            ),
-        )));
-    }
+    writer
+        .into_inner()
+        .and_then(|out| out.into_inner().map_err(|e| e.into_error().into()))
+        .map_err(pq_err(path))?;
     Ok(())
 }
 
-/// One column chunk of a row group being written: encoded afresh in memory, or copied from its source.
-enum Part {
-    Fresh(bytes::Bytes, ColumnCloseResult),
-    Copied(ColumnCloseResult),
-}
-
-/// Appends one episode's row group to `writer`: its column chunks as they are in the source file, but
-/// `episode_index` and `index` (and `task_index` where the episode's changed), which are encoded afresh. The copied chunks are not written by the writer, which
-/// only counts their bytes: the returned (source offset, offset in the file, length) ranges are to be copied
-/// into place. Every column's size is known before the row group starts, so where each chunk lands is
-/// planned, and checked against the offsets the writer records.
-fn copy_row_group(
-    writer: &mut SerializedFileWriter<SpliceSink>,
+/// Appends one episode's row group to `writer`: its column chunks copied as they are in the source file
+/// ([`parquet::file::writer::SerializedRowGroupWriter::append_column`]), but `episode_index` and `index` (and
+/// `task_index` where the episode's changed), which are encoded afresh.
+fn copy_row_group<W: std::io::Write + Send>(
+    writer: &mut SerializedFileWriter<W>,
     path: &Path,
-    ep: &EpisodeSource,
+    (ep, src): (&EpisodeSource, &Opened),
     rg_meta: &parquet::file::metadata::RowGroupMetaData,
     episode_index: i64,
     from: i64,
-) -> Result<Vec<(u64, u64, u64)>, ConvertError> {
+) -> Result<(), ConvertError> {
     let props = writer.properties().clone();
-    let mut at = writer.bytes_written() as u64;
-    let mut parts = Vec::with_capacity(rg_meta.num_columns());
-    let mut planned = Vec::with_capacity(rg_meta.num_columns());
-    let mut ranges = Vec::new();
+    let reader = At(&src.file);
+    let mut rg = writer.next_row_group().map_err(pq_err(path))?;
     for column in rg_meta.columns() {
         let name = column.column_path().string();
         let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
@@ -393,48 +309,25 @@ fn copy_row_group(
         } else {
             None
         };
-        planned.push(at);
         if let Some(values) = fresh {
             let (bytes, close) =
                 encode_int64(column.column_descr_ptr(), &props, &values).map_err(pq_err(path))?;
-            at += bytes.len() as u64;
-            parts.push(Part::Fresh(bytes, close));
+            rg.append_column(&bytes, close).map_err(pq_err(path))?;
         } else {
-            let (start, len) = chunk_range(column, &ep.file)?;
-            writer.inner_mut().reserve(at, len, path)?;
-            ranges.push((start, at, len));
-            at += len;
-            parts.push(Part::Copied(ColumnCloseResult {
+            let (_, len) = chunk_range(column, &ep.file)?;
+            let close = ColumnCloseResult {
                 bytes_written: len,
                 rows_written: rg_meta.num_rows() as u64,
                 metadata: column.clone(),
                 bloom_filter: None,
                 column_index: None,
                 offset_index: None,
-            }));
+            };
+            rg.append_column(&reader, close).map_err(pq_err(&ep.file))?;
         }
     }
-    let mut rg = writer.next_row_group().map_err(pq_err(path))?;
-    for part in parts {
-        match part {
-            Part::Fresh(bytes, close) => rg.append_column(&bytes, close),
-            Part::Copied(close) => rg.append_column(&Placeholder, close),
-        }
-        .map_err(pq_err(path))?;
-    }
-    let written = rg.close().map_err(pq_err(path))?;
-    for (column, planned) in written.columns().iter().zip(planned) {
-        let (start, _) = chunk_range(column, path)?;
-        if start != planned {
-            return Err(pq_err(path)(parquet::errors::ParquetError::General(
-                format!(
-                    "internal: column {} was planned at byte {planned} and written at {start}",
-                    column.column_path()
-                ),
-            )));
-        }
-    }
-    Ok(ranges)
+    rg.close().map_err(pq_err(path))?;
+    Ok(())
 }
 
 /// Encodes one INT64 column chunk in memory, as the file's own writer would: its bytes (offsets from 0) and
@@ -506,165 +399,47 @@ fn punch_out(file: &std::fs::File, path: &Path, rg: &parquet::file::metadata::Ro
     }
 }
 
-/// The sink of a data file's writer. Bytes written through it land in the file at the position the writer
-/// counts, except in the ranges [`SpliceSink::reserve`]d for column chunks copied into place by [`copy_range`]
-/// (before or after the writer passes them): there the writer's bytes are placeholders ([`Placeholder`]),
-/// counted and skipped.
-struct SpliceSink {
-    file: Arc<std::fs::File>,
-    /// The position of the next byte written through the sink.
-    pos: u64,
-    /// Bytes not yet in the file, and where they go.
-    staged: Vec<u8>,
-    staged_at: u64,
-    /// Reserved ranges (start, length) that `pos` has not passed yet, in order.
-    reserved: std::collections::VecDeque<(u64, u64)>,
-}
+/// A source file as a [`parquet::file::reader::ChunkReader`] that reads at an offset (`pread`), so that
+/// the writers of several data files copy from one open file at once (the `File` impl seeks a shared
+/// descriptor).
+struct At<'a>(&'a std::fs::File);
 
-impl SpliceSink {
-    /// Writes go to the file in pieces of about this size.
-    const STAGE: usize = 1 << 20;
-
-    fn new(file: std::fs::File) -> SpliceSink {
-        SpliceSink {
-            file: Arc::new(file),
-            pos: 0,
-            staged: Vec::new(),
-            staged_at: 0,
-            reserved: std::collections::VecDeque::new(),
-        }
-    }
-
-    /// Leaves `len` bytes at `at`, which the writer has not reached yet (nor any range reserved before), to
-    /// be copied in by someone else: the writer's bytes there are skipped. `path` names the file in errors.
-    fn reserve(&mut self, at: u64, len: u64, path: &Path) -> Result<(), ConvertError> {
-        if at < self.reserved.back().map_or(self.pos, |&(s, l)| s + l) {
-            return Err(pq_err(path)(parquet::errors::ParquetError::General(
-                format!("internal: a copy to byte {at}, which the writer has passed"),
-            )));
-        }
-        if len > 0 {
-            self.reserved.push_back((at, len));
-        }
-        Ok(())
-    }
-
-    /// Adds bytes that go to the file at `self.pos`.
-    fn stage(&mut self, bytes: &[u8]) -> std::io::Result<()> {
-        if self.staged_at + self.staged.len() as u64 != self.pos
-            || self.staged.len() + bytes.len() > Self::STAGE
-        {
-            self.write_staged()?;
-            self.staged_at = self.pos;
-        }
-        self.staged.extend_from_slice(bytes);
-        Ok(())
-    }
-
-    fn write_staged(&mut self) -> std::io::Result<()> {
-        use std::os::unix::fs::FileExt as _;
-        self.file.write_all_at(&self.staged, self.staged_at)?;
-        self.staged_at += self.staged.len() as u64;
-        self.staged.clear();
-        Ok(())
-    }
-}
-
-impl std::io::Write for SpliceSink {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let mut rest = buf;
-        while !rest.is_empty() {
-            let next = self.reserved.front().copied();
-            let n = match next {
-                Some((start, len)) if start <= self.pos => {
-                    let n = rest
-                        .len()
-                        .min(usize::try_from(start + len - self.pos).unwrap_or(usize::MAX));
-                    if self.pos + n as u64 == start + len {
-                        self.reserved.pop_front();
-                    }
-                    n
-                }
-                _ => {
-                    let n = next.map_or(rest.len(), |(start, _)| {
-                        rest.len()
-                            .min(usize::try_from(start - self.pos).unwrap_or(usize::MAX))
-                    });
-                    self.stage(&rest[..n])?;
-                    n
-                }
-            };
-            self.pos += n as u64;
-            rest = &rest[n..];
-        }
-        Ok(buf.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.write_staged()
-    }
-}
-
-/// Copies `len` bytes of `src` from `src_at` into `dst` at `at`, through a buffer kept per thread
-/// (`copy_file_range` was measured slower on ext4, where it copies through a pipe: 10.3 vs 8.8 ms for the
-/// 21 MB train file of 20 of our PNG episodes). The paths name the two files in errors.
-fn copy_range(
-    (src, src_path): (&std::fs::File, &Path),
-    src_at: u64,
-    (dst, dst_path): (&std::fs::File, &Path),
-    at: u64,
-    len: u64,
-) -> Result<(), ConvertError> {
-    use std::os::unix::fs::FileExt as _;
-    thread_local! {
-        static BOUNCE: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
-    }
-    BOUNCE.with_borrow_mut(|bounce| {
-        let (mut from, mut to, mut left) = (src_at, at, len);
-        while left > 0 {
-            let n = usize::try_from(left)
-                .unwrap_or(usize::MAX)
-                .min(SpliceSink::STAGE);
-            bounce.resize(n, 0);
-            src.read_exact_at(bounce, from).map_err(io_err(src_path))?;
-            dst.write_all_at(bounce, to)
-                .map_err(file_err(FileOp::Write, dst_path))?;
-            (from, to, left) = (from + n as u64, to + n as u64, left - n as u64);
-        }
-        Ok(())
-    })
-}
-
-/// The bytes of a column chunk that [`copy_range`] copies into place: the writer reads them from
-/// here to count them, and the sink skips them.
-struct Placeholder;
-
-impl parquet::file::reader::Length for Placeholder {
+impl parquet::file::reader::Length for At<'_> {
     fn len(&self) -> u64 {
-        u64::MAX
+        self.0.metadata().map_or(0, |m| m.len())
     }
 }
 
-impl parquet::file::reader::ChunkReader for Placeholder {
-    type T = Unwritten;
+impl parquet::file::reader::ChunkReader for At<'_> {
+    type T = AtReader;
 
-    fn get_read(&self, _start: u64) -> parquet::errors::Result<Unwritten> {
-        Ok(Unwritten)
+    fn get_read(&self, start: u64) -> parquet::errors::Result<AtReader> {
+        Ok(AtReader {
+            file: self.0.try_clone()?,
+            at: start,
+        })
     }
 
     fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<bytes::Bytes> {
-        Err(parquet::errors::ParquetError::General(format!(
-            "internal: bytes {start}+{length} of a chunk copied into place were asked for"
-        )))
+        use std::os::unix::fs::FileExt as _;
+        let mut buf = vec![0; length];
+        self.0.read_exact_at(&mut buf, start)?;
+        Ok(buf.into())
     }
 }
 
-/// An endless reader that leaves the buffer as it is: the bytes it "reads" are never looked at.
-struct Unwritten;
+/// Reads a file from an offset of its own.
+struct AtReader {
+    file: std::fs::File,
+    at: u64,
+}
 
-impl std::io::Read for Unwritten {
+impl std::io::Read for AtReader {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        Ok(buf.len())
+        use std::os::unix::fs::FileExt as _;
+        let n = self.file.read_at(buf, self.at)?;
+        self.at += n as u64;
+        Ok(n)
     }
 }
 
@@ -714,13 +489,12 @@ pub(crate) fn renumber(
     RecordBatch::try_new(schema, columns).map_err(arrow_err(path))
 }
 
-fn write_ipc<'s>(
+fn write_ipc(
     path: &Path,
-    episodes: &'s [EpisodeSource],
+    episodes: &[EpisodeSource],
     placements: &[(usize, i64, i64)],
-    cache: &'s HashMap<PathBuf, Opened>,
+    cache: &HashMap<PathBuf, Opened>,
     schema: &Arc<Schema>,
-    side: &Side<'_, 's>,
 ) -> Result<(), ConvertError> {
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
@@ -739,7 +513,7 @@ fn write_ipc<'s>(
                 .map_err(arrow_err(path))?;
             w.write(&b).map_err(arrow_err(path))?;
         }
-        side.punch_out_copied(ep, src);
+        punch_out_scratch(ep, src);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())
@@ -754,146 +528,6 @@ mod tests {
     use parquet::file::properties::WriterProperties;
 
     use super::*;
-
-    #[test]
-    fn the_splice_sink_puts_every_byte_where_the_writer_counts_it() {
-        use std::io::Write as _;
-        let dir = tempfile::tempdir().unwrap();
-        let mut x = 7u64;
-        let mut next = move |m: u64| {
-            x = x
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (x >> 33) % m
-        };
-        let source: Vec<u8> = (0..3_000_000).map(|_| next(256) as u8).collect();
-        std::fs::write(dir.path().join("src"), &source).unwrap();
-        let src = std::fs::File::open(dir.path().join("src")).unwrap();
-        let out = dir.path().join("out");
-        let mut sink = SpliceSink::new(std::fs::File::create(&out).unwrap());
-        // Row groups of written and copied parts (some copied ones larger than the stage, some empty). The
-        // copied parts are reserved before the writer gets there and copied in either at once or after the
-        // writer has passed them (at the end, in reverse); the writer's stream (placeholders for the copied
-        // parts: 0xEE) is fed through in pieces of any size, across part boundaries.
-        let mut expected = Vec::new();
-        let mut later = Vec::new();
-        for _ in 0..12 {
-            let mut stream = Vec::new();
-            for part in 0..6 {
-                let len = match part % 3 {
-                    0 => next(3000) as usize,
-                    1 => next(300_000) as usize + if part == 4 { 1 << 20 } else { 0 },
-                    _ => 0,
-                };
-                if part % 3 == 0 {
-                    let written: Vec<u8> = (0..len).map(|_| next(256) as u8).collect();
-                    stream.extend_from_slice(&written);
-                    expected.extend_from_slice(&written);
-                } else {
-                    let from = next((source.len() - len) as u64) as usize;
-                    let at = expected.len() as u64;
-                    sink.reserve(at, len as u64, &out).unwrap();
-                    if next(2) == 0 {
-                        copy_range(
-                            (&src, Path::new("src")),
-                            from as u64,
-                            (&sink.file, &out),
-                            at,
-                            len as u64,
-                        )
-                        .unwrap();
-                    } else {
-                        later.push((from as u64, at, len as u64));
-                    }
-                    stream.resize(stream.len() + len, 0xEE);
-                    expected.extend_from_slice(&source[from..from + len]);
-                }
-            }
-            let mut rest = &stream[..];
-            while !rest.is_empty() {
-                let n = (next(200_000) as usize + 1).min(rest.len());
-                assert_eq!(sink.write(&rest[..n]).unwrap(), n);
-                rest = &rest[n..];
-            }
-        }
-        sink.flush().unwrap();
-        assert!(sink.reserved.is_empty());
-        assert_eq!(sink.pos, expected.len() as u64);
-        assert!(
-            sink.reserve(sink.pos - 1, 10, &out).is_err(),
-            "a range behind the writer is refused"
-        );
-        assert!(later.len() > 5, "{} copies left for the end", later.len());
-        for (from, at, len) in later.into_iter().rev() {
-            copy_range((&src, Path::new("src")), from, (&sink.file, &out), at, len).unwrap();
-        }
-        assert!(std::fs::read(&out).unwrap() == expected, "the file differs");
-    }
-
-    #[test]
-    fn a_copy_that_fails_beside_the_writers_is_reported_with_its_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("temp.parquet");
-        let schema = Arc::new(Schema::new(vec![arrow_schema::Field::new(
-            "x",
-            arrow_schema::DataType::Int64,
-            false,
-        )]));
-        let batch = RecordBatch::try_new(
-            schema.clone(),
-            vec![Arc::new(Int64Array::from_iter_values(0..1000))],
-        )
-        .unwrap();
-        let mut w =
-            ArrowWriter::try_new(std::fs::File::create(&path).unwrap(), schema, None).unwrap();
-        w.write(&batch).unwrap();
-        w.close().unwrap();
-        let src = &open(&path, false).unwrap();
-        let size = std::fs::metadata(&path).unwrap().len();
-        let ep = &EpisodeSource {
-            uid: "e".into(),
-            seed: None,
-            source: "s".into(),
-            split: Split::Train,
-            drawn: std::collections::BTreeMap::new(),
-            rows: 1000,
-            file: path.clone(),
-            row_group: 0,
-            stats: Moments::default(),
-            scratch: false,
-            task: String::new(),
-            task_index: 0,
-            file_task_index: 0,
-        };
-        let out = dir.path().join("out");
-        let dst = Arc::new(std::fs::File::create(&out).unwrap());
-        let failed = &Mutex::new(None);
-        rayon::scope(|scope| {
-            let side = Side { scope, failed };
-            side.copy(ep, src, (dst.clone(), out.clone()), vec![(0, 0, 10)]);
-            // Past the end of the source.
-            side.copy(
-                ep,
-                src,
-                (dst.clone(), out.clone()),
-                vec![(size - 4, 10, 100)],
-            );
-        });
-        let error = failed
-            .lock()
-            .unwrap()
-            .take()
-            .expect("the failed copy is reported");
-        assert!(
-            error.to_string().contains("temp.parquet"),
-            "the error names the source: {error}"
-        );
-        assert_eq!(
-            std::fs::read(&out).unwrap()[..4],
-            *b"PAR1",
-            "the good copy is done"
-        );
-    }
 
     #[test]
     fn punching_a_row_group_out_frees_its_bytes_and_keeps_the_rest() {
