@@ -66,6 +66,11 @@ pub struct GlobalArgs {
     /// No progress bars and only warnings and errors on stderr.
     #[arg(short, long, global = true)]
     pub quiet: bool,
+    /// Print on stderr how long each phase took (`tracing` spans, as each one closes: `time.busy` is its
+    /// wall time) and, for `convert`, the thread-seconds per stage (read, decode, join, PNG, Parquet…).
+    /// Works with `-q`.
+    #[arg(long, global = true)]
+    pub timings: bool,
     /// Set by `snakefarm run` for its stages: their stdout documents are not printed (run prints one summary).
     #[arg(skip)]
     pub inner_stage: bool,
@@ -180,14 +185,27 @@ pub fn init_logging(global: &GlobalArgs) {
         (false, 1) => "debug",
         (false, _) => "trace",
     };
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    let mut filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    if global.timings {
+        filter = filter.add_directive(
+            "snakefarm::timing=debug"
+                .parse()
+                .expect("invariant: a valid directive"),
+        );
+    }
     let ansi = std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
         && std::io::IsTerminal::is_terminal(&std::io::stderr());
-    tracing_subscriber::fmt()
+    let fmt = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_ansi(ansi)
-        .with_target(false)
-        .without_time()
-        .init();
+        .with_target(false);
+    if global.timings {
+        // Each line stamped with the time since the start; each span's close gives its busy and idle time.
+        fmt.with_timer(tracing_subscriber::fmt::time::Uptime::default())
+            .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
+            .init();
+    } else {
+        fmt.without_time().init();
+    }
 }

@@ -146,6 +146,9 @@ fn stage(global: &GlobalArgs, args: &[&std::ffi::OsStr]) -> anyhow::Result<Outco
         argv.push("-q".into());
     }
     argv.extend(std::iter::repeat_n("-v".into(), global.verbose.into()));
+    if global.timings {
+        argv.push("--timings".into());
+    }
     argv.extend(args.iter().map(|a| (*a).to_owned()));
     let line = argv
         .iter()

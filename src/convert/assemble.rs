@@ -104,6 +104,7 @@ pub(crate) fn write_data(
     schema: &Arc<Schema>,
 ) -> Result<(Vec<EpisodeRow>, Vec<DataFile>), ConvertError> {
     // Every source file opened and its footer read, on the pool.
+    let opening = super::timing::phase("open sources");
     let mut sources: Vec<(&Path, bool)> = episodes
         .iter()
         .map(|e| (e.file.as_path(), e.scratch))
@@ -114,7 +115,7 @@ pub(crate) fn write_data(
         .into_par_iter()
         .map(|(path, writable)| Ok((path.to_owned(), open(path, writable)?)))
         .collect::<Result<_, ConvertError>>()?;
-    super::profile::mark("data sources opened");
+    drop(opening);
     // Plan: files are split-aligned and closed before they pass the cap.
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
@@ -181,7 +182,7 @@ pub(crate) fn write_data(
             placements,
         });
     }
-    super::profile::mark("data files planned");
+    let _writing = super::timing::phase("write files");
     let files = planned
         .into_par_iter()
         .with_max_len(1)
@@ -207,7 +208,6 @@ pub(crate) fn write_data(
             })
         })
         .collect::<Result<Vec<_>, ConvertError>>()?;
-    super::profile::mark("data files written");
     Ok((placed, files))
 }
 

@@ -13,8 +13,8 @@ use std::path::Path;
 use mcap::records::{Record, op};
 
 use super::error::{ConvertError, io_err};
-use super::profile::{Stage, Timer};
 use super::source::{Flow, SourceEnd, SourceRecord, chunk_records, deliver, split_record};
+use super::timing::{Stage, Timer};
 
 /// Opcode (1 byte) and body length (8 bytes) in front of every record.
 const RECORD_HEADER_BYTES: u64 = 9;

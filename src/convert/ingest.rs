@@ -8,12 +8,12 @@ use super::config::{ConvertConfig, DEFAULT_FPS};
 use super::decode::{Decoded, ImageData};
 use super::error::{ConvertError, io_err};
 use super::join::{JoinedFrame, Joiner, join_config};
-use super::profile::{Stage, Timer};
 use super::roles::{
     ChannelDecoders, ChannelKey, Decoded as Decoded_, Decoder, Role, Streams, decoders_for,
 };
 use super::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use super::stamp::Reorder;
+use super::timing::{Stage, Timer};
 use super::topics::TimeSource;
 use crate::layout::episodes::DrawnValue;
 use crate::layout::manifest::{Damage, JoinCounts};

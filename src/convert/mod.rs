@@ -25,7 +25,7 @@
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
 //! | [`readback`] | those summaries of data files already written (a moved episode, `merge`) |
-//! | [`profile`] | time per stage and phase, as debug events (`snakefarm -v convert`) |
+//! | [`timing`] | phases as `tracing` spans, time per stage (`snakefarm --timings convert`) |
 //! | [`run`] | the whole conversion into a temporary directory renamed at the end |
 //! | [`merge`] | datasets of separate workers → one |
 //!
@@ -43,7 +43,6 @@ pub mod mapping;
 pub mod merge;
 pub mod meta;
 pub mod numeric;
-pub mod profile;
 pub(crate) mod quantile;
 pub mod ranges;
 pub mod readback;
@@ -55,6 +54,7 @@ pub mod source;
 pub mod split;
 pub mod stamp;
 pub mod stats;
+pub(crate) mod timing;
 pub mod topics;
 pub mod worker;
 

@@ -12,11 +12,11 @@ use super::assemble::{EpisodeSource, number_tasks, write_data};
 use super::config::ConvertConfig;
 use super::error::{ConvertError, DatasetProblem, FileOp, file_err};
 use super::meta::write_meta;
-use super::profile::{Stage, Timer};
 use super::quantile::SketchPool;
 use super::readback::sketch_train_split;
 use super::split::{assign_splits, provisional_split};
 use super::stats::Moments;
+use super::timing::{Stage, Timer};
 use super::worker::{FileOutput, convert_file};
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
 use crate::layout::{DataFile, Manifest, Split};
@@ -67,7 +67,8 @@ pub fn convert(
         });
     }
     let started = std::time::Instant::now();
-    super::profile::begin();
+    let _convert = tracing::debug_span!(target: super::timing::TARGET, "convert").entered();
+    super::timing::begin();
     let tmp = temp_dir_for(&cfg.out);
     crate::scratch::remove_dead(&cfg.out, "partial", "");
     if tmp.exists() {
@@ -80,15 +81,15 @@ pub fn convert(
         let _ = fs_err::remove_dir_all(&tmp);
         return result;
     }
+    let cleanup = super::timing::phase("clean up and rename");
     fs_err::remove_dir_all(&work).map_err(file_err(FileOp::Remove, &work))?;
-    super::profile::mark("temporary files removed");
     if let Err(e) = fs_err::rename(&tmp, &cfg.out) {
         // Another conversion into the same --out finished first: this one's work goes.
         let _ = fs_err::remove_dir_all(&tmp);
         return Err(file_err(FileOp::Rename, &cfg.out)(e));
     }
-    super::profile::mark("renamed");
-    super::profile::report(started.elapsed().as_secs_f64());
+    drop(cleanup);
+    super::timing::report(started.elapsed().as_secs_f64());
     result.map(|mut r| {
         r.out.clone_from(&cfg.out);
         r
@@ -118,6 +119,7 @@ fn convert_into(
     // One task per input. Rayon's adaptive split leaves runs of up to a quarter of the inputs (with two threads)
     // that one thread works through alone: the other, done with its share, had nothing to steal (a 26 ms tail
     // of a 125 ms run on 20 of our PNG episodes, three inputs converted after the other thread had finished).
+    let inputs = super::timing::phase("inputs");
     let results: Vec<Result<FileOutput, ConvertError>> = if let Some(mapping) = &cfg.mapping {
         // A feature mapping: one task per recording (a file, or a rosbag2 directory's files).
         let plan = super::mapping::plan::Plan::new(mapping);
@@ -166,7 +168,7 @@ fn convert_into(
             })
             .collect()
     };
-    super::profile::mark("inputs converted");
+    drop(inputs);
     let total = results.len();
     let (outputs, failures): (Vec<_>, Vec<_>) = results.into_iter().partition(Result::is_ok);
     let mut failures: Vec<ConvertError> = failures
@@ -277,6 +279,7 @@ fn convert_into(
     let config_json = serde_json::to_string(cfg).expect("invariant: the config serializes");
     let schema = Arc::new(layout.arrow_schema());
     let assemble_timer = Timer::start(Stage::Assemble);
+    let data_files = super::timing::phase("data files");
     let (placed, files) = write_data(
         root,
         cfg.profile,
@@ -286,9 +289,9 @@ fn convert_into(
         &config_json,
         &schema,
     )?;
-    drop(assemble_timer);
-    super::profile::mark("data files written");
+    drop((data_files, assemble_timer));
     let _meta_timer = Timer::start(Stage::Meta);
+    let quantiles = super::timing::phase("quantiles");
     let mut train_stats = Moments::default();
     for e in episodes.iter().filter(|e| e.split == Split::Train) {
         train_stats.merge(&e.stats);
@@ -303,7 +306,8 @@ fn convert_into(
     } else {
         train_sketches.finish()
     };
-    super::profile::mark("quantiles");
+    drop(quantiles);
+    let _meta = super::timing::phase("meta");
     let mut counts = JoinCounts::default();
     let mut no_state_by_topic: BTreeMap<String, u64> = BTreeMap::new();
     for o in &outputs {
@@ -344,7 +348,6 @@ fn convert_into(
         &train_quantiles,
         &manifest,
     )?;
-    super::profile::mark("meta written");
     Ok(ConvertReport {
         out: root.to_owned(),
         inputs: total,

@@ -20,7 +20,7 @@ use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::error::{ConvertError, io_err};
-use super::profile::{Stage, Timer};
+use super::timing::{Stage, Timer};
 use crate::recording::salvage::{DamagedSpan, SalvageEnd, Salvaged, salvage_records};
 
 /// One record the converter cares about.

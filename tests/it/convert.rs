@@ -1065,3 +1065,30 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn timings_print_each_phase_as_its_span_closes_and_the_stage_totals() {
+    let dir = scratch();
+    let out = dir.path().join("ds");
+    let quiet = run_ok(["convert", s(raw()), "--out", s(&out), "-q"]);
+    assert!(
+        !String::from_utf8_lossy(&quiet.stderr).contains("time.busy"),
+        "no timings unless asked for"
+    );
+    let out = dir.path().join("timed");
+    let timed = run_ok(["--timings", "convert", s(raw()), "--out", s(&out), "-q"]);
+    let err = String::from_utf8(timed.stderr).expect("utf-8");
+    for phase in ["inputs", "data files", "write files", "quantiles", "meta"] {
+        let line = err
+            .lines()
+            .find(|l| l.contains(&format!("phase{{name=\"{phase}\"}}: close")))
+            .unwrap_or_else(|| panic!("no close of phase {phase} in:\n{err}"));
+        assert!(line.contains("time.busy="), "{line}");
+    }
+    for stage in ["read+decompress", "png", "parquet encode+zstd"] {
+        assert!(
+            err.contains(&format!("stage=\"{stage}\" thread_s=")),
+            "stage {stage} missing in:\n{err}"
+        );
+    }
+}

@@ -1,7 +1,9 @@
-//! Convert, profiling: wall-clock time per stage of a conversion, summed over threads, and the wall time of its
-//! phases, reported as `tracing` events at the debug level at the end of `convert` (`snakefarm -v convert …`, or
-//! `RUST_LOG=snakefarm::convert::profile=debug`). Off unless that level is enabled: a disabled [`Timer`] costs
-//! tracing's level check (one relaxed atomic load). The library reads no environment variable for it.
+//! Convert, timing: the wall time of each phase of a conversion as `tracing` spans, and the time per stage
+//! summed over threads. Both go to the target [`TARGET`] at the debug level: `snakefarm --timings convert …`
+//! prints each phase's span as it closes (`time.busy`) and the stage totals at the end; `-v` or
+//! `RUST_LOG=snakefarm::timing=debug` gives the stage totals alone. The stages are counters rather than spans
+//! because they are entered per message and per batch, where a span would cost more than the work it times; a
+//! disabled [`Timer`] costs tracing's level check (one relaxed atomic load).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
@@ -40,10 +42,19 @@ const STAGES: [(Stage, &str); 8] = [
 
 static NANOS: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 
-/// Whether the subscriber takes this module's debug events (the CLI's `-v`, or `RUST_LOG`).
+/// The `tracing` target of the phases' spans and the stages' totals.
+pub(crate) const TARGET: &str = "snakefarm::timing";
+
+/// Whether the subscriber takes [`TARGET`]'s debug events (the CLI's `--timings` or `-v`, or `RUST_LOG`).
 #[must_use]
 pub(crate) fn enabled() -> bool {
-    tracing::enabled!(tracing::Level::DEBUG)
+    tracing::enabled!(target: TARGET, tracing::Level::DEBUG)
+}
+
+/// Enters the span of one phase of a conversion (its wall time is printed when it closes, with
+/// `--timings`).
+pub(crate) fn phase(name: &'static str) -> tracing::span::EnteredSpan {
+    tracing::debug_span!(target: TARGET, "phase", name).entered()
 }
 
 /// Adds the time from its creation to its drop to a stage (when profiling is enabled).
@@ -89,57 +100,26 @@ fn take_totals() -> Vec<(&'static str, f64)> {
         .collect()
 }
 
-/// The moments [`mark`] recorded, in order.
-static MARKS: std::sync::Mutex<Vec<(&'static str, Instant)>> = std::sync::Mutex::new(Vec::new());
-
-/// [`MARKS`], also after a panic elsewhere (a list of instants has no state to break).
-fn marks() -> std::sync::MutexGuard<'static, Vec<(&'static str, Instant)>> {
-    MARKS
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Starts the profile of a conversion: what an earlier one left (one that failed before its report) is cleared.
+/// Starts the timing of a conversion: what an earlier one left (one that failed before its report) is cleared.
 pub(crate) fn begin() {
     if enabled() {
         take_totals();
-        marks().clear();
-        mark("start");
     }
 }
 
-/// Records that the conversion reached a phase (when profiling is enabled): the report gives the wall time
-/// between phases, which shows what is serial.
-pub(crate) fn mark(phase: &'static str) {
-    if enabled() {
-        marks().push((phase, Instant::now()));
-    }
-}
-
-/// Reports the stage totals (thread-seconds) and the phases' wall times (seconds since the start of `convert`)
-/// as debug events when profiling is enabled, and clears them, so that a later conversion in the same process
-/// reports only its own.
+/// Reports the stage totals (thread-seconds) as debug events when timing is enabled, and clears them, so that
+/// a later conversion in the same process reports only its own.
 pub(crate) fn report(wall_s: f64) {
     if !enabled() {
         return;
     }
     for (stage, thread_s) in take_totals() {
         tracing::debug!(
+            target: TARGET,
             stage,
             thread_s = format_args!("{thread_s:.3}"),
             wall_s = format_args!("{wall_s:.3}"),
             "convert stage"
         );
-    }
-    let marks = std::mem::take(&mut *marks());
-    if let Some(&(_, first)) = marks.first() {
-        for &(phase, at) in &marks {
-            let since_start_s = at.duration_since(first).as_secs_f64();
-            tracing::debug!(
-                phase,
-                since_start_s = format_args!("{since_start_s:.4}"),
-                "convert phase"
-            );
-        }
     }
 }
