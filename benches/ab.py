@@ -6,8 +6,8 @@
 `{out}` in the arguments is replaced by a fresh scratch path for every run (removed after it). Each round runs
 every binary once, the order rotating from round to round, so that the load of a shared box falls on all of
 them alike. For each binary: the median wall time (`time.perf_counter` around the process) and the median CPU
-time (user + sys of the child, from `os.wait4`), then each binary's per-round CPU ratio to the first one (median
-and range): on a shared machine CPU time is steadier than wall time, and the rounds drift together, so the
+time (user + sys of the child, from `os.wait4`), then each binary's per-round wall and CPU ratios to the first
+one (medians, and the CPU ratio's range): on a shared machine CPU time is steadier than wall time, and the rounds drift together, so the
 per-round ratio is the figure to quote. Env: SNAKEFARM_BINS (space-separated NAME=PATH, at least one), WORK
 (scratch parent, default a temp dir).
 """
@@ -68,11 +68,13 @@ def main():
             cpu[n].append(c)
     load = open("/proc/loadavg").read().split()[:3]
     print(f"{rounds} rounds of `snakefarm {' '.join(args)}`, load {' '.join(load)}")
-    print("| binary | wall s (median) | CPU s (median) | per-round CPU ratio to " + names[0] + " (median [min–max]) |")
-    print("|---|---|---|---|")
+    print(f"| binary | wall s (median) | CPU s (median) | per-round wall ratio to {names[0]} | "
+          f"per-round CPU ratio to {names[0]} (median [min–max]) |")
+    print("|---|---|---|---|---|")
     for n in names:
         ratios = [c / b for c, b in zip(cpu[n], cpu[names[0]])]
-        print(f"| {n} | {st.median(wall[n]):.3f} | {st.median(cpu[n]):.3f} | "
+        wall_ratios = [w / b for w, b in zip(wall[n], wall[names[0]])]
+        print(f"| {n} | {st.median(wall[n]):.3f} | {st.median(cpu[n]):.3f} | {st.median(wall_ratios):.3f} | "
               f"{st.median(ratios):.3f} [{min(ratios):.3f}–{max(ratios):.3f}] |")
 
 
