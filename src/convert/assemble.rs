@@ -38,6 +38,9 @@ pub(crate) struct EpisodeSource {
     pub file: PathBuf,
     pub row_group: usize,
     pub stats: Moments,
+    /// The quantiles of its float columns, when the worker that wrote it took them (`None` in a merge: they
+    /// are read back from the data files).
+    pub quantiles: Option<super::quantile::EpisodeQuantiles>,
     /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
     /// pages are dropped instead of written back (a large conversion then has half as much data in flight).
     pub scratch: bool,

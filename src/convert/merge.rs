@@ -324,6 +324,7 @@ fn input_episodes(
                     file: file.clone(),
                     row_group: rg,
                     stats: Moments::default(),
+                    quantiles: None,
                     scratch: false,
                     task: if task.is_empty() {
                         default_task.to_owned()
@@ -447,7 +448,10 @@ fn merge_into(
         &tasks,
         &placed,
         &files,
-        &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),
+        &episodes
+            .iter()
+            .map(|e| (&e.stats, e.quantiles.as_ref()))
+            .collect::<Vec<_>>(),
         &train_stats,
         &train_quantiles,
         &manifest,

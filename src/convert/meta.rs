@@ -10,7 +10,7 @@ use parquet::arrow::ArrowWriter;
 use serde::Serialize;
 
 use super::error::{ConvertError, FileOp, arrow_err, file_err, pq_err};
-use super::quantile::FloatSketches;
+use super::quantile::{EpisodeQuantiles, FloatSketches};
 use super::readback::episode_floats;
 use super::stats::{EpisodeSpan, INDEX_COLUMNS, Moments, index_column_stats};
 use crate::layout::columns::{self as cols, FrameLayout};
@@ -40,7 +40,7 @@ pub(crate) fn write_meta(
     tasks: &[String],
     episodes: &[EpisodeRow],
     files: &[DataFile],
-    episode_moments: &[&Moments],
+    episode_moments: &[(&Moments, Option<&EpisodeQuantiles>)],
     train_stats: &Moments,
     train_quantiles: &FloatSketches,
     manifest: &Manifest,
@@ -150,8 +150,10 @@ pub fn stats_json(
 }
 
 /// The statistics of each episode (in `episodes` order), as LeRobot keeps them in `meta/episodes`
-/// (`stats/<feature>/<stat>`): the image's from the writer's moments, the float columns' read back from the
-/// data files (exact quantiles as in `stats.json`), the bookkeeping columns' from where the episode is.
+/// (`stats/<feature>/<stat>`): the image's from the writer's moments, the float columns' from the writer's
+/// moments and quantiles, or, where the writer took no quantiles (a merge), read back from the data files
+/// (the same numbers: a summary's quantiles depend only on the values it saw), the bookkeeping columns' from
+/// where the episode is.
 fn episode_stats(
     root: &Path,
     fps: u32,
@@ -159,29 +161,50 @@ fn episode_stats(
     tasks: &[String],
     episodes: &[EpisodeRow],
     files: &[DataFile],
-    episode_moments: &[&Moments],
+    episode_moments: &[(&Moments, Option<&EpisodeQuantiles>)],
 ) -> Result<Vec<StatsJson>, ConvertError> {
     let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
     let image_names: Vec<String> = layout.image_columns().into_iter().map(|c| c.0).collect();
-    let paths: Vec<std::path::PathBuf> = files.iter().map(|f| root.join(&f.path)).collect();
-    let floats = episode_floats(&paths, &float_names)?;
+    let read_back = if episode_moments.iter().all(|(_, q)| q.is_some()) {
+        None
+    } else {
+        let paths: Vec<std::path::PathBuf> = files.iter().map(|f| root.join(&f.path)).collect();
+        Some(episode_floats(&paths, &float_names)?)
+    };
     Ok(episodes
         .iter()
         .enumerate()
         .map(|(i, e)| {
             let mut out = StatsJson::new();
+            let (moments, quantiles) = episode_moments
+                .get(i)
+                .map_or((None, None), |&(m, q)| (Some(m), q));
             for name in &image_names {
-                if let Some(img) = episode_moments.get(i).and_then(|m| m.0.get(name)) {
+                if let Some(img) = moments.and_then(|m| m.0.get(name)) {
                     out.insert(
                         name.clone(),
                         img.to_feature_stats(true, img.hist_quantiles()),
                     );
                 }
             }
-            if let Some((m, q)) = floats.get(&e.episode_index) {
-                for name in &float_names {
-                    if let Some(s) = m.0.get(name) {
-                        out.insert(name.clone(), s.to_feature_stats(false, q.quantiles(name)));
+            match (&read_back, moments, quantiles) {
+                (None, Some(m), Some(q)) => {
+                    for name in &float_names {
+                        if let Some(s) = m.0.get(name) {
+                            out.insert(name.clone(), s.to_feature_stats(false, q.get(name)));
+                        }
+                    }
+                }
+                _ => {
+                    if let Some((m, q)) = read_back.as_ref().and_then(|f| f.get(&e.episode_index)) {
+                        for name in &float_names {
+                            if let Some(s) = m.0.get(name) {
+                                out.insert(
+                                    name.clone(),
+                                    s.to_feature_stats(false, q.quantiles(name)),
+                                );
+                            }
+                        }
                     }
                 }
             }

@@ -371,6 +371,41 @@ impl FloatSketches {
     }
 }
 
+/// An episode's float quantiles, taken from its summaries when the worker has written its rows: by column,
+/// one list per [`QUANTILES`] key (in that order), one value per element. What `meta/episodes` holds as
+/// `stats/<feature>/q01…q99`, without reading the data files back.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub(crate) struct EpisodeQuantiles(BTreeMap<String, Vec<Vec<f64>>>);
+
+impl EpisodeQuantiles {
+    #[must_use]
+    pub(crate) fn of(sketches: &FloatSketches) -> EpisodeQuantiles {
+        EpisodeQuantiles(
+            sketches
+                .0
+                .keys()
+                .filter_map(|name| {
+                    let q = sketches.quantiles(name)?;
+                    Some((name.clone(), q.into_iter().map(|(_, v)| v).collect()))
+                })
+                .collect(),
+        )
+    }
+
+    /// A column's quantiles as [`FloatSketches::quantiles`] gives them.
+    #[must_use]
+    pub(crate) fn get(&self, name: &str) -> Option<Vec<(&'static str, Vec<f64>)>> {
+        let values = self.0.get(name)?;
+        Some(
+            QUANTILES
+                .iter()
+                .map(|&(_, k)| k)
+                .zip(values.iter().cloned())
+                .collect(),
+        )
+    }
+}
+
 /// Float summaries folded together by the workers as they finish their files: one summary per element,
 /// each behind its own lock, so two workers adding at once only wait for each other on the element both are
 /// merging, and the merges (with their flushes) are done by the workers, not after them. Memory is one

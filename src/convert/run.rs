@@ -246,6 +246,7 @@ fn convert_into(
                 file: e.file.clone(),
                 row_group: e.row_group,
                 stats: e.stats.clone(),
+                quantiles: Some(e.quantiles.clone()),
                 scratch: true,
                 task: e.task.clone().unwrap_or_else(|| cfg.task.clone()),
                 task_index: 0,
@@ -343,7 +344,10 @@ fn convert_into(
         &tasks,
         &placed,
         &files,
-        &episodes.iter().map(|e| &e.stats).collect::<Vec<_>>(),
+        &episodes
+            .iter()
+            .map(|e| (&e.stats, e.quantiles.as_ref()))
+            .collect::<Vec<_>>(),
         &train_stats,
         &train_quantiles,
         &manifest,

@@ -19,7 +19,7 @@ use super::decode::ImageData;
 use super::error::{ConvertError, FileOp, arrow_err, file_err, pq_err};
 use super::ingest::{Msg, ReadEnd, read_rows};
 use super::join::JoinedFrame;
-use super::quantile::FloatSketches;
+use super::quantile::{EpisodeQuantiles, FloatSketches};
 use super::roles::{Streams, wanted_topics};
 use super::split::provisional_split;
 use super::stats::{Moments, Rgb8Histogram, rgb8_histogram};
@@ -54,6 +54,8 @@ pub(crate) struct EpisodePart {
     /// Row group in the temporary file.
     pub row_group: usize,
     pub stats: Moments,
+    /// The quantiles of its float columns.
+    pub quantiles: EpisodeQuantiles,
     /// Its task from the recording (a mapping's `task_topic`); `None`: the conversion's `task`.
     pub task: Option<String>,
 }
@@ -83,7 +85,10 @@ struct Episode {
     row_bytes: usize,
     written: u64,
     stats: Moments,
-    /// Whether its uid hashes into train: its floats then go into [`Output::train_sketches`].
+    /// The summaries of its floats, for its quantiles (and the train split's: merged into
+    /// [`Output::train_sketches`] when it ends, if `train`).
+    sketches: FloatSketches,
+    /// Whether its uid hashes into train.
     train: bool,
 }
 
@@ -297,6 +302,7 @@ impl Ctx<'_> {
             row_bytes: 0,
             written: 0,
             stats: Moments::default(),
+            sketches: FloatSketches::default(),
             train: provisional_split(&self.uid(row.piece), self.cfg.validation_fraction)
                 == Split::Train,
         });
@@ -336,6 +342,9 @@ impl Ctx<'_> {
         let parquet_timer = Timer::start(Stage::Parquet);
         w.flush().map_err(pq_err(&out.temp))?;
         drop(parquet_timer);
+        if ep.train {
+            out.train_sketches.merge(&ep.sketches);
+        }
         episodes.push(EpisodePart {
             uid: self.uid(ep.piece),
             piece: ep.piece,
@@ -346,6 +355,7 @@ impl Ctx<'_> {
             rows: ep.written,
             row_group: out.row_groups,
             stats: ep.stats,
+            quantiles: EpisodeQuantiles::of(&ep.sketches),
             task: None,
         });
         out.row_groups += 1;
@@ -545,9 +555,7 @@ impl Ctx<'_> {
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(path))?;
         let float_names: Vec<String> = layout.float_columns().into_iter().map(|c| c.0).collect();
         ep.stats.push_batch(&batch, &float_names);
-        if ep.train {
-            out.train_sketches.push_batch(&batch, &float_names);
-        }
+        ep.sketches.push_batch(&batch, &float_names);
         let image_names: Vec<String> = layout.image_columns().into_iter().map(|c| c.0).collect();
         for e in &encoded {
             for (name, e) in image_names.iter().zip(e) {

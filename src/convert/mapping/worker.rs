@@ -25,7 +25,7 @@ use super::resample::{Composer, Event, Out, Reorder, Resampler, Row};
 use crate::convert::config::ConvertConfig;
 use crate::convert::decode::ImageData;
 use crate::convert::error::{ConvertError, FileOp, arrow_err, file_err, io_err, pq_err};
-use crate::convert::quantile::FloatSketches;
+use crate::convert::quantile::{EpisodeQuantiles, FloatSketches};
 use crate::convert::source::{Flow, SourceEnd, SourceRecord, read_mcap};
 use crate::convert::split::provisional_split;
 use crate::convert::stats::{Moments, Rgb8Histogram, rgb8_histogram};
@@ -117,6 +117,7 @@ pub(crate) fn convert_recording(
                 rows: Vec::new(),
                 written: 0,
                 stats: Moments::default(),
+                sketches: FloatSketches::default(),
                 train: false,
                 parquet: None,
                 layout: None,
@@ -421,6 +422,8 @@ struct Writer<'a> {
     rows: Vec<Row<Arc<ImageData>>>,
     written: u64,
     stats: Moments,
+    /// The summaries of the episode's floats (merged into `train_sketches` when it ends, if `train`).
+    sketches: FloatSketches,
     train: bool,
     parquet: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>>,
     layout: Option<FrameLayout>,
@@ -462,6 +465,10 @@ impl Writer<'_> {
             return Ok(());
         };
         w.flush().map_err(pq_err(&self.temp))?;
+        let sketches = std::mem::take(&mut self.sketches);
+        if self.train {
+            self.train_sketches.merge(&sketches);
+        }
         self.episodes.push(EpisodePart {
             uid: self.uid(),
             piece: self.episode,
@@ -472,6 +479,7 @@ impl Writer<'_> {
             rows: self.written,
             row_group: self.row_groups,
             stats: std::mem::take(&mut self.stats),
+            quantiles: EpisodeQuantiles::of(&sketches),
             task,
         });
         self.row_groups += 1;
@@ -647,9 +655,7 @@ impl Writer<'_> {
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow_err(&path))?;
         let float_names: Vec<String> = float_cols.into_iter().map(|c| c.0).collect();
         self.stats.push_batch(&batch, &float_names);
-        if self.train {
-            self.train_sketches.push_batch(&batch, &float_names);
-        }
+        self.sketches.push_batch(&batch, &float_names);
         for e in &encoded {
             for ((c, _, _), x) in image_cols.iter().zip(e) {
                 if let Some(hist) = &x.2 {
