@@ -73,7 +73,10 @@ pub(crate) fn write_meta(
         &tasks_table,
         &tasks_batch(tasks).map_err(arrow_err(&tasks_table))?,
     )?;
+    let stats_phase = super::timing::phase("episode stats");
     let per_episode = episode_stats(root, fps, layout, tasks, episodes, files, episode_moments)?;
+    drop(stats_phase);
+    let _table_phase = super::timing::phase("episodes table");
     let features: Vec<String> = layout
         .image_columns()
         .into_iter()
