@@ -39,6 +39,7 @@ fn cfg(
         zstd_level: 1,
         image_zstd_level: None,
         frame_provenance: false,
+        row_group_bytes: None,
         mapping: None,
     }
 }

@@ -54,6 +54,7 @@ fn dataset(dir: &std::path::Path) -> Dataset {
         zstd_level: 1,
         image_zstd_level: None,
         frame_provenance: false,
+        row_group_bytes: None,
         mapping: None,
     };
     snakefarm::convert::convert(&cfg, &|_| {}).unwrap();

@@ -34,6 +34,7 @@ fuzz_target!(|data: &[u8]| {
         zstd_level: 1,
         image_zstd_level: None,
         frame_provenance: false,
+        row_group_bytes: None,
         mapping: None,
     };
     let Ok(report) = convert(&cfg, &|_| {}) else {

@@ -420,12 +420,12 @@ fn check_batch(
                     Rule::RowGroups,
                     relpath,
                     format!(
-                        "episode {e} appears again (first in {}): an episode must be one contiguous row group",
+                        "episode {e} appears again (first in {}): an episode's rows must be contiguous",
                         ds.data_files[prev.file]
                     ),
                 );
             }
-            // One row group per episode is ours (random access); LeRobot's tools write several per group.
+            // A row group of ours holds one episode (random access); LeRobot's tools write several per group.
             if ds.is_ours()
                 && relpath.ends_with(".parquet")
                 && scan
@@ -462,11 +462,16 @@ fn check_batch(
         }
         let ep = scan.episodes.last_mut().expect("invariant: pushed above");
         if ep.file != fi || !ep.units.contains(&unit) {
-            if ds.is_ours() && relpath.ends_with(".parquet") {
+            // An episode above the row group bytes goes on in the next row groups of its file; never in
+            // another file (`meta/episodes` names one).
+            if ds.is_ours() && relpath.ends_with(".parquet") && ep.file != fi {
                 p.add(
                     Rule::RowGroups,
                     relpath,
-                    format!("episode {e} spans more than one row group"),
+                    format!(
+                        "episode {e} spans two data files ({} and this one)",
+                        ds.data_files[ep.file]
+                    ),
                 );
             }
             if !ep.units.contains(&unit) {

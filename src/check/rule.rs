@@ -44,7 +44,8 @@ rules! {
     Indices => "indices",
     /// `timestamp == frame_index / fps` exactly.
     Timestamp => "timestamp",
-    /// One row group per episode, each below the viewer's size limit.
+    /// No row group holds two episodes (an episode above the row group bytes goes on over row groups of its
+    /// file), each row group below the viewer's size limit.
     RowGroups => "row-groups",
     /// Data files below the cap (unless one episode alone is larger).
     FileSize => "file-size",

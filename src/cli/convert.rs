@@ -91,6 +91,10 @@ pub struct ConvertArgs {
     /// Data files are closed before they pass this many megabytes (MiB).
     #[arg(long, default_value_t = 100, value_parser = super::values::at_least_one_u64)]
     pub max_file_mb: u64,
+    /// Close a Parquet row group once it holds this many bytes of column data, the episode going on in the
+    /// next row group of its file (default 64 MiB: the writer holds one row group in memory). For tests.
+    #[arg(long, hide = true, value_parser = super::values::at_least_one_u64)]
+    pub row_group_bytes: Option<u64>,
     /// The task text written to meta/tasks.parquet. Default: the mapping's `task`, else "crawl to the
     /// waypoints" for our episodes and "unspecified" for a mapping.
     #[arg(long)]
@@ -413,6 +417,7 @@ impl ConvertArgs {
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
             frame_provenance: self.frame_provenance,
+            row_group_bytes: self.row_group_bytes,
             mapping: None,
         })
     }

@@ -1,7 +1,9 @@
-//! Convert, stage 5: episodes (each one row group of a Parquet file: the converter's temporary files, or the
-//! data files of datasets being merged) → the final split-aligned data files, in episode order, with
-//! `episode_index` and `index` rewritten. Parquet column chunks other than those two are copied byte for byte
-//! (no re-encoding); the `arrow` profile decodes each row group once and writes Arrow IPC.
+//! Convert, stage 5: episodes (each one row group of a Parquet file, or several consecutive ones for an episode
+//! above the row group bytes: the converter's temporary files, or the data files of datasets being merged) →
+//! the final split-aligned data files, in episode order, with `episode_index` and `index` rewritten. Each
+//! source row group becomes one row group of the data file holding its episode (an episode never spans two
+//! data files). Parquet column chunks other than those two are copied byte for byte (no re-encoding); the
+//! `arrow` profile decodes each row group once and writes Arrow IPC.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -36,7 +38,8 @@ pub(crate) struct EpisodeSource {
     pub drawn: std::collections::BTreeMap<String, DrawnValue>,
     pub rows: u64,
     pub file: PathBuf,
-    pub row_group: usize,
+    /// Its row groups in `file`, consecutive; together they hold `rows` rows.
+    pub row_groups: std::ops::Range<usize>,
     pub stats: Moments,
     /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
     /// pages are dropped instead of written back (a large conversion then has half as much data in flight).
@@ -119,10 +122,12 @@ pub(crate) fn write_data(
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
     for (i, ep) in episodes.iter().enumerate() {
-        let bytes = cache[&ep.file]
-            .meta
-            .row_group(ep.row_group)
-            .compressed_size() as u64;
+        let meta = &cache[&ep.file].meta;
+        let bytes: u64 = ep
+            .row_groups
+            .clone()
+            .map(|g| meta.row_group(g).compressed_size() as u64)
+            .sum();
         let new_file = match groups.last() {
             None => true,
             Some(g) => episodes[g[0]].split != ep.split || size + bytes > max_file_bytes,
@@ -234,12 +239,12 @@ struct Side<'a, 's> {
 }
 
 impl<'s> Side<'_, 's> {
-    /// Spawns the copy of an episode's column chunks from its source file into `dst` (`(from, to, len)`
-    /// ranges), then, when its file is the converter's scratch, the punching out of its row group. The data
-    /// file is complete when the scope ends.
+    /// Spawns the copy of the column chunks of an episode's row group `group` from its source file into `dst`
+    /// (`(from, to, len)` ranges), then, when its file is the converter's scratch, the punching out of that
+    /// row group. The data file is complete when the scope ends.
     fn copy(
         &self,
-        ep: &'s EpisodeSource,
+        (ep, group): (&'s EpisodeSource, usize),
         src: &'s Opened,
         (dst, dst_path): (Arc<std::fs::File>, PathBuf),
         ranges: Vec<(u64, u64, u64)>,
@@ -257,23 +262,24 @@ impl<'s> Side<'_, 's> {
                     return;
                 }
             }
-            punch_out_scratch(ep, src);
+            punch_out_scratch((ep, group), src);
         });
     }
 
-    /// Spawns the punching out of an episode's row group once it is copied, when its file is the converter's
-    /// scratch.
-    fn punch_out_copied(&self, ep: &'s EpisodeSource, src: &'s Opened) {
+    /// Spawns the punching out of an episode's row group `group` once it is copied, when its file is the
+    /// converter's scratch.
+    fn punch_out_copied(&self, (ep, group): (&'s EpisodeSource, usize), src: &'s Opened) {
         if ep.scratch {
-            self.scope.spawn(move |_| punch_out_scratch(ep, src));
+            self.scope
+                .spawn(move |_| punch_out_scratch((ep, group), src));
         }
     }
 }
 
-/// [`punch_out`] of an episode's row group, when its file is the converter's scratch.
-fn punch_out_scratch(ep: &EpisodeSource, src: &Opened) {
+/// [`punch_out`] of an episode's row group `group`, when its file is the converter's scratch.
+fn punch_out_scratch((ep, group): (&EpisodeSource, usize), src: &Opened) {
     if ep.scratch {
-        punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
+        punch_out(&src.file, &ep.file, src.meta.row_group(group));
     }
 }
 
@@ -322,26 +328,19 @@ fn write_parquet<'s>(
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
-        let rg_meta = src.meta.row_group(ep.row_group);
-        if rg_meta.num_rows() as u64 != ep.rows {
-            return Err(ConvertError::BadDataset {
-                path: ep.file.clone(),
-                detail: super::error::DatasetProblem(format!(
-                    "row group {} has {} rows, the episode {} has {}",
-                    ep.row_group,
-                    rg_meta.num_rows(),
-                    ep.uid,
-                    ep.rows
-                )),
-            });
+        check_rows(ep, &src.meta)?;
+        let mut at = from;
+        for group in ep.row_groups.clone() {
+            let rg_meta = src.meta.row_group(group);
+            let ranges = copy_row_group(&mut writer, path, ep, rg_meta, episode_index, at)?;
+            at += rg_meta.num_rows();
+            side.copy(
+                (ep, group),
+                src,
+                (writer.inner().file.clone(), path.to_owned()),
+                ranges,
+            );
         }
-        let ranges = copy_row_group(&mut writer, path, ep, rg_meta, episode_index, from)?;
-        side.copy(
-            ep,
-            src,
-            (writer.inner().file.clone(), path.to_owned()),
-            ranges,
-        );
     }
     writer.finish().map_err(pq_err(path))?;
     let sink = writer.inner();
@@ -358,13 +357,42 @@ fn write_parquet<'s>(
     Ok(())
 }
 
+/// Refuses an episode whose row groups (none, past the end of its file, or rows other than its own) do not
+/// hold its rows.
+fn check_rows(ep: &EpisodeSource, meta: &ParquetMetaData) -> Result<(), ConvertError> {
+    let groups = meta.num_row_groups();
+    let rows: Option<i64> = (!ep.row_groups.is_empty() && ep.row_groups.end <= groups).then(|| {
+        ep.row_groups
+            .clone()
+            .map(|g| meta.row_group(g).num_rows())
+            .sum()
+    });
+    if rows == Some(ep.rows as i64) {
+        return Ok(());
+    }
+    Err(ConvertError::BadDataset {
+        path: ep.file.clone(),
+        detail: super::error::DatasetProblem(match rows {
+            Some(rows) => format!(
+                "row groups {:?} have {rows} rows, the episode {} has {}",
+                ep.row_groups, ep.uid, ep.rows
+            ),
+            None => format!(
+                "row groups {:?} of the episode {}: the file has {groups}",
+                ep.row_groups, ep.uid
+            ),
+        }),
+    })
+}
+
 /// One column chunk of a row group being written: encoded afresh in memory, or copied from its source.
 enum Part {
     Fresh(bytes::Bytes, ColumnCloseResult),
     Copied(ColumnCloseResult),
 }
 
-/// Appends one episode's row group to `writer`: its column chunks as they are in the source file, but
+/// Appends one row group of an episode to `writer` (`from`: the `index` of its first row): its column chunks
+/// as they are in the source file, but
 /// `episode_index` and `index` (and `task_index` where the episode's changed), which are encoded afresh. The copied chunks are not written by the writer, which
 /// only counts their bytes: the returned (source offset, offset in the file, length) ranges are to be copied
 /// into place. Every column's size is known before the row group starts, so where each chunk lands is
@@ -382,14 +410,15 @@ fn copy_row_group(
     let mut parts = Vec::with_capacity(rg_meta.num_columns());
     let mut planned = Vec::with_capacity(rg_meta.num_columns());
     let mut ranges = Vec::new();
+    let rows = usize::try_from(rg_meta.num_rows()).unwrap_or(0);
     for column in rg_meta.columns() {
         let name = column.column_path().string();
         let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
-            Some(vec![episode_index; ep.rows as usize])
+            Some(vec![episode_index; rows])
         } else if name == cols::INDEX {
-            Some((from..from + ep.rows as i64).collect())
+            Some((from..from + rows as i64).collect())
         } else if name == cols::TASK_INDEX && ep.task_index != ep.file_task_index {
-            Some(vec![ep.task_index; ep.rows as usize])
+            Some(vec![ep.task_index; rows])
         } else {
             None
         };
@@ -731,15 +760,18 @@ fn write_ipc<'s>(
         let ep = &episodes[i];
         let mut at = from;
         let src = &cache[&ep.file];
-        for batch in read_row_group(&ep.file, &src.file, ep.row_group)? {
-            let task = (ep.task_index != ep.file_task_index).then_some(ep.task_index);
-            let b = renumber(path, &batch, episode_index, at, task)?;
-            at += b.num_rows() as i64;
-            let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
-                .map_err(arrow_err(path))?;
-            w.write(&b).map_err(arrow_err(path))?;
+        check_rows(ep, &src.meta)?;
+        for group in ep.row_groups.clone() {
+            for batch in read_row_group(&ep.file, &src.file, group)? {
+                let task = (ep.task_index != ep.file_task_index).then_some(ep.task_index);
+                let b = renumber(path, &batch, episode_index, at, task)?;
+                at += b.num_rows() as i64;
+                let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
+                    .map_err(arrow_err(path))?;
+                w.write(&b).map_err(arrow_err(path))?;
+            }
+            side.punch_out_copied((ep, group), src);
         }
-        side.punch_out_copied(ep, src);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())
@@ -858,7 +890,7 @@ mod tests {
             drawn: std::collections::BTreeMap::new(),
             rows: 1000,
             file: path.clone(),
-            row_group: 0,
+            row_groups: 0..1,
             stats: Moments::default(),
             scratch: false,
             task: String::new(),
@@ -870,10 +902,10 @@ mod tests {
         let failed = &Mutex::new(None);
         rayon::scope(|scope| {
             let side = Side { scope, failed };
-            side.copy(ep, src, (dst.clone(), out.clone()), vec![(0, 0, 10)]);
+            side.copy((ep, 0), src, (dst.clone(), out.clone()), vec![(0, 0, 10)]);
             // Past the end of the source.
             side.copy(
-                ep,
+                (ep, 0),
                 src,
                 (dst.clone(), out.clone()),
                 vec![(size - 4, 10, 100)],

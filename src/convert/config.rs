@@ -45,6 +45,10 @@ pub struct ConvertConfig {
     /// same features has no such columns, and LeRobot's merge refuses datasets whose features differ.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub frame_provenance: bool,
+    /// Close a row group once it holds this many bytes of column data (the hidden `--row-group-bytes`, for
+    /// tests); `None`: [`crate::layout::parquet::ROW_GROUP_BYTES`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub row_group_bytes: Option<u64>,
     /// A general feature mapping (`--mapping`): `None` for the snake converter (our episodes, `--topics`,
     /// `--image-topic`, the snake preset), which is then what runs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -59,6 +63,14 @@ impl ConvertConfig {
             zstd_level: self.zstd_level,
             image_zstd_level: self.image_zstd_level,
         }
+    }
+
+    /// The bytes at which a row group is closed (an episode then goes on in the next one).
+    #[must_use]
+    pub(crate) fn row_group_bytes(&self) -> u64 {
+        self.row_group_bytes
+            .unwrap_or(crate::layout::parquet::ROW_GROUP_BYTES)
+            .max(1)
     }
 
     /// Whether the frames carry `episode_uid` and `sim_time_ns`.

@@ -25,7 +25,7 @@ use crate::dataset::dir::{self, DatasetDir};
 use crate::layout::columns as cols;
 use crate::layout::episodes::DrawnValue;
 use crate::layout::manifest::{Damage, JoinCounts, RecordedConfig, split_totals};
-use crate::layout::parquet::{PageCodecs, writer_properties};
+use crate::layout::parquet::{PageCodecs, ROW_GROUP_BYTES, writer_properties};
 use crate::layout::profile::hf_file_split;
 use crate::layout::stats::IMAGE_STATS_EVERY;
 use crate::layout::{DataFile, Manifest, Profile, Split};
@@ -160,7 +160,8 @@ fn episode_meta(ds: &DatasetDir) -> Result<(EpisodeMeta, BTreeMap<i64, String>),
     ))
 }
 
-/// Rewrites an Arrow IPC data file as Parquet with one row group per episode (the assembler copies row groups).
+/// Rewrites an Arrow IPC data file as Parquet with one row group per episode, or several for an episode above
+/// [`ROW_GROUP_BYTES`] (the assembler copies row groups).
 fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), ConvertError> {
     let mut writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>> = None;
     let mut current: Option<i64> = None;
@@ -194,6 +195,9 @@ fn ipc_to_parquet(src: &Path, dst: &Path, codecs: PageCodecs) -> Result<(), Conv
         if n > start {
             w.write(&batch.slice(start, n - start))
                 .map_err(pq_err(dst))?;
+        }
+        if w.in_progress_size() as u64 >= ROW_GROUP_BYTES {
+            w.flush().map_err(pq_err(dst))?;
         }
         Ok::<(), ConvertError>(())
     })?;
@@ -246,7 +250,8 @@ fn resplit(episodes: &mut [EpisodeSource], validation_fraction: f64) {
     }
 }
 
-/// The episodes of one input dataset, one per row group of its (Parquet) data files, with their train stats.
+/// The episodes of one input dataset, one per row group of its (Parquet) data files, or per run of consecutive
+/// row groups of one file that go on with the same `episode_index`, with their train stats.
 fn input_episodes(
     ds: &DatasetDir,
     work: &Path,
@@ -272,9 +277,30 @@ fn input_episodes(
         }
         let hf_split = hf_file_split(rel);
         let mut last_group: Option<usize> = None;
+        // The episode_index of the last row group's first row: a row group that starts with it goes on with
+        // that episode (one above the row group bytes).
+        let mut last_episode: Option<i64> = None;
         dir::for_each_unit(&file, |rg, batch: RecordBatch| {
-            if last_group != Some(rg) {
+            let first_index = || {
+                batch
+                    .column_by_name(cols::EPISODE_INDEX)
+                    .and_then(|c| c.as_primitive_opt::<arrow_array::types::Int64Type>())
+                    .filter(|c| !c.is_empty())
+                    .map(|c| c.value(0))
+            };
+            if last_group != Some(rg)
+                && last_group.is_some()
+                && last_episode.is_some()
+                && first_index() == last_episode
+            {
                 last_group = Some(rg);
+                out.last_mut()
+                    .expect("invariant: an episode was pushed for the last row group")
+                    .row_groups
+                    .end = rg + 1;
+            } else if last_group != Some(rg) {
+                last_group = Some(rg);
+                last_episode = first_index();
                 let from_frames = batch
                     .column_by_name(cols::EPISODE_UID)
                     .and_then(|c| c.as_string_opt::<i32>())
@@ -322,7 +348,7 @@ fn input_episodes(
                     drawn,
                     rows: 0,
                     file: file.clone(),
-                    row_group: rg,
+                    row_groups: rg..rg + 1,
                     stats: Moments::default(),
                     scratch: false,
                     task: if task.is_empty() {

@@ -385,6 +385,7 @@ mod tests {
             zstd_level: 1,
             image_zstd_level: None,
             frame_provenance: false,
+            row_group_bytes: None,
             mapping: None,
         }
     }
@@ -395,8 +396,13 @@ mod tests {
             .iter()
             .map(|e| {
                 let file = std::fs::File::open(&e.file).unwrap();
-                let batches =
-                    crate::convert::assemble::read_row_group(&e.file, &file, e.row_group).unwrap();
+                let batches = e
+                    .row_groups
+                    .clone()
+                    .flat_map(|g| {
+                        crate::convert::assemble::read_row_group(&e.file, &file, g).unwrap()
+                    })
+                    .collect();
                 (e.uid.clone(), e.piece, batches)
             })
             .collect()

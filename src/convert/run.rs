@@ -242,7 +242,7 @@ fn convert_into(
                 drawn: e.drawn.clone(),
                 rows: e.rows,
                 file: e.file.clone(),
-                row_group: e.row_group,
+                row_groups: e.row_groups.clone(),
                 stats: e.stats.clone(),
                 scratch: true,
                 task: e.task.clone().unwrap_or_else(|| cfg.task.clone()),

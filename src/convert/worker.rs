@@ -1,5 +1,6 @@
 //! Convert, stage 4 (one rayon task per input file): MCAP → joined rows → one temporary Parquet file with one
-//! row group per episode (piece), images as PNG (RawImage frames encoded in parallel), plus per-episode stats.
+//! row group per episode (piece; several when it passes the config's row group bytes), images as PNG
+//! (RawImage frames encoded in parallel), plus per-episode stats.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -51,8 +52,8 @@ pub(crate) struct EpisodePart {
     pub drawn: super::ingest::Drawn,
     pub source: String,
     pub rows: u64,
-    /// Row group in the temporary file.
-    pub row_group: usize,
+    /// Its row groups in the temporary file, consecutive (one unless it passed the row group bytes).
+    pub row_groups: std::ops::Range<usize>,
     pub stats: Moments,
     /// Its task from the recording (a mapping's `task_topic`); `None`: the conversion's `task`.
     pub task: Option<String>,
@@ -79,6 +80,8 @@ pub(crate) struct FileOutput {
 struct Episode {
     piece: u64,
     rows: Vec<JoinedFrame<ImageData>>,
+    /// Its first row group in the temporary file.
+    first_row_group: usize,
     /// Image bytes of `rows`.
     row_bytes: usize,
     written: u64,
@@ -92,11 +95,31 @@ struct Output {
     writer: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>>,
     layout: Option<FrameLayout>,
     schema: Option<Arc<Schema>>,
+    /// Row groups closed so far.
     row_groups: usize,
     train_sketches: FloatSketches,
 }
 
-/// Converts one input file into `temp` (a Parquet file with one row group per episode).
+impl Output {
+    /// Closes the open row group if it holds rows (and, with `at_least`, only once its column data reached
+    /// that many bytes).
+    fn close_row_group(&mut self, at_least: Option<u64>) -> Result<(), ConvertError> {
+        let Some(w) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        if w.in_progress_rows() == 0 || at_least.is_some_and(|b| (w.in_progress_size() as u64) < b)
+        {
+            return Ok(());
+        }
+        let _t = Timer::start(Stage::Parquet);
+        w.flush().map_err(pq_err(&self.temp))?;
+        self.row_groups += 1;
+        Ok(())
+    }
+}
+
+/// Converts one input file into `temp` (a Parquet file with one row group per episode, or several for one
+/// above the row group bytes).
 ///
 /// With `pipelined` (the caller's choice when threads would otherwise idle: fewer input files than threads),
 /// reading (chunk decompression, protobuf decode, join) runs on its own thread, a bounded channel of row
@@ -140,7 +163,7 @@ pub(crate) fn convert_file(
 }
 
 /// The writing side of one input file, or of one part of it, into one temporary Parquet file: [`Msg`]s in,
-/// one row group per episode out.
+/// one row group per episode (or several, each closed at the row group bytes) out.
 pub(crate) struct FileWriter<'a> {
     ctx: Ctx<'a>,
     sink: Sink,
@@ -294,6 +317,7 @@ impl Ctx<'_> {
         let ep = episode.get_or_insert_with(|| Episode {
             piece: row.piece,
             rows: Vec::new(),
+            first_row_group: out.row_groups,
             row_bytes: 0,
             written: 0,
             stats: Moments::default(),
@@ -329,13 +353,7 @@ impl Ctx<'_> {
         if !ep.rows.is_empty() {
             self.write_rows(&mut ep, out, fps)?;
         }
-        let w = out
-            .writer
-            .as_mut()
-            .expect("invariant: an episode with rows opened the writer");
-        let parquet_timer = Timer::start(Stage::Parquet);
-        w.flush().map_err(pq_err(&out.temp))?;
-        drop(parquet_timer);
+        out.close_row_group(None)?;
         episodes.push(EpisodePart {
             uid: self.uid(ep.piece),
             piece: ep.piece,
@@ -344,11 +362,10 @@ impl Ctx<'_> {
             drawn: self.drawn.clone(),
             source: self.source.clone(),
             rows: ep.written,
-            row_group: out.row_groups,
+            row_groups: ep.first_row_group..out.row_groups,
             stats: ep.stats,
             task: None,
         });
-        out.row_groups += 1;
         Ok(())
     }
 
@@ -582,7 +599,8 @@ impl Ctx<'_> {
             .write(&batch)
             .map_err(pq_err(&out.temp))?;
         ep.written += n as u64;
-        Ok(())
+        // A long episode goes on in a new row group: the writer holds one row group's pages in memory.
+        out.close_row_group(Some(self.cfg.row_group_bytes()))
     }
 }
 

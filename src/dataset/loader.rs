@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::error::{DatasetError, arrow_err};
-use super::reader::Dataset;
+use super::reader::{Dataset, Piece};
 use crate::layout::Split;
 
 /// Settings of a [`ShuffleLoader`].
@@ -46,7 +46,8 @@ impl LoaderConfig {
 #[derive(Debug, Clone)]
 pub struct ShuffleLoader {
     ds: Dataset,
-    positions: Vec<usize>,
+    /// The split's episodes, each one piece unless it spans several row groups: the units shuffled.
+    pieces: Vec<Piece>,
     rows: u64,
     cfg: LoaderConfig,
 }
@@ -59,7 +60,7 @@ impl ShuffleLoader {
     ) -> Result<ShuffleLoader, DatasetError> {
         cfg.validate()?;
         Ok(ShuffleLoader {
-            positions: ds.split_positions(split),
+            pieces: ds.split_pieces(split)?,
             rows: ds.split_rows(split),
             ds: ds.clone(),
             cfg,
@@ -82,7 +83,7 @@ impl ShuffleLoader {
     pub fn epoch(&self, epoch: u64) -> ShuffleIter {
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
         rng.set_stream(epoch);
-        let mut units = self.positions.clone();
+        let mut units = self.pieces.clone();
         units.shuffle(&mut rng);
         ShuffleIter {
             ds: self.ds.clone(),
@@ -103,7 +104,7 @@ impl ShuffleLoader {
 pub struct ShuffleIter {
     ds: Dataset,
     columns: Vec<String>,
-    units: std::vec::IntoIter<usize>,
+    units: std::vec::IntoIter<Piece>,
     rng: ChaCha8Rng,
     /// (slot, row) of each buffered row.
     buffer: Vec<(usize, usize)>,
@@ -118,11 +119,11 @@ pub struct ShuffleIter {
 impl ShuffleIter {
     fn fill(&mut self) -> Result<(), DatasetError> {
         while self.buffer.len() < self.fill_to {
-            let Some(pos) = self.units.next() else {
+            let Some(piece) = self.units.next() else {
                 break;
             };
             let cols: Vec<&str> = self.columns.iter().map(String::as_str).collect();
-            let batch = self.ds.read_position(pos, &cols)?;
+            let batch = self.ds.read_piece(piece, &cols)?;
             let n = batch.num_rows();
             if n == 0 {
                 continue;

@@ -12,8 +12,8 @@
 //! | [`tensor`] | [`TensorSpec`], [`Tensors`] | PNG → `Array4<f32>` NCHW in parallel, lists → `Array2<f32>` |
 //! | [`normalize`] | [`Normalizer`] | `(x − mean) / std` from `stats.json` |
 //!
-//! Nothing loads the whole dataset: a split is read one episode (one Parquet row group) at a time, with only the
-//! projected columns decoded. Images are decoded on the caller's rayon pool (run inside `pool.install`);
+//! Nothing loads the whole dataset: a split is read one row group (an episode, or a part of one above the row
+//! group bytes) at a time, with only the projected columns decoded. Images are decoded on the caller's rayon pool (run inside `pool.install`);
 //! [`prefetch`] runs the next batch as a task on the pool you pass. No thread is spawned behind your back.
 //!
 //! # Example: a training loop

@@ -253,6 +253,12 @@ impl Dataset {
         pos: usize,
         columns: &[&str],
     ) -> Result<RecordBatch, DatasetError> {
+        let (from, to) = self.position_rows(pos)?;
+        self.0.shards[self.0.episode_file[pos]].read_rows(from, to, columns)
+    }
+
+    /// The rows of the episode at position `pos` in its data file, refused when the file is shorter.
+    fn position_rows(&self, pos: usize) -> Result<(u64, u64), DatasetError> {
         let e = &self.0.episodes[pos];
         let shard = &self.0.shards[self.0.episode_file[pos]];
         let (from, to) = (e.row_in_file, e.row_in_file + e.length);
@@ -265,10 +271,38 @@ impl Dataset {
                 rows: shard.rows(),
             });
         }
-        shard.read_rows(from, to, columns)
+        Ok((from, to))
     }
 
-    /// All rows of one episode (one Parquet row group) with `columns` in the order given (all when empty).
+    /// A split's episodes as pieces that each read one row group at most (an episode above the row group
+    /// bytes is several), by `episode_index`: the units a reader holds in memory one at a time. An episode of
+    /// one row group is one piece.
+    pub(crate) fn split_pieces(&self, split: Split) -> Result<Vec<Piece>, DatasetError> {
+        let mut out = Vec::new();
+        for pos in self.split_positions(split) {
+            let (from, to) = self.position_rows(pos)?;
+            let shard = &self.0.shards[self.0.episode_file[pos]];
+            out.extend(
+                shard
+                    .unit_ranges(from, to)
+                    .into_iter()
+                    .map(|(from, to)| Piece { pos, from, to }),
+            );
+        }
+        Ok(out)
+    }
+
+    /// The rows of one piece of an episode.
+    pub(crate) fn read_piece(
+        &self,
+        piece: Piece,
+        columns: &[&str],
+    ) -> Result<RecordBatch, DatasetError> {
+        self.0.shards[self.0.episode_file[piece.pos]].read_rows(piece.from, piece.to, columns)
+    }
+
+    /// All rows of one episode (one Parquet row group, or several for one above the row group bytes) with
+    /// `columns` in the order given (all when empty).
     pub fn episode(
         &self,
         episode_index: i64,
@@ -285,14 +319,20 @@ impl Dataset {
         self.read_position(pos, columns)
     }
 
-    /// Streams a split in dataset order, one episode at a time, as batches of at most `max_rows` rows with
-    /// `columns` in the order given (all when empty). Memory: one episode's projected columns.
+    /// Streams a split in dataset order, one row group at a time, as batches of at most `max_rows` rows with
+    /// `columns` in the order given (all when empty). Memory: one row group's projected columns (one
+    /// episode's, unless it is above the row group bytes).
     #[must_use]
     pub fn stream(&self, split: Split, columns: &[&str], max_rows: usize) -> SplitStream {
+        let (pieces, failed) = match self.split_pieces(split) {
+            Ok(p) => (p, None),
+            Err(e) => (Vec::new(), Some(e)),
+        };
         SplitStream {
             ds: self.clone(),
             columns: columns.iter().map(|c| (*c).to_owned()).collect(),
-            positions: self.split_positions(split).into_iter(),
+            pieces: pieces.into_iter(),
+            failed,
             current: None,
             max_rows: max_rows.max(1),
         }
@@ -309,6 +349,14 @@ impl Info {
     }
 }
 
+/// Rows `from..to` of the data file of the episode at position `pos` (within one row group).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Piece {
+    pub pos: usize,
+    pub from: u64,
+    pub to: u64,
+}
+
 fn relative(root: &Path, p: &Path) -> String {
     p.strip_prefix(root)
         .unwrap_or(p)
@@ -322,7 +370,9 @@ fn relative(root: &Path, p: &Path) -> String {
 pub struct SplitStream {
     ds: Dataset,
     columns: Vec<String>,
-    positions: std::vec::IntoIter<usize>,
+    pieces: std::vec::IntoIter<Piece>,
+    /// An episode out of its file's range, reported once as the stream's first item.
+    failed: Option<DatasetError>,
     current: Option<(RecordBatch, usize)>,
     max_rows: usize,
 }
@@ -331,6 +381,9 @@ impl Iterator for SplitStream {
     type Item = Result<RecordBatch, DatasetError>;
 
     fn next(&mut self) -> Option<Self::Item> {
+        if let Some(e) = self.failed.take() {
+            return Some(Err(e));
+        }
         loop {
             if let Some((batch, at)) = &mut self.current {
                 if *at < batch.num_rows() {
@@ -341,9 +394,9 @@ impl Iterator for SplitStream {
                 }
                 self.current = None;
             }
-            let pos = self.positions.next()?;
+            let piece = self.pieces.next()?;
             let cols: Vec<&str> = self.columns.iter().map(String::as_str).collect();
-            match self.ds.read_position(pos, &cols) {
+            match self.ds.read_piece(piece, &cols) {
                 Ok(b) => self.current = Some((b, 0)),
                 Err(e) => return Some(Err(e)),
             }

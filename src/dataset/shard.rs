@@ -243,6 +243,21 @@ impl Shard {
         batch.project(&order).map_err(arrow_err(path, Some(unit)))
     }
 
+    /// Rows `from..to` of the file cut where its units (row groups, IPC batches) start: the ranges that each
+    /// read one unit at most, in order.
+    #[must_use]
+    pub fn unit_ranges(&self, from: u64, to: u64) -> Vec<(u64, u64)> {
+        let mut out = Vec::new();
+        let mut at = from;
+        while at < to {
+            let next = self.unit_starts.partition_point(|&s| s <= at);
+            let end = self.unit_starts.get(next).map_or(to, |&s| s.min(to));
+            out.push((at, end));
+            at = end;
+        }
+        out
+    }
+
     /// Rows `from..to` of the file (they may span units), with `columns` in the order given.
     pub fn read_rows(
         &self,

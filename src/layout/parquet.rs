@@ -1,6 +1,7 @@
 //! Layout, Parquet settings: how the pages of data files and of the small `meta/` tables are written (zstd,
-//! the PNG bytes' own codec, no dictionary but for `episode_uid`, one row group per episode, the `huggingface`
-//! key-value metadata). Shared by `convert` and `merge`; see `docs/dataset-format.md`, "Data files".
+//! the PNG bytes' own codec, no dictionary but for `episode_uid`, one row group per episode unless it passes
+//! [`ROW_GROUP_BYTES`], the `huggingface` key-value metadata). Shared by `convert` and `merge`; see
+//! `docs/dataset-format.md`, "Data files".
 
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
@@ -9,6 +10,13 @@ use serde::{Deserialize, Serialize};
 
 use super::columns as cols;
 use super::manifest::{DatasetSettings, ImageZstdLevel};
+
+/// A row group is closed once its column data, as the writer estimates it (encoded pages, compressed, plus the
+/// open page), reaches this many bytes; the episode goes on in the next row group of the same data file. An
+/// episode is one row group up to here (ours are far below it), and the writer holds at most one row group in
+/// memory, so `convert`'s memory does not grow with an episode's length. Well below the Hugging Face
+/// viewer's limit on a row group (≈ 286 MiB).
+pub const ROW_GROUP_BYTES: u64 = 64 << 20;
 
 /// The zstd level of datasets whose manifest does not record one.
 const DEFAULT_ZSTD_LEVEL: i32 = 1;

@@ -651,6 +651,7 @@ fn convert_read_path_survives_random_damage() {
             zstd_level: 1,
             image_zstd_level: None,
             frame_provenance: false,
+            row_group_bytes: None,
             mapping: None,
         };
         let Ok(report) = pool.install(|| convert(&cfg, &|_| {})) else {

@@ -19,4 +19,5 @@ mod randomise;
 mod randomise_dataset;
 mod ros;
 mod ros_convert;
+mod row_groups;
 mod train;

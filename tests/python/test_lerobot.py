@@ -480,3 +480,39 @@ def test_a_randomised_run_with_two_cameras_loads_with_both_images(snakefarm, tmp
             want = decode(table.column(cam)[i].as_py()["bytes"]).astype(np.float32) / 255.0
             assert torch.allclose(img, torch.from_numpy(want).permute(2, 0, 1), atol=1e-6), cam
         assert not torch.equal(item[cams[0]], item[cams[1]])
+
+
+def test_episodes_over_several_row_groups_load_as_one_row_group_each(snakefarm, tmp_path):
+    """Episodes above the row group bytes (the hidden `--row-group-bytes`, lowered here so 600-frame episodes are
+    cut after each 256-row batch) go on over several row groups of their data file: LeRobot loads the frames,
+    the per-episode stats and their `delta_timestamps` windows as from one row group per episode, and LeRobot's
+    `delete_episodes` keeps full stats and passes check."""
+    snakefarm("generate", "--out", tmp_path / "raw", "--episodes", "3", "--frames-per-episode", "600",
+              "--width", "32", "--height", "24", "--seed", "6", "-q")
+    one, many = tmp_path / "one", tmp_path / "many"
+    snakefarm("convert", tmp_path / "raw", "--out", one, "-q")
+    snakefarm("convert", tmp_path / "raw", "--out", many, "--row-group-bytes", "4096", "-q")
+    groups = [pq.ParquetFile(f).metadata.num_row_groups for f in sorted((many / "data").rglob("*.parquet"))]
+    assert sum(groups) == 3 * 3, groups
+    assert check(snakefarm, many)["problems"] == []
+    a, b = LeRobotDataset("local/one", root=one), LeRobotDataset("local/many", root=many)
+    assert len(a) == len(b) == 1800 and b.num_episodes == 3
+    for i in [0, 255, 256, 599, 600, 1000, 1799]:
+        x, y = a[i], b[i]
+        assert x.keys() == y.keys()
+        for k in x:
+            if isinstance(x[k], torch.Tensor):
+                assert torch.equal(x[k], y[k]), (i, k)
+            else:
+                assert x[k] == y[k], (i, k)
+    assert episodes_meta(one).equals(episodes_meta(many))
+    windows = LeRobotDataset("local/many-w", root=many, delta_timestamps={"observation.state": [-0.1, 0.0, 0.1]})
+    table = frames(many)
+    state = np.array(table.column("observation.state").to_pylist(), dtype=np.float32)
+    for i in [255, 256, 257, 512]:  # across the row group boundaries
+        np.testing.assert_array_equal(windows[i]["observation.state"].numpy(), state[[i - 2, i, i + 2]])
+    out = tmp_path / "deleted"
+    dataset_tools.delete_episodes(b, [1], output_dir=out, repo_id="local/deleted")
+    assert LeRobotDataset("local/deleted", root=out).num_episodes == 2
+    assert_stats_are_the_datas(out)
+    assert_check_passes(snakefarm, out)

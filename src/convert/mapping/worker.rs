@@ -1,11 +1,13 @@
 //! Convert, mapping, worker (one rayon task per recording): the recording's files in order → extracted
 //! samples → [`Reorder`] → [`Resampler`] → features of each frame → [`Composer`] → a temporary Parquet file
-//! with one row group per episode, as [`crate::convert::worker`] writes our episodes (PNG images, float
+//! with one row group per episode (several for one above the row group bytes), as [`crate::convert::worker`]
+//! writes our episodes (PNG images, float
 //! vectors, the index columns, per-episode stats and the train split's float summaries), so that
 //! `convert::assemble` and `convert::meta` finish the dataset unchanged.
 //!
 //! Memory: the reorder window, the samples within each stream's tolerance, the derived features' look-ahead,
-//! one batch of rows, and the open row group's encoded pages (one episode).
+//! one batch of rows, and the open row group's encoded pages (at most the config's row group bytes, 64 MiB by
+//! default: a longer episode goes on in the next row group).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -122,6 +124,7 @@ pub(crate) fn convert_recording(
                 layout: None,
                 schema: None,
                 row_groups: 0,
+                first_row_group: 0,
                 episodes: Vec::new(),
                 train_sketches: FloatSketches::default(),
                 emitted: 0,
@@ -425,7 +428,9 @@ struct Writer<'a> {
     parquet: Option<ArrowWriter<std::io::BufWriter<fs_err::File>>>,
     layout: Option<FrameLayout>,
     schema: Option<Arc<Schema>>,
+    /// Row groups closed so far, and the open episode's first.
     row_groups: usize,
+    first_row_group: usize,
     episodes: Vec<EpisodePart>,
     train_sketches: FloatSketches,
     emitted: u64,
@@ -443,6 +448,7 @@ impl Writer<'_> {
 
     fn row(&mut self, r: Row<Arc<ImageData>>) -> Result<(), ConvertError> {
         if self.rows.is_empty() && self.written == 0 {
+            self.first_row_group = self.row_groups;
             self.train =
                 provisional_split(&self.uid(), self.cfg.validation_fraction) == Split::Train;
         }
@@ -458,10 +464,10 @@ impl Writer<'_> {
         if !self.rows.is_empty() {
             self.write_rows()?;
         }
-        let Some(w) = self.parquet.as_mut() else {
+        if self.written == 0 {
             return Ok(());
-        };
-        w.flush().map_err(pq_err(&self.temp))?;
+        }
+        self.close_row_group(None)?;
         self.episodes.push(EpisodePart {
             uid: self.uid(),
             piece: self.episode,
@@ -470,13 +476,27 @@ impl Writer<'_> {
             drawn: super::super::ingest::Drawn::new(),
             source: self.source.clone(),
             rows: self.written,
-            row_group: self.row_groups,
+            row_groups: self.first_row_group..self.row_groups,
             stats: std::mem::take(&mut self.stats),
             task,
         });
-        self.row_groups += 1;
         self.episode += 1;
         self.written = 0;
+        Ok(())
+    }
+
+    /// Closes the open row group if it holds rows (and, with `at_least`, only once its column data reached
+    /// that many bytes).
+    fn close_row_group(&mut self, at_least: Option<u64>) -> Result<(), ConvertError> {
+        let Some(w) = self.parquet.as_mut() else {
+            return Ok(());
+        };
+        if w.in_progress_rows() == 0 || at_least.is_some_and(|b| (w.in_progress_size() as u64) < b)
+        {
+            return Ok(());
+        }
+        w.flush().map_err(pq_err(&self.temp))?;
+        self.row_groups += 1;
         Ok(())
     }
 
@@ -683,7 +703,8 @@ impl Writer<'_> {
         self.written += n as u64;
         self.emitted += n as u64;
         (self.on_rows)(n as u64);
-        Ok(())
+        // A long episode goes on in a new row group: the writer holds one row group's pages in memory.
+        self.close_row_group(Some(self.cfg.row_group_bytes()))
     }
 }
 
