@@ -133,6 +133,7 @@ fn convert_into(
                     &plan,
                     rec,
                     &work.join(format!("input-{i:06}.parquet")),
+                    pipelined,
                     on_rows,
                 ))
             })

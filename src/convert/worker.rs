@@ -38,7 +38,7 @@ const BATCH_ROWS: usize = 256;
 /// written in batches of fewer rows, so that a batch's pixels (and their PNG, Arrow and stats copies) stay a
 /// few tens of megabytes. Batch boundaries decide Parquet page boundaries: smaller frames (our 128×128
 /// episodes, 49 kB, 12.6 MB a batch) keep their 256-row batches and so their bytes.
-const BATCH_IMAGE_BYTES: usize = 16 << 20;
+pub(crate) const BATCH_IMAGE_BYTES: usize = 16 << 20;
 /// One episode written to a temporary file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct EpisodePart {

@@ -168,7 +168,11 @@ fn an_episode_above_the_row_group_bytes_spans_row_groups_and_reads_as_one() {
         .epoch(0)
         .flat_map(|batch| {
             let batch = batch.unwrap();
-            batch.column(0).as_primitive::<Int64Type>().values().to_vec()
+            batch
+                .column(0)
+                .as_primitive::<Int64Type>()
+                .values()
+                .to_vec()
         })
         .collect();
     seen.sort_unstable();
@@ -217,7 +221,14 @@ fn a_mapped_recording_above_the_row_group_bytes_spans_row_groups_and_reads_as_on
     let dir = scratch();
     let (one, many) = (dir.path().join("one"), dir.path().join("many"));
     // 50 fps over the 4 s bag: about 200 frames, above the mapping worker's 128-row batches.
-    let args = ["--mapping", s(&mapping), "--fps", "50", "--tolerance-ms", "100"];
+    let args = [
+        "--mapping",
+        s(&mapping),
+        "--fps",
+        "50",
+        "--tolerance-ms",
+        "100",
+    ];
     convert(&arm, &one, &args);
     let mut low = args.to_vec();
     low.extend(["--row-group-bytes", LOW]);

@@ -22,6 +22,7 @@ pub(crate) mod extract;
 pub mod plan;
 pub(crate) mod resample;
 pub mod worker;
+mod write;
 
 use std::collections::BTreeMap;
 use std::path::Path;
