@@ -17,7 +17,7 @@
 //! | [`mapping`] | `--mapping`: any robot's topics → LeRobot features (TOML, resampling, episodes), one
 //! temporary Parquet file per recording like [`worker`]'s |
 //! | [`split`] | SHA-256 of the episode uid → train / validation |
-//! | [`worker`] | one input file → a temporary Parquet file, one row group per episode (reading on its own thread
+//! | [`worker`] | one input file → a temporary Parquet file, one row group per episode, several above 64 MiB (reading on its own thread
 //! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
 //! | [`ranges`] | one large indexed file (`--episode-seconds`) as time ranges on several threads, joined and
 //! written like separate files, checked at every seam to equal the serial pass |

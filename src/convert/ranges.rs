@@ -1,6 +1,6 @@
 //! Convert, one large input file on several threads: an indexed MCAP file cut by `--episode-seconds` → time
 //! ranges of whole pieces, each a run of its chunks joined and written like a file of its own (a temporary
-//! Parquet file, one row group per episode); together they are what the serial pass writes, row for row.
+//! Parquet file, one row group per episode or several); together they are what the serial pass writes, row for row.
 //!
 //! How a range's join equals the serial join. A range starts reading a few chunks before its seam (a warm-up
 //! of at least the tolerance and the largest horizon), its join primed with what the start of the file says
