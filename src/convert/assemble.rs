@@ -1,7 +1,9 @@
-//! Convert, stage 5: episodes (each one row group of a Parquet file: the converter's temporary files, or the
-//! data files of datasets being merged) → the final split-aligned data files, in episode order, with
-//! `episode_index` and `index` rewritten. Parquet column chunks other than those two are copied byte for byte
-//! (no re-encoding); the `arrow` profile decodes each row group once and writes Arrow IPC.
+//! Convert, stage 5: episodes (each one row group of a Parquet file, or several consecutive ones for an episode
+//! above the row group bytes: the converter's temporary files, or the data files of datasets being merged) →
+//! the final split-aligned data files, in episode order, with `episode_index` and `index` rewritten. Each
+//! source row group becomes one row group of the data file holding its episode (an episode never spans two
+//! data files). Parquet column chunks other than those two are copied byte for byte (no re-encoding); the
+//! `arrow` profile decodes each row group once and writes Arrow IPC.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -36,7 +38,8 @@ pub(crate) struct EpisodeSource {
     pub drawn: std::collections::BTreeMap<String, DrawnValue>,
     pub rows: u64,
     pub file: PathBuf,
-    pub row_group: usize,
+    /// Its row groups in `file`, consecutive; together they hold `rows` rows.
+    pub row_groups: std::ops::Range<usize>,
     pub stats: Moments,
     /// The quantiles of its float columns, when the worker that wrote it took them (`None` in a merge: they
     /// are read back from the data files).
@@ -123,10 +126,12 @@ pub(crate) fn write_data(
     let mut groups: Vec<Vec<usize>> = Vec::new();
     let mut size = 0u64;
     for (i, ep) in episodes.iter().enumerate() {
-        let bytes = cache[&ep.file]
-            .meta
-            .row_group(ep.row_group)
-            .compressed_size() as u64;
+        let meta = &cache[&ep.file].meta;
+        let bytes: u64 = ep
+            .row_groups
+            .clone()
+            .map(|g| meta.row_group(g).compressed_size() as u64)
+            .sum();
         let new_file = match groups.last() {
             None => true,
             Some(g) => episodes[g[0]].split != ep.split || size + bytes > max_file_bytes,
@@ -214,10 +219,10 @@ pub(crate) fn write_data(
     Ok((placed, files))
 }
 
-/// [`punch_out`] of an episode's row group, when its file is the converter's scratch.
-fn punch_out_scratch(ep: &EpisodeSource, src: &Opened) {
+/// [`punch_out`] of an episode's row group `group`, when its file is the converter's scratch.
+fn punch_out_scratch((ep, group): (&EpisodeSource, usize), src: &Opened) {
     if ep.scratch {
-        punch_out(&src.file, &ep.file, src.meta.row_group(ep.row_group));
+        punch_out(&src.file, &ep.file, src.meta.row_group(group));
     }
 }
 
@@ -264,21 +269,14 @@ fn write_parquet(
     for &(i, episode_index, from) in placements {
         let ep = &episodes[i];
         let src = &cache[&ep.file];
-        let rg_meta = src.meta.row_group(ep.row_group);
-        if rg_meta.num_rows() as u64 != ep.rows {
-            return Err(ConvertError::BadDataset {
-                path: ep.file.clone(),
-                detail: super::error::DatasetProblem(format!(
-                    "row group {} has {} rows, the episode {} has {}",
-                    ep.row_group,
-                    rg_meta.num_rows(),
-                    ep.uid,
-                    ep.rows
-                )),
-            });
+        check_rows(ep, &src.meta)?;
+        let mut at = from;
+        for group in ep.row_groups.clone() {
+            let rg_meta = src.meta.row_group(group);
+            copy_row_group(&mut writer, path, (ep, src), rg_meta, episode_index, at)?;
+            at += rg_meta.num_rows();
+            punch_out_scratch((ep, group), src);
         }
-        copy_row_group(&mut writer, path, (ep, src), rg_meta, episode_index, from)?;
-        punch_out_scratch(ep, src);
     }
     writer
         .into_inner()
@@ -287,7 +285,36 @@ fn write_parquet(
     Ok(())
 }
 
-/// Appends one episode's row group to `writer`: its column chunks copied as they are in the source file
+/// Refuses an episode whose row groups (none, past the end of its file, or rows other than its own) do not
+/// hold its rows.
+fn check_rows(ep: &EpisodeSource, meta: &ParquetMetaData) -> Result<(), ConvertError> {
+    let groups = meta.num_row_groups();
+    let rows: Option<i64> = (!ep.row_groups.is_empty() && ep.row_groups.end <= groups).then(|| {
+        ep.row_groups
+            .clone()
+            .map(|g| meta.row_group(g).num_rows())
+            .sum()
+    });
+    if rows == Some(ep.rows as i64) {
+        return Ok(());
+    }
+    Err(ConvertError::BadDataset {
+        path: ep.file.clone(),
+        detail: super::error::DatasetProblem(match rows {
+            Some(rows) => format!(
+                "row groups {:?} have {rows} rows, the episode {} has {}",
+                ep.row_groups, ep.uid, ep.rows
+            ),
+            None => format!(
+                "row groups {:?} of the episode {}: the file has {groups}",
+                ep.row_groups, ep.uid
+            ),
+        }),
+    })
+}
+
+/// Appends one row group of an episode to `writer` (`from`: the `index` of its first row): its column chunks
+/// copied as they are in the source file
 /// ([`parquet::file::writer::SerializedRowGroupWriter::append_column`]), but `episode_index` and `index` (and
 /// `task_index` where the episode's changed), which are encoded afresh.
 fn copy_row_group<W: std::io::Write + Send>(
@@ -300,15 +327,16 @@ fn copy_row_group<W: std::io::Write + Send>(
 ) -> Result<(), ConvertError> {
     let props = writer.properties().clone();
     let reader = At(&src.file);
+    let rows = usize::try_from(rg_meta.num_rows()).unwrap_or(0);
     let mut rg = writer.next_row_group().map_err(pq_err(path))?;
     for column in rg_meta.columns() {
         let name = column.column_path().string();
         let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
-            Some(vec![episode_index; ep.rows as usize])
+            Some(vec![episode_index; rows])
         } else if name == cols::INDEX {
-            Some((from..from + ep.rows as i64).collect())
+            Some((from..from + rows as i64).collect())
         } else if name == cols::TASK_INDEX && ep.task_index != ep.file_task_index {
-            Some(vec![ep.task_index; ep.rows as usize])
+            Some(vec![ep.task_index; rows])
         } else {
             None
         };
@@ -508,15 +536,18 @@ fn write_ipc(
         let ep = &episodes[i];
         let mut at = from;
         let src = &cache[&ep.file];
-        for batch in read_row_group(&ep.file, &src.file, ep.row_group)? {
-            let task = (ep.task_index != ep.file_task_index).then_some(ep.task_index);
-            let b = renumber(path, &batch, episode_index, at, task)?;
-            at += b.num_rows() as i64;
-            let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
-                .map_err(arrow_err(path))?;
-            w.write(&b).map_err(arrow_err(path))?;
+        check_rows(ep, &src.meta)?;
+        for group in ep.row_groups.clone() {
+            for batch in read_row_group(&ep.file, &src.file, group)? {
+                let task = (ep.task_index != ep.file_task_index).then_some(ep.task_index);
+                let b = renumber(path, &batch, episode_index, at, task)?;
+                at += b.num_rows() as i64;
+                let b = RecordBatch::try_new(schema.clone(), b.columns().to_vec())
+                    .map_err(arrow_err(path))?;
+                w.write(&b).map_err(arrow_err(path))?;
+            }
+            punch_out_scratch((ep, group), src);
         }
-        punch_out_scratch(ep, src);
     }
     w.finish().map_err(arrow_err(path))?;
     Ok(())

@@ -1,6 +1,6 @@
 //! Convert, one large input file on several threads: an indexed MCAP file cut by `--episode-seconds` → time
 //! ranges of whole pieces, each a run of its chunks joined and written like a file of its own (a temporary
-//! Parquet file, one row group per episode); together they are what the serial pass writes, row for row.
+//! Parquet file, one row group per episode or several); together they are what the serial pass writes, row for row.
 //!
 //! How a range's join equals the serial join. A range starts reading a few chunks before its seam (a warm-up
 //! of at least the tolerance and the largest horizon), its join primed with what the start of the file says
@@ -385,6 +385,7 @@ mod tests {
             zstd_level: 1,
             image_zstd_level: None,
             frame_provenance: false,
+            row_group_bytes: None,
             mapping: None,
         }
     }
@@ -395,8 +396,13 @@ mod tests {
             .iter()
             .map(|e| {
                 let file = std::fs::File::open(&e.file).unwrap();
-                let batches =
-                    crate::convert::assemble::read_row_group(&e.file, &file, e.row_group).unwrap();
+                let batches = e
+                    .row_groups
+                    .clone()
+                    .flat_map(|g| {
+                        crate::convert::assemble::read_row_group(&e.file, &file, g).unwrap()
+                    })
+                    .collect();
                 (e.uid.clone(), e.piece, batches)
             })
             .collect()

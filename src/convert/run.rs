@@ -135,6 +135,7 @@ fn convert_into(
                     &plan,
                     rec,
                     &work.join(format!("input-{i:06}.parquet")),
+                    pipelined,
                     on_rows,
                 ))
             })
@@ -244,7 +245,7 @@ fn convert_into(
                 drawn: e.drawn.clone(),
                 rows: e.rows,
                 file: e.file.clone(),
-                row_group: e.row_group,
+                row_groups: e.row_groups.clone(),
                 stats: e.stats.clone(),
                 quantiles: Some(e.quantiles.clone()),
                 scratch: true,
