@@ -321,7 +321,14 @@ impl McapFile {
         visitor: &mut impl ScanVisitor,
     ) -> Result<ScanEnd, ReadError> {
         let len = self.len;
-        scan::scan(&mut self.file, len, options, visitor).map_err(|e| self.io(e))
+        // A second handle on the file, read at offsets by the pool tasks that expand the chunks.
+        let at = self
+            .file
+            .get_ref()
+            .file()
+            .try_clone()
+            .map_err(|e| self.io(e))?;
+        scan::scan_at(&mut self.file, &at, len, options, visitor).map_err(|e| self.io(e))
     }
 
     /// Calls `on_message` for each message the index selects, in the order `options` asks for (log time by

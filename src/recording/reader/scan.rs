@@ -16,9 +16,11 @@ use serde::{Deserialize, Serialize};
 
 use super::Location;
 mod chunk;
+mod framed;
 
 use chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
 pub use chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
+pub use framed::ReadAt;
 
 /// Opcode + record length prefix of every MCAP record.
 pub(crate) const RECORD_PREFIX_LEN: u64 = 9;
@@ -275,6 +277,27 @@ pub fn scan<R: Read + Seek>(
 ) -> Result<ScanEnd, std::io::Error> {
     let mut scanner = Scanner {
         source,
+        at: None,
+        file_len,
+        options,
+    };
+    scanner.run(visitor)
+}
+
+/// [`scan`], for a source that `at` also reads at offsets from any thread (the same file): the data section
+/// is framed by reading record headers at their offsets, and the pool tasks that expand the chunks read them
+/// (see [`framed`]); what is left after the first irregularity (and after the data end record) is read as
+/// [`scan`] reads it. Both give the visitor the same calls.
+pub fn scan_at<R: Read + Seek>(
+    source: &mut R,
+    at: &dyn ReadAt,
+    file_len: u64,
+    options: ScanOptions,
+    visitor: &mut impl ScanVisitor,
+) -> Result<ScanEnd, std::io::Error> {
+    let mut scanner = Scanner {
+        source,
+        at: Some(at),
         file_len,
         options,
     };
@@ -283,6 +306,8 @@ pub fn scan<R: Read + Seek>(
 
 struct Scanner<'s, R> {
     source: &'s mut R,
+    /// The same bytes, read at offsets (the framed pass).
+    at: Option<&'s dyn ReadAt>,
     file_len: u64,
     options: ScanOptions,
 }
@@ -304,6 +329,9 @@ struct Pass {
     start_magic: bool,
     data_crc: bool,
     summary_crc: bool,
+    /// Where the record length limit (the bytes left in the file) is counted from: the pass's offset, or for
+    /// the rest of a framed pass, where that pass started.
+    limit_base: u64,
 }
 
 /// How one pass of the top-level reader ended.
@@ -330,6 +358,7 @@ impl Pass {
             start_magic: false,
             data_crc: false,
             summary_crc: false,
+            limit_base: offset,
         }
     }
 }
@@ -351,6 +380,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
             start_magic: true,
             data_crc: self.options.validate_crcs,
             summary_crc: self.options.validate_crcs,
+            limit_base: 0,
         };
         let mut passes = 0u64;
         loop {
@@ -370,6 +400,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                         offset: next,
                         start_magic: false,
                         data_crc: false,
+                        limit_base: next,
                         ..pass
                     };
                 }
@@ -397,9 +428,16 @@ impl<R: Read + Seek> Scanner<'_, R> {
         pass: Pass,
         visitor: &mut impl ScanVisitor,
     ) -> Result<PassEnd, std::io::Error> {
+        let pass = match self.at {
+            Some(at) => match self.framed(pass, at, visitor)? {
+                framed::Framed::End(end) => return Ok(end),
+                framed::Framed::Rest(rest) => rest,
+            },
+            None => pass,
+        };
         self.source.seek(SeekFrom::Start(pass.offset))?;
         let remaining =
-            usize::try_from(self.file_len.saturating_sub(pass.offset)).unwrap_or(usize::MAX);
+            usize::try_from(self.file_len.saturating_sub(pass.limit_base)).unwrap_or(usize::MAX);
         let mut reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_skip_start_magic(!pass.start_magic)
@@ -420,11 +458,11 @@ impl<R: Read + Seek> Scanner<'_, R> {
         loop {
             let event = match reader.next_event() {
                 None => {
-                    batch.flush(visitor);
+                    batch.flush(visitor)?;
                     return Ok(PassEnd::Clean);
                 }
                 Some(Err(error)) => {
-                    batch.flush(visitor);
+                    batch.flush(visitor)?;
                     let start_magic_failed = matches!(error, McapError::BadMagic)
                         && pass.start_magic
                         && records_seen == 0;
@@ -463,30 +501,20 @@ impl<R: Read + Seek> Scanner<'_, R> {
                             header,
                         };
                         let expand = visitor.expand(&info);
-                        batch.push_chunk(info, bytes, expand, visitor);
+                        batch.push_chunk(info, bytes, expand, visitor)?;
                         continue;
                     }
                     match crate::recording::parse_record(opcode, data) {
                         Ok(record) => {
-                            batch.push_record(offset, len, record, visitor);
+                            batch.push_record(offset, len, record, None, visitor);
                             if opcode == op::DATA_END && self.options.stop_at_data_end {
-                                batch.flush(visitor);
+                                batch.flush(visitor)?;
                                 return Ok(PassEnd::DataEnd);
                             }
                         }
                         Err(error) => {
-                            batch.flush(visitor);
-                            let kind = match error {
-                                McapError::BadAttachmentCrc { .. } => DamageKind::BadAttachmentCrc,
-                                _ => DamageKind::BadRecord,
-                            };
-                            visitor.damage(&Damage {
-                                kind,
-                                at: Location::file(offset),
-                                detail: format!("{} record: {error}", opcode_name(opcode)),
-                                resumed_at: Some(next),
-                                skipped_bytes: 0,
-                            });
+                            batch.flush(visitor)?;
+                            visitor.damage(&record_damage(opcode, offset, next, &error));
                             return Ok(PassEnd::SkipRecord { next });
                         }
                     }
@@ -539,6 +567,7 @@ impl<R: Read + Seek> Scanner<'_, R> {
                     start_magic: false,
                     data_crc: false,
                     summary_crc: pass.summary_crc && kind != DamageKind::BadSummaryCrc,
+                    limit_base: offset,
                 }));
             }
             DamageKind::BadEndMagic | DamageKind::BytesAfterEndMagic => {
@@ -700,6 +729,21 @@ impl<R: Read + Seek> Scanner<'_, R> {
             Some((next_opcode, next_len)) => self.plausible_prefix(end, next_opcode, next_len),
             None => true,
         })
+    }
+}
+
+/// A top-level record whose framing is fine but whose fields do not parse; reading goes on at `next`.
+fn record_damage(opcode: u8, offset: u64, next: u64, error: &McapError) -> Damage {
+    let kind = match error {
+        McapError::BadAttachmentCrc { .. } => DamageKind::BadAttachmentCrc,
+        _ => DamageKind::BadRecord,
+    };
+    Damage {
+        kind,
+        at: Location::file(offset),
+        detail: format!("{} record: {error}", opcode_name(opcode)),
+        resumed_at: Some(next),
+        skipped_bytes: 0,
     }
 }
 

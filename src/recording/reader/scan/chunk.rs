@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use super::super::Location;
 use super::{
     ChunkInfo, ChunkItem, ChunkStatus, ChunkWork, ChunkWorker, Damage, DamageKind,
-    RECORD_PREFIX_LEN, ScanVisitor, opcode_name,
+    RECORD_PREFIX_LEN, ReadAt, ScanVisitor, opcode_name,
 };
 
 /// Fixed part of a chunk record body before its compression string and data (times, sizes, CRC, lengths).
@@ -41,7 +41,7 @@ pub fn expand_chunk(
         }
         return expand_compressed(offset, bytes, true);
     }
-    match prepare(offset, bytes, Vec::new()) {
+    match prepare(offset, bytes, Vec::new(), false).0 {
         Prepared::Plain { start, end } => {
             let (items, status) = parse_records(offset, &bytes[start..end], false);
             (owned(items), status)
@@ -96,8 +96,35 @@ thread_local! {
 }
 
 /// Checks and decompresses the whole chunk record `bytes` (not cut short); a zstd chunk is decompressed into
-/// `buf` (reused from an earlier chunk).
-fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
+/// `buf` (reused from an earlier chunk). With `record_crc`, also the CRC-32 of the whole record (for the data
+/// section CRC): for an uncompressed chunk, from the same pass over its records as the chunk CRC.
+fn prepare(offset: u64, bytes: &[u8], buf: Vec<u8>, record_crc: bool) -> (Prepared, Option<u32>) {
+    let mut records_crc = None;
+    let prepared = prepare_with(offset, bytes, buf, &mut records_crc);
+    let crc = record_crc.then(|| match records_crc {
+        Some((crc, start, end)) => {
+            let mut h = crc32fast::Hasher::new();
+            h.update(&bytes[..start]);
+            h.combine(&crc32fast::Hasher::new_with_initial_len(
+                crc,
+                (end - start) as u64,
+            ));
+            h.update(&bytes[end..]);
+            h.finalize()
+        }
+        None => crc32fast::hash(bytes),
+    });
+    (prepared, crc)
+}
+
+/// [`prepare`]; `records_crc` is set to the CRC of `bytes[start..end]` (an uncompressed chunk's records)
+/// when that was computed.
+fn prepare_with(
+    offset: u64,
+    bytes: &[u8],
+    mut buf: Vec<u8>,
+    records_crc: &mut Option<(u32, usize, usize)>,
+) -> Prepared {
     let failed = |kind, detail: String| {
         Prepared::Expanded(Vec::new(), damage_at(offset, kind, detail, None))
     };
@@ -107,8 +134,7 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
         Ok(_) => unreachable!("invariant: a chunk opcode parses as a chunk"),
         Err(e) => return failed(DamageKind::BadChunkData, e.to_string()),
     };
-    let check_crc = |records: &[u8]| {
-        let calculated = crc32fast::hash(records);
+    let check_crc = |records: &[u8], calculated: u32| {
         if header.uncompressed_crc != 0 && header.uncompressed_crc != calculated {
             let e = McapError::BadChunkCrc {
                 saved: header.uncompressed_crc,
@@ -122,7 +148,9 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
         "" => {
             let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
             let end = start + data.len();
-            if let Err(bad) = check_crc(&bytes[start..end]) {
+            let calculated = crc32fast::hash(&bytes[start..end]);
+            *records_crc = Some((calculated, start, end));
+            if let Err(bad) = check_crc(&bytes[start..end], calculated) {
                 return bad;
             }
             Prepared::Plain { start, end }
@@ -162,7 +190,7 @@ fn prepare(offset: u64, bytes: &[u8], mut buf: Vec<u8>) -> Prepared {
                     DamageKind::BadChunkData,
                     format!("decompressed to {n} bytes, the chunk header says {declared}"),
                 ),
-                Ok(_) => match check_crc(&buf) {
+                Ok(_) => match check_crc(&buf, crc32fast::hash(&buf)) {
                     Err(bad) => bad,
                     Ok(()) => Prepared::Decompressed(buf),
                 },
@@ -384,14 +412,47 @@ fn chunk_record_limit(bytes: &[u8]) -> usize {
 /// A chunk record waiting in a [`Batch`].
 struct PendingChunk {
     info: ChunkInfo,
-    /// Opcode, length and body.
+    /// Holds the record (opcode, length and body) at `start..start + len`.
     bytes: Vec<u8>,
+    start: usize,
+    len: usize,
+    /// Whether the record is still to be read from the batch's source (by the pool task that expands it).
+    unread: bool,
     /// Whether the visitor wants its records (see [`ScanVisitor::expand`]).
     expand: bool,
     /// Where it is decompressed to, until it is.
     records_buf: Vec<u8>,
     prepared: Option<Prepared>,
+    /// CRC-32 of the record, when the batch computes the data section CRC.
+    crc: Option<u32>,
+    read_error: Option<std::io::Error>,
 }
+
+impl PendingChunk {
+    fn record(&self) -> &[u8] {
+        &self.bytes[self.start..self.start + self.len]
+    }
+
+    /// Reads the record from `source` into a 64-byte aligned place of its buffer (the kernel copies into an
+    /// unaligned destination several times slower on some CPUs). The buffer is only zeroed where it grows.
+    fn load(&mut self, source: &dyn ReadAt) -> std::io::Result<()> {
+        if self.bytes.len() < self.len + READ_ALIGN {
+            self.bytes.resize(self.len + READ_ALIGN, 0);
+        }
+        self.start = self.bytes.as_ptr().align_offset(READ_ALIGN);
+        if self.start >= READ_ALIGN {
+            self.start = 0;
+        }
+        let at = self.info.offset;
+        let len = self.len;
+        source.read_exact_at(&mut self.bytes[self.start..self.start + len], at)?;
+        self.unread = false;
+        Ok(())
+    }
+}
+
+/// Alignment of the place chunk records are read to.
+const READ_ALIGN: usize = 64;
 
 /// What a batch holds, in file order.
 enum Queued {
@@ -400,6 +461,8 @@ enum Queued {
         offset: u64,
         len: u64,
         record: Record<'static>,
+        /// CRC-32 and length of the record's bytes, when the batch computes the data section CRC.
+        crc: Option<(u32, u64)>,
     },
 }
 
@@ -408,7 +471,10 @@ enum Queued {
 ///
 /// The first batches are small (1, 2, 4, … chunks): a file's schemas and channels are mostly in its first
 /// chunk, and a [`ChunkWorker`] only knows what the visitor saw before the batch.
-pub(super) struct Batch {
+///
+/// A batch of the framed pass ([`Batch::framed`]) has a source its pool tasks read the chunks from, and
+/// keeps the CRC of everything handed on, for the data end record's check.
+pub(super) struct Batch<'s> {
     queue: Vec<Queued>,
     chunks: usize,
     capacity: usize,
@@ -419,9 +485,11 @@ pub(super) struct Batch {
     /// Decompression buffers of chunks already handed on (memory that is already mapped: decompressing into
     /// fresh allocations costs a page fault every 4 KiB).
     spare_records: Vec<Vec<u8>>,
+    source: Option<&'s dyn ReadAt>,
+    data_crc: Option<crc32fast::Hasher>,
 }
 
-impl Batch {
+impl<'s> Batch<'s> {
     /// A batch of about two chunks per thread of the current rayon pool.
     pub(super) fn new() -> Self {
         let capacity = (2 * rayon::current_num_threads()).clamp(1, 16);
@@ -432,6 +500,41 @@ impl Batch {
             flushed: 0,
             spare: Vec::new(),
             spare_records: Vec::new(),
+            source: None,
+            data_crc: None,
+        }
+    }
+
+    /// A batch whose chunks the pool tasks read from `source` ([`Batch::push_unread_chunk`]); with
+    /// `data_crc`, it keeps the CRC of the bytes handed on ([`Batch::add_crc`] for those it is not given).
+    pub(super) fn framed(source: &'s dyn ReadAt, data_crc: bool) -> Self {
+        Self {
+            source: Some(source),
+            data_crc: data_crc.then(crc32fast::Hasher::new),
+            ..Self::new()
+        }
+    }
+
+    /// Whether the batch keeps the data section CRC.
+    pub(super) fn keeps_crc(&self) -> bool {
+        self.data_crc.is_some()
+    }
+
+    /// Adds bytes handed on outside the batch (the magic) to the data section CRC.
+    pub(super) fn add_crc(&mut self, bytes: &[u8]) {
+        if let Some(h) = &mut self.data_crc {
+            h.update(bytes);
+        }
+    }
+
+    /// The CRC of the bytes handed on so far (flush first), when the batch keeps it.
+    pub(super) fn data_crc(&self) -> Option<crc32fast::Hasher> {
+        self.data_crc.clone()
+    }
+
+    fn combine_crc(&mut self, crc: Option<(u32, u64)>) {
+        if let (Some(h), Some((crc, len))) = (&mut self.data_crc, crc) {
+            h.combine(&crc32fast::Hasher::new_with_initial_len(crc, len));
         }
     }
 
@@ -450,44 +553,82 @@ impl Batch {
         bytes: Vec<u8>,
         expand: bool,
         visitor: &mut impl ScanVisitor,
-    ) {
+    ) -> std::io::Result<()> {
+        let len = bytes.len();
+        self.push(info, bytes, len, false, expand, visitor)
+    }
+
+    /// Adds the chunk record `info` (`info.record_len` bytes at `info.offset`), to be read from the batch's
+    /// source by the pool task that expands it.
+    pub(super) fn push_unread_chunk(
+        &mut self,
+        info: ChunkInfo,
+        expand: bool,
+        visitor: &mut impl ScanVisitor,
+    ) -> std::io::Result<()> {
+        debug_assert!(self.source.is_some(), "invariant: a framed batch");
+        let len = usize::try_from(info.record_len).expect("invariant: the record fits in memory");
+        let bytes = self.spare.pop().unwrap_or_default();
+        self.push(info, bytes, len, true, expand, visitor)
+    }
+
+    fn push(
+        &mut self,
+        info: ChunkInfo,
+        bytes: Vec<u8>,
+        len: usize,
+        unread: bool,
+        expand: bool,
+        visitor: &mut impl ScanVisitor,
+    ) -> std::io::Result<()> {
         self.queue.push(Queued::Chunk(PendingChunk {
             info,
             bytes,
+            start: 0,
+            len,
+            unread,
             expand,
             records_buf: Vec::new(),
             prepared: None,
+            crc: None,
+            read_error: None,
         }));
         self.chunks += 1;
         let ramp = 1usize << self.flushed.min(16);
         if self.chunks >= self.capacity.min(ramp) {
-            self.flush(visitor);
+            self.flush(visitor)?;
         }
+        Ok(())
     }
 
-    /// Adds a record outside any chunk (handed on directly when nothing is waiting).
+    /// Adds a record outside any chunk (handed on directly when nothing is waiting); `crc` is the CRC-32 and
+    /// length of its bytes, for a batch that keeps the data section CRC.
     pub(super) fn push_record(
         &mut self,
         offset: u64,
         len: u64,
         record: Record<'_>,
+        crc: Option<(u32, u64)>,
         visitor: &mut impl ScanVisitor,
     ) {
         if self.queue.is_empty() {
+            self.combine_crc(crc);
             visitor.record(offset, len, &record);
         } else {
             self.queue.push(Queued::Record {
                 offset,
                 len,
                 record: record.into_owned(),
+                crc,
             });
         }
     }
 
-    /// Expands the waiting chunks in parallel and hands everything on in file order.
-    pub(super) fn flush(&mut self, visitor: &mut impl ScanVisitor) {
+    /// Expands the waiting chunks in parallel and hands everything on in file order. Errors are failures to
+    /// read the source.
+    pub(super) fn flush(&mut self, visitor: &mut impl ScanVisitor) -> std::io::Result<()> {
         if self.queue.is_empty() {
-            return;
+            return Ok(());
         }
         for q in &mut self.queue {
             if let Queued::Chunk(c) = q
@@ -496,22 +637,44 @@ impl Batch {
                 c.records_buf = self.spare_records.pop().unwrap_or_default();
             }
         }
-        // Decompressed, CRC checked and (for a visitor with a worker) worked on in one task per chunk.
+        // Read (framed batches), decompressed, CRC checked and (for a visitor with a worker) worked on in one
+        // task per chunk.
         let worker = visitor.chunk_worker();
+        let source = self.source;
+        let want_crc = self.data_crc.is_some();
         let mut works: Vec<Option<ChunkWork>> = self
             .queue
             .par_iter_mut()
             .map(|q| match q {
-                Queued::Chunk(c) if c.expand => {
-                    let buf = std::mem::take(&mut c.records_buf);
-                    let prepared = prepare(c.info.offset, &c.bytes, buf);
-                    let work = worker.and_then(|w| work_on(w, c, &prepared));
-                    c.prepared = Some(prepared);
-                    work
+                Queued::Chunk(c) => {
+                    if c.unread
+                        && let Err(e) = c.load(source.expect("invariant: a framed batch"))
+                    {
+                        c.read_error = Some(e);
+                        return None;
+                    }
+                    if c.expand {
+                        let buf = std::mem::take(&mut c.records_buf);
+                        let (prepared, crc) = prepare(c.info.offset, c.record(), buf, want_crc);
+                        c.crc = crc;
+                        let work = worker.and_then(|w| work_on(w, c, &prepared));
+                        c.prepared = Some(prepared);
+                        work
+                    } else {
+                        c.crc = want_crc.then(|| crc32fast::hash(c.record()));
+                        None
+                    }
                 }
-                _ => None,
+                Queued::Record { .. } => None,
             })
             .collect();
+        for q in &mut self.queue {
+            if let Queued::Chunk(c) = q
+                && let Some(e) = c.read_error.take()
+            {
+                return Err(e);
+            }
+        }
         let worked: Vec<bool> = works.iter().map(Option::is_some).collect();
         let parsed: Vec<Option<(Vec<ChunkItem<'_>>, ChunkStatus)>> = self
             .queue
@@ -520,9 +683,11 @@ impl Batch {
             .map(|(q, &worked)| match q {
                 Queued::Chunk(_) if worked => None,
                 Queued::Chunk(c) => match c.prepared.as_ref() {
-                    Some(Prepared::Plain { start, end }) => {
-                        Some(parse_records(c.info.offset, &c.bytes[*start..*end], false))
-                    }
+                    Some(Prepared::Plain { start, end }) => Some(parse_records(
+                        c.info.offset,
+                        &c.record()[*start..*end],
+                        false,
+                    )),
                     Some(Prepared::Decompressed(buf)) => {
                         Some(parse_records(c.info.offset, buf, false))
                     }
@@ -531,14 +696,26 @@ impl Batch {
                 Queued::Record { .. } => None,
             })
             .collect();
+        let mut data_crc = self.data_crc.take();
         for ((q, parsed), work) in self.queue.iter().zip(&parsed).zip(&mut works) {
+            if let Some(h) = &mut data_crc {
+                let (crc, len) = match q {
+                    Queued::Record { crc, .. } => crc.expect("invariant: given with the record"),
+                    Queued::Chunk(c) => (
+                        c.crc.expect("invariant: computed by its task"),
+                        c.len as u64,
+                    ),
+                };
+                h.combine(&crc32fast::Hasher::new_with_initial_len(crc, len));
+            }
             match q {
                 Queued::Record {
                     offset,
                     len,
                     record,
+                    ..
                 } => visitor.record(*offset, *len, record),
-                Queued::Chunk(c) if !c.expand => visitor.unexpanded_chunk(&c.info, &c.bytes),
+                Queued::Chunk(c) if !c.expand => visitor.unexpanded_chunk(&c.info, c.record()),
                 Queued::Chunk(c) if work.is_some() => visitor
                     .worked_chunk(&c.info, work.take().expect("invariant: checked just above")),
                 Queued::Chunk(c) => {
@@ -547,10 +724,11 @@ impl Batch {
                         | (None, Some(Prepared::Expanded(items, status))) => (&items[..], status),
                         _ => unreachable!("invariant: every chunk of the batch was prepared"),
                     };
-                    visitor.chunk_record(&c.info, &c.bytes, items, status);
+                    visitor.chunk_record(&c.info, c.record(), items, status);
                 }
             }
         }
+        self.data_crc = data_crc;
         drop(parsed);
         for q in self.queue.drain(..) {
             if let Queued::Chunk(c) = q {
@@ -566,6 +744,7 @@ impl Batch {
         }
         self.chunks = 0;
         self.flushed = self.flushed.saturating_add(1);
+        Ok(())
     }
 }
 
@@ -573,7 +752,7 @@ impl Batch {
 fn work_on(worker: &dyn ChunkWorker, c: &PendingChunk, prepared: &Prepared) -> Option<ChunkWork> {
     match prepared {
         Prepared::Plain { start, end } => {
-            let (items, status) = parse_records(c.info.offset, &c.bytes[*start..*end], false);
+            let (items, status) = parse_records(c.info.offset, &c.record()[*start..*end], false);
             worker.work(&c.info, &items, &status)
         }
         Prepared::Decompressed(buf) => {
