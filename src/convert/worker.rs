@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use arrow_array::builder::BinaryBuilder;
 use arrow_array::{
-    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray,
-    StructArray,
+    ArrayRef, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray, StructArray,
 };
 use arrow_schema::{Field, Schema};
 use image::ImageEncoder as _;
@@ -482,7 +482,14 @@ impl Ctx<'_> {
             unreachable!("invariant: the image type is a struct")
         };
         for i in 0..sources.len() {
-            let bytes = BinaryArray::from_iter_values(encoded.iter().map(|e| e[i].0.as_slice()));
+            // Sized up front: grown as it fills, the values buffer (64-byte aligned, so `realloc` copies it)
+            // was copied and page-faulted again at every doubling, a fifth of a ROS camera conversion's CPU.
+            let total = encoded.iter().map(|e| e[i].0.len()).sum();
+            let mut builder = BinaryBuilder::with_capacity(n, total);
+            for e in &encoded {
+                builder.append_value(&e[i].0);
+            }
+            let bytes = builder.finish();
             let paths = StringArray::new_null(n);
             columns.push(Arc::new(StructArray::new(
                 image_fields.clone(),
