@@ -6,6 +6,11 @@
 //! chunk comes with its exact uncompressed offset and the chunk CRC is checked before its records are handed
 //! on. Resynchronisation (which the crate leaves to the application) looks for the next offset where a
 //! record header is plausible, the record parses, and the record after it is plausible too.
+//!
+//! A file (rather than a stream: [`scan_at`], what [`super::McapFile::scan`] does) has its data section framed
+//! by reading the record headers where they are (module `framed`): the pool tasks read the chunks themselves, and
+//! `LinearReader` takes over at the data end record or at the first irregular record, so the visitor sees the
+//! same calls either way.
 
 use std::io::{Read, Seek, SeekFrom};
 
@@ -286,7 +291,7 @@ pub fn scan<R: Read + Seek>(
 
 /// [`scan`], for a source that `at` also reads at offsets from any thread (the same file): the data section
 /// is framed by reading record headers at their offsets, and the pool tasks that expand the chunks read them
-/// (see [`framed`]); what is left after the first irregularity (and after the data end record) is read as
+/// (see the module `framed`); what is left after the first irregularity (and after the data end record) is read as
 /// [`scan`] reads it. Both give the visitor the same calls.
 pub fn scan_at<R: Read + Seek>(
     source: &mut R,
