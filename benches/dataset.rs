@@ -104,6 +104,7 @@ fn benches(c: &mut Criterion) {
 
     let spec = TensorSpec {
         image: Some(ImageScale::Full),
+        image_column: None,
         floats: vec![cols::HEAD_POSE.into(), cols::ACTION.into()],
     };
     let loader = ShuffleLoader::new(

@@ -74,7 +74,15 @@ fn main() {
     let config = ModelConfig::for_image_size(size, 25);
     let (mut pre, mut streamed) = (Vec::new(), Vec::new());
     pool.install(|| {
-        let split = open_split(&ds, Split::Train, size, 8192, &pool).expect("train split");
+        let split = open_split(
+            &ds,
+            Split::Train,
+            size,
+            snakefarm::layout::columns::IMAGE,
+            8192,
+            &pool,
+        )
+        .expect("train split");
         // The preloaded batches: the first (WARMUP + timed) streamed ones, decoded once, cycled.
         let batches: Vec<Array4<f32>> = split
             .images

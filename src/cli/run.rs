@@ -1,12 +1,13 @@
 //! `snakefarm run`: the whole pipeline as the sequence of verbs a user would type — generate → convert → check →
 //! train — each logged as its command line so that any step can be rerun by hand.
 
-use std::ffi::OsString;
+use std::ffi::{OsStr, OsString};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use clap::Parser as _;
 
+use super::generate::{CameraArg, RandomiseArg};
 use super::train::BottleneckArg;
 use super::{Cli, GlobalArgs, Outcome};
 
@@ -36,6 +37,29 @@ pub struct RunArgs {
     /// linear probe reads the robot's pose from; `dense` is the paper's network as it was.
     #[arg(long, value_enum, default_value = "keypoints")]
     pub bottleneck: BottleneckArg,
+    /// Randomisation groups for `generate`, comma-separated (see `snakefarm generate --help`); none by default.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub randomise: Vec<RandomiseArg>,
+    /// The cameras `generate` renders, comma-separated kinds (see `snakefarm generate --help`); default: the
+    /// overhead camera alone. With several, each becomes `observation.images.<name>` in the dataset.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub cameras: Vec<CameraArg>,
+    /// The camera `train` learns from (`train --camera`). Default: the only camera, or `overhead` when
+    /// --cameras names several.
+    #[arg(long, value_enum)]
+    pub camera: Option<CameraArg>,
+}
+
+/// The name a value-enum argument is typed as.
+fn arg_name(v: &impl clap::ValueEnum) -> String {
+    v.to_possible_value()
+        .expect("invariant: no skipped variants")
+        .get_name()
+        .to_owned()
+}
+
+fn arg_list<T: clap::ValueEnum>(values: &[T]) -> String {
+    values.iter().map(arg_name).collect::<Vec<_>>().join(",")
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -58,24 +82,44 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     let model_dir = args.out.join("model");
     let mut outcome = Outcome::Ok;
 
+    // Several cameras: one `observation.images.<name>` each, and train is told which; one camera is
+    // `observation.image`, which train reads by default.
+    let generated = if args.cameras.is_empty() {
+        vec![CameraArg::Overhead]
+    } else {
+        args.cameras.clone()
+    };
+    if let Some(c) = args.camera
+        && !generated.contains(&c)
+    {
+        return Err(super::usage(anyhow::anyhow!(
+            "--camera {} is not one of the cameras generated ({}); add it to --cameras",
+            arg_name(&c),
+            arg_list(&generated)
+        )));
+    }
+    let camera =
+        (generated.len() > 1).then(|| arg_name(&args.camera.unwrap_or(CameraArg::Overhead)));
     let seed = args.seed.to_string();
-    outcome = worst(
-        outcome,
-        stage(
-            global,
-            &[
-                "generate".as_ref(),
-                "--out".as_ref(),
-                mcap_dir.as_os_str(),
-                "--preset".as_ref(),
-                preset.as_ref(),
-                "--seed".as_ref(),
-                seed.as_ref(),
-                "--jobs".as_ref(),
-                jobs.as_ref(),
-            ],
-        )?,
-    );
+    let (randomise, cameras) = (arg_list(&args.randomise), arg_list(&args.cameras));
+    let mut generate: Vec<&std::ffi::OsStr> = vec![
+        "generate".as_ref(),
+        "--out".as_ref(),
+        mcap_dir.as_os_str(),
+        "--preset".as_ref(),
+        preset.as_ref(),
+        "--seed".as_ref(),
+        seed.as_ref(),
+        "--jobs".as_ref(),
+        jobs.as_ref(),
+    ];
+    if !args.randomise.is_empty() {
+        generate.extend([OsStr::new("--randomise"), OsStr::new(&randomise)]);
+    }
+    if !args.cameras.is_empty() {
+        generate.extend([OsStr::new("--cameras"), OsStr::new(&cameras)]);
+    }
+    outcome = worst(outcome, stage(global, &generate)?);
     if dataset_dir.join("manifest.json").exists() {
         tracing::info!(dataset = %dataset_dir.display(), "the dataset is already there; not converting again");
     } else {
@@ -106,26 +150,24 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         BottleneckArg::Dense => "dense",
         BottleneckArg::Keypoints => "keypoints",
     };
-    outcome = worst(
-        outcome,
-        stage(
-            global,
-            &[
-                "train".as_ref(),
-                dataset_dir.as_os_str(),
-                "--out".as_ref(),
-                model_dir.as_os_str(),
-                "--epochs".as_ref(),
-                epochs.as_ref(),
-                "--image-size".as_ref(),
-                image_size.as_ref(),
-                "--bottleneck".as_ref(),
-                bottleneck.as_ref(),
-                "--jobs".as_ref(),
-                jobs.as_ref(),
-            ],
-        )?,
-    );
+    let mut train: Vec<&std::ffi::OsStr> = vec![
+        "train".as_ref(),
+        dataset_dir.as_os_str(),
+        "--out".as_ref(),
+        model_dir.as_os_str(),
+        "--epochs".as_ref(),
+        epochs.as_ref(),
+        "--image-size".as_ref(),
+        image_size.as_ref(),
+        "--bottleneck".as_ref(),
+        bottleneck.as_ref(),
+        "--jobs".as_ref(),
+        jobs.as_ref(),
+    ];
+    if let Some(camera) = &camera {
+        train.extend([OsStr::new("--camera"), OsStr::new(camera)]);
+    }
+    outcome = worst(outcome, stage(global, &train)?);
 
     let summary = serde_json::json!({
         "mcap": mcap_dir,

@@ -8,8 +8,9 @@ use clap::builder::TypedValueParser as _;
 use indicatif::ProgressBar;
 use snakefarm::convert::Split;
 use snakefarm::dataset::Dataset;
+use snakefarm::layout::columns::camera_column;
 use snakefarm::train::adam::AdamConfig;
-use snakefarm::train::data::open_split;
+use snakefarm::train::data::{image_feature, open_split};
 use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
 use snakefarm::train::fit::{FitConfig, FitEvent};
@@ -110,6 +111,16 @@ pub struct TrainArgs {
     /// every keypoint's mass and pulls it towards the image centre. `false` gives the earlier network.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub foreground_softmax: bool,
+    /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
+    /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
+    /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
+    /// and no `observation.image` needs this or --image-feature (the error lists them).
+    #[arg(long, value_name = "NAME", conflicts_with = "image_feature")]
+    pub camera: Option<String>,
+    /// The image feature to train on, by its full key (`observation.image`, `observation.images.head`, …);
+    /// see --camera for the default.
+    #[arg(long, value_name = "KEY")]
+    pub image_feature: Option<String>,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
     #[arg(long, default_value_t = 8192, value_parser = super::values::at_least_one)]
@@ -206,6 +217,13 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
     check_out(&args.out, &args.dataset)?;
     let dataset = Dataset::open(&args.dataset)
         .with_context(|| format!("cannot open the dataset {}", args.dataset.display()))?;
+    let asked = args
+        .camera
+        .as_deref()
+        .map(camera_column)
+        .or_else(|| args.image_feature.clone());
+    let image = image_feature(&dataset, asked.as_deref()).map_err(super::usage)?;
+    tracing::info!(image_feature = %image, "training on");
     let config = TrainConfig {
         fit: FitConfig {
             model: model_config(&args),
@@ -219,6 +237,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             eval_frames: args.eval_frames,
             foreground_weight: args.foreground_weight,
             decoder_foreground_weight: args.decoder_foreground_weight,
+            image_feature: image.clone(),
         },
         predictor: PredictorConfig {
             seed: args.seed,
@@ -240,12 +259,20 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .context("cannot start the thread pool")?;
     pool.install(|| {
         let size = config.fit.model.image_size;
-        let train = open_split(&dataset, Split::Train, size, args.shuffle_buffer, &pool)
-            .context("cannot read the train split")?;
+        let train = open_split(
+            &dataset,
+            Split::Train,
+            size,
+            &image,
+            args.shuffle_buffer,
+            &pool,
+        )
+        .context("cannot read the train split")?;
         let validation = open_split(
             &dataset,
             Split::Validation,
             size,
+            &image,
             args.shuffle_buffer,
             &pool,
         )

@@ -28,6 +28,19 @@ pub struct Info {
     pub data_path: Option<String>,
 }
 
+impl Info {
+    /// The image features (`dtype` `image`: PNG columns the reader decodes), by name: `observation.image` for
+    /// a run with one camera, one `observation.images.<name>` per camera of a run with several.
+    #[must_use]
+    pub fn image_features(&self) -> Vec<&str> {
+        self.features
+            .iter()
+            .filter(|(_, f)| f.dtype == "image")
+            .map(|(name, _)| name.as_str())
+            .collect()
+    }
+}
+
 /// Reads `meta/info.json`.
 pub fn read_info(path: &Path) -> Result<Info, DatasetError> {
     let j: InfoJson = read_json(path)?;

@@ -27,6 +27,7 @@
 //! println!("{} fps, {} train frames", ds.fps().unwrap_or(20), ds.split_rows(Split::Train));
 //! let spec = TensorSpec {
 //!     image: Some(ImageScale::Half), // 128² → 64²
+//!     image_column: None,             // observation.image
 //!     floats: vec![cols::HEAD_POSE.into(), cols::ACTION.into()],
 //! };
 //! let loader = ShuffleLoader::new(&ds, Split::Train, LoaderConfig {

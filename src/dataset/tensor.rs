@@ -30,19 +30,29 @@ pub enum ImageScale {
 /// Which columns become which tensors.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct TensorSpec {
-    /// Decode `observation.image` at this scale; `None`: no images.
+    /// Decode the image column ([`Self::image_column`]) at this scale; `None`: no images.
     pub image: Option<ImageScale>,
+    /// The image column to decode: `None` is `observation.image`; a dataset with several cameras has one
+    /// `observation.images.<name>` each (see [`crate::dataset::Info::image_features`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_column: Option<String>,
     /// Float fixed-size-list columns to turn into `Array2<f32>` (e.g. `observation.head_pose`, `action`).
     pub floats: Vec<String>,
 }
 
 impl TensorSpec {
+    /// The image column this spec decodes (when it asks for images).
+    #[must_use]
+    pub fn image_column(&self) -> &str {
+        self.image_column.as_deref().unwrap_or(cols::IMAGE)
+    }
+
     /// The columns to read for this spec (always `episode_index`, `frame_index` and `index`).
     #[must_use]
     pub fn columns(&self) -> Vec<&str> {
         let mut c: Vec<&str> = Vec::new();
         if self.image.is_some() {
-            c.push(cols::IMAGE);
+            c.push(self.image_column());
         }
         c.extend(self.floats.iter().map(String::as_str));
         c.extend([cols::EPISODE_INDEX, cols::FRAME_INDEX, cols::INDEX]);
@@ -53,11 +63,15 @@ impl TensorSpec {
     pub fn tensors(&self, batch: &RecordBatch) -> Result<Tensors, DatasetError> {
         let index = int64_column(batch, cols::INDEX)?;
         let images = match self.image {
-            Some(scale) => Some(images_nchw(
-                column(batch, cols::IMAGE)?,
-                scale,
-                Some(&index),
-            )?),
+            Some(scale) => {
+                let name = self.image_column();
+                Some(decode_images(
+                    column(batch, name)?,
+                    name,
+                    scale,
+                    Some(&index),
+                )?)
+            }
             None => None,
         };
         let mut floats = BTreeMap::new();
@@ -204,14 +218,25 @@ fn decode_into(
 }
 
 /// The `struct<bytes, path>` PNG column as N × 3 × H × W in [0, 1], decoded in parallel on the current rayon
-/// pool (call it inside `pool.install`). `index` (the dataset `index` column) only labels errors.
+/// pool (call it inside `pool.install`). `index` (the dataset `index` column) only labels errors, which name
+/// the column `observation.image`.
 pub fn images_nchw(
     col: &dyn Array,
     scale: ImageScale,
     index: Option<&[i64]>,
 ) -> Result<Array4<f32>, DatasetError> {
+    decode_images(col, cols::IMAGE, scale, index)
+}
+
+/// [`images_nchw`] of the image column `name` (which errors name).
+fn decode_images(
+    col: &dyn Array,
+    name: &str,
+    scale: ImageScale,
+    index: Option<&[i64]>,
+) -> Result<Array4<f32>, DatasetError> {
     let wrong = || DatasetError::ColumnType {
-        column: cols::IMAGE.to_owned(),
+        column: name.to_owned(),
         expected: "struct<bytes: binary, path: string>",
         found: col.data_type().to_string(),
     };

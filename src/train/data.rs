@@ -58,14 +58,37 @@ pub enum DataError {
     #[error("{root}: no frames in the {split} split")]
     Empty { root: PathBuf, split: &'static str },
     #[error(
-        "{root}: the images are {native}×{native} pixels; a {size}×{size} model needs images of {size}² or {}²",
+        "{root}: the {feature} images are {native}×{native} pixels; a {size}×{size} model needs images of {size}² or {}²",
         2 * size
     )]
     ImageSize {
         root: PathBuf,
+        feature: String,
         native: usize,
         size: usize,
     },
+    #[error(
+        "{root}: no image feature {asked}; the dataset's image features: {}",
+        list(available)
+    )]
+    NoSuchImageFeature {
+        root: PathBuf,
+        asked: String,
+        available: Vec<String>,
+    },
+    #[error(
+        "{root}: no {} and {} image features ({}): choose the one to train on (`train --camera NAME` reads \
+         observation.images.NAME, `--image-feature KEY` any)",
+        col::IMAGE,
+        available.len(),
+        list(available)
+    )]
+    SeveralImageFeatures {
+        root: PathBuf,
+        available: Vec<String>,
+    },
+    #[error("{root}: the dataset has no image feature")]
+    NoImageFeature { root: PathBuf },
     #[error("{root}: the {split} split yielded {got} frames, its episode table says {expected}")]
     RowCount {
         root: PathBuf,
@@ -73,6 +96,41 @@ pub enum DataError {
         got: usize,
         expected: usize,
     },
+}
+
+fn list(names: &[String]) -> String {
+    if names.is_empty() {
+        "none".to_owned()
+    } else {
+        names.join(", ")
+    }
+}
+
+/// The image feature to train on: `asked` when given (one of the dataset's image features), else
+/// `observation.image` when the dataset has it, else its only image feature; an error that lists the
+/// dataset's image features otherwise.
+pub fn image_feature(ds: &Dataset, asked: Option<&str>) -> Result<String, DataError> {
+    let available: Vec<String> = ds
+        .info()
+        .image_features()
+        .into_iter()
+        .map(str::to_owned)
+        .collect();
+    let root = ds.root().to_path_buf();
+    match asked {
+        Some(a) if available.iter().any(|f| f == a) => Ok(a.to_owned()),
+        Some(a) => Err(DataError::NoSuchImageFeature {
+            root,
+            asked: a.to_owned(),
+            available,
+        }),
+        None if available.iter().any(|f| f == col::IMAGE) => Ok(col::IMAGE.to_owned()),
+        None => match available.as_slice() {
+            [only] => Ok(only.clone()),
+            [] => Err(DataError::NoImageFeature { root }),
+            _ => Err(DataError::SeveralImageFeatures { root, available }),
+        },
+    }
 }
 
 /// One split's ground truth, in dataset order (episode by episode, frames in order): row `i` is the `i`-th
@@ -122,11 +180,13 @@ pub struct DatasetSplit<'p> {
     pub images: DatasetImages<'p>,
 }
 
-/// Opens `split` of `ds` for a model of input side `size`; decoding runs on `pool` (the trainer's pool).
+/// Opens `split` of `ds` for a model of input side `size` that reads the image feature `image` (see
+/// [`image_feature`]); decoding runs on `pool` (the trainer's pool).
 pub fn open_split<'p>(
     ds: &Dataset,
     split: Split,
     size: usize,
+    image: &str,
     shuffle_buffer_rows: usize,
     pool: &'p rayon::ThreadPool,
 ) -> Result<DatasetSplit<'p>, DataError> {
@@ -134,6 +194,7 @@ pub fn open_split<'p>(
     let root = ds.root().to_path_buf();
     let spec = TensorSpec {
         image: None,
+        image_column: None,
         floats: vec![
             col::HEAD_POSE.into(),
             col::LINK_POSES.into(),
@@ -165,6 +226,7 @@ pub fn open_split<'p>(
     // The native side, from the first frame.
     let first = TensorSpec {
         image: Some(ImageScale::Full),
+        image_column: Some(image.to_owned()),
         floats: Vec::new(),
     };
     let native = OrderedIter::new(ds, split, &first.columns(), 1, false)?
@@ -179,7 +241,12 @@ pub fn open_split<'p>(
     } else if native == 2 * size {
         ImageScale::Half
     } else {
-        return Err(DataError::ImageSize { root, native, size });
+        return Err(DataError::ImageSize {
+            root,
+            feature: image.to_owned(),
+            native,
+            size,
+        });
     };
     let images = DatasetImages {
         ds: ds.clone(),
@@ -187,6 +254,7 @@ pub fn open_split<'p>(
         rows: truth.len(),
         spec: TensorSpec {
             image: Some(scale),
+            image_column: Some(image.to_owned()),
             floats: Vec::new(),
         },
         shuffle_buffer_rows,

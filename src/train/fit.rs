@@ -37,6 +37,14 @@ pub struct FitConfig {
     /// the encoder's gradient stays the plain MSE's. Exclusive with [`Self::foreground_weight`].
     #[serde(default)]
     pub decoder_foreground_weight: f32,
+    /// The dataset's image feature the autoencoder is fit on: `observation.image`, or one camera's
+    /// `observation.images.<name>` (absent in older configs: `observation.image`).
+    #[serde(default = "default_image_feature")]
+    pub image_feature: String,
+}
+
+fn default_image_feature() -> String {
+    crate::layout::columns::IMAGE.to_owned()
 }
 
 /// Batches whose statistics replace the BatchNorm running averages after every epoch (see
@@ -360,6 +368,7 @@ mod tests {
             eval_frames: 0,
             foreground_weight: 50.0,
             decoder_foreground_weight: 50.0,
+            image_feature: crate::layout::columns::IMAGE.to_owned(),
         };
         assert!(matches!(config.validate(), Err(FitError::TwoWeightings)));
         config.foreground_weight = 0.0;

@@ -113,7 +113,7 @@ impl Report {
         let _ = writeln!(
             s,
             "Model: {}² input, widths {:?}, {}, code {}, {} parameters, {:.1} M multiply-adds per sample. \
-             Trained {} epochs on {} frames ({} episodes); evaluated on {} validation frames ({} episodes). \
+             Trained {} epochs on {} frames ({} episodes) of `{}`; evaluated on {} validation frames ({} episodes). \
              Throughput {:.0} samples/s on {} threads.\n",
             self.fit.model.image_size,
             self.fit.model.widths,
@@ -138,6 +138,7 @@ impl Report {
             self.fit.epochs,
             f.train,
             f.train_episodes,
+            self.fit.image_feature,
             f.validation,
             f.validation_episodes,
             self.throughput.train_samples_per_s,

@@ -249,6 +249,7 @@ fn images_decode_to_the_source_frame() {
     let e = ds.split_episodes(Split::Validation).next().unwrap().clone();
     let spec = TensorSpec {
         image: Some(ImageScale::Full),
+        image_column: None,
         floats: vec![
             cols::HEAD_POSE.into(),
             cols::LINK_POSES.into(),
@@ -284,6 +285,7 @@ fn images_decode_to_the_source_frame() {
     // 2×2 area average of the same frame.
     let half = TensorSpec {
         image: Some(ImageScale::Half),
+        image_column: None,
         floats: vec![],
     }
     .tensors(&b)
@@ -386,6 +388,7 @@ fn ordered_batches_cover_the_split_in_order_and_prefetch_changes_nothing() {
     let ds = open("arrow");
     let spec = TensorSpec {
         image: Some(ImageScale::Half),
+        image_column: None,
         floats: vec![cols::ACTION.into()],
     };
     let columns = spec.columns();

@@ -20,3 +20,4 @@ mod randomise_dataset;
 mod ros;
 mod ros_convert;
 mod train;
+mod train_cameras;

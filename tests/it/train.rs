@@ -44,11 +44,55 @@ fn head(e: usize, t: usize) -> (f32, f32) {
     )
 }
 
+/// What a test camera shows.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum View {
+    /// The bright disc (the "head") over a grey floor.
+    Disc,
+    /// The grey floor alone: every frame the same.
+    Blank,
+}
+
+fn png(view: View, px: f32, py: f32) -> Vec<u8> {
+    let img = image::RgbImage::from_fn(SIZE, SIZE, |i, j| {
+        let d2 = (i as f32 - px).powi(2) + (j as f32 - py).powi(2);
+        match view {
+            View::Disc if d2 < 16.0 => image::Rgb([250, 40, 40]),
+            _ => image::Rgb([120, 120, 120]),
+        }
+    });
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .expect("png");
+    png
+}
+
 fn make_dataset(root: &Path) {
+    make_dataset_with(root, &[(col::IMAGE, View::Disc)]);
+}
+
+fn image_array(pngs: &[Vec<u8>]) -> StructArray {
+    let image_fields = Fields::from(vec![
+        Field::new("bytes", DataType::Binary, true),
+        Field::new("path", DataType::Utf8, true),
+    ]);
+    StructArray::new(
+        image_fields,
+        vec![
+            Arc::new(BinaryArray::from_iter_values(pngs.iter())) as ArrayRef,
+            Arc::new(StringArray::from(vec![None::<&str>; pngs.len()])),
+        ],
+        None,
+    )
+}
+
+/// The `hf` dataset with one image column per camera (column name, what it shows), in the order given.
+pub(crate) fn make_dataset_with(root: &Path, cameras: &[(&str, View)]) {
     let mut index = 0i64;
     for (split, episodes) in [("train", 0..4), ("validation", 4..EPISODES)] {
-        let (mut pngs, mut eps, mut frames, mut heads, mut links, mut actions) =
-            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let (mut eps, mut frames, mut heads, mut links, mut actions) =
+            (vec![], vec![], vec![], vec![], vec![]);
+        let mut pngs: Vec<Vec<Vec<u8>>> = vec![Vec::new(); cameras.len()];
         let mut indices = vec![];
         for e in episodes {
             for t in 0..FRAMES {
@@ -57,18 +101,9 @@ fn make_dataset(root: &Path) {
                     (x / 1.5 + 1.0) * 0.5 * SIZE as f32,
                     (y / 1.5 + 1.0) * 0.5 * SIZE as f32,
                 );
-                let img = image::RgbImage::from_fn(SIZE, SIZE, |i, j| {
-                    let d2 = (i as f32 - px).powi(2) + (j as f32 - py).powi(2);
-                    if d2 < 16.0 {
-                        image::Rgb([250, 40, 40])
-                    } else {
-                        image::Rgb([120, 120, 120])
-                    }
-                });
-                let mut png = Vec::new();
-                img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                    .expect("png");
-                pngs.push(png);
+                for (out, &(_, view)) in pngs.iter_mut().zip(cameras) {
+                    out.push(png(view, px, py));
+                }
                 eps.push(e as i64);
                 frames.push(t as i64);
                 indices.push(index);
@@ -79,53 +114,36 @@ fn make_dataset(root: &Path) {
                 actions.extend([0.04, e as f32 * 0.1]);
             }
         }
-        let n = pngs.len();
-        let image_fields = Fields::from(vec![
-            Field::new("bytes", DataType::Binary, true),
-            Field::new("path", DataType::Utf8, true),
-        ]);
-        let image = StructArray::new(
-            image_fields,
-            vec![
-                Arc::new(BinaryArray::from_iter_values(pngs.iter())) as ArrayRef,
-                Arc::new(StringArray::from(vec![None::<&str>; n])),
-            ],
-            None,
-        );
-        let schema = Arc::new(Schema::new(vec![
-            Field::new(col::IMAGE, image.data_type().clone(), false),
-            Field::new(
-                col::HEAD_POSE,
-                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 3),
-                false,
-            ),
-            Field::new(
-                col::LINK_POSES,
-                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 6),
-                false,
-            ),
-            Field::new(
-                col::ACTION,
-                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 2),
-                false,
-            ),
+        let images: Vec<StructArray> = pngs.iter().map(|p| image_array(p)).collect();
+        let list =
+            |n| DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), n);
+        let mut fields: Vec<Field> = cameras
+            .iter()
+            .zip(&images)
+            .map(|(&(name, _), image)| Field::new(name, image.data_type().clone(), false))
+            .collect();
+        fields.extend([
+            Field::new(col::HEAD_POSE, list(3), false),
+            Field::new(col::LINK_POSES, list(6), false),
+            Field::new(col::ACTION, list(2), false),
             Field::new(col::EPISODE_INDEX, DataType::Int64, false),
             Field::new(col::FRAME_INDEX, DataType::Int64, false),
             Field::new(col::INDEX, DataType::Int64, false),
-        ]));
-        let batch = RecordBatch::try_new(
-            schema,
-            vec![
-                Arc::new(image),
-                fsl(heads, 3),
-                fsl(links, 6),
-                fsl(actions, 2),
-                Arc::new(Int64Array::from(eps)),
-                Arc::new(Int64Array::from(frames)),
-                Arc::new(Int64Array::from(indices)),
-            ],
-        )
-        .expect("frames batch");
+        ]);
+        let mut columns: Vec<ArrayRef> = images
+            .into_iter()
+            .map(|i| Arc::new(i) as ArrayRef)
+            .collect();
+        columns.extend([
+            fsl(heads, 3),
+            fsl(links, 6),
+            fsl(actions, 2),
+            Arc::new(Int64Array::from(eps)) as ArrayRef,
+            Arc::new(Int64Array::from(frames)),
+            Arc::new(Int64Array::from(indices)),
+        ]);
+        let batch =
+            RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).expect("frames batch");
         write_parquet(
             &root.join(format!("data/{split}-00000-of-00001.parquet")),
             &batch,
@@ -213,6 +231,10 @@ fn train_writes_a_report_that_matches_recomputation() {
         "{train_mse} {val_mse}"
     );
     assert_eq!(report["epochs"].as_array().expect("epochs").len(), 2);
+    assert_eq!(
+        report["fit"]["image_feature"], "observation.image",
+        "the default image feature"
+    );
 
     // Recompute the current-position and room-centre baselines from codes.parquet's head columns.
     let batches = read_codes(&out.join("codes.parquet"));
