@@ -216,6 +216,15 @@ impl ConvertArgs {
             return m.to_toml();
         }
         let mut m = Mapping::snake(&cfg.topics);
+        if m.snake_topics().as_ref() != Some(&cfg.topics) {
+            // A `--topics` file whose cameras are not in name order, or whose grid camera is neither the one
+            // on /camera/image nor the first: a mapping holds the cameras in name order and no grid.
+            tracing::warn!(
+                "the printed mapping puts the cameras in name order on the grid of {}; the --topics file's order or grid camera differ",
+                m.snake_topics()
+                    .map_or_else(|| cfg.topics.image.clone(), |t| t.image)
+            );
+        }
         m.fps = cfg.fps;
         m.task = Some(cfg.task.clone());
         m.time = (cfg.time_source == TimeSource::HeaderStamp).then_some(TimeSource::HeaderStamp);
@@ -373,7 +382,8 @@ impl ConvertArgs {
         topics
             .check_cameras()
             .map_err(|e| usage(anyhow::anyhow!("{e}")))?;
-        let inputs = if self.print_mapping {
+        // --print-mapping needs no input; given one, it shows that input's cameras.
+        let inputs = if self.print_mapping && self.inputs.is_empty() {
             Vec::new()
         } else {
             expand_inputs(&self.inputs)?

@@ -640,6 +640,13 @@ impl Projector {
                 }
             }
         }
+        // A polygon of fewer than 3 corners (a link all but behind a pinhole camera) covers no pixel, nor does
+        // one wholly outside the image (a link just past the near plane projects far off it). Neither is added:
+        // clamped, such a polygon can collapse onto one line, and a path that is only that (the head camera's
+        // view of the body below it) is one tiny-skia refuses to fill, with a warning. The pixels are the same.
+        if self.clipped.len() < 3 || self.outside_image() {
+            return;
+        }
         // Far outside the image tiny-skia gains nothing; keep coordinates in a range f32 handles well.
         let limit = 16.0 * f64::from(self.width_px.max(self.height_px));
         for (i, p) in self.clipped.iter().enumerate() {
@@ -653,9 +660,21 @@ impl Projector {
                 builder.line_to(x, y);
             }
         }
-        if self.clipped.len() >= 3 {
-            builder.close();
+        builder.close();
+    }
+
+    /// Whether the projected polygon in `clipped` (pixel coordinates) lies wholly outside the image: its
+    /// bounding box does not overlap the image's interior.
+    fn outside_image(&self) -> bool {
+        let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in &self.clipped {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
         }
+        hi[0] <= 0.0 || lo[0] >= w || hi[1] <= 0.0 || lo[1] >= h
     }
 
     /// Fills the path in `builder` (pixel coordinates) and hands the emptied builder back.

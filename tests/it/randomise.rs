@@ -267,3 +267,35 @@ fn contact_sheet_is_a_grid_of_sixteen_different_first_frames() {
     // Nothing but the sheet was written.
     assert_eq!(files(dir.path()).len(), 1);
 }
+
+/// The head camera looking along the body: a link just past its near plane projects far below the image.
+/// tiny-skia used to be handed that as a path collapsed onto one line and warned on stderr (even with `-q`);
+/// such a link is now left out of the path, which changes no pixel.
+#[test]
+fn the_head_camera_renders_without_a_renderer_warning() {
+    let dir = scratch();
+    let out = crate::common::run([
+        "-q",
+        "generate",
+        "--out",
+        dir.path().join("runs").to_str().unwrap(),
+        "--preset",
+        "randomised",
+        "--episodes",
+        "2",
+        "--frames-per-episode",
+        "40",
+        "--width",
+        "32",
+        "--height",
+        "32",
+        "--cameras",
+        "overhead,head",
+    ]);
+    assert_eq!(out.status.code(), Some(0));
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr),
+        "",
+        "nothing on stderr"
+    );
+}

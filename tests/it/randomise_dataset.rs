@@ -282,3 +282,51 @@ fn a_fixed_arena_run_has_no_drawn_columns_and_one_image() {
         .collect();
     assert_eq!(images, ["observation.image"]);
 }
+
+#[test]
+fn print_mapping_shows_the_cameras_of_its_input_and_converts_to_the_same_dataset() {
+    let dir = scratch();
+    let runs = dir.path().join("runs");
+    generate(&runs);
+    let out = run_ok(["convert", s(&runs), "--print-mapping", "-q"]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    for (feature, topic) in [
+        ("observation.images.head", "/camera/head/image"),
+        ("observation.images.overhead", "/camera/image"),
+    ] {
+        assert!(
+            text.contains(&format!("[features.\"{feature}\"]\ntopic = \"{topic}\"\n")),
+            "{text}"
+        );
+    }
+    assert!(!text.contains("[features.\"observation.image\"]"), "{text}");
+    assert_eq!(String::from_utf8_lossy(&out.stderr), "");
+    // Without an input: our one camera.
+    let one = String::from_utf8(run_ok(["convert", "--print-mapping"]).stdout).unwrap();
+    assert!(
+        one.contains("[features.\"observation.image\"]\ntopic = \"/camera/image\"\n"),
+        "{one}"
+    );
+    assert!(!one.contains("observation.images."), "{one}");
+
+    // The printed mapping gives the dataset a plain convert gives, byte for byte.
+    let printed = dir.path().join("printed.toml");
+    std::fs::write(&printed, &text).unwrap();
+    // The same --out for both (the dataset records it).
+    let out = dir.path().join("ds");
+    let tree = crate::mapping::tree;
+    run_ok(["convert", s(&runs), "--out", s(&out), "-q"]);
+    let plain = tree(&out);
+    std::fs::remove_dir_all(&out).unwrap();
+    run_ok([
+        "convert",
+        s(&runs),
+        "--out",
+        s(&out),
+        "--mapping",
+        s(&printed),
+        "-q",
+    ]);
+    assert!(plain.contains_key("meta/info.json"));
+    crate::mapping::assert_same_tree(&plain, &tree(&out), "the printed mapping");
+}

@@ -28,7 +28,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::topics::TopicMap;
+use super::topics::{CameraTopic, TopicMap};
 use crate::layout::columns as cols;
 
 /// Where a message's time comes from (`time`): the MCAP record's log time, or the message's `header.stamp`
@@ -229,7 +229,13 @@ impl Mapping {
             ..FeatureSpec::default()
         };
         let mut features = BTreeMap::new();
-        features.insert(cols::IMAGE.to_owned(), one(&topics.image));
+        if topics.cameras.is_empty() {
+            features.insert(cols::IMAGE.to_owned(), one(&topics.image));
+        }
+        // Several cameras: one `observation.images.<name>` each, in place of `observation.image`.
+        for c in &topics.cameras {
+            features.insert(cols::camera_column(&c.name), one(&c.topic));
+        }
         let pose = FeatureSpec {
             child_frame: topics.pose_child_frame.clone(),
             ..one(&topics.pose)
@@ -279,11 +285,44 @@ impl Mapping {
     }
 
     /// The topics of a snake-preset mapping (the inverse of [`Mapping::snake`]); `None` when its features are
-    /// not the preset's.
+    /// not the preset's. Without `observation.image`, the `observation.images.<name>` features are the
+    /// cameras of a run with several, in name order; the frames are put on the grid of the one on
+    /// `/camera/image` (`generate`'s overhead camera), else of the first.
     #[must_use]
     pub fn snake_topics(&self) -> Option<TopicMap> {
         let topic = |name: &str| self.features.get(name).and_then(|f| f.topic.clone());
         let pose = self.features.get(cols::HEAD_POSE)?;
+        let cameras = if self.features.contains_key(cols::IMAGE) {
+            Vec::new()
+        } else {
+            self.features
+                .iter()
+                .filter_map(|(name, f)| {
+                    let camera = name.strip_prefix(cols::IMAGES_PREFIX)?;
+                    Some(f.topic.clone().map(|topic| CameraTopic {
+                        name: camera.to_owned(),
+                        topic,
+                    }))
+                })
+                .collect::<Option<Vec<CameraTopic>>>()?
+        };
+        let image = if cameras.is_empty() {
+            topic(cols::IMAGE)?
+        } else {
+            let grid = TopicMap::snakefarm().image;
+            cameras
+                .iter()
+                .find(|c| c.topic == grid)
+                .unwrap_or(&cameras[0])
+                .topic
+                .clone()
+        };
+        let is_camera = |name: &str| {
+            !cameras.is_empty()
+                && name
+                    .strip_prefix(cols::IMAGES_PREFIX)
+                    .is_some_and(|n| cameras.iter().any(|c| c.name == n))
+        };
         let reserved = [
             cols::IMAGE,
             cols::STATE,
@@ -295,11 +334,11 @@ impl Mapping {
         let numeric = self
             .features
             .iter()
-            .filter(|(name, _)| !reserved.contains(&name.as_str()))
+            .filter(|(name, _)| !reserved.contains(&name.as_str()) && !is_camera(name))
             .map(|(_, f)| f.topic.clone())
             .collect::<Option<Vec<String>>>()?;
         let topics = TopicMap {
-            image: topic(cols::IMAGE)?,
+            image,
             pose: pose.topic.clone()?,
             pose_child_frame: pose.child_frame.clone(),
             link_poses: topic(cols::LINK_POSES),
@@ -311,7 +350,7 @@ impl Mapping {
                 .unwrap_or_default(),
             command: topic(cols::ACTION),
             numeric,
-            cameras: Vec::new(),
+            cameras,
         };
         // Same features as the preset of those topics, in every key (numeric topics in name order).
         (Mapping::snake(&topics).features == self.features).then_some(topics)

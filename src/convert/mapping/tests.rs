@@ -144,6 +144,57 @@ fn a_bad_value_names_its_key_and_line() {
 }
 
 #[test]
+fn a_snake_preset_of_several_cameras_prints_and_reads_back_its_cameras() {
+    use crate::convert::topics::CameraTopic;
+    let camera = |name: &str, topic: &str| CameraTopic {
+        name: name.into(),
+        topic: topic.into(),
+    };
+    // As `convert` detects them on a `generate --cameras overhead,head` run: in name order.
+    let topics = TopicMap {
+        cameras: vec![
+            camera("head", "/camera/head/image"),
+            camera("overhead", "/camera/image"),
+        ],
+        numeric: vec!["/imu".into()],
+        ..TopicMap::snakefarm()
+    };
+    let m = Mapping::snake(&topics);
+    let images: Vec<(&str, Option<&str>)> = m
+        .features
+        .iter()
+        .filter(|(name, _)| name.starts_with("observation.image"))
+        .map(|(name, f)| (name.as_str(), f.topic.as_deref()))
+        .collect();
+    assert_eq!(
+        images,
+        [
+            ("observation.images.head", Some("/camera/head/image")),
+            ("observation.images.overhead", Some("/camera/image")),
+        ]
+    );
+    let back = parse(&m.to_toml()).unwrap();
+    assert_eq!(back.snake_topics(), Some(topics.clone()));
+    // The grid is the camera on /camera/image, wherever it sorts.
+    let other = TopicMap {
+        image: "/camera/a".into(),
+        cameras: vec![camera("a", "/camera/a"), camera("b", "/camera/b")],
+        ..TopicMap::snakefarm()
+    };
+    assert_eq!(
+        parse(&Mapping::snake(&other).to_toml())
+            .unwrap()
+            .snake_topics(),
+        Some(other)
+    );
+    // With `observation.image` there are no cameras: an `observation.images.*` feature is then a numeric
+    // topic's, and a camera without a topic is not the preset's.
+    let mut m = Mapping::snake(&topics);
+    m.features.get_mut("observation.images.head").unwrap().topic = None;
+    assert_eq!(m.snake_topics(), None);
+}
+
+#[test]
 fn a_snake_preset_must_keep_the_preset_s_features() {
     let mut m = Mapping::snake(&TopicMap::snakefarm());
     m.features.get_mut(cols::STATE).unwrap().sources = Some(vec![Source {
