@@ -66,7 +66,8 @@ pub struct ConvertArgs {
     #[arg(long = "numeric-topic", value_name = "TOPIC")]
     pub numeric_topics: Vec<String>,
     /// A TOML file with the topic mapping (keys: image, pose, pose_child_frame, link_poses, joint_states,
-    /// `joint_names = ["a", "b"]`, command, and `numeric = ["/a", "/b"]`).
+    /// `joint_names = ["a", "b"]`, command, `numeric = ["/a", "/b"]`, and `[[cameras]]` tables of `name` and
+    /// `topic` for several cameras, one of them on `image`).
     #[arg(long, conflicts_with_all = ["image_topic", "pose_topic"])]
     pub topics: Option<PathBuf>,
     /// Frames per second of the output grid. Default: the fps in our episode metadata, else 20.

@@ -330,3 +330,30 @@ fn print_mapping_shows_the_cameras_of_its_input_and_converts_to_the_same_dataset
     assert!(plain.contains_key("meta/info.json"));
     crate::mapping::assert_same_tree(&plain, &tree(&out), "the printed mapping");
 }
+
+#[test]
+fn print_mapping_warns_when_a_topics_file_s_cameras_are_not_in_name_order() {
+    let dir = scratch();
+    let topics = dir.path().join("topics.toml");
+    std::fs::write(
+        &topics,
+        "image = \"/camera/image\"\npose = \"/snake/head_pose\"\n\
+         [[cameras]]\nname = \"overhead\"\ntopic = \"/camera/image\"\n\
+         [[cameras]]\nname = \"head\"\ntopic = \"/camera/head/image\"\n",
+    )
+    .unwrap();
+    let out = run_ok(["convert", "--topics", s(&topics), "--print-mapping"]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("[features.\"observation.images.head\"]")
+            && text.contains("[features.\"observation.images.overhead\"]"),
+        "{text}"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(
+            "the printed mapping puts the cameras in name order on the grid of /camera/image"
+        ),
+        "{err}"
+    );
+}
