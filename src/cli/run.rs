@@ -102,7 +102,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         (generated.len() > 1).then(|| arg_name(&args.camera.unwrap_or(CameraArg::Overhead)));
     let seed = args.seed.to_string();
     let (randomise, cameras) = (arg_list(&args.randomise), arg_list(&args.cameras));
-    let mut generate: Vec<&std::ffi::OsStr> = vec![
+    let mut generate: Vec<&OsStr> = vec![
         "generate".as_ref(),
         "--out".as_ref(),
         mcap_dir.as_os_str(),
@@ -150,7 +150,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         BottleneckArg::Dense => "dense",
         BottleneckArg::Keypoints => "keypoints",
     };
-    let mut train: Vec<&std::ffi::OsStr> = vec![
+    let mut train: Vec<&OsStr> = vec![
         "train".as_ref(),
         dataset_dir.as_os_str(),
         "--out".as_ref(),
