@@ -21,3 +21,4 @@ mod ros;
 mod ros_convert;
 mod row_groups;
 mod train;
+mod train_cameras;
