@@ -5,7 +5,7 @@
 
 Writes (once; kept in DIR and reused when its parameters match) a rosbag2 MCAP bag with `rosbags`: a 320×240
 `rgb8` camera at 30 Hz, `sensor_msgs/JointState` (7 joints) and `tf2_msgs/TFMessage` (2 transforms) at 100 Hz
-each, CDR little-endian, `--seconds` long (30 s ≈ 210 MB). Then, in each round, in turn:
+each, CDR little-endian, `--seconds` long (30 s ≈ 210 MB); `--camera-hz 0` leaves the camera out. Then, in each round, in turn:
 
 - `snakefarm cat BAG.mcap > /dev/null`: the whole process (start-up, reading, decoding every message to
   NDJSON with images base64-encoded, writing it);
@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 
-def write_bag(bag: Path, seconds: float):
+def write_bag(bag: Path, seconds: float, camera_hz: float = 30.0):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -43,8 +43,8 @@ def write_bag(bag: Path, seconds: float):
     frames = [rng.integers(0, 256, 320 * 240 * 3, dtype=np.uint8) for _ in range(8)]
     names = [f"joint_{i}" for i in range(7)]
     events = []
-    for i in range(int(seconds * 30)):
-        events.append((round(i * 1e9 / 30), "camera"))
+    for i in range(int(seconds * camera_hz)):
+        events.append((round(i * 1e9 / camera_hz), "camera"))
     for i in range(int(seconds * 100)):
         t = round(i * 1e7)
         events += [(t, "joints"), (t + 1, "tf")]
@@ -107,16 +107,19 @@ def main():
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--bin", default="target/release/snakefarm")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--camera-hz", type=float, default=30.0,
+                    help="camera rate; 0 writes a bag of joint states and TF only, where decoding, not the "
+                         "image bytes, is the work")
     args = ap.parse_args()
 
-    bag = args.dir / f"bag-{args.seconds:g}s"
+    bag = args.dir / (f"bag-{args.seconds:g}s" + ("" if args.camera_hz == 30 else f"-cam{args.camera_hz:g}"))
     stamp = bag / "bench.json"
     if not stamp.is_file():
         if bag.exists():
             subprocess.run(["rm", "-rf", str(bag)], check=True)
         args.dir.mkdir(parents=True, exist_ok=True)
         t = time.perf_counter()
-        messages = write_bag(bag, args.seconds)
+        messages = write_bag(bag, args.seconds, args.camera_hz)
         stamp.write_text(json.dumps({"messages": messages}))
         print(f"wrote {bag} in {time.perf_counter() - t:.1f} s")
     messages = json.loads(stamp.read_text())["messages"]
