@@ -41,8 +41,8 @@ pub(crate) struct EpisodeSource {
     /// Its row groups in `file`, consecutive; together they hold `rows` rows.
     pub row_groups: std::ops::Range<usize>,
     pub stats: Moments,
-    /// The quantiles of its float columns, when the worker that wrote it took them (`None` in a merge: they
-    /// are read back from the data files).
+    /// The quantiles of its float columns, as the worker that wrote it (or the merge that read it) took them;
+    /// `None`: read back from the data files in the meta phase.
     pub quantiles: Option<super::quantile::EpisodeQuantiles>,
     /// `file` is the converter's temporary: the row group's bytes are punched out of it once copied, so its
     /// pages are dropped instead of written back (a large conversion then has half as much data in flight).

@@ -17,6 +17,7 @@ use super::assemble::{EpisodeSource, number_tasks, write_data};
 use super::config::{DEFAULT_MAX_FILE_BYTES, DEFAULT_TASK};
 use super::error::{ConvertError, DatasetProblem, FileOp, file_err, pq_err};
 use super::meta::write_meta;
+use super::quantile::{EpisodeQuantiles, FloatSketches};
 use super::readback::sketch_train_split;
 use super::run::temp_dir_for;
 use super::split::assign_splits;
@@ -268,6 +269,14 @@ fn input_episodes(
         .map(|c| c.0)
         .collect();
     let mut out: Vec<EpisodeSource> = Vec::new();
+    // The float summaries of the episode being read, its quantiles taken when it ends (a new episode, or the
+    // end of its file: an episode never spans two data files), so the meta phase need not read them back.
+    let mut sketch = FloatSketches::default();
+    let finish = |out: &mut Vec<EpisodeSource>, sketch: &mut FloatSketches| {
+        if let Some(ep) = out.last_mut().filter(|e| e.quantiles.is_none()) {
+            ep.quantiles = Some(EpisodeQuantiles::of(&std::mem::take(sketch)));
+        }
+    };
     for (fi, rel) in ds.data_files.iter().enumerate() {
         let mut file = ds.root.join(rel);
         if ds.manifest.profile == Profile::Arrow {
@@ -340,6 +349,7 @@ fn input_episodes(
                         });
                     }
                 };
+                finish(&mut out, &mut sketch);
                 out.push(EpisodeSource {
                     uid,
                     seed,
@@ -365,6 +375,7 @@ fn input_episodes(
                         .map_or(0, |c| c.value(0)),
                 });
             }
+            sketch.push_batch(&batch, &float_names);
             let ep = out.last_mut().expect("invariant: pushed above");
             ep.rows += batch.num_rows() as u64;
             // Every episode's stats: the merge may move an episode into train (see `resplit`).
@@ -376,6 +387,7 @@ fn input_episodes(
             )?;
             Ok(())
         })?;
+        finish(&mut out, &mut sketch);
     }
     Ok(out)
 }

@@ -154,7 +154,7 @@ pub fn stats_json(
 
 /// The statistics of each episode (in `episodes` order), as LeRobot keeps them in `meta/episodes`
 /// (`stats/<feature>/<stat>`): the image's from the writer's moments, the float columns' from the writer's
-/// moments and quantiles, or, where the writer took no quantiles (a merge), read back from the data files
+/// moments and quantiles, or, where no quantiles were taken, read back from the data files
 /// (the same numbers: a summary's quantiles depend only on the values it saw), the bookkeeping columns' from
 /// where the episode is.
 fn episode_stats(
