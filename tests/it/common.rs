@@ -61,6 +61,37 @@ pub fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// The data files of a dataset (every file under `root/data`), sorted.
+pub fn data_files(root: &Path) -> Vec<std::path::PathBuf> {
+    let mut files = Vec::new();
+    let mut stack = vec![root.join("data")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// `snakefarm check` passes on the dataset at `root` (its output in the failure message).
+pub fn check_passes(root: &Path) {
+    let out = run(["check".as_ref(), root.as_os_str(), "-q".as_ref()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "check {}: {}{}",
+        root.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// Copies the tree `from` to `to` (created), files and directories.
 pub fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();

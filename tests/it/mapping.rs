@@ -14,7 +14,7 @@ use arrow_array::{Array as _, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::Value;
 
-use crate::common::{copy_dir, run, run_ok, scratch};
+use crate::common::{check_passes, copy_dir, data_files, run, run_ok, scratch};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 paths")
@@ -32,34 +32,10 @@ fn convert(inputs: &[&Path], out: &Path, extra: &[&str]) -> Value {
     serde_json::from_slice(&run_ok(args).stdout).expect("convert prints JSON")
 }
 
-fn check_passes(root: &Path) {
-    let out = run(["check", s(root), "-q"]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// Every data file's rows, in dataset order.
 fn data(root: &Path) -> RecordBatch {
-    let mut files: Vec<PathBuf> = Vec::new();
-    let mut stack = vec![root.join("data")];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push(p);
-            }
-        }
-    }
-    files.sort();
     let mut batches = Vec::new();
-    for f in files {
+    for f in data_files(root) {
         let r = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(f).unwrap())
             .unwrap()
             .build()

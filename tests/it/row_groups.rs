@@ -5,7 +5,7 @@
 //! same, the dataset reader's episodes, streams and shuffle loader give the same rows, `merge` gives the same
 //! frames, and so do the `arrow` profile and the mapping path.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use arrow_array::RecordBatch;
 use arrow_array::cast::AsArray as _;
@@ -15,7 +15,7 @@ use parquet::file::reader::{FileReader as _, SerializedFileReader};
 use snakefarm::convert::Split;
 use snakefarm::dataset::{Dataset, LoaderConfig, ShuffleLoader};
 
-use crate::common::{run, run_ok, scratch};
+use crate::common::{check_passes, data_files, run_ok, scratch};
 
 /// Frames per episode: above the snake converter's 256-row batches, so that a low bound cuts an episode.
 const FRAMES: usize = 600;
@@ -43,36 +43,6 @@ fn generate(out: &Path, seed: &str) {
         seed,
         "-q",
     ]);
-}
-
-fn check_passes(root: &Path) {
-    let out = run(["check", s(root), "-q"]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "check {}: {}{}",
-        root.display(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// The data files (`data/**`), sorted.
-fn data_files(root: &Path) -> Vec<PathBuf> {
-    let mut files = Vec::new();
-    let mut stack = vec![root.join("data")];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push(p);
-            }
-        }
-    }
-    files.sort();
-    files
 }
 
 /// Rows per row group of every Parquet data file, in file order.
