@@ -56,7 +56,9 @@ pub struct ConvertArgs {
     /// dropped and counted as `no_state`; a name that no message of the topic carries is an error.
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     pub joint_names: Vec<String>,
-    /// Command topic (snakefarm.GaitCommand) of a foreign log.
+    /// Command topic: its messages become `action`. A snakefarm.GaitCommand gives the gait's eight fields;
+    /// any other message (ROS geometry_msgs/Twist on `/cmd_vel`, another protobuf or JSON message) is
+    /// flattened like a --numeric-topic, its field paths written as the names of `action`.
     #[arg(long)]
     pub command_topic: Option<String>,
     /// A numeric topic (any protobuf, JSON or ROS message): every numeric field of its messages becomes one

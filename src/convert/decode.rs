@@ -355,11 +355,6 @@ impl ChannelDecoder {
                 crate::layout::columns::ACTION_NAMES
                     .iter()
                     .map(|name| {
-                        let name = if *name == "waypoint_index" {
-                            "waypoint_index"
-                        } else {
-                            name
-                        };
                         m.get_field_by_name(name)
                             .and_then(|v| number(&v))
                             .map(|x| x as f32)

@@ -37,9 +37,9 @@ pub(crate) enum Msg {
         /// The values `generate` drew for the episode (the metadata's `rand.*` keys, typed).
         drawn: Drawn,
     },
-    /// The element names of the `ordinal`-th numeric topic, fixed by its first message (sent before any row
-    /// that holds a value of it).
-    NumericNames { ordinal: usize, names: Vec<String> },
+    /// The element names of state stream `stream` (a numeric topic, or a command that is not a
+    /// `snakefarm.GaitCommand`), fixed by its first message (sent before any row that holds a value of it).
+    StreamNames { stream: usize, names: Vec<String> },
     /// Joined rows in slot order.
     Rows(Vec<JoinedFrame<ImageData>>),
 }
@@ -465,12 +465,8 @@ impl<'a> RowReader<'a> {
                                 latched,
                                 first_names,
                             } => {
-                                if let (Some(names), Role::State(i)) = (first_names, *role) {
-                                    let ordinal =
-                                        streams.numeric.iter().position(|&s| s == i).expect(
-                                            "invariant: a numeric decoder has a numeric stream",
-                                        );
-                                    emit(Msg::NumericNames { ordinal, names })?;
+                                if let (Some(names), Role::State(stream)) = (first_names, *role) {
+                                    emit(Msg::StreamNames { stream, names })?;
                                 }
                                 (value, stamp_ns, latched)
                             }

@@ -264,24 +264,20 @@ pub(crate) fn decoders_for(
     for &(_, role, role_name) in wanted.iter().filter(|(t, _, _)| *t == topic) {
         let numeric = matches!(role, Role::State(i) if streams.numeric.contains(&i));
         let joints = matches!(role, Role::State(i) if Some(i) == streams.joints);
+        // A command that is not our gait command (a ROS Twist, any protobuf or JSON message) is taken as a
+        // numeric topic: its numeric fields in schema order become `action`, their paths its names.
+        let command = matches!(role, Role::State(i) if Some(i) == streams.command);
+        let by_field = numeric
+            || (command && (is_ros || Kind::from_schema_name(sname) != Some(Kind::GaitCommand)));
         let decoder = if is_ros {
-            if numeric {
+            if by_field {
                 Decoder::RosNumeric(RosNumeric::new(path, topic, ros_codec()?)?)
             } else {
                 let ros_role = match role {
                     Role::Image | Role::View(_) => RosRole::Image,
                     Role::State(0) => RosRole::Pose,
                     Role::State(i) if Some(i) == streams.links => RosRole::LinkPoses,
-                    Role::State(_) if joints => RosRole::Joints,
-                    Role::State(_) => {
-                        return Err(ConvertError::UnsupportedSchema {
-                            path: path.to_owned(),
-                            topic: topic.to_owned(),
-                            schema: sname.to_owned(),
-                            encoding: format!("{sencoding}/{menc}"),
-                            role: "command (snakefarm.GaitCommand only)",
-                        });
-                    }
+                    Role::State(_) => RosRole::Joints,
                 };
                 let child = (role == Role::State(0))
                     .then(|| cfg.topics.pose_child_frame.clone())
@@ -295,7 +291,7 @@ pub(crate) fn decoders_for(
                     &cfg.topics.joint_names,
                 )?))
             }
-        } else if numeric {
+        } else if by_field {
             Decoder::Numeric(NumericDecoder::new(
                 path,
                 topic,

@@ -194,7 +194,7 @@ impl<'a> FileWriter<'a> {
                 seed: None,
                 drawn: super::ingest::Drawn::new(),
                 source: source_name,
-                numeric_names: vec![None; streams.numeric.len()],
+                stream_names: vec![None; streams.count],
             },
             sink: Sink {
                 fps: cfg.fps.unwrap_or(DEFAULT_FPS),
@@ -272,8 +272,8 @@ impl Sink {
                 ctx.seed = seed;
                 ctx.drawn = drawn;
             }
-            Msg::NumericNames { ordinal, names } => {
-                ctx.numeric_names[ordinal] = Some(names);
+            Msg::StreamNames { stream, names } => {
+                ctx.stream_names[stream] = Some(names);
             }
             Msg::Rows(rows) => {
                 for row in rows {
@@ -300,8 +300,9 @@ struct Ctx<'a> {
     seed: Option<u64>,
     drawn: super::ingest::Drawn,
     source: String,
-    /// The element names of each numeric topic, once its first message was read.
-    numeric_names: Vec<Option<Vec<String>>>,
+    /// The element names of each state stream decoded by field name (numeric topics, a command that is not
+    /// a gait command), once its first message was read.
+    stream_names: Vec<Option<Vec<String>>>,
 }
 
 impl Ctx<'_> {
@@ -412,16 +413,20 @@ impl Ctx<'_> {
                 .topics
                 .numeric
                 .iter()
-                .zip(&self.numeric_names)
-                .map(|(topic, names)| cols::NumericColumn {
+                .zip(&s.numeric)
+                .map(|(topic, &i)| cols::NumericColumn {
                     column: cols::numeric_column(topic),
-                    names: names
+                    names: self.stream_names[i]
                         .clone()
                         .expect("invariant: a row with a numeric value comes after its names"),
                 })
                 .collect()
         } else {
             Vec::new()
+        };
+        let action_names = match s.command {
+            Some(i) if with_numeric => self.stream_names[i].clone().unwrap_or_default(),
+            _ => Vec::new(),
         };
         let sources = self.image_sources();
         let image_dims = sources
@@ -446,6 +451,7 @@ impl Ctx<'_> {
             joint_count: s.joints.map(|i| row.states[i].len()),
             link_count: s.links.map(|i| row.states[i].len() / 3),
             action_len: s.command.map(|i| row.states[i].len()),
+            action_names,
             horizons: self.cfg.horizons.clone(),
             numeric,
             frame_provenance: self.cfg.writes_frame_provenance(),
@@ -489,6 +495,7 @@ impl Ctx<'_> {
         let schema = out.schema.clone().expect("invariant: set with the layout");
         let plain = FrameLayout {
             numeric: Vec::new(),
+            action_names: Vec::new(),
             ..layout.clone()
         };
         for (r, e) in rows.iter().zip(&encoded) {

@@ -97,6 +97,10 @@ pub struct FrameLayout {
     pub link_count: Option<usize>,
     /// Length of `action` (our gait command); `None` when there is no command topic.
     pub action_len: Option<usize>,
+    /// The element names of `action` when its topic is not a `snakefarm.GaitCommand` (a ROS, JSON or other
+    /// protobuf command flattened like a numeric topic); empty for the gait command's [`ACTION_NAMES`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub action_names: Vec<String>,
     /// Horizons in frames, ascending, each giving a `target.head_position.h{k}` column.
     pub horizons: Vec<u32>,
     /// Numeric topics the user named, in the order given; each column comes after `action`.
@@ -233,11 +237,15 @@ impl FrameLayout {
             out.push((LINK_POSES.to_owned(), 3 * l, names));
         }
         if let Some(k) = self.action_len {
-            let names = ACTION_NAMES
-                .iter()
-                .take(k)
-                .map(|s| (*s).to_owned())
-                .collect();
+            let names = if self.action_names.is_empty() {
+                ACTION_NAMES
+                    .iter()
+                    .take(k)
+                    .map(|s| (*s).to_owned())
+                    .collect()
+            } else {
+                self.action_names.clone()
+            };
             out.push((ACTION.to_owned(), k, names));
         }
         for n in &self.numeric {

@@ -1,7 +1,8 @@
 //! `snakefarm convert` on ROS 2 bags: the rosbags-written fixtures of `tests/fixtures/ros2/sensors/` (their
 //! README gives every value as a formula of the message index, reproduced here). Every image encoding decodes
 //! to the known pixels; the arm bag (split over two files: one recording) converts with its camera, the TF
-//! gripper pose and the joints by name; the mobile bag with odometry, poses and a numeric Twist; header-stamp
+//! gripper pose and the joints by name; the mobile bag with odometry, poses and a numeric Twist (also as the
+//! action, through `--command-topic`); header-stamp
 //! time shifts which state a frame takes exactly as the stamps say; `check` passes every dataset.
 
 use std::collections::BTreeMap;
@@ -413,6 +414,65 @@ fn the_mobile_bag_converts_with_odometry_poses_and_a_numeric_twist() {
         );
         check_ok(&root);
     }
+}
+
+#[test]
+fn a_ros_command_topic_becomes_the_action_with_its_field_names() {
+    let dir = scratch();
+    let root = dir.path().join("cmd");
+    let out = run([
+        "convert",
+        "--frame-provenance",
+        s(&sensors("mobile")),
+        "--out",
+        s(&root),
+        "--fps",
+        "10",
+        "--image-topic",
+        "/camera/image_raw",
+        "--pose-topic",
+        "/odom",
+        "--command-topic",
+        "/cmd_vel",
+        "--validation-fraction",
+        "0",
+        "-q",
+    ]);
+    assert_eq!(
+        report(&out)["frames"],
+        40,
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = rows(&root);
+    for k in 0..40u32 {
+        let row = &rows[&(T0 + i64::from(k) * 100 * MS + 5 * MS)];
+        // /cmd_vel message 2k (logged at T0 + 100 ms·k + 3 ms): linear then angular.
+        let n = f64::from(2 * k);
+        let want = [0.5 + n * 0.01, 0.0, 0.0, 0.0, 0.0, -0.2 + n * 0.005];
+        let got = &row.floats["action"];
+        assert_eq!(got.len(), 6, "frame {k}");
+        for (i, w) in want.iter().enumerate() {
+            assert_close(got[i], *w, &format!("action[{i}] at frame {k}"));
+        }
+    }
+    let info: Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).unwrap())
+            .unwrap();
+    let action = &info["features"]["action"];
+    assert_eq!(action["shape"], serde_json::json!([6]));
+    assert_eq!(
+        action["names"],
+        serde_json::json!([
+            "linear.x",
+            "linear.y",
+            "linear.z",
+            "angular.x",
+            "angular.y",
+            "angular.z"
+        ])
+    );
+    check_ok(&root);
 }
 
 /// Every message of the encodings bag, decoded for `role` through the converter's ROS path, by topic.

@@ -271,6 +271,7 @@ impl<'a> Writer<'a> {
             joint_count: None,
             link_count: None,
             action_len: None,
+            action_names: Vec::new(),
             horizons: Vec::new(),
             numeric: Vec::new(),
             frame_provenance: self.cfg.writes_frame_provenance(),
