@@ -12,6 +12,9 @@ each, CDR little-endian, `--seconds` long (30 s ≈ 210 MB); `--camera-hz 0` lea
 - `mcap-ros2-support`: `iter_decoded_messages` over the same file in file order (decoding only, no output);
 - `rosbags`: `AnyReader.messages()` + `deserialize` of every message (decoding only, no output).
 
+- the floor: `dd` reads the file into a user buffer and throws it away (no decoding, no output), what any
+  reader pays for the bytes at least.
+
 The table gives the median over the rounds and messages/s, and the median CPU time (user + system, all
 threads): on a loaded machine wall time mostly measures the wait for a core, CPU time what each one costs.
 The peers do less work than we do (no JSON).
@@ -130,10 +133,17 @@ def main():
         subprocess.run([args.bin, "-q", "cat", str(mcap)], stdout=subprocess.DEVNULL, check=True)
         return messages
 
+    def read_floor():
+        # The machine's floor for any reader of the file: the kernel copying it into a user buffer, one thread
+        # (`dd`: read(2) of 1 MiB blocks, written to /dev/null, which costs nothing).
+        subprocess.run(["dd", f"if={mcap}", "of=/dev/null", "bs=1M"], stderr=subprocess.DEVNULL, check=True)
+        return messages
+
     contenders = {
         "snakefarm cat (NDJSON to /dev/null)": ours,
         "mcap-ros2-support iter_decoded_messages": lambda: mcap_ros2_support(mcap),
         "rosbags AnyReader + deserialize": lambda: rosbags_deserialize(bag),
+        "floor: dd bs=1M of the file to /dev/null (reading only)": read_floor,
     }
     times = {name: [] for name in contenders}
     cpu = {name: [] for name in contenders}
