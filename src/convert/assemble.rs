@@ -27,6 +27,8 @@ use crate::layout::parquet::{PageCodecs, writer_properties};
 use crate::layout::profile::chunk_and_file;
 use crate::layout::{DataFile, EpisodeRow, Profile, Split};
 
+mod in_place;
+
 /// An episode to place: where its rows are and what is known about it.
 #[derive(Debug, Clone)]
 pub(crate) struct EpisodeSource {
@@ -260,6 +262,10 @@ fn write_parquet(
         extra.push((cols::HUGGINGFACE_METADATA_KEY.to_owned(), hf));
     }
     let props = Arc::new(writer_properties(codecs, extra));
+    // A temporary file that alone becomes this data file is rewritten where it lies, not copied.
+    if let Some(plan) = in_place::plan(path, episodes, placements, cache, &props)? {
+        return in_place::write(path, episodes, &descr, props, plan);
+    }
     let out = std::io::BufWriter::with_capacity(
         1 << 20,
         fs_err::File::create(path).map_err(file_err(FileOp::Create, path))?,
@@ -273,7 +279,8 @@ fn write_parquet(
         let mut at = from;
         for group in ep.row_groups.clone() {
             let rg_meta = src.meta.row_group(group);
-            copy_row_group(&mut writer, path, (ep, src), rg_meta, episode_index, at)?;
+            let fresh = fresh_chunks(path, ep, rg_meta, writer.properties(), episode_index, at)?;
+            copy_row_group(&mut writer, path, (ep, &At(&src.file)), rg_meta, fresh)?;
             at += rg_meta.num_rows();
             punch_out_scratch((ep, group), src);
         }
@@ -313,36 +320,52 @@ fn check_rows(ep: &EpisodeSource, meta: &ParquetMetaData) -> Result<(), ConvertE
     })
 }
 
-/// Appends one row group of an episode to `writer` (`from`: the `index` of its first row): its column chunks
-/// copied as they are in the source file
-/// ([`parquet::file::writer::SerializedRowGroupWriter::append_column`]), but `episode_index` and `index` (and
-/// `task_index` where the episode's changed), which are encoded afresh.
-fn copy_row_group<W: std::io::Write + Send>(
-    writer: &mut SerializedFileWriter<W>,
+/// The column chunks of one row group of an episode that are encoded afresh rather than copied, one entry per
+/// column (`None`: copied): `episode_index` and `index` (`from`: the `index` of its first row), and
+/// `task_index` where the episode's changed.
+fn fresh_chunks(
     path: &Path,
-    (ep, src): (&EpisodeSource, &Opened),
+    ep: &EpisodeSource,
     rg_meta: &parquet::file::metadata::RowGroupMetaData,
+    props: &parquet::file::properties::WriterPropertiesPtr,
     episode_index: i64,
     from: i64,
-) -> Result<(), ConvertError> {
-    let props = writer.properties().clone();
-    let reader = At(&src.file);
+) -> Result<Vec<Option<(bytes::Bytes, ColumnCloseResult)>>, ConvertError> {
     let rows = usize::try_from(rg_meta.num_rows()).unwrap_or(0);
+    rg_meta
+        .columns()
+        .iter()
+        .map(|column| {
+            let name = column.column_path().string();
+            let values: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
+                Some(vec![episode_index; rows])
+            } else if name == cols::INDEX {
+                Some((from..from + rows as i64).collect())
+            } else if name == cols::TASK_INDEX && ep.task_index != ep.file_task_index {
+                Some(vec![ep.task_index; rows])
+            } else {
+                None
+            };
+            values
+                .map(|v| encode_int64(column.column_descr_ptr(), props, &v).map_err(pq_err(path)))
+                .transpose()
+        })
+        .collect()
+}
+
+/// Appends one row group of an episode to `writer`: the column chunks of `fresh` (see [`fresh_chunks`]) as
+/// encoded there, the others copied as they are in the source file, read from `reader`
+/// ([`parquet::file::writer::SerializedRowGroupWriter::append_column`]).
+fn copy_row_group<W: std::io::Write + Send, R: parquet::file::reader::ChunkReader>(
+    writer: &mut SerializedFileWriter<W>,
+    path: &Path,
+    (ep, reader): (&EpisodeSource, &R),
+    rg_meta: &parquet::file::metadata::RowGroupMetaData,
+    fresh: Vec<Option<(bytes::Bytes, ColumnCloseResult)>>,
+) -> Result<parquet::file::metadata::RowGroupMetaDataPtr, ConvertError> {
     let mut rg = writer.next_row_group().map_err(pq_err(path))?;
-    for column in rg_meta.columns() {
-        let name = column.column_path().string();
-        let fresh: Option<Vec<i64>> = if name == cols::EPISODE_INDEX {
-            Some(vec![episode_index; rows])
-        } else if name == cols::INDEX {
-            Some((from..from + rows as i64).collect())
-        } else if name == cols::TASK_INDEX && ep.task_index != ep.file_task_index {
-            Some(vec![ep.task_index; rows])
-        } else {
-            None
-        };
-        if let Some(values) = fresh {
-            let (bytes, close) =
-                encode_int64(column.column_descr_ptr(), &props, &values).map_err(pq_err(path))?;
+    for (column, fresh) in rg_meta.columns().iter().zip(fresh) {
+        if let Some((bytes, close)) = fresh {
             rg.append_column(&bytes, close).map_err(pq_err(path))?;
         } else {
             let (_, len) = chunk_range(column, &ep.file)?;
@@ -354,11 +377,10 @@ fn copy_row_group<W: std::io::Write + Send>(
                 column_index: None,
                 offset_index: None,
             };
-            rg.append_column(&reader, close).map_err(pq_err(&ep.file))?;
+            rg.append_column(reader, close).map_err(pq_err(&ep.file))?;
         }
     }
-    rg.close().map_err(pq_err(path))?;
-    Ok(())
+    rg.close().map_err(pq_err(path))
 }
 
 /// Encodes one INT64 column chunk in memory, as the file's own writer would: its bytes (offsets from 0) and
