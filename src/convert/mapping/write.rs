@@ -69,6 +69,10 @@ pub(super) struct Writer<'a> {
     rows: Vec<Row<Arc<ImageData>>>,
     /// Image bytes of `rows`.
     row_bytes: usize,
+    /// The batch whose images are encoded and which is not yet written (see [`Writer::write_rows`]).
+    encoded: Option<EncodedBatch>,
+    /// Rows of the open episode received, and written.
+    received: u64,
     written: u64,
     stats: Moments,
     /// The summaries of the episode's floats (merged into `train_sketches` when it ends, if `train`).
@@ -107,6 +111,8 @@ impl<'a> Writer<'a> {
             episode: 0,
             rows: Vec::new(),
             row_bytes: 0,
+            encoded: None,
+            received: 0,
             written: 0,
             stats: Moments::default(),
             sketches: FloatSketches::default(),
@@ -137,6 +143,10 @@ impl<'a> Writer<'a> {
 
     /// Closes the file.
     pub fn finish(mut self) -> Result<Written, ConvertError> {
+        debug_assert!(
+            self.encoded.is_none() && self.rows.is_empty(),
+            "invariant: an episode's rows are followed by its end"
+        );
         if let Some(w) = self.parquet.take() {
             let _t = Timer::start(Stage::Parquet);
             w.close().map_err(pq_err(&self.temp))?;
@@ -163,13 +173,14 @@ impl<'a> Writer<'a> {
     }
 
     fn row(&mut self, r: Row<Arc<ImageData>>) -> Result<(), ConvertError> {
-        if self.rows.is_empty() && self.written == 0 {
+        if self.received == 0 {
             self.first_row_group = self.row_groups;
             self.train =
                 provisional_split(&self.uid(), self.cfg.validation_fraction) == Split::Train;
         }
         self.row_bytes += r.images.iter().map(|i| i.len_bytes()).sum::<usize>();
         self.rows.push(r);
+        self.received += 1;
         if self.rows.len() >= BATCH_ROWS || self.row_bytes >= BATCH_IMAGE_BYTES {
             self.write_rows()?;
         }
@@ -181,6 +192,10 @@ impl<'a> Writer<'a> {
         if !self.rows.is_empty() {
             self.write_rows()?;
         }
+        if let Some(batch) = self.encoded.take() {
+            self.write_batch(batch)?;
+        }
+        self.received = 0;
         if self.written == 0 {
             return Ok(());
         }
@@ -279,10 +294,13 @@ impl<'a> Writer<'a> {
         })
     }
 
+    /// Hands the batch of rows on: its images are encoded (PNG, on the pool) while the batch before it, whose
+    /// images are done, is written (Arrow, stats, Parquet, on this thread), so that the pool's other threads
+    /// are not idle while this one writes. At most one batch is encoded ahead of the writing; the batches, and
+    /// so the bytes, are the same with one thread as with several.
     fn write_rows(&mut self) -> Result<(), ConvertError> {
         let rows = std::mem::take(&mut self.rows);
         self.row_bytes = 0;
-        let n = rows.len();
         let plan = self.plan;
         let path = self.temp.clone();
         let resize: Vec<Option<[u32; 2]>> = plan
@@ -296,21 +314,24 @@ impl<'a> Writer<'a> {
                 _ => None,
             })
             .collect();
-        let first_frame = self.written;
-        // PNG bytes, dimensions and sampled histograms, per row and image column, in parallel.
-        let encoded: Vec<Vec<Encoded>> = rows
-            .par_iter()
-            .enumerate()
-            .map(|(i, r)| {
-                let _t = Timer::start(Stage::Png);
-                let sample = (first_frame + i as u64).is_multiple_of(IMAGE_STATS_EVERY);
-                r.images
-                    .iter()
-                    .zip(&resize)
-                    .map(|(img, rs)| to_png(&path, r.t_ns, img, *rs, sample))
-                    .collect()
-            })
-            .collect::<Result<_, _>>()?;
+        let before = self.encoded.take();
+        let first_frame = self.written + before.as_ref().map_or(0, |b| b.rows.len() as u64);
+        let (encoded, written) = rayon::join(
+            move || encode_batch(&path, rows, &resize, first_frame),
+            || before.map_or(Ok(()), |b| self.write_batch(b)),
+        );
+        // In order: the error of the earlier batch first.
+        written?;
+        self.encoded = Some(encoded?);
+        Ok(())
+    }
+
+    /// Writes a batch whose images are encoded: Arrow columns, the episode's stats, Parquet.
+    fn write_batch(&mut self, batch: EncodedBatch) -> Result<(), ConvertError> {
+        let EncodedBatch { rows, encoded } = batch;
+        let n = rows.len();
+        let plan = self.plan;
+        let path = self.temp.clone();
         let batch_timer = Timer::start(Stage::Batch);
         if self.layout.is_none() {
             let dims: Vec<(u32, u32)> = encoded[0].iter().map(|e| e.1).collect();
@@ -435,6 +456,40 @@ impl<'a> Writer<'a> {
 
 /// A frame's PNG bytes, (width, height) and, when sampled, its rgb8 histogram.
 type Encoded = (Vec<u8>, (u32, u32), Option<Box<Rgb8Histogram>>);
+
+/// A batch of rows (their images dropped) and their images encoded, per row and image column.
+struct EncodedBatch {
+    rows: Vec<Row<Arc<ImageData>>>,
+    encoded: Vec<Vec<Encoded>>,
+}
+
+/// PNG bytes, dimensions and sampled histograms of a batch's images, per row and image column, in parallel;
+/// `first_frame`: the episode's frame index of its first row.
+fn encode_batch(
+    path: &Path,
+    mut rows: Vec<Row<Arc<ImageData>>>,
+    resize: &[Option<[u32; 2]>],
+    first_frame: u64,
+) -> Result<EncodedBatch, ConvertError> {
+    let encoded: Vec<Vec<Encoded>> = rows
+        .par_iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let _t = Timer::start(Stage::Png);
+            let sample = (first_frame + i as u64).is_multiple_of(IMAGE_STATS_EVERY);
+            r.images
+                .iter()
+                .zip(resize)
+                .map(|(img, rs)| to_png(path, r.t_ns, img, *rs, sample))
+                .collect()
+        })
+        .collect::<Result<_, _>>()?;
+    // The pixels are not needed any more: dropped here, not held while the batch waits to be written.
+    for r in &mut rows {
+        r.images.clear();
+    }
+    Ok(EncodedBatch { rows, encoded })
+}
 
 fn to_png(
     path: &Path,
