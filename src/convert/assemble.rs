@@ -2,7 +2,8 @@
 //! above the row group bytes: the converter's temporary files, or the data files of datasets being merged) →
 //! the final split-aligned data files, in episode order, with `episode_index` and `index` rewritten. Each
 //! source row group becomes one row group of the data file holding its episode (an episode never spans two
-//! data files). Parquet column chunks other than those two are copied byte for byte (no re-encoding); the
+//! data files). Parquet column chunks other than those two are copied byte for byte (no re-encoding), or, when
+//! one temporary file alone becomes one data file, left where they are ([`in_place`]: the same bytes); the
 //! `arrow` profile decodes each row group once and writes Arrow IPC.
 
 use std::collections::HashMap;

@@ -21,7 +21,7 @@
 //! when the pool has more than one, a bounded channel ahead of PNG work and Parquet encoding) |
 //! | [`ranges`] | one large indexed file (`--episode-seconds`) as time ranges on several threads, joined and
 //! written like separate files, checked at every seam to equal the serial pass |
-//! | [`assemble`] | episodes → split-aligned data files, column chunks copied, indices rewritten |
+//! | [`assemble`] | episodes → split-aligned data files, column chunks copied (or left in place when one temporary file alone is a data file), indices rewritten |
 //! | [`stats`], [`meta`] | `stats.json` (train only), `info.json`, tasks, episodes, card, manifest |
 //! | [`quantile`] | q01..q99 of `stats.json` from bounded summaries that merge in any order |
 //! | [`readback`] | those summaries of data files already written (a moved episode, `merge`) |

@@ -5,11 +5,11 @@
 //! per-episode stats and the train split's float summaries), so that `convert::assemble` and `convert::meta`
 //! finish the dataset unchanged. With `pipelined` (fewer recordings than threads) the reading side (MCAP
 //! read, decode, reorder, resampling) runs on its own thread, a bounded channel of rows ahead of the writing
-//! side (PNG, Arrow, Parquet) on the pool's thread; else both run inline. The rows, and so the bytes, are the
-//! same either way.
+//! side (PNG, Arrow, Parquet) on the pool's thread; else both run inline. The writing side encodes a batch's
+//! PNGs on the pool while it writes the batch before. The rows, and so the bytes, are the same either way.
 //!
 //! Memory: the reorder window, the samples within each stream's tolerance, the derived features' look-ahead,
-//! the rows in the channel, one batch of rows, and the open row group's encoded pages (at most the config's
+//! the rows in the channel, one batch of rows and one of encoded images, and the open row group's encoded pages (at most the config's
 //! row group bytes, 64 MiB by default: a longer episode goes on in the next row group).
 
 use std::collections::BTreeMap;
