@@ -328,11 +328,7 @@ impl<'a> Writer<'a> {
 
     /// Writes a batch whose images are encoded: Arrow columns, the episode's stats, Parquet.
     fn write_batch(&mut self, batch: EncodedBatch) -> Result<(), ConvertError> {
-        let EncodedBatch {
-            rows,
-            encoded,
-            image_arrays,
-        } = batch;
+        let EncodedBatch { rows, encoded } = batch;
         let n = rows.len();
         let plan = self.plan;
         let path = self.temp.clone();
@@ -373,7 +369,22 @@ impl<'a> Writer<'a> {
             }
         }
         let mut columns: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
-        columns.extend(image_arrays);
+        let arrow_schema::DataType::Struct(image_fields) = cols::image_type() else {
+            unreachable!("invariant: the image type is a struct")
+        };
+        for c in 0..image_cols.len() {
+            // In a buffer of its size: grown, it cost reallocation copies and fresh pages.
+            let len = encoded.iter().map(|e| e[c].0.len()).sum();
+            let mut bytes = BinaryBuilder::with_capacity(n, len);
+            for e in &encoded {
+                bytes.append_value(&e[c].0);
+            }
+            columns.push(Arc::new(StructArray::new(
+                image_fields.clone(),
+                vec![Arc::new(bytes.finish()), Arc::new(StringArray::new_null(n))],
+                None,
+            )));
+        }
         for (i, (_, len, _)) in float_cols.iter().enumerate() {
             let mut flat = Vec::with_capacity(n * len);
             for r in &rows {
@@ -451,12 +462,10 @@ impl<'a> Writer<'a> {
 /// A frame's PNG bytes, (width, height) and, when sampled, its rgb8 histogram.
 type Encoded = (Vec<u8>, (u32, u32), Option<Box<Rgb8Histogram>>);
 
-/// A batch of rows (their images dropped) and their images encoded: per row and image column the dimensions
-/// and sampled histograms (the PNG bytes moved out), and per image column its Arrow array.
+/// A batch of rows (their images dropped) and their images encoded, per row and image column.
 struct EncodedBatch {
     rows: Vec<Row<Arc<ImageData>>>,
     encoded: Vec<Vec<Encoded>>,
-    image_arrays: Vec<ArrayRef>,
 }
 
 /// PNG bytes, dimensions and sampled histograms of a batch's images, per row and image column, in parallel;
@@ -484,38 +493,7 @@ fn encode_batch(
     for r in &mut rows {
         r.images.clear();
     }
-    // Each image column's array, on the pool too (the writing thread has enough to do); the PNG bytes are
-    // copied once, into a buffer of their size.
-    let arrow_schema::DataType::Struct(image_fields) = cols::image_type() else {
-        unreachable!("invariant: the image type is a struct")
-    };
-    let n = rows.len();
-    let image_arrays: Vec<ArrayRef> = (0..resize.len())
-        .into_par_iter()
-        .map(|c| -> ArrayRef {
-            let len = encoded.iter().map(|e: &Vec<Encoded>| e[c].0.len()).sum();
-            let mut bytes = BinaryBuilder::with_capacity(n, len);
-            for e in &encoded {
-                bytes.append_value(&e[c].0);
-            }
-            Arc::new(StructArray::new(
-                image_fields.clone(),
-                vec![Arc::new(bytes.finish()), Arc::new(StringArray::new_null(n))],
-                None,
-            ))
-        })
-        .collect();
-    let mut encoded = encoded;
-    for e in &mut encoded {
-        for x in e {
-            x.0 = Vec::new();
-        }
-    }
-    Ok(EncodedBatch {
-        rows,
-        encoded,
-        image_arrays,
-    })
+    Ok(EncodedBatch { rows, encoded })
 }
 
 fn to_png(
