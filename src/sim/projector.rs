@@ -255,8 +255,21 @@ pub(crate) struct Projector {
     background: Pixmap,
     /// Per pixel: the fraction (of 255) of the samples whose ray first hit the floor plane.
     ground_coverage: Vec<u8>,
-    /// Pixels with coverage below 255, where the background is put back over the snake.
+    /// Pixels with coverage below 255, where the background is put back over the snake, in pixel order.
     occluded: Vec<(u32, u8)>,
+    /// Per image row, the index of its first entry in `occluded` (one more entry than rows).
+    occluded_rows: Vec<u32>,
+    /// The background as packed RGB8 rows.
+    background_rgb: Vec<u8>,
+    /// The frame before jitter, blur and noise, as packed RGB8 rows: the background with the snake.
+    clean_rgb: Vec<u8>,
+    /// The pixels the snake was drawn on in the last frame (its projected outline's bounding box, widened):
+    /// the only ones of `frame` and `clean_rgb` that differ from the background.
+    drawn: Option<PixelRect>,
+    /// The pixels the snake is drawn on in this frame, grown by `add_capsule`.
+    drawing: Option<PixelRect>,
+    /// Every pixel of `frame` and `clean_rgb` must be made again (the first frame, a new background).
+    repaint_all: bool,
     frame: Pixmap,
     rgb: Vec<u8>,
     scratch: Vec<u8>,
@@ -331,6 +344,12 @@ impl Projector {
             background,
             ground_coverage: vec![255; pixels],
             occluded: Vec::new(),
+            occluded_rows: vec![0; h as usize + 1],
+            background_rgb: vec![0; pixels * 3],
+            clean_rgb: vec![0; pixels * 3],
+            drawn: None,
+            drawing: None,
+            repaint_all: true,
             rgb: vec![0; pixels * 3],
             scratch: Vec::new(),
             jitter_rng: ChaCha8Rng::seed_from_u64(camera.jitter_seed),
@@ -461,6 +480,7 @@ impl Projector {
             }));
         }
         for row in 0..self.height_px {
+            self.occluded_rows[row as usize] = self.occluded.len() as u32;
             for col in 0..self.width_px {
                 let mut sum = [0.0; 3];
                 let mut on_ground = 0u32;
@@ -480,6 +500,7 @@ impl Projector {
                 let i = (row * self.width_px + col) as usize;
                 self.background.data_mut()[4 * i..4 * i + 4]
                     .copy_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
+                self.background_rgb[3 * i..3 * i + 3].copy_from_slice(&rgb);
                 let coverage = (255.0 * f64::from(on_ground) / n).round() as u8;
                 self.ground_coverage[i] = coverage;
                 if coverage < 255 {
@@ -487,18 +508,38 @@ impl Projector {
                 }
             }
         }
+        self.occluded_rows[self.height_px as usize] = self.occluded.len() as u32;
         self.near_m = near_m;
+        self.repaint_all = true;
     }
 
     /// Renders the frame; returns packed RGB8 rows, top row first.
+    ///
+    /// Only the pixels the snake covers change from frame to frame (for a static camera): the last frame's
+    /// snake is wiped by putting the background back in its rectangle, the new one is filled, and only the
+    /// union of the two rectangles is blended with the occluders and packed to RGB. The result is the same
+    /// as repainting the whole frame (tested): outside those rectangles the frame is the background, and the
+    /// occlusion blend leaves a pixel equal to the background unchanged.
     pub fn render(&mut self, state: &FrameState) -> &[u8] {
         let lens = self.lens(state.links.first().copied());
         if self.carried {
             self.cast_background(lens, 1);
         }
-        self.frame
-            .data_mut()
-            .copy_from_slice(self.background.data());
+        let full = PixelRect {
+            x0: 0,
+            y0: 0,
+            x1: self.width_px as usize,
+            y1: self.height_px as usize,
+        };
+        let wiped = if self.repaint_all {
+            Some(full)
+        } else {
+            self.drawn
+        };
+        if let Some(rect) = wiped {
+            self.restore(rect);
+        }
+        self.drawing = None;
         if let Some((head, body)) = state.links.split_first() {
             let mut builder = self.path_builder.take().unwrap_or_default();
             for link in body {
@@ -508,29 +549,74 @@ impl Projector {
             self.add_capsule(&mut builder, lens, *head);
             self.path_builder = Some(self.fill(builder, self.head_rgb));
         }
-        let (frame, background) = (self.frame.data_mut(), self.background.data());
-        for &(i, coverage) in &self.occluded {
-            let i = 4 * i as usize;
-            let cov = u32::from(coverage);
-            for k in i..i + 3 {
-                let (f, b) = (u32::from(frame[k]), u32::from(background[k]));
-                frame[k] = ((f * cov + b * (255 - cov) + 127) / 255) as u8;
-            }
+        let changed = PixelRect::union(wiped, self.drawing);
+        if let Some(rect) = changed {
+            self.blend_occluders(rect);
+            self.pack(rect);
         }
-        self.pack();
+        self.drawn = self.drawing;
+        self.repaint_all = false;
+        self.shift();
         let width = self.width_px as usize;
         self.look
             .post(&mut self.rgb, width, state.frame_index, &mut self.scratch);
         &self.rgb
     }
 
-    /// Packs RGBA into RGB, shifted by this frame's jitter (bilinear, edges clamped).
-    fn pack(&mut self) {
+    /// Puts the background back into `rect` of the RGBA frame.
+    fn restore(&mut self, rect: PixelRect) {
+        let row_bytes = 4 * self.width_px as usize;
+        let (frame, background) = (self.frame.data_mut(), self.background.data());
+        for row in rect.y0..rect.y1 {
+            let span = row * row_bytes + 4 * rect.x0..row * row_bytes + 4 * rect.x1;
+            frame[span.clone()].copy_from_slice(&background[span]);
+        }
+    }
+
+    /// Puts the background back over the snake where a wall or an object hides the floor, in `rect`.
+    fn blend_occluders(&mut self, rect: PixelRect) {
+        let width = self.width_px as usize;
+        let (frame, background) = (self.frame.data_mut(), self.background.data());
+        for row in rect.y0..rect.y1 {
+            let entries = &self.occluded
+                [self.occluded_rows[row] as usize..self.occluded_rows[row + 1] as usize];
+            let (lo, hi) = (
+                (row * width + rect.x0) as u32,
+                (row * width + rect.x1) as u32,
+            );
+            let from = entries.partition_point(|&(i, _)| i < lo);
+            for &(i, coverage) in entries[from..].iter().take_while(|&&(i, _)| i < hi) {
+                let i = 4 * i as usize;
+                let cov = u32::from(coverage);
+                for k in i..i + 3 {
+                    let (f, b) = (u32::from(frame[k]), u32::from(background[k]));
+                    frame[k] = ((f * cov + b * (255 - cov) + 127) / 255) as u8;
+                }
+            }
+        }
+    }
+
+    /// Packs `rect` of the RGBA frame into the RGB frame (every colour drawn is opaque, so premultiplied RGBA
+    /// is straight RGBA).
+    fn pack(&mut self, rect: PixelRect) {
+        let width = self.width_px as usize;
         let rgba = self.frame.data();
-        if self.draw.jitter_px <= 0.0 {
-            for (rgb, px) in self.rgb.chunks_exact_mut(3).zip(rgba.chunks_exact(4)) {
+        for row in rect.y0..rect.y1 {
+            let (a, b) = (row * width + rect.x0, row * width + rect.x1);
+            for (rgb, px) in self.clean_rgb[3 * a..3 * b]
+                .chunks_exact_mut(3)
+                .zip(rgba[4 * a..4 * b].chunks_exact(4))
+            {
                 rgb.copy_from_slice(&px[..3]);
             }
+        }
+    }
+
+    /// The finished frame before blur and noise: the packed frame shifted by this frame's jitter (bilinear,
+    /// edges clamped), or as it is.
+    fn shift(&mut self) {
+        if self.draw.jitter_px <= 0.0 {
+            self.rgb.copy_from_slice(&self.clean_rgb);
             return;
         }
         let mut normal = || {
@@ -542,35 +628,15 @@ impl Projector {
             normal() * self.draw.jitter_px,
             normal() * self.draw.jitter_px,
         );
-        let (w, h) = (i64::from(self.width_px), i64::from(self.height_px));
         let (fx, fy) = (dx.floor(), dy.floor());
-        let (ax, ay) = (((dx - fx) * 256.0) as u32, ((dy - fy) * 256.0) as u32);
-        let (ix, iy) = (fx as i64, fy as i64);
-        // out(c, r) = in(c − dx, r − dy): the two source columns of each output column and the two source rows
-        // of each output row, clamped at the edges, found once per frame rather than per pixel and channel.
-        let clamp_col = |c: i64| 4 * c.clamp(0, w - 1) as usize;
-        let columns: Vec<(usize, usize)> = (0..w)
-            .map(|c| {
-                let sc = c - ix - 1;
-                (clamp_col(sc), clamp_col(sc + 1))
-            })
-            .collect();
-        let row_bytes = 4 * w as usize;
-        let source_row = |r: i64| {
-            let start = r.clamp(0, h - 1) as usize * row_bytes;
-            &rgba[start..start + row_bytes]
-        };
-        for (r, out) in (0..h).zip(self.rgb.chunks_exact_mut(3 * w as usize)) {
-            let sr = r - iy - 1;
-            let (up, down) = (source_row(sr), source_row(sr + 1));
-            for (o, &(a, b)) in out.chunks_exact_mut(3).zip(&columns) {
-                for k in 0..3 {
-                    let top = u32::from(up[a + k]) * ax + u32::from(up[b + k]) * (256 - ax);
-                    let bottom = u32::from(down[a + k]) * ax + u32::from(down[b + k]) * (256 - ax);
-                    o[k] = ((top * ay + bottom * (256 - ay) + (1 << 15)) >> 16) as u8;
-                }
-            }
-        }
+        let weights = (((dx - fx) * 256.0) as u32, ((dy - fy) * 256.0) as u32);
+        shift_bilinear(
+            &self.clean_rgb,
+            &mut self.rgb,
+            (self.width_px as usize, self.height_px as usize),
+            (fx as i64, fy as i64),
+            weights,
+        );
     }
 
     /// Adds a link's capsule outline (on the floor), projected and clipped, as a closed sub-path.
@@ -649,11 +715,14 @@ impl Projector {
         }
         // Far outside the image tiny-skia gains nothing; keep coordinates in a range f32 handles well.
         let limit = 16.0 * f64::from(self.width_px.max(self.height_px));
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
         for (i, p) in self.clipped.iter().enumerate() {
             let (x, y) = (
                 p[0].clamp(-limit, limit) as f32,
                 p[1].clamp(-limit, limit) as f32,
             );
+            lo = [lo[0].min(x), lo[1].min(y)];
+            hi = [hi[0].max(x), hi[1].max(y)];
             if i == 0 {
                 builder.move_to(x, y);
             } else {
@@ -661,6 +730,8 @@ impl Projector {
             }
         }
         builder.close();
+        let rect = PixelRect::around(lo, hi, self.width_px as usize, self.height_px as usize);
+        self.drawing = PixelRect::union(self.drawing, rect);
     }
 
     /// Whether the projected polygon in `clipped` (pixel coordinates) lies wholly outside the image: its
@@ -694,6 +765,116 @@ impl Projector {
                 path.clear()
             }
             None => PathBuilder::new(),
+        }
+    }
+}
+
+/// A rectangle of pixels: columns `x0..x1`, rows `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PixelRect {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+/// How far beyond a polygon's bounding box an anti-aliased fill may touch pixels, with room to spare.
+const FILL_MARGIN_PX: f32 = 2.0;
+
+impl PixelRect {
+    /// The pixels a fill of a polygon with corners in `lo..hi` (pixel coordinates) may touch, inside a
+    /// `width`×`height` image; `None` when that is no pixel.
+    fn around(lo: [f32; 2], hi: [f32; 2], width: usize, height: usize) -> Option<Self> {
+        let clamp = |v: f32, max: usize| v.clamp(0.0, max as f32) as usize;
+        let rect = Self {
+            x0: clamp((lo[0] - FILL_MARGIN_PX).floor(), width),
+            y0: clamp((lo[1] - FILL_MARGIN_PX).floor(), height),
+            x1: clamp((hi[0] + FILL_MARGIN_PX).ceil(), width),
+            y1: clamp((hi[1] + FILL_MARGIN_PX).ceil(), height),
+        };
+        (rect.x0 < rect.x1 && rect.y0 < rect.y1).then_some(rect)
+    }
+
+    /// The smallest rectangle holding both.
+    fn union(a: Option<Self>, b: Option<Self>) -> Option<Self> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(Self {
+                x0: a.x0.min(b.x0),
+                y0: a.y0.min(b.y0),
+                x1: a.x1.max(b.x1),
+                y1: a.y1.max(b.y1),
+            }),
+            (a, None) => a,
+            (None, b) => b,
+        }
+    }
+}
+
+/// `dst` = `src` (packed RGB8, `width`×`height`) shifted by (`whole` + `weights`/256) pixels, bilinear, edges
+/// clamped: out(c, r) = in(c − dx, r − dy), from the source columns c − ix − 1 and c − ix (weights ax and
+/// 256 − ax) and rows r − iy − 1 and r − iy (ay and 256 − ay). The columns whose two sources are inside the
+/// image are done on whole row slices (no clamping, no gather: the compiler vectorises it); the few others
+/// per pixel.
+fn shift_bilinear(
+    src: &[u8],
+    dst: &mut [u8],
+    (width, height): (usize, usize),
+    (ix, iy): (i64, i64),
+    (ax, ay): (u32, u32),
+) {
+    debug_assert!(ax < 256 && ay < 256);
+    let (w, h) = (width as i64, height as i64);
+    let (bx, by) = (256 - ax, 256 - ay);
+    let row_bytes = 3 * width;
+    let source_row = |r: i64| {
+        let start = r.clamp(0, h - 1) as usize * row_bytes;
+        &src[start..start + row_bytes]
+    };
+    // Output columns whose source columns c − ix − 1 and c − ix both lie in 0..w.
+    let (lo, hi) = ((ix + 1).clamp(0, w), (w + ix).clamp(0, w));
+    let (lo, hi) = (lo as usize, hi.max(lo) as usize);
+    // Exact in u32: each product is at most 255·256·256, the sum below 2²⁵; wrapping operations keep overflow
+    // checks out of the loop.
+    let mix = |ua: u8, ub: u8, da: u8, db: u8| {
+        let top = u32::from(ua)
+            .wrapping_mul(ax)
+            .wrapping_add(u32::from(ub).wrapping_mul(bx));
+        let bottom = u32::from(da)
+            .wrapping_mul(ax)
+            .wrapping_add(u32::from(db).wrapping_mul(bx));
+        (top.wrapping_mul(ay)
+            .wrapping_add(bottom.wrapping_mul(by))
+            .wrapping_add(1 << 15)
+            >> 16) as u8
+    };
+    for (r, out) in (0..h).zip(dst.chunks_exact_mut(row_bytes)) {
+        let sr = r - iy - 1;
+        let (up, down) = (source_row(sr), source_row(sr + 1));
+        let edge = |c: i64| {
+            let sc = c - ix - 1;
+            (
+                3 * sc.clamp(0, w - 1) as usize,
+                3 * (sc + 1).clamp(0, w - 1) as usize,
+            )
+        };
+        for c in (0..lo).chain(hi..width) {
+            let (a, b) = edge(c as i64);
+            for k in 0..3 {
+                out[3 * c + k] = mix(up[a + k], up[b + k], down[a + k], down[b + k]);
+            }
+        }
+        if lo < hi {
+            let a = 3 * (lo as i64 - ix - 1) as usize;
+            let n = 3 * (hi - lo);
+            for (o, (((ua, ub), da), db)) in out[3 * lo..3 * hi].iter_mut().zip(
+                up[a..a + n]
+                    .iter()
+                    .zip(&up[a + 3..a + 3 + n])
+                    .zip(&down[a..a + n])
+                    .zip(&down[a + 3..a + 3 + n]),
+            ) {
+                *o = mix(*ua, *ub, *da, *db);
+            }
         }
     }
 }

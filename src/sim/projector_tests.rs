@@ -204,3 +204,90 @@ fn skipping_solids_beyond_the_floor_hit_changes_no_pixel() {
         assert!(seen > 50, "{kind:?}: the objects cover {seen} pixels");
     }
 }
+
+/// A snake that winds across the view and off it, frame by frame.
+fn wandering_snake(sim: &SimConfig, frame: u32) -> FrameState {
+    let t = f64::from(frame);
+    let mut state = straight_snake(sim, -3.5 + 0.35 * t, 1.6 * (0.4 * t).sin());
+    for (i, link) in state.links.iter_mut().enumerate() {
+        link.yaw_rad = 0.3 * (0.7 * t + i as f64).sin();
+    }
+    state.frame_index = u64::from(frame);
+    state
+}
+
+#[test]
+fn redrawing_only_the_snakes_pixels_gives_the_frames_of_a_full_repaint() {
+    let sim = SimConfig::default();
+    let mut config = RandomisationConfig::randomised();
+    config.camera.jitter_px = 0.0;
+    let cameras = [
+        default_cameras().remove(0),
+        CameraSpec::of_kind("side", CameraKind::Oblique),
+    ];
+    for seed in 0..4 {
+        let draws = EpisodeDraws::draw(&sim, &config, &cameras, seed);
+        for camera in &draws.cameras {
+            let new = || {
+                Projector::new(
+                    &sim,
+                    camera,
+                    draws.appearance.as_ref(),
+                    draws.distractor_list(),
+                )
+            };
+            let mut incremental = new();
+            let mut drawn_once = 0;
+            for frame in 0..24 {
+                let state = wandering_snake(&sim, frame);
+                let ours = incremental.render(&state).to_vec();
+                drawn_once += usize::from(incremental.drawn.is_some());
+                let full = new().render(&state).to_vec();
+                assert!(
+                    ours == full,
+                    "seed {seed}, {:?}, frame {frame}",
+                    camera.spec.name
+                );
+            }
+            assert!(
+                drawn_once > 5,
+                "the snake is in view in {drawn_once} frames"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_row_slice_shift_is_the_per_pixel_bilinear_shift() {
+    let (w, h) = (9usize, 7usize);
+    let src: Vec<u8> = (0..3 * w * h).map(|i| (i * 37 % 251) as u8).collect();
+    for (ix, iy) in [(0, 0), (-1, -1), (2, -3), (-5, 4), (12, 0), (-12, -9)] {
+        for (ax, ay) in [(0, 0), (77, 200), (255, 1)] {
+            let mut fast = vec![0; src.len()];
+            shift_bilinear(&src, &mut fast, (w, h), (ix, iy), (ax, ay));
+            let at = |c: i64, r: i64, k: usize| {
+                u32::from(
+                    src[3
+                        * (r.clamp(0, h as i64 - 1) as usize * w
+                            + c.clamp(0, w as i64 - 1) as usize)
+                        + k],
+                )
+            };
+            for r in 0..h as i64 {
+                for c in 0..w as i64 {
+                    for k in 0..3 {
+                        let (sc, sr) = (c - ix - 1, r - iy - 1);
+                        let top = at(sc, sr, k) * ax + at(sc + 1, sr, k) * (256 - ax);
+                        let bottom = at(sc, sr + 1, k) * ax + at(sc + 1, sr + 1, k) * (256 - ax);
+                        let want = ((top * ay + bottom * (256 - ay) + (1 << 15)) >> 16) as u8;
+                        assert_eq!(
+                            fast[3 * (r as usize * w + c as usize) + k],
+                            want,
+                            "{ix} {iy} {ax} {ay} {c} {r}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
