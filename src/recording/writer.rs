@@ -62,6 +62,34 @@ impl Default for McapOptions {
     }
 }
 
+/// How the chunks of an episode file are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChunkCompression {
+    /// zstd at [`McapOptions::zstd_level`] (the default).
+    Zstd,
+    /// Uncompressed (an MCAP chunk with compression `""`): for frames that zstd cannot make much smaller, such
+    /// as frames with sensor noise, where it would cost most of the CPU time of a frame for a few per cent.
+    None,
+}
+
+/// zstd must keep at most this fraction of a sample's bytes for chunks of such frames to be compressed.
+const WORTH_COMPRESSING_RATIO: f64 = 0.75;
+
+impl ChunkCompression {
+    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at least a quarter
+    /// smaller, otherwise None. Deterministic: the same sample gives the same answer.
+    #[must_use]
+    pub fn for_sample(options: &McapOptions, sample: &[u8]) -> Self {
+        let compressed = zstd::bulk::compress(sample, options.zstd_level as i32)
+            .map_or(sample.len(), |c| c.len());
+        if (compressed as f64) <= WORTH_COMPRESSING_RATIO * sample.len() as f64 {
+            Self::Zstd
+        } else {
+            Self::None
+        }
+    }
+}
+
 /// Errors while writing an episode file.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
@@ -130,12 +158,38 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         height_px: u32,
         joint_count: usize,
     ) -> Result<Self, WriteError> {
+        Self::with_chunks(
+            out,
+            path,
+            options,
+            ChunkCompression::Zstd,
+            metadata,
+            width_px,
+            height_px,
+            joint_count,
+        )
+    }
+
+    /// Like [`EpisodeWriter::new`], with the chunks stored as `chunks` says.
+    pub fn with_chunks(
+        out: W,
+        path: &Path,
+        options: &McapOptions,
+        chunks: ChunkCompression,
+        metadata: BTreeMap<String, String>,
+        width_px: u32,
+        height_px: u32,
+        joint_count: usize,
+    ) -> Result<Self, WriteError> {
         let err = |source| WriteError::Mcap {
             path: path.to_owned(),
             source,
         };
         let mut mcap = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(match chunks {
+                ChunkCompression::Zstd => Some(mcap::Compression::Zstd),
+                ChunkCompression::None => None,
+            })
             .compression_level(options.zstd_level)
             .compression_threads(0)
             .chunk_size(Some(options.chunk_size_bytes))

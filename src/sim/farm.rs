@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::Digest as _;
 
-use crate::recording::writer::{EpisodeWriter, McapOptions, WriteError};
+use crate::recording::writer::{ChunkCompression, EpisodeWriter, McapOptions, WriteError};
 use crate::schema::frame::FrameState;
 use crate::schema::topics::metadata_keys;
 use crate::sim::config::SimConfig;
@@ -521,10 +521,23 @@ fn write_episode(
         let seed = config.episode_seed(episode_index);
         let draws = EpisodeDraws::draw(&config.sim, &config.randomisation, &config.cameras, seed);
         let mut views = EpisodeViews::new(&config.sim, &draws, seed).map_err(sim_err)?;
-        let mut writer = EpisodeWriter::new(
+        let mut state = FrameState::default();
+        views.episode.state_into(&mut state);
+        // Sensor noise makes frames all but incompressible: zstd would cost more CPU than the rest of the
+        // frame to save a few per cent. Such an episode's first frame decides how its chunks are stored (a
+        // run without noise is not even tested, so its bytes are today's).
+        let first_frame = views.render_overhead(&state).to_vec();
+        let noisy = draws.appearance.as_ref().is_some_and(|a| a.noise_std > 0.0);
+        let chunks = if noisy {
+            ChunkCompression::for_sample(&config.mcap, &first_frame)
+        } else {
+            ChunkCompression::Zstd
+        };
+        let mut writer = EpisodeWriter::with_chunks(
             BufWriter::with_capacity(256 * 1024, file),
             &partial_path,
             &config.mcap,
+            chunks,
             episode_metadata(config, episode_index, &draws),
             config.sim.camera.width_px,
             config.sim.camera.height_px,
@@ -537,15 +550,18 @@ fn write_episode(
             .map(|spec| writer.add_camera(&spec.topic(), &spec.frame_id()))
             .collect::<Result<_, _>>()
             .map_err(write_err)?;
-        let mut state = FrameState::default();
         for frame in 0..config.frames_per_episode {
             if frame > 0 {
                 views.episode.advance_frame();
+                views.episode.state_into(&mut state);
+                writer
+                    .write_frame(&state, views.render_overhead(&state))
+                    .map_err(write_err)?;
+            } else {
+                writer
+                    .write_frame(&state, &first_frame)
+                    .map_err(write_err)?;
             }
-            views.episode.state_into(&mut state);
-            writer
-                .write_frame(&state, views.render_overhead(&state))
-                .map_err(write_err)?;
             for (view, &camera) in extra.iter().enumerate() {
                 writer
                     .write_camera_image(

@@ -299,3 +299,71 @@ fn the_head_camera_renders_without_a_renderer_warning() {
         "nothing on stderr"
     );
 }
+
+/// (compression, count) of the chunks of a file, from its summary.
+fn chunk_compressions(bytes: &[u8]) -> BTreeMap<String, usize> {
+    let summary = mcap::Summary::read(bytes).unwrap().expect("a summary");
+    let mut out = BTreeMap::new();
+    for chunk in &summary.chunk_indexes {
+        *out.entry(chunk.compression.clone()).or_insert(0) += 1;
+    }
+    out
+}
+
+#[test]
+fn noisy_episodes_store_their_chunks_uncompressed_and_read_back_whole() {
+    let (noisy, quiet) = (scratch(), scratch());
+    let config = quiet.path().join("quiet.toml");
+    std::fs::write(
+        &config,
+        "[randomisation.appearance]\nnoise_std = [0.0, 0.0]\n",
+    )
+    .unwrap();
+    let noise = noisy.path().join("noise.toml");
+    std::fs::write(
+        &noise,
+        "[randomisation.appearance]\nnoise_std = [3.0, 4.0]\n",
+    )
+    .unwrap();
+    let common = [
+        "--episodes",
+        "2",
+        "--frames-per-episode",
+        "40",
+        "--preset",
+        "randomised",
+        "-q",
+    ];
+    for (dir, toml) in [(&noisy, &noise), (&quiet, &config)] {
+        let out = dir.path().join("run");
+        let mut args = vec!["generate", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(&common);
+        args.extend_from_slice(&["--config", toml.to_str().unwrap()]);
+        run_ok(args);
+    }
+    for (name, bytes) in mcap_files(&noisy.path().join("run")) {
+        let compressions = chunk_compressions(&bytes);
+        assert_eq!(compressions.keys().collect::<Vec<_>>(), [""], "{name}");
+        // Every message is there and every frame whole (the reader checks the chunk CRCs).
+        let images: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.topic == "/camera/image")
+            .collect();
+        assert_eq!(images.len(), 40, "{name}");
+        assert!(images.iter().all(|m| m.data.len() > 128 * 128 * 3));
+    }
+    for (name, bytes) in mcap_files(&quiet.path().join("run")) {
+        let compressions = chunk_compressions(&bytes);
+        assert_eq!(compressions.keys().collect::<Vec<_>>(), ["zstd"], "{name}");
+    }
+    run_ok([
+        "inspect",
+        "--scan",
+        noisy
+            .path()
+            .join("run/episode-000000.mcap")
+            .to_str()
+            .unwrap(),
+    ]);
+}

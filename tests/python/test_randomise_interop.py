@@ -9,6 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +85,26 @@ def test_each_camera_is_an_image_column(randomised):
             assert all(v["bytes"][:8] == b"\x89PNG\r\n\x1a\n" for v in t.column(cam).to_pylist())
         total += t.num_rows
     assert total == manifest["total_frames"] == 24
+
+
+def test_noisy_episodes_uncompressed_chunks_read_by_the_mcap_reader(snakefarm, tmp_path):
+    """Sensor noise makes frames incompressible, so such episodes store their chunks with compression "": the
+    Python `mcap` reader reads every message of them, and each image is the frame that was rendered (its pixels
+    noisy: far from a flat background)."""
+    noise = tmp_path / "noise.toml"
+    noise.write_text("[randomisation.appearance]\nnoise_std = [3.0, 4.0]\n")
+    snakefarm("generate", "--out", tmp_path / "runs", "--episodes", "2", "--frames-per-episode", "30",
+              "--preset", "randomised", "--config", noise, "-q")
+    for path in sorted((tmp_path / "runs").glob("episode-*.mcap")):
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            assert {c.compression for c in reader.get_summary().chunk_indexes} == {""}
+            images = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/camera/image"])]
+        assert len(images) == 30
+        for image in images:
+            assert (image.width, image.height, image.encoding) == (128, 128, "rgb8")
+            data = image.data
+            assert len(data) == 128 * 128 * 3
+            # Noise: neighbouring bytes of one channel differ in most places.
+            differ = sum(data[i] != data[i + 3] for i in range(0, len(data) - 3, 3))
+            assert differ > len(data) // 6, differ
