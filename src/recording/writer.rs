@@ -72,12 +72,14 @@ pub enum ChunkCompression {
     None,
 }
 
-/// zstd must keep at most this fraction of a sample's bytes for chunks of such frames to be compressed.
-const WORTH_COMPRESSING_RATIO: f64 = 0.75;
+/// zstd must keep at most this fraction of a sample's bytes for chunks of such frames to be compressed. On
+/// noisy frames zstd level 1 runs at ≈ 300 MB/s (≈ 150 µs for a 128×128 frame, as much as simulating, rendering
+/// and writing it): worth it when it halves the file, not for the 15–20 % it saves on noise of a few levels.
+const WORTH_COMPRESSING_RATIO: f64 = 0.5;
 
 impl ChunkCompression {
-    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at least a quarter
-    /// smaller, otherwise None. Deterministic: the same sample gives the same answer.
+    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at most half as
+    /// big, otherwise None. Deterministic: the same sample gives the same answer.
     #[must_use]
     pub fn for_sample(options: &McapOptions, sample: &[u8]) -> Self {
         let compressed = zstd::bulk::compress(sample, options.zstd_level as i32)
@@ -443,5 +445,35 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             source,
         })?;
         Ok(self.mcap.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_frames_are_compressed_and_noisy_ones_are_not() {
+        let options = McapOptions::default();
+        let flat: Vec<u8> = (0..128 * 128 * 3).map(|i| [90, 140, 60][i % 3]).collect();
+        assert_eq!(
+            ChunkCompression::for_sample(&options, &flat),
+            ChunkCompression::Zstd
+        );
+        // The flat frame with noise of a few levels (from a fixed linear congruential generator).
+        let mut state = 7u64;
+        let noisy: Vec<u8> = flat
+            .iter()
+            .map(|&v| {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                v + (state >> 60) as u8 % 9 - 4
+            })
+            .collect();
+        assert_eq!(
+            ChunkCompression::for_sample(&options, &noisy),
+            ChunkCompression::None
+        );
     }
 }

@@ -523,8 +523,8 @@ fn write_episode(
         let mut views = EpisodeViews::new(&config.sim, &draws, seed).map_err(sim_err)?;
         let mut state = FrameState::default();
         views.episode.state_into(&mut state);
-        // Sensor noise makes frames all but incompressible: zstd would cost more CPU than the rest of the
-        // frame to save a few per cent. Such an episode's first frame decides how its chunks are stored (a
+        // Sensor noise makes frames all but incompressible: zstd would cost as much CPU as the rest of the
+        // frame to save a fraction of the bytes. Such an episode's first frame decides how its chunks are stored (a
         // run without noise is not even tested, so its bytes are today's).
         let first_frame = views.render_overhead(&state).to_vec();
         let noisy = draws.appearance.as_ref().is_some_and(|a| a.noise_std > 0.0);

@@ -105,14 +105,16 @@ impl Solid {
 
     /// Whether the ray from `o` along `d` may hit the solid before `t_max`: false when, over the stretch of
     /// the ray between the floor and the solid's top (a hit is there), the ray stays outside its bounding box.
-    fn may_hit(&self, o: V3, d: V3, t_max: f64) -> bool {
+    /// `inv_dz` is 1 / `d[2]` (unused when `d[2]` is all but 0): a multiplication instead of two divisions
+    /// per solid and ray, whose rounding the widened bounding box absorbs.
+    fn may_hit(&self, o: V3, d: V3, inv_dz: f64, t_max: f64) -> bool {
         let (t_lo, t_hi) = if d[2].abs() < 1e-12 {
             if o[2] < 0.0 || o[2] > self.height_m {
                 return false;
             }
             (0.0, t_max)
         } else {
-            let (a, b) = (-o[2] / d[2], (self.height_m - o[2]) / d[2]);
+            let (a, b) = (-o[2] * inv_dz, (self.height_m - o[2]) * inv_dz);
             let (a, b) = if a > b { (b, a) } else { (a, b) };
             (a.max(0.0), b.min(t_max))
         };
@@ -444,8 +446,11 @@ impl Projector {
             }
         }
         let ground_m = best_t * dot(d, d).sqrt();
+        let inv_dz = 1.0 / d[2];
         for (i, solid) in self.solids.iter().enumerate() {
-            if near_m.get(i).is_some_and(|&near| near >= ground_m) || !solid.may_hit(o, d, best_t) {
+            if near_m.get(i).is_some_and(|&near| near >= ground_m)
+                || !solid.may_hit(o, d, inv_dz, best_t)
+            {
                 continue;
             }
             if let Some((t, c)) = solid.hit(o, d)
@@ -824,6 +829,10 @@ fn shift_bilinear(
 ) {
     debug_assert!(ax < 256 && ay < 256);
     let (w, h) = (width as i64, height as i64);
+    // In u16 (exact: the weights are at most 256 and each of `top` and `bottom` is at most 255·256) and then
+    // u16 × u16 products summed in u32 (at most 255·256·256 + 2¹⁵ < 2³²): SSE2 multiplies 8 u16 lanes at
+    // once, and wrapping operations keep overflow checks out of the loop.
+    let (ax, ay) = (ax as u16, ay as u16);
     let (bx, by) = (256 - ax, 256 - ay);
     let row_bytes = 3 * width;
     let source_row = |r: i64| {
@@ -833,17 +842,16 @@ fn shift_bilinear(
     // Output columns whose source columns c − ix − 1 and c − ix both lie in 0..w.
     let (lo, hi) = ((ix + 1).clamp(0, w), (w + ix).clamp(0, w));
     let (lo, hi) = (lo as usize, hi.max(lo) as usize);
-    // Exact in u32: each product is at most 255·256·256, the sum below 2²⁵; wrapping operations keep overflow
-    // checks out of the loop.
     let mix = |ua: u8, ub: u8, da: u8, db: u8| {
-        let top = u32::from(ua)
+        let top = u16::from(ua)
             .wrapping_mul(ax)
-            .wrapping_add(u32::from(ub).wrapping_mul(bx));
-        let bottom = u32::from(da)
+            .wrapping_add(u16::from(ub).wrapping_mul(bx));
+        let bottom = u16::from(da)
             .wrapping_mul(ax)
-            .wrapping_add(u32::from(db).wrapping_mul(bx));
-        (top.wrapping_mul(ay)
-            .wrapping_add(bottom.wrapping_mul(by))
+            .wrapping_add(u16::from(db).wrapping_mul(bx));
+        (u32::from(top)
+            .wrapping_mul(u32::from(ay))
+            .wrapping_add(u32::from(bottom).wrapping_mul(u32::from(by)))
             .wrapping_add(1 << 15)
             >> 16) as u8
     };
