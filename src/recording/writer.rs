@@ -73,13 +73,15 @@ pub enum ChunkCompression {
 }
 
 /// zstd must keep at most this fraction of a sample's bytes for chunks of such frames to be compressed. On
-/// noisy frames zstd level 1 runs at ≈ 300 MB/s (≈ 150 µs for a 128×128 frame, as much as simulating, rendering
-/// and writing it): worth it when it halves the file, not for the 15–20 % it saves on noise of a few levels.
-const WORTH_COMPRESSING_RATIO: f64 = 0.5;
+/// noisy frames zstd level 1 costs 150–200 µs per 128×128 frame (as much as simulating, rendering and writing
+/// it) and never saves that CPU time in the writes: it keeps 82–85 % of a frame with noise of 2–4 levels,
+/// 42–58 % with 0.5–1.5 levels; with less noise (≈ 0.2 levels: 12 %) it is fast again and saves most of the
+/// disk. The price is disk: a noisy episode's file is its raw frames (49 KB per 128×128 frame).
+const WORTH_COMPRESSING_RATIO: f64 = 0.25;
 
 impl ChunkCompression {
-    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at most half as
-    /// big, otherwise None. Deterministic: the same sample gives the same answer.
+    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at most a quarter
+    /// of its size, otherwise None. Deterministic: the same sample gives the same answer.
     #[must_use]
     pub fn for_sample(options: &McapOptions, sample: &[u8]) -> Self {
         let compressed = zstd::bulk::compress(sample, options.zstd_level as i32)

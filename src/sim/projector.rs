@@ -47,6 +47,8 @@ fn cross(a: V3, b: V3) -> V3 {
 
 /// Points closer to a pinhole camera than this (along its axis) are clipped.
 const NEAR_M: f64 = 0.02;
+/// How much wider than its corners' projections a solid's image rectangle is (rounding, with room to spare).
+const RECT_MARGIN_PX: f64 = 1.0;
 /// Points per half circle of a link's capsule outline.
 const CAP_POINTS: usize = 7;
 /// Direction toward the light in the floor plane (side faces facing it are brighter).
@@ -433,7 +435,9 @@ impl Projector {
     /// The colour a ray sees (before the light) and whether it hit the floor plane first. `near_m[i]` is a
     /// lower bound of the distance from a pinhole camera's eye to solid `i` (empty for other lenses): a solid
     /// farther than the floor hit is not tested.
-    fn trace(&self, o: V3, d: V3, near_m: &[f64]) -> ([f64; 3], bool) {
+    /// `seen[i]` false says that solid `i` cannot be hit by this ray (it projects elsewhere in the image); an
+    /// empty `seen` tests every solid.
+    fn trace(&self, o: V3, d: V3, near_m: &[f64], seen: &[bool]) -> ([f64; 3], bool) {
         let outside = self.look.appearance().outside_rgb.map(f64::from);
         let (mut best_t, mut colour, mut ground) = (f64::INFINITY, outside, false);
         if d[2] < 0.0 {
@@ -448,7 +452,8 @@ impl Projector {
         let ground_m = best_t * dot(d, d).sqrt();
         let inv_dz = 1.0 / d[2];
         for (i, solid) in self.solids.iter().enumerate() {
-            if near_m.get(i).is_some_and(|&near| near >= ground_m)
+            if !seen.get(i).copied().unwrap_or(true)
+                || near_m.get(i).is_some_and(|&near| near >= ground_m)
                 || !solid.may_hit(o, d, inv_dz, best_t)
             {
                 continue;
@@ -462,6 +467,64 @@ impl Projector {
             }
         }
         (colour, ground)
+    }
+
+    /// The rectangle of the image (left, right, top, bottom in pixels, widened by [`RECT_MARGIN_PX`]) that
+    /// holds every point of `solid` as `lens` sees it: the bounding box of its bounding box's 8 corners
+    /// projected (the projection of a box in front of a pinhole camera lies in the convex hull of its
+    /// corners'). `None` when a corner is not in front of the camera: then every ray is tested.
+    fn image_rect(&self, lens: Lens, solid: &Solid) -> Option<[f64; 4]> {
+        let (hw, hh) = (
+            0.5 * f64::from(self.width_px),
+            0.5 * f64::from(self.height_px),
+        );
+        let [x0, x1, y0, y1] = solid.bounds;
+        let mut rect = [
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for (x, y, z) in [x0, x1]
+            .into_iter()
+            .flat_map(|x| [y0, y1].map(|y| (x, y)))
+            .flat_map(|(x, y)| [0.0, solid.height_m].map(|z| (x, y, z)))
+        {
+            let (px, py) = match lens {
+                Lens::Ortho { scale_px_per_m } => {
+                    (hw + scale_px_per_m * x, hh - scale_px_per_m * y)
+                }
+                Lens::Pinhole {
+                    eye,
+                    forward,
+                    right,
+                    up,
+                    focal_px,
+                } => {
+                    let d = [x - eye[0], y - eye[1], z - eye[2]];
+                    let depth = dot(d, forward);
+                    if depth <= NEAR_M {
+                        return None;
+                    }
+                    (
+                        hw + focal_px * dot(d, right) / depth,
+                        hh - focal_px * dot(d, up) / depth,
+                    )
+                }
+            };
+            rect = [
+                rect[0].min(px),
+                rect[1].max(px),
+                rect[2].min(py),
+                rect[3].max(py),
+            ];
+        }
+        Some([
+            rect[0] - RECT_MARGIN_PX,
+            rect[1] + RECT_MARGIN_PX,
+            rect[2] - RECT_MARGIN_PX,
+            rect[3] + RECT_MARGIN_PX,
+        ])
     }
 
     /// Ray casts the static world into the background with `samples`² rays per pixel.
@@ -484,9 +547,22 @@ impl Projector {
                 }
             }));
         }
+        let rects: Vec<Option<[f64; 4]>> = self
+            .solids
+            .iter()
+            .map(|s| self.image_rect(lens, s))
+            .collect();
+        let mut seen = vec![true; rects.len()];
         for row in 0..self.height_px {
             self.occluded_rows[row as usize] = self.occluded.len() as u32;
+            let (top, bottom) = (f64::from(row), f64::from(row + 1));
             for col in 0..self.width_px {
+                let (left, right) = (f64::from(col), f64::from(col + 1));
+                for (seen, rect) in seen.iter_mut().zip(&rects) {
+                    *seen = rect.is_none_or(|[x0, x1, y0, y1]| {
+                        right >= x0 && left <= x1 && bottom >= y0 && top <= y1
+                    });
+                }
                 let mut sum = [0.0; 3];
                 let mut on_ground = 0u32;
                 for sy in 0..samples {
@@ -494,7 +570,7 @@ impl Projector {
                         let px = f64::from(col) + (f64::from(sx) + 0.5) / f64::from(samples);
                         let py = f64::from(row) + (f64::from(sy) + 0.5) / f64::from(samples);
                         let (o, d) = self.ray(lens, px, py);
-                        let (c, g) = self.trace(o, d, &near_m);
+                        let (c, g) = self.trace(o, d, &near_m, &seen);
                         for k in 0..3 {
                             sum[k] += c[k];
                         }

@@ -187,7 +187,7 @@ fn skipping_solids_beyond_the_floor_hit_changes_no_pixel() {
         for row in 0..128 {
             for col in 0..128 {
                 let (o, d) = projector.ray(lens, f64::from(col) + 0.5, f64::from(row) + 0.5);
-                slow.push(projector.look.lit_f64(projector.trace(o, d, &[]).0));
+                slow.push(projector.look.lit_f64(projector.trace(o, d, &[], &[]).0));
             }
         }
         let fast: Vec<[u8; 3]> = fast.chunks(4).map(|p| [p[0], p[1], p[2]]).collect();
