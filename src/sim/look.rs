@@ -151,23 +151,78 @@ impl Look {
         scratch: &mut Vec<u8>,
     ) {
         if self.blur_q8 > 0 {
-            blur3(rgb, width_px, self.blur_q8, scratch);
+            blur_rows(rgb, width_px, self.blur_q8, scratch);
+            blur_columns(scratch, rgb, width_px, self.blur_q8);
         }
-        if !self.noise.is_empty() {
-            let mut offset = mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize
-                & (NOISE_TABLE_LEN - 1);
-            // The table read from `offset` on, wrapping around, in runs the compiler vectorises.
-            let mut rest = &mut rgb[..];
-            while !rest.is_empty() {
-                let run = rest.len().min(NOISE_TABLE_LEN - offset);
-                let (head, tail) = rest.split_at_mut(run);
-                for (v, n) in head.iter_mut().zip(&self.noise[offset..offset + run]) {
-                    *v = (i16::from(*v) + i16::from(*n)).clamp(0, 255) as u8;
-                }
-                rest = tail;
-                offset = 0;
+        self.add_noise(rgb, frame_index);
+    }
+
+    /// The sensor noise of frame `frame_index`, in place.
+    fn add_noise(&self, rgb: &mut [u8], frame_index: u64) {
+        for (image, table) in self.noise_runs(rgb.len(), frame_index) {
+            for (v, n) in rgb[image].iter_mut().zip(&self.noise[table]) {
+                *v = (i16::from(*v) + i16::from(*n)).clamp(0, 255) as u8;
             }
         }
+    }
+
+    /// Like [`Look::post`], reading `src` and writing `dst` (as long): the same bytes as copying `src` to
+    /// `dst` and posting it in place, without the copy.
+    pub(crate) fn post_into(
+        &self,
+        src: &[u8],
+        dst: &mut [u8],
+        width_px: usize,
+        frame_index: u64,
+        scratch: &mut Vec<u8>,
+    ) {
+        if self.blur_q8 > 0 {
+            blur_rows(src, width_px, self.blur_q8, scratch);
+            blur_columns(scratch, dst, width_px, self.blur_q8);
+            self.add_noise(dst, frame_index);
+            return;
+        }
+        if self.noise.is_empty() {
+            dst.copy_from_slice(src);
+            return;
+        }
+        for (image, table) in self.noise_runs(src.len(), frame_index) {
+            for ((v, s), n) in dst[image.clone()]
+                .iter_mut()
+                .zip(&src[image])
+                .zip(&self.noise[table])
+            {
+                *v = (i16::from(*s) + i16::from(*n)).clamp(0, 255) as u8;
+            }
+        }
+    }
+
+    /// Whether [`Look::post`] leaves every frame as it is (no blur, no noise).
+    pub(crate) fn post_is_identity(&self) -> bool {
+        self.blur_q8 == 0 && self.noise.is_empty()
+    }
+
+    /// The noise of frame `frame_index` over `len` bytes: (bytes of the image, entries of the table) in runs,
+    /// the table read from an offset drawn per frame on, wrapping around (runs the compiler vectorises).
+    /// None without noise.
+    fn noise_runs(
+        &self,
+        len: usize,
+        frame_index: u64,
+    ) -> impl Iterator<Item = (std::ops::Range<usize>, std::ops::Range<usize>)> {
+        let mut offset =
+            mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize & (NOISE_TABLE_LEN - 1);
+        let mut done = if self.noise.is_empty() { len } else { 0 };
+        std::iter::from_fn(move || {
+            if done >= len {
+                return None;
+            }
+            let run = (len - done).min(NOISE_TABLE_LEN - offset);
+            let out = (done..done + run, offset..offset + run);
+            done += run;
+            offset = 0;
+            Some(out)
+        })
     }
 }
 
@@ -187,27 +242,39 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     top * (1.0 - sy) + bottom * sy
 }
 
-/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped. Written as
-/// zipped slices so that the compiler vectorises it.
+/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped, in place;
+/// `scratch` is reused.
+#[cfg(test)]
 fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
-    let row_bytes = 3 * width_px;
-    let height_px = rgb.len() / row_bytes;
+    blur_rows(rgb, width_px, w_q8, scratch);
+    blur_columns(scratch, rgb, width_px, w_q8);
+}
+
+/// One pass of the blur (weights as in [`blur_rows`]): `out = mix(a, c, b)` per byte.
+fn blur_mix(w_q8: u32) -> impl Fn(u8, u8, u8) -> u8 {
     // In u16 lanes (twice as many per vector as u32, and a native 16-bit multiply): with w ≤ 64 (blur ≤ 0.25)
     // the sum is at most 255 · 256 + 128 < 2¹⁶, so the wrapping operations never wrap and the result is the
     // exact one.
     assert!(w_q8 <= 64, "invariant: the blur weight is at most 0.25");
     let w = w_q8 as u16;
     let centre_q8 = 256 - 2 * w;
-    let mix = |a: u8, c: u8, b: u8| {
+    move |a: u8, c: u8, b: u8| {
         (w.wrapping_mul(u16::from(a) + u16::from(b))
             .wrapping_add(centre_q8.wrapping_mul(u16::from(c)))
             .wrapping_add(128)
             >> 8) as u8
-    };
-    scratch.resize(rgb.len(), 0);
+    }
+}
+
+/// The horizontal pass of a separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w), edges
+/// clamped: `rgb` (packed RGB8 rows) into `out`. Written as zipped slices so that the compiler vectorises it.
+fn blur_rows(rgb: &[u8], width_px: usize, w_q8: u32, out: &mut Vec<u8>) {
+    let row_bytes = 3 * width_px;
+    let mix = blur_mix(w_q8);
+    out.resize(rgb.len(), 0);
     for (line, out) in rgb
         .chunks_exact(row_bytes)
-        .zip(scratch.chunks_exact_mut(row_bytes))
+        .zip(out.chunks_exact_mut(row_bytes))
     {
         if width_px == 1 {
             out.copy_from_slice(line);
@@ -227,14 +294,21 @@ fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
             *o = mix(*a, *c, *b);
         }
     }
+}
+
+/// The vertical pass of the blur: `rows` (the horizontal pass's output) into `rgb`.
+fn blur_columns(rows: &[u8], rgb: &mut [u8], width_px: usize, w_q8: u32) {
+    let row_bytes = 3 * width_px;
+    let height_px = rgb.len() / row_bytes;
+    let mix = blur_mix(w_q8);
     for row in 0..height_px {
         let up = row.saturating_sub(1) * row_bytes;
         let down = (row + 1).min(height_px - 1) * row_bytes;
         let here = row * row_bytes;
         let (u, c, d) = (
-            &scratch[up..up + row_bytes],
-            &scratch[here..here + row_bytes],
-            &scratch[down..down + row_bytes],
+            &rows[up..up + row_bytes],
+            &rows[here..here + row_bytes],
+            &rows[down..down + row_bytes],
         );
         for (o, ((a, c), b)) in rgb[here..here + row_bytes]
             .iter_mut()
@@ -309,6 +383,29 @@ mod tests {
             .sum::<f64>()
             / a.len() as f64;
         assert!((var.sqrt() - 5.0).abs() < 0.3, "std {}", var.sqrt());
+    }
+
+    #[test]
+    fn posting_into_another_buffer_gives_the_bytes_of_posting_in_place() {
+        let src: Vec<u8> = (0..3 * 40 * 30).map(|i| (i * 53 % 256) as u8).collect();
+        for (noise_std, blur) in [(0.0, 0.0), (3.0, 0.0), (0.0, 0.2), (2.5, 0.1)] {
+            let mut appearance = Appearance::fixed(&SimConfig::default());
+            appearance.noise_std = noise_std;
+            appearance.blur = blur;
+            appearance.noise_seed = 9;
+            let look = Look::new(&appearance);
+            assert_eq!(look.post_is_identity(), noise_std == 0.0 && blur == 0.0);
+            for frame in [0, 7] {
+                let mut in_place = src.clone();
+                look.post(&mut in_place, 40, frame, &mut Vec::new());
+                let mut into = vec![0; src.len()];
+                look.post_into(&src, &mut into, 40, frame, &mut Vec::new());
+                assert_eq!(
+                    into, in_place,
+                    "noise {noise_std}, blur {blur}, frame {frame}"
+                );
+            }
+        }
     }
 
     #[test]

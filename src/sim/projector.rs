@@ -637,10 +637,22 @@ impl Projector {
         }
         self.drawn = self.drawing;
         self.repaint_all = false;
-        self.shift();
         let width = self.width_px as usize;
-        self.look
-            .post(&mut self.rgb, width, state.frame_index, &mut self.scratch);
+        if self.draw.jitter_px > 0.0 {
+            self.shift();
+            self.look
+                .post(&mut self.rgb, width, state.frame_index, &mut self.scratch);
+        } else if self.look.post_is_identity() {
+            return &self.clean_rgb;
+        } else {
+            self.look.post_into(
+                &self.clean_rgb,
+                &mut self.rgb,
+                width,
+                state.frame_index,
+                &mut self.scratch,
+            );
+        }
         &self.rgb
     }
 
@@ -694,12 +706,8 @@ impl Projector {
     }
 
     /// The finished frame before blur and noise: the packed frame shifted by this frame's jitter (bilinear,
-    /// edges clamped), or as it is.
+    /// edges clamped). Only with jitter.
     fn shift(&mut self) {
-        if self.draw.jitter_px <= 0.0 {
-            self.rgb.copy_from_slice(&self.clean_rgb);
-            return;
-        }
         let mut normal = || {
             let u1 = 1.0 - self.jitter_rng.random::<f64>();
             let u2 = self.jitter_rng.random::<f64>();
