@@ -1,4 +1,5 @@
-//! Recording writer: the frames of one episode (state + rendered image) → one MCAP file with zstd chunks,
+//! Recording writer: the frames of one episode (state + rendered image) → one MCAP file with zstd chunks (or
+//! uncompressed ones for frames zstd cannot shrink: [`ChunkCompression`]),
 //! Foxglove protobuf schemas, our `snakefarm.GaitCommand`, full summary/indexes/statistics and a metadata record.
 
 use std::collections::BTreeMap;

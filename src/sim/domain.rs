@@ -69,7 +69,9 @@ pub struct AppearanceRanges {
     pub contrast: [f64; 2],
     /// Colour temperature of the light in kelvin (6500: neutral; lower is warmer).
     pub colour_temperature_k: [f64; 2],
-    /// Standard deviation of the per-pixel, per-frame sensor noise (0–255 scale).
+    /// Standard deviation of the per-pixel, per-frame sensor noise (0–255 scale). Noise makes frames all but
+    /// incompressible: an episode whose first frame zstd cannot shrink to a quarter stores its MCAP chunks
+    /// uncompressed (`recording::writer::ChunkCompression`).
     pub noise_std: [f64; 2],
     /// Weight of each neighbour in a 3×3 blur of every frame (0: sharp, at most 0.25).
     pub blur: [f64; 2],
