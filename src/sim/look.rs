@@ -23,6 +23,36 @@ pub(crate) struct Look {
     /// Blur weight of each of the 4 neighbours' rows/columns in 1/256 (0: no blur).
     blur_q8: u32,
     noise: Vec<i8>,
+    /// The stripes' direction: `texture_angle_rad.sin_cos()`.
+    stripe_sin_cos: (f64, f64),
+}
+
+/// `x.floor()`, the same value (but for the sign of a zero result) without a call: the baseline x86-64 target
+/// has no rounding instruction, so `f64::floor` is a library call, and the ray cast takes several per ray.
+#[must_use]
+pub(crate) fn floor_f64(x: f64) -> f64 {
+    // Every float of magnitude 2⁵² or more is an integer; below, the truncation is exact.
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t }
+    } else {
+        x
+    }
+}
+
+/// `c.round().clamp(0.0, 255.0) as u8` without a call to `round` (see [`floor_f64`]): the same byte for
+/// every `c`, NaN included.
+#[must_use]
+pub(crate) fn round_to_u8(c: f64) -> u8 {
+    if c.is_nan() || c <= 0.0 {
+        return 0;
+    }
+    if c >= 255.0 {
+        return 255;
+    }
+    // 0 < c < 255: truncation and its remainder are exact; round() rounds halves away from zero.
+    let t = c as u32;
+    (t + u32::from(c - f64::from(t) >= 0.5)) as u8
 }
 
 /// splitmix64: a well-mixed hash of one word.
@@ -90,6 +120,7 @@ impl Look {
             lut,
             blur_q8: (appearance.blur * 256.0).round() as u32,
             noise,
+            stripe_sin_cos: appearance.texture_angle_rad.sin_cos(),
         }
     }
 
@@ -111,7 +142,7 @@ impl Look {
     /// A colour given as floats in 0–255 under this episode's light.
     #[must_use]
     pub(crate) fn lit_f64(&self, rgb: [f64; 3]) -> [u8; 3] {
-        self.lit(rgb.map(|c| c.round().clamp(0.0, 255.0) as u8))
+        self.lit(rgb.map(round_to_u8))
     }
 
     /// The floor's colour (before the light) at a world point.
@@ -122,14 +153,14 @@ impl Look {
             Texture::Plain => 0.0,
             Texture::Checker => {
                 let (i, j) = (
-                    (x_m / a.texture_scale_m).floor() as i64,
-                    (y_m / a.texture_scale_m).floor() as i64,
+                    floor_f64(x_m / a.texture_scale_m) as i64,
+                    floor_f64(y_m / a.texture_scale_m) as i64,
                 );
                 ((i + j) & 1) as f64
             }
             Texture::Stripes => {
-                let (sin, cos) = a.texture_angle_rad.sin_cos();
-                (((x_m * cos + y_m * sin) / a.texture_scale_m).floor() as i64 & 1) as f64
+                let (sin, cos) = self.stripe_sin_cos;
+                (floor_f64((x_m * cos + y_m * sin) / a.texture_scale_m) as i64 & 1) as f64
             }
             Texture::Noise => {
                 let s = a.texture_scale_m;
@@ -228,7 +259,7 @@ impl Look {
 
 /// Smooth value noise in [0, 1]: a random value per lattice point, interpolated with a smoothstep.
 fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
-    let (x0, y0) = (x.floor(), y.floor());
+    let (x0, y0) = (floor_f64(x), floor_f64(y));
     let (fx, fy) = (x - x0, y - y0);
     let (ix, iy) = (x0 as i64, y0 as i64);
     let lattice = |i: i64, j: i64| {
@@ -333,6 +364,45 @@ mod tests {
         let mut rgb = vec![10, 200, 30, 40, 50, 60];
         look.post(&mut rgb, 2, 3, &mut Vec::new());
         assert_eq!(rgb, [10, 200, 30, 40, 50, 60]);
+    }
+
+    #[test]
+    fn the_call_free_floor_and_round_agree_with_the_library() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            0.499_999_999_999_999_94,
+            254.5,
+            254.499_999_999_999_97,
+            255.0,
+            255.4,
+            255.5,
+            -1e300,
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+        ];
+        let mut x = 0x1234_5678_u64;
+        for _ in 0..20_000 {
+            x = mix64(x);
+            values.push((x >> 11) as f64 / (1u64 << 53) as f64 * 600.0 - 300.0);
+        }
+        for v in values {
+            assert_eq!(round_to_u8(v), v.round().clamp(0.0, 255.0) as u8, "{v}");
+            let (ours, theirs) = (floor_f64(v), v.floor());
+            // The same value: equal bits, or both zeros (the sign of a zero may differ), or both NaN.
+            assert!(
+                ours.to_bits() == theirs.to_bits()
+                    || (ours.abs().to_bits() == 0 && theirs.abs().to_bits() == 0)
+                    || (ours.is_nan() && theirs.is_nan()),
+                "{v}"
+            );
+        }
     }
 
     #[test]

@@ -26,7 +26,7 @@ use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Transform};
 use super::arena::{Arena, Rect};
 use super::config::SimConfig;
 use super::draws::{Appearance, CameraDraw};
-use super::look::Look;
+use super::look::{Look, round_to_u8};
 use super::rig::{CameraKind, WALL_HEIGHT_M};
 use super::scene::{Distractor, DistractorKind};
 use crate::schema::frame::{FrameState, Pose2};
@@ -582,7 +582,7 @@ impl Projector {
                 self.background.data_mut()[4 * i..4 * i + 4]
                     .copy_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
                 self.background_rgb[3 * i..3 * i + 3].copy_from_slice(&rgb);
-                let coverage = (255.0 * f64::from(on_ground) / n).round() as u8;
+                let coverage = round_to_u8(255.0 * f64::from(on_ground) / n);
                 self.ground_coverage[i] = coverage;
                 if coverage < 255 {
                     self.occluded.push((i as u32, coverage));
