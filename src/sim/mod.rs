@@ -16,6 +16,8 @@
 //! | [`scene`] | distractor objects placed clear of the start pose, as fixed colliders |
 //! | [`look`] | floor textures, the light's colour table, sensor blur and noise |
 //! | [`projector`] | any camera seeing the planar world in 3-D: ray-cast background, projected snake |
+//! | `solid` | walls and distractors as the rays see them: bounding test, nearest hit, shading |
+//! | `raster` | pixel rectangles and the jitter's bilinear shift of packed RGB8 rows |
 //! | [`views`] | an episode's world with its draws and a renderer per camera |
 //! | [`contact`] | a PNG of the first frames of 16 episodes |
 //! | [`error`] | [`SimError`] |
@@ -35,9 +37,11 @@ pub(crate) mod gait;
 pub(crate) mod look;
 mod portable;
 pub(crate) mod projector;
+mod raster;
 pub mod rig;
 pub mod scene;
 pub mod snake;
+mod solid;
 pub mod views;
 
 pub use camera::Camera;

@@ -27,8 +27,10 @@ use super::arena::{Arena, Rect};
 use super::config::SimConfig;
 use super::draws::{Appearance, CameraDraw};
 use super::look::{Look, round_to_u8};
+use super::raster::{PixelRect, shift_bilinear};
 use super::rig::{CameraKind, WALL_HEIGHT_M};
 use super::scene::{Distractor, DistractorKind};
+use super::solid::Solid;
 use crate::schema::frame::{FrameState, Pose2};
 
 type V3 = [f64; 3];
@@ -51,8 +53,6 @@ const NEAR_M: f64 = 0.02;
 const RECT_MARGIN_PX: f64 = 1.0;
 /// Points per half circle of a link's capsule outline.
 const CAP_POINTS: usize = 7;
-/// Direction toward the light in the floor plane (side faces facing it are brighter).
-const LIGHT_XY: [f64; 2] = [0.6, 0.8];
 
 /// How world points map to pixels.
 #[derive(Debug, Clone, Copy)]
@@ -67,178 +67,6 @@ enum Lens {
         up: V3,
         focal_px: f64,
     },
-}
-
-/// A solid the rays can hit.
-#[derive(Debug, Clone, Copy)]
-struct Solid {
-    shape: DistractorKind,
-    x_m: f64,
-    y_m: f64,
-    cos: f64,
-    sin: f64,
-    half_x_m: f64,
-    half_y_m: f64,
-    height_m: f64,
-    rgb: [f64; 3],
-    /// Its footprint's bounding box in the floor plane, widened by [`BOUNDS_MARGIN_M`]: min x, max x, min y,
-    /// max y (set by [`Solid::bounded`]).
-    bounds: [f64; 4],
-}
-
-/// How much wider than the footprint a solid's bounding box is: a ray that passes outside it cannot hit the
-/// solid whatever the rounding of [`Solid::hit`], so the test only skips work.
-const BOUNDS_MARGIN_M: f64 = 1e-6;
-
-impl Solid {
-    /// The solid with its [`Solid::bounds`].
-    fn bounded(mut self) -> Self {
-        let (ex, ey) = match self.shape {
-            DistractorKind::Box => (
-                self.cos.abs() * self.half_x_m + self.sin.abs() * self.half_y_m,
-                self.sin.abs() * self.half_x_m + self.cos.abs() * self.half_y_m,
-            ),
-            DistractorKind::Cylinder => (self.half_x_m, self.half_x_m),
-        };
-        let (ex, ey) = (ex + BOUNDS_MARGIN_M, ey + BOUNDS_MARGIN_M);
-        self.bounds = [self.x_m - ex, self.x_m + ex, self.y_m - ey, self.y_m + ey];
-        self
-    }
-
-    /// Whether the ray from `o` along `d` may hit the solid before `t_max`: false when, over the stretch of
-    /// the ray between the floor and the solid's top (a hit is there), the ray stays outside its bounding box.
-    /// `inv_dz` is 1 / `d[2]` (unused when `d[2]` is all but 0): a multiplication instead of two divisions
-    /// per solid and ray, whose rounding the widened bounding box absorbs.
-    fn may_hit(&self, o: V3, d: V3, inv_dz: f64, t_max: f64) -> bool {
-        let (t_lo, t_hi) = if d[2].abs() < 1e-12 {
-            if o[2] < 0.0 || o[2] > self.height_m {
-                return false;
-            }
-            (0.0, t_max)
-        } else {
-            let (a, b) = (-o[2] * inv_dz, (self.height_m - o[2]) * inv_dz);
-            let (a, b) = if a > b { (b, a) } else { (a, b) };
-            (a.max(0.0), b.min(t_max))
-        };
-        if t_lo > t_hi {
-            return false;
-        }
-        if !t_hi.is_finite() {
-            return true;
-        }
-        let (xa, xb) = (o[0] + t_lo * d[0], o[0] + t_hi * d[0]);
-        let (ya, yb) = (o[1] + t_lo * d[1], o[1] + t_hi * d[1]);
-        let [x0, x1, y0, y1] = self.bounds;
-        xa.max(xb) >= x0 && xa.min(xb) <= x1 && ya.max(yb) >= y0 && ya.min(yb) <= y1
-    }
-
-    fn from_distractor(d: &Distractor) -> Self {
-        Self {
-            shape: d.kind,
-            x_m: d.x_m,
-            y_m: d.y_m,
-            cos: d.yaw_rad.cos(),
-            sin: d.yaw_rad.sin(),
-            half_x_m: d.half_x_m,
-            half_y_m: d.half_y_m,
-            height_m: d.height_m,
-            rgb: d.rgb.map(f64::from),
-            bounds: [0.0; 4],
-        }
-        .bounded()
-    }
-
-    /// Nearest hit in front of `o` along `d`: (distance parameter, shaded colour).
-    fn hit(&self, o: V3, d: V3) -> Option<(f64, [f64; 3])> {
-        let (ox, oy) = (o[0] - self.x_m, o[1] - self.y_m);
-        let shade = |normal: [f64; 2]| {
-            let lambert = (normal[0] * LIGHT_XY[0] + normal[1] * LIGHT_XY[1]).max(0.0);
-            let f = 0.55 + 0.35 * lambert;
-            self.rgb.map(|c| c * f)
-        };
-        match self.shape {
-            DistractorKind::Box => {
-                // Into the box frame.
-                let lo = [
-                    ox * self.cos + oy * self.sin,
-                    -ox * self.sin + oy * self.cos,
-                    o[2],
-                ];
-                let ld = [
-                    d[0] * self.cos + d[1] * self.sin,
-                    -d[0] * self.sin + d[1] * self.cos,
-                    d[2],
-                ];
-                let bounds = [
-                    [-self.half_x_m, self.half_x_m],
-                    [-self.half_y_m, self.half_y_m],
-                    [0.0, self.height_m],
-                ];
-                let (mut t_in, mut t_out, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
-                for k in 0..3 {
-                    if ld[k].abs() < 1e-12 {
-                        if lo[k] < bounds[k][0] || lo[k] > bounds[k][1] {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let (mut a, mut b) = (
-                        (bounds[k][0] - lo[k]) / ld[k],
-                        (bounds[k][1] - lo[k]) / ld[k],
-                    );
-                    if a > b {
-                        std::mem::swap(&mut a, &mut b);
-                    }
-                    if a > t_in {
-                        t_in = a;
-                        axis = k;
-                    }
-                    t_out = t_out.min(b);
-                }
-                if t_in > t_out || t_in <= 1e-9 {
-                    return None;
-                }
-                let colour = match axis {
-                    2 => self.rgb,
-                    0 => {
-                        let s = -ld[0].signum();
-                        shade([s * self.cos, s * self.sin])
-                    }
-                    _ => {
-                        let s = -ld[1].signum();
-                        shade([-s * self.sin, s * self.cos])
-                    }
-                };
-                Some((t_in, colour))
-            }
-            DistractorKind::Cylinder => {
-                let r = self.half_x_m;
-                let mut best: Option<(f64, [f64; 3])> = None;
-                let a = d[0] * d[0] + d[1] * d[1];
-                if a > 1e-12 {
-                    let b = 2.0 * (ox * d[0] + oy * d[1]);
-                    let c = ox * ox + oy * oy - r * r;
-                    let disc = b * b - 4.0 * a * c;
-                    if disc >= 0.0 {
-                        let t = (-b - disc.sqrt()) / (2.0 * a);
-                        let z = o[2] + t * d[2];
-                        if t > 1e-9 && (0.0..=self.height_m).contains(&z) {
-                            let n = [(ox + t * d[0]) / r, (oy + t * d[1]) / r];
-                            best = Some((t, shade(n)));
-                        }
-                    }
-                }
-                if d[2] < 0.0 {
-                    let t = (self.height_m - o[2]) / d[2];
-                    let (px, py) = (ox + t * d[0], oy + t * d[1]);
-                    if t > 1e-9 && px * px + py * py <= r * r && best.is_none_or(|(b, _)| t < b) {
-                        best = Some((t, self.rgb));
-                    }
-                }
-                best
-            }
-        }
-    }
 }
 
 /// One camera's renderer for one episode.
@@ -854,119 +682,6 @@ impl Projector {
                 path.clear()
             }
             None => PathBuilder::new(),
-        }
-    }
-}
-
-/// A rectangle of pixels: columns `x0..x1`, rows `y0..y1`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct PixelRect {
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
-}
-
-/// How far beyond a polygon's bounding box an anti-aliased fill may touch pixels, with room to spare.
-const FILL_MARGIN_PX: f32 = 2.0;
-
-impl PixelRect {
-    /// The pixels a fill of a polygon with corners in `lo..hi` (pixel coordinates) may touch, inside a
-    /// `width`×`height` image; `None` when that is no pixel.
-    fn around(lo: [f32; 2], hi: [f32; 2], width: usize, height: usize) -> Option<Self> {
-        let clamp = |v: f32, max: usize| v.clamp(0.0, max as f32) as usize;
-        let rect = Self {
-            x0: clamp((lo[0] - FILL_MARGIN_PX).floor(), width),
-            y0: clamp((lo[1] - FILL_MARGIN_PX).floor(), height),
-            x1: clamp((hi[0] + FILL_MARGIN_PX).ceil(), width),
-            y1: clamp((hi[1] + FILL_MARGIN_PX).ceil(), height),
-        };
-        (rect.x0 < rect.x1 && rect.y0 < rect.y1).then_some(rect)
-    }
-
-    /// The smallest rectangle holding both.
-    fn union(a: Option<Self>, b: Option<Self>) -> Option<Self> {
-        match (a, b) {
-            (Some(a), Some(b)) => Some(Self {
-                x0: a.x0.min(b.x0),
-                y0: a.y0.min(b.y0),
-                x1: a.x1.max(b.x1),
-                y1: a.y1.max(b.y1),
-            }),
-            (a, None) => a,
-            (None, b) => b,
-        }
-    }
-}
-
-/// `dst` = `src` (packed RGB8, `width`×`height`) shifted by (`whole` + `weights`/256) pixels, bilinear, edges
-/// clamped: out(c, r) = in(c − dx, r − dy), from the source columns c − ix − 1 and c − ix (weights ax and
-/// 256 − ax) and rows r − iy − 1 and r − iy (ay and 256 − ay). The columns whose two sources are inside the
-/// image are done on whole row slices (no clamping, no gather: the compiler vectorises it); the few others
-/// per pixel.
-fn shift_bilinear(
-    src: &[u8],
-    dst: &mut [u8],
-    (width, height): (usize, usize),
-    (ix, iy): (i64, i64),
-    (ax, ay): (u32, u32),
-) {
-    debug_assert!(ax < 256 && ay < 256);
-    let (w, h) = (width as i64, height as i64);
-    // In u16 (exact: the weights are at most 256 and each of `top` and `bottom` is at most 255·256) and then
-    // u16 × u16 products summed in u32 (at most 255·256·256 + 2¹⁵ < 2³²): SSE2 multiplies 8 u16 lanes at
-    // once, and wrapping operations keep overflow checks out of the loop.
-    let (ax, ay) = (ax as u16, ay as u16);
-    let (bx, by) = (256 - ax, 256 - ay);
-    let row_bytes = 3 * width;
-    let source_row = |r: i64| {
-        let start = r.clamp(0, h - 1) as usize * row_bytes;
-        &src[start..start + row_bytes]
-    };
-    // Output columns whose source columns c − ix − 1 and c − ix both lie in 0..w.
-    let (lo, hi) = ((ix + 1).clamp(0, w), (w + ix).clamp(0, w));
-    let (lo, hi) = (lo as usize, hi.max(lo) as usize);
-    let mix = |ua: u8, ub: u8, da: u8, db: u8| {
-        let top = u16::from(ua)
-            .wrapping_mul(ax)
-            .wrapping_add(u16::from(ub).wrapping_mul(bx));
-        let bottom = u16::from(da)
-            .wrapping_mul(ax)
-            .wrapping_add(u16::from(db).wrapping_mul(bx));
-        (u32::from(top)
-            .wrapping_mul(u32::from(ay))
-            .wrapping_add(u32::from(bottom).wrapping_mul(u32::from(by)))
-            .wrapping_add(1 << 15)
-            >> 16) as u8
-    };
-    for (r, out) in (0..h).zip(dst.chunks_exact_mut(row_bytes)) {
-        let sr = r - iy - 1;
-        let (up, down) = (source_row(sr), source_row(sr + 1));
-        let edge = |c: i64| {
-            let sc = c - ix - 1;
-            (
-                3 * sc.clamp(0, w - 1) as usize,
-                3 * (sc + 1).clamp(0, w - 1) as usize,
-            )
-        };
-        for c in (0..lo).chain(hi..width) {
-            let (a, b) = edge(c as i64);
-            for k in 0..3 {
-                out[3 * c + k] = mix(up[a + k], up[b + k], down[a + k], down[b + k]);
-            }
-        }
-        if lo < hi {
-            let a = 3 * (lo as i64 - ix - 1) as usize;
-            let n = 3 * (hi - lo);
-            for (o, (((ua, ub), da), db)) in out[3 * lo..3 * hi].iter_mut().zip(
-                up[a..a + n]
-                    .iter()
-                    .zip(&up[a + 3..a + 3 + n])
-                    .zip(&down[a..a + n])
-                    .zip(&down[a + 3..a + 3 + n]),
-            ) {
-                *o = mix(*ua, *ub, *da, *db);
-            }
         }
     }
 }
