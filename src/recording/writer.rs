@@ -1,4 +1,5 @@
-//! Recording writer: the frames of one episode (state + rendered image) → one MCAP file with zstd chunks,
+//! Recording writer: the frames of one episode (state + rendered image) → one MCAP file with zstd chunks (or
+//! uncompressed ones for frames zstd cannot shrink: [`ChunkCompression`]),
 //! Foxglove protobuf schemas, our `snakefarm.GaitCommand`, full summary/indexes/statistics and a metadata record.
 
 use std::collections::BTreeMap;
@@ -58,6 +59,38 @@ impl Default for McapOptions {
             image_encoding: ImageEncoding::Raw,
             zstd_level: 1,
             chunk_size_bytes: 1024 * 1024,
+        }
+    }
+}
+
+/// How the chunks of an episode file are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChunkCompression {
+    /// zstd at [`McapOptions::zstd_level`] (the default).
+    Zstd,
+    /// Uncompressed (an MCAP chunk with compression `""`): for frames that zstd cannot make much smaller, such
+    /// as frames with sensor noise, where it would cost most of the CPU time of a frame for a few per cent.
+    None,
+}
+
+/// zstd must keep at most this fraction of a sample's bytes for chunks of such frames to be compressed. On
+/// noisy frames zstd level 1 costs 150–200 µs per 128×128 frame (as much as simulating, rendering and writing
+/// it) and never saves that CPU time in the writes: it keeps 82–85 % of a frame with noise of 2–4 levels,
+/// 42–58 % with 0.5–1.5 levels; with less noise (≈ 0.2 levels: 12 %) it is fast again and saves most of the
+/// disk. The price is disk: a noisy episode's file is its raw frames (49 KB per 128×128 frame).
+const WORTH_COMPRESSING_RATIO: f64 = 0.25;
+
+impl ChunkCompression {
+    /// Zstd when zstd at the options' level makes `sample` (a frame as it will be written) at most a quarter
+    /// of its size, otherwise None. Deterministic: the same sample gives the same answer.
+    #[must_use]
+    pub fn for_sample(options: &McapOptions, sample: &[u8]) -> Self {
+        let compressed = zstd::bulk::compress(sample, options.zstd_level as i32)
+            .map_or(sample.len(), |c| c.len());
+        if (compressed as f64) <= WORTH_COMPRESSING_RATIO * sample.len() as f64 {
+            Self::Zstd
+        } else {
+            Self::None
         }
     }
 }
@@ -130,12 +163,38 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         height_px: u32,
         joint_count: usize,
     ) -> Result<Self, WriteError> {
+        Self::with_chunks(
+            out,
+            path,
+            options,
+            ChunkCompression::Zstd,
+            metadata,
+            width_px,
+            height_px,
+            joint_count,
+        )
+    }
+
+    /// Like [`EpisodeWriter::new`], with the chunks stored as `chunks` says.
+    pub fn with_chunks(
+        out: W,
+        path: &Path,
+        options: &McapOptions,
+        chunks: ChunkCompression,
+        metadata: BTreeMap<String, String>,
+        width_px: u32,
+        height_px: u32,
+        joint_count: usize,
+    ) -> Result<Self, WriteError> {
         let err = |source| WriteError::Mcap {
             path: path.to_owned(),
             source,
         };
         let mut mcap = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(match chunks {
+                ChunkCompression::Zstd => Some(mcap::Compression::Zstd),
+                ChunkCompression::None => None,
+            })
             .compression_level(options.zstd_level)
             .compression_threads(0)
             .chunk_size(Some(options.chunk_size_bytes))
@@ -389,5 +448,35 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             source,
         })?;
         Ok(self.mcap.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_frames_are_compressed_and_noisy_ones_are_not() {
+        let options = McapOptions::default();
+        let flat: Vec<u8> = (0..128 * 128 * 3).map(|i| [90, 140, 60][i % 3]).collect();
+        assert_eq!(
+            ChunkCompression::for_sample(&options, &flat),
+            ChunkCompression::Zstd
+        );
+        // The flat frame with noise of a few levels (from a fixed linear congruential generator).
+        let mut state = 7u64;
+        let noisy: Vec<u8> = flat
+            .iter()
+            .map(|&v| {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                v + (state >> 60) as u8 % 9 - 4
+            })
+            .collect();
+        assert_eq!(
+            ChunkCompression::for_sample(&options, &noisy),
+            ChunkCompression::None
+        );
     }
 }

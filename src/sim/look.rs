@@ -23,6 +23,36 @@ pub(crate) struct Look {
     /// Blur weight of each of the 4 neighbours' rows/columns in 1/256 (0: no blur).
     blur_q8: u32,
     noise: Vec<i8>,
+    /// The stripes' direction: `texture_angle_rad.sin_cos()`.
+    stripe_sin_cos: (f64, f64),
+}
+
+/// `x.floor()`, the same value (but for the sign of a zero result) without a call: the baseline x86-64 target
+/// has no rounding instruction, so `f64::floor` is a library call, and the ray cast takes several per ray.
+#[must_use]
+pub(crate) fn floor_f64(x: f64) -> f64 {
+    // Every float of magnitude 2⁵² or more is an integer; below, the truncation is exact.
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t }
+    } else {
+        x
+    }
+}
+
+/// `c.round().clamp(0.0, 255.0) as u8` without a call to `round` (see [`floor_f64`]): the same byte for
+/// every `c`, NaN included.
+#[must_use]
+pub(crate) fn round_to_u8(c: f64) -> u8 {
+    if c.is_nan() || c <= 0.0 {
+        return 0;
+    }
+    if c >= 255.0 {
+        return 255;
+    }
+    // 0 < c < 255: truncation and its remainder are exact; round() rounds halves away from zero.
+    let t = c as u32;
+    (t + u32::from(c - f64::from(t) >= 0.5)) as u8
 }
 
 /// splitmix64: a well-mixed hash of one word.
@@ -90,6 +120,7 @@ impl Look {
             lut,
             blur_q8: (appearance.blur * 256.0).round() as u32,
             noise,
+            stripe_sin_cos: appearance.texture_angle_rad.sin_cos(),
         }
     }
 
@@ -111,7 +142,7 @@ impl Look {
     /// A colour given as floats in 0–255 under this episode's light.
     #[must_use]
     pub(crate) fn lit_f64(&self, rgb: [f64; 3]) -> [u8; 3] {
-        self.lit(rgb.map(|c| c.round().clamp(0.0, 255.0) as u8))
+        self.lit(rgb.map(round_to_u8))
     }
 
     /// The floor's colour (before the light) at a world point.
@@ -122,14 +153,14 @@ impl Look {
             Texture::Plain => 0.0,
             Texture::Checker => {
                 let (i, j) = (
-                    (x_m / a.texture_scale_m).floor() as i64,
-                    (y_m / a.texture_scale_m).floor() as i64,
+                    floor_f64(x_m / a.texture_scale_m) as i64,
+                    floor_f64(y_m / a.texture_scale_m) as i64,
                 );
                 ((i + j) & 1) as f64
             }
             Texture::Stripes => {
-                let (sin, cos) = a.texture_angle_rad.sin_cos();
-                (((x_m * cos + y_m * sin) / a.texture_scale_m).floor() as i64 & 1) as f64
+                let (sin, cos) = self.stripe_sin_cos;
+                (floor_f64((x_m * cos + y_m * sin) / a.texture_scale_m) as i64 & 1) as f64
             }
             Texture::Noise => {
                 let s = a.texture_scale_m;
@@ -151,29 +182,84 @@ impl Look {
         scratch: &mut Vec<u8>,
     ) {
         if self.blur_q8 > 0 {
-            blur3(rgb, width_px, self.blur_q8, scratch);
+            blur_rows(rgb, width_px, self.blur_q8, scratch);
+            blur_columns(scratch, rgb, width_px, self.blur_q8);
         }
-        if !self.noise.is_empty() {
-            let mut offset = mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize
-                & (NOISE_TABLE_LEN - 1);
-            // The table read from `offset` on, wrapping around, in runs the compiler vectorises.
-            let mut rest = &mut rgb[..];
-            while !rest.is_empty() {
-                let run = rest.len().min(NOISE_TABLE_LEN - offset);
-                let (head, tail) = rest.split_at_mut(run);
-                for (v, n) in head.iter_mut().zip(&self.noise[offset..offset + run]) {
-                    *v = (i16::from(*v) + i16::from(*n)).clamp(0, 255) as u8;
-                }
-                rest = tail;
-                offset = 0;
+        self.add_noise(rgb, frame_index);
+    }
+
+    /// The sensor noise of frame `frame_index`, in place.
+    fn add_noise(&self, rgb: &mut [u8], frame_index: u64) {
+        for (image, table) in self.noise_runs(rgb.len(), frame_index) {
+            for (v, n) in rgb[image].iter_mut().zip(&self.noise[table]) {
+                *v = (i16::from(*v) + i16::from(*n)).clamp(0, 255) as u8;
             }
         }
+    }
+
+    /// Like [`Look::post`], reading `src` and writing `dst` (as long): the same bytes as copying `src` to
+    /// `dst` and posting it in place, without the copy.
+    pub(crate) fn post_into(
+        &self,
+        src: &[u8],
+        dst: &mut [u8],
+        width_px: usize,
+        frame_index: u64,
+        scratch: &mut Vec<u8>,
+    ) {
+        if self.blur_q8 > 0 {
+            blur_rows(src, width_px, self.blur_q8, scratch);
+            blur_columns(scratch, dst, width_px, self.blur_q8);
+            self.add_noise(dst, frame_index);
+            return;
+        }
+        if self.noise.is_empty() {
+            dst.copy_from_slice(src);
+            return;
+        }
+        for (image, table) in self.noise_runs(src.len(), frame_index) {
+            for ((v, s), n) in dst[image.clone()]
+                .iter_mut()
+                .zip(&src[image])
+                .zip(&self.noise[table])
+            {
+                *v = (i16::from(*s) + i16::from(*n)).clamp(0, 255) as u8;
+            }
+        }
+    }
+
+    /// Whether [`Look::post`] leaves every frame as it is (no blur, no noise).
+    pub(crate) fn post_is_identity(&self) -> bool {
+        self.blur_q8 == 0 && self.noise.is_empty()
+    }
+
+    /// The noise of frame `frame_index` over `len` bytes: (bytes of the image, entries of the table) in runs,
+    /// the table read from an offset drawn per frame on, wrapping around (runs the compiler vectorises).
+    /// None without noise.
+    fn noise_runs(
+        &self,
+        len: usize,
+        frame_index: u64,
+    ) -> impl Iterator<Item = (std::ops::Range<usize>, std::ops::Range<usize>)> {
+        let mut offset =
+            mix64(self.appearance.noise_seed ^ mix64(frame_index)) as usize & (NOISE_TABLE_LEN - 1);
+        let mut done = if self.noise.is_empty() { len } else { 0 };
+        std::iter::from_fn(move || {
+            if done >= len {
+                return None;
+            }
+            let run = (len - done).min(NOISE_TABLE_LEN - offset);
+            let out = (done..done + run, offset..offset + run);
+            done += run;
+            offset = 0;
+            Some(out)
+        })
     }
 }
 
 /// Smooth value noise in [0, 1]: a random value per lattice point, interpolated with a smoothstep.
 fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
-    let (x0, y0) = (x.floor(), y.floor());
+    let (x0, y0) = (floor_f64(x), floor_f64(y));
     let (fx, fy) = (x - x0, y - y0);
     let (ix, iy) = (x0 as i64, y0 as i64);
     let lattice = |i: i64, j: i64| {
@@ -187,27 +273,39 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     top * (1.0 - sy) + bottom * sy
 }
 
-/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped. Written as
-/// zipped slices so that the compiler vectorises it.
+/// A separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w per pass), edges clamped, in place;
+/// `scratch` is reused.
+#[cfg(test)]
 fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
-    let row_bytes = 3 * width_px;
-    let height_px = rgb.len() / row_bytes;
+    blur_rows(rgb, width_px, w_q8, scratch);
+    blur_columns(scratch, rgb, width_px, w_q8);
+}
+
+/// One pass of the blur (weights as in [`blur_rows`]): `out = mix(a, c, b)` per byte.
+fn blur_mix(w_q8: u32) -> impl Fn(u8, u8, u8) -> u8 {
     // In u16 lanes (twice as many per vector as u32, and a native 16-bit multiply): with w ≤ 64 (blur ≤ 0.25)
     // the sum is at most 255 · 256 + 128 < 2¹⁶, so the wrapping operations never wrap and the result is the
     // exact one.
     assert!(w_q8 <= 64, "invariant: the blur weight is at most 0.25");
     let w = w_q8 as u16;
     let centre_q8 = 256 - 2 * w;
-    let mix = |a: u8, c: u8, b: u8| {
+    move |a: u8, c: u8, b: u8| {
         (w.wrapping_mul(u16::from(a) + u16::from(b))
             .wrapping_add(centre_q8.wrapping_mul(u16::from(c)))
             .wrapping_add(128)
             >> 8) as u8
-    };
-    scratch.resize(rgb.len(), 0);
+    }
+}
+
+/// The horizontal pass of a separable 3×3 blur with neighbour weight `w_q8`/256 (centre 1 − 2w), edges
+/// clamped: `rgb` (packed RGB8 rows) into `out`. Written as zipped slices so that the compiler vectorises it.
+fn blur_rows(rgb: &[u8], width_px: usize, w_q8: u32, out: &mut Vec<u8>) {
+    let row_bytes = 3 * width_px;
+    let mix = blur_mix(w_q8);
+    out.resize(rgb.len(), 0);
     for (line, out) in rgb
         .chunks_exact(row_bytes)
-        .zip(scratch.chunks_exact_mut(row_bytes))
+        .zip(out.chunks_exact_mut(row_bytes))
     {
         if width_px == 1 {
             out.copy_from_slice(line);
@@ -227,14 +325,21 @@ fn blur3(rgb: &mut [u8], width_px: usize, w_q8: u32, scratch: &mut Vec<u8>) {
             *o = mix(*a, *c, *b);
         }
     }
+}
+
+/// The vertical pass of the blur: `rows` (the horizontal pass's output) into `rgb`.
+fn blur_columns(rows: &[u8], rgb: &mut [u8], width_px: usize, w_q8: u32) {
+    let row_bytes = 3 * width_px;
+    let height_px = rgb.len() / row_bytes;
+    let mix = blur_mix(w_q8);
     for row in 0..height_px {
         let up = row.saturating_sub(1) * row_bytes;
         let down = (row + 1).min(height_px - 1) * row_bytes;
         let here = row * row_bytes;
         let (u, c, d) = (
-            &scratch[up..up + row_bytes],
-            &scratch[here..here + row_bytes],
-            &scratch[down..down + row_bytes],
+            &rows[up..up + row_bytes],
+            &rows[here..here + row_bytes],
+            &rows[down..down + row_bytes],
         );
         for (o, ((a, c), b)) in rgb[here..here + row_bytes]
             .iter_mut()
@@ -259,6 +364,45 @@ mod tests {
         let mut rgb = vec![10, 200, 30, 40, 50, 60];
         look.post(&mut rgb, 2, 3, &mut Vec::new());
         assert_eq!(rgb, [10, 200, 30, 40, 50, 60]);
+    }
+
+    #[test]
+    fn the_call_free_floor_and_round_agree_with_the_library() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            0.499_999_999_999_999_94,
+            254.5,
+            254.499_999_999_999_97,
+            255.0,
+            255.4,
+            255.5,
+            -1e300,
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+        ];
+        let mut x = 0x1234_5678_u64;
+        for _ in 0..20_000 {
+            x = mix64(x);
+            values.push((x >> 11) as f64 / (1u64 << 53) as f64 * 600.0 - 300.0);
+        }
+        for v in values {
+            assert_eq!(round_to_u8(v), v.round().clamp(0.0, 255.0) as u8, "{v}");
+            let (ours, theirs) = (floor_f64(v), v.floor());
+            // The same value: equal bits, or both zeros (the sign of a zero may differ), or both NaN.
+            assert!(
+                ours.to_bits() == theirs.to_bits()
+                    || (ours.abs().to_bits() == 0 && theirs.abs().to_bits() == 0)
+                    || (ours.is_nan() && theirs.is_nan()),
+                "{v}"
+            );
+        }
     }
 
     #[test]
@@ -309,6 +453,29 @@ mod tests {
             .sum::<f64>()
             / a.len() as f64;
         assert!((var.sqrt() - 5.0).abs() < 0.3, "std {}", var.sqrt());
+    }
+
+    #[test]
+    fn posting_into_another_buffer_gives_the_bytes_of_posting_in_place() {
+        let src: Vec<u8> = (0..3 * 40 * 30).map(|i| (i * 53 % 256) as u8).collect();
+        for (noise_std, blur) in [(0.0, 0.0), (3.0, 0.0), (0.0, 0.2), (2.5, 0.1)] {
+            let mut appearance = Appearance::fixed(&SimConfig::default());
+            appearance.noise_std = noise_std;
+            appearance.blur = blur;
+            appearance.noise_seed = 9;
+            let look = Look::new(&appearance);
+            assert_eq!(look.post_is_identity(), noise_std == 0.0 && blur == 0.0);
+            for frame in [0, 7] {
+                let mut in_place = src.clone();
+                look.post(&mut in_place, 40, frame, &mut Vec::new());
+                let mut into = vec![0; src.len()];
+                look.post_into(&src, &mut into, 40, frame, &mut Vec::new());
+                assert_eq!(
+                    into, in_place,
+                    "noise {noise_std}, blur {blur}, frame {frame}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -26,9 +26,11 @@ use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Transform};
 use super::arena::{Arena, Rect};
 use super::config::SimConfig;
 use super::draws::{Appearance, CameraDraw};
-use super::look::Look;
+use super::look::{Look, round_to_u8};
+use super::raster::{PixelRect, shift_bilinear};
 use super::rig::{CameraKind, WALL_HEIGHT_M};
 use super::scene::{Distractor, DistractorKind};
+use super::solid::Solid;
 use crate::schema::frame::{FrameState, Pose2};
 
 type V3 = [f64; 3];
@@ -47,10 +49,10 @@ fn cross(a: V3, b: V3) -> V3 {
 
 /// Points closer to a pinhole camera than this (along its axis) are clipped.
 const NEAR_M: f64 = 0.02;
+/// How much wider than its corners' projections a solid's image rectangle is (rounding, with room to spare).
+const RECT_MARGIN_PX: f64 = 1.0;
 /// Points per half circle of a link's capsule outline.
 const CAP_POINTS: usize = 7;
-/// Direction toward the light in the floor plane (side faces facing it are brighter).
-const LIGHT_XY: [f64; 2] = [0.6, 0.8];
 
 /// How world points map to pixels.
 #[derive(Debug, Clone, Copy)]
@@ -65,176 +67,6 @@ enum Lens {
         up: V3,
         focal_px: f64,
     },
-}
-
-/// A solid the rays can hit.
-#[derive(Debug, Clone, Copy)]
-struct Solid {
-    shape: DistractorKind,
-    x_m: f64,
-    y_m: f64,
-    cos: f64,
-    sin: f64,
-    half_x_m: f64,
-    half_y_m: f64,
-    height_m: f64,
-    rgb: [f64; 3],
-    /// Its footprint's bounding box in the floor plane, widened by [`BOUNDS_MARGIN_M`]: min x, max x, min y,
-    /// max y (set by [`Solid::bounded`]).
-    bounds: [f64; 4],
-}
-
-/// How much wider than the footprint a solid's bounding box is: a ray that passes outside it cannot hit the
-/// solid whatever the rounding of [`Solid::hit`], so the test only skips work.
-const BOUNDS_MARGIN_M: f64 = 1e-6;
-
-impl Solid {
-    /// The solid with its [`Solid::bounds`].
-    fn bounded(mut self) -> Self {
-        let (ex, ey) = match self.shape {
-            DistractorKind::Box => (
-                self.cos.abs() * self.half_x_m + self.sin.abs() * self.half_y_m,
-                self.sin.abs() * self.half_x_m + self.cos.abs() * self.half_y_m,
-            ),
-            DistractorKind::Cylinder => (self.half_x_m, self.half_x_m),
-        };
-        let (ex, ey) = (ex + BOUNDS_MARGIN_M, ey + BOUNDS_MARGIN_M);
-        self.bounds = [self.x_m - ex, self.x_m + ex, self.y_m - ey, self.y_m + ey];
-        self
-    }
-
-    /// Whether the ray from `o` along `d` may hit the solid before `t_max`: false when, over the stretch of
-    /// the ray between the floor and the solid's top (a hit is there), the ray stays outside its bounding box.
-    fn may_hit(&self, o: V3, d: V3, t_max: f64) -> bool {
-        let (t_lo, t_hi) = if d[2].abs() < 1e-12 {
-            if o[2] < 0.0 || o[2] > self.height_m {
-                return false;
-            }
-            (0.0, t_max)
-        } else {
-            let (a, b) = (-o[2] / d[2], (self.height_m - o[2]) / d[2]);
-            let (a, b) = if a > b { (b, a) } else { (a, b) };
-            (a.max(0.0), b.min(t_max))
-        };
-        if t_lo > t_hi {
-            return false;
-        }
-        if !t_hi.is_finite() {
-            return true;
-        }
-        let (xa, xb) = (o[0] + t_lo * d[0], o[0] + t_hi * d[0]);
-        let (ya, yb) = (o[1] + t_lo * d[1], o[1] + t_hi * d[1]);
-        let [x0, x1, y0, y1] = self.bounds;
-        xa.max(xb) >= x0 && xa.min(xb) <= x1 && ya.max(yb) >= y0 && ya.min(yb) <= y1
-    }
-
-    fn from_distractor(d: &Distractor) -> Self {
-        Self {
-            shape: d.kind,
-            x_m: d.x_m,
-            y_m: d.y_m,
-            cos: d.yaw_rad.cos(),
-            sin: d.yaw_rad.sin(),
-            half_x_m: d.half_x_m,
-            half_y_m: d.half_y_m,
-            height_m: d.height_m,
-            rgb: d.rgb.map(f64::from),
-            bounds: [0.0; 4],
-        }
-        .bounded()
-    }
-
-    /// Nearest hit in front of `o` along `d`: (distance parameter, shaded colour).
-    fn hit(&self, o: V3, d: V3) -> Option<(f64, [f64; 3])> {
-        let (ox, oy) = (o[0] - self.x_m, o[1] - self.y_m);
-        let shade = |normal: [f64; 2]| {
-            let lambert = (normal[0] * LIGHT_XY[0] + normal[1] * LIGHT_XY[1]).max(0.0);
-            let f = 0.55 + 0.35 * lambert;
-            self.rgb.map(|c| c * f)
-        };
-        match self.shape {
-            DistractorKind::Box => {
-                // Into the box frame.
-                let lo = [
-                    ox * self.cos + oy * self.sin,
-                    -ox * self.sin + oy * self.cos,
-                    o[2],
-                ];
-                let ld = [
-                    d[0] * self.cos + d[1] * self.sin,
-                    -d[0] * self.sin + d[1] * self.cos,
-                    d[2],
-                ];
-                let bounds = [
-                    [-self.half_x_m, self.half_x_m],
-                    [-self.half_y_m, self.half_y_m],
-                    [0.0, self.height_m],
-                ];
-                let (mut t_in, mut t_out, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
-                for k in 0..3 {
-                    if ld[k].abs() < 1e-12 {
-                        if lo[k] < bounds[k][0] || lo[k] > bounds[k][1] {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let (mut a, mut b) = (
-                        (bounds[k][0] - lo[k]) / ld[k],
-                        (bounds[k][1] - lo[k]) / ld[k],
-                    );
-                    if a > b {
-                        std::mem::swap(&mut a, &mut b);
-                    }
-                    if a > t_in {
-                        t_in = a;
-                        axis = k;
-                    }
-                    t_out = t_out.min(b);
-                }
-                if t_in > t_out || t_in <= 1e-9 {
-                    return None;
-                }
-                let colour = match axis {
-                    2 => self.rgb,
-                    0 => {
-                        let s = -ld[0].signum();
-                        shade([s * self.cos, s * self.sin])
-                    }
-                    _ => {
-                        let s = -ld[1].signum();
-                        shade([-s * self.sin, s * self.cos])
-                    }
-                };
-                Some((t_in, colour))
-            }
-            DistractorKind::Cylinder => {
-                let r = self.half_x_m;
-                let mut best: Option<(f64, [f64; 3])> = None;
-                let a = d[0] * d[0] + d[1] * d[1];
-                if a > 1e-12 {
-                    let b = 2.0 * (ox * d[0] + oy * d[1]);
-                    let c = ox * ox + oy * oy - r * r;
-                    let disc = b * b - 4.0 * a * c;
-                    if disc >= 0.0 {
-                        let t = (-b - disc.sqrt()) / (2.0 * a);
-                        let z = o[2] + t * d[2];
-                        if t > 1e-9 && (0.0..=self.height_m).contains(&z) {
-                            let n = [(ox + t * d[0]) / r, (oy + t * d[1]) / r];
-                            best = Some((t, shade(n)));
-                        }
-                    }
-                }
-                if d[2] < 0.0 {
-                    let t = (self.height_m - o[2]) / d[2];
-                    let (px, py) = (ox + t * d[0], oy + t * d[1]);
-                    if t > 1e-9 && px * px + py * py <= r * r && best.is_none_or(|(b, _)| t < b) {
-                        best = Some((t, self.rgb));
-                    }
-                }
-                best
-            }
-        }
-    }
 }
 
 /// One camera's renderer for one episode.
@@ -255,8 +87,21 @@ pub(crate) struct Projector {
     background: Pixmap,
     /// Per pixel: the fraction (of 255) of the samples whose ray first hit the floor plane.
     ground_coverage: Vec<u8>,
-    /// Pixels with coverage below 255, where the background is put back over the snake.
+    /// Pixels with coverage below 255, where the background is put back over the snake, in pixel order.
     occluded: Vec<(u32, u8)>,
+    /// Per image row, the index of its first entry in `occluded` (one more entry than rows).
+    occluded_rows: Vec<u32>,
+    /// The background as packed RGB8 rows.
+    background_rgb: Vec<u8>,
+    /// The frame before jitter, blur and noise, as packed RGB8 rows: the background with the snake.
+    clean_rgb: Vec<u8>,
+    /// The pixels the snake was drawn on in the last frame (its projected outline's bounding box, widened):
+    /// the only ones of `frame` and `clean_rgb` that differ from the background.
+    drawn: Option<PixelRect>,
+    /// The pixels the snake is drawn on in this frame, grown by `add_capsule`.
+    drawing: Option<PixelRect>,
+    /// Every pixel of `frame` and `clean_rgb` must be made again (the first frame, a new background).
+    repaint_all: bool,
     frame: Pixmap,
     rgb: Vec<u8>,
     scratch: Vec<u8>,
@@ -331,6 +176,12 @@ impl Projector {
             background,
             ground_coverage: vec![255; pixels],
             occluded: Vec::new(),
+            occluded_rows: vec![0; h as usize + 1],
+            background_rgb: vec![0; pixels * 3],
+            clean_rgb: vec![0; pixels * 3],
+            drawn: None,
+            drawing: None,
+            repaint_all: true,
             rgb: vec![0; pixels * 3],
             scratch: Vec::new(),
             jitter_rng: ChaCha8Rng::seed_from_u64(camera.jitter_seed),
@@ -412,7 +263,9 @@ impl Projector {
     /// The colour a ray sees (before the light) and whether it hit the floor plane first. `near_m[i]` is a
     /// lower bound of the distance from a pinhole camera's eye to solid `i` (empty for other lenses): a solid
     /// farther than the floor hit is not tested.
-    fn trace(&self, o: V3, d: V3, near_m: &[f64]) -> ([f64; 3], bool) {
+    /// `seen[i]` false says that solid `i` cannot be hit by this ray (it projects elsewhere in the image); an
+    /// empty `seen` tests every solid.
+    fn trace(&self, o: V3, d: V3, near_m: &[f64], seen: &[bool]) -> ([f64; 3], bool) {
         let outside = self.look.appearance().outside_rgb.map(f64::from);
         let (mut best_t, mut colour, mut ground) = (f64::INFINITY, outside, false);
         if d[2] < 0.0 {
@@ -425,8 +278,12 @@ impl Projector {
             }
         }
         let ground_m = best_t * dot(d, d).sqrt();
+        let inv_dz = 1.0 / d[2];
         for (i, solid) in self.solids.iter().enumerate() {
-            if near_m.get(i).is_some_and(|&near| near >= ground_m) || !solid.may_hit(o, d, best_t) {
+            if !seen.get(i).copied().unwrap_or(true)
+                || near_m.get(i).is_some_and(|&near| near >= ground_m)
+                || !solid.may_hit(o, d, inv_dz, best_t)
+            {
                 continue;
             }
             if let Some((t, c)) = solid.hit(o, d)
@@ -438,6 +295,64 @@ impl Projector {
             }
         }
         (colour, ground)
+    }
+
+    /// The rectangle of the image (left, right, top, bottom in pixels, widened by [`RECT_MARGIN_PX`]) that
+    /// holds every point of `solid` as `lens` sees it: the bounding box of its bounding box's 8 corners
+    /// projected (the projection of a box in front of a pinhole camera lies in the convex hull of its
+    /// corners'). `None` when a corner is not in front of the camera: then every ray is tested.
+    fn image_rect(&self, lens: Lens, solid: &Solid) -> Option<[f64; 4]> {
+        let (hw, hh) = (
+            0.5 * f64::from(self.width_px),
+            0.5 * f64::from(self.height_px),
+        );
+        let [x0, x1, y0, y1] = solid.bounds;
+        let mut rect = [
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for (x, y, z) in [x0, x1]
+            .into_iter()
+            .flat_map(|x| [y0, y1].map(|y| (x, y)))
+            .flat_map(|(x, y)| [0.0, solid.height_m].map(|z| (x, y, z)))
+        {
+            let (px, py) = match lens {
+                Lens::Ortho { scale_px_per_m } => {
+                    (hw + scale_px_per_m * x, hh - scale_px_per_m * y)
+                }
+                Lens::Pinhole {
+                    eye,
+                    forward,
+                    right,
+                    up,
+                    focal_px,
+                } => {
+                    let d = [x - eye[0], y - eye[1], z - eye[2]];
+                    let depth = dot(d, forward);
+                    if depth <= NEAR_M {
+                        return None;
+                    }
+                    (
+                        hw + focal_px * dot(d, right) / depth,
+                        hh - focal_px * dot(d, up) / depth,
+                    )
+                }
+            };
+            rect = [
+                rect[0].min(px),
+                rect[1].max(px),
+                rect[2].min(py),
+                rect[3].max(py),
+            ];
+        }
+        Some([
+            rect[0] - RECT_MARGIN_PX,
+            rect[1] + RECT_MARGIN_PX,
+            rect[2] - RECT_MARGIN_PX,
+            rect[3] + RECT_MARGIN_PX,
+        ])
     }
 
     /// Ray casts the static world into the background with `samples`² rays per pixel.
@@ -460,8 +375,22 @@ impl Projector {
                 }
             }));
         }
+        let rects: Vec<Option<[f64; 4]>> = self
+            .solids
+            .iter()
+            .map(|s| self.image_rect(lens, s))
+            .collect();
+        let mut seen = vec![true; rects.len()];
         for row in 0..self.height_px {
+            self.occluded_rows[row as usize] = self.occluded.len() as u32;
+            let (top, bottom) = (f64::from(row), f64::from(row + 1));
             for col in 0..self.width_px {
+                let (left, right) = (f64::from(col), f64::from(col + 1));
+                for (seen, rect) in seen.iter_mut().zip(&rects) {
+                    *seen = rect.is_none_or(|[x0, x1, y0, y1]| {
+                        right >= x0 && left <= x1 && bottom >= y0 && top <= y1
+                    });
+                }
                 let mut sum = [0.0; 3];
                 let mut on_ground = 0u32;
                 for sy in 0..samples {
@@ -469,7 +398,7 @@ impl Projector {
                         let px = f64::from(col) + (f64::from(sx) + 0.5) / f64::from(samples);
                         let py = f64::from(row) + (f64::from(sy) + 0.5) / f64::from(samples);
                         let (o, d) = self.ray(lens, px, py);
-                        let (c, g) = self.trace(o, d, &near_m);
+                        let (c, g) = self.trace(o, d, &near_m, &seen);
                         for k in 0..3 {
                             sum[k] += c[k];
                         }
@@ -480,25 +409,46 @@ impl Projector {
                 let i = (row * self.width_px + col) as usize;
                 self.background.data_mut()[4 * i..4 * i + 4]
                     .copy_from_slice(&[rgb[0], rgb[1], rgb[2], 255]);
-                let coverage = (255.0 * f64::from(on_ground) / n).round() as u8;
+                self.background_rgb[3 * i..3 * i + 3].copy_from_slice(&rgb);
+                let coverage = round_to_u8(255.0 * f64::from(on_ground) / n);
                 self.ground_coverage[i] = coverage;
                 if coverage < 255 {
                     self.occluded.push((i as u32, coverage));
                 }
             }
         }
+        self.occluded_rows[self.height_px as usize] = self.occluded.len() as u32;
         self.near_m = near_m;
+        self.repaint_all = true;
     }
 
     /// Renders the frame; returns packed RGB8 rows, top row first.
+    ///
+    /// Only the pixels the snake covers change from frame to frame (for a static camera): the last frame's
+    /// snake is wiped by putting the background back in its rectangle, the new one is filled, and only the
+    /// union of the two rectangles is blended with the occluders and packed to RGB. The result is the same
+    /// as repainting the whole frame (tested): outside those rectangles the frame is the background, and the
+    /// occlusion blend leaves a pixel equal to the background unchanged.
     pub fn render(&mut self, state: &FrameState) -> &[u8] {
         let lens = self.lens(state.links.first().copied());
         if self.carried {
             self.cast_background(lens, 1);
         }
-        self.frame
-            .data_mut()
-            .copy_from_slice(self.background.data());
+        let full = PixelRect {
+            x0: 0,
+            y0: 0,
+            x1: self.width_px as usize,
+            y1: self.height_px as usize,
+        };
+        let wiped = if self.repaint_all {
+            Some(full)
+        } else {
+            self.drawn
+        };
+        if let Some(rect) = wiped {
+            self.restore(rect);
+        }
+        self.drawing = None;
         if let Some((head, body)) = state.links.split_first() {
             let mut builder = self.path_builder.take().unwrap_or_default();
             for link in body {
@@ -508,31 +458,84 @@ impl Projector {
             self.add_capsule(&mut builder, lens, *head);
             self.path_builder = Some(self.fill(builder, self.head_rgb));
         }
-        let (frame, background) = (self.frame.data_mut(), self.background.data());
-        for &(i, coverage) in &self.occluded {
-            let i = 4 * i as usize;
-            let cov = u32::from(coverage);
-            for k in i..i + 3 {
-                let (f, b) = (u32::from(frame[k]), u32::from(background[k]));
-                frame[k] = ((f * cov + b * (255 - cov) + 127) / 255) as u8;
-            }
+        let changed = PixelRect::union(wiped, self.drawing);
+        if let Some(rect) = changed {
+            self.blend_occluders(rect);
+            self.pack(rect);
         }
-        self.pack();
+        self.drawn = self.drawing;
+        self.repaint_all = false;
         let width = self.width_px as usize;
-        self.look
-            .post(&mut self.rgb, width, state.frame_index, &mut self.scratch);
+        if self.draw.jitter_px > 0.0 {
+            self.shift();
+            self.look
+                .post(&mut self.rgb, width, state.frame_index, &mut self.scratch);
+        } else if self.look.post_is_identity() {
+            return &self.clean_rgb;
+        } else {
+            self.look.post_into(
+                &self.clean_rgb,
+                &mut self.rgb,
+                width,
+                state.frame_index,
+                &mut self.scratch,
+            );
+        }
         &self.rgb
     }
 
-    /// Packs RGBA into RGB, shifted by this frame's jitter (bilinear, edges clamped).
-    fn pack(&mut self) {
+    /// Puts the background back into `rect` of the RGBA frame.
+    fn restore(&mut self, rect: PixelRect) {
+        let row_bytes = 4 * self.width_px as usize;
+        let (frame, background) = (self.frame.data_mut(), self.background.data());
+        for row in rect.y0..rect.y1 {
+            let span = row * row_bytes + 4 * rect.x0..row * row_bytes + 4 * rect.x1;
+            frame[span.clone()].copy_from_slice(&background[span]);
+        }
+    }
+
+    /// Puts the background back over the snake where a wall or an object hides the floor, in `rect`.
+    fn blend_occluders(&mut self, rect: PixelRect) {
+        let width = self.width_px as usize;
+        let (frame, background) = (self.frame.data_mut(), self.background.data());
+        for row in rect.y0..rect.y1 {
+            let entries = &self.occluded
+                [self.occluded_rows[row] as usize..self.occluded_rows[row + 1] as usize];
+            let (lo, hi) = (
+                (row * width + rect.x0) as u32,
+                (row * width + rect.x1) as u32,
+            );
+            let from = entries.partition_point(|&(i, _)| i < lo);
+            for &(i, coverage) in entries[from..].iter().take_while(|&&(i, _)| i < hi) {
+                let i = 4 * i as usize;
+                let cov = u32::from(coverage);
+                for k in i..i + 3 {
+                    let (f, b) = (u32::from(frame[k]), u32::from(background[k]));
+                    frame[k] = ((f * cov + b * (255 - cov) + 127) / 255) as u8;
+                }
+            }
+        }
+    }
+
+    /// Packs `rect` of the RGBA frame into the RGB frame (every colour drawn is opaque, so premultiplied RGBA
+    /// is straight RGBA).
+    fn pack(&mut self, rect: PixelRect) {
+        let width = self.width_px as usize;
         let rgba = self.frame.data();
-        if self.draw.jitter_px <= 0.0 {
-            for (rgb, px) in self.rgb.chunks_exact_mut(3).zip(rgba.chunks_exact(4)) {
+        for row in rect.y0..rect.y1 {
+            let (a, b) = (row * width + rect.x0, row * width + rect.x1);
+            for (rgb, px) in self.clean_rgb[3 * a..3 * b]
+                .chunks_exact_mut(3)
+                .zip(rgba[4 * a..4 * b].chunks_exact(4))
+            {
                 rgb.copy_from_slice(&px[..3]);
             }
-            return;
         }
+    }
+
+    /// The finished frame before blur and noise: the packed frame shifted by this frame's jitter (bilinear,
+    /// edges clamped). Only with jitter.
+    fn shift(&mut self) {
         let mut normal = || {
             let u1 = 1.0 - self.jitter_rng.random::<f64>();
             let u2 = self.jitter_rng.random::<f64>();
@@ -542,35 +545,15 @@ impl Projector {
             normal() * self.draw.jitter_px,
             normal() * self.draw.jitter_px,
         );
-        let (w, h) = (i64::from(self.width_px), i64::from(self.height_px));
         let (fx, fy) = (dx.floor(), dy.floor());
-        let (ax, ay) = (((dx - fx) * 256.0) as u32, ((dy - fy) * 256.0) as u32);
-        let (ix, iy) = (fx as i64, fy as i64);
-        // out(c, r) = in(c − dx, r − dy): the two source columns of each output column and the two source rows
-        // of each output row, clamped at the edges, found once per frame rather than per pixel and channel.
-        let clamp_col = |c: i64| 4 * c.clamp(0, w - 1) as usize;
-        let columns: Vec<(usize, usize)> = (0..w)
-            .map(|c| {
-                let sc = c - ix - 1;
-                (clamp_col(sc), clamp_col(sc + 1))
-            })
-            .collect();
-        let row_bytes = 4 * w as usize;
-        let source_row = |r: i64| {
-            let start = r.clamp(0, h - 1) as usize * row_bytes;
-            &rgba[start..start + row_bytes]
-        };
-        for (r, out) in (0..h).zip(self.rgb.chunks_exact_mut(3 * w as usize)) {
-            let sr = r - iy - 1;
-            let (up, down) = (source_row(sr), source_row(sr + 1));
-            for (o, &(a, b)) in out.chunks_exact_mut(3).zip(&columns) {
-                for k in 0..3 {
-                    let top = u32::from(up[a + k]) * ax + u32::from(up[b + k]) * (256 - ax);
-                    let bottom = u32::from(down[a + k]) * ax + u32::from(down[b + k]) * (256 - ax);
-                    o[k] = ((top * ay + bottom * (256 - ay) + (1 << 15)) >> 16) as u8;
-                }
-            }
-        }
+        let weights = (((dx - fx) * 256.0) as u32, ((dy - fy) * 256.0) as u32);
+        shift_bilinear(
+            &self.clean_rgb,
+            &mut self.rgb,
+            (self.width_px as usize, self.height_px as usize),
+            (fx as i64, fy as i64),
+            weights,
+        );
     }
 
     /// Adds a link's capsule outline (on the floor), projected and clipped, as a closed sub-path.
@@ -649,11 +632,14 @@ impl Projector {
         }
         // Far outside the image tiny-skia gains nothing; keep coordinates in a range f32 handles well.
         let limit = 16.0 * f64::from(self.width_px.max(self.height_px));
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
         for (i, p) in self.clipped.iter().enumerate() {
             let (x, y) = (
                 p[0].clamp(-limit, limit) as f32,
                 p[1].clamp(-limit, limit) as f32,
             );
+            lo = [lo[0].min(x), lo[1].min(y)];
+            hi = [hi[0].max(x), hi[1].max(y)];
             if i == 0 {
                 builder.move_to(x, y);
             } else {
@@ -661,6 +647,8 @@ impl Projector {
             }
         }
         builder.close();
+        let rect = PixelRect::around(lo, hi, self.width_px as usize, self.height_px as usize);
+        self.drawing = PixelRect::union(self.drawing, rect);
     }
 
     /// Whether the projected polygon in `clipped` (pixel coordinates) lies wholly outside the image: its
