@@ -146,6 +146,25 @@ def timed(cmd, out: Path):
     return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024, stdout
 
 
+def timed_pair(cmd, outs):
+    """Runs `cmd` twice at once, each writing its own `--out`: the wall seconds until both have ended."""
+    procs = []
+    t = time.perf_counter()
+    for out in outs:
+        if out.exists():
+            shutil.rmtree(out)
+        c = list(cmd)
+        c[c.index("--out") + 1] = str(out)
+        procs.append(subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    for p in procs:
+        if p.wait() not in (0, 3):
+            raise SystemExit(f"{' '.join(map(str, cmd))} exited {p.returncode}:\n{p.stderr.read().decode()}")
+    wall = time.perf_counter() - t
+    for out in outs:
+        shutil.rmtree(out)
+    return wall
+
+
 def ensure_bag(directory: Path, seconds: float):
     bag = directory / f"multicam-{seconds:g}s"
     stamp = directory / f"multicam-{seconds:g}s.json"
@@ -168,6 +187,9 @@ def main():
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--write-only", action="store_true", help="write the recording and stop")
     ap.add_argument("--no-peer", action="store_true", help="time ours only (the table then has no peer ratios)")
+    ap.add_argument("--pair", action="store_true",
+                    help="also run two `--jobs 1` conversions at once each round: the machine's own limit for "
+                         "two cores on this work (2 × one's wall / the pair's wall), the reference for --jobs 2")
     args = ap.parse_args()
 
     bag, n_frames = ensure_bag(args.dir, args.seconds)
@@ -180,6 +202,7 @@ def main():
                 "--mapping", str(MAPPING)]
     J1, J2, PEER = "snakefarm convert --jobs 1", "snakefarm convert --jobs 2", "peer (rosbags + Pillow + pyarrow)"
     runs = {J1: [], J2: []}
+    pair = []
     if not args.no_peer:
         runs[PEER] = []
     for _ in range(args.reps):
@@ -189,6 +212,8 @@ def main():
         if not args.no_peer:
             wall, cpu, rss, out = timed(peer_cmd, peer_out)
             runs[PEER].append((wall, cpu, rss, int(out)))
+        if args.pair:
+            pair.append(timed_pair(ours_cmd + ["--jobs", "1"], [ours_out.with_name(f"pair-{i}") for i in (0, 1)]))
     med = {k: [statistics.median(r[i] for r in v) for i in range(4)] for k, v in runs.items()}
     peer = med.get(PEER)
     j1 = med[J1]
@@ -201,6 +226,11 @@ def main():
         vs_peer = f"{peer[0] / wall:.1f}× | {peer[1] / cpu:.1f}×" if peer else "– | –"
         print(f"| {name} | {rows:.0f} | {wall:.2f} | {cpu:.2f} | {rss:.0f} | {rows / wall:,.0f} "
               f"| {size / 1e6 / wall:.0f} | {vs_peer} | {j1[0] / wall:.2f}× |")
+    if pair:
+        w = statistics.median(pair)
+        print(f"two `--jobs 1` at once: median {w:.2f} s for both; the machine's limit for two cores on this work: "
+              f"{2 * j1[0] / w:.2f}× (`--jobs 2` reached {j1[0] / med[J2][0]:.2f}×); rounds: "
+              + ", ".join(f"{x:.2f}" for x in pair))
     print("rounds (wall s, CPU s, peak RSS MB):")
     for name, v in runs.items():
         print(f"  {name}: " + "; ".join(f"{w:.2f}, {c:.2f}, {r:.0f}" for w, c, r, _ in v))
