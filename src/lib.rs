@@ -45,3 +45,6 @@ pub mod schema;
 pub mod scratch;
 pub mod sim;
 pub mod train;
+
+#[cfg(test)]
+mod testing;

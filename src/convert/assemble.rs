@@ -599,16 +599,7 @@ mod tests {
         let group = |seed: u64| -> RecordBatch {
             let mut x = seed;
             let values: Vec<Vec<u8>> = (0..16)
-                .map(|_| {
-                    (0..65_536)
-                        .map(|_| {
-                            x = x
-                                .wrapping_mul(6_364_136_223_846_793_005)
-                                .wrapping_add(1_442_695_040_888_963_407);
-                            (x >> 56) as u8
-                        })
-                        .collect()
-                })
+                .map(|_| crate::testing::noise_bytes(&mut x, 65_536))
                 .collect();
             let array = BinaryArray::from_iter_values(values.iter());
             RecordBatch::try_new(schema.clone(), vec![Arc::new(array)]).unwrap()

@@ -464,15 +464,10 @@ mod tests {
             ChunkCompression::Zstd
         );
         // The flat frame with noise of a few levels (from a fixed linear congruential generator).
-        let mut state = 7u64;
         let noisy: Vec<u8> = flat
             .iter()
-            .map(|&v| {
-                state = state
-                    .wrapping_mul(6_364_136_223_846_793_005)
-                    .wrapping_add(1_442_695_040_888_963_407);
-                v + (state >> 60) as u8 % 9 - 4
-            })
+            .zip(crate::testing::noise_bytes(&mut 7, flat.len()))
+            .map(|(&v, r)| v + (r >> 4) % 9 - 4)
             .collect();
         assert_eq!(
             ChunkCompression::for_sample(&options, &noisy),

@@ -261,16 +261,7 @@ mod tests {
         for (episode, rows) in [(0i64, 0i64..3), (0, 3..5), (1, 5..8)] {
             let bytes: Vec<Vec<u8>> = rows
                 .clone()
-                .map(|_| {
-                    (0..20_000)
-                        .map(|_| {
-                            x = x
-                                .wrapping_mul(6_364_136_223_846_793_005)
-                                .wrapping_add(1_442_695_040_888_963_407);
-                            (x >> 56) as u8
-                        })
-                        .collect()
-                })
+                .map(|_| crate::testing::noise_bytes(&mut x, 20_000))
                 .collect();
             let n = rows.clone().count();
             let batch = RecordBatch::try_new(

@@ -71,8 +71,6 @@ pub(super) struct Writer<'a> {
     row_bytes: usize,
     /// The batch whose images are encoded and which is not yet written (see [`Writer::write_rows`]).
     encoded: Option<EncodedBatch>,
-    /// Rows of the open episode received, and written.
-    received: u64,
     written: u64,
     stats: Moments,
     /// The summaries of the episode's floats (merged into `train_sketches` when it ends, if `train`).
@@ -112,7 +110,6 @@ impl<'a> Writer<'a> {
             rows: Vec::new(),
             row_bytes: 0,
             encoded: None,
-            received: 0,
             written: 0,
             stats: Moments::default(),
             sketches: FloatSketches::default(),
@@ -173,14 +170,13 @@ impl<'a> Writer<'a> {
     }
 
     fn row(&mut self, r: Row<Arc<ImageData>>) -> Result<(), ConvertError> {
-        if self.received == 0 {
+        if self.rows.is_empty() && self.encoded.is_none() && self.written == 0 {
             self.first_row_group = self.row_groups;
             self.train =
                 provisional_split(&self.uid(), self.cfg.validation_fraction) == Split::Train;
         }
         self.row_bytes += r.images.iter().map(|i| i.len_bytes()).sum::<usize>();
         self.rows.push(r);
-        self.received += 1;
         if self.rows.len() >= BATCH_ROWS || self.row_bytes >= BATCH_IMAGE_BYTES {
             self.write_rows()?;
         }
@@ -195,7 +191,6 @@ impl<'a> Writer<'a> {
         if let Some(batch) = self.encoded.take() {
             self.write_batch(batch)?;
         }
-        self.received = 0;
         if self.written == 0 {
             return Ok(());
         }
