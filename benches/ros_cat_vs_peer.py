@@ -8,7 +8,8 @@ Writes (once; kept in DIR and reused when its parameters match) a rosbag2 MCAP b
 each, CDR little-endian, `--seconds` long (30 s ≈ 210 MB); `--camera-hz 0` leaves the camera out. Then, in each round, in turn:
 
 - `snakefarm cat BAG.mcap > /dev/null`: the whole process (start-up, reading, decoding every message to
-  NDJSON with images base64-encoded, writing it);
+  NDJSON with images base64-encoded, writing it); and the same with `--no-mmap` (the file read with pread
+  into buffers instead of through a memory map);
 - `mcap-ros2-support`: `iter_decoded_messages` over the same file in file order (decoding only, no output);
 - `rosbags`: `AnyReader.messages()` + `deserialize` of every message (decoding only, no output).
 
@@ -129,8 +130,8 @@ def main():
     (mcap,) = sorted(bag.glob("*.mcap"))
     size = os.path.getsize(mcap)
 
-    def ours():
-        subprocess.run([args.bin, "-q", "cat", str(mcap)], stdout=subprocess.DEVNULL, check=True)
+    def ours(*flags):
+        subprocess.run([args.bin, "-q", "cat", *flags, str(mcap)], stdout=subprocess.DEVNULL, check=True)
         return messages
 
     def read_floor():
@@ -141,6 +142,7 @@ def main():
 
     contenders = {
         "snakefarm cat (NDJSON to /dev/null)": ours,
+        "snakefarm cat --no-mmap (read(2) instead of the memory map)": lambda: ours("--no-mmap"),
         "mcap-ros2-support iter_decoded_messages": lambda: mcap_ros2_support(mcap),
         "rosbags AnyReader + deserialize": lambda: rosbags_deserialize(bag),
         "floor: dd bs=1M of the file to /dev/null (reading only)": read_floor,

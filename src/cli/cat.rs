@@ -33,6 +33,12 @@ pub struct CatArgs {
     /// Output format.
     #[arg(long, value_enum, default_value = "ndjson")]
     pub format: Format,
+    /// Read the file with read(2) instead of a memory map. The map saves copying every byte out of the
+    /// page cache (a quarter of the time on an uncompressed bag), but a file that another process shortens
+    /// while cat reads it then ends cat with SIGBUS instead of an error; a file that grows, as one being
+    /// recorded does, is safe either way.
+    #[arg(long)]
+    pub no_mmap: bool,
 }
 
 pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
@@ -51,6 +57,7 @@ pub fn run(args: CatArgs, _global: &GlobalArgs) -> anyhow::Result<Outcome> {
         format: match args.format {
             Format::Ndjson => CatFormat::Ndjson,
         },
+        no_mmap: args.no_mmap,
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::with_capacity(256 * 1024, stdout.lock());

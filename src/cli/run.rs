@@ -24,7 +24,8 @@ pub struct RunArgs {
     /// frames at 128×128 and its 7-layer network (hours on a CPU).
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: RunPreset,
-    /// Training epochs (default: 8 for quick, 10 for paper).
+    /// Training epochs (default: 8 for quick, 6 for paper: an epoch of the paper preset is 129,000 frames at
+    /// 128×128, ≈ 11 minutes on 2 cores, and 6 keep the whole run within 2 hours).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// The run seed of the episodes.
@@ -75,7 +76,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .to_string();
     let (preset, image_size, epochs) = match args.preset {
         RunPreset::Quick => ("quick", "64", args.epochs.unwrap_or(8)),
-        RunPreset::Paper => ("paper", "128", args.epochs.unwrap_or(10)),
+        RunPreset::Paper => ("paper", "128", args.epochs.unwrap_or(6)),
     };
     let mcap_dir = args.out.join("mcap");
     let dataset_dir = args.out.join("dataset");

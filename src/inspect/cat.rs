@@ -44,6 +44,11 @@ pub struct CatConfig {
     /// Only messages with `log_time < end_ns`.
     pub end_ns: Option<u64>,
     pub format: CatFormat,
+    /// Read the file with `pread` rather than through a memory map (see
+    /// [`McapFile::memory_mapped`]: a file another process shortens while it is mapped ends the reader
+    /// with `SIGBUS`).
+    #[serde(default)]
+    pub no_mmap: bool,
 }
 
 /// What `cat` did.
@@ -275,7 +280,7 @@ fn cat_with(
     out: &mut impl Write,
     pooled: bool,
 ) -> Result<CatSummary, InspectError> {
-    let mut file = McapFile::open(path)?;
+    let mut file = McapFile::open(path)?.memory_mapped(!config.no_mmap);
     let mut cat = Cat::new(config, out, pooled);
     file.scan(
         ScanOptions {
@@ -841,6 +846,14 @@ mod tests {
                 config.topics.is_some() || pooled.contains(r#"{"topic":"/cdr-late","#),
                 "the late channel is printed"
             );
+            // Read with pread instead of through the map: the same bytes.
+            let unmapped = CatConfig {
+                no_mmap: true,
+                ..config.clone()
+            };
+            let mut read = Vec::new();
+            assert_eq!(cat_with(&path, &unmapped, &mut read, true).unwrap(), a);
+            assert_eq!(pooled, String::from_utf8(read).unwrap());
         }
     }
 }

@@ -115,6 +115,8 @@ pub struct McapFile {
     path: PathBuf,
     file: BufReader<fs_err::File>,
     len: u64,
+    /// Whether [`McapFile::scan`] reads the chunks through a memory map ([`McapFile::memory_mapped`]).
+    memory_map: bool,
 }
 
 /// Footer record (opcode, length, body) followed by the end magic.
@@ -133,7 +135,20 @@ impl McapFile {
             path: path.to_owned(),
             file: BufReader::with_capacity(64 * 1024, file),
             len,
+            memory_map: false,
         })
+    }
+
+    /// Has [`McapFile::scan`] read the file's chunks through a read-only memory map instead of `pread` into
+    /// buffers: no copy from the page cache, which is a quarter of `cat`'s time on an uncompressed bag. The
+    /// price is the one every mmap reader pays: a file that another process *shortens* while it is read
+    /// ends this one with `SIGBUS` (a file that grows, as a recording does, is safe; damage already on disk
+    /// is reported as without the map). Where the map cannot be made (a pipe, an empty file, an unusual
+    /// file system), the scan reads as without it.
+    #[must_use]
+    pub fn memory_mapped(mut self, yes: bool) -> Self {
+        self.memory_map = yes;
+        self
     }
 
     /// The file's path.
@@ -321,6 +336,12 @@ impl McapFile {
         visitor: &mut impl ScanVisitor,
     ) -> Result<ScanEnd, ReadError> {
         let len = self.len;
+        if self.memory_map
+            && let Some(map) = scan::MappedFile::new(self.file.get_ref().file())
+        {
+            return scan::scan_at(&mut self.file, &map, len, options, visitor)
+                .map_err(|e| self.io(e));
+        }
         // A second handle on the file, read at offsets by the pool tasks that expand the chunks.
         let at = self
             .file

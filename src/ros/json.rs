@@ -3,8 +3,6 @@
 //! the strings `"NaN"`, `"Infinity"`, `"-Infinity"` (as protobuf's JSON mapping does), floats in their
 //! shortest round-trip form (`float32` as the f64 it widens to, which is what the Python decoders give).
 
-use std::io::Write as _;
-
 use super::schema::{Field, Message};
 use super::walk::Sink;
 
@@ -73,8 +71,10 @@ impl Sink for JsonSink<'_> {
 
     fn float64(&mut self, v: f64) {
         if v.is_finite() {
-            // Debug is the shortest text that reads back as this f64, always with `.` or an exponent.
-            write!(self.out, "{v:?}").expect("invariant: writing to a Vec cannot fail");
+            // The shortest text that reads back as this f64, always with `.` or an exponent (what
+            // serde_json writes, through the same crate; 2× core's `Debug` on joint states).
+            self.out
+                .extend_from_slice(zmij::Buffer::new().format_finite(v).as_bytes());
         } else {
             non_finite(self.out, v.is_nan(), v > 0.0);
         }

@@ -307,7 +307,7 @@ fn float_text_reads_back_exactly() {
     let mut w = W::cdr(false);
     w.f32(1e-7).f64(1e300).f64(f64::NAN);
     let text = json(&codec, &w.buf);
-    assert_eq!(text, r#"{"a":1.0000000116860974e-7,"b":1e300,"c":"NaN"}"#);
+    assert_eq!(text, r#"{"a":1.0000000116860974e-7,"b":1e+300,"c":"NaN"}"#);
 }
 
 proptest::proptest! {

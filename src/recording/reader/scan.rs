@@ -25,7 +25,7 @@ mod framed;
 
 use chunk::{Batch, CHUNK_FIXED_HEADER_LEN};
 pub use chunk::{MAX_CHUNK_UNCOMPRESSED_BYTES, expand_chunk};
-pub use framed::ReadAt;
+pub use framed::{MappedFile, ReadAt};
 
 /// Opcode + record length prefix of every MCAP record.
 pub(crate) const RECORD_PREFIX_LEN: u64 = 9;

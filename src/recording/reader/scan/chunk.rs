@@ -410,10 +410,12 @@ fn chunk_record_limit(bytes: &[u8]) -> usize {
 }
 
 /// A chunk record waiting in a [`Batch`].
-struct PendingChunk {
+struct PendingChunk<'s> {
     info: ChunkInfo,
-    /// Holds the record (opcode, length and body) at `start..start + len`.
+    /// Holds the record (opcode, length and body) at `start..start + len`, unless it is `mapped`.
     bytes: Vec<u8>,
+    /// The record, borrowed from a source in memory (a memory map) instead of read into `bytes`.
+    mapped: Option<&'s [u8]>,
     start: usize,
     len: usize,
     /// Whether the record is still to be read from the batch's source (by the pool task that expands it).
@@ -428,14 +430,28 @@ struct PendingChunk {
     read_error: Option<std::io::Error>,
 }
 
-impl PendingChunk {
+impl<'s> PendingChunk<'s> {
     fn record(&self) -> &[u8] {
-        &self.bytes[self.start..self.start + self.len]
+        match self.mapped {
+            Some(record) => record,
+            None => &self.bytes[self.start..self.start + self.len],
+        }
     }
 
-    /// Reads the record from `source` into a 64-byte aligned place of its buffer (the kernel copies into an
-    /// unaligned destination several times slower on some CPUs). The buffer is only zeroed where it grows.
-    fn load(&mut self, source: &dyn ReadAt) -> std::io::Result<()> {
+    /// Borrows the record from `source` when it is in memory; otherwise reads it into a 64-byte aligned
+    /// place of its buffer (the kernel copies into an unaligned destination several times slower on some
+    /// CPUs). The buffer is only zeroed where it grows.
+    fn load(&mut self, source: &'s dyn ReadAt) -> std::io::Result<()> {
+        if let Some(all) = source.in_memory() {
+            let at = usize::try_from(self.info.offset).unwrap_or(usize::MAX);
+            let record = at
+                .checked_add(self.len)
+                .and_then(|end| all.get(at..end))
+                .ok_or(std::io::ErrorKind::UnexpectedEof)?;
+            self.mapped = Some(record);
+            self.unread = false;
+            return Ok(());
+        }
         if self.bytes.len() < self.len + READ_ALIGN {
             self.bytes.resize(self.len + READ_ALIGN, 0);
         }
@@ -455,8 +471,8 @@ impl PendingChunk {
 const READ_ALIGN: usize = 64;
 
 /// What a batch holds, in file order.
-enum Queued {
-    Chunk(PendingChunk),
+enum Queued<'s> {
+    Chunk(PendingChunk<'s>),
     Record {
         offset: u64,
         len: u64,
@@ -475,7 +491,7 @@ enum Queued {
 /// A batch of the framed pass ([`Batch::framed`]) has a source its pool tasks read the chunks from, and
 /// keeps the CRC of everything handed on, for the data end record's check.
 pub(super) struct Batch<'s> {
-    queue: Vec<Queued>,
+    queue: Vec<Queued<'s>>,
     chunks: usize,
     capacity: usize,
     /// Batches handed on so far (while the first ones are small).
@@ -584,6 +600,7 @@ impl<'s> Batch<'s> {
         self.queue.push(Queued::Chunk(PendingChunk {
             info,
             bytes,
+            mapped: None,
             start: 0,
             len,
             unread,
@@ -749,7 +766,11 @@ impl<'s> Batch<'s> {
 }
 
 /// Parses a prepared chunk and hands it to `worker`, in the pool task that prepared it.
-fn work_on(worker: &dyn ChunkWorker, c: &PendingChunk, prepared: &Prepared) -> Option<ChunkWork> {
+fn work_on(
+    worker: &dyn ChunkWorker,
+    c: &PendingChunk<'_>,
+    prepared: &Prepared,
+) -> Option<ChunkWork> {
     match prepared {
         Prepared::Plain { start, end } => {
             let (items, status) = parse_records(c.info.offset, &c.record()[*start..*end], false);

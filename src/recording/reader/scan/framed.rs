@@ -23,6 +23,51 @@ use super::{
 pub trait ReadAt: Sync {
     /// Fills `buf` with the bytes at `offset`; an error if they are not all there.
     fn read_exact_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<()>;
+
+    /// The whole source as bytes in memory, when it is (a memory map): chunks are then borrowed from it
+    /// rather than read into buffers.
+    fn in_memory(&self) -> Option<&[u8]> {
+        None
+    }
+}
+
+/// A file mapped read-only ([`super::super::McapFile::memory_mapped`] says what that costs).
+pub struct MappedFile {
+    map: memmap2::Mmap,
+}
+
+impl MappedFile {
+    /// Maps `file`, or `None` where it cannot be mapped (then it is read with `pread`).
+    #[must_use]
+    #[expect(unsafe_code, reason = "memory-mapping the file being read")]
+    pub fn new(file: &std::fs::File) -> Option<Self> {
+        if file.metadata().ok()?.len() == 0 {
+            return None;
+        }
+        // SAFETY: the map is read-only and private to this process, and every access is bounds-checked
+        // against its length. What the compiler cannot see is another process shortening the file while it
+        // is mapped: the pages past the new end then fault with SIGBUS. That is the documented price of the
+        // map (`McapFile::memory_mapped`, `cat --no-mmap`), as for every mmap-based reader.
+        let map = unsafe { memmap2::Mmap::map(file) }.ok()?;
+        // Read once, front to back: the kernel reads ahead further and drops pages behind.
+        let _ = map.advise(memmap2::Advice::Sequential);
+        Some(Self { map })
+    }
+}
+
+impl ReadAt for MappedFile {
+    fn read_exact_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+        let bytes = usize::try_from(offset)
+            .ok()
+            .and_then(|at| self.map.get(at..at.checked_add(buf.len())?))
+            .ok_or(std::io::ErrorKind::UnexpectedEof)?;
+        buf.copy_from_slice(bytes);
+        Ok(())
+    }
+
+    fn in_memory(&self) -> Option<&[u8]> {
+        Some(&self.map)
+    }
 }
 
 impl ReadAt for std::fs::File {
