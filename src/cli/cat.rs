@@ -34,7 +34,7 @@ pub struct CatArgs {
     #[arg(long, value_enum, default_value = "ndjson")]
     pub format: Format,
     /// Read the file with read(2) instead of a memory map. The map saves copying every byte out of the
-    /// page cache (a quarter of the time on an uncompressed bag), but a file that another process shortens
+    /// page cache (a sixth of the time on an uncompressed bag), but a file that another process shortens
     /// while cat reads it then ends cat with SIGBUS instead of an error; a file that grows, as one being
     /// recorded does, is safe either way.
     #[arg(long)]

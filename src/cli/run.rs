@@ -21,11 +21,11 @@ pub struct RunArgs {
     #[arg(long, default_value = "demo")]
     pub out: PathBuf,
     /// `quick`: 16 episodes × 30 s, the 64×64 network, a few minutes on 2 cores. `paper`: the paper's 144,000
-    /// frames at 128×128 and its 7-layer network (hours on a CPU).
+    /// frames at 128×128 and the 128×128 network (about an hour on 2 cores; docs/experiments.md).
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: RunPreset,
     /// Training epochs (default: 8 for quick, 6 for paper: an epoch of the paper preset is 129,000 frames at
-    /// 128×128, ≈ 11 minutes on 2 cores, and 6 keep the whole run within 2 hours).
+    /// 128×128, ≈ 9 minutes on 2 cores, and 6 keep the whole run well within 2 hours).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// The run seed of the episodes.

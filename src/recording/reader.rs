@@ -140,7 +140,7 @@ impl McapFile {
     }
 
     /// Has [`McapFile::scan`] read the file's chunks through a read-only memory map instead of `pread` into
-    /// buffers: no copy from the page cache, which is a quarter of `cat`'s time on an uncompressed bag. The
+    /// buffers: no copy from the page cache (a sixth of `cat`'s time on an uncompressed bag). The
     /// price is the one every mmap reader pays: a file that another process *shortens* while it is read
     /// ends this one with `SIGBUS` (a file that grows, as a recording does, is safe; damage already on disk
     /// is reported as without the map). Where the map cannot be made (a pipe, an empty file, an unusual

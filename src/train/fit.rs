@@ -112,6 +112,11 @@ impl FitConfig {
     }
 }
 
+/// An f64 that JSON may hold as `null` (how serde_json writes NaN): NaN then.
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// What happened in one epoch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochRecord {
@@ -121,7 +126,9 @@ pub struct EpochRecord {
     pub train_loss: f64,
     /// Eval-mode MSE on the first `eval_frames` training frames.
     pub train_mse: f64,
-    /// Eval-mode MSE on the first `eval_frames` validation frames (NaN without a validation split).
+    /// Eval-mode MSE on the first `eval_frames` validation frames (NaN without a validation split, which
+    /// JSON writes as `null`: read back as NaN, so that such a fit resumes from its checkpoint).
+    #[serde(deserialize_with = "nan_from_null")]
     pub validation_mse: f64,
     pub samples: usize,
     pub train_s: f64,
@@ -376,5 +383,81 @@ mod tests {
         config.decoder_foreground_weight = 0.0;
         config.foreground_weight = 50.0;
         assert!(config.validate().is_ok());
+    }
+
+    /// A fit stopped after its first epoch and resumed from the checkpoint ends with the same weights, Adam
+    /// state and history, bit for bit, as the same fit run without a stop (keypoints: the background too).
+    #[test]
+    fn a_fit_resumed_from_its_checkpoint_ends_as_an_uninterrupted_one() {
+        use super::super::data::Frames;
+        let mut images = ndarray::Array4::<u8>::from_elem((24, 16, 16, 3), 90);
+        for (i, mut frame) in images.outer_iter_mut().enumerate() {
+            // A bright square that moves with the frame index: something for the code to follow.
+            let (x, y) = (i % 12, (i * 5) % 12);
+            frame
+                .slice_mut(ndarray::s![y..y + 4, x..x + 4, ..])
+                .fill(230);
+        }
+        let train = Frames { images, size: 16 };
+        let config = |epochs| FitConfig {
+            model: ModelConfig::keypoint(16, 3),
+            adam: AdamConfig::default(),
+            epochs,
+            batch_size: 4,
+            seed: 7,
+            eval_frames: 0,
+            foreground_weight: 0.0,
+            decoder_foreground_weight: 0.0,
+            image_feature: crate::layout::columns::IMAGE.to_owned(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let whole = dir.path().join("whole.safetensors");
+        let mut straight = Trainer::new(config(2)).unwrap();
+        straight.fit(&train, None, Some(&whole), &|_| {}).unwrap();
+
+        // The same run, stopped after epoch 1: its checkpoint is what an interrupted run leaves behind.
+        let stopped = dir.path().join("stopped.safetensors");
+        let mut first = Trainer::new(config(2)).unwrap();
+        first.config.epochs = 1;
+        first.fit(&train, None, None, &|_| {}).unwrap();
+        first.config.epochs = 2;
+        checkpoint::save(
+            &stopped,
+            &first.config,
+            checkpoint::State {
+                model: &mut first.model,
+                adam: &mut first.adam,
+                history: &mut first.history,
+            },
+        )
+        .unwrap();
+        drop(first);
+        let mut resumed = Trainer::resume_or_new(config(2), &stopped).unwrap();
+        assert_eq!(resumed.history.len(), 1);
+        resumed.fit(&train, None, Some(&stopped), &|_| {}).unwrap();
+
+        assert_eq!(resumed.adam.step, straight.adam.step);
+        let losses = |t: &Trainer| -> Vec<Vec<f64>> {
+            t.history.iter().map(|e| e.batch_losses.clone()).collect()
+        };
+        assert_eq!(losses(&resumed), losses(&straight));
+        let weights = |t: &mut Trainer| -> Vec<Vec<u32>> {
+            t.model
+                .params_mut()
+                .iter()
+                .map(|p| p.value.iter().map(|v| v.to_bits()).collect())
+                .collect()
+        };
+        assert_eq!(weights(&mut resumed), weights(&mut straight));
+        let moments = |t: &Trainer| -> Vec<Vec<u32>> {
+            t.adam
+                .m
+                .iter()
+                .chain(&t.adam.v)
+                .map(|a| a.iter().map(|v| v.to_bits()).collect())
+                .collect()
+        };
+        assert_eq!(moments(&resumed), moments(&straight));
+        assert!(whole.exists());
     }
 }

@@ -548,7 +548,23 @@ fn corruption_sweep_never_panics_or_hangs_and_recover_output_is_valid() {
         let path = save(dir.path(), "case.mcap", case);
         let _ = inspect_file(&path, &InspectConfig::default());
         let _ = doctor_file(&path, &DoctorConfig::default()).unwrap();
-        let _ = cat_file(&path, &CatConfig::default(), &mut std::io::sink());
+        // Through the memory map and with pread: the same lines, the same summary (or both fail).
+        let (mut mapped, mut read) = (Vec::new(), Vec::new());
+        let by_map = cat_file(&path, &CatConfig::default(), &mut mapped);
+        let unmapped = CatConfig {
+            no_mmap: true,
+            ..CatConfig::default()
+        };
+        let by_read = cat_file(&path, &unmapped, &mut read);
+        assert_eq!(
+            format!("{by_map:?}"),
+            format!("{by_read:?}"),
+            "case {n}: map and pread"
+        );
+        assert!(
+            mapped == read,
+            "case {n}: map and pread print the same bytes"
+        );
         let out = dir.path().join("case-out.mcap");
         if case.is_empty() || !case.starts_with(MAGIC) {
             // Not MCAP at all (empty, or its magic is hit): recover refuses it and writes nothing.
