@@ -72,7 +72,8 @@ impl Sink for JsonSink<'_> {
     fn float64(&mut self, v: f64) {
         if v.is_finite() {
             // The shortest text that reads back as this f64, always with `.` or an exponent (what
-            // serde_json writes, through the same crate; 2× core's `Debug` on joint states).
+            // serde_json writes, through the same crate; core's `Debug` took 8 % of `cat`'s CPU samples on
+            // the image bag's joint states and transforms, this takes 3 %).
             self.out
                 .extend_from_slice(zmij::Buffer::new().format_finite(v).as_bytes());
         } else {

@@ -386,7 +386,8 @@ mod tests {
     }
 
     /// A fit stopped after its first epoch and resumed from the checkpoint ends with the same weights, Adam
-    /// state and history, bit for bit, as the same fit run without a stop (keypoints: the background too).
+    /// moments and per-batch losses, bit for bit, as the same fit run without a stop (keypoints: the
+    /// background comes from the checkpoint). Without a validation split, as the NaN it records must read back.
     #[test]
     fn a_fit_resumed_from_its_checkpoint_ends_as_an_uninterrupted_one() {
         use super::super::data::Frames;

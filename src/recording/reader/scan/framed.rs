@@ -44,8 +44,8 @@ impl MappedFile {
         if file.metadata().ok()?.len() == 0 {
             return None;
         }
-        // SAFETY: the map is read-only and private to this process, and every access is bounds-checked
-        // against its length. What the compiler cannot see is another process shortening the file while it
+        // SAFETY: the map is read-only (this process never writes through it), and every access is
+        // bounds-checked against its length. What the compiler cannot see is another process shortening the file while it
         // is mapped: the pages past the new end then fault with SIGBUS. That is the documented price of the
         // map (`McapFile::memory_mapped`, `cat --no-mmap`), as for every mmap-based reader.
         let map = unsafe { memmap2::Mmap::map(file) }.ok()?;
