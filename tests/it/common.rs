@@ -105,3 +105,28 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// A dataset's `meta/info.json`.
+pub fn info(root: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap()
+}
+
+/// The `names` of `feature` in an `info.json`.
+pub fn names(info: &serde_json::Value, feature: &str) -> Vec<String> {
+    info["features"][feature]["names"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{feature} has names"))
+        .iter()
+        .map(|v| v.as_str().unwrap().to_owned())
+        .collect()
+}
+
+/// A `geometry_msgs/Twist` flattened: its field paths, in message order.
+pub const TWIST_FIELDS: [&str; 6] = [
+    "linear.x",
+    "linear.y",
+    "linear.z",
+    "angular.x",
+    "angular.y",
+    "angular.z",
+];

@@ -14,7 +14,9 @@ use arrow_array::{Array as _, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::Value;
 
-use crate::common::{check_passes, copy_dir, data_files, run, run_ok, scratch};
+use crate::common::{
+    TWIST_FIELDS, check_passes, copy_dir, data_files, info, names, run, run_ok, scratch,
+};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 paths")
@@ -63,19 +65,6 @@ fn png(batch: &RecordBatch, name: &str, row: usize) -> image::RgbImage {
     image::load_from_memory_with_format(bytes.value(row), image::ImageFormat::Png)
         .unwrap()
         .to_rgb8()
-}
-
-fn info(root: &Path) -> Value {
-    serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap()
-}
-
-fn names(info: &Value, feature: &str) -> Vec<String> {
-    info["features"][feature]["names"]
-        .as_array()
-        .unwrap_or_else(|| panic!("{feature} has names"))
-        .iter()
-        .map(|v| v.as_str().unwrap().to_owned())
-        .collect()
 }
 
 fn joints() -> Vec<String> {
@@ -243,17 +232,7 @@ fn the_mobile_bag_gets_its_action_from_the_odometry() {
     let info = info(&out);
     assert_eq!(names(&info, "observation.state"), ["x", "y", "z"]);
     assert_eq!(names(&info, "action"), ["x", "y", "z"]);
-    assert_eq!(
-        names(&info, "observation.velocity"),
-        [
-            "linear.x",
-            "linear.y",
-            "linear.z",
-            "angular.x",
-            "angular.y",
-            "angular.z"
-        ]
-    );
+    assert_eq!(names(&info, "observation.velocity"), TWIST_FIELDS);
     let d = data(&out);
     assert_eq!(d.num_rows(), 38);
     let state = vectors(&d, "observation.state");

@@ -17,7 +17,7 @@ use snakefarm::convert::decode::{Decoded, ImageData};
 use snakefarm::convert::rosdecode::{RosChannel, RosRole};
 use snakefarm::ros::Codec;
 
-use crate::common::{copy_dir, run, run_ok, scratch};
+use crate::common::{TWIST_FIELDS, copy_dir, info, names, run, run_ok, scratch};
 
 /// Log time of the first message of every fixture bag.
 const T0: i64 = 1_700_000_000_000_000_000;
@@ -133,6 +133,13 @@ fn assert_close(got: f32, want: f64, what: &str) {
         (f64::from(got) - want).abs() < 1e-5,
         "{what}: {got} != {want}"
     );
+}
+
+/// The `/cmd_vel` Twist the mobile bag logs at frame `k` (its message 2k, at T0 + 100 ms·k + 3 ms): linear then
+/// angular.
+fn cmd_vel(k: u32) -> [f64; 6] {
+    let n = f64::from(2 * k);
+    [0.5 + n * 0.01, 0.0, 0.0, 0.0, 0.0, -0.2 + n * 0.005]
 }
 
 const ARM_ARGS: [&str; 10] = [
@@ -382,12 +389,9 @@ fn the_mobile_bag_converts_with_odometry_poses_and_a_numeric_twist() {
             for (i, w) in pose(f64::from(k)).iter().enumerate() {
                 assert_close(head[i], *w, &format!("{topic} frame {k} head_pose[{i}]"));
             }
-            // /cmd_vel message 2k (logged at T0 + 100 ms·k + 3 ms): linear then angular.
-            let n = f64::from(2 * k);
-            let want = [0.5 + n * 0.01, 0.0, 0.0, 0.0, 0.0, -0.2 + n * 0.005];
             let got = &row.floats["observation.cmd_vel"];
             assert_eq!(got.len(), 6);
-            for (i, w) in want.iter().enumerate() {
+            for (i, w) in cmd_vel(k).iter().enumerate() {
                 assert_close(got[i], *w, &format!("cmd_vel[{i}] at frame {k}"));
             }
             if k == 9 {
@@ -398,20 +402,7 @@ fn the_mobile_bag_converts_with_odometry_poses_and_a_numeric_twist() {
                 }
             }
         }
-        let info: Value =
-            serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).unwrap())
-                .unwrap();
-        assert_eq!(
-            info["features"]["observation.cmd_vel"]["names"],
-            serde_json::json!([
-                "linear.x",
-                "linear.y",
-                "linear.z",
-                "angular.x",
-                "angular.y",
-                "angular.z"
-            ])
-        );
+        assert_eq!(names(&info(&root), "observation.cmd_vel"), TWIST_FIELDS);
         check_ok(&root);
     }
 }
@@ -447,31 +438,15 @@ fn a_ros_command_topic_becomes_the_action_with_its_field_names() {
     let rows = rows(&root);
     for k in 0..40u32 {
         let row = &rows[&(T0 + i64::from(k) * 100 * MS + 5 * MS)];
-        // /cmd_vel message 2k (logged at T0 + 100 ms·k + 3 ms): linear then angular.
-        let n = f64::from(2 * k);
-        let want = [0.5 + n * 0.01, 0.0, 0.0, 0.0, 0.0, -0.2 + n * 0.005];
         let got = &row.floats["action"];
         assert_eq!(got.len(), 6, "frame {k}");
-        for (i, w) in want.iter().enumerate() {
+        for (i, w) in cmd_vel(k).iter().enumerate() {
             assert_close(got[i], *w, &format!("action[{i}] at frame {k}"));
         }
     }
-    let info: Value =
-        serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).unwrap())
-            .unwrap();
-    let action = &info["features"]["action"];
-    assert_eq!(action["shape"], serde_json::json!([6]));
-    assert_eq!(
-        action["names"],
-        serde_json::json!([
-            "linear.x",
-            "linear.y",
-            "linear.z",
-            "angular.x",
-            "angular.y",
-            "angular.z"
-        ])
-    );
+    let info = info(&root);
+    assert_eq!(info["features"]["action"]["shape"], serde_json::json!([6]));
+    assert_eq!(names(&info, "action"), TWIST_FIELDS);
     check_ok(&root);
 }
 
