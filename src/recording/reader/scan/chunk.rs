@@ -99,8 +99,7 @@ thread_local! {
 /// `buf` (reused from an earlier chunk). With `record_crc`, also the CRC-32 of the whole record (for the data
 /// section CRC): for an uncompressed chunk, from the same pass over its records as the chunk CRC.
 fn prepare(offset: u64, bytes: &[u8], buf: Vec<u8>, record_crc: bool) -> (Prepared, Option<u32>) {
-    let mut records_crc = None;
-    let prepared = prepare_with(offset, bytes, buf, &mut records_crc);
+    let (prepared, records_crc) = prepare_with(offset, bytes, buf, record_crc);
     let crc = record_crc.then(|| match records_crc {
         Some((crc, start, end)) => {
             let mut h = crc32fast::Hasher::new();
@@ -117,12 +116,25 @@ fn prepare(offset: u64, bytes: &[u8], buf: Vec<u8>, record_crc: bool) -> (Prepar
     (prepared, crc)
 }
 
-/// [`prepare`]; `records_crc` is set to the CRC of `bytes[start..end]` (an uncompressed chunk's records)
-/// when that was computed.
+/// [`prepare`], and the CRC of `bytes[start..end]` (an uncompressed chunk's records) when that was computed.
+/// A chunk whose header saves no CRC (0: "not computed", as `rosbags` and the MCAP writers' no-CRC options
+/// write) is not hashed unless the caller wants the record's CRC (`record_crc`).
 fn prepare_with(
     offset: u64,
     bytes: &[u8],
+    buf: Vec<u8>,
+    record_crc: bool,
+) -> (Prepared, Option<(u32, usize, usize)>) {
+    let mut records_crc = None;
+    let prepared = prepare_chunk(offset, bytes, buf, record_crc, &mut records_crc);
+    (prepared, records_crc)
+}
+
+fn prepare_chunk(
+    offset: u64,
+    bytes: &[u8],
     mut buf: Vec<u8>,
+    record_crc: bool,
     records_crc: &mut Option<(u32, usize, usize)>,
 ) -> Prepared {
     let failed = |kind, detail: String| {
@@ -148,10 +160,12 @@ fn prepare_with(
         "" => {
             let start = (RECORD_PREFIX_LEN + CHUNK_FIXED_HEADER_LEN) as usize;
             let end = start + data.len();
-            let calculated = crc32fast::hash(&bytes[start..end]);
-            *records_crc = Some((calculated, start, end));
-            if let Err(bad) = check_crc(&bytes[start..end], calculated) {
-                return bad;
+            if header.uncompressed_crc != 0 || record_crc {
+                let calculated = crc32fast::hash(&bytes[start..end]);
+                *records_crc = Some((calculated, start, end));
+                if let Err(bad) = check_crc(&bytes[start..end], calculated) {
+                    return bad;
+                }
             }
             Prepared::Plain { start, end }
         }
@@ -190,6 +204,7 @@ fn prepare_with(
                     DamageKind::BadChunkData,
                     format!("decompressed to {n} bytes, the chunk header says {declared}"),
                 ),
+                Ok(_) if header.uncompressed_crc == 0 => Prepared::Decompressed(buf),
                 Ok(_) => match check_crc(&buf, crc32fast::hash(&buf)) {
                     Err(bad) => bad,
                     Ok(()) => Prepared::Decompressed(buf),
@@ -675,6 +690,12 @@ impl<'s> Batch<'s> {
                         let (prepared, crc) = prepare(c.info.offset, c.record(), buf, want_crc);
                         c.crc = crc;
                         let work = worker.and_then(|w| work_on(w, c, &prepared));
+                        if work.is_some()
+                            && let (Some(_), Some(source)) = (c.mapped, source)
+                        {
+                            // Its records are worked on and nothing reads them again.
+                            source.release(c.info.offset, c.len);
+                        }
                         c.prepared = Some(prepared);
                         work
                     } else {

@@ -29,6 +29,11 @@ pub trait ReadAt: Sync {
     fn in_memory(&self) -> Option<&[u8]> {
         None
     }
+
+    /// Says that the `len` bytes at `offset` of an [`in_memory`](Self::in_memory) source will not be read
+    /// again soon: a memory map drops their page table entries here, in the pool task done with them, rather
+    /// than all at once when it is unmapped (on the calling thread, after the pass).
+    fn release(&self, _offset: u64, _len: usize) {}
 }
 
 /// A file mapped read-only ([`super::super::McapFile::memory_mapped`] says what that costs).
@@ -67,6 +72,33 @@ impl ReadAt for MappedFile {
 
     fn in_memory(&self) -> Option<&[u8]> {
         Some(&self.map)
+    }
+
+    #[expect(
+        unsafe_code,
+        reason = "dropping the page table entries of a read-only shared file map"
+    )]
+    fn release(&self, offset: u64, len: usize) {
+        // Whole pages inside the range only: a page shared with a record still to be read keeps its entry.
+        // (Where pages are larger than 4 KiB, an unaligned range is refused and nothing is released.)
+        let page = 4096;
+        let Ok(start) = usize::try_from(offset) else {
+            return;
+        };
+        let first = start.next_multiple_of(page);
+        let end = (start.saturating_add(len) / page * page).min(self.map.len() / page * page);
+        if end > first {
+            // SAFETY: `MADV_DONTNEED` on a shared, read-only file mapping only drops page table entries: the
+            // pages stay in the page cache and a later read faults the same bytes back in. Nothing here
+            // writes through the map, so no change is lost.
+            let _ = unsafe {
+                self.map.unchecked_advise_range(
+                    memmap2::UncheckedAdvice::DontNeed,
+                    first,
+                    end - first,
+                )
+            };
+        }
     }
 }
 
@@ -153,7 +185,14 @@ impl<R: Read + Seek> Scanner<'_, R> {
             start: 0,
             bytes: Vec::new(),
         };
-        let mut batch = Batch::framed(source, pass.data_crc);
+        // A file whose data end record saves no CRC (0) needs none computed for it; should the pass end
+        // anywhere else, the CRC is computed then, from the source (`crc_from_source`).
+        let unhashed_end = pass
+            .data_crc
+            .then(|| saved_data_crc(source, file_len))
+            .flatten()
+            .and_then(|(at, saved)| (saved == 0).then_some(at));
+        let mut batch = Batch::framed(source, pass.data_crc && unhashed_end.is_none());
         let mut pos = pass.offset;
         if pass.start_magic {
             if file_len < MAGIC_LEN
@@ -186,13 +225,20 @@ impl<R: Read + Seek> Scanner<'_, R> {
             if !fits || opcode == op::DATA_END || opcode == op::FOOTER {
                 batch.flush(visitor)?;
                 if fits {
+                    let crc = match unhashed_end {
+                        Some(at) if !(opcode == op::DATA_END && pos == at) => {
+                            let from = if pass.start_magic { 0 } else { pass.offset };
+                            Some(crc_from_source(source, from, pos)?)
+                        }
+                        _ => batch.data_crc(),
+                    };
                     let body = window.get(
                         source,
                         pos + RECORD_PREFIX_LEN,
                         usize::try_from(len).expect("invariant: fits the file"),
                         file_len,
                     )?;
-                    if let Some(error) = end_crc_error(opcode, body, batch.data_crc()) {
+                    if let Some(error) = end_crc_error(opcode, body, crc) {
                         return Ok(Framed::End(PassEnd::Failed { offset: pos, error }));
                     }
                 }
@@ -291,6 +337,50 @@ impl<R: Read + Seek> Scanner<'_, R> {
     }
 }
 
+/// Where the data end record is and the data section CRC it saves, found from the footer (where the summary
+/// starts, or the footer itself in a file without a summary); `None` unless the end of the file has exactly
+/// that shape.
+fn saved_data_crc(source: &dyn ReadAt, file_len: u64) -> Option<(u64, u32)> {
+    const FOOTER_BODY: u64 = 8 + 8 + 4;
+    const DATA_END_LEN: usize = RECORD_PREFIX_LEN as usize + 4;
+    let le64 = |b: &[u8]| u64::from_le_bytes(b.try_into().expect("invariant: 8 bytes"));
+    let footer_at = file_len.checked_sub(MAGIC_LEN + RECORD_PREFIX_LEN + FOOTER_BODY)?;
+    let mut tail = [0u8; (RECORD_PREFIX_LEN + FOOTER_BODY + MAGIC_LEN) as usize];
+    source.read_exact_at(&mut tail, footer_at).ok()?;
+    if tail[0] != op::FOOTER || le64(&tail[1..9]) != FOOTER_BODY || tail[29..] != mcap::MAGIC[..] {
+        return None;
+    }
+    let summary_start = le64(&tail[9..17]);
+    let end = match summary_start {
+        0 => footer_at,
+        s if s <= footer_at => s,
+        _ => return None,
+    };
+    let at = end.checked_sub(DATA_END_LEN as u64)?;
+    let mut record = [0u8; DATA_END_LEN];
+    source.read_exact_at(&mut record, at).ok()?;
+    (record[0] == op::DATA_END && le64(&record[1..9]) == 4).then(|| {
+        let saved = u32::from_le_bytes(record[9..].try_into().expect("invariant: 4 bytes"));
+        (at, saved)
+    })
+}
+
+/// The CRC-32 of the source's bytes `from..to`, read in pieces.
+fn crc_from_source(source: &dyn ReadAt, from: u64, to: u64) -> std::io::Result<crc32fast::Hasher> {
+    let mut hasher = crc32fast::Hasher::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut at = from;
+    while at < to {
+        let n = usize::try_from(to - at)
+            .unwrap_or(usize::MAX)
+            .min(buf.len());
+        source.read_exact_at(&mut buf[..n], at)?;
+        hasher.update(&buf[..n]);
+        at += n as u64;
+    }
+    Ok(hasher)
+}
+
 /// The error `LinearReader` gives at a data end record (`opcode`, `body`) when the data section CRC
 /// (`crc`, of the bytes before it, when checked) is not the one it saves, or at a footer that comes without
 /// a data end record before it, when the summary CRC it saves is not that of the bytes before it and its
@@ -355,12 +445,15 @@ mod tests {
     }
 
     /// A file of uncompressed or zstd chunks of several sizes, records between them (metadata, an
-    /// attachment), and a summary.
-    fn sample(compression: Option<mcap::Compression>, chunk_size: u64) -> Vec<u8> {
+    /// attachment), and a summary; with `crcs` false, its chunks and data end record save no CRC (0, as
+    /// `rosbags` writes them).
+    fn sample(compression: Option<mcap::Compression>, chunk_size: u64, crcs: bool) -> Vec<u8> {
         let mut out = Cursor::new(Vec::new());
         let mut w = mcap::WriteOptions::new()
             .compression(compression)
             .chunk_size(Some(chunk_size))
+            .calculate_chunk_crcs(crcs)
+            .calculate_data_section_crc(crcs)
             .create(&mut out)
             .unwrap();
         let schema = w.add_schema("S", "jsonschema", b"{}").unwrap();
@@ -429,18 +522,38 @@ mod tests {
     }
 
     /// The framed pass makes the calls `LinearReader` alone makes, on the file, on every cut of it, and with
-    /// a byte changed anywhere (CRCs, lengths, opcodes, magic, chunk headers, data end, footer).
+    /// a byte changed anywhere (CRCs, lengths, opcodes, magic, chunk headers, data end, footer), in files
+    /// with CRCs and without (where the framed pass computes none unless the pass ends where the footer
+    /// does not say the data end is).
     #[test]
     fn the_framed_pass_sees_what_the_linear_reader_sees() {
-        for file in [
-            sample(None, 4000),
-            sample(Some(mcap::Compression::Zstd), 9000),
-        ] {
-            same_calls_on_variants(&file);
+        for crcs in [true, false] {
+            for file in [
+                sample(None, 4000, crcs),
+                sample(Some(mcap::Compression::Zstd), 9000, crcs),
+            ] {
+                same_calls_on_variants(&file, crcs);
+            }
         }
     }
 
-    fn same_calls_on_variants(file: &[u8]) {
+    #[test]
+    fn the_data_end_crc_is_found_from_the_footer() {
+        for crcs in [true, false] {
+            let file = sample(None, 4000, crcs);
+            let (at, saved) = saved_data_crc(&file, file.len() as u64).unwrap();
+            assert_eq!(file[at as usize], op::DATA_END);
+            assert_eq!(saved == 0, !crcs);
+        }
+        let mut file = sample(None, 4000, false);
+        let len = file.len();
+        file[len - 8 - 29] = op::DATA_END;
+        assert_eq!(saved_data_crc(&file, len as u64), None, "not a footer");
+        assert_eq!(saved_data_crc(&file[..20].to_vec(), 20), None, "too short");
+    }
+
+    /// `crcs`: whether the file saves CRCs (without them, a changed payload byte is no damage).
+    fn same_calls_on_variants(file: &[u8], crcs: bool) {
         let options = [
             ScanOptions::STRICT,
             ScanOptions::SALVAGE,
@@ -483,6 +596,11 @@ mod tests {
                 damaged += usize::from(a.contains("damage") || a.contains("Bad"));
             }
         }
-        assert!(damaged > variants.len(), "{damaged} damaged scans");
+        let expected = if crcs {
+            variants.len()
+        } else {
+            variants.len() / 16
+        };
+        assert!(damaged > expected, "{damaged} damaged scans");
     }
 }
