@@ -2,6 +2,7 @@
 """`snakefarm cat` on a ROS 2 bag against the Python ROS decoders, side by side in the same rounds.
 
     python benches/ros_cat_vs_peer.py [--dir DIR] [--seconds 30] [--bin target/release/snakefarm] [--reps 5]
+                                      [--baseline OLD_BIN]
 
 Writes (once; kept in DIR and reused when its parameters match) a rosbag2 MCAP bag with `rosbags`: a 320×240
 `rgb8` camera at 30 Hz, `sensor_msgs/JointState` (7 joints) and `tf2_msgs/TFMessage` (2 transforms) at 100 Hz
@@ -111,6 +112,9 @@ def main():
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--bin", default="target/release/snakefarm")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--baseline", metavar="BIN",
+                    help="another snakefarm binary (an older build) whose `cat` gets a row of its own, in the "
+                         "same rounds: what a change to the reader buys")
     ap.add_argument("--camera-hz", type=float, default=30.0,
                     help="camera rate; 0 writes a bag of joint states and TF only, where decoding, not the "
                          "image bytes, is the work")
@@ -130,8 +134,8 @@ def main():
     (mcap,) = sorted(bag.glob("*.mcap"))
     size = os.path.getsize(mcap)
 
-    def ours(*flags):
-        subprocess.run([args.bin, "-q", "cat", *flags, str(mcap)], stdout=subprocess.DEVNULL, check=True)
+    def ours(*flags, binary=args.bin):
+        subprocess.run([binary, "-q", "cat", *flags, str(mcap)], stdout=subprocess.DEVNULL, check=True)
         return messages
 
     def read_floor():
@@ -143,6 +147,7 @@ def main():
     contenders = {
         "snakefarm cat (NDJSON to /dev/null)": ours,
         "snakefarm cat --no-mmap (read(2) instead of the memory map)": lambda: ours("--no-mmap"),
+        **({f"baseline: {args.baseline} cat": lambda: ours(binary=args.baseline)} if args.baseline else {}),
         "mcap-ros2-support iter_decoded_messages": lambda: mcap_ros2_support(mcap),
         "rosbags AnyReader + deserialize": lambda: rosbags_deserialize(bag),
         "floor: dd bs=1M of the file to /dev/null (reading only)": read_floor,
