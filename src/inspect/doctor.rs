@@ -98,6 +98,20 @@ pub struct DoctorReport {
     pub warning_count: u64,
     /// Errors first, then warnings, each in file order.
     pub problems: Vec<Problem>,
+    /// Which of the file's bytes its CRCs cover.
+    pub crcs: CrcCoverage,
+}
+
+/// Which CRCs a file saves: a CRC of 0 means "not computed" (rosbag2's writer, `rosbags` and the MCAP
+/// libraries' no-CRC options write none), and damage inside what no CRC covers is found only where it breaks
+/// the structure (or, with `--decode`, a message).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct CrcCoverage {
+    /// Chunks whose header saves the CRC of their records.
+    pub chunks_with_crc: u64,
+    pub chunks_without_crc: u64,
+    /// Whether the data end record saves the data section's CRC (`None`: no data end record was read).
+    pub data_section_crc: Option<bool>,
 }
 
 impl DoctorReport {
@@ -142,6 +156,7 @@ pub fn doctor_file(path: &Path, config: &DoctorConfig) -> Result<DoctorReport, I
         error_count,
         warning_count: problems.len() as u64 - error_count,
         problems,
+        crcs: doctor.crcs,
     })
 }
 
@@ -193,6 +208,7 @@ struct Doctor {
     /// Schemas and channels of the summary section.
     summary_schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
     summary_channels: BTreeMap<u16, mcap::records::Channel>,
+    crcs: CrcCoverage,
 }
 
 impl Doctor {
@@ -487,6 +503,7 @@ impl ScanVisitor for Doctor {
             return;
         }
         match record {
+            Record::DataEnd(end) => self.crcs.data_section_crc = Some(end.data_section_crc != 0),
             Record::MessageIndex(index) => {
                 match self.last_chunk {
                     Some(chunk) => {
@@ -527,6 +544,11 @@ impl ScanVisitor for Doctor {
 
     fn chunk(&mut self, info: &ChunkInfo, items: &[ChunkItem], status: &ChunkStatus) {
         self.records += 1 + items.len() as u64;
+        match info.header.as_ref().map(|h| h.uncompressed_crc) {
+            Some(0) => self.crcs.chunks_without_crc += 1,
+            Some(_) => self.crcs.chunks_with_crc += 1,
+            None => {}
+        }
         if let Some(previous) = self.last_chunk {
             self.check_message_indexes_of(previous);
         }

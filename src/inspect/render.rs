@@ -217,6 +217,23 @@ pub fn doctor_text(r: &DoctorReport) -> String {
         r.messages,
         r.file_size_bytes
     );
+    let c = r.crcs;
+    if c.chunks_without_crc > 0 {
+        let _ = writeln!(
+            s,
+            "note: {} of its {} chunks save no CRC (as rosbag2's writer leaves them): damage inside them is \
+             found only where it breaks a record; --decode also checks every message against its schema",
+            c.chunks_without_crc,
+            c.chunks_with_crc + c.chunks_without_crc
+        );
+    }
+    if c.data_section_crc == Some(false) {
+        let _ = writeln!(
+            s,
+            "note: the data end record saves no data section CRC: the records outside chunks (schemas, \
+             channels, metadata) are covered by none"
+        );
+    }
     s
 }
 

@@ -119,3 +119,35 @@ fn doctor_decode_reports_the_wrong_encoding_once_per_channel() {
         );
     }
 }
+
+/// `doctor` says which CRCs a file saves: rosbag2's writer (`libmcap`) saves none, the Go writer saves the
+/// chunks' but not the data section's; the text report notes what no CRC covers.
+#[test]
+fn doctor_says_what_no_crc_covers() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ros2");
+    let rosbag2 = doctor_file(
+        &dir.join("cdr_test/cdr_test_0.mcap"),
+        &DoctorConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            rosbag2.crcs.chunks_with_crc,
+            rosbag2.crcs.chunks_without_crc
+        ),
+        (0, rosbag2.chunks)
+    );
+    assert_eq!(rosbag2.crcs.data_section_crc, Some(false));
+    let text = snakefarm::inspect::render::doctor_text(&rosbag2);
+    assert!(text.contains("1 of its 1 chunks save no CRC"), "{text}");
+    assert!(text.contains("no data section CRC"), "{text}");
+
+    let go = doctor_file(&dir.join("talker/talker.mcap"), &DoctorConfig::default()).unwrap();
+    assert_eq!(
+        (go.crcs.chunks_with_crc, go.crcs.chunks_without_crc),
+        (go.chunks, 0)
+    );
+    let text = snakefarm::inspect::render::doctor_text(&go);
+    assert!(!text.contains("chunks save no CRC"), "{text}");
+    assert!(text.contains("no data section CRC"), "{text}");
+}
