@@ -75,6 +75,18 @@ pub struct TrainArgs {
     /// robot pixel past the report's threshold (robot_iou 0.000), so it is not the default.
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub decoder_foreground_weight: f32,
+    /// Epochs after --epochs in which only the decoder learns: the encoder's weights, and so the code and
+    /// everything the report measures on it (probes, predictors), stay as --epochs left them, while the
+    /// decoder is trained again on the loss --refit-foreground-weight sets, to draw the robot from that code.
+    /// 0 (the default) turns it off. On the quick preset (keypoints, 8 epochs, seeds 0–2) 4 epochs lower the
+    /// report's foreground error to 0.46–0.47 of the mean image's with the code unchanged, but what they draw
+    /// is a robot-coloured blob where the snake is, not its shape (robot_iou 0.13).
+    #[arg(long, default_value_t = 0)]
+    pub refit_decoder_epochs: usize,
+    /// Extra weight of the robot's pixels in the loss of the --refit-decoder-epochs (as --foreground-weight;
+    /// 0 = plain MSE).
+    #[arg(long, default_value_t = 50.0, value_parser = super::values::non_negative_f32)]
+    pub refit_foreground_weight: f32,
     /// Give the encoder two extra input planes holding each pixel's x and y (CoordConv), meant to turn where
     /// the robot is into code values that vary linearly with its position. Off by default: the network is
     /// then exactly the PyTorch peer's (its state dict loads there), and in our 8-epoch runs the planes did
@@ -237,6 +249,8 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             eval_frames: args.eval_frames,
             foreground_weight: args.foreground_weight,
             decoder_foreground_weight: args.decoder_foreground_weight,
+            refit_decoder_epochs: args.refit_decoder_epochs,
+            refit_foreground_weight: args.refit_foreground_weight,
             image_feature: image.clone(),
         },
         predictor: PredictorConfig {
@@ -286,7 +300,12 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         let on_event = |event: FitEvent| match event {
             FitEvent::EpochStart { epoch, batches } => {
                 let b = super::progress_bar(global, batches as u64, "batches");
-                b.set_message(format!("epoch {epoch}/{}", args.epochs));
+                let total = args.epochs + args.refit_decoder_epochs;
+                b.set_message(if epoch > args.epochs {
+                    format!("epoch {epoch}/{total} (decoder only)")
+                } else {
+                    format!("epoch {epoch}/{total}")
+                });
                 *bar.borrow_mut() = Some(b);
             }
             FitEvent::Step {

@@ -49,6 +49,13 @@ impl Adam {
 
     /// One update of every parameter from its gradient.
     pub fn step(&mut self, params: &mut [&mut Param]) {
+        self.step_where(params, &vec![true; params.len()]);
+    }
+
+    /// One update of the parameters `learn` marks (same order as `params`); the others, and their
+    /// moments, are left as they are. The step count advances.
+    pub fn step_where(&mut self, params: &mut [&mut Param], learn: &[bool]) {
+        debug_assert_eq!(learn.len(), params.len(), "invariant: a flag per parameter");
         if self.m.len() != params.len() {
             self.m = params
                 .iter()
@@ -72,7 +79,9 @@ impl Adam {
             .par_iter_mut()
             .zip(self.m.par_iter_mut())
             .zip(self.v.par_iter_mut())
-            .for_each(|((p, m), v)| {
+            .zip(learn.par_iter())
+            .filter(|(_, learn)| **learn)
+            .for_each(|(((p, m), v), _)| {
                 let (value, grad) = (&mut p.value, &p.grad);
                 ndarray::Zip::from(value)
                     .and(grad)

@@ -37,6 +37,14 @@ pub struct FitConfig {
     /// the encoder's gradient stays the plain MSE's. Exclusive with [`Self::foreground_weight`].
     #[serde(default)]
     pub decoder_foreground_weight: f32,
+    /// Epochs after [`Self::epochs`] in which only the decoder learns: the encoder's weights, and so what
+    /// the code holds, stay as the first epochs left them (0 = none).
+    #[serde(default)]
+    pub refit_decoder_epochs: usize,
+    /// Weight of the robot's pixels in the loss of the decoder-only epochs (as [`Self::foreground_weight`];
+    /// 0 = plain MSE).
+    #[serde(default)]
+    pub refit_foreground_weight: f32,
     /// The dataset's image feature the autoencoder is fit on: `observation.image`, or one camera's
     /// `observation.images.<name>` (absent in older configs: `observation.image`).
     #[serde(default = "default_image_feature")]
@@ -224,6 +232,20 @@ impl Trainer {
         loss
     }
 
+    /// One optimiser step of the decoder's parameters alone ([`FitConfig::refit_decoder_epochs`]).
+    fn decoder_step(&mut self, images: &Array4<f32>, decoder: &[bool]) -> f64 {
+        let loss = self.model.train_step(&images.view());
+        let mut params = self.model.params_mut();
+        self.adam.step_where(&mut params, decoder);
+        loss
+    }
+
+    /// Epochs of the whole fit: [`FitConfig::epochs`], then the decoder-only ones.
+    #[must_use]
+    pub fn total_epochs(&self) -> usize {
+        self.config.epochs + self.config.refit_decoder_epochs
+    }
+
     /// Precise BatchNorm statistics for the current weights, from the first
     /// [`BN_RECALIBRATION_BATCHES`] batches of a shuffle of `train` drawn from the seed and `epoch`.
     fn recalibrate(&mut self, train: &dyn ImageSource, epoch: usize) -> Result<(), FitError> {
@@ -264,7 +286,10 @@ impl Trainer {
                 .then_some((self.config.foreground_weight, WeightedPart::Network))
         };
         let weighted = weighting.is_some() && self.history.len() < self.config.epochs;
-        if weighted || (fresh && self.model.has_keypoints()) {
+        let refit_weighted =
+            self.config.refit_foreground_weight > 0.0 && self.history.len() < self.total_epochs();
+        let mut arena = None;
+        if weighted || refit_weighted || (fresh && self.model.has_keypoints()) {
             let background = background(train, self.config.model.image_size)?;
             if fresh {
                 // Before the first step only: a resumed run has the background it learned in its checkpoint.
@@ -272,19 +297,42 @@ impl Trainer {
             }
             if let Some((foreground_weight, part)) = weighting.filter(|_| weighted) {
                 self.model.set_loss_weighting(Some(LossWeighting {
-                    background,
+                    background: background.clone(),
                     foreground_weight,
                     part,
                 }));
             }
+            arena = Some(background);
         }
-        while self.history.len() < self.config.epochs {
+        let decoder = self.model.decoder_mask();
+        let mut refitting = false;
+        while self.history.len() < self.total_epochs() {
             let epoch = self.history.len() + 1;
+            let refit = epoch > self.config.epochs;
+            if refit && !refitting {
+                refitting = true;
+                self.model
+                    .set_loss_weighting(arena.take().filter(|_| refit_weighted).map(
+                        |background| LossWeighting {
+                            background,
+                            foreground_weight: self.config.refit_foreground_weight,
+                            // Weights from the input alone: with the reconstruction's too
+                            // (`WeightedPart::Decoder`'s), the decoder draws nothing past the report's
+                            // threshold (docs/experiments.md).
+                            part: WeightedPart::Network,
+                        },
+                    ));
+            }
             on_event(FitEvent::EpochStart { epoch, batches });
             let (mut losses, start) = (Vec::with_capacity(batches), Instant::now());
             let mut t = Instant::now();
             for images in train.shuffled(bs, self.config.seed, epoch) {
-                let loss = self.step(&images?);
+                let images = images?;
+                let loss = if refit {
+                    self.decoder_step(&images, &decoder)
+                } else {
+                    self.step(&images)
+                };
                 losses.push(loss);
                 on_event(FitEvent::Step {
                     loss,
@@ -375,6 +423,8 @@ mod tests {
             eval_frames: 0,
             foreground_weight: 50.0,
             decoder_foreground_weight: 50.0,
+            refit_decoder_epochs: 0,
+            refit_foreground_weight: 0.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
         };
         assert!(matches!(config.validate(), Err(FitError::TwoWeightings)));
@@ -383,6 +433,62 @@ mod tests {
         config.decoder_foreground_weight = 0.0;
         config.foreground_weight = 50.0;
         assert!(config.validate().is_ok());
+    }
+
+    /// The decoder-only epochs move the decoder's parameters and leave every other parameter (the encoder,
+    /// the keypoints' temperature) bit for bit as the first epochs left it.
+    #[test]
+    fn the_decoder_only_epochs_leave_the_encoder_as_it_was() {
+        use super::super::data::Frames;
+        let mut images = ndarray::Array4::<u8>::from_elem((16, 16, 16, 3), 90);
+        for (i, mut frame) in images.outer_iter_mut().enumerate() {
+            let (x, y) = (i % 12, (i * 5) % 12);
+            frame
+                .slice_mut(ndarray::s![y..y + 3, x..x + 3, ..])
+                .fill(230);
+        }
+        let train = Frames { images, size: 16 };
+        let config = |refit| FitConfig {
+            model: ModelConfig::keypoint(16, 3),
+            adam: AdamConfig::default(),
+            epochs: 1,
+            batch_size: 4,
+            seed: 3,
+            eval_frames: 0,
+            foreground_weight: 0.0,
+            decoder_foreground_weight: 0.0,
+            refit_decoder_epochs: refit,
+            refit_foreground_weight: 50.0,
+            image_feature: crate::layout::columns::IMAGE.to_owned(),
+        };
+        let mut fitted = Trainer::new(config(0)).unwrap();
+        fitted.fit(&train, None, None, &|_| {}).unwrap();
+        let mut refitted = Trainer::new(config(2)).unwrap();
+        refitted.fit(&train, None, None, &|_| {}).unwrap();
+        assert_eq!(refitted.history.len(), 3);
+        let decoder = fitted.model.decoder_mask();
+        assert!(decoder.iter().any(|d| *d) && decoder.iter().any(|d| !*d));
+        let values = |t: &mut Trainer| -> Vec<_> {
+            t.model
+                .params_mut()
+                .iter()
+                .map(|p| p.value.clone())
+                .collect()
+        };
+        let (before, after) = (values(&mut fitted), values(&mut refitted));
+        let mut moved = 0;
+        for ((b, a), is_decoder) in before.iter().zip(&after).zip(&decoder) {
+            if *is_decoder {
+                moved += usize::from(b != a);
+            } else {
+                assert_eq!(b, a, "an encoder parameter moved");
+            }
+        }
+        assert_eq!(
+            moved,
+            decoder.iter().filter(|d| **d).count(),
+            "every decoder parameter learns"
+        );
     }
 
     /// A fit stopped after its first epoch and resumed from the checkpoint ends with the same weights, Adam
@@ -409,6 +515,8 @@ mod tests {
             eval_frames: 0,
             foreground_weight: 0.0,
             decoder_foreground_weight: 0.0,
+            refit_decoder_epochs: 0,
+            refit_foreground_weight: 0.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
         };
         let dir = tempfile::tempdir().unwrap();

@@ -367,6 +367,19 @@ impl Autoencoder {
         out
     }
 
+    /// For each parameter of [`Self::params_mut`], whether it is the decoder's ([`Self::decoder_params_mut`]).
+    pub(crate) fn decoder_mask(&mut self) -> Vec<bool> {
+        let decoder: Vec<*const Param> = self
+            .decoder_params_mut()
+            .into_iter()
+            .map(|p| std::ptr::from_mut(p).cast_const())
+            .collect();
+        self.params_mut()
+            .into_iter()
+            .map(|p| decoder.contains(&std::ptr::from_mut(p).cast_const()))
+            .collect()
+    }
+
     /// Number of learnable scalars.
     pub fn param_count(&mut self) -> usize {
         self.params_mut().iter().map(|p| p.len()).sum()

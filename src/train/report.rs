@@ -113,7 +113,7 @@ impl Report {
         let _ = writeln!(
             s,
             "Model: {}² input, widths {:?}, {}, code {}, {} parameters, {:.1} M multiply-adds per sample. \
-             Trained {} epochs on {} frames ({} episodes) of `{}`; evaluated on {} validation frames ({} episodes). \
+             Trained {} on {} frames ({} episodes) of `{}`; evaluated on {} validation frames ({} episodes). \
              Throughput {:.0} samples/s on {} threads.\n",
             self.fit.model.image_size,
             self.fit.model.widths,
@@ -135,7 +135,16 @@ impl Report {
             self.fit.model.latent,
             self.throughput.params,
             self.throughput.macs_per_sample as f64 / 1e6,
-            self.fit.epochs,
+            if self.fit.refit_decoder_epochs > 0 {
+                format!(
+                    "{} epochs, then {} of the decoder alone (the encoder frozen; robot pixels weighted {})",
+                    self.fit.epochs,
+                    self.fit.refit_decoder_epochs,
+                    self.fit.refit_foreground_weight
+                )
+            } else {
+                format!("{} epochs", self.fit.epochs)
+            },
             f.train,
             f.train_episodes,
             self.fit.image_feature,
