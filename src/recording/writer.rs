@@ -198,6 +198,10 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             .compression_level(options.zstd_level)
             .compression_threads(0)
             .chunk_size(Some(options.chunk_size_bytes))
+            // Each chunk is put together in memory and written once: the output is written front to back
+            // (never rewritten in place), so the farm hashes it as it goes. The bytes are those of the
+            // seeking writer.
+            .disable_seeking(true)
             .profile("")
             .library(format!("snakefarm {}", env!("CARGO_PKG_VERSION")))
             .create(out)

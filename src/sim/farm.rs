@@ -340,7 +340,7 @@ pub fn generate(
         );
     }
 
-    let results: Vec<Result<(), FarmError>> = pending
+    let results: Vec<Result<(u64, Written), FarmError>> = pending
         .par_iter()
         // One task per episode, so that a thread that is done steals single episodes, not a whole leaf.
         .with_max_len(1)
@@ -348,10 +348,20 @@ pub fn generate(
             let span = tracing::info_span!("episode", episode_index);
             let _enter = span.enter();
             write_episode(config, episode_index, out_dir, on_frames, cancel)
+                .map(|written| (episode_index, written))
         })
         .collect();
     let total = results.len();
-    let mut errors: Vec<FarmError> = results.into_iter().filter_map(Result::err).collect();
+    let mut written = BTreeMap::new();
+    let mut errors = Vec::new();
+    for result in results {
+        match result {
+            Ok((index, w)) => {
+                written.insert(index, w);
+            }
+            Err(e) => errors.push(e),
+        }
+    }
     if cancel.load(Ordering::Relaxed) {
         return Err(FarmError::Interrupted);
     }
@@ -367,7 +377,7 @@ pub fn generate(
 
     let files = indices
         .iter()
-        .map(|&i| episode_entry(config, i, out_dir))
+        .map(|&i| episode_entry(config, i, out_dir, written.remove(&i)))
         .collect::<Result<Vec<_>, _>>()?;
     let manifest = Manifest {
         snakefarm_version: env!("CARGO_PKG_VERSION").to_owned(),
@@ -495,6 +505,33 @@ fn episode_metadata(
     metadata
 }
 
+/// The size and SHA-256 of an episode file, taken as it was written (no read back).
+struct Written {
+    bytes: u64,
+    sha256: String,
+}
+
+/// A writer that counts and hashes (SHA-256) the bytes going through it, for a file written front to back
+/// (the MCAP writer does not seek: `EpisodeWriter` buffers each chunk).
+struct Hashing<W> {
+    inner: W,
+    hasher: sha2::Sha256,
+    bytes: u64,
+}
+
+impl<W: std::io::Write> std::io::Write for Hashing<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
 /// Simulates, renders and writes one episode to `<file>.partial`, syncs it, then renames it.
 fn write_episode(
     config: &GenerateConfig,
@@ -502,7 +539,7 @@ fn write_episode(
     out_dir: &Path,
     on_frames: &(dyn Fn(u64) + Sync),
     cancel: &AtomicBool,
-) -> Result<(), FarmError> {
+) -> Result<Written, FarmError> {
     let final_path = out_dir.join(episode_file_name(episode_index));
     let partial_path = out_dir.join(format!(
         "{}{PARTIAL_SUFFIX}",
@@ -534,7 +571,11 @@ fn write_episode(
             ChunkCompression::Zstd
         };
         let mut writer = EpisodeWriter::with_chunks(
-            BufWriter::with_capacity(256 * 1024, file),
+            mcap::write::NoSeek::new(Hashing {
+                inner: BufWriter::with_capacity(256 * 1024, file),
+                hasher: sha2::Sha256::new(),
+                bytes: 0,
+            }),
             &partial_path,
             &config.mcap,
             chunks,
@@ -580,18 +621,26 @@ fn write_episode(
             }
         }
         on_frames(config.frames_per_episode % PROGRESS_EVERY);
-        let buffered = writer.finish().map_err(|source| FarmError::Write {
-            episode_index,
-            source,
-        })?;
-        let file = buffered
+        let hashing = writer
+            .finish()
+            .map_err(|source| FarmError::Write {
+                episode_index,
+                source,
+            })?
+            .into_inner();
+        let written = Written {
+            bytes: hashing.bytes,
+            sha256: hex::encode(hashing.hasher.finalize()),
+        };
+        let file = hashing
+            .inner
             .into_inner()
             .map_err(std::io::IntoInnerError::into_error)?;
         file.sync_all()?;
         drop(file);
         fs_err::rename(&partial_path, &final_path)?;
         sync_dir(out_dir)?;
-        Ok(())
+        Ok(written)
     })();
     if result.is_err() {
         // Nothing half-written stays behind; a failure to remove it is not worth hiding the real error.
@@ -605,10 +654,27 @@ fn episode_entry(
     config: &GenerateConfig,
     episode_index: u64,
     out_dir: &Path,
+    written: Option<Written>,
 ) -> Result<EpisodeEntry, FarmError> {
     let file = episode_file_name(episode_index);
-    let path = out_dir.join(&file);
-    let mut reader = fs_err::File::open(&path)?;
+    let Written { bytes, sha256 } = match written {
+        Some(w) => w,
+        None => read_back(&out_dir.join(&file))?,
+    };
+    Ok(EpisodeEntry {
+        episode_index,
+        episode_uid: config.episode_uid(episode_index),
+        episode_seed: config.episode_seed(episode_index),
+        file,
+        frames: config.frames_per_episode,
+        bytes,
+        sha256,
+    })
+}
+
+/// The size and SHA-256 of an episode file already on disk (one a resumed run kept).
+fn read_back(path: &Path) -> Result<Written, FarmError> {
+    let mut reader = fs_err::File::open(path)?;
     let mut hasher = sha2::Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     let mut bytes = 0u64;
@@ -620,12 +686,7 @@ fn episode_entry(
         bytes += n as u64;
         hasher.update(&buf[..n]);
     }
-    Ok(EpisodeEntry {
-        episode_index,
-        episode_uid: config.episode_uid(episode_index),
-        episode_seed: config.episode_seed(episode_index),
-        file,
-        frames: config.frames_per_episode,
+    Ok(Written {
         bytes,
         sha256: hex::encode(hasher.finalize()),
     })
