@@ -494,8 +494,16 @@ mod tests {
     /// A fit stopped after its first epoch and resumed from the checkpoint ends with the same weights, Adam
     /// moments and per-batch losses, bit for bit, as the same fit run without a stop (keypoints: the
     /// background comes from the checkpoint). Without a validation split, as the NaN it records must read back.
+    /// The same for a fit with decoder-only epochs stopped after the first of them.
     #[test]
     fn a_fit_resumed_from_its_checkpoint_ends_as_an_uninterrupted_one() {
+        // (epochs, decoder-only epochs, epochs done when stopped)
+        for (epochs, refit, stop) in [(2, 0, 1), (1, 2, 2)] {
+            resumed_as_uninterrupted(epochs, refit, stop);
+        }
+    }
+
+    fn resumed_as_uninterrupted(epochs: usize, refit: usize, stop: usize) {
         use super::super::data::Frames;
         let mut images = ndarray::Array4::<u8>::from_elem((24, 16, 16, 3), 90);
         for (i, mut frame) in images.outer_iter_mut().enumerate() {
@@ -506,7 +514,7 @@ mod tests {
                 .fill(230);
         }
         let train = Frames { images, size: 16 };
-        let config = |epochs| FitConfig {
+        let config = FitConfig {
             model: ModelConfig::keypoint(16, 3),
             adam: AdamConfig::default(),
             epochs,
@@ -515,21 +523,23 @@ mod tests {
             eval_frames: 0,
             foreground_weight: 0.0,
             decoder_foreground_weight: 0.0,
-            refit_decoder_epochs: 0,
-            refit_foreground_weight: 0.0,
+            refit_decoder_epochs: refit,
+            refit_foreground_weight: 50.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
         };
         let dir = tempfile::tempdir().unwrap();
         let whole = dir.path().join("whole.safetensors");
-        let mut straight = Trainer::new(config(2)).unwrap();
+        let mut straight = Trainer::new(config.clone()).unwrap();
         straight.fit(&train, None, Some(&whole), &|_| {}).unwrap();
+        assert_eq!(straight.history.len(), epochs + refit);
 
-        // The same run, stopped after epoch 1: its checkpoint is what an interrupted run leaves behind.
+        // The same run, stopped after `stop` epochs: its checkpoint is what an interrupted run leaves behind.
         let stopped = dir.path().join("stopped.safetensors");
-        let mut first = Trainer::new(config(2)).unwrap();
-        first.config.epochs = 1;
+        let mut first = Trainer::new(config.clone()).unwrap();
+        first.config.epochs = stop.min(epochs);
+        first.config.refit_decoder_epochs = stop - first.config.epochs;
         first.fit(&train, None, None, &|_| {}).unwrap();
-        first.config.epochs = 2;
+        first.config = config.clone();
         checkpoint::save(
             &stopped,
             &first.config,
@@ -541,8 +551,8 @@ mod tests {
         )
         .unwrap();
         drop(first);
-        let mut resumed = Trainer::resume_or_new(config(2), &stopped).unwrap();
-        assert_eq!(resumed.history.len(), 1);
+        let mut resumed = Trainer::resume_or_new(config, &stopped).unwrap();
+        assert_eq!(resumed.history.len(), stop);
         resumed.fit(&train, None, Some(&stopped), &|_| {}).unwrap();
 
         assert_eq!(resumed.adam.step, straight.adam.step);
