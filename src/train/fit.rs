@@ -435,32 +435,42 @@ mod tests {
         assert!(config.validate().is_ok());
     }
 
-    /// The decoder-only epochs move the decoder's parameters and leave every other parameter (the encoder,
-    /// the keypoints' temperature) bit for bit as the first epochs left it.
-    #[test]
-    fn the_decoder_only_epochs_leave_the_encoder_as_it_was() {
-        use super::super::data::Frames;
-        let mut images = ndarray::Array4::<u8>::from_elem((16, 16, 16, 3), 90);
+    /// `frames` 16×16 frames of a bright `square` that moves with the frame index: something for the code to
+    /// follow.
+    fn moving_square(frames: usize, square: usize) -> super::super::data::Frames {
+        let mut images = ndarray::Array4::<u8>::from_elem((frames, 16, 16, 3), 90);
         for (i, mut frame) in images.outer_iter_mut().enumerate() {
             let (x, y) = (i % 12, (i * 5) % 12);
             frame
-                .slice_mut(ndarray::s![y..y + 3, x..x + 3, ..])
+                .slice_mut(ndarray::s![y..y + square, x..x + square, ..])
                 .fill(230);
         }
-        let train = Frames { images, size: 16 };
-        let config = |refit| FitConfig {
+        super::super::data::Frames { images, size: 16 }
+    }
+
+    /// A small keypoint fit: `epochs`, then `refit` decoder-only epochs (robot pixels weighted 50).
+    fn keypoint_fit(epochs: usize, refit: usize, seed: u64) -> FitConfig {
+        FitConfig {
             model: ModelConfig::keypoint(16, 3),
             adam: AdamConfig::default(),
-            epochs: 1,
+            epochs,
             batch_size: 4,
-            seed: 3,
+            seed,
             eval_frames: 0,
             foreground_weight: 0.0,
             decoder_foreground_weight: 0.0,
             refit_decoder_epochs: refit,
             refit_foreground_weight: 50.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
-        };
+        }
+    }
+
+    /// The decoder-only epochs move the decoder's parameters and leave every other parameter (the encoder,
+    /// the keypoints' temperature) bit for bit as the first epochs left it.
+    #[test]
+    fn the_decoder_only_epochs_leave_the_encoder_as_it_was() {
+        let train = moving_square(16, 3);
+        let config = |refit| keypoint_fit(1, refit, 3);
         let mut fitted = Trainer::new(config(0)).unwrap();
         fitted.fit(&train, None, None, &|_| {}).unwrap();
         let mut refitted = Trainer::new(config(2)).unwrap();
@@ -504,29 +514,8 @@ mod tests {
     }
 
     fn resumed_as_uninterrupted(epochs: usize, refit: usize, stop: usize) {
-        use super::super::data::Frames;
-        let mut images = ndarray::Array4::<u8>::from_elem((24, 16, 16, 3), 90);
-        for (i, mut frame) in images.outer_iter_mut().enumerate() {
-            // A bright square that moves with the frame index: something for the code to follow.
-            let (x, y) = (i % 12, (i * 5) % 12);
-            frame
-                .slice_mut(ndarray::s![y..y + 4, x..x + 4, ..])
-                .fill(230);
-        }
-        let train = Frames { images, size: 16 };
-        let config = FitConfig {
-            model: ModelConfig::keypoint(16, 3),
-            adam: AdamConfig::default(),
-            epochs,
-            batch_size: 4,
-            seed: 7,
-            eval_frames: 0,
-            foreground_weight: 0.0,
-            decoder_foreground_weight: 0.0,
-            refit_decoder_epochs: refit,
-            refit_foreground_weight: 50.0,
-            image_feature: crate::layout::columns::IMAGE.to_owned(),
-        };
+        let train = moving_square(24, 4);
+        let config = keypoint_fit(epochs, refit, 7);
         let dir = tempfile::tempdir().unwrap();
         let whole = dir.path().join("whole.safetensors");
         let mut straight = Trainer::new(config.clone()).unwrap();
