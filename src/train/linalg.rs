@@ -1,5 +1,6 @@
 //! train (evaluation): ridge least squares in f64 and the coefficient of determination. Reads design and target
-//! matrices (rows = samples), writes fitted coefficients and R² — what the linear probes and the dynamics fit use.
+//! matrices (rows = samples), writes fitted coefficients and R² — what the linear probes and the dynamics fit use;
+//! and the per-column standardisation the predictors put in front of their inputs.
 
 use ndarray::{Array1, Array2, ArrayView2, Axis, concatenate};
 
@@ -61,6 +62,61 @@ pub(crate) fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<
     Some(x)
 }
 
+/// Per-column mean and scale of the training rows, so that `(x − mean) / std` has mean 0 and variance 1.
+///
+/// Both are taken in f64: a column that never changes (a gait parameter the preset keeps fixed) then has its
+/// mean exactly, so it standardises to exactly 0. In f32 the row-by-row sum of 129,000 copies of 1.309 is off by
+/// about 1e-3, which a column's standard deviation of 0 (clamped to a small floor) turned into inputs of ±1,000
+/// that saturated every gate of the LSTM predictor. A column whose spread is below `1e-6 × (1 + |mean|)` is
+/// constant: its scale is 1.
+#[derive(Debug, Clone)]
+pub(crate) struct Standardise {
+    pub mean: Array1<f32>,
+    pub std: Array1<f32>,
+}
+
+impl Standardise {
+    #[must_use]
+    pub(crate) fn fit(x: &ArrayView2<'_, f32>) -> Self {
+        let n = x.nrows().max(1) as f64;
+        let mut mean = Array1::<f64>::zeros(x.ncols());
+        for row in x.outer_iter() {
+            mean.zip_mut_with(&row, |m, &v| *m += f64::from(v));
+        }
+        mean /= n;
+        let mut var = Array1::<f64>::zeros(x.ncols());
+        for row in x.outer_iter() {
+            for ((s, &v), &m) in var.iter_mut().zip(row).zip(&mean) {
+                *s += (f64::from(v) - m).powi(2);
+            }
+        }
+        let std = Array1::from_shape_fn(x.ncols(), |c| {
+            let sd = (var[c] / n).sqrt();
+            if sd <= 1e-6 * (1.0 + mean[c].abs()) {
+                1.0
+            } else {
+                sd as f32
+            }
+        });
+        Standardise {
+            mean: mean.mapv(|m| m as f32),
+            std,
+        }
+    }
+
+    /// `(v − mean) / std` of column `c`.
+    #[must_use]
+    pub(crate) fn apply(&self, c: usize, v: f32) -> f32 {
+        (v - self.mean[c]) / self.std[c]
+    }
+
+    /// The value of column `c` whose standardised value is `z`.
+    #[must_use]
+    pub(crate) fn invert(&self, c: usize, z: f32) -> f32 {
+        z * self.std[c] + self.mean[c]
+    }
+}
+
 /// Least squares `y ≈ x W + b` with a ridge penalty of `lambda` times each column's variance on its coefficient
 /// (ridge on standardised columns: the result does not depend on the scale of any input, and a column that
 /// varies little but matters — a keypoint code moves by thousandths — is not shrunk away); the bias is not
@@ -116,6 +172,32 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
+
+    #[test]
+    fn a_constant_column_standardises_to_zero_and_a_varying_one_to_unit_variance() {
+        // 129,000 rows, as many as the paper preset's training frames: a gait parameter that never changes
+        // beside a column that does.
+        let n = 129_000;
+        let x = Array2::from_shape_fn((n, 2), |(r, c)| {
+            if c == 0 {
+                1.308_996_9
+            } else {
+                (r % 100) as f32 * 0.01
+            }
+        });
+        let s = Standardise::fit(&x.view());
+        assert_eq!(s.std[0].to_bits(), 1.0f32.to_bits());
+        for r in [0, 1, n / 2, n - 1] {
+            assert_eq!(s.apply(0, x[[r, 0]]).to_bits(), 0.0f32.to_bits());
+        }
+        let z: Vec<f64> = (0..n).map(|r| f64::from(s.apply(1, x[[r, 1]]))).collect();
+        let mean = z.iter().sum::<f64>() / n as f64;
+        let var = z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(
+            mean.abs() < 1e-5 && (var - 1.0).abs() < 1e-4,
+            "mean {mean}, variance {var}"
+        );
+    }
 
     #[test]
     fn ridge_recovers_a_known_affine_map() {

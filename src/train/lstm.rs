@@ -4,13 +4,14 @@
 //! through time with Adam.
 
 use ndarray::linalg::general_mat_mul;
-use ndarray::{Array1, Array2, ArrayView2, Axis, s};
+use ndarray::{Array2, ArrayView2, Axis, s};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
+use super::linalg::Standardise;
 use super::linear::Linear;
 use super::param::Param;
 
@@ -195,22 +196,6 @@ impl LstmNet {
     }
 }
 
-/// Mean and standard deviation of each column of the training frames.
-#[derive(Debug, Clone)]
-struct Standardise {
-    mean: Array1<f32>,
-    std: Array1<f32>,
-}
-
-impl Standardise {
-    fn fit(x: &ArrayView2<'_, f32>) -> Self {
-        Standardise {
-            mean: x.mean_axis(Axis(0)).expect("invariant: rows"),
-            std: x.std_axis(Axis(0), 0.0).mapv(|v| v.max(1e-6)),
-        }
-    }
-}
-
 /// The LSTM over a window of (code, command) frames to the head x, y (metres) k frames after its last frame.
 #[derive(Debug, Clone)]
 pub(crate) struct LstmPredictor {
@@ -237,10 +222,10 @@ impl LstmPredictor {
                 Array2::from_shape_fn((latent + commands, idx.len()), |(r, b)| {
                     let t = idx[b] + 1 + w - self.window;
                     if r < latent {
-                        (seq.codes[[t, r]] - self.codes.mean[r]) / self.codes.std[r]
+                        self.codes.apply(r, seq.codes[[t, r]])
                     } else {
-                        let c = r - latent;
-                        (seq.commands[[t, c]] - self.commands.mean[c]) / self.commands.std[c]
+                        self.commands
+                            .apply(r - latent, seq.commands[[t, r - latent]])
                     }
                 })
             })
@@ -286,7 +271,7 @@ impl LstmPredictor {
             let (y, tape) = p.net.forward(&xs);
             let scale = 2.0 / y.len() as f32;
             let dy = Array2::from_shape_fn(y.dim(), |(c, b)| {
-                let truth = (targets[[rows[b], c]] - p.target.mean[c]) / p.target.std[c];
+                let truth = p.target.apply(c, targets[[rows[b], c]]);
                 scale * (y[[c, b]] - truth)
             });
             p.net.backward(&tape, dy.view());
@@ -310,7 +295,7 @@ impl LstmPredictor {
             let (y, _) = self.net.forward(&self.steps(seq, chunk));
             for (b, mut row) in rows.outer_iter_mut().enumerate() {
                 for c in 0..2 {
-                    row[c] = y[[c, b]] * self.target.std[c] + self.target.mean[c];
+                    row[c] = self.target.invert(c, y[[c, b]]);
                 }
             }
         }

@@ -5,14 +5,14 @@
 
 use std::ops::Range;
 
-use ndarray::{Array1, Array2, ArrayView2, Axis, s};
+use ndarray::{Array2, ArrayView2, Axis, s};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
-use super::linalg::{LinearFit, ridge};
+use super::linalg::{LinearFit, Standardise, ridge};
 use super::linear::Linear;
 
 /// How the predictor is built and trained.
@@ -53,21 +53,6 @@ pub fn samples(episodes: &[Range<usize>], window: usize, k: usize) -> Vec<usize>
         .collect()
 }
 
-/// Standardisation of each column (train statistics).
-#[derive(Debug, Clone)]
-struct Scaler {
-    mean: Array1<f32>,
-    std: Array1<f32>,
-}
-
-impl Scaler {
-    fn fit(x: &ArrayView2<'_, f32>) -> Self {
-        let mean = x.mean_axis(Axis(0)).expect("invariant: rows");
-        let std = x.std_axis(Axis(0), 0.0).mapv(|v| v.max(1e-6));
-        Scaler { mean, std }
-    }
-}
-
 /// Ridge penalties tried for the predictor's linear part, relative to each input column's variance. Codes of
 /// neighbouring frames are nearly collinear, so the best penalty depends on the representation: measured on
 /// the quick preset's codes, a window of 10 with 1e-6 predicts 1–5 cm better than 1e-4, and 1e-2 is what a
@@ -95,13 +80,13 @@ pub(crate) struct Predictor {
     /// Whether the MLP is part of the prediction.
     mlp: bool,
     layers: Vec<Linear>,
-    codes: Scaler,
-    target: Scaler,
+    codes: Standardise,
+    target: Standardise,
 }
 
 fn window_input(
     codes: &ArrayView2<'_, f32>,
-    scaler: &Scaler,
+    scaler: &Standardise,
     idx: &[usize],
     window: usize,
 ) -> Array2<f32> {
@@ -111,7 +96,7 @@ fn window_input(
         for w in 0..window {
             let row = codes.row(t + 1 - window + w);
             for c in 0..latent {
-                x[[w * latent + c, b]] = (row[c] - scaler.mean[c]) / scaler.std[c];
+                x[[w * latent + c, b]] = scaler.apply(c, row[c]);
             }
         }
     }
@@ -207,10 +192,13 @@ impl Predictor {
             .map(|d| Linear::new(d[0], d[1], true, &mut rng))
             .collect();
         let target_rows = head_xy.select(Axis(0), &idx.iter().map(|t| t + k).collect::<Vec<_>>());
-        let (code_scaler, target) = (Scaler::fit(codes), Scaler::fit(&target_rows.view()));
+        let (code_scaler, target) = (
+            Standardise::fit(codes),
+            Standardise::fit(&target_rows.view()),
+        );
         let inputs = window_input(codes, &code_scaler, idx, config.window).mapv(f64::from);
         let targets = Array2::from_shape_fn((idx.len(), 2), |(b, c)| {
-            f64::from((target_rows[[b, c]] - target.mean[c]) / target.std[c])
+            f64::from(target.apply(c, target_rows[[b, c]]))
         });
         let linear = ridge(&inputs.t(), &targets.view(), ridge_penalty);
         let mut p = Predictor {
@@ -241,8 +229,7 @@ impl Predictor {
             let mut y = Array2::zeros((2, batch.len()));
             for (b, &t) in batch.iter().enumerate() {
                 for c in 0..2 {
-                    y[[c, b]] =
-                        (head_xy[[t + k, c]] - p.target.mean[c]) / p.target.std[c] - lin[[c, b]];
+                    y[[c, b]] = p.target.apply(c, head_xy[[t + k, c]]) - lin[[c, b]];
                 }
             }
             p.train_step(&x, &y, &mut adam);
@@ -310,7 +297,7 @@ impl Predictor {
             }
             for (b, mut row) in rows.outer_iter_mut().enumerate() {
                 for c in 0..2 {
-                    row[c] = y[[c, b]] * self.target.std[c] + self.target.mean[c];
+                    row[c] = self.target.invert(c, y[[c, b]]);
                 }
             }
         }
