@@ -21,13 +21,18 @@ pub struct RunArgs {
     #[arg(long, default_value = "demo")]
     pub out: PathBuf,
     /// `quick`: 16 episodes × 30 s, the 64×64 network, a few minutes on 2 cores. `paper`: the paper's 144,000
-    /// frames at 128×128 and the 128×128 network (about an hour on 2 cores; docs/experiments.md).
+    /// frames at 128×128 and the 128×128 network (about half an hour on 2 cores; docs/experiments.md).
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: RunPreset,
-    /// Training epochs (default: 8 for quick, 6 for paper: an epoch of the paper preset is 129,000 frames at
-    /// 128×128, ≈ 9 minutes on 2 cores, and 6 keep the whole run well within 2 hours).
+    /// Training epochs (default: 8 for quick, 1 for paper: an epoch of the paper preset is 129,000 frames at
+    /// 128×128, ≈ 9 minutes on 2 cores, and its code is best after the first; more epochs teach the decoder
+    /// to draw the robot's shape at the code's expense, docs/experiments.md).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Decoder-only epochs after --epochs (`train --refit-decoder-epochs`): the code stays as it is and the
+    /// decoder learns to paint the robot from it (default: 0 for quick, 1 for paper).
+    #[arg(long)]
+    pub refit_decoder_epochs: Option<usize>,
     /// The run seed of the episodes.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -74,9 +79,19 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
         .to_string();
-    let (preset, image_size, epochs) = match args.preset {
-        RunPreset::Quick => ("quick", "64", args.epochs.unwrap_or(8)),
-        RunPreset::Paper => ("paper", "128", args.epochs.unwrap_or(6)),
+    let (preset, image_size, epochs, refit) = match args.preset {
+        RunPreset::Quick => (
+            "quick",
+            "64",
+            args.epochs.unwrap_or(8),
+            args.refit_decoder_epochs.unwrap_or(0),
+        ),
+        RunPreset::Paper => (
+            "paper",
+            "128",
+            args.epochs.unwrap_or(1),
+            args.refit_decoder_epochs.unwrap_or(1),
+        ),
     };
     let mcap_dir = args.out.join("mcap");
     let dataset_dir = args.out.join("dataset");
@@ -146,7 +161,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             dataset_dir.display()
         );
     }
-    let epochs = epochs.to_string();
+    let (epochs, refit) = (epochs.to_string(), refit.to_string());
     let bottleneck = match args.bottleneck {
         BottleneckArg::Dense => "dense",
         BottleneckArg::Keypoints => "keypoints",
@@ -165,6 +180,9 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         "--jobs".as_ref(),
         jobs.as_ref(),
     ];
+    if refit != "0" {
+        train.extend([OsStr::new("--refit-decoder-epochs"), OsStr::new(&refit)]);
+    }
     if let Some(camera) = &camera {
         train.extend([OsStr::new("--camera"), OsStr::new(camera)]);
     }
