@@ -104,6 +104,57 @@ pub struct EpochSummary {
 }
 
 impl Report {
+    /// One sentence per horizon where the better of the two predictors loses to the room centre or the current
+    /// position: by how much, and, where the linear probe's error on the present head is larger than the
+    /// current position's, why (the code places the head less precisely than the head moves in k frames).
+    /// Constant velocity differences two true positions: a bound on knowing the pose, said once.
+    #[must_use]
+    pub(crate) fn shortfalls(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for p in &self.prediction {
+            let (who, best) = if p.model_cm <= p.lstm_cm {
+                ("the model", p.model_cm)
+            } else {
+                ("the LSTM", p.lstm_cm)
+            };
+            for (name, baseline) in [
+                ("room centre", p.room_centre_cm),
+                ("current position", p.current_position_cm),
+            ] {
+                if baseline >= best {
+                    continue;
+                }
+                let mut line = format!(
+                    "At k = {} the better predictor ({who}, {best:.1} cm) falls short of the {name} ({baseline:.1} cm) by {:.1} cm.",
+                    p.horizon_frames,
+                    best - baseline
+                );
+                if name == "current position" && self.probe.head_position_cm > baseline {
+                    let _ = write!(
+                        line,
+                        " Why: the code places the present head only to within {:.1} cm (the linear probe's mean \
+                         error), more than the head moves in {:.2} s ({baseline:.1} cm, what the current position's \
+                         error measures).",
+                        self.probe.head_position_cm, p.horizon_s
+                    );
+                }
+                out.push(line);
+            }
+        }
+        if self
+            .prediction
+            .iter()
+            .any(|p| p.constant_velocity_cm < p.model_cm.min(p.lstm_cm))
+        {
+            out.push(
+                "Constant velocity extrapolates the true positions of the last two frames, which no predictor \
+                 here sees: a bound on what knowing the pose exactly gives, not a competitor."
+                    .to_string(),
+            );
+        }
+        out
+    }
+
     /// `report.md`.
     #[must_use]
     pub(crate) fn markdown(&self) -> String {
@@ -219,6 +270,10 @@ impl Report {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+        for line in self.shortfalls() {
+            let _ = writeln!(s, "- {line}");
+        }
+        let _ = writeln!(s);
         let p = &self.probe;
         let _ = writeln!(
             s,
@@ -262,5 +317,67 @@ impl Report {
             );
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(k: usize, model: f64, lstm: f64, current: f64, velocity: f64) -> PredictionRow {
+        PredictionRow {
+            horizon_frames: k,
+            horizon_s: k as f64 / 20.0,
+            samples: 100,
+            model_cm: model,
+            lstm_cm: lstm,
+            room_centre_cm: 132.0,
+            current_position_cm: current,
+            constant_velocity_cm: velocity,
+            predictor: "linear".into(),
+            ridge: 1e-6,
+            paper_model_cm: None,
+            paper_room_centre_cm: None,
+            paper_current_position_cm: None,
+        }
+    }
+
+    #[test]
+    fn the_report_says_where_the_predictors_lose_to_a_baseline_by_how_much_and_why() {
+        // A real report (the paper preset's), with the rows and the probe's error set by hand.
+        let mut report: Report =
+            serde_json::from_str(include_str!("../../docs/figures/paper-preset-report.json"))
+                .expect("the kept report parses");
+        report.probe.head_position_cm = 11.2;
+        report.prediction = vec![
+            // Loses to the current position, which is under the probe's error: by how much, and why.
+            row(3, 8.4, 14.1, 4.2, 1.1),
+            // Beats both: no line, but constant velocity is better (the bound's line, once).
+            row(20, 19.4, 17.0, 27.3, 14.5),
+            // Loses to the current position, which is over the probe's error: by how much, no why.
+            row(40, 60.0, 70.0, 51.1, 38.5),
+        ];
+        let lines = report.shortfalls();
+        assert_eq!(lines.len(), 3, "{lines:#?}");
+        assert!(
+            lines[0].starts_with(
+                "At k = 3 the better predictor (the model, 8.4 cm) falls short of the current position \
+                 (4.2 cm) by 4.2 cm. Why: the code places the present head only to within 11.2 cm"
+            ),
+            "{}",
+            lines[0]
+        );
+        assert!(lines[0].contains("in 0.15 s (4.2 cm"), "{}", lines[0]);
+        assert_eq!(
+            lines[1],
+            "At k = 40 the better predictor (the model, 60.0 cm) falls short of the current position \
+             (51.1 cm) by 8.9 cm."
+        );
+        assert!(lines[2].starts_with("Constant velocity"), "{}", lines[2]);
+        assert!(report.markdown().contains(&format!("- {}", lines[1])));
+
+        // A predictor that beats every baseline at every horizon gets no line at all.
+        report.prediction = vec![row(20, 10.0, 12.0, 27.3, 14.5)];
+        assert!(report.shortfalls().is_empty());
     }
 }
