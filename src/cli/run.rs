@@ -30,7 +30,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Decoder-only epochs after --epochs (`train --refit-decoder-epochs`): the code stays as it is and the
-    /// decoder learns to paint the robot from it (default: 0 for quick, 1 for paper).
+    /// decoder learns to paint the robot from it (default: 4 for quick, 1 for paper; 0 = none).
     #[arg(long)]
     pub refit_decoder_epochs: Option<usize>,
     /// The run seed of the episodes.
@@ -84,7 +84,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             "quick",
             "64",
             args.epochs.unwrap_or(8),
-            args.refit_decoder_epochs.unwrap_or(0),
+            args.refit_decoder_epochs.unwrap_or(4),
         ),
         RunPreset::Paper => (
             "paper",
