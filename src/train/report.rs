@@ -259,7 +259,7 @@ impl Report {
              (its penalty chosen on held-out training episodes), plus an MLP on its residual where that predicted held-out training episodes better (here: {}). \
              The baselines use the true pose. The paper's ≈ 90 cm for the current position at 0.15 s implies a \
              head speed of ≈ 6 m/s; this snake moves at tens of cm/s, so at k = 3 the current position is a hard \
-             baseline (a few cm, below one pixel at 128²) and is reported as it is.\n",
+             baseline (a few cm, below one pixel at 128²).\n",
             self.predictor.window,
             self.prediction
                 .iter()
