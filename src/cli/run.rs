@@ -25,7 +25,7 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: RunPreset,
     /// Training epochs (default: 8 for quick, 1 for paper: an epoch of the paper preset is 129,000 frames at
-    /// 128×128, ≈ 9 minutes on 2 cores, and its code is best after the first; more epochs teach the decoder
+    /// 128×128, ≈ 10 minutes on 2 cores, and its code is best after the first; more epochs teach the decoder
     /// to draw the robot's shape at the code's expense, docs/experiments.md).
     #[arg(long)]
     pub epochs: Option<usize>,
