@@ -65,9 +65,9 @@ pub(crate) fn cholesky_solve(a: &Array2<f64>, b: &Array2<f64>) -> Option<Array2<
 /// Per-column mean and scale of the training rows, so that `(x − mean) / std` has mean 0 and variance 1.
 ///
 /// Both are taken in f64: a column that never changes (a gait parameter the preset keeps fixed) then has its
-/// mean exactly, so it standardises to exactly 0. In f32 the row-by-row sum of 129,000 copies of 1.309 is off by
-/// about 1e-3, which a column's standard deviation of 0 (clamped to a small floor) turned into inputs of ±1,000
-/// that saturated every gate of the LSTM predictor. A column whose spread is below `1e-6 × (1 + |mean|)` is
+/// mean exactly, so it standardises to exactly 0. In f32 the row-by-row mean of 129,000 copies of 1.309 is off
+/// by 0.002, which a column's standard deviation of 0 (clamped to a small floor) turned into inputs of about
+/// −2,000 that saturated every gate of the LSTM predictor. A column whose spread is below `1e-6 × (1 + |mean|)` is
 /// constant: its scale is 1.
 #[derive(Debug, Clone)]
 pub(crate) struct Standardise {

@@ -112,11 +112,14 @@ impl Report {
     pub(crate) fn shortfalls(&self) -> Vec<String> {
         let mut out = Vec::new();
         for p in &self.prediction {
-            let (who, best) = if p.model_cm <= p.lstm_cm {
-                ("the model", p.model_cm)
-            } else {
+            let (who, best) = if p.lstm_cm < p.model_cm {
                 ("the LSTM", p.lstm_cm)
+            } else {
+                ("the model", p.model_cm)
             };
+            if !best.is_finite() {
+                continue;
+            }
             for (name, baseline) in [
                 ("room centre", p.room_centre_cm),
                 ("current position", p.current_position_cm),
