@@ -17,6 +17,7 @@ import pytest
 
 BIN = os.environ.get("SNAKEFARM_BIN", "target/debug/snakefarm")
 EPOCHS = 2
+QUICK_REFIT_EPOCHS = 4  # `run --preset quick`'s default --refit-decoder-epochs
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +66,18 @@ def test_run_prints_one_summary_and_writes_everything(quick):
     assert os.path.exists(summary["model"]) and os.path.exists(summary["report"])
     assert {os.path.basename(p) for p in summary["plots"]} >= {
         "loss.png", "reconstructions.png", "trajectory.png", "embedding.png", "distances.png"}
-    assert len(report["epochs"]) == EPOCHS
+    # `run` adds its decoder-only epochs after the `--epochs` it was given.
+    assert report["fit"]["refit_decoder_epochs"] == QUICK_REFIT_EPOCHS
+    assert len(report["epochs"]) == EPOCHS + QUICK_REFIT_EPOCHS
     assert report["frames"]["train"] + report["frames"]["validation"] == 16 * 600
+
+
+def test_the_decoder_only_epochs_bring_the_foreground_error_under_half_the_mean_images(quick):
+    # The issue's bar for the reconstructions, on `run`'s default path (2 epochs here, then the decoder-only
+    # ones): the robot's pixels are reconstructed with less than half the mean image's error on validation.
+    _, _, report, *_ = quick
+    r = report["reconstruction"]
+    assert r["foreground_mse"] <= 0.5 * r["foreground_mse_mean_image"], r
 
 
 def test_codes_are_the_datasets_frames_in_order(quick):
