@@ -1,8 +1,9 @@
 //! Fuzz target: arbitrary bytes → `convert`'s whole read path (the fast linear reader, the salvage path it
 //! switches to on damage, decoding, the join and the Parquet writer), as `snakefarm convert` runs it. It may
 //! fail with an error, never panic; a conversion that succeeds must name every damaged span it read past, and
-//! its frames must be the image messages `recover` keeps from the same bytes, but for those it counted as
-//! undecodable (`recover` keeps a message whose bytes are damaged; `convert` cannot make a frame of it).
+//! its frames must be image messages `recover` keeps from the same bytes, and every log time `recover` keeps an
+//! image at must be a frame or a message it counted as undecodable (`recover` keeps a message whose bytes are
+//! damaged; `convert` cannot make a frame of it).
 //!
 //! Built and run by CI's short fuzz run (`.ci/fuzz`, the `fuzz` feature) and, for long runs, by the cargo-fuzz
 //! crate in `fuzz/` (see its README).
@@ -58,8 +59,19 @@ fuzz_target!(|data: &[u8]| {
         chunk_size_bytes: 64 * 1024,
     };
     if let Ok(r) = recover_file(&recover) {
-        let images = snakefarm::recording::salvage::count_messages_on(&recovered, "/camera/image")
-            .expect("recover's output reads back");
+        // A damaged file can hold a chunk twice, and the two readers need not keep the same copies: `recover`
+        // kept both copies of crash 0517869f (4 images at 3 log times), `convert` one (2 frames and 1
+        // undecodable). So every frame is an image `recover` kept, and every log time `recover` kept an image at
+        // is a frame or a message `convert` could not decode.
+        let bytes = std::fs::read(&recovered).expect("recover's output reads back");
+        let (mut images, mut times) = (0u64, std::collections::BTreeSet::new());
+        for m in mcap::MessageStream::new(&bytes).expect("recover's output reads back") {
+            let m = m.expect("recover's output reads back");
+            if m.channel.topic == "/camera/image" {
+                images += 1;
+                times.insert(m.log_time);
+            }
+        }
         let undecodable: u64 = report
             .damaged_inputs
             .iter()
@@ -67,9 +79,10 @@ fuzz_target!(|data: &[u8]| {
             .sum();
         let frames = report.counts.frames_in;
         assert!(
-            frames <= images && images <= frames + undecodable,
-            "recover kept {images} images, convert {frames} frames and {undecodable} undecodable \
-             messages ({:?})",
+            frames <= images && times.len() as u64 <= frames + undecodable,
+            "recover kept {images} images at {} log times, convert {frames} frames and {undecodable} \
+             undecodable messages ({:?})",
+            times.len(),
             r.dropped
         );
     }

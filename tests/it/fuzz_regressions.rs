@@ -117,6 +117,54 @@ fn undecodable_image_is_counted_not_a_frame() {
     assert_eq!(images, 4);
 }
 
+/// `.ci/fuzz`'s find of 2026-12-24: a damaged episode that holds its first chunk twice. `recover` keeps
+/// both copies, so 4 image messages at 3 log times (0 twice, 50 ms, and 100 ms, whose protobuf is mangled);
+/// `convert` reads one copy (2 frames) and counts the mangled image as undecodable. The harness had asserted
+/// recovered images ≤ frames + undecodable; the property is frames ≤ recovered images, and recovered image
+/// log times ≤ frames + undecodable.
+#[test]
+fn images_held_twice_by_a_damaged_file_are_one_frame() {
+    let name = "convert-duplicate-chunk-images-once.mcap";
+    let out = tempfile::tempdir().expect("tempdir");
+    let (code, report) = convert_fixture(name, &out.path().join("ds"));
+    assert_eq!(code, Some(3), "damage read past is exit 3");
+    assert_eq!(report["counts"]["frames_in"], 2, "{:#}", report["counts"]);
+    let damage = &report["damaged_inputs"][0][1];
+    assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz")
+        .join(name);
+    let recovered = out.path().join("r.mcap");
+    let r = run([
+        "-q".as_ref(),
+        "recover".as_ref(),
+        file.as_os_str(),
+        "-o".as_ref(),
+        recovered.as_os_str(),
+    ]);
+    assert_eq!(r.status.code(), Some(3));
+    let cat = run([
+        "-q".as_ref(),
+        "cat".as_ref(),
+        recovered.as_os_str(),
+        "--topics".as_ref(),
+        "/camera/image".as_ref(),
+    ]);
+    assert_eq!(
+        cat.status.code(),
+        Some(3),
+        "the mangled image does not decode"
+    );
+    let times: Vec<u64> = String::from_utf8_lossy(&cat.stdout)
+        .lines()
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).expect("an NDJSON line");
+            v["log_time_ns"].as_u64().expect("log_time_ns")
+        })
+        .collect();
+    assert_eq!(times, vec![0, 0, 50_000_000, 100_000_000]);
+}
+
 /// `.ci/fuzz`'s second find: an uncompressed episode whose one `/snake/joint_states` message has a mangled
 /// wire type. Nothing is wrong with the file's bytes as MCAP, so the damage has no byte span: it is the
 /// message that did not decode, counted and named by topic and log time, and the run exits 3.
