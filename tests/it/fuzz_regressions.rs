@@ -56,11 +56,30 @@ fn fuzz_found_inputs_never_crash_a_verb() {
     }
 }
 
+/// The fuzz fixture `name`.
+fn fixture(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz")
+        .join(name)
+}
+
+/// `recover` of the fuzz fixture `name` into `out`: its exit code.
+fn recover_fixture(name: &str, out: &std::path::Path) -> Option<i32> {
+    let file = fixture(name);
+    run([
+        "-q".as_ref(),
+        "recover".as_ref(),
+        file.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ])
+    .status
+    .code()
+}
+
 /// `convert` of the fuzz fixture `name` into `out`: its exit code and its JSON report.
 fn convert_fixture(name: &str, out: &std::path::Path) -> (Option<i32>, Value) {
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/fuzz")
-        .join(name);
+    let file = fixture(name);
     let o = run([
         "-q".as_ref(),
         "convert".as_ref(),
@@ -88,18 +107,8 @@ fn undecodable_image_is_counted_not_a_frame() {
     let damage = &report["damaged_inputs"][0][1];
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
     assert!(!damage["spans"].as_array().expect("spans").is_empty());
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/fuzz")
-        .join(name);
     let recovered = out.path().join("r.mcap");
-    let r = run([
-        "-q".as_ref(),
-        "recover".as_ref(),
-        file.as_os_str(),
-        "-o".as_ref(),
-        recovered.as_os_str(),
-    ]);
-    assert_eq!(r.status.code(), Some(3));
+    assert_eq!(recover_fixture(name, &recovered), Some(3));
     let inspect = run_ok([
         "-q".as_ref(),
         "inspect".as_ref(),
@@ -131,18 +140,8 @@ fn images_held_twice_by_a_damaged_file_are_one_frame() {
     assert_eq!(report["counts"]["frames_in"], 2, "{:#}", report["counts"]);
     let damage = &report["damaged_inputs"][0][1];
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
-    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/fuzz")
-        .join(name);
     let recovered = out.path().join("r.mcap");
-    let r = run([
-        "-q".as_ref(),
-        "recover".as_ref(),
-        file.as_os_str(),
-        "-o".as_ref(),
-        recovered.as_os_str(),
-    ]);
-    assert_eq!(r.status.code(), Some(3));
+    assert_eq!(recover_fixture(name, &recovered), Some(3));
     let cat = run([
         "-q".as_ref(),
         "cat".as_ref(),
