@@ -161,7 +161,7 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             dataset_dir.display()
         );
     }
-    let (epochs, refit) = (epochs.to_string(), refit.to_string());
+    let (epochs, refit_epochs) = (epochs.to_string(), refit.to_string());
     let bottleneck = match args.bottleneck {
         BottleneckArg::Dense => "dense",
         BottleneckArg::Keypoints => "keypoints",
@@ -180,8 +180,11 @@ pub fn run(args: RunArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         "--jobs".as_ref(),
         jobs.as_ref(),
     ];
-    if refit != "0" {
-        train.extend([OsStr::new("--refit-decoder-epochs"), OsStr::new(&refit)]);
+    if refit > 0 {
+        train.extend([
+            OsStr::new("--refit-decoder-epochs"),
+            OsStr::new(&refit_epochs),
+        ]);
     }
     if let Some(camera) = &camera {
         train.extend([OsStr::new("--camera"), OsStr::new(camera)]);
