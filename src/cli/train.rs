@@ -123,6 +123,14 @@ pub struct TrainArgs {
     /// every keypoint's mass and pulls it towards the image centre. `false` gives the earlier network.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub foreground_softmax: bool,
+    /// With the `keypoints` bottleneck, the decoder also draws a line segment between every pair of its
+    /// decoded positions, each with a learned strength, width and colour, at full resolution over what its
+    /// convolutions paint (AutoLink, He et al. 2022): a decoder that can draw a one-pixel-wide robot from
+    /// sub-pixel positions, where the convolutions from a grid of a quarter of the side paint a blur. Off by
+    /// default: on the quick preset it changed nothing (IoU 0.134 against 0.135), because the encoder's
+    /// keypoints all gather at the body's centroid (docs/experiments.md).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub keypoint_links: bool,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
     /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
     /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
@@ -156,6 +164,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.sigma = args.keypoint_sigma;
                 kp.temperature = args.keypoint_temperature;
                 kp.foreground_softmax = args.foreground_softmax;
+                kp.links = args.keypoint_links;
             }
             config
         }

@@ -225,6 +225,13 @@ fn foreground_weighted_gradient_matches_finite_differences() {
 
 /// The small keypoint network of the gradient checks, its background set, and the generator that drew it.
 fn small_keypoint_model(foreground_softmax: bool) -> (Autoencoder, Array3<f32>, ChaCha8Rng) {
+    small_keypoint_model_with(foreground_softmax, false)
+}
+
+fn small_keypoint_model_with(
+    foreground_softmax: bool,
+    links: bool,
+) -> (Autoencoder, Array3<f32>, ChaCha8Rng) {
     let config = ModelConfig {
         image_size: 16,
         widths: vec![3, 4],
@@ -236,6 +243,7 @@ fn small_keypoint_model(foreground_softmax: bool) -> (Autoencoder, Array3<f32>, 
             temperature: 2.0,
             decoder_layers: 2,
             foreground_softmax,
+            links,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -250,6 +258,20 @@ fn keypoint_network_gradient_matches_finite_differences() {
     let (model, _, _) = small_keypoint_model(false);
     // The Gaussian blobs curve faster than the convolutions: a smaller step keeps the central difference in
     // its quadratic regime.
+    model_gradient_check(model, 1e-3);
+}
+
+#[test]
+fn keypoint_network_with_links_gradient_matches_finite_differences() {
+    let (mut model, _, _) = small_keypoint_model_with(false, true);
+    // Give the links a colour and a width of two pixels, so that their map reaches the loss and its
+    // gradients are not zero.
+    for (name, value) in [
+        ("decoder.links.colour", vec![0.15f32, -0.1, 0.05]),
+        ("decoder.links.log_width", vec![0.25f32.ln()]),
+    ] {
+        assert!(model.set_tensor(name, &value), "{name}");
+    }
     model_gradient_check(model, 1e-3);
 }
 

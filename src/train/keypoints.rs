@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 /// The centre of cell `i` of `side` in [−1, 1].
 #[inline]
-fn cell_centre(i: usize, side: usize) -> f32 {
+pub(crate) fn cell_centre(i: usize, side: usize) -> f32 {
     (2 * i + 1) as f32 / side as f32 - 1.0
 }
 

@@ -9,6 +9,7 @@
 //! | [`conv`], [`norm`], [`linear`], [`param`] | layers with forward and backward passes |
 //! | [`model`] | the autoencoder (the PyTorch peer's network, same state-dict names; or a keypoint bottleneck) |
 //! | [`keypoints`] | spatial softmax and Gaussian maps, the layers of the keypoint bottleneck |
+//! | [`links`] | the keypoint decoder's drawn links between its positions (`--keypoint-links`) |
 //! | [`adam`] | the optimiser |
 //! | [`data`] | a split's frames and poses, and the scaled image source the fit loop draws from |
 //! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
@@ -46,6 +47,7 @@ pub mod im2col;
 pub mod keypoints;
 pub(crate) mod linalg;
 pub mod linear;
+pub(crate) mod links;
 pub mod lstm;
 pub mod model;
 pub mod norm;

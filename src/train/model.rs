@@ -17,6 +17,7 @@ use rayon::prelude::*;
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::keypoints::{GaussianMaps, SpatialSoftmax, foreground_cells};
 use super::linear::Linear;
+use super::links::Links;
 use super::norm::BnLeaky;
 use super::param::Param;
 
@@ -126,6 +127,8 @@ struct KeypointLayers {
     background: Param,
     /// Subtracted from the input (`[3, H·W]`, not learned): the empty scene.
     input_background: Array2<f32>,
+    /// With [`KeypointConfig::links`]: the segments drawn between the decoded positions.
+    links: Option<Links>,
 }
 
 /// What lies between the encoder's last grid and the decoder's first, beside the two linear layers.
@@ -261,6 +264,7 @@ impl Autoencoder {
                         0.0,
                     ),
                     input_background: Array2::zeros((IMAGE_CHANNELS, s * s)),
+                    links: kp.links.then(|| Links::new(k, s, IMAGE_CHANNELS)),
                 };
                 let enc_fc = Linear::new(2 * k, config.latent, true, &mut rng);
                 let dec_fc = Linear::new(config.latent, 2 * k, true, &mut rng);
@@ -310,14 +314,15 @@ impl Autoencoder {
                 out.push(&mut bn.beta);
             }
         }
-        let (kp_conv, kp_temperature, kp_background, bn0) = match &mut self.bottleneck {
+        let (kp_conv, kp_temperature, kp_background, kp_links, bn0) = match &mut self.bottleneck {
             Bottleneck::Keypoints(kp) => (
                 Some(&mut kp.conv),
                 Some(&mut kp.log_temperature),
                 Some(&mut kp.background),
+                kp.links.as_mut(),
                 None,
             ),
-            Bottleneck::Dense { bn0 } => (None, None, None, Some(bn0)),
+            Bottleneck::Dense { bn0 } => (None, None, None, None, Some(bn0)),
         };
         if let Some(conv) = kp_conv {
             out.push(&mut conv.weight);
@@ -342,6 +347,9 @@ impl Autoencoder {
             }
         }
         out.extend(kp_background);
+        if let Some(links) = kp_links {
+            out.extend([&mut links.strength, &mut links.log_width, &mut links.colour]);
+        }
         out
     }
 
@@ -354,7 +362,12 @@ impl Autoencoder {
                 out.push(&mut bn0.gamma);
                 out.push(&mut bn0.beta);
             }
-            Bottleneck::Keypoints(kp) => out.push(&mut kp.background),
+            Bottleneck::Keypoints(kp) => {
+                out.push(&mut kp.background);
+                if let Some(links) = kp.links.as_mut() {
+                    out.extend([&mut links.strength, &mut links.log_width, &mut links.colour]);
+                }
+            }
         }
         for conv in &mut self.dec_conv {
             out.push(&mut conv.weight);

@@ -57,6 +57,11 @@ pub struct KeypointConfig {
     /// it. Absent (older checkpoints): whole grid.
     #[serde(default)]
     pub foreground_softmax: bool,
+    /// The decoder also draws a line segment of learned strength between every pair of its positions, at full
+    /// resolution ([`crate::train::links`], AutoLink), over what its convolutions paint. Absent (older
+    /// checkpoints): off.
+    #[serde(default)]
+    pub links: bool,
 }
 
 /// The network's shape.
@@ -133,6 +138,7 @@ impl ModelConfig {
                 temperature: KEYPOINT_TEMPERATURE,
                 decoder_layers: KEYPOINT_DECODER_LAYERS,
                 foreground_softmax: true,
+                links: false,
             }),
         }
     }

@@ -75,7 +75,7 @@ impl Autoencoder {
             }
         }
         self.dec_conv[last].forward(buf.dec[last].a.view(), batch, buf.y.view_mut());
-        if let Some(kp) = self.bottleneck.keypoints() {
+        if let Some(kp) = self.bottleneck.keypoints_mut() {
             let hw = self.config.image_size.pow(2);
             for (mut row, bg) in buf.y.outer_iter_mut().zip(kp.background.value.outer_iter()) {
                 let row = row.as_slice_mut().expect("invariant: contiguous");
@@ -83,6 +83,9 @@ impl Autoencoder {
                 row.par_chunks_mut(hw).for_each(|sample| {
                     sample.iter_mut().zip(bg).for_each(|(v, b)| *v += b);
                 });
+            }
+            if let Some(links) = kp.links.as_mut() {
+                links.forward(buf.h.view(), buf.y.view_mut());
             }
         }
         let ys = buf.y.as_slice_mut().expect("invariant: contiguous");
@@ -248,12 +251,17 @@ impl Autoencoder {
         }
         let level = &mut buf.dec[0];
         match &mut self.bottleneck {
-            Bottleneck::Keypoints(kp) => kp.maps.backward(
-                buf.h.view(),
-                level.a.view(),
-                level.g.view(),
-                buf.dh.view_mut(),
-            ),
+            Bottleneck::Keypoints(kp) => {
+                kp.maps.backward(
+                    buf.h.view(),
+                    level.a.view(),
+                    level.g.view(),
+                    buf.dh.view_mut(),
+                );
+                if let Some(links) = kp.links.as_mut() {
+                    links.backward(buf.h.view(), buf.dy.view(), buf.dh.view_mut());
+                }
+            }
             Bottleneck::Dense { bn0 } => {
                 bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
                 to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
@@ -496,6 +504,7 @@ mod tests {
                     sigma: 0.3,
                     temperature: 2.0,
                     decoder_layers: 2,
+                    links: false,
                     foreground_softmax,
                 }),
             };

@@ -81,6 +81,11 @@ impl Autoencoder {
         }
         if let Some(kp) = self.bottleneck.keypoints() {
             push_param(&mut out, "decoder", &kp.background);
+            if let Some(links) = &kp.links {
+                for p in [&links.strength, &links.log_width, &links.colour] {
+                    push_param(&mut out, "decoder.links", p);
+                }
+            }
         }
         out
     }
@@ -161,6 +166,23 @@ impl Autoencoder {
             ["decoder", "background"] => {
                 if let Some(kp) = self.bottleneck.keypoints_mut() {
                     set(kp.background.value.as_slice_mut().expect("contiguous"));
+                }
+            }
+            ["decoder", "links", field] => {
+                if let Some(links) = self
+                    .bottleneck
+                    .keypoints_mut()
+                    .and_then(|kp| kp.links.as_mut())
+                {
+                    let p = match *field {
+                        "strength" => Some(&mut links.strength),
+                        "log_width" => Some(&mut links.log_width),
+                        "colour" => Some(&mut links.colour),
+                        _ => None,
+                    };
+                    if let Some(p) = p {
+                        set(p.value.as_slice_mut().expect("contiguous"));
+                    }
                 }
             }
             ["decoder", "fc", "bias"] => {
