@@ -262,6 +262,20 @@ fn keypoint_network_gradient_matches_finite_differences() {
 }
 
 #[test]
+fn keypoint_network_with_coordinate_planes_gradient_matches_finite_differences() {
+    // The keypoint encoder reads the colours minus the background and the two coordinate planes (this
+    // combination once panicked on the input's channel count).
+    let (model, background, _) = small_keypoint_model(true);
+    let config = ModelConfig {
+        coord_channels: true,
+        ..model.config.clone()
+    };
+    let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    model.init_background(&background);
+    model_gradient_check(model, 1e-3);
+}
+
+#[test]
 fn keypoint_network_with_links_gradient_matches_finite_differences() {
     let (mut model, _, _) = small_keypoint_model_with(false, true);
     // Give the links a colour and a width of two pixels, so that their map reaches the loss and its

@@ -431,7 +431,7 @@ impl Autoencoder {
             let k = self.bottleneck.keypoints().map_or(0, |kp| kp.conv.outputs);
             let logits = Level::new(k, batch * bottom_hw);
             let xin_channels = if self.has_keypoints() {
-                IMAGE_CHANNELS
+                self.config.input_channels()
             } else {
                 0
             };
@@ -449,10 +449,16 @@ impl Autoencoder {
                     x[[IMAGE_CHANNELS + 1, p]] = -coord(row);
                 }
             }
+            // The keypoint encoder's input: the colours minus the background (written by `load`), and the same
+            // constant coordinate planes as `x`.
+            let mut xin = Array2::zeros((xin_channels, pixels));
+            for ch in IMAGE_CHANNELS..xin_channels {
+                xin.row_mut(ch).assign(&x.row(ch));
+            }
             self.buffers = Some(Buffers {
                 batch,
                 x,
-                xin: Array2::zeros((xin_channels, pixels)),
+                xin,
                 support: Vec::new(),
                 enc,
                 feat: Array2::zeros((self.enc_fc.inputs, batch)),
