@@ -127,8 +127,9 @@ pub struct TrainArgs {
     /// decoded positions, each with a learned strength, width and colour, at full resolution over what its
     /// convolutions paint (AutoLink, He et al. 2022): a decoder that can draw a one-pixel-wide robot from
     /// sub-pixel positions, where the convolutions from a grid of a quarter of the side paint a blur. Off by
-    /// default: on the quick preset it changed nothing (IoU 0.134 against 0.135), because the encoder's
-    /// keypoints all gather at the body's centroid (docs/experiments.md).
+    /// default: on the quick preset it draws no more of the robot (IoU 0.133 against 0.135) and costs the code
+    /// (probe R² 0.978 against 0.990), because the encoder's keypoints all gather at the body's centroid
+    /// (docs/experiments.md).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub keypoint_links: bool,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from

@@ -65,6 +65,14 @@ pub(crate) const BACKGROUND_FRAMES: usize = 255;
 /// The per-pixel median of up to [`BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
 /// With a fixed camera and a robot that moves, that is the empty arena. Streams the source once.
 pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, DataError> {
+    Ok(background_and_frames(source, size)?.0)
+}
+
+/// [`background`], and the frames it is the median of (`[n, 3, size, size]`).
+pub(crate) fn background_and_frames(
+    source: &dyn ImageSource,
+    size: usize,
+) -> Result<(Array3<f32>, Array4<f32>), DataError> {
     let n = source.len().clamp(1, BACKGROUND_FRAMES);
     let picks: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
     let frames = pick_frames(source, &picks, size)?;
@@ -76,7 +84,7 @@ pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, 
         column.sort_unstable_by(f32::total_cmp);
         *v = column[n / 2];
     }
-    Ok(out)
+    Ok((out, frames))
 }
 
 /// Frames `picks` (ascending) of `source`, found by streaming it in order: `[picks.len(), 3, size, size]`.
@@ -290,10 +298,11 @@ impl Trainer {
             self.config.refit_foreground_weight > 0.0 && self.history.len() < self.total_epochs();
         let mut arena = None;
         if weighted || refit_weighted || (fresh && self.model.has_keypoints()) {
-            let background = background(train, self.config.model.image_size)?;
+            let (background, frames) = background_and_frames(train, self.config.model.image_size)?;
             if fresh {
                 // Before the first step only: a resumed run has the background it learned in its checkpoint.
                 self.model.init_background(&background);
+                self.model.init_link_colour(&frames, &background);
             }
             if let Some((foreground_weight, part)) = weighting.filter(|_| weighted) {
                 self.model.set_loss_weighting(Some(LossWeighting {

@@ -106,6 +106,13 @@ impl Links {
         }
     }
 
+    /// Sets what a fully drawn pixel adds to each colour's logit.
+    pub fn set_colour(&mut self, logits: &[f32]) {
+        for (v, &l) in self.colour.value.iter_mut().zip(logits) {
+            *v = l / GAIN;
+        }
+    }
+
     /// The last forward pass's map, `[B·s·s]`.
     #[cfg(test)]
     pub fn map(&self) -> &[f32] {

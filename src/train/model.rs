@@ -632,6 +632,47 @@ impl Autoencoder {
         }
     }
 
+    /// Gives the keypoint decoder's links ([`KeypointConfig::links`]) the robot's colour: the mean over the
+    /// pixels of `frames` (`[n, 3, size, size]`) that differ from `background` by more than
+    /// [`crate::train::foreground::ROBOT_THRESHOLD`] of each colour's logit less the background's. Without it the
+    /// links start colourless, and the decoder's blob, already painted where the robot is, keeps them so. No
+    /// effect without links or robot pixels.
+    pub(crate) fn init_link_colour(
+        &mut self,
+        frames: &ndarray::Array4<f32>,
+        background: &ndarray::Array3<f32>,
+    ) {
+        let Some(links) = self
+            .bottleneck
+            .keypoints_mut()
+            .and_then(|kp| kp.links.as_mut())
+        else {
+            return;
+        };
+        let logit = |v: f32| {
+            let v = v.clamp(0.01, 0.99);
+            f64::from((v / (1.0 - v)).ln())
+        };
+        let (mut sum, mut count) = ([0.0f64; IMAGE_CHANNELS], 0usize);
+        for frame in frames.outer_iter() {
+            for ((y, x), _) in background.index_axis(ndarray::Axis(0), 0).indexed_iter() {
+                let robot = (0..IMAGE_CHANNELS).any(|c| {
+                    (frame[[c, y, x]] - background[[c, y, x]]).abs()
+                        > crate::train::foreground::ROBOT_THRESHOLD
+                });
+                if robot {
+                    for (c, s) in sum.iter_mut().enumerate() {
+                        *s += logit(frame[[c, y, x]]) - logit(background[[c, y, x]]);
+                    }
+                    count += 1;
+                }
+            }
+        }
+        if count > 0 {
+            links.set_colour(&sum.map(|s| (s / count as f64) as f32));
+        }
+    }
+
     /// Sets (or clears) the foreground weighting of the training loss.
     ///
     /// # Panics

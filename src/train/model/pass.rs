@@ -513,6 +513,44 @@ mod tests {
     }
 
     #[test]
+    fn the_links_start_with_the_robots_colour_over_the_background() {
+        let config = ModelConfig {
+            image_size: 8,
+            widths: vec![3],
+            latent: 4,
+            coord_channels: false,
+            keypoints: Some(KeypointConfig {
+                count: 2,
+                sigma: 0.3,
+                temperature: 2.0,
+                decoder_layers: 1,
+                links: true,
+                foreground_softmax: true,
+            }),
+        };
+        let mut model = Autoencoder::new(&config, 3).expect("valid config");
+        let background = Array3::from_elem((3, 8, 8), 0.5f32);
+        // Two frames, each with a few pixels of (0.9, 0.1, 0.5); the blue channel does not differ.
+        let mut frames = Array4::from_elem((2, 3, 8, 8), 0.5f32);
+        for (b, (r, c)) in [(0, (1, 2)), (0, (1, 3)), (1, (6, 6))] {
+            frames[[b, 0, r, c]] = 0.9;
+            frames[[b, 1, r, c]] = 0.1;
+        }
+        model.init_link_colour(&frames, &background);
+        let colour = model
+            .state_dict()
+            .into_iter()
+            .find(|(name, _, _)| name == "decoder.links.colour")
+            .map(|(_, _, v)| v.to_vec())
+            .expect("the links are in the state dict");
+        let expected = (0.9f32 / 0.1).ln();
+        let gain = colour[0] / expected;
+        assert!(gain > 0.0, "red is drawn redder: {colour:?}");
+        assert!((colour[1] / gain + expected).abs() < 1e-4, "{colour:?}");
+        assert!(colour[2].abs() < 1e-6, "{colour:?}");
+    }
+
+    #[test]
     fn weighting_the_decoder_leaves_the_dense_encoders_gradient_to_the_plain_mse() {
         let config = ModelConfig {
             image_size: 8,
