@@ -132,6 +132,14 @@ pub struct TrainArgs {
     /// (docs/experiments.md).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub keypoint_links: bool,
+    /// With the `keypoints` bottleneck, pull the decoder's positions towards the encoder's keypoints with this
+    /// weight (the keypoints held fixed); 0, the default, leaves the decoder free. On the quick preset 1e-4
+    /// makes the decoder use all its positions and the encoder spread its keypoints along the body (robot IoU
+    /// 0.135 → 0.195, 0.274 with --coord-channels true), but the keypoints no longer stand for the same part
+    /// of the body in every frame, and the head-position probe falls (R² 0.990 → 0.677, 0.415;
+    /// docs/experiments.md).
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub keypoint_tie: f32,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
     /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
     /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
@@ -166,6 +174,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.temperature = args.keypoint_temperature;
                 kp.foreground_softmax = args.foreground_softmax;
                 kp.links = args.keypoint_links;
+                kp.tie = args.keypoint_tie;
             }
             config
         }

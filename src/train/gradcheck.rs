@@ -244,6 +244,7 @@ fn small_keypoint_model_with(
             decoder_layers: 2,
             foreground_softmax,
             links,
+            tie: 0.0,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");

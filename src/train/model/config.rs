@@ -62,6 +62,12 @@ pub struct KeypointConfig {
     /// checkpoints): off.
     #[serde(default)]
     pub links: bool,
+    /// Ties the decoder's positions to the encoder's keypoints: `tie / B · (h − f)` is added to the gradient of
+    /// the decoder's positions `h` (`2K × B`), with the keypoints `f` held fixed — the gradient of
+    /// `tie / 2B · ‖h − f‖²` through `h` alone. Without it the decoder is free to use a few of its positions
+    /// and leave the rest idle. 0 (absent in older checkpoints): off.
+    #[serde(default)]
+    pub tie: f32,
 }
 
 /// The network's shape.
@@ -139,6 +145,7 @@ impl ModelConfig {
                 decoder_layers: KEYPOINT_DECODER_LAYERS,
                 foreground_softmax: true,
                 links: false,
+                tie: 0.0,
             }),
         }
     }
@@ -176,6 +183,7 @@ impl ModelConfig {
                     || k.temperature.is_nan()
                     || k.temperature <= 0.0
                     || k.decoder_layers == 0
+                    || !(k.tie >= 0.0 && k.tie.is_finite())
             })
         {
             return Err(ModelConfigError::Empty);

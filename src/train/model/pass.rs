@@ -261,6 +261,15 @@ impl Autoencoder {
                 if let Some(links) = kp.links.as_mut() {
                     links.backward(buf.h.view(), buf.dy.view(), buf.dh.view_mut());
                 }
+                if let Some(tie) = self.config.keypoints.as_ref().map(|k| k.tie)
+                    && tie > 0.0
+                {
+                    let scale = tie / batch as f32;
+                    ndarray::Zip::from(&mut buf.dh)
+                        .and(&buf.h)
+                        .and(&buf.feat)
+                        .for_each(|d, &h, &f| *d += scale * (h - f));
+                }
             }
             Bottleneck::Dense { bn0 } => {
                 bn0.backward(level.z.view(), level.a.view(), level.g.view_mut());
@@ -505,6 +514,7 @@ mod tests {
                     temperature: 2.0,
                     decoder_layers: 2,
                     links: false,
+                    tie: 0.0,
                     foreground_softmax,
                 }),
             };
@@ -525,6 +535,7 @@ mod tests {
                 temperature: 2.0,
                 decoder_layers: 1,
                 links: true,
+                tie: 0.0,
                 foreground_softmax: true,
             }),
         };
@@ -548,6 +559,52 @@ mod tests {
         assert!(gain > 0.0, "red is drawn redder: {colour:?}");
         assert!((colour[1] / gain + expected).abs() < 1e-4, "{colour:?}");
         assert!(colour[2].abs() < 1e-6, "{colour:?}");
+    }
+
+    #[test]
+    fn the_tie_adds_the_pull_towards_the_keypoints_to_the_decoders_positions() {
+        let config = |tie| ModelConfig {
+            image_size: 16,
+            widths: vec![3, 4],
+            latent: 5,
+            coord_channels: false,
+            keypoints: Some(KeypointConfig {
+                count: 2,
+                sigma: 0.3,
+                temperature: 2.0,
+                decoder_layers: 2,
+                links: false,
+                tie,
+                foreground_softmax: true,
+            }),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let (background, images) = scene(16, &mut rng);
+        let step = |tie| {
+            let mut model = Autoencoder::new(&config(tie), 3).expect("valid config");
+            model.init_background(&background);
+            model.train_step(&images.view());
+            let buf = model.buffers.as_ref().expect("a step ran");
+            // ∂L/∂(decoder.fc.bias) is Σ over the batch of ∂L/∂h.
+            let pull = (&buf.h - &buf.feat).sum_axis(ndarray::Axis(1));
+            let grad = model.dec_fc.bias.as_ref().expect("a bias").grad.clone();
+            (grad, pull)
+        };
+        let (free, pull) = step(0.0);
+        let (tied, _) = step(0.5);
+        let batch = images.dim().0 as f32;
+        for (i, &p) in pull.iter().enumerate() {
+            let expected = free[[i, 0]] + 0.5 / batch * p;
+            assert!(
+                (tied[[i, 0]] - expected).abs() < 1e-5 * (1.0 + expected.abs()),
+                "position {i}: {} against {expected}",
+                tied[[i, 0]]
+            );
+        }
+        assert!(
+            pull.iter().any(|p| p.abs() > 1e-3),
+            "the positions differ from the keypoints"
+        );
     }
 
     #[test]
