@@ -133,8 +133,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub keypoint_links: bool,
     /// With the `keypoints` bottleneck, pull the decoder's positions towards the encoder's keypoints with this
-    /// weight (the keypoints held fixed); 0, the default, leaves the decoder free. On the quick preset 1e-4
-    /// makes the decoder use all its positions and the encoder spread its keypoints along the body (robot IoU
+    /// weight (the keypoints held fixed); 0, the default, leaves the decoder free. On the quick preset (with
+    /// --keypoint-links true) 1e-4 makes the decoder use all its positions and the encoder spread its keypoints along the body (robot IoU
     /// 0.135 → 0.195, 0.274 with --coord-channels true), but the keypoints no longer stand for the same part
     /// of the body in every frame, and the head-position probe falls (R² 0.990 → 0.677, 0.415;
     /// docs/experiments.md).
