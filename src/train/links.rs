@@ -106,6 +106,15 @@ impl Links {
         }
     }
 
+    /// Each pair's strength `w`.
+    fn strengths(&self) -> Vec<f32> {
+        self.strength
+            .value
+            .iter()
+            .map(|&s| sigmoid(GAIN * s))
+            .collect()
+    }
+
     /// Sets what a fully drawn pixel adds to each colour's logit.
     pub fn set_colour(&mut self, logits: &[f32]) {
         for (v, &l) in self.colour.value.iter_mut().zip(logits) {
@@ -130,12 +139,7 @@ impl Links {
         self.pair.resize(batch * hw, NONE);
         let width = self.log_width.value[[0, 0]].exp();
         let (inv_var, reach) = (1.0 / (width * width), REACH * width);
-        let strengths: Vec<f32> = self
-            .strength
-            .value
-            .iter()
-            .map(|&s| sigmoid(GAIN * s))
-            .collect();
+        let strengths = self.strengths();
         let pairs = pairs(k);
         self.map
             .par_chunks_mut(hw)
@@ -186,12 +190,7 @@ impl Links {
         let batch = pos.ncols();
         let width = self.log_width.value[[0, 0]].exp();
         let inv_var = 1.0 / (width * width);
-        let strengths: Vec<f32> = self
-            .strength
-            .value
-            .iter()
-            .map(|&s| sigmoid(GAIN * s))
-            .collect();
+        let strengths = self.strengths();
         let colour: Vec<f32> = self.colour.value.iter().map(|&c| GAIN * c).collect();
         let pairs = pairs(k);
         let samples: Vec<Sample> = (0..batch)
