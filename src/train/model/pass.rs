@@ -500,24 +500,29 @@ mod tests {
         assert!(largest_difference(&net_enc, &plain_enc) > 0.1 * enc_scale);
     }
 
+    /// A 16² keypoint network of two keypoints, small enough to step in a test.
+    fn small_keypoint_config(latent: usize, tie: f32, foreground_softmax: bool) -> ModelConfig {
+        ModelConfig {
+            image_size: 16,
+            widths: vec![3, 4],
+            latent,
+            coord_channels: false,
+            keypoints: Some(KeypointConfig {
+                count: 2,
+                sigma: 0.3,
+                temperature: 2.0,
+                decoder_layers: 2,
+                links: false,
+                tie,
+                foreground_softmax,
+            }),
+        }
+    }
+
     #[test]
     fn weighting_the_decoder_leaves_the_keypoint_encoders_gradient_to_the_plain_mse() {
         for foreground_softmax in [false, true] {
-            let config = ModelConfig {
-                image_size: 16,
-                widths: vec![3, 4],
-                latent: 3,
-                coord_channels: false,
-                keypoints: Some(KeypointConfig {
-                    count: 2,
-                    sigma: 0.3,
-                    temperature: 2.0,
-                    decoder_layers: 2,
-                    links: false,
-                    tie: 0.0,
-                    foreground_softmax,
-                }),
-            };
+            let config = small_keypoint_config(3, 0.0, foreground_softmax);
             check(Autoencoder::new(&config, 3).expect("valid config"), 21);
         }
     }
@@ -563,21 +568,7 @@ mod tests {
 
     #[test]
     fn the_tie_adds_the_pull_towards_the_keypoints_to_the_decoders_positions() {
-        let config = |tie| ModelConfig {
-            image_size: 16,
-            widths: vec![3, 4],
-            latent: 5,
-            coord_channels: false,
-            keypoints: Some(KeypointConfig {
-                count: 2,
-                sigma: 0.3,
-                temperature: 2.0,
-                decoder_layers: 2,
-                links: false,
-                tie,
-                foreground_softmax: true,
-            }),
-        };
+        let config = |tie| small_keypoint_config(5, tie, true);
         let mut rng = ChaCha8Rng::seed_from_u64(23);
         let (background, images) = scene(16, &mut rng);
         let step = |tie| {
