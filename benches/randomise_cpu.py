@@ -1,17 +1,21 @@
 #!/usr/bin/env python3
 """CPU per frame of `snakefarm generate --jobs 1` (user + system time of the child, from getrusage), the fixed
 arena next to the randomised preset with one camera, with each group alone, without sensor noise, and with each
-added camera: every variant run once per round, rounds interleaved (so that a change of machine load hits all of
-them alike), the median of the rounds printed as a table with the ratio to the fixed arena of the same binary.
+added camera, and the floor of them all, the preset's sensor noise alone: every variant run once per round, in an
+order shuffled per round (so that a change of machine load hits all of them alike), with the previous run's files
+written back in between; printed as a table of the median CPU per frame, the median of the per-round ratios to the
+fixed arena of the same binary with their range, and the fastest round's (interference only adds time, so on a
+noisy machine the fastest round is the steadiest figure).
 CPU time, not wall time: the issue's target is CPU per frame, and on a shared machine wall time mostly measures
 the other processes.
 
-    python3 benches/randomise_cpu.py [--rounds 5] [--episodes 8] [--frames 150] [BINARY ...]
+    python3 benches/randomise_cpu.py [--rounds 5] [--episodes 8] [--frames 150] [--only NAME,...] [BINARY ...]
 
 BINARY defaults to target/debug/snakefarm (the dev profile is opt-level 3); several binaries (e.g. before and
 after a change) are measured in the same rounds, each against its own fixed arena."""
 import argparse
 import os
+import random
 import resource
 import shutil
 import statistics
@@ -21,12 +25,27 @@ import tempfile
 from pathlib import Path
 
 NO_NOISE = "[randomisation.appearance]\nnoise_std = [0.0, 0.0]\n"
+# The fixed arena's look with the preset's sensor noise and nothing else drawn: what storing noisy frames costs
+# (incompressible bytes written, CRC'd and hashed instead of compressed ones), a floor under the whole preset.
+NOISE_ONLY = """[randomisation.appearance]
+enabled = true
+blur = [0.0, 0.0]
+brightness = [0.0, 0.0]
+colour_temperature_k = [6500.0, 6500.0]
+contrast = [1.0, 1.0]
+floor_rgb_jitter = 0
+robot_rgb_jitter = 0
+wall_rgb_jitter = 0
+textures = ["plain"]
+noise_std = [0.0, 4.0]
+"""
 
 VARIANTS = [
     ("fixed", []),
     ("randomised (preset, 1 camera)", ["--preset", "randomised"]),
     ("  without sensor noise", ["--preset", "randomised", "--config", "{no_noise}"]),
     ("  appearance only", ["--randomise", "appearance"]),
+    ("  the preset's sensor noise only", ["--config", "{noise_only}"]),
     ("  camera only", ["--randomise", "camera"]),
     ("  scene only", ["--randomise", "scene"]),
     ("  physics only", ["--randomise", "physics"]),
@@ -47,22 +66,34 @@ def main():
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=8)
     ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--only", default="", help="comma-separated substrings: measure only the variants whose "
+                    "name holds one of them (the fixed arena always)")
     ap.add_argument("binaries", nargs="*", default=["target/debug/snakefarm"])
     args = ap.parse_args()
+    wanted = [w for w in args.only.split(",") if w]
+    variants = [(name, extra) for name, extra in VARIANTS
+                if name == "fixed" or not wanted or any(w in name for w in wanted)]
     frames = args.episodes * args.frames
     scratch = Path(tempfile.mkdtemp(prefix="snakefarm-randomise-cpu-"))
     no_noise = scratch / "no-noise.toml"
     no_noise.write_text(NO_NOISE)
-    times = {(b, v): [] for b in args.binaries for v, _ in VARIANTS}
+    noise_only = scratch / "noise-only.toml"
+    noise_only.write_text(NOISE_ONLY)
+    times = {(b, v): [] for b in args.binaries for v, _ in variants}
     try:
-        for _ in range(args.rounds):
+        for round_index in range(args.rounds):
             for binary in args.binaries:
-                for name, extra in VARIANTS:
+                # A different order each round (seeded), and the previous run's output deleted and every dirty
+                # page written back before the next starts: the kernel's work for one run's files is then not
+                # charged to whichever variant comes after it (the fixed arena, first in every round, read 1.7×
+                # its own figure after the head camera's 300 MB when it was not).
+                for name, extra in random.Random(round_index).sample(variants, len(variants)):
                     out = scratch / "out"
                     shutil.rmtree(out, ignore_errors=True)
+                    os.sync()
                     cmd = [binary, "generate", "--out", str(out), "--episodes", str(args.episodes),
                            "--frames-per-episode", str(args.frames), "--jobs", "1", "-q"]
-                    cmd += [a.format(no_noise=no_noise) for a in extra]
+                    cmd += [a.format(no_noise=no_noise, noise_only=noise_only) for a in extra]
                     times[(binary, name)].append(cpu_of(cmd))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -72,11 +103,16 @@ def main():
     for binary in args.binaries:
         base = statistics.median(times[(binary, "fixed")])
         print(f"\n{binary}\n")
-        print("| variant | CPU µs/frame (median) | × fixed |")
-        print("|---|---|---|")
-        for name, _ in VARIANTS:
+        fastest_base = min(times[(binary, "fixed")])
+        print("| variant | CPU µs/frame (median) | × fixed | per-round × fixed: median [min–max] | fastest round µs/frame "
+              "| × fixed's fastest |")
+        print("|---|---|---|---|---|---|")
+        for name, _ in variants:
             m = statistics.median(times[(binary, name)])
-            print(f"| {name} | {m / frames * 1e6:.0f} | {m / base:.2f} |")
+            ratios = [t / f for t, f in zip(times[(binary, name)], times[(binary, "fixed")])]
+            print(f"| {name} | {m / frames * 1e6:.0f} | {m / base:.2f} | {statistics.median(ratios):.2f} "
+                  f"[{min(ratios):.2f}–{max(ratios):.2f}] | {min(times[(binary, name)]) / frames * 1e6:.0f} "
+                  f"| {min(times[(binary, name)]) / fastest_base:.2f} |")
     return 0
 
 
