@@ -84,9 +84,8 @@ def main():
         for round_index in range(args.rounds):
             for binary in args.binaries:
                 # A different order each round (seeded), and the previous run's output deleted and every dirty
-                # page written back before the next starts: the kernel's work for one run's files is then not
-                # charged to whichever variant comes after it (the fixed arena, first in every round, read 1.7×
-                # its own figure after the head camera's 300 MB when it was not).
+                # page written back before the next starts: otherwise the kernel's work for one run's files
+                # (the head camera's run writes 300 MB) is charged to whichever variant comes after it.
                 for name, extra in random.Random(round_index).sample(variants, len(variants)):
                     out = scratch / "out"
                     shutil.rmtree(out, ignore_errors=True)
