@@ -12,7 +12,8 @@ Rows: the true poses (the drawing's own fidelity, close to 1), the true poses wi
 isotropic Gaussian error of σ cm, and, with MODEL_DIR (`snakefarm train --out`, which holds `codes.parquet`),
 the poses read from the code by a ridge probe fitted on the training split (each link's x, y, cos yaw, sin yaw).
 The camera and the snake's sizes are the fixed arena's (`snakefarm generate --print-config`: `sim.camera`,
-`sim.snake`). Needs numpy, pyarrow and Pillow."""
+`sim.snake`); a dataset whose look or camera was randomised (`rand.appearance.*`, `rand.camera.*` in
+meta/episodes) is refused. Needs numpy, pyarrow and Pillow."""
 import argparse
 import io
 import json
@@ -114,6 +115,11 @@ def main():
     ap.add_argument("--every", type=int, default=4, help="score every N-th validation frame")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON instead of a table")
     args = ap.parse_args()
+    drawn = {f.name for path in (Path(args.dataset_dir) / "meta" / "episodes").rglob("*.parquet")
+             for f in pq.read_schema(path) if f.name.startswith(("rand.appearance", "rand.camera"))}
+    if drawn:
+        raise SystemExit(f"{args.dataset_dir}: its episodes have a randomised look or camera ({sorted(drawn)[0]} "
+                         "in meta/episodes); this script draws with the fixed arena's camera and colours")
     frames, keys, links = load(args.dataset_dir, args.size)
     # meta/info.json's splits are episode ranges ("train": "0:13"), as LeRobot writes them.
     split = {}
