@@ -1,8 +1,8 @@
 //! Fuzz target: arbitrary bytes → `convert`'s whole read path (the fast linear reader, the salvage path it
 //! switches to on damage, decoding, the join and the Parquet writer), as `snakefarm convert` runs it. It may
 //! fail with an error, never panic; a conversion that succeeds must name every damaged span it read past, and
-//! its frames must be image messages `recover` keeps from the same bytes, and every log time `recover` keeps an
-//! image at must be a frame or a message it counted as undecodable (`recover` keeps a message whose bytes are
+//! its frames must be image messages `recover` keeps from the same bytes, and every image `recover` keeps must
+//! be a frame or a message it counted as undecodable (`recover` keeps a message whose bytes are
 //! damaged; `convert` cannot make a frame of it).
 //!
 //! Built and run by CI's short fuzz run (`.ci/fuzz`, the `fuzz` feature) and, for long runs, by the cargo-fuzz
@@ -59,10 +59,10 @@ fuzz_target!(|data: &[u8]| {
         chunk_size_bytes: 64 * 1024,
     };
     if let Ok(r) = recover_file(&recover) {
-        // A damaged file can hold a chunk twice, and the two readers need not keep the same copies: `recover`
-        // kept both copies of crash 0517869f (4 images at 3 log times), `convert` one (2 frames and 1
-        // undecodable). So every frame is an image `recover` kept, and every log time `recover` kept an image at
-        // is a frame or a message `convert` could not decode.
+        // `recover` and `convert` keep the same messages (one set of salvage rules), so every frame is an image
+        // `recover` kept, and every image it kept is a frame or a message `convert` could not decode. (Two
+        // copies of a frame at one log time are two images and one frame after the join, so frames are
+        // counted as `convert` read them: `frames_in`.)
         let bytes = std::fs::read(&recovered).expect("recover's output reads back");
         let (mut images, mut times) = (0u64, std::collections::BTreeSet::new());
         for m in mcap::MessageStream::new(&bytes).expect("recover's output reads back") {
@@ -79,7 +79,7 @@ fuzz_target!(|data: &[u8]| {
             .sum();
         let frames = report.counts.frames_in;
         assert!(
-            frames <= images && times.len() as u64 <= frames + undecodable,
+            frames <= images && images <= frames + undecodable,
             "recover kept {images} images at {} log times, convert {frames} frames and {undecodable} \
              undecodable messages ({:?})",
             times.len(),

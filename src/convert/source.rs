@@ -350,14 +350,11 @@ fn drain(
                     Ok(records) => records,
                     Err(error) => return Ok(Some(SourceEnd::damaged_at(offset, &error))),
                 };
-                // Nothing of a chunk is handed on unless all of its records fit it (the salvage path drops
-                // such a chunk whole).
-                if !records_fit(&records) {
-                    return Ok(Some(SourceEnd::damaged_at(
-                        offset,
-                        &McapError::UnexpectedEoc,
-                    )));
-                }
+                // Nothing of a chunk is handed on unless every one of its records fits it and parses: the
+                // salvage path drops such a chunk whole, and it skips as many records as this path handed on
+                // (a chunk's first records handed on before a bad one would make it skip that many of the
+                // records it keeps after the damage).
+                let mut parsed = Vec::new();
                 let mut rest = &records[..];
                 while !rest.is_empty() {
                     let Some((opcode, body, next)) = split_record(rest) else {
@@ -366,26 +363,21 @@ fn drain(
                             &McapError::UnexpectedEoc,
                         )));
                     };
-                    if let Some(end) = deliver(opcode, body, offset, on_record)? {
-                        return Ok(Some(end));
+                    match crate::recording::parse_record(opcode, body) {
+                        Ok(record) => parsed.push(record),
+                        Err(error) => return Ok(Some(SourceEnd::damaged_at(offset, &error))),
                     }
                     rest = next;
+                }
+                for record in &parsed {
+                    if deliver_record(record, on_record)? == Flow::Stop {
+                        return Ok(Some(SourceEnd::Stopped));
+                    }
                 }
             }
         }
     }
     Ok(None)
-}
-
-/// Whether `records` is a run of whole records.
-fn records_fit(mut records: &[u8]) -> bool {
-    while !records.is_empty() {
-        match split_record(records) {
-            Some((_, _, next)) => records = next,
-            None => return false,
-        }
-    }
-    true
 }
 
 /// The first record of `bytes` (opcode, body) and what follows it; `None` when it does not fit.

@@ -126,18 +126,21 @@ fn undecodable_image_is_counted_not_a_frame() {
     assert_eq!(images, 4);
 }
 
-/// `.ci/fuzz`'s find of 2026-12-24: a damaged episode that holds its first chunk twice. `recover` keeps
-/// both copies, so 4 image messages at 3 log times (0 twice, 50 ms, and 100 ms, whose protobuf is mangled);
-/// `convert` reads one copy (2 frames) and counts the mangled image as undecodable. The harness had asserted
-/// recovered images ≤ frames + undecodable; the property is frames ≤ recovered images, and recovered image
-/// log times ≤ frames + undecodable.
+/// `.ci/fuzz`'s find of 2026-12-24: a damaged episode that holds its first chunk twice, and whose second
+/// chunk (offset 3115) has a schema record that does not parse after records that do. `recover` keeps both
+/// copies of the first chunk, so 4 image messages at 3 log times (0 twice, 50 ms, and 100 ms, whose protobuf
+/// is mangled), and drops the second chunk whole. `convert` reads the same: 3 images (the two at 0 ms are one
+/// frame) and the mangled one counted as undecodable. It once read only one copy at 0 ms: its fast path had
+/// handed on the second chunk's first records before the bad one, and the salvage path, which skips as many
+/// records as the fast path handed on, then skipped that many of the records it kept.
 #[test]
-fn images_held_twice_by_a_damaged_file_are_one_frame() {
+fn images_held_twice_by_a_damaged_file_are_read_as_recover_keeps_them() {
     let name = "convert-duplicate-chunk-images-once.mcap";
     let out = tempfile::tempdir().expect("tempdir");
     let (code, report) = convert_fixture(name, &out.path().join("ds"));
     assert_eq!(code, Some(3), "damage read past is exit 3");
-    assert_eq!(report["counts"]["frames_in"], 2, "{:#}", report["counts"]);
+    assert_eq!(report["counts"]["frames_in"], 3, "{:#}", report["counts"]);
+    assert_eq!(report["counts"]["emitted"], 2, "{:#}", report["counts"]);
     let damage = &report["damaged_inputs"][0][1];
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
     let recovered = out.path().join("r.mcap");
@@ -182,5 +185,45 @@ fn an_undecodable_message_is_damage_without_a_span() {
     assert!(
         error.contains("/snake/joint_states") && error.contains("log time"),
         "{error}"
+    );
+}
+
+/// `.ci/fuzz`'s find of 2026-12-24 (the run of eef00e8): the bug of the fixture above on another file. Its
+/// second chunk's records up to a schema that does not parse had been handed on by `convert`'s fast path, so
+/// its salvage path skipped the first records after the damage, among them the one decodable image at 0 ms
+/// that `recover` keeps (a copy of the first chunk past the damage; the first chunk's own image is on a
+/// channel that does not exist). Read as `recover` reads it, the damaged file's only schema 4 left is not a
+/// valid descriptor, and `convert` says so (exit 1) instead of making frames from records `recover` drops.
+#[test]
+fn a_chunk_with_a_record_that_does_not_parse_hands_on_nothing() {
+    let name = "convert-chunk-with-a-bad-record-handed-on-nothing.mcap";
+    let out = tempfile::tempdir().expect("tempdir");
+    let file = fixture(name);
+    let o = run([
+        "-q".as_ref(),
+        "convert".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        out.path().join("ds").as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("bad protobuf descriptor") && stderr.contains("/snake/joint_states"),
+        "{stderr}"
+    );
+    let recovered = out.path().join("r.mcap");
+    assert_eq!(recover_fixture(name, &recovered), Some(3));
+    let cat = run([
+        "-q".as_ref(),
+        "cat".as_ref(),
+        recovered.as_os_str(),
+        "--topics".as_ref(),
+        "/snake/joint_states".as_ref(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&cat.stderr).contains("not a valid FileDescriptorSet"),
+        "recover keeps the same broken schema: {}",
+        String::from_utf8_lossy(&cat.stderr)
     );
 }
