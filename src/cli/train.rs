@@ -10,6 +10,7 @@ use snakefarm::convert::Split;
 use snakefarm::dataset::Dataset;
 use snakefarm::layout::columns::camera_column;
 use snakefarm::train::adam::AdamConfig;
+use snakefarm::train::background::BackgroundMode;
 use snakefarm::train::data::{image_feature, open_split};
 use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
@@ -123,6 +124,12 @@ pub struct TrainArgs {
     /// every keypoint's mass and pulls it towards the image centre. `false` gives the earlier network.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub foreground_softmax: bool,
+    /// The colour difference from the empty arena, in levels of 255, above which a pixel counts as the
+    /// robot's for --foreground-softmax (default 4: above PNG's none and mild JPEG noise, far below the
+    /// robot's contrast). Frames with sensor noise need it well above the noise (the randomised preset's is
+    /// up to 4 levels: 16), or every cell counts as the robot's and the keypoints follow the noise.
+    #[arg(long, value_name = "LEVELS", value_parser = super::values::positive_f32)]
+    pub keypoint_foreground_threshold: Option<f32>,
     /// With the `keypoints` bottleneck, the decoder also draws a line segment between every pair of its
     /// decoded positions, each with a learned strength, width and colour, at full resolution over what its
     /// convolutions paint (AutoLink, He et al. 2022): a decoder that can draw a one-pixel-wide robot from
@@ -150,10 +157,35 @@ pub struct TrainArgs {
     /// see --camera for the default.
     #[arg(long, value_name = "KEY")]
     pub image_feature: Option<String>,
+    /// The empty scene each frame is seen against. `dataset` (the default): the frames as they are, and the
+    /// empty arena is the per-pixel median of training frames, right for a fixed arena and camera. `episode`:
+    /// every frame, in training, evaluation and codes.parquet alike, is shown as its difference from its own
+    /// episode's per-pixel median (255 evenly spaced frames of that episode; images only, so a validation
+    /// episode's comes from its own frames) over a uniform grey, for datasets whose scene is drawn per
+    /// episode (`generate --randomise`, `--preset randomised`). The reconstructions, and the report's
+    /// reconstruction errors, are then of those frames.
+    #[arg(long, value_enum, default_value = "dataset")]
+    pub background: BackgroundArg,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
     /// random from the buffer). More mixes better and holds more compressed frames in memory.
     #[arg(long, default_value_t = 8192, value_parser = super::values::at_least_one)]
     pub shuffle_buffer: usize,
+}
+
+/// The backgrounds of `--background`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackgroundArg {
+    Dataset,
+    Episode,
+}
+
+impl From<BackgroundArg> for BackgroundMode {
+    fn from(arg: BackgroundArg) -> Self {
+        match arg {
+            BackgroundArg::Dataset => BackgroundMode::Dataset,
+            BackgroundArg::Episode => BackgroundMode::Episode,
+        }
+    }
 }
 
 /// The two bottlenecks of `--bottleneck`.
@@ -175,6 +207,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.foreground_softmax = args.foreground_softmax;
                 kp.links = args.keypoint_links;
                 kp.tie = args.keypoint_tie;
+                kp.foreground_threshold = args.keypoint_foreground_threshold.map(|l| l / 255.0);
             }
             config
         }
@@ -271,6 +304,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             refit_decoder_epochs: args.refit_decoder_epochs,
             refit_foreground_weight: args.refit_foreground_weight,
             image_feature: image.clone(),
+            background: args.background.into(),
         },
         predictor: PredictorConfig {
             seed: args.seed,
@@ -292,7 +326,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         .context("cannot start the thread pool")?;
     pool.install(|| {
         let size = config.fit.model.image_size;
-        let train = open_split(
+        let mut train = open_split(
             &dataset,
             Split::Train,
             size,
@@ -301,7 +335,7 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             &pool,
         )
         .context("cannot read the train split")?;
-        let validation = open_split(
+        let mut validation = open_split(
             &dataset,
             Split::Validation,
             size,
@@ -310,6 +344,14 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
             &pool,
         )
         .context("cannot read the validation split")?;
+        if config.fit.background == BackgroundMode::Episode {
+            tracing::info!("estimating each episode's background from its frames");
+        }
+        for split in [&mut train, &mut validation] {
+            split
+                .see_against(config.fit.background)
+                .context("cannot estimate the episodes' backgrounds")?;
+        }
         tracing::info!(
             train = train.truth.len(),
             validation = validation.truth.len(),

@@ -6,6 +6,7 @@
 
 use std::ops::Range;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use ndarray::{Array2, Array4, s};
 use rand::SeedableRng;
@@ -13,6 +14,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use super::background::{BackgroundMode, EpisodeBackgrounds, UnknownEpisode, episode_picks};
 use super::model::IMAGE_CHANNELS;
 use crate::dataset::{
     Dataset, DatasetError, ImageScale, LoaderConfig, OrderedIter, ShuffleLoader, TensorSpec,
@@ -89,6 +91,13 @@ pub enum DataError {
     },
     #[error("{root}: the dataset has no image feature")]
     NoImageFeature { root: PathBuf },
+    #[error("{root}: the {split} split: {source}")]
+    Background {
+        root: PathBuf,
+        split: &'static str,
+        #[source]
+        source: UnknownEpisode,
+    },
     #[error("{root}: the {split} split yielded {got} frames, its episode table says {expected}")]
     RowCount {
         root: PathBuf,
@@ -180,6 +189,44 @@ pub struct DatasetSplit<'p> {
     pub images: DatasetImages<'p>,
 }
 
+impl DatasetSplit<'_> {
+    /// Shows the network every frame against `mode`'s background from now on. For
+    /// [`BackgroundMode::Episode`], streams the split once in order to estimate each episode's background
+    /// from its own frames (see [`crate::train::background`]).
+    pub fn see_against(&mut self, mode: BackgroundMode) -> Result<(), DataError> {
+        self.images.backgrounds = None;
+        if mode == BackgroundMode::Dataset {
+            return Ok(());
+        }
+        let episodes = self.truth.episodes();
+        let mut backgrounds = EpisodeBackgrounds::default();
+        let (mut row, mut episode) = (0usize, 0usize);
+        let mut picked: Vec<Array4<f32>> = Vec::new();
+        let mut picks = episode_picks(episodes.first().map_or(0, ExactSizeIterator::len));
+        for batch in self.images.ordered(256, self.truth.len()) {
+            let batch = batch?;
+            for frame in 0..batch.dim().0 {
+                let range = &episodes[episode];
+                if picks.binary_search(&(row - range.start)).is_ok() {
+                    picked.push(batch.slice(s![frame..=frame, .., .., ..]).to_owned());
+                }
+                row += 1;
+                if row == range.end {
+                    let views: Vec<_> = picked.iter().map(|f| f.view()).collect();
+                    let frames = ndarray::concatenate(ndarray::Axis(0), &views)
+                        .expect("invariant: frames of one size");
+                    backgrounds.insert(self.truth.episode_index[range.start], frames.view());
+                    picked.clear();
+                    episode += 1;
+                    picks = episode_picks(episodes.get(episode).map_or(0, ExactSizeIterator::len));
+                }
+            }
+        }
+        self.images.backgrounds = Some(Arc::new(backgrounds));
+        Ok(())
+    }
+}
+
 /// Opens `split` of `ds` for a model of input side `size` that reads the image feature `image` (see
 /// [`image_feature`]); decoding runs on `pool` (the trainer's pool).
 pub fn open_split<'p>(
@@ -259,6 +306,7 @@ pub fn open_split<'p>(
         },
         shuffle_buffer_rows,
         pool,
+        backgrounds: None,
     };
     let expected = usize::try_from(ds.split_rows(split)).unwrap_or(usize::MAX);
     if expected != truth.len() {
@@ -280,6 +328,8 @@ pub struct DatasetImages<'p> {
     spec: TensorSpec,
     shuffle_buffer_rows: usize,
     pool: &'p rayon::ThreadPool,
+    /// With [`BackgroundMode::Episode`]: every frame is shown minus its episode's background.
+    backgrounds: Option<Arc<EpisodeBackgrounds>>,
 }
 
 impl DatasetImages<'_> {
@@ -289,11 +339,23 @@ impl DatasetImages<'_> {
         I: Iterator<Item = Result<arrow_array::RecordBatch, DatasetError>> + Send + 'static,
     {
         let spec = self.spec.clone();
+        let backgrounds = self.backgrounds.clone();
+        let (root, split) = (self.ds.root().to_path_buf(), self.split.as_str());
         let tensors = batches.map(move |b| {
-            b.and_then(|b| spec.tensors(&b))
-                .map(|t| t.images.expect("invariant: the spec asks for images"))
+            let t = b.and_then(|b| spec.tensors(&b)).map_err(DataError::from)?;
+            let mut images = t.images.expect("invariant: the spec asks for images");
+            if let Some(backgrounds) = &backgrounds {
+                backgrounds
+                    .subtract(&mut images, &t.episode_index)
+                    .map_err(|source| DataError::Background {
+                        root: root.clone(),
+                        split,
+                        source,
+                    })?;
+            }
+            Ok(images)
         });
-        Box::new(prefetch(tensors, self.pool).map(|r| r.map_err(DataError::from)))
+        Box::new(prefetch(tensors, self.pool))
     }
 }
 

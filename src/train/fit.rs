@@ -12,6 +12,7 @@ use ndarray::{Array3, Array4, s};
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
+use super::background::{BackgroundMode, median_image};
 use super::checkpoint::{self, CheckpointError};
 use super::data::{DataError, ImageSource};
 use super::model::{
@@ -49,6 +50,11 @@ pub struct FitConfig {
     /// `observation.images.<name>` (absent in older configs: `observation.image`).
     #[serde(default = "default_image_feature")]
     pub image_feature: String,
+    /// The empty scene the frames are seen against (see [`BackgroundMode`]). The data source applies it
+    /// ([`super::data::open_split`]); it is part of the config so that a checkpoint is resumed only on frames
+    /// seen the same way. Left out of the JSON when it is the default, so configs read as before it existed.
+    #[serde(default, skip_serializing_if = "BackgroundMode::is_dataset")]
+    pub background: BackgroundMode,
 }
 
 fn default_image_feature() -> String {
@@ -76,15 +82,7 @@ pub(crate) fn background_and_frames(
     let n = source.len().clamp(1, BACKGROUND_FRAMES);
     let picks: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
     let frames = pick_frames(source, &picks, size)?;
-    let mut out = Array3::zeros((IMAGE_CHANNELS, size, size));
-    let mut column = Vec::with_capacity(n);
-    for ((c, y, x), v) in out.indexed_iter_mut() {
-        column.clear();
-        column.extend(frames.slice(s![.., c, y, x]).iter().copied());
-        column.sort_unstable_by(f32::total_cmp);
-        *v = column[n / 2];
-    }
-    Ok((out, frames))
+    Ok((median_image(frames.view()), frames))
 }
 
 /// Frames `picks` (ascending) of `source`, found by streaming it in order: `[picks.len(), 3, size, size]`.
@@ -435,6 +433,7 @@ mod tests {
             refit_decoder_epochs: 0,
             refit_foreground_weight: 0.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
+            background: BackgroundMode::Dataset,
         };
         assert!(matches!(config.validate(), Err(FitError::TwoWeightings)));
         config.foreground_weight = 0.0;
@@ -471,6 +470,7 @@ mod tests {
             refit_decoder_epochs: refit,
             refit_foreground_weight: 50.0,
             image_feature: crate::layout::columns::IMAGE.to_owned(),
+            background: BackgroundMode::Dataset,
         }
     }
 

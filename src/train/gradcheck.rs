@@ -245,6 +245,7 @@ fn small_keypoint_model_with(
             foreground_softmax,
             links,
             tie: 0.0,
+            foreground_threshold: None,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");

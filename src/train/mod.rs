@@ -11,6 +11,7 @@
 //! | [`keypoints`] | spatial softmax and Gaussian maps, the layers of the keypoint bottleneck |
 //! | [`links`] | the keypoint decoder's drawn links between its positions (`--keypoint-links`) |
 //! | [`adam`] | the optimiser |
+//! | [`background`] | the empty scene a frame is seen against: the dataset's, or each episode's own |
 //! | [`data`] | a split's frames and poses, and the scaled image source the fit loop draws from |
 //! | [`eval`], [`linalg`], [`predictor`] | probes, dynamics fit, neighbourhood; the head-position predictor and baselines |
 //! | [`lstm`] | the paper's predictor: an LSTM over codes and commands |
@@ -34,6 +35,7 @@
 )]
 
 pub mod adam;
+pub mod background;
 pub mod checkpoint;
 pub mod codes;
 pub mod conv;

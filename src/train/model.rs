@@ -525,7 +525,10 @@ impl Autoencoder {
                     IMAGE_CHANNELS,
                     h,
                     self.config.widths.len(),
-                    KEYPOINT_FOREGROUND_THRESHOLD,
+                    self.config.keypoints.as_ref().map_or(
+                        KEYPOINT_FOREGROUND_THRESHOLD,
+                        KeypointConfig::support_threshold,
+                    ),
                 );
             }
         }

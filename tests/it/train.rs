@@ -51,13 +51,23 @@ pub(crate) enum View {
     Disc,
     /// The grey floor alone: every frame the same.
     Blank,
+    /// The disc over a floor of the episode's own colour, with a stripe whose place is the episode's too
+    /// (a scene drawn per episode, as `generate --randomise` does).
+    DiscOnEpisodeFloor,
 }
 
-fn png(view: View, px: f32, py: f32) -> Vec<u8> {
+fn png(view: View, episode: usize, px: f32, py: f32) -> Vec<u8> {
     let img = image::RgbImage::from_fn(SIZE, SIZE, |i, j| {
         let d2 = (i as f32 - px).powi(2) + (j as f32 - py).powi(2);
         match view {
-            View::Disc if d2 < 16.0 => image::Rgb([250, 40, 40]),
+            View::Disc | View::DiscOnEpisodeFloor if d2 < 16.0 => image::Rgb([250, 40, 40]),
+            View::DiscOnEpisodeFloor if (i as usize).abs_diff(9 * episode + 5) < 3 => {
+                image::Rgb([30, 200, 230])
+            }
+            View::DiscOnEpisodeFloor => {
+                let e = episode as u8;
+                image::Rgb([60 + 25 * e, 170 - 20 * e, 90 + 15 * e])
+            }
             _ => image::Rgb([120, 120, 120]),
         }
     });
@@ -102,7 +112,7 @@ pub(crate) fn make_dataset_with(root: &Path, cameras: &[(&str, View)]) {
                     (y / 1.5 + 1.0) * 0.5 * SIZE as f32,
                 );
                 for (out, &(_, view)) in pngs.iter_mut().zip(cameras) {
-                    out.push(png(view, px, py));
+                    out.push(png(view, e, px, py));
                 }
                 eps.push(e as i64);
                 frames.push(t as i64);
@@ -417,4 +427,72 @@ fn column<A: Array + Clone + 'static>(b: &RecordBatch, name: &str) -> A {
         .downcast_ref::<A>()
         .unwrap_or_else(|| panic!("column {name} is not a {}", std::any::type_name::<A>()))
         .clone()
+}
+
+/// `train --bottleneck keypoints` on `data` with `extra` flags: the report.
+fn train_keypoints(data: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let output = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
+        .args(["-q", "train"])
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--bottleneck",
+            "keypoints",
+            "--epochs",
+            "6",
+            "--image-size",
+            "64",
+            "--batch-size",
+            "16",
+            "--horizons",
+            "3",
+            "--jobs",
+            "2",
+        ])
+        .args(extra)
+        .output()
+        .expect("run snakefarm");
+    assert!(
+        output.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json"))
+        .expect("json")
+}
+
+#[test]
+fn episode_backgrounds_let_the_keypoints_find_the_disc_on_floors_drawn_per_episode() {
+    // Every episode has its own floor colour and stripe: the training frames' median is no episode's
+    // floor, and the validation episodes' floors are not among the training ones.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("ds");
+    make_dataset_with(&data, &[(col::IMAGE, View::DiscOnEpisodeFloor)]);
+    let episode = train_keypoints(
+        &data,
+        &dir.path().join("episode"),
+        &["--background", "episode"],
+    );
+    assert_eq!(episode["fit"]["background"].as_str(), Some("episode"));
+    let dataset = train_keypoints(&data, &dir.path().join("dataset"), &[]);
+    assert!(
+        dataset["fit"].get("background").is_none(),
+        "the default is left out of the config, as before the option existed"
+    );
+    let r2 = |report: &serde_json::Value| {
+        report["probe"]["head_position_r2"]
+            .as_f64()
+            .expect("head_position_r2")
+    };
+    let (seen_against_episode, seen_against_dataset) = (r2(&episode), r2(&dataset));
+    assert!(
+        seen_against_episode > 0.9,
+        "against each episode's own floor, the probe reads the disc: R² {seen_against_episode}"
+    );
+    assert!(
+        seen_against_dataset < seen_against_episode - 0.2,
+        "against the training frames' median floor it does not (R² {seen_against_dataset}, against \
+         {seen_against_episode} with episode backgrounds)"
+    );
 }

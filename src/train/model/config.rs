@@ -68,6 +68,21 @@ pub struct KeypointConfig {
     /// and leave the rest idle. 0 (absent in older checkpoints): off.
     #[serde(default)]
     pub tie: f32,
+    /// The colour difference from the background above which a pixel counts as the robot's for
+    /// [`Self::foreground_softmax`], in [0, 1]; `None` (the default, left out of the JSON):
+    /// [`KEYPOINT_FOREGROUND_THRESHOLD`]. Frames with sensor noise need it above the noise, or every cell
+    /// counts as the robot's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub foreground_threshold: Option<f32>,
+}
+
+impl KeypointConfig {
+    /// The threshold of [`Self::foreground_softmax`] (see [`Self::foreground_threshold`]).
+    #[must_use]
+    pub fn support_threshold(&self) -> f32 {
+        self.foreground_threshold
+            .unwrap_or(KEYPOINT_FOREGROUND_THRESHOLD)
+    }
 }
 
 /// The network's shape.
@@ -146,6 +161,7 @@ impl ModelConfig {
                 foreground_softmax: true,
                 links: false,
                 tie: 0.0,
+                foreground_threshold: None,
             }),
         }
     }

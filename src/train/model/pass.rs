@@ -500,6 +500,47 @@ mod tests {
         assert!(largest_difference(&net_enc, &plain_enc) > 0.1 * enc_scale);
     }
 
+    /// The codes of `config`'s network (seed 3) on `images`, with `background` as its empty arena.
+    fn codes_of(
+        config: &ModelConfig,
+        background: &Array3<f32>,
+        images: &Array4<f32>,
+    ) -> Array2<f32> {
+        let mut model = Autoencoder::new(config, 3).expect("valid config");
+        model.init_background(background);
+        model.evaluate(&images.view());
+        model.last_codes().to_owned()
+    }
+
+    #[test]
+    fn sensor_noise_above_the_support_threshold_makes_every_cell_the_robots() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (background, mut images) = scene(16, &mut rng);
+        // Noise of up to 8 levels of 255 on every pixel: above the default threshold (4), below 0.1.
+        images.mapv_inplace(|v| v + rng.random_range(-0.03..0.03f32));
+        let whole_grid = codes_of(&small_keypoint_config(3, 0.0, false), &background, &images);
+        let default = codes_of(&small_keypoint_config(3, 0.0, true), &background, &images);
+        let mut above = small_keypoint_config(3, 0.0, true);
+        if let Some(kp) = above.keypoints.as_mut() {
+            kp.foreground_threshold = Some(0.1);
+        }
+        let above_noise = codes_of(&above, &background, &images);
+        let gap = |a: &Array2<f32>, b: &Array2<f32>| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max)
+        };
+        assert!(
+            gap(&default, &whole_grid) < 1e-5,
+            "under the noise, the default threshold's softmax runs over the whole grid"
+        );
+        assert!(
+            gap(&above_noise, &whole_grid) > 1e-2,
+            "a threshold above the noise restricts it to the robot's cells"
+        );
+    }
+
     /// A 16² keypoint network of two keypoints, small enough to step in a test.
     fn small_keypoint_config(latent: usize, tie: f32, foreground_softmax: bool) -> ModelConfig {
         ModelConfig {
@@ -515,6 +556,7 @@ mod tests {
                 links: false,
                 tie,
                 foreground_softmax,
+                foreground_threshold: None,
             }),
         }
     }
@@ -542,6 +584,7 @@ mod tests {
                 links: true,
                 tie: 0.0,
                 foreground_softmax: true,
+                foreground_threshold: None,
             }),
         };
         let mut model = Autoencoder::new(&config, 3).expect("valid config");
