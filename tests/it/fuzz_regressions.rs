@@ -77,18 +77,34 @@ fn recover_fixture(name: &str, out: &std::path::Path) -> Option<i32> {
     .code()
 }
 
-/// `convert` of the fuzz fixture `name` into `out`: its exit code and its JSON report.
-fn convert_fixture(name: &str, out: &std::path::Path) -> (Option<i32>, Value) {
+/// `convert` of the fuzz fixture `name` into `out`.
+fn convert_run(name: &str, out: &std::path::Path) -> std::process::Output {
     let file = fixture(name);
-    let o = run([
+    run([
         "-q".as_ref(),
         "convert".as_ref(),
         file.as_os_str(),
         "--out".as_ref(),
         out.as_os_str(),
-    ]);
+    ])
+}
+
+/// `convert` of the fuzz fixture `name` into `out`: its exit code and its JSON report.
+fn convert_fixture(name: &str, out: &std::path::Path) -> (Option<i32>, Value) {
+    let o = convert_run(name, out);
     let report = serde_json::from_slice(&o.stdout).expect("convert's JSON report");
     (o.status.code(), report)
+}
+
+/// `cat --topics topic` of `file`.
+fn cat_topic(file: &std::path::Path, topic: &str) -> std::process::Output {
+    run([
+        "-q".as_ref(),
+        "cat".as_ref(),
+        file.as_os_str(),
+        "--topics".as_ref(),
+        topic.as_ref(),
+    ])
 }
 
 /// `.ci/fuzz`'s first find: a damaged episode whose surviving bytes hold 4 image messages, one of them with
@@ -145,13 +161,7 @@ fn images_held_twice_by_a_damaged_file_are_read_as_recover_keeps_them() {
     assert_eq!(damage["messages_undecodable"], 1, "{damage:#}");
     let recovered = out.path().join("r.mcap");
     assert_eq!(recover_fixture(name, &recovered), Some(3));
-    let cat = run([
-        "-q".as_ref(),
-        "cat".as_ref(),
-        recovered.as_os_str(),
-        "--topics".as_ref(),
-        "/camera/image".as_ref(),
-    ]);
+    let cat = cat_topic(&recovered, "/camera/image");
     assert_eq!(
         cat.status.code(),
         Some(3),
@@ -198,14 +208,7 @@ fn an_undecodable_message_is_damage_without_a_span() {
 fn a_chunk_with_a_record_that_does_not_parse_hands_on_nothing() {
     let name = "convert-chunk-with-a-bad-record-handed-on-nothing.mcap";
     let out = tempfile::tempdir().expect("tempdir");
-    let file = fixture(name);
-    let o = run([
-        "-q".as_ref(),
-        "convert".as_ref(),
-        file.as_os_str(),
-        "--out".as_ref(),
-        out.path().join("ds").as_os_str(),
-    ]);
+    let o = convert_run(name, &out.path().join("ds"));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{stderr}");
     assert!(
@@ -214,13 +217,7 @@ fn a_chunk_with_a_record_that_does_not_parse_hands_on_nothing() {
     );
     let recovered = out.path().join("r.mcap");
     assert_eq!(recover_fixture(name, &recovered), Some(3));
-    let cat = run([
-        "-q".as_ref(),
-        "cat".as_ref(),
-        recovered.as_os_str(),
-        "--topics".as_ref(),
-        "/snake/joint_states".as_ref(),
-    ]);
+    let cat = cat_topic(&recovered, "/snake/joint_states");
     assert!(
         String::from_utf8_lossy(&cat.stderr).contains("not a valid FileDescriptorSet"),
         "recover keeps the same broken schema: {}",

@@ -360,35 +360,7 @@ fn keypoint_bottleneck_finds_the_moving_disc() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (data, out) = (dir.path().join("ds"), dir.path().join("model"));
     make_dataset(&data);
-    let output = Command::new(env!("CARGO_BIN_EXE_snakefarm"))
-        .args(["-q", "train"])
-        .arg(&data)
-        .arg("--out")
-        .arg(&out)
-        .args([
-            "--bottleneck",
-            "keypoints",
-            "--epochs",
-            "6",
-            "--image-size",
-            "64",
-            "--batch-size",
-            "16",
-            "--horizons",
-            "3",
-            "--jobs",
-            "2",
-        ])
-        .output()
-        .expect("run snakefarm");
-    assert!(
-        output.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let report: serde_json::Value =
-        serde_json::from_slice(&fs_err::read(out.join("report.json")).expect("report.json"))
-            .expect("json");
+    let report = train_keypoints(&data, &out, &[]);
     assert!(report["fit"]["model"]["keypoints"]["count"].as_u64() == Some(12));
     assert_eq!(
         report["fit"]["model"]["keypoints"]["foreground_softmax"].as_bool(),
