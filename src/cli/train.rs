@@ -163,7 +163,10 @@ pub struct TrainArgs {
     /// episode's per-pixel median (255 evenly spaced frames of that episode; images only, so a validation
     /// episode's comes from its own frames) over a uniform grey, for datasets whose scene is drawn per
     /// episode (`generate --randomise`, `--preset randomised`). The reconstructions, and the report's
-    /// reconstruction errors, are then of those frames.
+    /// reconstruction errors, are then of those frames. On the randomised preset's groups, with
+    /// --keypoint-foreground-threshold 16 for its sensor noise, it keeps the keypoint code for every group
+    /// but the camera (probe R² 0.944 against −2.00 for appearance alone; a camera drawn per episode still
+    /// breaks it: docs/experiments.md).
     #[arg(long, value_enum, default_value = "dataset")]
     pub background: BackgroundArg,
     /// Rows held in the loader's shuffle buffer (episodes are shuffled across shards, then rows drawn at
