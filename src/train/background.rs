@@ -3,7 +3,7 @@
 //! decoder paints over): right for a fixed arena and camera. With a scene drawn per episode (`generate
 //! --randomise`: floor, walls, light, camera, distractors) that median is no episode's scene, so
 //! [`BackgroundMode::Episode`] estimates each episode's own — the per-pixel median of up to
-//! [`EPISODE_BACKGROUND_FRAMES`] evenly spaced frames of that episode, images only, no labels, so a validation
+//! [`BACKGROUND_FRAMES`] evenly spaced frames of that episode, images only, no labels, so a validation
 //! episode's comes from its own frames — and every frame is shown to the network as its difference from it
 //! over a uniform grey (`NEUTRAL + x − background`, clamped to [0, 1]). The robot moves and the scene does
 //! not, so the median is the scene and what is left is the robot (and what changes from frame to frame:
@@ -35,8 +35,8 @@ impl BackgroundMode {
     }
 }
 
-/// Frames of an episode (evenly spaced) whose per-pixel median is its background.
-pub const EPISODE_BACKGROUND_FRAMES: usize = 255;
+/// Frames (evenly spaced) whose per-pixel median is a background: the training split's, or an episode's.
+pub const BACKGROUND_FRAMES: usize = 255;
 
 /// The grey a frame's difference from its episode's background is drawn over.
 pub const NEUTRAL: f32 = 0.5;
@@ -58,10 +58,11 @@ pub fn median_image(frames: ArrayView4<'_, f32>) -> Array3<f32> {
     out
 }
 
-/// Positions (within an episode of `len` frames) of the frames its background is the median of.
+/// Positions (within a run of `len` frames: a split, or one episode) of the up to [`BACKGROUND_FRAMES`] evenly
+/// spaced frames whose per-pixel median is its background.
 #[must_use]
-pub fn episode_picks(len: usize) -> Vec<usize> {
-    let n = len.min(EPISODE_BACKGROUND_FRAMES);
+pub fn median_picks(len: usize) -> Vec<usize> {
+    let n = len.min(BACKGROUND_FRAMES);
     (0..n).map(|i| i * len / n).collect()
 }
 
@@ -79,7 +80,7 @@ pub struct UnknownEpisode {
 }
 
 impl EpisodeBackgrounds {
-    /// Records episode `episode_index`'s background, the median of `frames` (see [`episode_picks`]).
+    /// Records episode `episode_index`'s background, the median of `frames` (see [`median_picks`]).
     pub fn insert(&mut self, episode_index: i64, frames: ArrayView4<'_, f32>) {
         self.by_episode.insert(episode_index, median_image(frames));
     }
@@ -148,7 +149,7 @@ mod tests {
         let (frames, episodes) = two_floors();
         let mut backgrounds = EpisodeBackgrounds::default();
         for e in 0..2 {
-            let picks: Vec<usize> = episode_picks(9).iter().map(|p| e * 9 + p).collect();
+            let picks: Vec<usize> = median_picks(9).iter().map(|p| e * 9 + p).collect();
             let picked = frames.select(ndarray::Axis(0), &picks);
             backgrounds.insert(e as i64, picked.view());
         }
@@ -187,9 +188,9 @@ mod tests {
 
     #[test]
     fn the_picks_are_evenly_spaced_and_capped() {
-        assert_eq!(episode_picks(4), vec![0, 1, 2, 3]);
-        let long = episode_picks(1000);
-        assert_eq!(long.len(), EPISODE_BACKGROUND_FRAMES);
+        assert_eq!(median_picks(4), vec![0, 1, 2, 3]);
+        let long = median_picks(1000);
+        assert_eq!(long.len(), BACKGROUND_FRAMES);
         assert_eq!(long[0], 0);
         assert!(
             long.windows(2)

@@ -14,7 +14,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::background::{BackgroundMode, EpisodeBackgrounds, UnknownEpisode, episode_picks};
+use super::background::{BackgroundMode, EpisodeBackgrounds, UnknownEpisode, median_picks};
 use super::model::IMAGE_CHANNELS;
 use crate::dataset::{
     Dataset, DatasetError, ImageScale, LoaderConfig, OrderedIter, ShuffleLoader, TensorSpec,
@@ -202,7 +202,7 @@ impl DatasetSplit<'_> {
         let mut backgrounds = EpisodeBackgrounds::default();
         let (mut row, mut episode) = (0usize, 0usize);
         let mut picked: Vec<Array4<f32>> = Vec::new();
-        let mut picks = episode_picks(episodes.first().map_or(0, ExactSizeIterator::len));
+        let mut picks = median_picks(episodes.first().map_or(0, ExactSizeIterator::len));
         for batch in self.images.ordered(256, self.truth.len()) {
             let batch = batch?;
             for frame in 0..batch.dim().0 {
@@ -218,7 +218,7 @@ impl DatasetSplit<'_> {
                     backgrounds.insert(self.truth.episode_index[range.start], frames.view());
                     picked.clear();
                     episode += 1;
-                    picks = episode_picks(episodes.get(episode).map_or(0, ExactSizeIterator::len));
+                    picks = median_picks(episodes.get(episode).map_or(0, ExactSizeIterator::len));
                 }
             }
         }

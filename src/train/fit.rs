@@ -12,7 +12,7 @@ use ndarray::{Array3, Array4, s};
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
-use super::background::{BackgroundMode, median_image};
+use super::background::{BackgroundMode, median_image, median_picks};
 use super::checkpoint::{self, CheckpointError};
 use super::data::{DataError, ImageSource};
 use super::model::{
@@ -31,7 +31,7 @@ pub struct FitConfig {
     /// Frames of each split used for the per-epoch reconstruction MSE (the first ones, in order).
     pub eval_frames: usize,
     /// Weight of the robot's pixels in the training loss (see [`LossWeighting`]; 0 = plain MSE). The
-    /// background is the per-pixel median of [`BACKGROUND_FRAMES`] training frames.
+    /// background is the per-pixel median of [`super::background::BACKGROUND_FRAMES`] training frames.
     #[serde(default)]
     pub foreground_weight: f32,
     /// Weight of the robot's pixels in the decoder's loss only (see [`WeightedPart::Decoder`]; 0 = plain MSE):
@@ -65,10 +65,7 @@ fn default_image_feature() -> String {
 /// [`Autoencoder::recalibrate_batch_norm`]).
 pub(crate) const BN_RECALIBRATION_BATCHES: usize = 16;
 
-/// Training frames (evenly spaced) whose per-pixel median is the static background.
-pub(crate) const BACKGROUND_FRAMES: usize = 255;
-
-/// The per-pixel median of up to [`BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
+/// The per-pixel median of up to [`super::background::BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
 /// With a fixed camera and a robot that moves, that is the empty arena. Streams the source once.
 pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, DataError> {
     Ok(background_and_frames(source, size)?.0)
@@ -79,8 +76,8 @@ pub(crate) fn background_and_frames(
     source: &dyn ImageSource,
     size: usize,
 ) -> Result<(Array3<f32>, Array4<f32>), DataError> {
-    let n = source.len().clamp(1, BACKGROUND_FRAMES);
-    let picks: Vec<usize> = (0..n).map(|i| i * source.len() / n).collect();
+    // An empty source gives one frame of zeros, as `pick_frames` fills it.
+    let picks = median_picks(source.len().max(1));
     let frames = pick_frames(source, &picks, size)?;
     Ok((median_image(frames.view()), frames))
 }
