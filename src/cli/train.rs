@@ -141,12 +141,28 @@ pub struct TrainArgs {
     pub keypoint_links: bool,
     /// With the `keypoints` bottleneck, pull the decoder's positions towards the encoder's keypoints with this
     /// weight (the keypoints held fixed); 0, the default, leaves the decoder free. On the quick preset (with
-    /// --keypoint-links true) 1e-4 makes the decoder use all its positions and the encoder spread its keypoints along the body (robot IoU
-    /// 0.135 → 0.195, 0.274 with --coord-channels true), but the keypoints no longer stand for the same part
+    /// --keypoint-links true) 1e-4 makes the decoder use all its positions and the encoder spread its
+    /// keypoints along the body (robot IoU 0.135 → 0.195, 0.274 with --coord-channels true, 0.224 with
+    /// --keypoint-separation 1e-5 at a probe R² of 0.907), but the keypoints no longer stand for the same part
     /// of the body in every frame, and the head-position probe falls (R² 0.990 → 0.677, 0.415;
     /// docs/experiments.md).
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub keypoint_tie: f32,
+    /// With the `keypoints` bottleneck, the weight of a concentration term on the encoder: the spread of each
+    /// keypoint's softmax about its position, so that each map picks one place on the robot rather than the
+    /// whole body (Zhang et al. 2018). 0, the default: off. On the quick preset it costs the code and draws
+    /// nothing more: alone (1e-4) every keypoint lands on the same spot (head-position probe R² 0.990 → 0.365);
+    /// with --keypoint-separation they spread along the body but follow no part of it (0.49; docs/experiments.md).
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub keypoint_concentration: f32,
+    /// With the `keypoints` bottleneck, the weight of a separation term on the encoder's keypoints,
+    /// `Σ exp(−d² / 2σ²)` over every pair (σ = --keypoint-sigma), so that keypoints that coincide are pushed
+    /// apart (Zhang et al. 2018). 0, the default: off. On the quick preset 1e-6 or 1e-5 spreads the keypoints
+    /// from the body's centroid over four or five of its links, but each follows its link loosely, the
+    /// head-position probe falls (R² 0.990 → 0.93, 0.92) and the reconstructions barely change (IoU 0.134 →
+    /// 0.151, 0.133; docs/experiments.md).
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub keypoint_separation: f32,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
     /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
     /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
@@ -210,6 +226,8 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.foreground_softmax = args.foreground_softmax;
                 kp.links = args.keypoint_links;
                 kp.tie = args.keypoint_tie;
+                kp.concentration = args.keypoint_concentration;
+                kp.separation = args.keypoint_separation;
                 kp.foreground_threshold = args.keypoint_foreground_threshold.map(|l| l / 255.0);
             }
             config

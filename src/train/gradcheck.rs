@@ -246,6 +246,8 @@ fn small_keypoint_model_with(
             links,
             tie: 0.0,
             foreground_threshold: None,
+            concentration: 0.0,
+            separation: 0.0,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");

@@ -137,6 +137,78 @@ impl SpatialSoftmax {
                 }
             });
     }
+
+    /// Adds to `dlogits` (`K × [B·s·s]`, ∂L/∂logit) the gradient of the concentration term
+    /// `weight / B · Σ_k,b Var_kb`, the spread of each keypoint's distribution about its position (`out`,
+    /// the forward pass's `2K × B`): `weight / B · p_ij · (d_ij − Var)` with `d_ij` the squared distance of cell
+    /// `ij` from the position (Zhang et al. 2018, "Unsupervised discovery of object landmarks as structural
+    /// representations"). The position's own dependence on the logits drops out, since `Σ p (g − m) = 0`.
+    pub fn add_concentration(
+        &self,
+        out: ArrayView2<'_, f32>,
+        weight: f32,
+        mut dlogits: ArrayViewMut2<'_, f32>,
+    ) {
+        let (k, side) = (self.keypoints, self.side);
+        let hw = side * side;
+        let batch = self.probs.ncols() / hw;
+        let scale = weight / batch as f32;
+        dlogits
+            .axis_iter_mut(Axis(0))
+            .into_par_iter()
+            .zip(self.probs.axis_iter(Axis(0)))
+            .enumerate()
+            .for_each(|(c, (mut g, p))| {
+                let g = g.as_slice_mut().expect("invariant: rows are contiguous");
+                let p = p.to_slice().expect("invariant: rows are contiguous");
+                for (b, (gm, pm)) in g.chunks_mut(hw).zip(p.chunks(hw)).enumerate() {
+                    let (mx, my) = (out[[c, b]], out[[k + c, b]]);
+                    let d = |i: usize| {
+                        let (x, y) = (
+                            cell_centre(i % side, side) - mx,
+                            cell_centre(i / side, side) - my,
+                        );
+                        x * x + y * y
+                    };
+                    let var: f32 = pm.iter().enumerate().map(|(i, &pv)| pv * d(i)).sum();
+                    for (i, (gv, &pv)) in gm.iter_mut().zip(pm).enumerate() {
+                        *gv += scale * pv * (d(i) - var);
+                    }
+                }
+            });
+    }
+}
+
+/// The separation term of `K` positions per sample (`pos`, `2K × B`, rows 0..K x and K..2K y):
+/// `weight / B · Σ_b Σ_k<l exp(−‖m_k − m_l‖² / 2σ²)`, which is largest when keypoints coincide (Zhang et al.
+/// 2018). Adds its gradient to `dpos` and returns its value.
+pub(crate) fn add_separation(
+    pos: ArrayView2<'_, f32>,
+    sigma: f32,
+    weight: f32,
+    mut dpos: ArrayViewMut2<'_, f32>,
+) -> f64 {
+    let k = pos.nrows() / 2;
+    let batch = pos.ncols();
+    let scale = weight / batch as f32;
+    let inv = 1.0 / (2.0 * sigma * sigma);
+    let mut total = 0.0f64;
+    for b in 0..batch {
+        for i in 0..k {
+            for j in (i + 1)..k {
+                let (dx, dy) = (pos[[i, b]] - pos[[j, b]], pos[[k + i, b]] - pos[[k + j, b]]);
+                let e = (-(dx * dx + dy * dy) * inv).exp();
+                total += f64::from(scale * e);
+                // ∂/∂m_i of scale · e is −scale · e · (m_i − m_j)/σ², and the opposite for m_j.
+                let g = -scale * e * 2.0 * inv;
+                dpos[[i, b]] += g * dx;
+                dpos[[j, b]] -= g * dx;
+                dpos[[k + i, b]] += g * dy;
+                dpos[[k + j, b]] -= g * dy;
+            }
+        }
+    }
+    total
 }
 
 /// The cells of the encoder's last grid that see the robot: a cell is in when any input pixel of its receptive
@@ -386,6 +458,72 @@ mod tests {
             };
             check(&mut forward, &mut backward, &logits, &weights);
         }
+    }
+
+    #[test]
+    fn concentration_gradient_matches_finite_differences() {
+        let (k, side, batch, weight) = (2, 4, 3, 0.7f32);
+        let logits = random(k, batch * side * side, 2.0, 3);
+        let hw = side * side;
+        // The term itself: weight / B · Σ_k,b Σ_ij p_ij ‖g_ij − m_kb‖².
+        let mut value = |z: &Array2<f32>| {
+            let mut sm = SpatialSoftmax::new(k, side);
+            let mut out = Array2::zeros((2 * k, batch));
+            sm.forward(z.view(), None, out.view_mut());
+            let mut total = 0.0f32;
+            for c in 0..k {
+                for b in 0..batch {
+                    for i in 0..hw {
+                        let dx = cell_centre(i % side, side) - out[[c, b]];
+                        let dy = cell_centre(i / side, side) - out[[k + c, b]];
+                        total += sm.probs[[c, b * hw + i]] * (dx * dx + dy * dy);
+                    }
+                }
+            }
+            Array2::from_elem((1, 1), weight * total / batch as f32)
+        };
+        let mut backward = |z: &Array2<f32>, _: &Array2<f32>| {
+            let mut sm = SpatialSoftmax::new(k, side);
+            let mut out = Array2::zeros((2 * k, batch));
+            sm.forward(z.view(), None, out.view_mut());
+            let mut dz = Array2::zeros(z.dim());
+            sm.add_concentration(out.view(), weight, dz.view_mut());
+            dz
+        };
+        check(&mut value, &mut backward, &logits, &Array2::ones((1, 1)));
+        // A peaked map has no spread left to lose: its gradient all but vanishes.
+        let mut peaked = Array2::from_elem((1, hw), -30.0f32);
+        peaked[[0, 5]] = 30.0;
+        let mut sm = SpatialSoftmax::new(1, side);
+        let mut out = Array2::zeros((2, 1));
+        sm.forward(peaked.view(), None, out.view_mut());
+        let mut dz = Array2::zeros(peaked.dim());
+        sm.add_concentration(out.view(), 1.0, dz.view_mut());
+        assert!(dz.iter().all(|g| g.abs() < 1e-6), "{dz:?}");
+    }
+
+    #[test]
+    fn separation_gradient_matches_finite_differences_and_pushes_keypoints_apart() {
+        let (k, batch, sigma, weight) = (3, 2, 0.3f32, 0.5f32);
+        let pos = random(2 * k, batch, 0.4, 4);
+        let mut value = |p: &Array2<f32>| {
+            let mut sink = Array2::zeros(p.dim());
+            let v = add_separation(p.view(), sigma, weight, sink.view_mut());
+            Array2::from_elem((1, 1), v as f32)
+        };
+        let mut backward = |p: &Array2<f32>, _: &Array2<f32>| {
+            let mut d = Array2::zeros(p.dim());
+            add_separation(p.view(), sigma, weight, d.view_mut());
+            d
+        };
+        check(&mut value, &mut backward, &pos, &Array2::ones((1, 1)));
+        // Two keypoints a little apart along x: descending the gradient moves them further apart.
+        let pos = Array2::from_shape_vec((4, 1), vec![0.1, 0.2, 0.0, 0.0]).unwrap();
+        let mut d = Array2::zeros((4, 1));
+        let v = add_separation(pos.view(), sigma, 1.0, d.view_mut());
+        assert!((v - f64::from((-0.01f32 / (2.0 * sigma * sigma)).exp())).abs() < 1e-6);
+        assert!(d[[0, 0]] > 0.0 && d[[1, 0]] < 0.0, "{d:?}");
+        assert!(d[[2, 0]] == 0.0 && d[[3, 0]] == 0.0);
     }
 
     #[test]

@@ -9,6 +9,8 @@ the issue are asserted on this run too: after 2 epochs the keypoint network's pr
 import json
 import os
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pyarrow.dataset as pads
@@ -174,3 +176,22 @@ def test_the_issues_targets_hold_after_two_epochs(quick):
         assert row["model_cm"] < row["room_centre_cm"]
     for k in (20, 40):
         assert by_k[k]["model_cm"] < by_k[k]["current_position_cm"], by_k[k]
+
+
+def test_the_keypoints_sit_on_the_middle_of_the_body(quick):
+    """docs/experiments.md's finding, measured by its script: the default network's encoder keypoints all
+    follow the middle link (link 4 of 9; the affine fit of a keypoint's position on a link's world position,
+    over the validation frames) and sit close together, while the ends of the body (the head, link 0, and the
+    tail, link 8) fit each keypoint clearly worse."""
+    out, *_ = quick
+    script = Path(__file__).resolve().parents[2] / "docs" / "figures" / "keypoint_identity.py"
+    done = subprocess.run([sys.executable, str(script), str(out / "model"), str(out / "dataset"), "--json"],
+                          check=True, capture_output=True, text=True)
+    result = json.loads(done.stdout)
+    assert result["links"] == 9 and len(result["keypoints"]) == 12, result
+    for row in result["keypoints"]:
+        fits = row["r2_by_link"]
+        assert row["best_link"] == int(np.argmax(fits)) and row["r2"] == max(fits), row
+        assert row["best_link"] in (3, 4, 5) and row["r2"] > 0.95, row
+        assert fits[0] < 0.85 and fits[8] < 0.85, row
+    assert result["spread_grid"] < 0.05, result

@@ -74,6 +74,21 @@ pub struct KeypointConfig {
     /// counts as the robot's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub foreground_threshold: Option<f32>,
+    /// Weight of the concentration term `concentration / B · Σ Var`, the spread of each keypoint's softmax about
+    /// its position, added to the encoder's gradient (not to the reported loss): each map is pushed to pick
+    /// one place on the robot instead of the whole body. 0 (the default, left out of the JSON): off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub concentration: f32,
+    /// Weight of the separation term `separation / B · Σ_k<l exp(−‖m_k − m_l‖² / 2σ²)` over the encoder's
+    /// keypoints (σ the blobs' [`Self::sigma`]), added to the encoder's gradient (not to the reported loss):
+    /// keypoints that coincide are pushed apart. 0 (the default, left out of the JSON): off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub separation: f32,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl KeypointConfig {
@@ -162,6 +177,8 @@ impl ModelConfig {
                 links: false,
                 tie: 0.0,
                 foreground_threshold: None,
+                concentration: 0.0,
+                separation: 0.0,
             }),
         }
     }
@@ -199,7 +216,9 @@ impl ModelConfig {
                     || k.temperature.is_nan()
                     || k.temperature <= 0.0
                     || k.decoder_layers == 0
-                    || !(k.tie >= 0.0 && k.tie.is_finite())
+                    || [k.tie, k.concentration, k.separation]
+                        .iter()
+                        .any(|w| !(*w >= 0.0 && w.is_finite()))
             })
         {
             return Err(ModelConfigError::Empty);

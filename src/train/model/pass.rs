@@ -292,8 +292,24 @@ impl Autoencoder {
         );
         let top = buf.enc.last_mut().expect("invariant: at least one layer");
         if let Some(kp) = self.bottleneck.keypoints_mut() {
+            let terms = self.config.keypoints.as_ref();
+            if let Some(cfg) = terms.filter(|k| k.separation > 0.0) {
+                crate::train::keypoints::add_separation(
+                    buf.feat.view(),
+                    cfg.sigma,
+                    cfg.separation,
+                    buf.dfeat.view_mut(),
+                );
+            }
             kp.softmax
                 .backward(buf.feat.view(), buf.dfeat.view(), buf.logits.g.view_mut());
+            if let Some(cfg) = terms.filter(|k| k.concentration > 0.0) {
+                kp.softmax.add_concentration(
+                    buf.feat.view(),
+                    cfg.concentration,
+                    buf.logits.g.view_mut(),
+                );
+            }
             // The logits are t·(W a + b) with t = e^τ: ∂L/∂τ = t·Σ g·(W a + b) = Σ g·logit, and the layer
             // sees t·g.
             let t = kp.log_temperature.value[[0, 0]].exp();
@@ -557,6 +573,8 @@ mod tests {
                 tie,
                 foreground_softmax,
                 foreground_threshold: None,
+                concentration: 0.0,
+                separation: 0.0,
             }),
         }
     }
@@ -585,6 +603,8 @@ mod tests {
                 tie: 0.0,
                 foreground_softmax: true,
                 foreground_threshold: None,
+                concentration: 0.0,
+                separation: 0.0,
             }),
         };
         let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -639,6 +659,49 @@ mod tests {
             pull.iter().any(|p| p.abs() > 1e-3),
             "the positions differ from the keypoints"
         );
+    }
+
+    #[test]
+    fn concentration_and_separation_move_only_the_gradient_before_the_keypoints() {
+        let mut rng = ChaCha8Rng::seed_from_u64(24);
+        let (background, images) = scene(16, &mut rng);
+        // After one step: the gradients of the parameters before the positions (the encoder's convolutions and
+        // the keypoint convolution) and of those after them (`encoder.fc` and the whole decoder).
+        let grads = |concentration: f32, separation: f32| {
+            let mut config = small_keypoint_config(5, 0.0, true);
+            let kp = config.keypoints.as_mut().expect("keypoints");
+            (kp.concentration, kp.separation) = (concentration, separation);
+            let mut model = Autoencoder::new(&config, 3).expect("valid config");
+            model.init_background(&background);
+            model.train_step(&images.view());
+            let kp = model.bottleneck.keypoints().expect("keypoints");
+            let mut before: Vec<Array2<f32>> = model
+                .enc_conv
+                .iter()
+                .map(|c| c.weight.grad.clone())
+                .collect();
+            before.push(kp.conv.weight.grad.clone());
+            let mut after = vec![
+                model.enc_fc.weight.grad.clone(),
+                model.dec_fc.weight.grad.clone(),
+            ];
+            after.extend(model.dec_conv.iter().map(|c| c.weight.grad.clone()));
+            (before, after)
+        };
+        let (plain_before, plain_after) = grads(0.0, 0.0);
+        for (concentration, separation) in [(0.5, 0.0), (0.0, 0.5)] {
+            let (before, after) = grads(concentration, separation);
+            for (i, (g, p)) in before.iter().zip(&plain_before).enumerate() {
+                assert!(
+                    (g - p).iter().any(|d| d.abs() > 1e-7),
+                    "({concentration}, {separation}) reaches the encoder's layer {i}"
+                );
+            }
+            assert_eq!(
+                after, plain_after,
+                "the layers after the positions see the plain loss"
+            );
+        }
     }
 
     #[test]
