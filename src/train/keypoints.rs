@@ -112,10 +112,30 @@ impl SpatialSoftmax {
         &self,
         out: ArrayView2<'_, f32>,
         dout: ArrayView2<'_, f32>,
-        mut dlogits: ArrayViewMut2<'_, f32>,
+        dlogits: ArrayViewMut2<'_, f32>,
     ) {
         let (k, side) = (self.keypoints, self.side);
-        let hw = side * side;
+        self.for_each_map(out, dlogits, |c, b, gm, pm, (mx, my)| {
+            let (dx, dy) = (dout[[c, b]], dout[[k + c, b]]);
+            for (row, (grow, prow)) in gm.chunks_mut(side).zip(pm.chunks(side)).enumerate() {
+                let ry = dy * (cell_centre(row, side) - my);
+                for (col, (gv, &pv)) in grow.iter_mut().zip(prow).enumerate() {
+                    *gv = pv * (dx * (cell_centre(col, side) - mx) + ry);
+                }
+            }
+        });
+    }
+
+    /// Runs `f(keypoint, sample, ∂L/∂logits, probabilities, position)` on every keypoint's map of every sample,
+    /// the keypoints in parallel: `dlogits` is `K × [B·s·s]` and `out` the forward pass's positions, `2K × B`.
+    fn for_each_map(
+        &self,
+        out: ArrayView2<'_, f32>,
+        mut dlogits: ArrayViewMut2<'_, f32>,
+        f: impl Fn(usize, usize, &mut [f32], &[f32], (f32, f32)) + Sync,
+    ) {
+        let k = self.keypoints;
+        let hw = self.side * self.side;
         dlogits
             .axis_iter_mut(Axis(0))
             .into_par_iter()
@@ -125,15 +145,7 @@ impl SpatialSoftmax {
                 let g = g.as_slice_mut().expect("invariant: rows are contiguous");
                 let p = p.to_slice().expect("invariant: rows are contiguous");
                 for (b, (gm, pm)) in g.chunks_mut(hw).zip(p.chunks(hw)).enumerate() {
-                    let (mx, my) = (out[[c, b]], out[[k + c, b]]);
-                    let (dx, dy) = (dout[[c, b]], dout[[k + c, b]]);
-                    for (row, (grow, prow)) in gm.chunks_mut(side).zip(pm.chunks(side)).enumerate()
-                    {
-                        let ry = dy * (cell_centre(row, side) - my);
-                        for (col, (gv, &pv)) in grow.iter_mut().zip(prow).enumerate() {
-                            *gv = pv * (dx * (cell_centre(col, side) - mx) + ry);
-                        }
-                    }
+                    f(c, b, gm, pm, (out[[c, b]], out[[k + c, b]]));
                 }
             });
     }
@@ -147,35 +159,24 @@ impl SpatialSoftmax {
         &self,
         out: ArrayView2<'_, f32>,
         weight: f32,
-        mut dlogits: ArrayViewMut2<'_, f32>,
+        dlogits: ArrayViewMut2<'_, f32>,
     ) {
-        let (k, side) = (self.keypoints, self.side);
-        let hw = side * side;
-        let batch = self.probs.ncols() / hw;
+        let side = self.side;
+        let batch = self.probs.ncols() / (side * side);
         let scale = weight / batch as f32;
-        dlogits
-            .axis_iter_mut(Axis(0))
-            .into_par_iter()
-            .zip(self.probs.axis_iter(Axis(0)))
-            .enumerate()
-            .for_each(|(c, (mut g, p))| {
-                let g = g.as_slice_mut().expect("invariant: rows are contiguous");
-                let p = p.to_slice().expect("invariant: rows are contiguous");
-                for (b, (gm, pm)) in g.chunks_mut(hw).zip(p.chunks(hw)).enumerate() {
-                    let (mx, my) = (out[[c, b]], out[[k + c, b]]);
-                    let d = |i: usize| {
-                        let (x, y) = (
-                            cell_centre(i % side, side) - mx,
-                            cell_centre(i / side, side) - my,
-                        );
-                        x * x + y * y
-                    };
-                    let var: f32 = pm.iter().enumerate().map(|(i, &pv)| pv * d(i)).sum();
-                    for (i, (gv, &pv)) in gm.iter_mut().zip(pm).enumerate() {
-                        *gv += scale * pv * (d(i) - var);
-                    }
-                }
-            });
+        self.for_each_map(out, dlogits, |_, _, gm, pm, (mx, my)| {
+            let d = |i: usize| {
+                let (x, y) = (
+                    cell_centre(i % side, side) - mx,
+                    cell_centre(i / side, side) - my,
+                );
+                x * x + y * y
+            };
+            let var: f32 = pm.iter().enumerate().map(|(i, &pv)| pv * d(i)).sum();
+            for (i, (gv, &pv)) in gm.iter_mut().zip(pm).enumerate() {
+                *gv += scale * pv * (d(i) - var);
+            }
+        });
     }
 }
 
