@@ -198,6 +198,8 @@ impl DatasetSplit<'_> {
         if mode == BackgroundMode::Dataset {
             return Ok(());
         }
+        // One pass in order, holding one episode's picks at a time: all the split's picks at once
+        // (`fit::pick_frames`) would hold 255 frames of every episode.
         let episodes = self.truth.episodes();
         let mut backgrounds = EpisodeBackgrounds::default();
         let (mut row, mut episode) = (0usize, 0usize);

@@ -65,8 +65,9 @@ fn default_image_feature() -> String {
 /// [`Autoencoder::recalibrate_batch_norm`]).
 pub(crate) const BN_RECALIBRATION_BATCHES: usize = 16;
 
-/// The per-pixel median of up to [`super::background::BACKGROUND_FRAMES`] evenly spaced frames of `source`: `[3, size, size]`.
-/// With a fixed camera and a robot that moves, that is the empty arena. Streams the source once.
+/// The per-pixel median of up to [`super::background::BACKGROUND_FRAMES`] evenly spaced frames of `source`:
+/// `[3, size, size]`. With a fixed camera and a robot that moves, that is the empty arena. Streams the source
+/// once.
 pub fn background(source: &dyn ImageSource, size: usize) -> Result<Array3<f32>, DataError> {
     Ok(background_and_frames(source, size)?.0)
 }
