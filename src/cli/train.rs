@@ -130,15 +130,17 @@ pub struct TrainArgs {
     /// up to 4 levels: 16), or every cell counts as the robot's and the keypoints follow the noise.
     #[arg(long, value_name = "LEVELS", value_parser = super::values::positive_f32)]
     pub keypoint_foreground_threshold: Option<f32>,
-    /// With the `keypoints` bottleneck, the decoder also draws a line segment between every pair of its
-    /// decoded positions, each with a learned strength, width and colour, at full resolution over what its
-    /// convolutions paint (AutoLink, He et al. 2022): a decoder that can draw a one-pixel-wide robot from
-    /// sub-pixel positions, where the convolutions from a grid of a quarter of the side paint a blur. Off by
-    /// default: on the quick preset it draws no more of the robot (IoU 0.133 against 0.135) and costs the code
-    /// (probe R² 0.978 against 0.990), because the encoder's keypoints all gather at the body's centroid
-    /// (docs/experiments.md).
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
-    pub keypoint_links: bool,
+    /// With the `keypoints` bottleneck, the decoder also draws line segments between its decoded positions,
+    /// each with a learned strength, width and colour, at full resolution over what its convolutions paint
+    /// (AutoLink, He et al. 2022): a decoder that can draw a one-pixel-wide robot from sub-pixel positions,
+    /// where the convolutions from a grid of a quarter of the side paint a blur. `true`: a segment between
+    /// every pair; `chain`: one open chain through the positions in their order (segment i joins positions i
+    /// and i + 1), as the snake is one chain of links. Off by default: on the quick preset neither draws more
+    /// of the robot (IoU 0.133 and 0.135 against 0.135) and both cost the code (probe R² 0.978 and 0.977
+    /// against 0.990), because the encoder's keypoints all gather at the body's centroid; with --keypoint-tie
+    /// 1e-4 the chain reaches an IoU of 0.189 at a probe of 0.571 (docs/experiments.md).
+    #[arg(long, value_enum, default_value_t = LinksArg::False)]
+    pub keypoint_links: LinksArg,
     /// With the `keypoints` bottleneck, pull the decoder's positions towards the encoder's keypoints with this
     /// weight (the keypoints held fixed); 0, the default, leaves the decoder free. On the quick preset (with
     /// --keypoint-links true) 1e-4 makes the decoder use all its positions and the encoder spread its
@@ -207,6 +209,14 @@ impl From<BackgroundArg> for BackgroundMode {
     }
 }
 
+/// What `--keypoint-links` draws: nothing, a segment between every pair of positions, or one chain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LinksArg {
+    False,
+    True,
+    Chain,
+}
+
 /// The two bottlenecks of `--bottleneck`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BottleneckArg {
@@ -224,7 +234,8 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.sigma = args.keypoint_sigma;
                 kp.temperature = args.keypoint_temperature;
                 kp.foreground_softmax = args.foreground_softmax;
-                kp.links = args.keypoint_links;
+                kp.links = args.keypoint_links != LinksArg::False;
+                kp.chain = args.keypoint_links == LinksArg::Chain;
                 kp.tie = args.keypoint_tie;
                 kp.concentration = args.keypoint_concentration;
                 kp.separation = args.keypoint_separation;
@@ -430,4 +441,52 @@ pub fn run(args: TrainArgs, global: &GlobalArgs) -> anyhow::Result<Outcome> {
         );
         Ok(Outcome::Ok)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::super::{Cli, Command};
+    use super::*;
+
+    fn links_of(extra: &[&str]) -> (bool, bool) {
+        let mut argv = vec![
+            "snakefarm",
+            "train",
+            "ds",
+            "--out",
+            "m",
+            "--bottleneck",
+            "keypoints",
+        ];
+        argv.extend(extra);
+        let cli = Cli::try_parse_from(&argv).expect("the command line parses");
+        let Command::Train(args) = cli.command else {
+            panic!("a train command")
+        };
+        let kp = model_config(&args).keypoints.expect("the keypoint network");
+        (kp.links, kp.chain)
+    }
+
+    #[test]
+    fn keypoint_links_takes_true_false_and_chain() {
+        assert_eq!(links_of(&[]), (false, false));
+        assert_eq!(links_of(&["--keypoint-links", "false"]), (false, false));
+        assert_eq!(links_of(&["--keypoint-links", "true"]), (true, false));
+        assert_eq!(links_of(&["--keypoint-links", "chain"]), (true, true));
+        let unknown = [
+            "snakefarm",
+            "train",
+            "ds",
+            "--out",
+            "m",
+            "--bottleneck",
+            "keypoints",
+            "--keypoint-links",
+            "every",
+        ];
+        let err = Cli::try_parse_from(unknown).expect_err("an unknown value is refused");
+        assert_eq!(err.kind(), clap::error::ErrorKind::InvalidValue);
+    }
 }

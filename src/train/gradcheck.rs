@@ -244,6 +244,7 @@ fn small_keypoint_model_with(
             decoder_layers: 2,
             foreground_softmax,
             links,
+            chain: false,
             tie: 0.0,
             foreground_threshold: None,
             concentration: 0.0,

@@ -56,8 +56,12 @@ fn sigmoid(v: f32) -> f32 {
     1.0 / (1.0 + (-v).exp())
 }
 
-/// Pairs (i, j), i < j, in row order: the order of [`Links::strength`].
-fn pairs(k: usize) -> Vec<(usize, usize)> {
+/// The pairs that are joined, in the order of [`Links::strength`]: every pair (i, j), i < j, in row order, or
+/// with `chain` only the consecutive ones (i, i + 1).
+fn pairs(k: usize, chain: bool) -> Vec<(usize, usize)> {
+    if chain {
+        return (1..k).map(|j| (j - 1, j)).collect();
+    }
     (0..k)
         .flat_map(|i| (i + 1..k).map(move |j| (i, j)))
         .collect()
@@ -75,6 +79,9 @@ struct Sample {
 #[derive(Debug, Clone)]
 pub(crate) struct Links {
     pub keypoints: usize,
+    /// Only consecutive positions are joined: the decoder draws one open chain through its K positions in
+    /// their order, as the snake is one chain of links, instead of a segment between every pair.
+    pub chain: bool,
     /// The image side the map is drawn at.
     pub side: usize,
     /// The logit of each pair's strength over [`GAIN`] (`[K(K−1)/2]`, pairs in [`pairs`] order):
@@ -90,13 +97,15 @@ pub(crate) struct Links {
 }
 
 impl Links {
-    /// Links of `keypoints` positions drawn on a `side × side` image of `channels` colours: every pair at
-    /// strength ½, a width of one pixel, and no colour yet (the map adds nothing until the colour is learned).
+    /// Links of `keypoints` positions drawn on a `side × side` image of `channels` colours: every pair (or with
+    /// `chain` every consecutive pair) at strength ½, a width of one pixel, and no colour yet (the map adds
+    /// nothing until the colour is learned).
     #[must_use]
-    pub fn new(keypoints: usize, side: usize, channels: usize) -> Self {
-        let n = keypoints * keypoints.saturating_sub(1) / 2;
+    pub fn new(keypoints: usize, side: usize, channels: usize, chain: bool) -> Self {
+        let n = pairs(keypoints, chain).len();
         Links {
             keypoints,
+            chain,
             side,
             strength: Param::constant("strength", vec![n], 1, n, 0.0),
             log_width: Param::constant("log_width", vec![1], 1, 1, (2.0 / side as f32).ln()),
@@ -140,7 +149,7 @@ impl Links {
         let width = self.log_width.value[[0, 0]].exp();
         let (inv_var, reach) = (1.0 / (width * width), REACH * width);
         let strengths = self.strengths();
-        let pairs = pairs(k);
+        let pairs = pairs(k, self.chain);
         self.map
             .par_chunks_mut(hw)
             .zip(self.pair.par_chunks_mut(hw))
@@ -192,7 +201,7 @@ impl Links {
         let inv_var = 1.0 / (width * width);
         let strengths = self.strengths();
         let colour: Vec<f32> = self.colour.value.iter().map(|&c| GAIN * c).collect();
-        let pairs = pairs(k);
+        let pairs = pairs(k, self.chain);
         let samples: Vec<Sample> = (0..batch)
             .into_par_iter()
             .map(|b| {
@@ -283,7 +292,7 @@ mod tests {
     #[test]
     fn a_link_is_drawn_along_its_segment_at_its_strength() {
         let side = 16;
-        let mut links = Links::new(2, side, IMAGE_CHANNELS);
+        let mut links = Links::new(2, side, IMAGE_CHANNELS, false);
         links.strength.value[[0, 0]] = 2.0 / GAIN;
         // From the centre of cell (row 8, col 2) to that of (row 8, col 12).
         let (x0, x1, y) = (
@@ -316,11 +325,49 @@ mod tests {
     }
 
     #[test]
+    fn a_chain_joins_only_consecutive_positions() {
+        assert_eq!(pairs(4, false).len(), 6);
+        assert_eq!(pairs(4, true), vec![(0, 1), (1, 2), (2, 3)]);
+        let side = 16;
+        let mut links = Links::new(3, side, IMAGE_CHANNELS, true);
+        assert_eq!(
+            links.strength.value.len(),
+            2,
+            "one strength per segment of the chain"
+        );
+        // A corner: (row 2, col 2) → (row 2, col 12) → (row 12, col 12). The pair (0, 2) would run along the
+        // diagonal; the chain leaves it empty.
+        let (c2, c12) = (cell_centre(2, side), cell_centre(12, side));
+        let pos = Array2::from_shape_vec((6, 1), vec![c2, c12, c12, c2, c2, c12]).unwrap();
+        let mut logits = Array2::zeros((IMAGE_CHANNELS, side * side));
+        links.forward(pos.view(), logits.view_mut());
+        let map = links.map();
+        assert!(
+            (map[2 * side + 7] - 0.5).abs() < 1e-6,
+            "on the first segment"
+        );
+        assert!(
+            (map[7 * side + 12] - 0.5).abs() < 1e-6,
+            "on the second segment"
+        );
+        assert!(
+            map[7 * side + 7] < 1e-6,
+            "nothing on the diagonal from the first to the last"
+        );
+    }
+
+    #[test]
     fn link_gradients_match_finite_differences() {
+        for chain in [false, true] {
+            link_gradients_match_finite_differences_with(chain);
+        }
+    }
+
+    fn link_gradients_match_finite_differences_with(chain: bool) {
         let (k, side, batch) = (3, 12, 2);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let pos = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-0.7..0.7f32));
-        let mut links = Links::new(k, side, IMAGE_CHANNELS);
+        let mut links = Links::new(k, side, IMAGE_CHANNELS, chain);
         links.log_width.value[[0, 0]] = 0.3f32.ln();
         links
             .strength
@@ -362,7 +409,12 @@ mod tests {
                 let plus = loss(&mut links, &p);
                 p[[r, b]] -= 2.0 * eps;
                 let minus = loss(&mut links, &p);
-                close(&format!("position {r},{b}"), dpos[[r, b]], plus, minus);
+                close(
+                    &format!("chain {chain}, position {r},{b}"),
+                    dpos[[r, b]],
+                    plus,
+                    minus,
+                );
             }
         }
         let grads = [
@@ -385,7 +437,12 @@ mod tests {
                 param(&mut links, t).value[[r, c]] -= 2.0 * eps;
                 let minus = loss(&mut links, &pos);
                 param(&mut links, t).value[[r, c]] += eps;
-                close(&format!("parameter {t}[{idx}]"), grad[[r, c]], plus, minus);
+                close(
+                    &format!("chain {chain}, parameter {t}[{idx}]"),
+                    grad[[r, c]],
+                    plus,
+                    minus,
+                );
             }
         }
     }

@@ -195,3 +195,25 @@ def test_the_keypoints_sit_on_the_middle_of_the_body(quick):
         assert row["best_link"] in (3, 4, 5) and row["r2"] > 0.95, row
         assert fits[0] < 0.85 and fits[8] < 0.85, row
     assert result["spread_grid"] < 0.05, result
+
+
+def test_the_link_probes_read_the_report_and_no_nonlinear_one_generalises_better(quick):
+    """docs/figures/code_probes.py, the finding of docs/experiments.md that the code's link precision is what it
+    holds, not how it is read: its linear probe is the report's `link_positions_cm`, computed independently, and
+    the nonlinear readouts fit the training frames closer but place the validation frames' links no more than 10 %
+    better."""
+    out, _, report, *_ = quick
+    script = Path(__file__).resolve().parents[2] / "docs" / "figures" / "code_probes.py"
+    done = subprocess.run([sys.executable, str(script), str(out / "model"), str(out / "dataset"), "--json"],
+                          check=True, capture_output=True, text=True)
+    result = json.loads(done.stdout)
+    assert result["train_frames"] == report["frames"]["train"], result
+    assert result["validation_frames"] == report["frames"]["validation"], result
+    probes = result["link_positions_cm"]
+    linear = probes["linear"]["validation"]
+    assert linear == pytest.approx(report["probe"]["link_positions_cm"], rel=5e-3), (probes, report["probe"])
+    nonlinear = {name: p for name, p in probes.items() if name != "linear"}
+    assert len(nonlinear) == 4, probes
+    assert min(p["train"] for p in nonlinear.values()) < probes["linear"]["train"], probes
+    # At 2 epochs the quadratic readout is within 5 % of the linear one (4 % better on seed 0); at 8, 1 % worse.
+    assert min(p["validation"] for p in nonlinear.values()) > 0.9 * linear, probes

@@ -62,6 +62,11 @@ pub struct KeypointConfig {
     /// checkpoints): off.
     #[serde(default)]
     pub links: bool,
+    /// With [`Self::links`], only consecutive positions are joined, into one open chain through the K
+    /// positions in their order (the snake is one chain of links). Off (the default, left out of the JSON):
+    /// every pair.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub chain: bool,
     /// Ties the decoder's positions to the encoder's keypoints: `tie / B · (h − f)` is added to the gradient of
     /// the decoder's positions `h` (`2K × B`), with the keypoints `f` held fixed — the gradient of
     /// `tie / 2B · ‖h − f‖²` through `h` alone. Without it the decoder is free to use a few of its positions
@@ -89,6 +94,11 @@ pub struct KeypointConfig {
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
 fn is_zero(v: &f32) -> bool {
     *v == 0.0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 impl KeypointConfig {
@@ -175,6 +185,7 @@ impl ModelConfig {
                 decoder_layers: KEYPOINT_DECODER_LAYERS,
                 foreground_softmax: true,
                 links: false,
+                chain: false,
                 tie: 0.0,
                 foreground_threshold: None,
                 concentration: 0.0,
