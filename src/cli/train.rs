@@ -450,8 +450,9 @@ mod tests {
     use super::super::{Cli, Command};
     use super::*;
 
-    fn links_of(extra: &[&str]) -> (bool, bool) {
-        let mut argv = vec![
+    /// `snakefarm train` of the keypoint network with `extra` after its required arguments.
+    fn parse(extra: &[&str]) -> Result<Cli, clap::Error> {
+        let base = [
             "snakefarm",
             "train",
             "ds",
@@ -460,8 +461,11 @@ mod tests {
             "--bottleneck",
             "keypoints",
         ];
-        argv.extend(extra);
-        let cli = Cli::try_parse_from(&argv).expect("the command line parses");
+        Cli::try_parse_from(base.iter().chain(extra))
+    }
+
+    fn links_of(extra: &[&str]) -> (bool, bool) {
+        let cli = parse(extra).expect("the command line parses");
         let Command::Train(args) = cli.command else {
             panic!("a train command")
         };
@@ -475,18 +479,7 @@ mod tests {
         assert_eq!(links_of(&["--keypoint-links", "false"]), (false, false));
         assert_eq!(links_of(&["--keypoint-links", "true"]), (true, false));
         assert_eq!(links_of(&["--keypoint-links", "chain"]), (true, true));
-        let unknown = [
-            "snakefarm",
-            "train",
-            "ds",
-            "--out",
-            "m",
-            "--bottleneck",
-            "keypoints",
-            "--keypoint-links",
-            "every",
-        ];
-        let err = Cli::try_parse_from(unknown).expect_err("an unknown value is refused");
+        let err = parse(&["--keypoint-links", "every"]).expect_err("an unknown value is refused");
         assert_eq!(err.kind(), clap::error::ErrorKind::InvalidValue);
     }
 }

@@ -1,8 +1,9 @@
 //! train: the keypoint decoder's drawn links (AutoLink: He, Wandt and Rhodin 2022, "AutoLink:
 //! self-supervised learning of human skeletons and object outlines by linking keypoints"). Every pair of the K
-//! decoded positions is joined by a line segment of learned strength; a pixel's link map is the largest
-//! `w_ij · exp(−d_ij² / σ²)` over the pairs (`d_ij` its distance from segment ij, `σ` a learned width), and the
-//! decoder's logits gain `colour · map`, one learned value per colour, over what the convolutions paint.
+//! decoded positions (or, as a chain, every consecutive pair) is joined by a line segment of learned strength; a
+//! pixel's link map is the largest `w_ij · exp(−d_ij² / σ²)` over the pairs (`d_ij` its distance from segment
+//! ij, `σ` a learned width), and the decoder's logits gain `colour · map`, one learned value per colour, over
+//! what the convolutions paint.
 //!
 //! The convolutions paint from Gaussian blobs on a grid a quarter of the image side, and what they draw of a
 //! one-pixel-wide snake is a blur around it; the segments are drawn at full resolution from sub-pixel positions,
@@ -84,7 +85,7 @@ pub(crate) struct Links {
     pub chain: bool,
     /// The image side the map is drawn at.
     pub side: usize,
-    /// The logit of each pair's strength over [`GAIN`] (`[K(K−1)/2]`, pairs in [`pairs`] order):
+    /// The logit of each pair's strength over [`GAIN`] (`[K(K−1)/2]`, `[K − 1]` for a chain, in [`pairs`] order):
     /// `w = σ(GAIN · strength)`.
     pub strength: Param,
     /// ln σ, the segments' width in image units (`[1]`).
