@@ -138,7 +138,8 @@ pub struct TrainArgs {
     /// and i + 1), as the snake is one chain of links. Off by default: on the quick preset neither draws more
     /// of the robot (IoU 0.133 and 0.135 against 0.135) and both cost the code (probe R² 0.978 and 0.977
     /// against 0.990), because the encoder's keypoints all gather at the body's centroid; with --keypoint-tie
-    /// 1e-4 the chain reaches an IoU of 0.189 at a probe of 0.571 (docs/experiments.md).
+    /// 1e-4 the chain reaches an IoU of 0.189 at a probe of 0.571, and 0.280 at 0.464 with --coord-channels
+    /// true (docs/experiments.md).
     #[arg(long, value_enum, default_value_t = LinksArg::False)]
     pub keypoint_links: LinksArg,
     /// With the `keypoints` bottleneck, pull the decoder's positions towards the encoder's keypoints with this
