@@ -14,15 +14,16 @@ the training frames themselves, to tell a readout that finds nothing from one th
 
 If no nonlinear probe places the links better than the linear one, a decoder trained on the same frames cannot
 be expected to draw them better either: what limits the drawing is what the code holds, not how it is read.
-Needs numpy and pyarrow only.
+Needs numpy, pyarrow and safetensors (the link poses are read by keypoint_identity.py beside it).
 """
 import argparse
 import json
 from pathlib import Path
 
 import numpy as np
-import pyarrow.dataset as pads
 import pyarrow.parquet as pq
+
+from keypoint_identity import link_positions
 
 
 def ridge_fit(x, y, lam):
@@ -38,20 +39,14 @@ def ridge_fit(x, y, lam):
 
 
 def link_xy(codes, dataset):
-    """The validation and training codes with each frame's link positions (`N × 2L`, metres)."""
-    table = pads.dataset(str(Path(dataset) / "data"), format="parquet").to_table(
-        columns=["episode_index", "frame_index", "observation.link_poses"])
-    frames = table.to_pandas()
-    poses = {(int(e), int(f)): p for e, f, p in
-             zip(frames.episode_index, frames["frame_index"], frames["observation.link_poses"])}
+    """The training and validation codes with each frame's link positions (`N × 2L`, metres)."""
+    keys = list(zip(codes.episode_index.astype(int), codes.frame_index.astype(int)))
+    links = link_positions(dataset, keys)  # every frame of codes.parquet, read in one pass
     out = {}
     for split in ("train", "validation"):
-        part = codes[codes.split == split]
-        z = np.stack(part.code.to_numpy()).astype(np.float64)
-        p = np.array([poses[(int(e), int(f))] for e, f in zip(part.episode_index, part.frame_index)],
-                     dtype=np.float64)
-        links = p.shape[1] // 3  # (x, y, yaw) per link
-        out[split] = (z, p.reshape(len(p), links, 3)[:, :, :2].reshape(len(p), 2 * links))
+        rows = (codes.split == split).to_numpy()
+        z = np.stack(codes.code[rows].to_numpy()).astype(np.float64)
+        out[split] = (z, links[rows].reshape(int(rows.sum()), -1))
     return out
 
 
