@@ -116,7 +116,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = KEYPOINT_SIGMA, value_parser = super::values::positive_f32)]
     pub keypoint_sigma: f32,
     /// Initial scale of the keypoint logits for the `keypoints` bottleneck (learned from there). 50 instead
-    /// of 10 made the earlier whole-grid softmax worse (probe R² 0.86 against 0.97 on the quick preset).
+    /// of 10 made the earlier whole-grid softmax worse (probe R² 0.86 against 0.97 on the quick preset), and
+    /// 30 makes the softmax over the robot's cells worse (0.973 against 0.990).
     #[arg(long, default_value_t = KEYPOINT_TEMPERATURE, value_parser = super::values::positive_f32)]
     pub keypoint_temperature: f32,
     /// Run each keypoint's softmax over the cells that see the robot only (whose receptive field holds a
@@ -166,6 +167,16 @@ pub struct TrainArgs {
     /// 0.151, 0.133; docs/experiments.md).
     #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
     pub keypoint_separation: f32,
+    /// With the `keypoints` bottleneck, leave the first N keypoints alone: --keypoint-concentration,
+    /// --keypoint-separation and --keypoint-tie act on the others only, and --keypoint-links joins only the
+    /// decoder's positions after the first N. Those N stay where the squared error alone puts them (on the
+    /// body's centroid and the head, which the code's position rests on) while the others are shaped to draw
+    /// the body. 0, the default: every keypoint. Must be below --keypoints. On the quick preset it does not
+    /// keep the head: with --keypoint-separation 1e-5 on the other six, --free-keypoints 6 gives a probe R² of
+    /// 0.887 (0.919 with separation on all twelve), because all the keypoints are drawn from the same features
+    /// (docs/experiments.md).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub free_keypoints: usize,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
     /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
     /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
@@ -240,6 +251,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.tie = args.keypoint_tie;
                 kp.concentration = args.keypoint_concentration;
                 kp.separation = args.keypoint_separation;
+                kp.free = args.free_keypoints;
                 kp.foreground_threshold = args.keypoint_foreground_threshold.map(|l| l / 255.0);
             }
             config
@@ -482,5 +494,28 @@ mod tests {
         assert_eq!(links_of(&["--keypoint-links", "chain"]), (true, true));
         let err = parse(&["--keypoint-links", "every"]).expect_err("an unknown value is refused");
         assert_eq!(err.kind(), clap::error::ErrorKind::InvalidValue);
+    }
+
+    #[test]
+    fn free_keypoints_reach_the_model_and_must_leave_some_to_shape() {
+        use snakefarm::train::model::ModelConfigError;
+        let config = |extra: &[&str]| {
+            let cli = parse(extra).expect("the command line parses");
+            let Command::Train(args) = cli.command else {
+                panic!("a train command")
+            };
+            model_config(&args)
+        };
+        let kp = |c: ModelConfig| c.keypoints.expect("the keypoint network").free;
+        assert_eq!(kp(config(&[])), 0);
+        assert_eq!(kp(config(&["--free-keypoints", "6"])), 6);
+        assert!(config(&["--free-keypoints", "6"]).validate().is_ok());
+        assert_eq!(
+            config(&["--free-keypoints", "12"]).validate(),
+            Err(ModelConfigError::AllFree {
+                free: 12,
+                count: 12
+            })
+        );
     }
 }

@@ -249,6 +249,7 @@ fn small_keypoint_model_with(
             foreground_threshold: None,
             concentration: 0.0,
             separation: 0.0,
+            free: 0,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");

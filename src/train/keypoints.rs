@@ -155,16 +155,21 @@ impl SpatialSoftmax {
     /// the forward pass's `2K × B`): `weight / B · p_ij · (d_ij − Var)` with `d_ij` the squared distance of cell
     /// `ij` from the position (Zhang et al. 2018, "Unsupervised discovery of object landmarks as structural
     /// representations"). The position's own dependence on the logits drops out, since `Σ p (g − m) = 0`.
+    /// The maps before `first` take no part.
     pub fn add_concentration(
         &self,
         out: ArrayView2<'_, f32>,
         weight: f32,
+        first: usize,
         dlogits: ArrayViewMut2<'_, f32>,
     ) {
         let side = self.side;
         let batch = self.probs.ncols() / (side * side);
         let scale = weight / batch as f32;
-        self.for_each_map(out, dlogits, |_, _, gm, pm, (mx, my)| {
+        self.for_each_map(out, dlogits, |c, _, gm, pm, (mx, my)| {
+            if c < first {
+                return;
+            }
             let d = |i: usize| {
                 let (x, y) = (
                     cell_centre(i % side, side) - mx,
@@ -181,12 +186,13 @@ impl SpatialSoftmax {
 }
 
 /// The separation term of `K` positions per sample (`pos`, `2K × B`, rows 0..K x and K..2K y):
-/// `weight / B · Σ_b Σ_k<l exp(−‖m_k − m_l‖² / 2σ²)`, which is largest when keypoints coincide (Zhang et al.
-/// 2018). Adds its gradient to `dpos` and returns its value.
+/// `weight / B · Σ_b Σ_first≤k<l exp(−‖m_k − m_l‖² / 2σ²)`, which is largest when keypoints coincide (Zhang et
+/// al. 2018); the positions before `first` take no part. Adds its gradient to `dpos` and returns its value.
 pub(crate) fn add_separation(
     pos: ArrayView2<'_, f32>,
     sigma: f32,
     weight: f32,
+    first: usize,
     mut dpos: ArrayViewMut2<'_, f32>,
 ) -> f64 {
     let k = pos.nrows() / 2;
@@ -195,7 +201,7 @@ pub(crate) fn add_separation(
     let inv = 1.0 / (2.0 * sigma * sigma);
     let mut total = 0.0f64;
     for b in 0..batch {
-        for i in 0..k {
+        for i in first..k {
             for j in (i + 1)..k {
                 let (dx, dy) = (pos[[i, b]] - pos[[j, b]], pos[[k + i, b]] - pos[[k + j, b]]);
                 let e = (-(dx * dx + dy * dy) * inv).exp();
@@ -466,13 +472,40 @@ mod tests {
         let (k, side, batch, weight) = (2, 4, 3, 0.7f32);
         let logits = random(k, batch * side * side, 2.0, 3);
         let hw = side * side;
-        // The term itself: weight / B · Σ_k,b Σ_ij p_ij ‖g_ij − m_kb‖².
+        for first in [0, 1] {
+            concentration_gradient_matches_finite_differences_with(
+                k, side, batch, weight, first, &logits,
+            );
+        }
+        // A peaked map has no spread left to lose: its gradient all but vanishes.
+        let mut peaked = Array2::from_elem((1, hw), -30.0f32);
+        peaked[[0, 5]] = 30.0;
+        let mut sm = SpatialSoftmax::new(1, side);
+        let mut out = Array2::zeros((2, 1));
+        sm.forward(peaked.view(), None, out.view_mut());
+        let mut dz = Array2::zeros(peaked.dim());
+        sm.add_concentration(out.view(), 1.0, 0, dz.view_mut());
+        assert!(dz.iter().all(|g| g.abs() < 1e-6), "{dz:?}");
+    }
+
+    /// The concentration term over the maps from `first` on, against finite differences; the maps before it
+    /// get no gradient.
+    fn concentration_gradient_matches_finite_differences_with(
+        k: usize,
+        side: usize,
+        batch: usize,
+        weight: f32,
+        first: usize,
+        logits: &Array2<f32>,
+    ) {
+        let hw = side * side;
+        // The term itself: weight / B · Σ_k≥first,b Σ_ij p_ij ‖g_ij − m_kb‖².
         let mut value = |z: &Array2<f32>| {
             let mut sm = SpatialSoftmax::new(k, side);
             let mut out = Array2::zeros((2 * k, batch));
             sm.forward(z.view(), None, out.view_mut());
             let mut total = 0.0f32;
-            for c in 0..k {
+            for c in first..k {
                 for b in 0..batch {
                     for i in 0..hw {
                         let dx = cell_centre(i % side, side) - out[[c, b]];
@@ -488,40 +521,43 @@ mod tests {
             let mut out = Array2::zeros((2 * k, batch));
             sm.forward(z.view(), None, out.view_mut());
             let mut dz = Array2::zeros(z.dim());
-            sm.add_concentration(out.view(), weight, dz.view_mut());
+            sm.add_concentration(out.view(), weight, first, dz.view_mut());
             dz
         };
-        check(&mut value, &mut backward, &logits, &Array2::ones((1, 1)));
-        // A peaked map has no spread left to lose: its gradient all but vanishes.
-        let mut peaked = Array2::from_elem((1, hw), -30.0f32);
-        peaked[[0, 5]] = 30.0;
-        let mut sm = SpatialSoftmax::new(1, side);
-        let mut out = Array2::zeros((2, 1));
-        sm.forward(peaked.view(), None, out.view_mut());
-        let mut dz = Array2::zeros(peaked.dim());
-        sm.add_concentration(out.view(), 1.0, dz.view_mut());
-        assert!(dz.iter().all(|g| g.abs() < 1e-6), "{dz:?}");
+        let dz = backward(logits, logits);
+        for c in 0..first {
+            assert!(dz.row(c).iter().all(|&g| g == 0.0), "free map {c} moved");
+        }
+        check(&mut value, &mut backward, logits, &Array2::ones((1, 1)));
     }
 
     #[test]
     fn separation_gradient_matches_finite_differences_and_pushes_keypoints_apart() {
         let (k, batch, sigma, weight) = (3, 2, 0.3f32, 0.5f32);
         let pos = random(2 * k, batch, 0.4, 4);
-        let mut value = |p: &Array2<f32>| {
-            let mut sink = Array2::zeros(p.dim());
-            let v = add_separation(p.view(), sigma, weight, sink.view_mut());
-            Array2::from_elem((1, 1), v as f32)
-        };
-        let mut backward = |p: &Array2<f32>, _: &Array2<f32>| {
-            let mut d = Array2::zeros(p.dim());
-            add_separation(p.view(), sigma, weight, d.view_mut());
-            d
-        };
-        check(&mut value, &mut backward, &pos, &Array2::ones((1, 1)));
+        for first in [0, 1] {
+            let mut value = |p: &Array2<f32>| {
+                let mut sink = Array2::zeros(p.dim());
+                let v = add_separation(p.view(), sigma, weight, first, sink.view_mut());
+                Array2::from_elem((1, 1), v as f32)
+            };
+            let mut backward = |p: &Array2<f32>, _: &Array2<f32>| {
+                let mut d = Array2::zeros(p.dim());
+                add_separation(p.view(), sigma, weight, first, d.view_mut());
+                d
+            };
+            check(&mut value, &mut backward, &pos, &Array2::ones((1, 1)));
+        }
+        // Keypoint 0 free: it coincides with keypoint 1 and is not pushed, nor is 1 pushed by it.
+        let pos = Array2::from_shape_vec((6, 1), vec![0.1, 0.1, 0.9, 0.0, 0.0, 0.0]).unwrap();
+        let mut d = Array2::zeros((6, 1));
+        add_separation(pos.view(), sigma, 1.0, 1, d.view_mut());
+        assert!(d[[0, 0]] == 0.0 && d[[3, 0]] == 0.0, "{d:?}");
+        assert!(d[[1, 0]] > 0.0 && d[[2, 0]] < 0.0, "{d:?}");
         // Two keypoints a little apart along x: descending the gradient moves them further apart.
         let pos = Array2::from_shape_vec((4, 1), vec![0.1, 0.2, 0.0, 0.0]).unwrap();
         let mut d = Array2::zeros((4, 1));
-        let v = add_separation(pos.view(), sigma, 1.0, d.view_mut());
+        let v = add_separation(pos.view(), sigma, 1.0, 0, d.view_mut());
         assert!((v - f64::from((-0.01f32 / (2.0 * sigma * sigma)).exp())).abs() < 1e-6);
         assert!(d[[0, 0]] > 0.0 && d[[1, 0]] < 0.0, "{d:?}");
         assert!(d[[2, 0]] == 0.0 && d[[3, 0]] == 0.0);

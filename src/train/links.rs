@@ -57,13 +57,13 @@ fn sigmoid(v: f32) -> f32 {
     1.0 / (1.0 + (-v).exp())
 }
 
-/// The pairs that are joined, in the order of [`Links::strength`]: every pair (i, j), i < j, in row order, or
-/// with `chain` only the consecutive ones (i, i + 1).
-fn pairs(k: usize, chain: bool) -> Vec<(usize, usize)> {
+/// The pairs that are joined, in the order of [`Links::strength`]: every pair (i, j), `first` ≤ i < j, in row
+/// order, or with `chain` only the consecutive ones (i, i + 1); positions before `first` are joined to nothing.
+fn pairs(k: usize, chain: bool, first: usize) -> Vec<(usize, usize)> {
     if chain {
-        return (1..k).map(|j| (j - 1, j)).collect();
+        return (first + 1..k).map(|j| (j - 1, j)).collect();
     }
-    (0..k)
+    (first..k)
         .flat_map(|i| (i + 1..k).map(move |j| (i, j)))
         .collect()
 }
@@ -83,6 +83,8 @@ pub(crate) struct Links {
     /// Only consecutive positions are joined: the decoder draws one open chain through its K positions in
     /// their order, as the snake is one chain of links, instead of a segment between every pair.
     pub chain: bool,
+    /// Positions before this one are joined to nothing ([`crate::train::model::KeypointConfig::free`]).
+    pub first: usize,
     /// The image side the map is drawn at.
     pub side: usize,
     /// The logit of each pair's strength over [`GAIN`] (`[K(K−1)/2]`, `[K − 1]` for a chain, in [`pairs`] order):
@@ -98,15 +100,16 @@ pub(crate) struct Links {
 }
 
 impl Links {
-    /// Links of `keypoints` positions drawn on a `side × side` image of `channels` colours: every pair (or with
-    /// `chain` every consecutive pair) at strength ½, a width of one pixel, and no colour yet (the map adds
-    /// nothing until the colour is learned).
+    /// Links of `keypoints` positions drawn on a `side × side` image of `channels` colours: every pair of the
+    /// positions from `first` on (or with `chain` every consecutive pair) at strength ½, a width of one pixel,
+    /// and no colour yet (the map adds nothing until the colour is learned).
     #[must_use]
-    pub fn new(keypoints: usize, side: usize, channels: usize, chain: bool) -> Self {
-        let n = pairs(keypoints, chain).len();
+    pub fn new(keypoints: usize, side: usize, channels: usize, chain: bool, first: usize) -> Self {
+        let n = pairs(keypoints, chain, first).len();
         Links {
             keypoints,
             chain,
+            first,
             side,
             strength: Param::constant("strength", vec![n], 1, n, 0.0),
             log_width: Param::constant("log_width", vec![1], 1, 1, (2.0 / side as f32).ln()),
@@ -150,7 +153,7 @@ impl Links {
         let width = self.log_width.value[[0, 0]].exp();
         let (inv_var, reach) = (1.0 / (width * width), REACH * width);
         let strengths = self.strengths();
-        let pairs = pairs(k, self.chain);
+        let pairs = pairs(k, self.chain, self.first);
         self.map
             .par_chunks_mut(hw)
             .zip(self.pair.par_chunks_mut(hw))
@@ -202,7 +205,7 @@ impl Links {
         let inv_var = 1.0 / (width * width);
         let strengths = self.strengths();
         let colour: Vec<f32> = self.colour.value.iter().map(|&c| GAIN * c).collect();
-        let pairs = pairs(k, self.chain);
+        let pairs = pairs(k, self.chain, self.first);
         let samples: Vec<Sample> = (0..batch)
             .into_par_iter()
             .map(|b| {
@@ -293,7 +296,7 @@ mod tests {
     #[test]
     fn a_link_is_drawn_along_its_segment_at_its_strength() {
         let side = 16;
-        let mut links = Links::new(2, side, IMAGE_CHANNELS, false);
+        let mut links = Links::new(2, side, IMAGE_CHANNELS, false, 0);
         links.strength.value[[0, 0]] = 2.0 / GAIN;
         // From the centre of cell (row 8, col 2) to that of (row 8, col 12).
         let (x0, x1, y) = (
@@ -327,10 +330,12 @@ mod tests {
 
     #[test]
     fn a_chain_joins_only_consecutive_positions() {
-        assert_eq!(pairs(4, false).len(), 6);
-        assert_eq!(pairs(4, true), vec![(0, 1), (1, 2), (2, 3)]);
+        assert_eq!(pairs(4, false, 0).len(), 6);
+        assert_eq!(pairs(4, true, 0), vec![(0, 1), (1, 2), (2, 3)]);
+        assert_eq!(pairs(4, false, 1), vec![(1, 2), (1, 3), (2, 3)]);
+        assert_eq!(pairs(4, true, 2), vec![(2, 3)]);
         let side = 16;
-        let mut links = Links::new(3, side, IMAGE_CHANNELS, true);
+        let mut links = Links::new(3, side, IMAGE_CHANNELS, true, 0);
         assert_eq!(
             links.strength.value.len(),
             2,
@@ -359,16 +364,17 @@ mod tests {
 
     #[test]
     fn link_gradients_match_finite_differences() {
-        for chain in [false, true] {
-            link_gradients_match_finite_differences_with(chain);
+        // The last: position 0 is free (joined to nothing), so its gradient must come out zero.
+        for (chain, first) in [(false, 0), (true, 0), (false, 1)] {
+            link_gradients_match_finite_differences_with(chain, first);
         }
     }
 
-    fn link_gradients_match_finite_differences_with(chain: bool) {
+    fn link_gradients_match_finite_differences_with(chain: bool, first: usize) {
         let (k, side, batch) = (3, 12, 2);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let pos = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-0.7..0.7f32));
-        let mut links = Links::new(k, side, IMAGE_CHANNELS, chain);
+        let mut links = Links::new(k, side, IMAGE_CHANNELS, chain, first);
         links.log_width.value[[0, 0]] = 0.3f32.ln();
         links
             .strength
@@ -394,6 +400,14 @@ mod tests {
         loss(&mut links, &pos);
         let mut dpos = Array2::zeros((2 * k, batch));
         links.backward(pos.view(), target.view(), dpos.view_mut());
+        for i in 0..first {
+            for b in 0..batch {
+                assert!(
+                    dpos[[i, b]] == 0.0 && dpos[[k + i, b]] == 0.0,
+                    "free position {i} moved"
+                );
+            }
+        }
         let eps = 1e-3f32;
         let close = |what: &str, analytic: f32, plus: f64, minus: f64| {
             let numeric = (plus - minus) / (2.0 * f64::from(eps));
@@ -411,7 +425,7 @@ mod tests {
                 p[[r, b]] -= 2.0 * eps;
                 let minus = loss(&mut links, &p);
                 close(
-                    &format!("chain {chain}, position {r},{b}"),
+                    &format!("chain {chain}, first {first}, position {r},{b}"),
                     dpos[[r, b]],
                     plus,
                     minus,

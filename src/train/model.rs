@@ -264,7 +264,9 @@ impl Autoencoder {
                         0.0,
                     ),
                     input_background: Array2::zeros((IMAGE_CHANNELS, s * s)),
-                    links: kp.links.then(|| Links::new(k, s, IMAGE_CHANNELS, kp.chain)),
+                    links: kp
+                        .links
+                        .then(|| Links::new(k, s, IMAGE_CHANNELS, kp.chain, kp.free)),
                 };
                 let enc_fc = Linear::new(2 * k, config.latent, true, &mut rng);
                 let dec_fc = Linear::new(config.latent, 2 * k, true, &mut rng);

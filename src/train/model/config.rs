@@ -89,11 +89,22 @@ pub struct KeypointConfig {
     /// keypoints that coincide are pushed apart. 0 (the default, left out of the JSON): off.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub separation: f32,
+    /// The first `free` keypoints are left alone by [`Self::concentration`], [`Self::separation`] and
+    /// [`Self::tie`], and [`Self::links`] join only the positions after them: they can stay where the squared
+    /// error alone puts them (on the body's centroid and the head, which the code's position rests on) while
+    /// the others are shaped to draw the body. 0 (the default, left out of the JSON): every keypoint.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub free: usize,
 }
 
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
 fn is_zero(v: &f32) -> bool {
     *v == 0.0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
 }
 
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
@@ -141,6 +152,10 @@ pub enum ModelConfigError {
          at least one keypoint and a blob width > 0"
     )]
     Empty,
+    #[error(
+        "{free} free keypoints leave none of the {count} for the terms and links to shape: keep it below {count}"
+    )]
+    AllFree { free: usize, count: usize },
 }
 
 impl ModelConfig {
@@ -190,6 +205,7 @@ impl ModelConfig {
                 foreground_threshold: None,
                 concentration: 0.0,
                 separation: 0.0,
+                free: 0,
             }),
         }
     }
@@ -233,6 +249,12 @@ impl ModelConfig {
             })
         {
             return Err(ModelConfigError::Empty);
+        }
+        if let Some(k) = self.keypoints.as_ref().filter(|k| k.free >= k.count) {
+            return Err(ModelConfigError::AllFree {
+                free: k.free,
+                count: k.count,
+            });
         }
         let layers = self
             .widths

@@ -261,14 +261,22 @@ impl Autoencoder {
                 if let Some(links) = kp.links.as_mut() {
                     links.backward(buf.h.view(), buf.dy.view(), buf.dh.view_mut());
                 }
-                if let Some(tie) = self.config.keypoints.as_ref().map(|k| k.tie)
-                    && tie > 0.0
-                {
-                    let scale = tie / batch as f32;
-                    ndarray::Zip::from(&mut buf.dh)
-                        .and(&buf.h)
-                        .and(&buf.feat)
-                        .for_each(|d, &h, &f| *d += scale * (h - f));
+                if let Some(cfg) = self.config.keypoints.as_ref().filter(|k| k.tie > 0.0) {
+                    // Rows 0..K are x and K..2K y; the first `free` keypoints of each are not pulled.
+                    let (scale, k, free) = (cfg.tie / batch as f32, cfg.count, cfg.free);
+                    for (r, (mut d, (h, f))) in buf
+                        .dh
+                        .outer_iter_mut()
+                        .zip(buf.h.outer_iter().zip(buf.feat.outer_iter()))
+                        .enumerate()
+                    {
+                        if r % k >= free {
+                            ndarray::Zip::from(&mut d)
+                                .and(&h)
+                                .and(&f)
+                                .for_each(|d, &h, &f| *d += scale * (h - f));
+                        }
+                    }
                 }
             }
             Bottleneck::Dense { bn0 } => {
@@ -298,6 +306,7 @@ impl Autoencoder {
                     buf.feat.view(),
                     cfg.sigma,
                     cfg.separation,
+                    cfg.free,
                     buf.dfeat.view_mut(),
                 );
             }
@@ -307,6 +316,7 @@ impl Autoencoder {
                 kp.softmax.add_concentration(
                     buf.feat.view(),
                     cfg.concentration,
+                    cfg.free,
                     buf.logits.g.view_mut(),
                 );
             }
@@ -576,6 +586,7 @@ mod tests {
                 foreground_threshold: None,
                 concentration: 0.0,
                 separation: 0.0,
+                free: 0,
             }),
         }
     }
@@ -607,6 +618,7 @@ mod tests {
                 foreground_threshold: None,
                 concentration: 0.0,
                 separation: 0.0,
+                free: 0,
             }),
         };
         let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -633,11 +645,15 @@ mod tests {
 
     #[test]
     fn the_tie_adds_the_pull_towards_the_keypoints_to_the_decoders_positions() {
-        let config = |tie| small_keypoint_config(5, tie, true);
+        let config = |tie, free| {
+            let mut config = small_keypoint_config(5, tie, true);
+            config.keypoints.as_mut().expect("keypoints").free = free;
+            config
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(23);
         let (background, images) = scene(16, &mut rng);
-        let step = |tie| {
-            let mut model = Autoencoder::new(&config(tie), 3).expect("valid config");
+        let step = |tie, free| {
+            let mut model = Autoencoder::new(&config(tie, free), 3).expect("valid config");
             model.init_background(&background);
             model.train_step(&images.view());
             let buf = model.buffers.as_ref().expect("a step ran");
@@ -646,20 +662,25 @@ mod tests {
             let grad = model.dec_fc.bias.as_ref().expect("a bias").grad.clone();
             (grad, pull)
         };
-        let (free, pull) = step(0.0);
-        let (tied, _) = step(0.5);
+        let (untied, pull) = step(0.0, 0);
         let batch = images.dim().0 as f32;
-        for (i, &p) in pull.iter().enumerate() {
-            let expected = free[[i, 0]] + 0.5 / batch * p;
-            assert!(
-                (tied[[i, 0]] - expected).abs() < 1e-5 * (1.0 + expected.abs()),
-                "position {i}: {} against {expected}",
-                tied[[i, 0]]
-            );
+        let k = pull.len() / 2;
+        // With `free` 1 the first keypoint's two rows (x and y) are not pulled.
+        for free in [0, 1] {
+            let (tied, _) = step(0.5, free);
+            for (i, &p) in pull.iter().enumerate() {
+                let pulled = if i % k >= free { 0.5 / batch * p } else { 0.0 };
+                let expected = untied[[i, 0]] + pulled;
+                assert!(
+                    (tied[[i, 0]] - expected).abs() < 1e-5 * (1.0 + expected.abs()),
+                    "free {free}, position {i}: {} against {expected}",
+                    tied[[i, 0]]
+                );
+            }
         }
         assert!(
-            pull.iter().any(|p| p.abs() > 1e-3),
-            "the positions differ from the keypoints"
+            pull[0].abs().max(pull[k].abs()) > 1e-3,
+            "the free keypoint's position differs from it, so leaving it unpulled shows"
         );
     }
 
