@@ -16,7 +16,9 @@ use snakefarm::train::experiment::SplitInput;
 use snakefarm::train::experiment::{self, TrainConfig};
 use snakefarm::train::fit::{FitConfig, FitEvent};
 use snakefarm::train::lstm::LstmConfig;
-use snakefarm::train::model::{KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, ModelConfig};
+use snakefarm::train::model::{
+    DecoderPositions, KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, ModelConfig,
+};
 use snakefarm::train::predictor::PredictorConfig;
 
 use super::{GlobalArgs, Outcome};
@@ -177,6 +179,25 @@ pub struct TrainArgs {
     /// (docs/experiments.md).
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub free_keypoints: usize,
+    /// With the `keypoints` bottleneck, pull the encoder's keypoints towards the decoder's positions with this
+    /// weight (the positions held fixed): --keypoint-tie the other way, so that keypoint i goes where the
+    /// decoder draws position i. 0, the default: off. With --keypoint-positions kinematic on the quick preset,
+    /// 1e-4 gathers the keypoints on one link (probe R² 0.866; docs/experiments.md).
+    #[arg(long, default_value_t = 0.0, value_parser = super::values::non_negative_f32)]
+    pub keypoint_pull: f32,
+    /// With the `keypoints` bottleneck, how the decoder's positions come from the code. `linear` (the
+    /// default): its linear layer gives them. `kinematic`: they are one kinematic chain, the linear layer
+    /// giving a root and a direction per segment and position i lying one learned segment length from
+    /// position i − 1, so that each position stands for the same place along the body in every frame (the
+    /// first length is the presets' snake's, 1.75 m under the 6.4 m camera). With --keypoint-links chain the
+    /// segments are drawn. On the quick preset the chain does not find the body (probe R² 0.912, robot IoU
+    /// 0.136, with --keypoint-links chain; docs/experiments.md).
+    #[arg(long, value_enum, default_value_t = PositionsArg::Linear)]
+    pub keypoint_positions: PositionsArg,
+    /// The first segment length of --keypoint-positions kinematic, in image units (the image spans 2); it is
+    /// learned from there. Default: the presets' snake (1.75 m of the 6.4 m view) over the K − 1 segments.
+    #[arg(long, value_parser = super::values::positive_f32)]
+    pub keypoint_segment_length: Option<f32>,
     /// The camera to train on: reads the image feature `observation.images.NAME` of a dataset converted from
     /// a run with several cameras (`generate --cameras overhead,head` gives `overhead` and `head`). Default:
     /// the dataset's `observation.image` when it has one, else its only image feature; a dataset with several
@@ -229,6 +250,13 @@ pub enum LinksArg {
     Chain,
 }
 
+/// The decoder's positions of `--keypoint-positions`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PositionsArg {
+    Linear,
+    Kinematic,
+}
+
 /// The two bottlenecks of `--bottleneck`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BottleneckArg {
@@ -252,6 +280,12 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.concentration = args.keypoint_concentration;
                 kp.separation = args.keypoint_separation;
                 kp.free = args.free_keypoints;
+                kp.pull = args.keypoint_pull;
+                kp.segment_length = args.keypoint_segment_length;
+                kp.positions = match args.keypoint_positions {
+                    PositionsArg::Linear => DecoderPositions::Linear,
+                    PositionsArg::Kinematic => DecoderPositions::Kinematic,
+                };
                 kp.foreground_threshold = args.keypoint_foreground_threshold.map(|l| l / 255.0);
             }
             config

@@ -9,7 +9,9 @@ use rand_chacha::ChaCha8Rng;
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::linear::Linear;
 use super::lstm::LstmNet;
-use super::model::{Autoencoder, KeypointConfig, LossWeighting, ModelConfig, WeightedPart};
+use super::model::{
+    Autoencoder, DecoderPositions, KeypointConfig, LossWeighting, ModelConfig, WeightedPart,
+};
 use super::norm::BnLeaky;
 
 fn random(shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<f32> {
@@ -250,6 +252,9 @@ fn small_keypoint_model_with(
             concentration: 0.0,
             separation: 0.0,
             free: 0,
+            pull: 0.0,
+            positions: DecoderPositions::Linear,
+            segment_length: None,
         }),
     };
     let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -289,6 +294,24 @@ fn keypoint_network_with_links_gradient_matches_finite_differences() {
     for (name, value) in [
         ("decoder.links.colour", vec![0.15f32, -0.1, 0.05]),
         ("decoder.links.log_width", vec![0.25f32.ln()]),
+    ] {
+        assert!(model.set_tensor(name, &value), "{name}");
+    }
+    model_gradient_check(model, 1e-3);
+}
+
+#[test]
+fn keypoint_network_with_a_kinematic_chain_and_links_gradient_matches_finite_differences() {
+    let (model, background, _) = small_keypoint_model_with(false, true);
+    let mut config = model.config.clone();
+    let kp = config.keypoints.as_mut().expect("keypoints");
+    (kp.positions, kp.chain) = (DecoderPositions::Kinematic, true);
+    let mut model = Autoencoder::new(&config, 3).expect("valid config");
+    model.init_background(&background);
+    for (name, value) in [
+        ("decoder.links.colour", vec![0.15f32, -0.1, 0.05]),
+        ("decoder.links.log_width", vec![0.25f32.ln()]),
+        ("decoder.kinematic.log_length", vec![0.4f32.ln()]),
     ] {
         assert!(model.set_tensor(name, &value), "{name}");
     }

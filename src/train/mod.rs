@@ -47,6 +47,7 @@ pub mod foreground;
 pub(crate) mod gemm;
 pub mod im2col;
 pub mod keypoints;
+pub(crate) mod kinematic;
 pub(crate) mod linalg;
 pub mod linear;
 pub(crate) mod links;

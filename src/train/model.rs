@@ -16,6 +16,7 @@ use rayon::prelude::*;
 
 use super::conv::{Conv2d, ConvTranspose2d};
 use super::keypoints::{GaussianMaps, SpatialSoftmax, foreground_cells};
+use super::kinematic::Kinematic;
 use super::linear::Linear;
 use super::links::Links;
 use super::norm::BnLeaky;
@@ -26,9 +27,9 @@ mod pass;
 mod state;
 
 pub use config::{
-    IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH, KEYPOINT_FEATURES,
-    KEYPOINT_FOREGROUND_THRESHOLD, KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE, KEYPOINTS, KeypointConfig,
-    ModelConfig, ModelConfigError,
+    DecoderPositions, IMAGE_CHANNELS, KEYPOINT_DECODER_LAYERS, KEYPOINT_DECODER_WIDTH,
+    KEYPOINT_FEATURES, KEYPOINT_FOREGROUND_THRESHOLD, KEYPOINT_SIGMA, KEYPOINT_TEMPERATURE,
+    KEYPOINTS, KINEMATIC_BODY_LENGTH, KeypointConfig, ModelConfig, ModelConfigError,
 };
 
 /// One resolution level's activations: `z` (pre-activation, then x̂ after BatchNorm), `a` (activation) and `g`
@@ -67,6 +68,10 @@ struct Buffers {
     dcode: Array2<f32>,
     h: Array2<f32>,
     dh: Array2<f32>,
+    /// With [`KeypointConfig::positions`] `Kinematic`: the decoder's linear layer's output (the chain's root and
+    /// directions, from which `h` is drawn) and its gradient; empty otherwise.
+    raw: Array2<f32>,
+    draw: Array2<f32>,
     /// Keypoints only: the keypoint logits (`z`) and their gradient (`g`), `K × [B·s·s]`.
     logits: Level,
     /// `dec[0]` is the level after the decoder's linear layer (keypoints: the Gaussian maps, in `a`); `dec[j]` for j ≥ 1 follows transposed conv j − 1.
@@ -129,6 +134,9 @@ struct KeypointLayers {
     input_background: Array2<f32>,
     /// With [`KeypointConfig::links`]: the segments drawn between the decoded positions.
     links: Option<Links>,
+    /// With [`KeypointConfig::positions`] `Kinematic`: the chain that turns the decoder's linear layer's output into
+    /// its positions.
+    kinematic: Option<Kinematic>,
 }
 
 /// What lies between the encoder's last grid and the decoder's first, beside the two linear layers.
@@ -267,6 +275,13 @@ impl Autoencoder {
                     links: kp
                         .links
                         .then(|| Links::new(k, s, IMAGE_CHANNELS, kp.chain, kp.free)),
+                    kinematic: (kp.positions == DecoderPositions::Kinematic).then(|| {
+                        Kinematic::new(
+                            k,
+                            kp.segment_length
+                                .unwrap_or(KINEMATIC_BODY_LENGTH / (k - 1).max(1) as f32),
+                        )
+                    }),
                 };
                 let enc_fc = Linear::new(2 * k, config.latent, true, &mut rng);
                 let dec_fc = Linear::new(config.latent, 2 * k, true, &mut rng);
@@ -316,16 +331,18 @@ impl Autoencoder {
                 out.push(&mut bn.beta);
             }
         }
-        let (kp_conv, kp_temperature, kp_background, kp_links, bn0) = match &mut self.bottleneck {
-            Bottleneck::Keypoints(kp) => (
-                Some(&mut kp.conv),
-                Some(&mut kp.log_temperature),
-                Some(&mut kp.background),
-                kp.links.as_mut(),
-                None,
-            ),
-            Bottleneck::Dense { bn0 } => (None, None, None, None, Some(bn0)),
-        };
+        let (kp_conv, kp_temperature, kp_background, kp_links, kp_chain, bn0) =
+            match &mut self.bottleneck {
+                Bottleneck::Keypoints(kp) => (
+                    Some(&mut kp.conv),
+                    Some(&mut kp.log_temperature),
+                    Some(&mut kp.background),
+                    kp.links.as_mut(),
+                    kp.kinematic.as_mut(),
+                    None,
+                ),
+                Bottleneck::Dense { bn0 } => (None, None, None, None, None, Some(bn0)),
+            };
         if let Some(conv) = kp_conv {
             out.push(&mut conv.weight);
             out.extend(conv.bias.as_mut());
@@ -352,6 +369,9 @@ impl Autoencoder {
         if let Some(links) = kp_links {
             out.extend([&mut links.strength, &mut links.log_width, &mut links.colour]);
         }
+        if let Some(chain) = kp_chain {
+            out.push(&mut chain.log_length);
+        }
         out
     }
 
@@ -368,6 +388,9 @@ impl Autoencoder {
                 out.push(&mut kp.background);
                 if let Some(links) = kp.links.as_mut() {
                     out.extend([&mut links.strength, &mut links.log_width, &mut links.colour]);
+                }
+                if let Some(chain) = kp.kinematic.as_mut() {
+                    out.push(&mut chain.log_length);
                 }
             }
         }
@@ -469,6 +492,8 @@ impl Autoencoder {
                 dcode: Array2::zeros((self.config.latent, batch)),
                 h: Array2::zeros((self.dec_fc.outputs, batch)),
                 dh: Array2::zeros((self.dec_fc.outputs, batch)),
+                raw: Array2::zeros((self.dec_fc.outputs, batch)),
+                draw: Array2::zeros((self.dec_fc.outputs, batch)),
                 logits,
                 dec,
                 y: Array2::zeros((IMAGE_CHANNELS, pixels)),

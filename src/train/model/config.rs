@@ -25,6 +25,9 @@ pub const KEYPOINT_FOREGROUND_THRESHOLD: f32 = 4.0 / 255.0;
 pub const KEYPOINT_DECODER_LAYERS: usize = 2;
 /// Width of the keypoint decoder's hidden layers.
 pub const KEYPOINT_DECODER_WIDTH: usize = 32;
+/// The first length of [`KeypointConfig::kinematic`]'s chain, end to end, in image units (the image spans
+/// 2): the quick and paper presets' snake, 1.75 m under a camera spanning 6.4 m. Learned from there.
+pub const KINEMATIC_BODY_LENGTH: f32 = 2.0 * 1.75 / 6.4;
 
 /// The keypoint bottleneck: a 1×1 convolution to `count` maps on the encoder's last grid, a spatial softmax
 /// that turns each map into the expected position of what it responds to (Levine, Finn et al. 2016), a linear
@@ -95,6 +98,40 @@ pub struct KeypointConfig {
     /// the others are shaped to draw the body. 0 (the default, left out of the JSON): every keypoint.
     #[serde(default, skip_serializing_if = "is_zero_usize")]
     pub free: usize,
+    /// The tie the other way: `pull / B · (f − h)` is added to the gradient of the encoder's keypoints `f`,
+    /// with the decoder's positions `h` held fixed, so that keypoint i goes where the decoder draws position
+    /// i (with [`DecoderPositions::Kinematic`], the same place along the body in every frame). 0 (the
+    /// default, left out of the JSON): off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pull: f32,
+    /// How the decoder's positions come from the code (the default, left out of the JSON: its linear layer's
+    /// output).
+    #[serde(default, skip_serializing_if = "DecoderPositions::is_linear")]
+    pub positions: DecoderPositions,
+    /// The first segment length of [`DecoderPositions::Kinematic`]'s chain, in image units; `None` (the
+    /// default, left out of the JSON): [`KINEMATIC_BODY_LENGTH`] over the K − 1 segments.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segment_length: Option<f32>,
+}
+
+/// [`KeypointConfig::positions`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecoderPositions {
+    /// The decoder's linear layer gives the K positions.
+    #[default]
+    Linear,
+    /// One kinematic chain ([`crate::train::kinematic`]): the linear layer gives a root and K − 1
+    /// directions, and position i is position i − 1 plus one learned segment length along the i-th
+    /// direction, so that each position stands for the same place along the body in every frame.
+    Kinematic,
+}
+
+impl DecoderPositions {
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+    fn is_linear(&self) -> bool {
+        *self == DecoderPositions::Linear
+    }
 }
 
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
@@ -206,6 +243,9 @@ impl ModelConfig {
                 concentration: 0.0,
                 separation: 0.0,
                 free: 0,
+                pull: 0.0,
+                positions: DecoderPositions::Linear,
+                segment_length: None,
             }),
         }
     }
@@ -243,7 +283,9 @@ impl ModelConfig {
                     || k.temperature.is_nan()
                     || k.temperature <= 0.0
                     || k.decoder_layers == 0
-                    || [k.tie, k.concentration, k.separation]
+                    || k.segment_length
+                        .is_some_and(|l| !(l > 0.0 && l.is_finite()))
+                    || [k.tie, k.concentration, k.separation, k.pull]
                         .iter()
                         .any(|w| !(*w >= 0.0 && w.is_finite()))
             })

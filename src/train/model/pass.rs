@@ -50,7 +50,17 @@ impl Autoencoder {
             to_features(&top.a.view(), bottom_hw, buf.feat.view_mut());
         }
         self.enc_fc.forward(buf.feat.view(), buf.code.view_mut());
-        self.dec_fc.forward(buf.code.view(), buf.h.view_mut());
+        match self
+            .bottleneck
+            .keypoints()
+            .and_then(|kp| kp.kinematic.as_ref())
+        {
+            Some(chain) => {
+                self.dec_fc.forward(buf.code.view(), buf.raw.view_mut());
+                chain.forward(buf.raw.view(), buf.h.view_mut());
+            }
+            None => self.dec_fc.forward(buf.code.view(), buf.h.view_mut()),
+        }
         let level = &mut buf.dec[0];
         match &mut self.bottleneck {
             Bottleneck::Keypoints(kp) => kp.maps.forward(buf.h.view(), level.a.view_mut()),
@@ -262,21 +272,13 @@ impl Autoencoder {
                     links.backward(buf.h.view(), buf.dy.view(), buf.dh.view_mut());
                 }
                 if let Some(cfg) = self.config.keypoints.as_ref().filter(|k| k.tie > 0.0) {
-                    // Rows 0..K are x and K..2K y; the first `free` keypoints of each are not pulled.
-                    let (scale, k, free) = (cfg.tie / batch as f32, cfg.count, cfg.free);
-                    for (r, (mut d, (h, f))) in buf
-                        .dh
-                        .outer_iter_mut()
-                        .zip(buf.h.outer_iter().zip(buf.feat.outer_iter()))
-                        .enumerate()
-                    {
-                        if r % k >= free {
-                            ndarray::Zip::from(&mut d)
-                                .and(&h)
-                                .and(&f)
-                                .for_each(|d, &h, &f| *d += scale * (h - f));
-                        }
-                    }
+                    add_pull(
+                        &mut buf.dh,
+                        &buf.h,
+                        &buf.feat,
+                        cfg.tie / batch as f32,
+                        cfg.free,
+                    );
                 }
             }
             Bottleneck::Dense { bn0 } => {
@@ -284,8 +286,21 @@ impl Autoencoder {
                 to_features(&level.g.view(), bottom_hw, buf.dh.view_mut());
             }
         }
-        self.dec_fc
-            .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
+        match self
+            .bottleneck
+            .keypoints_mut()
+            .and_then(|kp| kp.kinematic.as_mut())
+        {
+            Some(chain) => {
+                chain.backward(buf.raw.view(), buf.dh.view(), buf.draw.view_mut());
+                self.dec_fc
+                    .backward(buf.code.view(), buf.draw.view(), Some(buf.dcode.view_mut()));
+            }
+            None => {
+                self.dec_fc
+                    .backward(buf.code.view(), buf.dh.view(), Some(buf.dcode.view_mut()));
+            }
+        }
     }
 
     /// From `dcode` back to the input, writing the encoder's parameter gradients.
@@ -301,6 +316,15 @@ impl Autoencoder {
         let top = buf.enc.last_mut().expect("invariant: at least one layer");
         if let Some(kp) = self.bottleneck.keypoints_mut() {
             let terms = self.config.keypoints.as_ref();
+            if let Some(cfg) = terms.filter(|k| k.pull > 0.0) {
+                add_pull(
+                    &mut buf.dfeat,
+                    &buf.feat,
+                    &buf.h,
+                    cfg.pull / batch as f32,
+                    cfg.free,
+                );
+            }
             if let Some(cfg) = terms.filter(|k| k.separation > 0.0) {
                 crate::train::keypoints::add_separation(
                     buf.feat.view(),
@@ -430,13 +454,33 @@ impl Autoencoder {
     }
 }
 
+/// Adds `scale · (from − to)` to `grad`, the gradient of `scale / 2 · ‖from − to‖²` through `from` alone, for
+/// the keypoint positions `2K × B` (rows 0..K x, K..2K y) from keypoint `free` on: the tie and the pull.
+fn add_pull(grad: &mut Array2<f32>, from: &Array2<f32>, to: &Array2<f32>, scale: f32, free: usize) {
+    let k = grad.nrows() / 2;
+    for (r, (mut g, (a, b))) in grad
+        .outer_iter_mut()
+        .zip(from.outer_iter().zip(to.outer_iter()))
+        .enumerate()
+    {
+        if r % k >= free {
+            ndarray::Zip::from(&mut g)
+                .and(&a)
+                .and(&b)
+                .for_each(|g, &a, &b| *g += scale * (a - b));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use ndarray::{Array2, Array3, Array4};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    use super::super::{KeypointConfig, LossWeighting, ModelConfig, WeightedPart};
+    use super::super::{
+        DecoderPositions, KeypointConfig, LossWeighting, ModelConfig, WeightedPart,
+    };
     use super::Autoencoder;
     use crate::train::param::Param;
 
@@ -587,6 +631,9 @@ mod tests {
                 concentration: 0.0,
                 separation: 0.0,
                 free: 0,
+                pull: 0.0,
+                positions: DecoderPositions::Linear,
+                segment_length: None,
             }),
         }
     }
@@ -619,6 +666,9 @@ mod tests {
                 concentration: 0.0,
                 separation: 0.0,
                 free: 0,
+                pull: 0.0,
+                positions: DecoderPositions::Linear,
+                segment_length: None,
             }),
         };
         let mut model = Autoencoder::new(&config, 3).expect("valid config");
@@ -682,6 +732,44 @@ mod tests {
             pull[0].abs().max(pull[k].abs()) > 1e-3,
             "the free keypoint's position differs from it, so leaving it unpulled shows"
         );
+    }
+
+    #[test]
+    fn the_pull_adds_the_way_to_the_decoders_positions_to_the_keypoints_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(25);
+        let (background, images) = scene(16, &mut rng);
+        let step = |pull, free| {
+            let mut config = small_keypoint_config(5, 0.0, true);
+            let kp = config.keypoints.as_mut().expect("keypoints");
+            (kp.pull, kp.free) = (pull, free);
+            let mut model = Autoencoder::new(&config, 3).expect("valid config");
+            model.init_background(&background);
+            model.train_step(&images.view());
+            let buf = model.buffers.as_ref().expect("a step ran");
+            (buf.dfeat.clone(), &buf.feat - &buf.h)
+        };
+        let (unpulled, way) = step(0.0, 0);
+        let batch = images.dim().0 as f32;
+        let k = way.nrows() / 2;
+        assert!(
+            way.row(0).iter().chain(way.row(k)).any(|d| d.abs() > 1e-3),
+            "the first keypoint lies away from the decoder's first position, so leaving it free shows"
+        );
+        for free in [0, 1] {
+            let (pulled, _) = step(0.5, free);
+            for ((r, b), &d) in pulled.indexed_iter() {
+                let pull = if r % k >= free {
+                    0.5 / batch * way[[r, b]]
+                } else {
+                    0.0
+                };
+                let expected = unpulled[[r, b]] + pull;
+                assert!(
+                    (d - expected).abs() < 1e-6 * (1.0 + expected.abs()),
+                    "free {free}, row {r}, sample {b}: {d} against {expected}"
+                );
+            }
+        }
     }
 
     #[test]

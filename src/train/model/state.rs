@@ -86,6 +86,9 @@ impl Autoencoder {
                     push_param(&mut out, "decoder.links", p);
                 }
             }
+            if let Some(chain) = &kp.kinematic {
+                push_param(&mut out, "decoder.kinematic", &chain.log_length);
+            }
         }
         out
     }
@@ -183,6 +186,15 @@ impl Autoencoder {
                     if let Some(p) = p {
                         set(p.value.as_slice_mut().expect("contiguous"));
                     }
+                }
+            }
+            ["decoder", "kinematic", "log_length"] => {
+                if let Some(chain) = self
+                    .bottleneck
+                    .keypoints_mut()
+                    .and_then(|kp| kp.kinematic.as_mut())
+                {
+                    set(chain.log_length.value.as_slice_mut().expect("contiguous"));
                 }
             }
             ["decoder", "fc", "bias"] => {
