@@ -190,7 +190,8 @@ pub struct TrainArgs {
     /// giving a root and a direction per segment and position i lying one learned segment length from
     /// position i − 1, so that each position stands for the same place along the body in every frame (the
     /// first length is the presets' snake's, 1.75 m under the 6.4 m camera). With --keypoint-links chain the
-    /// segments are drawn. On the quick preset the chain does not find the body (probe R² 0.912, robot IoU
+    /// segments are drawn. `kinematic-centred`: the same chain, the linear layer's root at its centroid
+    /// instead of at position 0. On the quick preset the chain does not find the body (probe R² 0.912, robot IoU
     /// 0.136, with --keypoint-links chain; docs/experiments.md).
     #[arg(long, value_enum, default_value_t = PositionsArg::Linear)]
     pub keypoint_positions: PositionsArg,
@@ -255,6 +256,7 @@ pub enum LinksArg {
 pub enum PositionsArg {
     Linear,
     Kinematic,
+    KinematicCentred,
 }
 
 /// The two bottlenecks of `--bottleneck`.
@@ -285,6 +287,7 @@ fn model_config(args: &TrainArgs) -> ModelConfig {
                 kp.positions = match args.keypoint_positions {
                     PositionsArg::Linear => DecoderPositions::Linear,
                     PositionsArg::Kinematic => DecoderPositions::Kinematic,
+                    PositionsArg::KinematicCentred => DecoderPositions::KinematicCentred,
                 };
                 kp.foreground_threshold = args.keypoint_foreground_threshold.map(|l| l / 255.0);
             }

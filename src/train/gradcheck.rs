@@ -302,20 +302,25 @@ fn keypoint_network_with_links_gradient_matches_finite_differences() {
 
 #[test]
 fn keypoint_network_with_a_kinematic_chain_and_links_gradient_matches_finite_differences() {
-    let (model, background, _) = small_keypoint_model_with(false, true);
-    let mut config = model.config.clone();
-    let kp = config.keypoints.as_mut().expect("keypoints");
-    (kp.positions, kp.chain) = (DecoderPositions::Kinematic, true);
-    let mut model = Autoencoder::new(&config, 3).expect("valid config");
-    model.init_background(&background);
-    for (name, value) in [
-        ("decoder.links.colour", vec![0.15f32, -0.1, 0.05]),
-        ("decoder.links.log_width", vec![0.25f32.ln()]),
-        ("decoder.kinematic.log_length", vec![0.4f32.ln()]),
+    for positions in [
+        DecoderPositions::Kinematic,
+        DecoderPositions::KinematicCentred,
     ] {
-        assert!(model.set_tensor(name, &value), "{name}");
+        let (model, background, _) = small_keypoint_model_with(false, true);
+        let mut config = model.config.clone();
+        let kp = config.keypoints.as_mut().expect("keypoints");
+        (kp.positions, kp.chain) = (positions, true);
+        let mut model = Autoencoder::new(&config, 3).expect("valid config");
+        model.init_background(&background);
+        for (name, value) in [
+            ("decoder.links.colour", vec![0.15f32, -0.1, 0.05]),
+            ("decoder.links.log_width", vec![0.25f32.ln()]),
+            ("decoder.kinematic.log_length", vec![0.4f32.ln()]),
+        ] {
+            assert!(model.set_tensor(name, &value), "{name}");
+        }
+        model_gradient_check(model, 1e-3);
     }
-    model_gradient_check(model, 1e-3);
 }
 
 #[test]

@@ -18,16 +18,21 @@ const EPS2: f32 = 1e-6;
 #[derive(Debug, Clone)]
 pub(crate) struct Kinematic {
     pub keypoints: usize,
+    /// The linear layer's root is the chain's centroid, not its position 0: the chain is built from position
+    /// 0 and then moved so that its mean lies at the root.
+    pub centred: bool,
     /// ln of the segment length in image units (`[1]`).
     pub log_length: Param,
 }
 
 impl Kinematic {
-    /// A chain of `keypoints` positions with segments of `length` image units.
+    /// A chain of `keypoints` positions with segments of `length` image units, rooted at its position 0 or,
+    /// `centred`, at its centroid.
     #[must_use]
-    pub fn new(keypoints: usize, length: f32) -> Self {
+    pub fn new(keypoints: usize, length: f32, centred: bool) -> Self {
         Kinematic {
             keypoints,
+            centred,
             log_length: Param::constant("log_length", vec![1], 1, 1, length.ln()),
         }
     }
@@ -45,6 +50,13 @@ impl Kinematic {
                 let n = (u * u + v * v + EPS2).sqrt();
                 pos[[i, b]] = pos[[i - 1, b]] + length * u / n;
                 pos[[k + i, b]] = pos[[k + i - 1, b]] + length * v / n;
+            }
+            if self.centred {
+                for half in [0, k] {
+                    let shift =
+                        (0..k).map(|i| pos[[half + i, b]]).sum::<f32>() / k as f32 - raw[[half, b]];
+                    (0..k).for_each(|i| pos[[half + i, b]] -= shift);
+                }
             }
         }
     }
@@ -64,10 +76,20 @@ impl Kinematic {
         let length = self.log_length.value[[0, 0]].exp();
         let mut dlength = 0.0f64;
         for b in 0..raw.ncols() {
+            // Centred, position i is q_i − mean(q) + root: q_i receives ∂L/∂pos_i − mean(∂L/∂pos), and the
+            // root the sum, as position 0 does uncentred.
+            let mean = |half: usize| {
+                if self.centred {
+                    (0..k).map(|i| dpos[[half + i, b]]).sum::<f32>() / k as f32
+                } else {
+                    0.0
+                }
+            };
+            let (mx, my) = (mean(0), mean(k));
             let (mut gx, mut gy) = (0.0f32, 0.0f32);
             for i in (1..k).rev() {
-                gx += dpos[[i, b]];
-                gy += dpos[[k + i, b]];
+                gx += dpos[[i, b]] - mx;
+                gy += dpos[[k + i, b]] - my;
                 let (u, v) = (raw[[i, b]], raw[[k + i, b]]);
                 let n2 = u * u + v * v + EPS2;
                 let n = n2.sqrt();
@@ -76,8 +98,8 @@ impl Kinematic {
                 draw[[k + i, b]] = length / n * (gy - v * along);
                 dlength += f64::from((u * gx + v * gy) / n);
             }
-            draw[[0, b]] = gx + dpos[[0, b]];
-            draw[[k, b]] = gy + dpos[[k, b]];
+            draw[[0, b]] = gx + dpos[[0, b]] - mx + k as f32 * mx;
+            draw[[k, b]] = gy + dpos[[k, b]] - my + k as f32 * my;
         }
         self.log_length.grad[[0, 0]] = (f64::from(length) * dlength) as f32;
     }
@@ -93,7 +115,7 @@ mod tests {
 
     #[test]
     fn the_chain_has_equal_segments_from_the_root() {
-        let chain = Kinematic::new(3, 0.2);
+        let chain = Kinematic::new(3, 0.2, false);
         // Root (0.1, −0.3); directions (3, 4) and (0, −2), of any length.
         let raw = Array2::from_shape_vec((6, 1), vec![0.1, 3.0, 0.0, -0.3, 4.0, -2.0]).unwrap();
         let mut pos = Array2::zeros((6, 1));
@@ -113,15 +135,36 @@ mod tests {
                 pos[[r, 0]]
             );
         }
+        // Centred: the same shape, moved so that its mean is the root.
+        let centred = Kinematic::new(3, 0.2, true);
+        let mut moved = Array2::zeros((6, 1));
+        centred.forward(raw.view(), moved.view_mut());
+        for half in [0, 3] {
+            let mean = (0..3).map(|i| moved[[half + i, 0]]).sum::<f32>() / 3.0;
+            assert!((mean - raw[[half, 0]]).abs() < 1e-5, "{moved:?}");
+            for i in 1..3 {
+                let (a, b) = (
+                    moved[[half + i, 0]] - moved[[half, 0]],
+                    pos[[half + i, 0]] - pos[[half, 0]],
+                );
+                assert!((a - b).abs() < 1e-5, "{moved:?}");
+            }
+        }
     }
 
     #[test]
     fn chain_gradients_match_finite_differences() {
+        for centred in [false, true] {
+            chain_gradients_match_finite_differences_with(centred);
+        }
+    }
+
+    fn chain_gradients_match_finite_differences_with(centred: bool) {
         let (k, batch) = (4, 3);
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let raw = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-1.0..1.0f32));
         let weights = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-1.0..1.0f32));
-        let mut chain = Kinematic::new(k, 0.15);
+        let mut chain = Kinematic::new(k, 0.15, centred);
         // L = Σ weights · positions: ∂L/∂position is the weights.
         let loss = |chain: &Kinematic, raw: &Array2<f32>| {
             let mut pos = Array2::zeros(raw.dim());
@@ -149,7 +192,12 @@ mod tests {
                 let plus = loss(&chain, &p);
                 p[[r, b]] -= 2.0 * eps;
                 let minus = loss(&chain, &p);
-                close(&format!("raw {r},{b}"), draw[[r, b]], plus, minus);
+                close(
+                    &format!("centred {centred}, raw {r},{b}"),
+                    draw[[r, b]],
+                    plus,
+                    minus,
+                );
             }
         }
         let grad = chain.log_length.grad[[0, 0]];

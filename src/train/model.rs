@@ -275,11 +275,12 @@ impl Autoencoder {
                     links: kp
                         .links
                         .then(|| Links::new(k, s, IMAGE_CHANNELS, kp.chain, kp.free)),
-                    kinematic: (kp.positions == DecoderPositions::Kinematic).then(|| {
+                    kinematic: (kp.positions != DecoderPositions::Linear).then(|| {
                         Kinematic::new(
                             k,
                             kp.segment_length
                                 .unwrap_or(KINEMATIC_BODY_LENGTH / (k - 1).max(1) as f32),
+                            kp.positions == DecoderPositions::KinematicCentred,
                         )
                     }),
                 };

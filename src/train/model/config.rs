@@ -125,6 +125,8 @@ pub enum DecoderPositions {
     /// directions, and position i is position i − 1 plus one learned segment length along the i-th
     /// direction, so that each position stands for the same place along the body in every frame.
     Kinematic,
+    /// [`Self::Kinematic`] with the linear layer's root at the chain's centroid instead of at its position 0.
+    KinematicCentred,
 }
 
 impl DecoderPositions {
