@@ -154,13 +154,13 @@ mod tests {
 
     #[test]
     fn chain_gradients_match_finite_differences() {
-        for centred in [false, true] {
-            chain_gradients_match_finite_differences_with(centred);
+        for (centred, k) in [(false, 4), (true, 4), (false, 2), (true, 2)] {
+            chain_gradients_match_finite_differences_with(centred, k);
         }
     }
 
-    fn chain_gradients_match_finite_differences_with(centred: bool) {
-        let (k, batch) = (4, 3);
+    fn chain_gradients_match_finite_differences_with(centred: bool, k: usize) {
+        let batch = 3;
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let raw = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-1.0..1.0f32));
         let weights = Array2::from_shape_fn((2 * k, batch), |_| rng.random_range(-1.0..1.0f32));
