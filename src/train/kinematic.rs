@@ -76,16 +76,15 @@ impl Kinematic {
         let length = self.log_length.value[[0, 0]].exp();
         let mut dlength = 0.0f64;
         for b in 0..raw.ncols() {
-            // Centred, position i is q_i − mean(q) + root: q_i receives ∂L/∂pos_i − mean(∂L/∂pos), and the
-            // root the sum, as position 0 does uncentred.
-            let mean = |half: usize| {
-                if self.centred {
-                    (0..k).map(|i| dpos[[half + i, b]]).sum::<f32>() / k as f32
-                } else {
-                    0.0
-                }
+            // Every position moves with the root, centred or not: it receives the sum of ∂L/∂position.
+            // Centred, position i is q_i − mean(q) + root, so q_i receives ∂L/∂pos_i − mean(∂L/∂pos).
+            let sum = |half: usize| (0..k).map(|i| dpos[[half + i, b]]).sum::<f32>();
+            let (sx, sy) = (sum(0), sum(k));
+            let (mx, my) = if self.centred {
+                (sx / k as f32, sy / k as f32)
+            } else {
+                (0.0, 0.0)
             };
-            let (mx, my) = (mean(0), mean(k));
             let (mut gx, mut gy) = (0.0f32, 0.0f32);
             for i in (1..k).rev() {
                 gx += dpos[[i, b]] - mx;
@@ -98,8 +97,8 @@ impl Kinematic {
                 draw[[k + i, b]] = length / n * (gy - v * along);
                 dlength += f64::from((u * gx + v * gy) / n);
             }
-            draw[[0, b]] = gx + dpos[[0, b]] - mx + k as f32 * mx;
-            draw[[k, b]] = gy + dpos[[k, b]] - my + k as f32 * my;
+            draw[[0, b]] = sx;
+            draw[[k, b]] = sy;
         }
         self.log_length.grad[[0, 0]] = (f64::from(length) * dlength) as f32;
     }

@@ -481,6 +481,15 @@ impl Autoencoder {
             for ch in IMAGE_CHANNELS..xin_channels {
                 xin.row_mut(ch).assign(&x.row(ch));
             }
+            let chained = self
+                .bottleneck
+                .keypoints()
+                .is_some_and(|kp| kp.kinematic.is_some());
+            let chain_dim = if chained {
+                (self.dec_fc.outputs, batch)
+            } else {
+                (0, 0)
+            };
             self.buffers = Some(Buffers {
                 batch,
                 x,
@@ -493,8 +502,8 @@ impl Autoencoder {
                 dcode: Array2::zeros((self.config.latent, batch)),
                 h: Array2::zeros((self.dec_fc.outputs, batch)),
                 dh: Array2::zeros((self.dec_fc.outputs, batch)),
-                raw: Array2::zeros((self.dec_fc.outputs, batch)),
-                draw: Array2::zeros((self.dec_fc.outputs, batch)),
+                raw: Array2::zeros(chain_dim),
+                draw: Array2::zeros(chain_dim),
                 logits,
                 dec,
                 y: Array2::zeros((IMAGE_CHANNELS, pixels)),

@@ -25,7 +25,7 @@ pub const KEYPOINT_FOREGROUND_THRESHOLD: f32 = 4.0 / 255.0;
 pub const KEYPOINT_DECODER_LAYERS: usize = 2;
 /// Width of the keypoint decoder's hidden layers.
 pub const KEYPOINT_DECODER_WIDTH: usize = 32;
-/// The first length of [`KeypointConfig::kinematic`]'s chain, end to end, in image units (the image spans
+/// The first length of [`DecoderPositions::Kinematic`]'s chain, end to end, in image units (the image spans
 /// 2): the quick and paper presets' snake, 1.75 m under a camera spanning 6.4 m. Learned from there.
 pub const KINEMATIC_BODY_LENGTH: f32 = 2.0 * 1.75 / 6.4;
 
